@@ -1,0 +1,39 @@
+# make run  - set up .venv if needed, then run the thesis experiment against the virtual rig
+# make test - set up .venv if needed, then lint and run the whole test suite
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test lint format setup clean bench
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml $(wildcard tests/plugins/*/pyproject.toml)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[dev]"
+	for p in tests/plugins/*/; do [ -f "$$p/pyproject.toml" ] && $(PY) -m pip install --quiet -e "$$p" || true; done
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/rig run
+
+test: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
+	$(PY) -m pytest
+
+lint: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
+
+format: $(STAMP)
+	$(PY) -m ruff format .
+	$(PY) -m ruff check --fix .
+
+bench: $(STAMP)
+	$(VENV)/bin/rig bench
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -1,0 +1,4 @@
+"""The controller side of the compliant-motion rig (Lanzon 1997).
+
+Controller, nominal model, trajectories, the timed loop, runs, logs, reports, CLI and TUI.
+"""

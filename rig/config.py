@@ -1,0 +1,139 @@
+"""Experiment and rig configuration: TOML files, ``--set key=value`` overrides, validation.
+
+Every configuration is a pydantic model with ``extra="forbid"``. A TOML file gives values; each
+``--set`` override names a key either with its full dotted path (``controller.rho=20``) or by its
+bare name when that name is unique in the model (``rho=20``). Values are parsed as TOML literals
+(``1e-6``, ``[0.5, 0.5]``, ``true``, ``"select"``); anything that is not a TOML literal is taken
+as a string. Errors name the key, the value and the reason, and are raised as :class:`ConfigError`.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, TypeVar
+
+import tomli_w
+from pydantic import BaseModel, ValidationError
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class ConfigError(ValueError):
+    """A configuration value was refused; the message names the key, the value and why."""
+
+
+def _field_names(model: type[BaseModel]) -> dict[str, str]:
+    """Map each field's external name (alias if set) to its attribute name."""
+    return {(f.alias or name): name for name, f in model.model_fields.items()}
+
+
+def _submodel(model: type[BaseModel], key: str) -> type[BaseModel] | None:
+    name = _field_names(model).get(key)
+    if name is None:
+        return None
+    annotation = model.model_fields[name].annotation
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    return None
+
+
+def _leaf_paths(model: type[BaseModel], prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    paths: list[tuple[str, ...]] = []
+    for key in _field_names(model):
+        sub = _submodel(model, key)
+        if sub is not None:
+            paths.extend(_leaf_paths(sub, (*prefix, key)))
+        else:
+            paths.append((*prefix, key))
+    return paths
+
+
+def parse_value(text: str) -> Any:
+    """Parse a ``--set`` value as a TOML literal, falling back to the raw string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def resolve_key(model: type[BaseModel], key: str) -> tuple[str, ...]:
+    """Resolve a dotted or bare override key to its full path in ``model``."""
+    parts = tuple(key.split("."))
+    leaves = _leaf_paths(model)
+    if parts in leaves:
+        return parts
+    matches = [p for p in leaves if p[-len(parts) :] == parts]
+    if len(matches) == 1:
+        return matches[0]
+    if not matches:
+        known = ", ".join(".".join(p) for p in leaves)
+        raise ConfigError(f"unknown key '{key}' (known keys: {known})")
+    options = ", ".join(".".join(p) for p in matches)
+    raise ConfigError(f"key '{key}' is ambiguous: say one of {options}")
+
+
+def apply_overrides(
+    model: type[BaseModel], data: dict[str, Any], overrides: list[str]
+) -> dict[str, Any]:
+    """Return a copy of ``data`` with each ``key=value`` override applied."""
+    out: dict[str, Any] = _deep_copy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override '{item}' is not of the form key=value")
+        key, _, raw = item.partition("=")
+        path = resolve_key(model, key.strip())
+        node = out
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+        node[path[-1]] = parse_value(raw.strip())
+    return out
+
+
+def _deep_copy(data: dict[str, Any]) -> dict[str, Any]:
+    return {k: _deep_copy(v) if isinstance(v, dict) else v for k, v in data.items()}
+
+
+def format_validation_error(err: ValidationError, data: dict[str, Any]) -> str:
+    """One line per refused value: ``key = value: reason``."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"] if p != "__root__")
+        value: Any = data
+        for p in e["loc"]:
+            value = value.get(p) if isinstance(value, dict) else None
+        msg = e["msg"].removeprefix("Value error, ")
+        where = f"{loc} = {value!r}: " if loc and value is not None else (f"{loc}: " if loc else "")
+        lines.append(f"{where}{msg}")
+    return "; ".join(lines)
+
+
+def validate(model: type[M], data: dict[str, Any]) -> M:
+    """Validate ``data`` against ``model``, raising :class:`ConfigError` with readable reasons."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, data)) from None
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Read a TOML file, turning I/O and syntax errors into :class:`ConfigError`."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+
+
+def load_config(model: type[M], path: Path | None = None, overrides: list[str] | None = None) -> M:
+    """Load ``model`` from an optional TOML file plus ``key=value`` overrides, validated."""
+    data = read_toml(path) if path is not None else {}
+    data = apply_overrides(model, data, overrides or [])
+    return validate(model, data)
+
+
+def dump_toml(config: BaseModel) -> str:
+    """The resolved configuration as TOML (by alias, ``None`` values left out)."""
+    return tomli_w.dumps(config.model_dump(mode="json", by_alias=True, exclude_none=True))

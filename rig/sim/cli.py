@@ -1,0 +1,86 @@
+"""``rig simulate SCENARIO``: run a thesis reproduction from its TOML defaults plus overrides."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rig.config import ConfigError, apply_overrides, dump_toml, read_toml, validate
+from rig.sim import SCENARIOS
+
+
+def _default_config_path(module) -> Path:
+    return Path(str(resources.files("rig") / "scenarios" / module.DEFAULT_CONFIG))
+
+
+def simulate(
+    scenario: Annotated[str, typer.Argument(help=f"One of: {', '.join(SCENARIOS)}.")],
+    config: Annotated[
+        Path | None, typer.Option("--config", "-c", help="TOML file replacing the defaults.")
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override one parameter: key=value (e.g. lambda=20)."),
+    ] = None,
+    stage: Annotated[
+        int | None, typer.Option("--stage", help="ch3 only: Section 3.1, 3.2 or 3.3 (1|2|3).")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Output directory (default out/SCENARIO).")
+    ] = None,
+) -> None:
+    """Reproduce a result of the thesis: appB (Appendix B), ch3 (Chapter 3), ch4 (Section 4.3)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    if scenario not in SCENARIOS:
+        console.print(
+            f"[red]unknown scenario '{scenario}'[/]; choose one of {', '.join(SCENARIOS)}"
+        )
+        raise typer.Exit(2)
+    module = importlib.import_module(SCENARIOS[scenario])
+    overrides = list(set_ or [])
+    if stage is not None:
+        overrides.append(f"stage={stage}")
+    try:
+        path = config if config is not None else _default_config_path(module)
+        data = read_toml(path)
+        cfg = validate(module.Config, apply_overrides(module.Config, data, overrides))
+    except ConfigError as err:
+        console.print(f"[red]config error:[/] {err}")
+        raise typer.Exit(2) from None
+    out_dir = (
+        out
+        if out is not None
+        else Path("out") / (scenario if stage is None else f"{scenario}-stage{stage}")
+    )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "config.toml").write_text(dump_toml(cfg))
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as progress:
+        task = progress.add_task(scenario, total=1.0)
+
+        def report(fraction: float, description: str = scenario) -> None:
+            progress.update(task, completed=fraction, description=description)
+
+        metrics = module.run(cfg, out_dir, report)
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    typer.echo(module.summary(metrics))
+    typer.echo(f"wrote {out_dir}/metrics.json and figures")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``simulate`` to the ``rig`` application."""
+    app.command("simulate")(simulate)

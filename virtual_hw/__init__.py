@@ -1,0 +1,1 @@
+"""The emulated rig: Pinocchio plant, motors, wall and strain gauge, sensors, card, server."""
