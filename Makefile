@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml $(wildcard tests/plugins/*/pyproject.toml)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e ".[dev]"
-	for p in tests/plugins/*/; do [ -f "$$p/pyproject.toml" ] && $(PY) -m pip install --quiet -e "$$p" || true; done
+	for p in tests/plugins/*/; do if [ -f "$$p/pyproject.toml" ]; then $(PY) -m pip install --quiet -e "$$p" || exit 1; fi; done
 	touch $(STAMP)
 
 run: $(STAMP)
