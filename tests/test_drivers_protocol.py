@@ -1,0 +1,239 @@
+"""drivers.protocol: the hand codec against cantools + drivers/rig.dbc, round trips, garbage."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import random
+import struct
+
+import can
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from drivers import protocol as p
+
+DB = p.load_dbc()
+
+counters = st.integers(0, 15)
+codes12 = st.integers(0, 4095)
+f32 = st.floats(allow_nan=False, allow_infinity=False, width=32)
+
+
+def _status_bits(status: int) -> dict[str, int]:
+    names = ["watchdog_tripped", "sensor_fault", "amplifier_fault", "bench_mode", "lockstep"]
+    names.append("fault_injected")
+    return {n: (status >> i) & 1 for i, n in enumerate(names)}
+
+
+def _expected_signals(frame: p.Frame) -> dict[str, float | int]:
+    """The raw (unscaled) signal values the DBC must give for a frame."""
+    if isinstance(frame, p.SampleRequest):
+        return {"counter": frame.counter, "step_us": frame.step_us, "resync": frame.flags & 1}
+    if isinstance(frame, p.AdSampleFrame):
+        return {"counter": frame.counter, **{f"ch{i}": c for i, c in enumerate(frame.codes)}}
+    if isinstance(frame, p.SampleMeta):
+        return {
+            "counter": frame.counter,
+            **_status_bits(frame.status),
+            "hw_time_us": frame.hw_time_us,
+            "rx_errors": frame.rx_errors,
+        }
+    if isinstance(frame, p.DaCommand):
+        return {
+            "counter": frame.counter,
+            "da0": frame.codes[0],
+            "da1": frame.codes[1],
+            "zero": frame.flags & 1,
+            "arm": (frame.flags >> 1) & 1,
+        }
+    if isinstance(frame, p.Heartbeat):
+        return {"counter": frame.counter, "state": frame.state}
+    if isinstance(frame, p.MaintenanceRequest):
+        return {"op": frame.op, "index": frame.index, "tag": frame.tag, "value": frame.value}
+    assert isinstance(frame, p.MaintenanceReply)
+    return {
+        "op": frame.op,
+        "index": frame.index,
+        "tag": frame.tag,
+        "status": frame.status,
+        "value": frame.value,
+    }
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+frames = st.one_of(
+    st.builds(p.SampleRequest, counters, st.integers(0, 2**24 - 1), st.sampled_from([0, 1])),
+    st.builds(p.AdSampleFrame, counters, st.tuples(codes12, codes12, codes12, codes12, codes12)),
+    st.builds(
+        p.SampleMeta,
+        counters,
+        st.integers(0, 0x3F),
+        st.integers(0, 2**32 - 1),
+        st.integers(0, 65535),
+    ),
+    st.builds(p.DaCommand, counters, st.tuples(codes12, codes12), st.integers(0, 3)),
+    st.builds(
+        p.Heartbeat,
+        counters,
+        st.sampled_from(list(p.HeartbeatState)),
+        st.sampled_from(["rig", "loop"]),
+    ),
+    st.builds(
+        p.MaintenanceRequest,
+        st.sampled_from(list(p.MaintOp)),
+        st.integers(0, 255),
+        f32.map(_f32),
+        st.integers(0, 255),
+    ),
+    st.builds(
+        p.MaintenanceReply,
+        st.sampled_from(list(p.MaintOp)),
+        st.integers(0, 255),
+        st.sampled_from(list(p.MaintStatus)),
+        f32.map(_f32),
+        st.integers(0, 255),
+    ),
+)
+
+
+def test_dbc_lists_exactly_the_protocol_frames():
+    assert {m.frame_id: m.name for m in DB.messages} == p.FRAME_NAMES
+    for m in DB.messages:
+        assert m.length == p.DLC[m.frame_id] <= 8
+        assert not m.is_extended_frame
+        assert m.frame_id < 0x800
+
+
+@given(frames)
+def test_round_trip_and_dbc_agree(frame):
+    msg = p.encode(frame)
+    assert msg.dlc == len(msg.data) == p.DLC[msg.arbitration_id]
+    assert not msg.is_extended_id
+    back = p.decode(msg)
+    assert back == frame
+    # cantools decodes our bytes to the same raw values ...
+    dbc = DB.get_message_by_frame_id(msg.arbitration_id)
+    got = dbc.decode(bytes(msg.data), decode_choices=False, scaling=False)
+    want = _expected_signals(frame)
+    assert got.keys() == want.keys()
+    for k, v in want.items():
+        assert got[k] == v or (isinstance(v, float) and math.isclose(got[k], v)), k
+    # ... and cantools' own encoding of those values is our bytes
+    assert dbc.encode(want, scaling=False) == bytes(msg.data)
+
+
+@given(st.integers(0, 4095), counters)
+def test_every_code_on_every_channel(code, counter):
+    for ch in range(5):
+        codes = [2048] * 5
+        codes[ch] = code
+        f = p.AdSampleFrame(counter, tuple(codes))
+        msg = p.encode(f)
+        assert p.decode(msg) == f
+        phys = DB.decode_message(p.AD_SAMPLE_ID, bytes(msg.data))
+        assert phys[f"ch{ch}"] == pytest.approx(code * 20 / 4096 - 10)
+
+
+def test_edge_values():
+    for c in (0, 1, 2047, 2048, 4094, 4095):
+        f = p.AdSampleFrame(15, (c, 4095 - c, c, 4095 - c, c))
+        assert p.decode(p.encode(f)) == f
+        d = p.DaCommand(0, (c, 4095 - c), p.DaFlag.ZERO | p.DaFlag.ARM)
+        assert p.decode(p.encode(d)) == d
+    m = p.SampleMeta(15, 0x3F, 2**32 - 1, 65535)
+    assert p.decode(p.encode(m)) == m
+    assert p.decode(p.encode(m)).watchdog_tripped and p.decode(p.encode(m)).lockstep
+    r = p.SampleRequest(15, 2**24 - 1, 1)
+    assert p.decode(p.encode(r)) == r
+
+
+def test_counter_wraparound():
+    c = 14
+    seen = []
+    for _ in range(40):
+        c = p.next_counter(c)
+        seen.append(p.decode(p.encode(p.SampleRequest(c, 1000))).counter)
+    assert seen[:3] == [15, 0, 1]
+    assert all(p.counter_delta(b, a) == 1 for a, b in itertools.pairwise(seen))
+    assert p.counter_delta(3, 3) == 0
+    assert p.counter_delta(0, 15) == 1
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        p.AdSampleFrame(16, (0, 0, 0, 0, 0)),
+        p.AdSampleFrame(0, (0, 0, 0, 0, 4096)),
+        p.AdSampleFrame(0, (0, 0, 0, 0)),
+        p.DaCommand(0, (-1, 0)),
+        p.DaCommand(0, (0, 0), 4),
+        p.SampleRequest(0, 2**24),
+        p.SampleMeta(0, 0x40, 0),
+        p.SampleMeta(0, 0, 2**32),
+        p.Heartbeat(0, 99),
+        p.Heartbeat(0, 1, "tool"),
+        p.MaintenanceRequest(99),
+        p.MaintenanceRequest(1, value=math.nan),
+        p.MaintenanceRequest(1, value=1e40),
+        p.MaintenanceReply(1, 0, 42),
+    ],
+)
+def test_encode_refuses_out_of_range(frame):
+    with pytest.raises(p.ProtocolError):
+        p.encode(frame)
+
+
+def test_encode_refuses_non_frames():
+    with pytest.raises(p.ProtocolError):
+        p.encode("hello")  # type: ignore[arg-type]
+
+
+def _msg(fid, data, **kw):
+    return can.Message(arbitration_id=fid, data=data, is_extended_id=False, **kw)
+
+
+@pytest.mark.parametrize(
+    "msg",
+    [
+        _msg(0x123, bytes(8)),  # unknown id
+        _msg(p.AD_SAMPLE_ID, bytes(7)),  # short
+        _msg(p.DA_COMMAND_ID, bytes(8)),  # long
+        can.Message(arbitration_id=p.AD_SAMPLE_ID, data=bytes(8), is_extended_id=True),
+        _msg(p.AD_SAMPLE_ID, None, is_remote_frame=True, dlc=8),
+        _msg(p.SAMPLE_META_ID, bytes([0xF0, 0, 0, 0, 0, 0, 0, 0])),  # spare nibble
+        _msg(p.SAMPLE_META_ID, bytes([0, 0xC0, 0, 0, 0, 0, 0, 0])),  # spare status bits
+        _msg(p.DA_COMMAND_ID, bytes([0, 0, 0, 0x40])),  # spare flag bit
+        _msg(p.SAMPLE_REQUEST_ID, bytes([0, 0, 0, 0, 2])),  # spare flag bit
+        _msg(p.RIG_HEARTBEAT_ID, bytes([0, 99])),  # unknown state
+        _msg(p.MAINT_REQUEST_ID, bytes([0, 0, 0, 0]) + struct.pack("<f", 1.0)),  # op 0
+        _msg(p.MAINT_REQUEST_ID, bytes([1, 0, 0, 7]) + struct.pack("<f", 1.0)),  # spare byte
+        _msg(p.MAINT_REQUEST_ID, bytes([1, 0, 0, 0]) + struct.pack("<f", math.inf)),
+        _msg(p.MAINT_REPLY_ID, bytes([1, 0, 0, 0]) + struct.pack("<f", math.nan)),
+        _msg(p.MAINT_REPLY_ID, bytes([1, 0, 0, 77]) + struct.pack("<f", 0.0)),  # bad status
+    ],
+)
+def test_decode_refuses_garbage(msg):
+    with pytest.raises(p.ProtocolError):
+        p.decode(msg)
+
+
+def test_random_frames_only_raise_protocol_error():
+    rng = random.Random(1234)
+    ids = [*p.DLC, 0x0, 0x7FF, 0x101, 0x602]
+    accepted = 0
+    for _ in range(10_000):
+        fid = rng.choice(ids)
+        n = rng.randint(0, 8)
+        msg = _msg(fid, bytes(rng.getrandbits(8) for _ in range(n)))
+        try:
+            f = p.decode(msg)
+        except p.ProtocolError:
+            continue
+        accepted += 1
+        assert p.decode(p.encode(f)) == f
+    assert accepted > 0
