@@ -1,0 +1,155 @@
+"""The I/O backend interface: what the control loop sees of a rig, whatever carries it.
+
+Per cycle the loop does ``request_sample(period)``, ``s = read_sample(timeout)``, computes, then
+``write_da(volts)`` (D.1 main loop: ``AD_convert`` ... ``DA_convert``). A backend turns that into
+frames on a bus (``can``), calls into an in-process virtual rig (``sim``), or drives a real DAQ
+(third-party packages, entry point group ``rig.io_backends``).
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+
+from drivers.protocol import StatusFlag
+
+#: largest |DA volts| a backend accepts (the card's range; signals.py clamps at 9.99 V before this).
+DA_LIMIT_V = 10.0
+
+
+class BackendError(RuntimeError):
+    """A backend could not be opened or an operation failed (bad data is counted, not raised)."""
+
+
+@dataclass(frozen=True, slots=True)
+class RigStatus:
+    """Status and fault flags of the rig at a sample (SAMPLE_META); ``rx_errors`` is the number of
+    bad frames the rig has received (saturating at 65535)."""
+
+    watchdog_tripped: bool = False
+    sensor_fault: bool = False
+    amplifier_fault: bool = False
+    bench_mode: bool = False
+    lockstep: bool = False
+    rx_errors: int = 0
+    fault_injected: bool = False
+
+    @property
+    def flags(self) -> int:
+        """The SAMPLE_META status byte (:class:`drivers.protocol.StatusFlag`)."""
+        return (
+            (StatusFlag.WATCHDOG_TRIPPED if self.watchdog_tripped else 0)
+            | (StatusFlag.SENSOR_FAULT if self.sensor_fault else 0)
+            | (StatusFlag.AMPLIFIER_FAULT if self.amplifier_fault else 0)
+            | (StatusFlag.BENCH_MODE if self.bench_mode else 0)
+            | (StatusFlag.LOCKSTEP if self.lockstep else 0)
+            | (StatusFlag.FAULT_INJECTED if self.fault_injected else 0)
+        )
+
+    @classmethod
+    def from_flags(cls, status: int, rx_errors: int = 0) -> RigStatus:
+        """Build from the SAMPLE_META status byte."""
+        return cls(
+            watchdog_tripped=bool(status & StatusFlag.WATCHDOG_TRIPPED),
+            sensor_fault=bool(status & StatusFlag.SENSOR_FAULT),
+            amplifier_fault=bool(status & StatusFlag.AMPLIFIER_FAULT),
+            bench_mode=bool(status & StatusFlag.BENCH_MODE),
+            lockstep=bool(status & StatusFlag.LOCKSTEP),
+            rx_errors=rx_errors,
+            fault_injected=bool(status & StatusFlag.FAULT_INJECTED),
+        )
+
+    @property
+    def any_fault(self) -> bool:
+        return self.watchdog_tripped or self.sensor_fault or self.amplifier_fault
+
+
+@dataclass(frozen=True, slots=True)
+class AdSample:
+    """One AD sample of the five channels (D.1 ``AD_convert`` order: F1, q1, q1_dot, q2, q2_dot).
+
+    ``seq`` is the unwrapped sample number (+1 per sample the rig produced; a jump means samples
+    were lost), ``hw_time_s`` the rig's clock at the sample [s] (unwrapped), ``codes`` the 12-bit
+    card codes, ``volts`` the card volts at gain 1 [V], ``rx_time_ns`` the host's
+    ``time.perf_counter_ns()`` when the sample was complete.
+    """
+
+    seq: int
+    hw_time_s: float
+    codes: np.ndarray
+    volts: np.ndarray
+    status: RigStatus
+    rx_time_ns: int
+
+
+def check_da_volts(volts: Any, n: int = 2) -> np.ndarray:
+    """Validate a DA command: shape (n,), every value finite and ``|v| <= 10 V`` (DESIGN §8).
+
+    Raises ``ValueError`` naming the channel and the value; a backend never sends such a value.
+    """
+    v = np.asarray(volts, dtype=float)
+    if v.shape != (n,):
+        raise ValueError(f"DA volts shape {v.shape} must be ({n},)")
+    for ch in range(n):
+        x = float(v[ch])
+        if not math.isfinite(x):
+            raise ValueError(f"DA{ch} = {x!r} V is not finite; refusing to send it")
+        if abs(x) > DA_LIMIT_V:
+            raise ValueError(f"DA{ch} = {x!r} V must satisfy |v| <= {DA_LIMIT_V} V")
+    return v
+
+
+class IoBackend(ABC):
+    """One rig's AD/DA, as the control loop uses it. SI units; volts at the card.
+
+    ``timing`` is ``"realtime"`` (the rig has its own clock; the loop paces itself) or
+    ``"lockstep"`` (the rig advances exactly ``step_s`` per :meth:`request_sample`).
+    """
+
+    name: ClassVar[str] = "abstract"
+    timing: Literal["realtime", "lockstep"] = "realtime"
+
+    @abstractmethod
+    def open(self) -> None:
+        """Connect to the rig (idempotent)."""
+
+    @abstractmethod
+    def request_sample(self, step_s: float) -> None:
+        """Ask for the next sample; a lockstep rig first advances exactly ``step_s`` [s]."""
+
+    @abstractmethod
+    def read_sample(self, timeout_s: float) -> AdSample | None:
+        """The sample asked for, or ``None`` after ``timeout_s`` [s] (a miss). Stale, repeated or
+        garbled frames are dropped and counted in :meth:`stats`."""
+
+    @abstractmethod
+    def write_da(self, volts: np.ndarray) -> None:
+        """Command both DA channels [V], shape (2,); raises ``ValueError`` on non-finite or
+        ``|v| > 10 V`` values (nothing is sent then)."""
+
+    @abstractmethod
+    def zero_outputs(self) -> None:
+        """DA outputs to 0 V now."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """``zero_outputs()``, then release the carrier. Idempotent; never raises on a dead link."""
+
+    def maintenance(self, op: str, **kwargs: Any) -> dict[str, Any]:
+        """Bench actions, fault injection and readback (virtual rig); see each backend."""
+        raise NotImplementedError(f"backend {self.name!r} has no maintenance operations")
+
+    def stats(self) -> dict[str, int]:
+        """Counters (rx_errors, stale, timeouts, ...)."""
+        return {}
+
+    def __enter__(self) -> IoBackend:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
