@@ -1,0 +1,309 @@
+"""Nominal model of the planar 2R arm, built with Pinocchio (Lanzon 1997, Chapter 2 and Appendix D).
+
+The arm moves in the horizontal plane (no gravity term, as Appendix D's ``hh`` has none). Joint 1
+rotates about the base z axis, joint 2 sits at the end of link 1; the tool point is at the end of
+link 2. Angles in rad, lengths in m, masses in kg, inertias in kg m^2, torques in N m.
+
+Task space is the *compliance frame* C of Appendix D (``JointToTask``): with ``xo`` the tool point
+in the base frame O,
+
+    x = CO + cRo(beta) xo,        cRo(beta) = [[cos beta, -sin beta], [sin beta, cos beta]],
+
+beta = -pi/2 ("from C to O anticlockwise") and CO = (-0.532, -0.210) m ("from C to O wrt C"). The
+wall is the line x1 = 0 of that frame. The transformation Jacobian is J = cRo Jo (Appendix D
+``u_to_tau``), and the inverse-dynamics law is eq. (2.5)
+
+    tau = H_hat(q) J^-1 (u - J_dot q_dot) + h_hat(q, q_dot) - J^T F,
+
+with u the task-space acceleration command [m/s^2] and F the contact force in the compliance frame
+[N]. The nominal model is Appendix D's lumped one by default: point masses m1, m2 at lc1 = l1,
+lc2 = l2 and I1 = I2 = 0. :class:`ArmParameters` also describes a distributed-mass arm
+(:meth:`ArmParameters.uniform_rods`), which is what the virtual rig's true arm is.
+
+H is Pinocchio's CRBA, h = C(q, q_dot) q_dot is ``nonLinearEffects`` (gravity is zero), Jo and
+J_dot q_dot come from the tool frame's Jacobian and classical acceleration at zero joint
+acceleration. One Pinocchio ``Data`` object per :class:`NominalArm` is reused on every call, so a
+call of :meth:`NominalArm.inverse_dynamics` costs tens of microseconds; an instance is therefore not
+thread-safe (make one per thread).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+__all__ = [
+    "ArmParameters",
+    "ComplianceFrame",
+    "NominalArm",
+    "SingularConfigurationError",
+]
+
+
+class SingularConfigurationError(RuntimeError):
+    """The arm is at or near a kinematic singularity (q2 near 0 or pi): J cannot be inverted.
+
+    Raised when |det J| = l1 l2 |sin q2| falls below :attr:`NominalArm.singular_det`; the law (2.5)
+    needs J^-1 and is never evaluated by dividing by such a determinant.
+    """
+
+
+@dataclass(frozen=True)
+class ArmParameters:
+    """Link parameters of the planar 2R arm (Appendix D.1 ``Robot Parameters``).
+
+    m1, m2 [kg] link masses; l1, l2 [m] link lengths; lc1, lc2 [m] distance from each joint to its
+    link's centre of mass; I1, I2 [kg m^2] each link's moment of inertia about the vertical axis
+    through its centre of mass. Defaults are Appendix D's lumped nominal model (lc = l, I = 0).
+    """
+
+    m1: float = 0.484
+    m2: float = 0.260
+    l1: float = 0.30
+    l2: float = 0.27
+    lc1: float = 0.30
+    lc2: float = 0.27
+    I1: float = 0.0
+    I2: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("m1", "m2", "l1", "l2"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} = {value!r} must be finite and > 0 (ArmParameters)")
+        for name in ("lc1", "lc2", "I1", "I2"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} = {value!r} must be finite and >= 0 (ArmParameters)")
+
+    @classmethod
+    def uniform_rods(
+        cls, m1: float = 0.484, m2: float = 0.260, l1: float = 0.30, l2: float = 0.27
+    ) -> ArmParameters:
+        """Distributed-mass arm: uniform rods, lc = l/2 and I = m l^2 / 12 about the centre."""
+        return cls(
+            m1=m1,
+            m2=m2,
+            l1=l1,
+            l2=l2,
+            lc1=l1 / 2,
+            lc2=l2 / 2,
+            I1=m1 * l1**2 / 12,
+            I2=m2 * l2**2 / 12,
+        )
+
+
+@dataclass(frozen=True)
+class ComplianceFrame:
+    """Placement of the compliance frame C relative to the base frame O (Appendix D.1 constants).
+
+    beta [rad]: rotation from C to O, anticlockwise; co [m]: the vector from C to O expressed in C.
+    A base-frame point xo maps to x = co + cRo(beta) xo.
+    """
+
+    beta: float = -math.pi / 2
+    co: tuple[float, float] = (-0.532, -0.210)
+    rotation: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        c, s = math.cos(self.beta), math.sin(self.beta)
+        rot = np.array([[c, -s], [s, c]])
+        rot.setflags(write=False)
+        object.__setattr__(self, "rotation", rot)
+        object.__setattr__(self, "co", (float(self.co[0]), float(self.co[1])))
+
+
+def _as2(name: str, value) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (2,):
+        raise ValueError(f"{name} must have shape (2,), got {arr.shape}")
+    return arr
+
+
+class NominalArm:
+    """The controller's nominal model: kinematics into the compliance frame and the law (2.5).
+
+    Parameters
+    ----------
+    arm:
+        Link parameters (default: Appendix D's lumped model).
+    frame:
+        Compliance frame placement (default: Appendix D's beta = -pi/2, CO = (-0.532, -0.210) m).
+    singular_det:
+        [m^2] a configuration with |det J| = l1 l2 |sin q2| below this is refused with
+        :class:`SingularConfigurationError`. The default 1e-3 m^2 corresponds to |sin q2| < 0.012
+        (q2 within 0.7 degrees of 0 or pi) for the thesis arm; the experiment's workspace keeps
+        |det J| above about 0.05 m^2.
+    """
+
+    def __init__(
+        self,
+        arm: ArmParameters | None = None,
+        frame: ComplianceFrame | None = None,
+        singular_det: float = 1e-3,
+    ) -> None:
+        self.arm = arm if arm is not None else ArmParameters()
+        self.frame = frame if frame is not None else ComplianceFrame()
+        if not (math.isfinite(singular_det) and singular_det > 0):
+            raise ValueError(f"singular_det = {singular_det!r} must be finite and > 0")
+        self.singular_det = float(singular_det)
+        self.model = self._build_model(self.arm)
+        self.data = self.model.createData()
+        self.tip_frame_id = self.model.getFrameId("tool")
+        self._R = np.array(self.frame.rotation)
+        self._co = np.array(self.frame.co)
+        self._zero2 = np.zeros(2)
+        self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+    # -- model ---------------------------------------------------------------------------------
+    @staticmethod
+    def _build_model(arm: ArmParameters) -> pin.Model:
+        """Two revolute-z joints in the horizontal plane, no gravity, a ``tool`` tip frame."""
+        model = pin.Model()
+        model.name = "lanzon_2r_nominal"
+        model.gravity = pin.Motion.Zero()
+        eye = np.eye(3)
+        j1 = model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "joint1")
+        model.appendBodyToJoint(
+            j1,
+            pin.Inertia(arm.m1, np.array([arm.lc1, 0.0, 0.0]), np.diag([0.0, arm.I1, arm.I1])),
+            pin.SE3.Identity(),
+        )
+        j2 = model.addJoint(
+            j1, pin.JointModelRZ(), pin.SE3(eye, np.array([arm.l1, 0, 0])), "joint2"
+        )
+        model.appendBodyToJoint(
+            j2,
+            pin.Inertia(arm.m2, np.array([arm.lc2, 0.0, 0.0]), np.diag([0.0, arm.I2, arm.I2])),
+            pin.SE3.Identity(),
+        )
+        model.addFrame(
+            pin.Frame("tool", j2, pin.SE3(eye, np.array([arm.l2, 0, 0])), pin.FrameType.OP_FRAME)
+        )
+        return model
+
+    # -- kinematics ----------------------------------------------------------------------------
+    def joint_to_task(self, q, q_dot) -> tuple[np.ndarray, np.ndarray]:
+        """Appendix D ``JointToTask``: tool position x [m] and velocity x_dot [m/s] in frame C."""
+        q = _as2("q", q)
+        q_dot = _as2("q_dot", q_dot)
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, q_dot)
+        pin.updateFramePlacement(model, data, self.tip_frame_id)
+        xo = data.oMf[self.tip_frame_id].translation[:2]
+        xo_dot = pin.getFrameVelocity(model, data, self.tip_frame_id, self._lwa).linear[:2]
+        R = self._R
+        return self._co + R @ xo, R @ xo_dot
+
+    def tool_position_base(self, q) -> np.ndarray:
+        """Tool point xo [m] in the base frame O (Appendix D ``xo1, xo2``)."""
+        q = _as2("q", q)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.tip_frame_id].translation[:2].copy()
+
+    def _jo(self, q: np.ndarray) -> np.ndarray:
+        """Base-frame Jacobian Jo (2, 2) of the tool point (Appendix D ``Jo``)."""
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self.tip_frame_id, self._lwa)
+        return jac[:2, :]
+
+    def jacobian(self, q) -> np.ndarray:
+        """Transformation Jacobian J = cRo Jo (2, 2) [m/rad] (Appendix D ``u_to_tau``)."""
+        return self._R @ self._jo(_as2("q", q))
+
+    def jdot_qdot(self, q, q_dot) -> np.ndarray:
+        """J_dot q_dot (2,) [m/s^2]: tool acceleration in frame C at zero joint acceleration."""
+        q = _as2("q", q)
+        q_dot = _as2("q_dot", q_dot)
+        pin.forwardKinematics(self.model, self.data, q, q_dot, self._zero2)
+        acc = pin.getFrameClassicalAcceleration(self.model, self.data, self.tip_frame_id, self._lwa)
+        return self._R @ acc.linear[:2]
+
+    def det_jacobian(self, q) -> float:
+        """det J [m^2] (= l1 l2 sin q2, since det cRo = 1)."""
+        J = self.jacobian(q)
+        return float(J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0])
+
+    # -- dynamics ------------------------------------------------------------------------------
+    def mass_matrix(self, q) -> np.ndarray:
+        """Nominal joint-space inertia H_hat(q) (2, 2) [kg m^2] (Pinocchio CRBA)."""
+        q = _as2("q", q)
+        M = pin.crba(self.model, self.data, q)
+        M = np.array(M)
+        M[1, 0] = M[0, 1]
+        return M
+
+    def nonlinear_effects(self, q, q_dot) -> np.ndarray:
+        """Nominal h_hat(q, q_dot) (2,) [N m]: Coriolis/centrifugal torques (no gravity; ``hh``)."""
+        q = _as2("q", q)
+        q_dot = _as2("q_dot", q_dot)
+        return np.array(pin.nonLinearEffects(self.model, self.data, q, q_dot))
+
+    def _check_singular(self, J: np.ndarray, q: np.ndarray) -> float:
+        det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+        if not abs(det) >= self.singular_det:  # also catches NaN
+            raise SingularConfigurationError(
+                f"near-singular arm configuration q = ({q[0]:.4f}, {q[1]:.4f}) rad: "
+                f"|det J| = {abs(det):.3g} m^2 < {self.singular_det:g} m^2 (q2 near 0 or pi, "
+                "arm stretched or folded); J^-1 in the inverse-dynamics law (2.5) is undefined"
+            )
+        return det
+
+    def joint_acceleration(self, q, q_dot, u) -> np.ndarray:
+        """Joint acceleration q_ddot = J^-1 (u - J_dot q_dot) (2,) [rad/s^2] implied by u."""
+        q = _as2("q", q)
+        q_dot = _as2("q_dot", q_dot)
+        u = _as2("u", u)
+        J = self.jacobian(q)
+        det = self._check_singular(J, q)
+        rhs = u - self.jdot_qdot(q, q_dot)
+        return np.array(
+            [
+                (J[1, 1] * rhs[0] - J[0, 1] * rhs[1]) / det,
+                (-J[1, 0] * rhs[0] + J[0, 0] * rhs[1]) / det,
+            ]
+        )
+
+    def inverse_dynamics(self, q, q_dot, u, F) -> np.ndarray:
+        """Eq. (2.5), Appendix D ``u_to_tau``: tau = H_hat J^-1 (u - J_dot q_dot) + h_hat - J^T F.
+
+        q [rad], q_dot [rad/s] (2,); u [m/s^2] (2,) task-space acceleration command in frame C;
+        F [N] contact force in frame C, (2,) — or (1,)/scalar meaning (F1, 0) as in the arm
+        experiment ("F2 := 0"). Returns tau (2,) [N m]. Raises
+        :class:`SingularConfigurationError` if |det J| < ``singular_det``.
+        """
+        q = _as2("q", q)
+        q_dot = _as2("q_dot", q_dot)
+        u = _as2("u", u)
+        F = np.asarray(F, dtype=float).reshape(-1)
+        if F.shape == (1,):
+            F = np.array([F[0], 0.0])
+        elif F.shape != (2,):
+            raise ValueError(f"F must have shape (2,) or (1,), got {F.shape}")
+        model, data, fid, lwa, R = self.model, self.data, self.tip_frame_id, self._lwa, self._R
+
+        # Kinematics: one pass fills oMi, v and the drift acceleration (q_ddot = 0).
+        pin.forwardKinematics(model, data, q, q_dot, self._zero2)
+        pin.computeJointJacobians(model, data)
+        J = R @ pin.getFrameJacobian(model, data, fid, lwa)[:2, :]
+        det = self._check_singular(J, q)
+        acc = pin.getFrameClassicalAcceleration(model, data, fid, lwa).linear
+        rhs = u - R @ acc[:2]
+        q_ddot = np.array(
+            [
+                (J[1, 1] * rhs[0] - J[0, 1] * rhs[1]) / det,
+                (-J[1, 0] * rhs[0] + J[0, 0] * rhs[1]) / det,
+            ]
+        )
+        # Dynamics: H_hat by CRBA (upper triangle), h_hat by the RNEA at zero acceleration.
+        H = pin.crba(model, data, q)
+        h = pin.nonLinearEffects(model, data, q, q_dot)
+        H01 = H[0, 1]
+        return np.array(
+            [
+                H[0, 0] * q_ddot[0] + H01 * q_ddot[1] + h[0] - (J[0, 0] * F[0] + J[1, 0] * F[1]),
+                H01 * q_ddot[0] + H[1, 1] * q_ddot[1] + h[1] - (J[0, 1] * F[0] + J[1, 1] * F[1]),
+            ]
+        )
