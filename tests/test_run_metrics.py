@@ -1,0 +1,97 @@
+"""Metrics of a run (DESIGN.md §7) on synthetic columns with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.metrics import compute_metrics, summary_lines
+
+
+def _circle_run(rate=1000.0, duration=12.0, F_ss=-3.0, noise=0.0, track_err=2e-4, seed=0):
+    """A synthetic Appendix D circle run: wall at x1 = 0, force F_ss in contact."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration, 1.0 / rate)
+    w = 2 * np.pi / 4.0
+    amp = 0.07
+    xr1 = -amp * np.cos(w * t)
+    xr1d = amp * w * np.sin(w * t)
+    xr2 = -3 * amp + amp * np.sin(w * t)
+    x1 = np.minimum(xr1 + track_err, 0.0)
+    x2 = xr2 + track_err
+    F = np.where(x1 >= 0.0, F_ss + noise * rng.standard_normal(t.size), 0.0)
+    # an impact spike of -4.5 N lasting 20 ms at each first contact
+    contact = x1 >= 0.0
+    starts = np.flatnonzero(np.diff(contact.astype(int)) == 1) + 1
+    for s in starts:
+        F[s : s + int(0.02 * rate)] = -4.5
+    k_hat = 1e4 * (1 - np.exp(-t / 2.0)) + 1e3
+    n = t.size
+    return {
+        "cycle": np.arange(n, dtype=float),
+        "t": t,
+        "valid": np.ones(n),
+        "reference.x_r1": xr1,
+        "reference.x_r1_dot": xr1d,
+        "reference.x_r2": xr2,
+        "state.x1": x1,
+        "state.x2": x2,
+        "measurement.F1": F,
+        "controller.k_hat": k_hat,
+        "hw.hw_time_s": 10.0 + t,
+        "timing.lateness_us": np.full(n, 20.0),
+        "timing.compute_us": np.linspace(100, 200, n),
+        "timing.sample_age_us": np.full(n, 50.0),
+        "timing.skipped": np.zeros(n),
+        "timing.missed": np.zeros(n),
+        "timing.stale": np.zeros(n),
+        "timing.overruns": np.zeros(n),
+    }
+
+
+def test_force_and_tracking_windows():
+    cols = _circle_run()
+    m = compute_metrics(cols, F_d=-3.0, mu=9.7, rate_hz=1000, mode="realtime")
+    assert m["impact_times_s"] == pytest.approx([1.0, 5.0, 9.0], abs=2e-3)
+    assert m["force_mean_N"] == pytest.approx(-3.0, abs=1e-9)  # spike excluded by the settle
+    assert m["force_std_N"] == pytest.approx(0.0, abs=1e-9)
+    assert m["force_peak_N"] == pytest.approx(-4.5)
+    assert m["force_overshoot_pct"] == pytest.approx(50.0)
+    # free-motion error is the constant offset on both axes (x1 clipped at the wall only in contact)
+    assert m["tracking_rms_m"] == pytest.approx([2e-4, 2e-4], rel=1e-6)
+    assert m["tracking_max_m"] == pytest.approx([2e-4, 2e-4], rel=1e-6)
+    assert m["tracking_contact_rms_m"] == pytest.approx(2e-4, rel=1e-6)
+    assert m["cycles"] == 12000
+    assert m["achieved_rate_hz"] == pytest.approx(1000.0, rel=1e-6)
+    assert m["lateness_p50_us"] == pytest.approx(20.0)
+    assert m["compute_p99_us"] == pytest.approx(199.0, abs=0.1)
+    assert m["deadline_misses"] == 0
+    # k_hat = 1e3 + 1e4 (1 - exp(-t/2)) is within 5 % of its final value after ~ 5.7 s
+    assert 5.0 < m["k_hat_settle_s"] < 6.5
+    assert m["k_hat_final"] == pytest.approx(1e3 + 1e4 * (1 - np.exp(-12 / 2)), rel=1e-3)
+    text = "\n".join(summary_lines(m))
+    assert "force in contact" in text
+
+
+def test_noise_statistics_and_lockstep_timing():
+    cols = _circle_run(noise=0.15, seed=3)
+    m = compute_metrics(cols, F_d=-3.0, mode="lockstep")
+    assert m["force_mean_error_N"] == pytest.approx(0.0, abs=0.02)
+    assert m["force_std_N"] == pytest.approx(0.15, rel=0.1)
+    assert m["force_rms_error_N"] == pytest.approx(0.15, rel=0.1)
+    assert m["lateness_p50_us"] is None  # no deadlines in lockstep
+    assert m["deadline_misses"] == 0
+
+
+def test_missed_ticks_are_not_cycles():
+    cols = _circle_run(duration=2.0)
+    cols["valid"][100:110] = 0
+    cols["measurement.F1"][100:110] = np.nan
+    cols["timing.missed"][100:] = 10
+    m = compute_metrics(cols)
+    assert m["cycles"] == 2000 - 10
+    assert m["missed_samples"] == 10
+
+
+def test_empty_run():
+    assert compute_metrics({"t": np.array([])})["cycles"] == 0
