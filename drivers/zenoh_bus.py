@@ -1,0 +1,357 @@
+"""``ZenohBus``: a python-can bus that carries CAN frames over Zenoh (interface name ``zenoh``).
+
+Registered through the entry point group ``can.interface`` (pyproject.toml), so the same code runs
+over a real CAN bus, udp_multicast or Zenoh::
+
+    bus = can.Bus(interface="zenoh", channel="rig1", listen="tcp/127.0.0.1:7447")   # the rig
+    bus = can.Bus(interface="zenoh", channel="rig1", connect="tcp/127.0.0.1:7447")  # the loop
+
+Like a CAN bus it is a broadcast medium: every node publishes its frames on
+``rig/<channel>/can/<node>`` and subscribes to ``rig/<channel>/can/*`` (remote origin only, so a
+node does not hear its own frames unless ``receive_own_messages=True``). A frame is serialised as
+``struct "<IBB"`` (SocketCAN-style id word: bit 31 extended, bit 30 remote, bit 29 error frame; the
+DLC; bit 0 FD, bit 1 BRS, bit 2 ESI) followed by the data bytes: 6 + n bytes. Received garbage is
+counted in :attr:`ZenohBus.rx_errors` and dropped.
+
+Session settings (zenoh >= 1.0 configuration keys):
+
+- ``mode`` = ``"peer"`` (or ``"router"``/``"client"`` when asked);
+- ``connect/endpoints`` and ``listen/endpoints`` are explicit. Without ``listen`` the node listens
+  on ``tcp/127.0.0.1:0`` (loopback, any free port) so that gossip can mesh three or more nodes
+  without leaving the machine; nothing listens on a routable interface unless told to;
+- ``scouting/multicast/enabled`` = ``false`` unless ``multicast_scouting=True`` (gossip over the
+  established links stays on);
+- ``transport/link/tx/lease`` = ``lease_ms`` (default 1000 ms) and ``transport/link/tx/keep_alive``
+  = ``keep_alive`` (default 4 keep-alives per lease): a hung or dead peer's link expires, and its
+  liveliness token disappears, within about 1 s.
+
+Liveliness: each bus declares the token ``rig/<channel>/alive/<node>`` and watches
+``rig/<channel>/alive/*`` (with history), so :attr:`ZenohBus.peers` lists the live peers and
+:attr:`ZenohBus.peers_lost` counts peers that went away.
+
+Shutdown never hangs: :meth:`ZenohBus.shutdown` undeclares the subscribers, the token and the
+publisher before ``session.close()`` (known zenoh-python hangs when a session is closed with live
+callback entities), all in a helper thread joined with a timeout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import queue
+import struct
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import can
+
+log = logging.getLogger(__name__)
+
+_HDR = struct.Struct("<IBB")
+_EFF = 0x80000000
+_RTR = 0x40000000
+_ERR = 0x20000000
+_ID_MASK = 0x1FFFFFFF
+_FD = 0x01
+_BRS = 0x02
+_ESI = 0x04
+_FORBIDDEN = set("/*$#?")
+
+
+def pack_frame(msg: can.Message) -> bytes:
+    """Serialise a CAN frame: ``<IBB`` (flagged id, dlc, fd flags) + data."""
+    ident = msg.arbitration_id & _ID_MASK
+    if msg.is_extended_id:
+        ident |= _EFF
+    if msg.is_remote_frame:
+        ident |= _RTR
+    if msg.is_error_frame:
+        ident |= _ERR
+    fd = (_FD if msg.is_fd else 0) | (_BRS if msg.bitrate_switch else 0)
+    fd |= _ESI if msg.error_state_indicator else 0
+    data = bytes(msg.data or b"")
+    return _HDR.pack(ident, msg.dlc, fd) + data
+
+
+def unpack_frame(payload: bytes, timestamp: float = 0.0) -> can.Message:
+    """Inverse of :func:`pack_frame`; ``ValueError`` on a malformed payload."""
+    if len(payload) < _HDR.size:
+        raise ValueError(f"zenoh CAN frame too short ({len(payload)} bytes)")
+    ident, dlc, fd = _HDR.unpack_from(payload)
+    data = payload[_HDR.size :]
+    is_fd = bool(fd & _FD)
+    if fd & ~(_FD | _BRS | _ESI) or len(data) > (64 if is_fd else 8):
+        raise ValueError("zenoh CAN frame: bad flags or data length")
+    remote = bool(ident & _RTR)
+    if not remote and dlc != len(data):
+        raise ValueError("zenoh CAN frame: dlc does not match data length")
+    extended = bool(ident & _EFF)
+    arb = ident & _ID_MASK
+    if not extended and arb > 0x7FF:
+        raise ValueError("zenoh CAN frame: 11-bit id out of range")
+    return can.Message(
+        timestamp=timestamp,
+        arbitration_id=arb,
+        is_extended_id=extended,
+        is_remote_frame=remote,
+        is_error_frame=bool(ident & _ERR),
+        is_fd=is_fd,
+        bitrate_switch=bool(fd & _BRS),
+        error_state_indicator=bool(fd & _ESI),
+        dlc=dlc,
+        data=None if remote else data,
+        check=False,
+    )
+
+
+def _endpoints(value: str | Sequence[str] | None) -> list[str] | None:
+    """``"a,b"`` or ``["a", "b"]`` -> ``["a", "b"]`` (python-can config files give strings)."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return [v.strip() for v in value.split(",") if v.strip()]
+    return [str(v) for v in value]
+
+
+def _as_bool(value: Any) -> bool:
+    if isinstance(value, str):
+        return value.strip().lower() in ("1", "true", "yes", "on")
+    return bool(value)
+
+
+def _chunk(name: str, value: str) -> str:
+    if not value or _FORBIDDEN & set(value):
+        raise ValueError(f"{name} = {value!r} must be one non-empty key chunk (no / * $ # ?)")
+    return value
+
+
+def make_config(
+    *,
+    connect: Sequence[str] | None = None,
+    listen: Sequence[str] | None = None,
+    mode: str = "peer",
+    multicast_scouting: bool = False,
+    lease_ms: int = 1000,
+    keep_alive: int = 4,
+    config_file: str | None = None,
+    config_json5: str | None = None,
+):
+    """A ``zenoh.Config`` with explicit endpoints, scouting and lease (see the module docstring).
+
+    ``config_file`` / ``config_json5`` are applied first; the explicit arguments override them.
+    """
+    import zenoh
+
+    if config_file:
+        cfg = zenoh.Config.from_file(str(config_file))
+    elif config_json5:
+        cfg = zenoh.Config.from_json5(config_json5)
+    else:
+        cfg = zenoh.Config()
+    if mode not in ("peer", "router", "client"):
+        raise ValueError(f"mode = {mode!r} must be 'peer', 'router' or 'client'")
+    if not (50 <= int(lease_ms) <= 3_600_000):
+        raise ValueError(f"lease_ms = {lease_ms!r} must satisfy 50 <= lease_ms <= 3600000")
+    if not (1 <= int(keep_alive) <= 100):
+        raise ValueError(f"keep_alive = {keep_alive!r} must satisfy 1 <= keep_alive <= 100")
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
+    if listen is None:
+        listen = [] if mode == "client" else ["tcp/127.0.0.1:0"]
+    cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+    cfg.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms)))
+    cfg.insert_json5("transport/link/tx/keep_alive", json.dumps(int(keep_alive)))
+    return cfg
+
+
+class ZenohBus(can.BusABC):
+    """CAN frames over Zenoh (see the module docstring).
+
+    :param channel: the rig id, one key chunk (key expressions ``rig/<channel>/...``).
+    :param connect: endpoint(s) to connect to, e.g. ``"tcp/127.0.0.1:7447"`` (str, "a,b" or list).
+    :param listen: endpoint(s) to listen on; default ``tcp/127.0.0.1:0`` (loopback only).
+    :param mode: zenoh mode, ``"peer"`` (default), ``"router"`` or ``"client"``.
+    :param node: this node's name (key chunk); default the session's zenoh id.
+    :param multicast_scouting: enable zenoh multicast scouting (default off).
+    :param lease_ms: transport lease [ms]; a silent peer is dropped after it (default 1000).
+    :param keep_alive: keep-alive messages per lease (default 4).
+    :param config_file: a zenoh JSON5 config file applied before the explicit settings.
+    :param receive_own_messages: also receive the frames this bus sends.
+    :param close_timeout: seconds :meth:`shutdown` waits for zenoh to close (default 2).
+    """
+
+    def __init__(
+        self,
+        channel: str = "default",
+        connect: str | Sequence[str] | None = None,
+        listen: str | Sequence[str] | None = None,
+        mode: str = "peer",
+        node: str | None = None,
+        multicast_scouting: bool | str = False,
+        lease_ms: int | str = 1000,
+        keep_alive: int | str = 4,
+        config_file: str | None = None,
+        config_json5: str | None = None,
+        receive_own_messages: bool | str = False,
+        close_timeout: float | str = 2.0,
+        can_filters: can.typechecking.CanFilters | None = None,
+        **kwargs: Any,
+    ) -> None:
+        import zenoh
+
+        self.rig_id = _chunk("channel", str(channel))
+        self.channel_info = f"zenoh rig/{self.rig_id}"
+        self._rx: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
+        self._closing = False
+        self._lock = threading.Lock()
+        self._peers: set[str] = set()
+        self.peers_lost = 0
+        self.rx_errors = 0
+        self._close_timeout = float(close_timeout)
+        self._entities: list[Any] = []
+        self._session = None
+        cfg = make_config(
+            connect=_endpoints(connect),
+            listen=_endpoints(listen),
+            mode=mode,
+            multicast_scouting=_as_bool(multicast_scouting),
+            lease_ms=int(lease_ms),
+            keep_alive=int(keep_alive),
+            config_file=config_file,
+            config_json5=config_json5,
+        )
+        self._session = zenoh.open(cfg)
+        try:
+            self.node = _chunk("node", node or str(self._session.info.zid()))
+            base = f"rig/{self.rig_id}"
+            self.frame_key = f"{base}/can/{self.node}"
+            self.alive_key = f"{base}/alive/{self.node}"
+            origin = zenoh.Locality.ANY if _as_bool(receive_own_messages) else zenoh.Locality.REMOTE
+            self._sub = self._session.declare_subscriber(
+                f"{base}/can/*", self._on_frame, allowed_origin=origin
+            )
+            self._entities.append(self._sub)
+            self._live_sub = self._session.liveliness().declare_subscriber(
+                f"{base}/alive/*", self._on_liveliness, history=True
+            )
+            self._entities.append(self._live_sub)
+            self._token = self._session.liveliness().declare_token(self.alive_key)
+            self._entities.append(self._token)
+            self._pub = self._session.declare_publisher(
+                self.frame_key,
+                express=True,
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.REAL_TIME,
+            )
+            self._entities.append(self._pub)
+        except BaseException:
+            self._close_zenoh()
+            raise
+        super().__init__(channel=self.rig_id, can_filters=can_filters, **kwargs)
+
+    # --- zenoh callbacks (zenoh threads) --------------------------------------------------------
+    def _on_frame(self, sample: Any) -> None:
+        if self._closing:
+            return
+        try:
+            self._rx.put((time.time(), sample.payload.to_bytes()))
+        except Exception:  # never let an exception escape into zenoh
+            self.rx_errors += 1
+
+    def _on_liveliness(self, sample: Any) -> None:
+        import zenoh
+
+        try:
+            peer = str(sample.key_expr).rsplit("/", 1)[-1]
+            if peer == getattr(self, "node", None):
+                return
+            if self._closing:
+                return
+            with self._lock:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._peers.add(peer)
+                elif peer in self._peers:
+                    self._peers.discard(peer)
+                    self.peers_lost += 1
+                    log.warning("zenoh bus rig/%s: peer %s is gone", self.rig_id, peer)
+        except Exception:
+            log.exception("liveliness callback failed")
+
+    # --- python-can API -------------------------------------------------------------------------
+    @property
+    def peers(self) -> frozenset[str]:
+        """Nodes whose liveliness token is alive on this rig id (not including this node)."""
+        with self._lock:
+            return frozenset(self._peers)
+
+    def wait_for_peer(self, timeout: float = 5.0, node: str | None = None) -> bool:
+        """Block until a peer (or the named ``node``) is alive; ``False`` after ``timeout`` [s]."""
+        deadline = time.monotonic() + timeout
+        while True:
+            peers = self.peers
+            if (node in peers) if node else peers:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._closing:
+            raise can.CanOperationError("zenoh bus is shut down")
+        try:
+            self._pub.put(pack_frame(msg))
+        except Exception as exc:
+            raise can.CanOperationError(f"zenoh put failed: {exc}") from exc
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            try:
+                if deadline is None:
+                    ts, payload = self._rx.get()
+                else:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        ts, payload = self._rx.get_nowait()
+                    else:
+                        ts, payload = self._rx.get(timeout=remaining)
+            except queue.Empty:
+                return None, False
+            try:
+                return unpack_frame(payload, ts), False
+            except ValueError:
+                self.rx_errors += 1  # garbage on the key: counted, dropped, keep waiting
+
+    def shutdown(self) -> None:
+        """Undeclare everything, then close the session; never blocks longer than close_timeout."""
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        self._close_zenoh()
+
+    def _close_zenoh(self) -> None:
+        self._closing = True
+        entities, self._entities = self._entities, []
+        session, self._session = self._session, None
+
+        def _close() -> None:
+            for ent in reversed(entities):
+                with contextlib.suppress(Exception):
+                    ent.undeclare()
+            if session is not None:
+                with contextlib.suppress(Exception):
+                    session.close()
+
+        t = threading.Thread(target=_close, name="zenoh-bus-close", daemon=True)
+        t.start()
+        t.join(self._close_timeout)
+        if t.is_alive():
+            log.warning("zenoh session close did not finish in %.1f s", self._close_timeout)
+
+    @staticmethod
+    def _detect_available_configs() -> list[dict[str, Any]]:
+        return []
