@@ -1,0 +1,58 @@
+"""VirtualRigConfig: TOML sections, defaults, errors that name the key."""
+
+from __future__ import annotations
+
+import pytest
+
+from virtual_hw.config import ConfigError, VirtualRigConfig, load_rig_config, validate_rig_config
+
+
+def test_defaults_are_the_thesis_rig():
+    c = VirtualRigConfig()
+    assert c.wall.stiffness == 1e4
+    assert c.wall.unrepeatability == 0.10
+    assert c.watchdog.timeout_ms == 50
+    assert c.plant.step_s <= 1e-4
+    assert c.motors.v_tau_ratio == (0.5, 2.0)
+    assert c.wall.co == (-0.532, -0.210)
+
+
+def test_toml_file(tmp_path):
+    f = tmp_path / "rig.toml"
+    f.write_text(
+        "[wall]\nstiffness = 2e4\n[sensors.F1]\ngain_error = 0.08\n[watchdog]\ntimeout_ms = 20\n"
+    )
+    c = load_rig_config(f)
+    assert c.wall.stiffness == 2e4
+    assert c.sensors.F1.gain_error == 0.08
+    assert c.watchdog.timeout_ms == 20
+    c2 = load_rig_config(f, overrides={"watchdog.timeout_ms": 75, "rig_id": "bench-2"})
+    assert c2.watchdog.timeout_ms == 75 and c2.rig_id == "bench-2"
+    assert c2.wall.stiffness == 2e4
+
+
+@pytest.mark.parametrize(
+    ("data", "key"),
+    [
+        ({"wall": {"stiffness": 1e9}}, "wall.stiffness = 1000000000.0"),
+        ({"wall": {"stiffnes": 1e4}}, "wall.stiffnes"),
+        ({"plant": {"step_s": 1e-3}}, "plant.step_s"),
+        ({"sensors": {"q1": {"ad_gain": 3}}}, "sensors.q1.ad_gain = 3"),
+        ({"faults": {"drop_share": 1.5}}, "faults.drop_share"),
+        ({"plant": {"coulomb": [0.1, 0.1], "stiction": [0.05, 0.2]}}, "stiction"),
+        ({"watchdog": {"timeout_ms": 0}}, "watchdog.timeout_ms"),
+    ],
+)
+def test_errors_name_the_key(data, key):
+    with pytest.raises(ConfigError) as err:
+        validate_rig_config(data)
+    assert key in str(err.value)
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_rig_config(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[wall\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_rig_config(bad)

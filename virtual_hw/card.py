@@ -1,0 +1,45 @@
+"""The emulated DT2801 card of the virtual rig (Appendix D.2), using the codec of ``drivers.card``.
+
+AD side: channel c at programmable gain g reports ``volts_to_code(v, g)`` (12 bits, clamped to the
++-10 V rails after the gain); a *stuck* channel repeats the code it had when it got stuck; a
+*disconnected* channel reads the rail (its input floats to ``disconnect_rail_v``). DA side: the
+12-bit DA codes of a DA_COMMAND become volts with ``code_to_volts`` (0..4095 -> -10..+10 V).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.card import CODE_ZERO, code_to_volts, volts_to_code
+
+__all__ = ["EmulatedCard"]
+
+
+class EmulatedCard:
+    """AD conversion with per-channel gains and sensor faults; DA code -> volts."""
+
+    def __init__(self, ad_gains: tuple[int, ...] = (1, 1, 1, 1, 1)) -> None:
+        self.ad_gains = tuple(ad_gains)
+        self.codes = np.full(len(ad_gains), CODE_ZERO, dtype=np.int64)
+        self.stuck: set[int] = set()
+        self.disconnected: set[int] = set()
+        self.disconnect_rail_v = 10.0
+
+    def convert(self, volts: np.ndarray) -> np.ndarray:
+        """AD-convert the sensor volts (5,) -> codes (5,) int64 (a fresh array)."""
+        out = self.codes
+        for ch, g in enumerate(self.ad_gains):
+            if ch in self.stuck:
+                continue  # holds the previous code
+            v = self.disconnect_rail_v if ch in self.disconnected else float(volts[ch])
+            out[ch] = volts_to_code(v, g)
+        return out.copy()
+
+    def code_volts(self, ch: int, code: int) -> float:
+        """Volts the card reports for ``code`` on AD channel ``ch`` (at that channel's gain)."""
+        return code_to_volts(int(code), self.ad_gains[ch])
+
+    @staticmethod
+    def da_volts(codes: tuple[int, int] | list[int]) -> tuple[float, float]:
+        """DA codes -> output volts (D.2 ``Out_Voltage_Both`` inverted)."""
+        return code_to_volts(int(codes[0])), code_to_volts(int(codes[1]))

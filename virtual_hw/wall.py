@@ -1,0 +1,146 @@
+"""The environment: the perspex wall on x1 = 0 of the compliance frame, and the gauges behind it.
+
+Compliance frame (Appendix D ``JointToTask``): with ``xo`` the tool point in the base frame O,
+
+    x = CO + R(beta) xo,     R(beta) = [[cos beta, -sin beta], [sin beta, cos beta]],
+
+beta = -pi/2 ("from C to O anticlockwise"), CO = (-0.532, -0.210) m ("from C to O wrt C"). So
+x1 = -0.532 + xo2 and x2 = -0.210 - xo1: the wall is the line xo2 = 0.532 m of the base frame, and
+the reference circle of Figure 5.7 (centre x = (0, -0.21) m, radius 0.07 m) has the wall on its
+diameter. x1 > 0 is inside the wall.
+
+Contact (unilateral, Kelvin-Voigt): while x1 > 0 the wall pushes the tool back with
+
+    F1 = min(0, -k x1 - d x1_dot),   F2 = 0   (no wall friction: Appendix D "F2 := 0"),
+
+in the compliance frame, so F1 is negative when the arm pushes on the wall: F_d = -3 N in
+Appendix D is a push of 3 N, and at the default k = 1e4 N/m that is 0.3 mm of penetration. The
+wall never pulls (F1 <= 0 always, also while the tool leaves at speed). The plant integrates the
+contact semi-implicitly (:meth:`virtual_hw.plant.ArmPlant.step`), so stiff walls (1e8 N/m) stay
+stable at the 10 kHz step.
+
+Strain gauges (Section 5.3): the gauges are mounted *behind* the perspex, so they "only detect a
+force change after the environment has moved", and the wall "swings slightly after the manipulator
+loses contact". Model: the plate is a mass-spring-damper driven by the contact force, and the gauge
+reads the force in its mount, i.e. F1 through a second-order low-pass of unit DC gain,
+
+    y'' + 2 zeta_p w_p y' + w_p^2 y = w_p^2 F1,    w_p = 2 pi f_p,
+
+default f_p = 100 Hz, zeta_p = 0.1 (lightly damped perspex: it rings for ~15 ms after impact or
+release), discretised exactly (zero-order hold, matrix exponential) at the plant step. The plate's
+motion is not fed back to the arm: the compound contact stiffness k already contains the mount.
+Unrepeatability (footnote 2, p. 69: a constant -3 N applied 20 times read within +-10 %): the gauge
+output is ``factor * y`` with a factor drawn uniformly in ``1 +- unrepeatability`` (seeded) at the
+start of every new contact, a contact being new once the force has been zero for ``recontact_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+__all__ = ["ComplianceFrame", "GaugePlate", "WallContact"]
+
+
+@dataclass(frozen=True)
+class ComplianceFrame:
+    """x = CO + R(beta) xo (Appendix D ``JointToTask``); beta [rad], co [m]."""
+
+    beta: float = -math.pi / 2
+    co: tuple[float, float] = (-0.532, -0.210)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """R(beta) = cRo, (2, 2)."""
+        c, s = math.cos(self.beta), math.sin(self.beta)
+        return np.array([[c, -s], [s, c]])
+
+    def to_task(self, xo: np.ndarray) -> np.ndarray:
+        """Base-frame point xo (2,) [m] -> compliance-frame x (2,) [m]."""
+        return np.asarray(self.co) + self.rotation @ np.asarray(xo)[:2]
+
+    def to_base(self, x: np.ndarray) -> np.ndarray:
+        """Compliance-frame point x (2,) [m] -> base-frame point xo (2,) [m]."""
+        return self.rotation.T @ (np.asarray(x) - np.asarray(self.co))
+
+
+@dataclass(frozen=True)
+class WallContact:
+    """Unilateral Kelvin-Voigt wall on x1 = 0: stiffness k [N/m], damping d [N s/m]."""
+
+    stiffness: float = 1e4
+    damping: float = 10.0
+    enabled: bool = True
+
+    def force(self, x1: float, x1_dot: float) -> float:
+        """Explicit contact law F1(x1, x1_dot) [N] (<= 0; 0 out of contact). The plant uses the
+        semi-implicit form of the same law."""
+        if not self.enabled or x1 <= 0.0:
+            return 0.0
+        return min(0.0, -self.stiffness * x1 - self.damping * x1_dot)
+
+
+class GaugePlate:
+    """Second-order wall-plate dynamics between the contact force and the gauge (unit DC gain).
+
+    State (y [N], y_dot [N/s]); :meth:`step` advances one plant step with the input held (ZOH).
+    Each new contact draws a gain factor in 1 +- ``unrepeatability`` from ``rng``;
+    :meth:`new_contact` forces a fresh draw (a bench press is a new contact).
+    """
+
+    def __init__(
+        self,
+        frequency_hz: float,
+        damping_ratio: float,
+        step_s: float,
+        unrepeatability: float,
+        recontact_s: float,
+        rng: np.random.Generator,
+    ) -> None:
+        w = 2.0 * math.pi * frequency_hz
+        A = np.array([[0.0, 1.0], [-w * w, -2.0 * damping_ratio * w]])
+        B = np.array([[0.0], [w * w]])
+        aug = np.zeros((3, 3))
+        aug[:2, :2] = A * step_s
+        aug[:2, 2:] = B * step_s
+        E = expm(aug)
+        (self._p00, self._p01), (self._p10, self._p11) = E[:2, :2].tolist()
+        self._g0, self._g1 = E[:2, 2].tolist()
+        self.y = 0.0
+        self.y_dot = 0.0
+        self.unrepeatability = unrepeatability
+        self._rng = rng
+        self.factor = 1.0
+        self._quiet_steps_needed = max(1, round(recontact_s / step_s))
+        self._quiet_steps = self._quiet_steps_needed  # start "long out of contact"
+        self.contacts = 0
+
+    def new_contact(self) -> None:
+        """Draw a new unrepeatability factor (start of a contact)."""
+        u = self.unrepeatability
+        self.factor = 1.0 + (float(self._rng.uniform(-u, u)) if u > 0 else 0.0)
+        self.contacts += 1
+
+    def step(self, force: float) -> None:
+        """Advance one step with input force [N] held."""
+        if force != 0.0:
+            if self._quiet_steps >= self._quiet_steps_needed:
+                self.new_contact()
+            self._quiet_steps = 0
+        else:
+            self._quiet_steps += 1
+        y, yd = self.y, self.y_dot
+        self.y = self._p00 * y + self._p01 * yd + self._g0 * force
+        self.y_dot = self._p10 * y + self._p11 * yd + self._g1 * force
+
+    @property
+    def reading(self) -> float:
+        """The force the gauges report [N] (before the amplifier's gain/offset): factor * y."""
+        return self.factor * self.y
+
+    def reset(self) -> None:
+        self.y = 0.0
+        self.y_dot = 0.0
