@@ -24,9 +24,9 @@ import numpy as np
 
 __all__ = [
     "APPENDIX_B_SPLINE",
+    "Chapter3Reference",
     "ExpressionTrajectory",
     "TabulatedTrajectory",
-    "TestReference",
     "Trajectory",
     "chapter3_test_reference",
     "chapter4_axis2_reference",
@@ -106,7 +106,7 @@ def _spline_half_width(c1: float, c3: float, c5: float) -> float:
     return math.sqrt(cand[0])
 
 
-class TestReference:
+class Chapter3Reference:
     """The Section 3.1.2 test reference: sine outside the wall, quintic spline, sine inside.
 
     Section 3.1.2 says what the reference is made of (a sine varying outside the environment, a
@@ -219,13 +219,13 @@ class TestReference:
 def chapter3_test_reference(
     sine_period: float = 2.0, sine_cycles: int = 2, delay: float = 0.0
 ) -> Trajectory:
-    """Section 3.1.2 test reference (Fig. 3.11); see :class:`TestReference` for the reconstruction.
+    """Section 3.1.2 test reference (Fig. 3.11); :class:`Chapter3Reference` explains the choices.
 
     sine_period [s] of the outer/inner sines (amplitude follows from C^2 joins), sine_cycles
     (even) per sine segment, delay [s] shift. Defaults: period 10.74 s, x_r(0) = -0.4 m at rest,
     x_r crosses 0 upward at 1 m/s at t = 2.685 s and downward at t = 8.055 s.
     """
-    return TestReference(sine_period=sine_period, sine_cycles=sine_cycles, delay=delay)
+    return Chapter3Reference(sine_period=sine_period, sine_cycles=sine_cycles, delay=delay)
 
 
 def chapter4_axis2_reference(
@@ -241,9 +241,9 @@ def chapter4_axis2_reference(
     x_r2(0) = 0 m moving out at -1 m/s, impact at 5.37 s, leaving at 10.74 s. ``delay`` [s]
     defaults to P/4.
     """
-    base = TestReference(sine_period=sine_period, sine_cycles=sine_cycles)
+    base = Chapter3Reference(sine_period=sine_period, sine_cycles=sine_cycles)
     d = base.period / 4 if delay is None else delay
-    return TestReference(sine_period=sine_period, sine_cycles=sine_cycles, delay=d)
+    return Chapter3Reference(sine_period=sine_period, sine_cycles=sine_cycles, delay=d)
 
 
 # --------------------------------------------------------------------------------------------
