@@ -1,0 +1,324 @@
+"""``can`` backend: the rig protocol (drivers/rig.dbc) over any python-can bus, Zenoh included.
+
+The bus is configured with python-can's own names, so an operator on a real bus uses
+socketcan/PCAN/Kvaser unchanged::
+
+    load_backend("can", interface="socketcan", channel="can0", bitrate=1_000_000)
+    load_backend("can", interface="pcan", channel="PCAN_USBBUS1", bitrate=1_000_000)
+    load_backend("can", config_file="~/can.ini", context="rig")      # python-can config section
+    load_backend("can", interface="udp_multicast", channel="239.74.163.7", port=43117)
+    load_backend("can", interface="zenoh", channel="rig1", connect="tcp/127.0.0.1:7447")
+
+``interface``/``channel``/``bitrate`` and any other keyword go to ``can.Bus`` after
+``can.util.load_config(path=config_file, config=..., context=context)`` has merged the config file
+and ``CAN_*`` environment variables (explicit keywords win).
+
+udp_multicast on one machine (python-can 4.6): every bus binds ``("", port)`` and joins the group,
+so on Linux a bus receives every group's datagrams sent to its *port* (IP_MULTICAST_ALL), and the
+kernel loops a bus's own frames back to it (receive_own_messages is "unsupported" but happens
+anyway). Isolation therefore needs a distinct **port** (and group) per rig/test:
+:func:`free_udp_multicast_config` picks both. Own frames coming back are recognised by direction
+(loop->rig ids) and counted as ``echoes``, not as errors.
+
+Timing: ``timing="lockstep"`` or ``"realtime"`` is what the loop is told; ``"auto"`` (default) asks
+the rig once in :meth:`CanBackend.open` (a SAMPLE_REQUEST with step 0) and uses its LOCKSTEP flag.
+
+Bad input never kills the backend: undecodable or foreign frames, carrier errors, stale, repeated
+or jumping counters are counted in :meth:`CanBackend.stats` and ignored.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import socket
+import time
+from typing import Any, ClassVar, Literal
+
+import can
+import numpy as np
+
+from drivers import protocol as p
+from drivers.backends.base import AdSample, BackendError, IoBackend
+from drivers.backends.session import (
+    LoopSession,
+    MaintenanceError,
+    maintenance_requests,
+    maintenance_result,
+)
+
+log = logging.getLogger(__name__)
+
+_BUS_KEYS = ("interface", "channel", "bitrate")
+
+
+def free_udp_multicast_config(group_prefix: str = "239.74.163") -> dict[str, Any]:
+    """An udp_multicast configuration no other test/rig on this host uses right now.
+
+    Picks a free UDP port from the kernel (bind to port 0) and derives a group in
+    ``<group_prefix>.2..251`` from it; returns ``{"interface", "channel", "port"}`` for
+    ``can.Bus(**cfg)``, ``load_backend("can", **cfg)`` or ``python -m can.logger -i udp_multicast
+    -c <channel> --bus-kwargs port=<port>``.
+    """
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("", 0))
+        port = s.getsockname()[1]
+    finally:
+        s.close()
+    return {
+        "interface": "udp_multicast",
+        "channel": f"{group_prefix}.{port % 250 + 2}",
+        "port": port,
+    }
+
+
+def open_bus(
+    interface: str | None = None,
+    channel: Any = None,
+    bitrate: int | None = None,
+    config_file: str | None = None,
+    context: str | None = None,
+    **kwargs: Any,
+) -> can.BusABC:
+    """``can.Bus`` from python-can names, a python-can config file/section and ``CAN_*`` env."""
+    given = {k: v for k, v in zip(_BUS_KEYS, (interface, channel, bitrate), strict=True) if v}
+    given.update(kwargs)
+    try:
+        cfg = can.util.load_config(path=config_file, config=given, context=context)
+    except (can.CanInterfaceNotImplementedError, ValueError) as exc:
+        raise BackendError(f"CAN bus configuration refused: {exc}") from exc
+    if not cfg.get("interface"):
+        raise BackendError(
+            "no CAN interface given (interface=..., a config file, or CAN_INTERFACE)"
+        )
+    try:
+        return can.Bus(ignore_config=True, **cfg)
+    except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
+        raise BackendError(f"cannot open CAN bus {cfg}: {exc}") from exc
+
+
+class CanBackend(IoBackend):
+    """The rig protocol over a python-can bus (see the module docstring).
+
+    :param interface, channel, bitrate: python-can bus names; further keywords go to ``can.Bus``.
+    :param config_file, context: python-can config file and section (``can.util.load_config``).
+    :param bus: an already open ``can.BusABC`` to use instead (not shut down by :meth:`close`
+        unless ``own_bus=True``).
+    :param timing: ``"auto"`` (ask the rig), ``"realtime"`` or ``"lockstep"``.
+    :param ad_gains: the rig's AD gains per channel (codes -> volts), default all 1 (D.1).
+    :param open_timeout_s: how long :meth:`open` waits for the rig (zenoh peer, timing probe).
+    :param maintenance_timeout_s: how long a maintenance request waits for its reply.
+    :param heartbeat_s: LOOP_HEARTBEAT period, sent from :meth:`request_sample` (0 = never).
+    """
+
+    name: ClassVar[str] = "can"
+
+    def __init__(
+        self,
+        interface: str | None = None,
+        channel: Any = None,
+        bitrate: int | None = None,
+        *,
+        config_file: str | None = None,
+        context: str | None = None,
+        bus: can.BusABC | None = None,
+        own_bus: bool = False,
+        timing: Literal["auto", "realtime", "lockstep"] = "auto",
+        ad_gains: tuple[int, ...] = (1, 1, 1, 1, 1),
+        open_timeout_s: float = 5.0,
+        maintenance_timeout_s: float = 1.0,
+        heartbeat_s: float = 0.1,
+        **bus_kwargs: Any,
+    ) -> None:
+        if timing not in ("auto", "realtime", "lockstep"):
+            raise ValueError(f"timing = {timing!r} must be 'auto', 'realtime' or 'lockstep'")
+        self._bus_args = dict(
+            interface=interface,
+            channel=channel,
+            bitrate=bitrate,
+            config_file=config_file,
+            context=context,
+            **bus_kwargs,
+        )
+        self._bus: can.BusABC | None = bus
+        self._own_bus = bus is None or own_bus
+        self._requested_timing = timing
+        self.timing = "lockstep" if timing == "lockstep" else "realtime"
+        self._ad_gains = tuple(ad_gains)
+        self._session = LoopSession(self._ad_gains)
+        self.open_timeout_s = float(open_timeout_s)
+        self.maintenance_timeout_s = float(maintenance_timeout_s)
+        self.heartbeat_s = float(heartbeat_s)
+        self._ready: AdSample | None = None
+        self._replies: dict[int, p.MaintenanceReply] = {}
+        self._tag = 0
+        self._last_hb = 0.0
+        self._hb_counter = 0
+        self._opened = False
+        self._closed = False
+        self.last_rig_heartbeat: tuple[float, int] | None = None  # (monotonic s, state)
+        self.counts: dict[str, int] = {
+            "rx_frames": 0,
+            "rx_errors": 0,  # undecodable frames (unknown id, DLC, garbage)
+            "carrier_errors": 0,  # the bus itself raised on receive
+            "echoes": 0,  # loop->rig frames seen (own frames looped back, another loop)
+            "rig_heartbeats": 0,
+            "maint_replies": 0,
+            "tx_frames": 0,
+            "tx_errors": 0,
+        }
+
+    # --- lifecycle ------------------------------------------------------------------------------
+    @property
+    def bus(self) -> can.BusABC:
+        if self._bus is None:
+            raise BackendError("CAN backend is not open")
+        return self._bus
+
+    def open(self) -> None:
+        if self._opened:
+            return
+        if self._closed:
+            raise BackendError("CAN backend was closed; make a new one")
+        if self._bus is None:
+            self._bus = open_bus(**self._bus_args)
+        self._opened = True
+        try:
+            wait = getattr(self._bus, "wait_for_peer", None)
+            if callable(wait) and not wait(self.open_timeout_s):
+                raise BackendError(
+                    f"no rig on {self._bus.channel_info} within {self.open_timeout_s} s"
+                )
+            if self._requested_timing == "auto":
+                self.request_sample(0.0)
+                s = self.read_sample(self.open_timeout_s)
+                if s is None:
+                    raise BackendError(
+                        f"no sample from the rig on {self._bus.channel_info} within "
+                        f"{self.open_timeout_s} s (timing probe)"
+                    )
+                self.timing = "lockstep" if s.status.lockstep else "realtime"
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        bus, self._bus = self._bus, None
+        if bus is None:
+            return
+        with contextlib.suppress(Exception):
+            self._send(self._session.zero_command(), bus)
+            self._send(p.Heartbeat(self._hb_counter, p.HeartbeatState.STOPPING, "loop"), bus)
+        if self._own_bus:
+            try:
+                bus.shutdown()
+            except Exception:
+                log.exception("CAN bus shutdown failed")
+
+    # --- sending --------------------------------------------------------------------------------
+    def _send(self, frame: p.Frame, bus: can.BusABC | None = None) -> None:
+        b = bus if bus is not None else self.bus
+        msg = p.encode(frame)
+        try:
+            b.send(msg, timeout=0.1)
+        except (can.CanError, OSError) as exc:
+            self.counts["tx_errors"] += 1
+            raise BackendError(f"CAN send failed on {b.channel_info}: {exc}") from exc
+        self.counts["tx_frames"] += 1
+
+    def request_sample(self, step_s: float) -> None:
+        self._ready = None
+        self._send(self._session.request(step_s))
+        if self.heartbeat_s > 0:
+            now = time.monotonic()
+            if now - self._last_hb >= self.heartbeat_s:
+                self._last_hb = now
+                self._hb_counter = (self._hb_counter + 1) & 0xF
+                self._send(p.Heartbeat(self._hb_counter, p.HeartbeatState.RUNNING, "loop"))
+
+    def write_da(self, volts: np.ndarray) -> None:
+        self._send(self._session.da_command(volts))
+
+    def zero_outputs(self) -> None:
+        self._send(self._session.zero_command())
+
+    # --- receiving ------------------------------------------------------------------------------
+    def _pump(self, timeout_s: float) -> None:
+        """Receive and dispatch one frame (or none within ``timeout_s``)."""
+        try:
+            msg = self.bus.recv(timeout_s)
+        except (can.CanError, OSError, ValueError):
+            self.counts["carrier_errors"] += 1
+            return
+        if msg is None:
+            return
+        rx_ns = time.perf_counter_ns()
+        self.counts["rx_frames"] += 1
+        try:
+            frame = p.decode(msg)
+        except p.ProtocolError:
+            self.counts["rx_errors"] += 1
+            return
+        t = type(frame)
+        if t is p.AdSampleFrame or t is p.SampleMeta:
+            sample = self._session.feed(frame, rx_ns)
+            if sample is not None:
+                self._ready = sample
+        elif t is p.MaintenanceReply:
+            self.counts["maint_replies"] += 1
+            self._replies[frame.tag] = frame
+        elif t is p.Heartbeat and frame.source == "rig":
+            self.counts["rig_heartbeats"] += 1
+            self.last_rig_heartbeat = (time.monotonic(), frame.state)
+        else:  # SampleRequest, DaCommand, loop heartbeat, MaintenanceRequest: loop->rig direction
+            self.counts["echoes"] += 1
+
+    def read_sample(self, timeout_s: float) -> AdSample | None:
+        deadline = time.perf_counter() + max(0.0, timeout_s)
+        while self._ready is None:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                self._session.timed_out()
+                return None
+            self._pump(remaining)
+        sample, self._ready = self._ready, None
+        return sample
+
+    # --- maintenance ----------------------------------------------------------------------------
+    def maintenance(self, op: str, **kwargs: Any) -> dict[str, Any]:
+        """Bench actions / fault injection / readback on the (virtual) rig, see
+        :data:`drivers.backends.session.MAINTENANCE_OPS`; raises MaintenanceError if refused or
+        unanswered within ``maintenance_timeout_s``."""
+        labelled = maintenance_requests(op, **kwargs)
+        replies = []
+        for _, req in labelled:
+            self._tag = self._tag % 255 + 1
+            tag = self._tag
+            self._replies.pop(tag, None)
+            self._send(p.MaintenanceRequest(req.op, req.index, req.value, tag))
+            deadline = time.perf_counter() + self.maintenance_timeout_s
+            while True:
+                rep = self._replies.pop(tag, None)
+                if rep is not None and rep.op == req.op and rep.index == req.index:
+                    replies.append(rep)
+                    break
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0:
+                    raise MaintenanceError(
+                        f"no reply to maintenance {op!r} within {self.maintenance_timeout_s} s"
+                    )
+                self._pump(remaining)
+        return maintenance_result(op, [lab for lab, _ in labelled], replies)
+
+    def stats(self) -> dict[str, int]:
+        out = {**self._session.counts, **self.counts}
+        bus = self._bus
+        for attr in ("rx_errors", "peers_lost"):
+            v = getattr(bus, attr, None) if bus is not None else None
+            if isinstance(v, int):
+                out[f"bus_{attr}"] = v
+        return out

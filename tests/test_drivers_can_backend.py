@@ -1,0 +1,283 @@
+"""drivers.backends.can_backend vs a scripted peer over python-can's in-process `virtual` bus."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import random
+import uuid
+
+import can
+import numpy as np
+import pytest
+from drivers_peer import ScriptedRig, codes_for
+
+from drivers import protocol as p
+from drivers.backends import BackendError, load_backend
+from drivers.backends.can_backend import CanBackend, free_udp_multicast_config
+from drivers.backends.session import MaintenanceError
+from drivers.card import code_to_volts, volts_to_code
+
+
+@pytest.fixture
+def channel():
+    return f"drivers-test-{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def rig(channel):
+    bus = can.Bus(interface="virtual", channel=channel)
+    r = ScriptedRig(bus).start()
+    try:
+        yield r
+    finally:
+        r.stop()
+        bus.shutdown()
+
+
+@pytest.fixture
+def backend(channel, rig):
+    b = CanBackend(interface="virtual", channel=channel, timing="realtime", heartbeat_s=0)
+    b.open()
+    try:
+        yield b
+    finally:
+        b.close()
+
+
+def _cycle(b: CanBackend, step=0.004, timeout=1.0):
+    b.request_sample(step)
+    return b.read_sample(timeout)
+
+
+def test_cycle_reads_codes_and_volts(backend, rig):
+    s = _cycle(backend)
+    assert s is not None and s.seq == 0
+    assert s.codes.tolist() == list(codes_for(0, 0))
+    assert s.volts == pytest.approx([code_to_volts(c) for c in s.codes])
+    assert s.hw_time_s == pytest.approx(0.004)
+    assert not s.status.watchdog_tripped and not s.status.lockstep
+    backend.write_da(np.array([1.0, -2.5]))
+    s2 = _cycle(backend)
+    assert s2.seq == 1 and s2.hw_time_s == pytest.approx(0.008)
+    assert rig.da_codes == (volts_to_code(1.0), volts_to_code(-2.5))
+    assert rig.da_flags[0] == p.DaFlag.ARM  # first command of a session arms the watchdog
+    assert rig.requests[0].flags == p.RequestFlag.RESYNC and rig.requests[1].flags == 0
+    assert rig.requests[0].step_us == 4000
+
+
+def test_counter_wraps_and_seq_unwraps(backend, rig):
+    seqs = []
+    for _ in range(40):
+        s = _cycle(backend, 0.001)
+        seqs.append(s.seq)
+        backend.write_da([0.0, 0.0])
+    assert seqs == list(range(40))
+    assert [r.counter for r in rig.requests[:18]] == [*range(16), 0, 1]
+    assert backend.stats()["samples"] == 40
+
+
+def test_timeout_then_late_reply_is_stale(backend, rig):
+    held = []
+
+    def hold_first(req, frames):
+        if not held:
+            held.extend(frames)
+            return []
+        return None
+
+    rig.script = hold_first
+    assert _cycle(backend, timeout=0.2) is None
+    assert backend.stats()["timeouts"] == 1
+
+    def late_then_normal(req, frames):
+        return held + frames
+
+    rig.script = late_then_normal
+    s = _cycle(backend)
+    assert s is not None and s.seq == 1  # seq jumps: the missed sample shows
+    assert backend.stats()["stale"] == 2
+
+
+def test_repeated_and_reordered_frames(backend, rig):
+    rig.script = lambda req, frames: [frames[1], frames[0], frames[0], frames[1]]
+    s = _cycle(backend)
+    assert s is not None and s.codes.tolist() == list(codes_for(0, 0))
+    s = _cycle(backend)  # the duplicates of sample 0 arrive before sample 1 is complete
+    assert s is not None and s.seq == 1
+    assert backend.stats()["repeated"] >= 2
+
+
+def test_jumping_counter_is_dropped(backend, rig):
+    def jump(req, frames):
+        c = (req.counter + 5) & 0xF
+        return [p.AdSampleFrame(c, frames[0].codes), p.SampleMeta(c, 0, 1)]
+
+    rig.script = jump
+    assert _cycle(backend, timeout=0.2) is None
+    assert backend.stats()["jumps"] == 2
+    rig.script = None
+    assert _cycle(backend) is not None
+
+
+def test_half_sample_is_incomplete(backend, rig):
+    rig.script = lambda req, frames: frames[:1]
+    assert _cycle(backend, timeout=0.2) is None
+    rig.script = None
+    assert _cycle(backend) is not None
+    assert backend.stats()["incomplete"] == 1
+
+
+def test_write_da_refuses_bad_values(backend, rig):
+    _cycle(backend)
+    sent = backend.stats()["tx_frames"]
+    for bad in ([math.nan, 0.0], [0.0, math.inf], [10.5, 0.0], [0.0, -11.0], [1.0]):
+        with pytest.raises(ValueError):
+            backend.write_da(np.array(bad))
+    assert backend.stats()["tx_frames"] == sent
+    backend.write_da([10.0, -10.0])  # the card's range is accepted (clamped to 4095 / 0)
+    assert backend.stats()["tx_frames"] == sent + 1
+
+
+def test_close_sends_zero_and_is_idempotent(channel, rig):
+    b = CanBackend(interface="virtual", channel=channel, timing="realtime", heartbeat_s=0)
+    with b:
+        _cycle(b)
+        b.write_da([3.0, 3.0])
+    b.close()
+    for _ in range(100):
+        if rig.da_flags and rig.da_flags[-1] == p.DaFlag.ZERO:
+            break
+        rig._stop.wait(0.01)
+    assert rig.da_flags[-1] == p.DaFlag.ZERO
+    assert rig.da_codes == (2048, 2048)
+    with pytest.raises(BackendError):
+        b.request_sample(0.001)
+
+
+def test_maintenance(backend, rig):
+    _cycle(backend)
+    backend.write_da([2.0, -1.0])
+    r = backend.maintenance("read_da")
+    assert r["ok"] and r["volts"] == pytest.approx(
+        [code_to_volts(volts_to_code(v)) for v in (2, -1)]
+    )
+    r = backend.maintenance("hold_joint", joint=1, angle=0.5)
+    assert r["value"] == pytest.approx(1.5)  # the scripted peer echoes value + index
+    assert rig.maint[-1].op == p.MaintOp.HOLD_JOINT and rig.maint[-1].index == 1
+    r = backend.maintenance("reset_plant", q1=0.9, q2=1.2)
+    assert r["q1"] == pytest.approx(0.9) and r["q2"] == pytest.approx(2.2)
+    r = backend.maintenance("read_true")
+    assert set(r) >= {"F1", "q1", "q1_dot", "q2", "q2_dot", "tau1", "tau2"}
+    r = backend.maintenance("set_fault", kind="drop", value=0.5)
+    assert rig.maint[-1].index == p.FaultKind.DROP
+    with pytest.raises(ValueError, match="unknown maintenance op"):
+        backend.maintenance("explode")
+    with pytest.raises(ValueError, match="joint"):
+        backend.maintenance("hold_joint", joint=3, angle=0.0)
+    with pytest.raises(ValueError, match="unexpected"):
+        backend.maintenance("release", force=1)
+    # a sample in flight while maintenance runs is kept
+    backend.request_sample(0.001)
+    backend.maintenance("ping")
+    assert backend.read_sample(1.0) is not None
+
+
+def test_maintenance_refused_and_unanswered(backend, rig):
+    with pytest.raises(MaintenanceError, match="bad_value"):
+        backend.maintenance("press_gauge", load=5000.0)
+    rig.stop()
+    backend.maintenance_timeout_s = 0.2
+    with pytest.raises(MaintenanceError, match="no reply"):
+        backend.maintenance("ping")
+
+
+def test_timing_auto_probe(channel):
+    bus = can.Bus(interface="virtual", channel=channel)
+    r = ScriptedRig(bus, lockstep=True).start()
+    try:
+        with CanBackend(interface="virtual", channel=channel, heartbeat_s=0) as b:
+            assert b.timing == "lockstep"
+            s = _cycle(b)
+            assert s.status.lockstep and s.seq == 1  # seq 0 was the probe
+    finally:
+        r.stop()
+        bus.shutdown()
+
+
+def test_timing_auto_without_rig_fails_cleanly(channel):
+    b = CanBackend(interface="virtual", channel=channel, open_timeout_s=0.2)
+    with pytest.raises(BackendError, match="no sample"):
+        b.open()
+    b.close()
+
+
+def test_random_frames_do_not_kill_the_backend(backend, rig, channel):
+    """10 000 random frames on the bus: counted and ignored; the loop keeps working."""
+    noise = can.Bus(interface="virtual", channel=channel)
+    rng = random.Random(7)
+    ids = [*p.DLC, 0x000, 0x123, 0x7FF, 0x112, 0x602]
+    try:
+        before = backend.stats()["rx_frames"]
+        for _ in range(10_000):
+            n = rng.randint(0, 8)
+            data = bytes(rng.getrandbits(8) for _ in range(n))
+            noise.send(can.Message(arbitration_id=rng.choice(ids), data=data, is_extended_id=False))
+        for _ in range(200):  # a few cycles while the flood drains
+            backend.request_sample(0.001)
+            backend.read_sample(0.5)
+        st = backend.stats()
+        assert st["rx_frames"] - before >= 10_000
+        assert st["rx_errors"] > 1000
+        assert st["stale"] + st["jumps"] + st["repeated"] + st["unsolicited"] > 0
+        rig.script = None
+        ok = 0
+        for _ in range(5):
+            backend.write_da([0.0, 0.0])
+            ok += _cycle(backend) is not None
+        assert ok == 5
+        assert rig.rx_errors > 1000  # the peer saw the same flood and survived too
+    finally:
+        noise.shutdown()
+
+
+def test_garbage_kinds_are_counted(backend, channel):
+    noise = can.Bus(interface="virtual", channel=channel)
+    try:
+        frames = [
+            can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=True),
+            can.Message(arbitration_id=0x110, data=bytes(3), is_extended_id=False),
+            can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False),
+            can.Message(arbitration_id=0x110, is_remote_frame=True, dlc=8, is_extended_id=False),
+            can.Message(arbitration_id=0x601, data=b"\x00" * 8, is_extended_id=False),
+        ]
+        for m in frames:
+            noise.send(m)
+        backend.request_sample(0.001)
+        assert backend.read_sample(1.0) is not None
+        backend.read_sample(0.2)
+        assert backend.stats()["rx_errors"] == len(frames)
+    finally:
+        noise.shutdown()
+
+
+def test_load_backend_and_python_can_config_file(tmp_path, channel, rig):
+    ini = tmp_path / "can.ini"
+    ini.write_text(
+        "[default]\ninterface = virtual\nchannel = nowhere\n\n"
+        f"[rig]\ninterface = virtual\nchannel = {channel}\n"
+    )
+    b = load_backend("can", config_file=str(ini), context="rig", timing="realtime")
+    assert isinstance(b, CanBackend)
+    with b:
+        assert _cycle(b) is not None
+    with pytest.raises(BackendError, match=r"no CAN interface|cannot open|refused"):
+        CanBackend(interface="no-such-interface", channel="x").open()
+
+
+def test_free_udp_multicast_config_distinct():
+    cfgs = [free_udp_multicast_config() for _ in range(3)]
+    assert all(c["interface"] == "udp_multicast" for c in cfgs)
+    assert all(c["channel"].startswith("239.74.163.") for c in cfgs)
+    assert len({c["port"] for c in cfgs}) == 3
+    assert list(itertools.chain(*[c.keys() for c in cfgs[:1]])) == ["interface", "channel", "port"]
