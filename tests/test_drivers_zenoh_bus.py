@@ -1,0 +1,218 @@
+"""drivers.zenoh_bus: python-can interface `zenoh` (explicit loopback endpoints, no scouting)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+
+import can
+import pytest
+from drivers_peer import ScriptedRig
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.backends.can_backend import CanBackend
+from drivers.zenoh_bus import ZenohBus, make_config, pack_frame, unpack_frame
+
+
+def free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.fixture
+def endpoint():
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def rig_id():
+    return f"t{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def pair(endpoint, rig_id):
+    a = can.Bus(interface="zenoh", channel=rig_id, listen=endpoint, node="rig")
+    b = can.Bus(interface="zenoh", channel=rig_id, connect=endpoint, node="loop")
+    try:
+        assert a.wait_for_peer(10, "loop") and b.wait_for_peer(10, "rig")
+        yield a, b
+    finally:
+        b.shutdown()
+        a.shutdown()
+
+
+messages = st.builds(
+    lambda ext, ident, data, remote: can.Message(
+        arbitration_id=ident if ext else ident & 0x7FF,
+        is_extended_id=ext,
+        is_remote_frame=remote,
+        dlc=len(data),
+        data=None if remote else data,
+    ),
+    st.booleans(),
+    st.integers(0, 0x1FFFFFFF),
+    st.binary(max_size=8),
+    st.booleans(),
+)
+
+
+@given(messages)
+@settings(max_examples=300)
+def test_pack_round_trip(msg):
+    back = unpack_frame(pack_frame(msg), 1.5)
+    assert back.equals(msg, timestamp_delta=None)
+    assert len(pack_frame(msg)) == 6 + (0 if msg.is_remote_frame else len(msg.data))
+
+
+def test_pack_fd():
+    msg = can.Message(arbitration_id=0x123, is_extended_id=False, is_fd=True, data=bytes(range(64)))
+    assert unpack_frame(pack_frame(msg)).equals(msg, timestamp_delta=None)
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b"", b"\x00\x01", b"\x00\x01\x00\x00\x08\x00" + bytes(3), b"\x00\x09\x00\x00\x01\x00\x00"],
+)
+def test_unpack_garbage(payload):
+    with pytest.raises(ValueError):
+        unpack_frame(payload)
+
+
+def test_config_keys():
+    cfg = make_config(connect=["tcp/127.0.0.1:1"], lease_ms=1000, keep_alive=4)
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+    assert json.loads(cfg.get_json("connect/endpoints")) == ["tcp/127.0.0.1:1"]
+    assert json.loads(cfg.get_json("transport/link/tx/lease")) == 1000
+    assert json.loads(cfg.get_json("transport/link/tx/keep_alive")) == 4
+    assert json.loads(cfg.get_json("mode")) == "peer"
+    cfg = make_config(multicast_scouting=True, listen=["tcp/127.0.0.1:7"])
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is True
+    with pytest.raises(ValueError, match="lease_ms"):
+        make_config(lease_ms=1)
+    with pytest.raises(ValueError, match="channel"):
+        ZenohBus(channel="a/b")
+
+
+def test_two_buses_exchange_frames(pair):
+    a, b = pair
+    assert isinstance(a, ZenohBus)
+    sent = [can.Message(arbitration_id=0x100 + i, data=bytes([i] * (i % 9))) for i in range(20)]
+    sent = [
+        can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False)
+        for m in sent
+    ]
+    for m in sent:
+        b.send(m)
+    got = [a.recv(5) for _ in sent]
+    assert all(g is not None for g in got)
+    assert [(g.arbitration_id, bytes(g.data)) for g in got] == [
+        (m.arbitration_id, bytes(m.data)) for m in sent
+    ]
+    a.send(can.Message(arbitration_id=0x7FF, data=b"\x01", is_extended_id=False))
+    back = b.recv(5)
+    assert back is not None and back.arbitration_id == 0x7FF
+    assert a.recv(0.2) is None and b.recv(0.2) is None  # no own frames
+
+
+def test_receive_own_messages(endpoint, rig_id):
+    bus = can.Bus(interface="zenoh", channel=rig_id, listen=endpoint, receive_own_messages=True)
+    try:
+        bus.send(can.Message(arbitration_id=0x12, data=b"x", is_extended_id=False))
+        m = bus.recv(5)
+        assert m is not None and m.arbitration_id == 0x12
+    finally:
+        bus.shutdown()
+
+
+def test_garbage_on_the_key_is_counted(pair):
+    a, b = pair
+    b._pub.put(b"\x01\x02")  # raw garbage on the loop's key
+    b.send(can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=False))
+    m = a.recv(5)
+    assert m is not None and m.arbitration_id == 0x110
+    assert a.rx_errors == 1
+
+
+def test_liveliness_notices_a_closed_peer(endpoint, rig_id):
+    a = can.Bus(interface="zenoh", channel=rig_id, listen=endpoint, node="rig")
+    try:
+        b = can.Bus(interface="zenoh", channel=rig_id, connect=endpoint, node="loop")
+        assert a.wait_for_peer(10, "loop")
+        b.shutdown()
+        deadline = time.monotonic() + 5
+        while "loop" in a.peers and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert "loop" not in a.peers and a.peers_lost == 1
+    finally:
+        a.shutdown()
+
+
+PEER = """
+import sys, time, can
+bus = can.Bus(interface="zenoh", channel=sys.argv[1], connect=sys.argv[2], node="rig")
+print("up", flush=True)
+time.sleep(120)
+"""
+
+
+def test_hung_peer_is_noticed_by_the_lease(endpoint, rig_id):
+    """A peer that stops (SIGSTOP, not closed) disappears after the 1 s lease, not zenoh's 10 s."""
+    loop = can.Bus(interface="zenoh", channel=rig_id, listen=endpoint, node="loop")
+    proc = subprocess.Popen(
+        [sys.executable, "-c", PEER, rig_id, endpoint], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout.readline().strip() == "up"
+        assert loop.wait_for_peer(10, "rig")
+        os.kill(proc.pid, signal.SIGSTOP)
+        t0 = time.monotonic()
+        while "rig" in loop.peers and time.monotonic() - t0 < 8:
+            time.sleep(0.01)
+        assert "rig" not in loop.peers  # within the 8 s bound, well below the 10 s default lease
+        assert loop.peers_lost == 1
+        # shutting down while the peer is hung must not hang either
+        t1 = time.monotonic()
+        loop.shutdown()
+        assert time.monotonic() - t1 < 10
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+        loop.shutdown()
+
+
+def test_can_backend_over_zenoh(endpoint, rig_id):
+    rig_bus = can.Bus(interface="zenoh", channel=rig_id, listen=endpoint, node="rig")
+    rig = ScriptedRig(rig_bus, lockstep=True).start()
+    try:
+        with CanBackend(
+            interface="zenoh", channel=rig_id, connect=endpoint, node="loop", heartbeat_s=0.05
+        ) as b:
+            assert b.timing == "lockstep"
+            for k in range(30):
+                b.request_sample(0.001)
+                s = b.read_sample(2.0)
+                assert s is not None and s.seq == k + 1
+                b.write_da([0.1 * (k % 5), 0.0])
+            assert b.maintenance("ping")["ok"]
+            st = b.stats()
+            assert st["samples"] == 31 and st["echoes"] == 0 and st["bus_rx_errors"] == 0
+    finally:
+        rig.stop()
+        rig_bus.shutdown()
+    assert rig.da_flags[-1] == 1  # close() sent the ZERO command
