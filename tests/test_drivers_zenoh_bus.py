@@ -107,10 +107,9 @@ def test_config_keys():
 def test_two_buses_exchange_frames(pair):
     a, b = pair
     assert isinstance(a, ZenohBus)
-    sent = [can.Message(arbitration_id=0x100 + i, data=bytes([i] * (i % 9))) for i in range(20)]
     sent = [
-        can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False)
-        for m in sent
+        can.Message(arbitration_id=0x100 + i, data=bytes([i] * (i % 9)), is_extended_id=False)
+        for i in range(20)
     ]
     for m in sent:
         b.send(m)
