@@ -365,7 +365,7 @@ class VirtualRigConfig(_Model):
 
     rig_id names the rig (heartbeats, logs, Zenoh liveliness token)."""
 
-    rig_id: str = "virtual-0"
+    rig_id: str = "rig1"
     plant: PlantConfig = Field(default_factory=PlantConfig)
     motors: MotorsConfig = Field(default_factory=MotorsConfig)
     wall: WallConfig = Field(default_factory=WallConfig)

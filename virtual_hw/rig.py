@@ -177,7 +177,7 @@ class VirtualRig:
             self._trip()
 
     def _trip(self) -> None:
-        self.watchdog.trip()
+        self.watchdog.trip(self.step_count)
         self.da_out = (0.0, 0.0)
         self.amps.set_volts(0.0, 0.0)
 
@@ -225,6 +225,12 @@ class VirtualRig:
         self.da_out = volts
         self.amps.set_volts(*volts)
         return True
+
+    def zero_outputs(self) -> None:
+        """Both DA outputs to 0 V now, whatever the watchdog says (shutdown, emergency)."""
+        self.commanded_volts = (0.0, 0.0)
+        self.da_out = (0.0, 0.0)
+        self.amps.set_volts(0.0, 0.0)
 
     # -- AD ------------------------------------------------------------------------------------
     def physical(self) -> np.ndarray:

@@ -39,6 +39,7 @@ class Watchdog:
         self.state = WatchdogState.IDLE
         self.last_command_step = 0
         self.trips = 0
+        self.tripped_at_step: int | None = None
 
     @property
     def tripped(self) -> bool:
@@ -63,6 +64,7 @@ class Watchdog:
             return None
         return max(0, self.last_command_step + self.timeout_steps + 1 - step)
 
-    def trip(self) -> None:
+    def trip(self, step: int | None = None) -> None:
         self.state = WatchdogState.TRIPPED
+        self.tripped_at_step = step
         self.trips += 1

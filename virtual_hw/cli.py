@@ -1,0 +1,215 @@
+"""``virtual-hw``: run the virtual rig as its own process (also ``python -m virtual_hw`` and
+``rig virtual-hw``).
+
+Examples::
+
+    virtual-hw --transport can --can-interface udp_multicast --can-channel 239.74.163.7 \\
+               --can-port 43117 --mode realtime --seed 1
+    virtual-hw --transport zenoh --endpoint tcp/127.0.0.1:7447 --rig-id rig1 --mode lockstep
+    virtual-hw --config badly_calibrated.toml --watchdog-ms 100
+
+The loop then talks to it with ``load_backend("can", interface="udp_multicast",
+channel="239.74.163.7", port=43117)`` or ``load_backend("can", interface="zenoh", channel="rig1",
+connect="tcp/127.0.0.1:7447")``. Logs go to stderr. SIGTERM or SIGINT: outputs to 0 V, exit 0.
+Exit status 2 on a bad configuration or a bus that cannot be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from typing import Any
+
+__all__ = ["build_parser", "main", "open_bus"]
+
+log = logging.getLogger("virtual_hw")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="virtual-hw",
+        description=(
+            "The emulated rig of Lanzon (1997) Chapter 5 (2-link arm, motors, perspex wall with "
+            "strain gauges, potentiometers, tachos, DT2801 card, watchdog) as a separate process "
+            "speaking the rig protocol (drivers/rig.dbc) over CAN or Zenoh."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ap.add_argument(
+        "--transport",
+        choices=("can", "zenoh"),
+        default="can",
+        help="carrier: a python-can bus (--can-*) or Zenoh (--endpoint)",
+    )
+    ap.add_argument(
+        "--can-interface",
+        default="udp_multicast",
+        help="python-can interface name (udp_multicast, socketcan, pcan, kvaser, ...)",
+    )
+    ap.add_argument(
+        "--can-channel",
+        default=None,
+        help="python-can channel (udp_multicast: the multicast group, e.g. 239.74.163.7)",
+    )
+    ap.add_argument(
+        "--can-port", type=int, default=None, help="udp_multicast UDP port (python-can 'port')"
+    )
+    ap.add_argument("--can-bitrate", type=int, default=None, help="CAN bitrate [bit/s]")
+    ap.add_argument(
+        "--can-config", default=None, help="python-can configuration file (can.ini style)"
+    )
+    ap.add_argument("--can-context", default=None, help="section of the python-can config file")
+    ap.add_argument(
+        "--can-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra keyword for can.Bus (repeatable)",
+    )
+    ap.add_argument(
+        "--endpoint",
+        default="tcp/127.0.0.1:7447",
+        help="zenoh endpoint this rig listens on (loopback by default)",
+    )
+    ap.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint to connect to as well (repeatable; default none)",
+    )
+    ap.add_argument(
+        "--mode",
+        choices=("realtime", "lockstep"),
+        default="realtime",
+        help="realtime: own monotonic clock; lockstep: advance exactly step_us per request",
+    )
+    ap.add_argument("--seed", type=int, default=0, help="seed of every random draw")
+    ap.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="TOML with [plant] [motors] [wall] [sensors.*] [faults] [watchdog] sections",
+    )
+    ap.add_argument(
+        "--watchdog-ms",
+        type=float,
+        default=None,
+        help="watchdog timeout [ms] (overrides the config; default 50)",
+    )
+    ap.add_argument(
+        "--rig-id",
+        default=None,
+        help="rig name (zenoh key chunk rig/<id>/..., logs); overrides the config (default rig1)",
+    )
+    ap.add_argument(
+        "--log-level",
+        default="INFO",
+        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+        help="stderr log level",
+    )
+    return ap
+
+
+def _parse_option(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise ValueError(f"--can-option {text!r} must be KEY=VALUE")
+    key, _, raw = text.partition("=")
+    value: Any = raw
+    for conv in (int, float):
+        try:
+            value = conv(raw)
+            break
+        except ValueError:
+            continue
+    if raw.lower() in ("true", "false"):
+        value = raw.lower() == "true"
+    return key.strip(), value
+
+
+def open_bus(args: argparse.Namespace, rig_id: str):
+    """The python-can bus the rig serves on (``interface="zenoh"`` for the Zenoh transport)."""
+    import can
+
+    if args.transport == "zenoh":
+        kwargs: dict[str, Any] = {
+            "interface": "zenoh",
+            "channel": rig_id,
+            "listen": args.endpoint,
+            "node": f"{rig_id}-rig",
+            "close_timeout": 0.8,
+        }
+        if args.connect:
+            kwargs["connect"] = list(args.connect)
+        return can.Bus(**kwargs)
+    given: dict[str, Any] = {"interface": args.can_interface}
+    if args.can_channel is not None:
+        given["channel"] = args.can_channel
+    if args.can_bitrate is not None:
+        given["bitrate"] = args.can_bitrate
+    if args.can_port is not None:
+        given["port"] = args.can_port
+    for opt in args.can_option:
+        k, v = _parse_option(opt)
+        given[k] = v
+    cfg = can.util.load_config(path=args.can_config, config=given, context=args.can_context)
+    return can.Bus(ignore_config=True, **cfg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console-script entry point; returns the exit status (0 on a clean stop)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=getattr(logging, args.log_level),
+        stream=sys.stderr,
+        format="%(asctime)s virtual-hw %(levelname)s %(message)s",
+    )
+    from virtual_hw.config import ConfigError, load_rig_config
+
+    overrides: dict[str, Any] = {}
+    if args.watchdog_ms is not None:
+        overrides["watchdog.timeout_ms"] = args.watchdog_ms
+    if args.rig_id is not None:
+        overrides["rig_id"] = args.rig_id
+    try:
+        config = load_rig_config(args.config, overrides)
+    except ConfigError as err:
+        log.error("configuration refused: %s", err)
+        return 2
+
+    from virtual_hw.rig import VirtualRig
+    from virtual_hw.server import RigServer
+
+    rig = VirtualRig(config, seed=args.seed)
+    try:
+        bus = open_bus(args, config.rig_id)
+    except Exception as exc:  # any bus error: say it and exit 2
+        log.error("cannot open the %s bus: %s", args.transport, exc)
+        return 2
+    if args.transport == "zenoh":
+        where = f"zenoh {args.endpoint} (key rig/{config.rig_id}/can/*)"
+    else:
+        where = f"{args.can_interface} channel {args.can_channel} port {args.can_port}"
+    server = RigServer(rig, bus, mode=args.mode, where=where)
+
+    def _on_signal(signum, _frame) -> None:
+        log.info("signal %s received", signal.Signals(signum).name)
+        server.stop()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    try:
+        server.serve_forever()
+    finally:
+        try:
+            bus.shutdown()
+        except Exception:
+            log.exception("bus shutdown failed")
+    log.info("stopped cleanly")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,398 @@
+"""The ``virtual-hw`` process: a :class:`~virtual_hw.rig.VirtualRig` behind the rig's wire protocol.
+
+One thread, one python-can bus (``udp_multicast``, ``zenoh`` via ``drivers.zenoh_bus``, or any
+real interface); frames are encoded and decoded only with ``drivers.protocol`` (``drivers/rig.dbc``
+is the layout's source of truth).
+
+Modes (DESIGN.md section 3):
+
+* ``realtime``: the plant integrates on this process's own monotonic clock: between frames the
+  loop advances the rig to "now" (bus reads time out every ``idle_s``, 2 ms), and a SAMPLE_REQUEST
+  first catches the plant up to the instant it arrived, then is answered at once with AD_SAMPLE
+  + SAMPLE_META (hw_time_us = the rig's clock). ``step_us`` is ignored. If the process was stalled
+  for more than ``max_catch_up_s`` (1 s), the clock is slipped and that is logged.
+* ``lockstep``: each SAMPLE_REQUEST advances the plant by exactly ``step_us`` with the held DA,
+  then samples: for a seed, the samples are bit-identical from run to run. The watchdog runs on
+  that simulated clock (a loop that stops asking also stops the arm).
+
+Sequence rules (counted in ``rx_errors``, reported in every SAMPLE_META, never fatal):
+
+* SAMPLE_REQUEST: the counter must be the previous one + 1 (mod 16). A repeated counter is
+  refused (no advance, no reply); any other jump is counted and served (lost requests must not
+  stall the loop). The RESYNC flag starts a new history (no error).
+* DA_COMMAND: must answer the last sample this rig sent (counter equal to that request's
+  counter), once. A stale, jumping or repeated counter is counted and ignored (the held DA
+  stays). Exception: a command with the ZERO flag is always obeyed (outputs 0 V). The ARM flag
+  re-arms a tripped watchdog (``virtual_hw.watchdog``); a command refused by a tripped watchdog
+  is counted in ``refused`` (not an rx error).
+* unknown id, wrong DLC, spare bits, unknown op, non-finite float (``ProtocolError``), and
+  maintenance requests the rig refuses (bad index/value) are counted as rx errors. Frames of the
+  rig->loop direction seen on the bus (udp_multicast loops a sender's own datagrams back) are
+  counted as ``echoes``, not errors.
+
+Heartbeat: RIG_HEARTBEAT every ``heartbeat_s`` (0.1 s) with the state INIT (no request yet),
+IDLE (watchdog idle), RUNNING (commands flowing), BENCH, FAULT (watchdog tripped or a fault
+injected), STOPPING (last one, on exit). Logging: one line per state change (loop seen, resync,
+watchdog armed/tripped/re-armed, bench, faults), rx-error summaries at most once per second.
+On SIGTERM/SIGINT the outputs go to 0 V, a STOPPING heartbeat is sent, the bus is shut down and
+the process exits with status 0.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import heapq
+import logging
+import math
+import time
+from collections import Counter
+from typing import Literal
+
+import can
+
+from drivers import protocol as p
+from virtual_hw.rig import VirtualRig
+from virtual_hw.watchdog import WatchdogState
+
+__all__ = ["RigServer"]
+
+log = logging.getLogger("virtual_hw")
+
+_LOOP_TO_RIG = (p.SampleRequest, p.DaCommand, p.MaintenanceRequest)
+
+
+class RigServer:
+    """Serve ``rig`` on ``bus`` until :meth:`stop` is called (see the module docstring)."""
+
+    def __init__(
+        self,
+        rig: VirtualRig,
+        bus: can.BusABC,
+        mode: Literal["realtime", "lockstep"] = "realtime",
+        heartbeat_s: float = 0.1,
+        idle_s: float = 0.002,
+        max_catch_up_s: float = 1.0,
+        where: str | None = None,
+    ) -> None:
+        if mode not in ("realtime", "lockstep"):
+            raise ValueError(f"mode = {mode!r} must be 'realtime' or 'lockstep'")
+        self.rig = rig
+        self.bus = bus
+        self.where = where or str(getattr(bus, "channel_info", "bus"))
+        self.mode = mode
+        self.rig.lockstep = mode == "lockstep"
+        self.heartbeat_s = heartbeat_s
+        self.idle_s = idle_s
+        self.max_catch_up_s = max_catch_up_s
+        self._stop = False
+        self._t0 = 0.0
+        self._last_request: int | None = None
+        self._answered: int | None = None  # counter of the last sample sent
+        self._da_done = False
+        self._hb_counter = 0
+        self._delayed: list[tuple[float, int, can.Message]] = []
+        self._seq = 0
+        self.errors: Counter[str] = Counter()
+        self.counts: Counter[str] = Counter()
+        self._logged_errors = 0
+        self._last_error_log = 0.0
+        self._state: tuple | None = None
+        self._loop_seen = False
+
+    # -- control -------------------------------------------------------------------------------
+    def stop(self) -> None:
+        """Ask :meth:`serve_forever` to return (safe from a signal handler)."""
+        self._stop = True
+
+    def now_s(self) -> float:
+        """Seconds since the server started (realtime plant clock)."""
+        return time.monotonic() - self._t0
+
+    def serve_forever(self) -> None:
+        """Run until :meth:`stop`; then outputs 0 V, STOPPING heartbeat (the bus stays open)."""
+        self._t0 = time.monotonic()
+        log.info(
+            "virtual rig %s serving on %s, mode %s, step %.0f us, watchdog %s ms, seed %d",
+            self.rig.config.rig_id,
+            self.where,
+            self.mode,
+            self.rig.step_s * 1e6,
+            self.rig.config.watchdog.timeout_ms if self.rig.watchdog.enabled else "off",
+            self.rig.seed,
+        )
+        next_hb = 0.0
+        try:
+            while not self._stop:
+                now = self.now_s()
+                if self.mode == "realtime":
+                    self._catch_up(now)
+                if self._delayed:
+                    self._flush_delayed(now)
+                if now >= next_hb:
+                    self._heartbeat()
+                    next_hb = now + self.heartbeat_s
+                    self._log_state()
+                timeout = min(self.idle_s, max(0.0, next_hb - now))
+                if self._delayed:
+                    timeout = min(timeout, max(0.0, self._delayed[0][0] - now))
+                try:
+                    msg = self.bus.recv(timeout)
+                except (can.CanError, OSError, ValueError) as exc:
+                    self._error("carrier", f"bus receive failed: {exc}")
+                    time.sleep(0.01)
+                    continue
+                if msg is not None:
+                    self.handle(msg)
+        finally:
+            self.shutdown_outputs()
+
+    def shutdown_outputs(self) -> None:
+        """Outputs to 0 V now and say STOPPING (idempotent)."""
+        self.rig.zero_outputs()
+        with contextlib.suppress(Exception):
+            self._send(p.Heartbeat(self._hb_counter, p.HeartbeatState.STOPPING, "rig"))
+        log.info(
+            "virtual rig %s stopping: outputs 0 V (t = %.3f s, %d samples, rx_errors %d)",
+            self.rig.config.rig_id,
+            self.rig.time_s,
+            self.counts["samples"],
+            self.rig.rx_errors,
+        )
+
+    # -- clock ---------------------------------------------------------------------------------
+    def _catch_up(self, now: float) -> None:
+        behind = now - self.rig.time_s
+        if behind > self.max_catch_up_s:
+            log.warning("rig clock %.3f s behind wall time: slipping the clock", behind)
+            self._t0 += behind - self.rig.step_s
+            now = self.now_s()
+        self.rig.advance_to(now)
+
+    # -- frames --------------------------------------------------------------------------------
+    def handle(self, msg: can.Message) -> None:
+        """Dispatch one received frame; bad frames are counted, never raised."""
+        self.counts["rx_frames"] += 1
+        try:
+            frame = p.decode(msg)
+        except p.ProtocolError as exc:
+            self._error("decode", str(exc))
+            return
+        t = type(frame)
+        if t is p.SampleRequest:
+            self._on_request(frame)
+        elif t is p.DaCommand:
+            self._on_da(frame)
+        elif t is p.MaintenanceRequest:
+            self._on_maintenance(frame)
+        elif t is p.Heartbeat and frame.source == "loop":
+            self.counts["loop_heartbeats"] += 1
+            if not self._loop_seen:
+                self._loop_seen = True
+                log.info("loop heartbeat seen (state %s)", _hb_name(frame.state))
+            if frame.state == p.HeartbeatState.STOPPING:
+                log.info("loop says STOPPING")
+                self._loop_seen = False
+        else:
+            self.counts["echoes"] += 1  # rig->loop frames (own frames looped back, other rigs)
+
+    def _on_request(self, req: p.SampleRequest) -> None:
+        if req.flags & p.RequestFlag.RESYNC:
+            if self._last_request is not None:
+                log.info("loop resynchronised (counter %d)", req.counter)
+            else:
+                log.info("first sample request from a loop")
+            self._answered = None
+            self._da_done = False
+        elif self._last_request is not None:
+            d = p.counter_delta(req.counter, self._last_request)
+            if d == 0:
+                self._error("request_repeated", f"repeated SAMPLE_REQUEST counter {req.counter}")
+                return
+            if d != 1:
+                self._error("request_jump", f"SAMPLE_REQUEST counter jumped by {d}")
+        else:
+            log.info("first sample request from a loop (no resync flag)")
+        self._last_request = req.counter
+        rig = self.rig
+        if self.mode == "lockstep":
+            rig.advance(req.step_us * 1e-6)
+        else:
+            rig.advance_to(self.now_s())
+        codes, t, status = rig.sample()
+        self.counts["samples"] += 1
+        self._answered = req.counter
+        self._da_done = False
+        faults = rig.faults
+        if faults.drop(rig.frame_rng):
+            self.counts["dropped_samples"] += 1
+            return
+        ad = p.encode(p.AdSampleFrame(req.counter, tuple(int(c) for c in codes)))
+        meta = p.encode(
+            p.SampleMeta(
+                req.counter,
+                status.flags,
+                round(t * 1e6) % p.HW_TIME_MODULO,
+                min(status.rx_errors, p.RX_ERRORS_MAX),
+            )
+        )
+        if faults.corrupt_share:
+            pick = int(rig.frame_rng.integers(0, 2))
+            target = ad if pick == 0 else meta
+            data = faults.corrupt(bytes(target.data), rig.frame_rng)
+            if data != bytes(target.data):
+                self.counts["corrupted_samples"] += 1
+                target.data = bytearray(data)
+        if faults.delay_ms > 0:
+            due = self.now_s() + faults.delay_ms * 1e-3
+            for m in (ad, meta):
+                self._seq += 1
+                heapq.heappush(self._delayed, (due, self._seq, m))
+            return
+        self._send_msg(ad)
+        self._send_msg(meta)
+
+    def _on_da(self, cmd: p.DaCommand) -> None:
+        rig = self.rig
+        if cmd.flags & p.DaFlag.ZERO:
+            rig.apply_da_codes(cmd.codes, zero=True, arm=bool(cmd.flags & p.DaFlag.ARM))
+            self.counts["zero_commands"] += 1
+            return
+        if rig.faults.drop(rig.frame_rng):
+            self.counts["dropped_commands"] += 1
+            return
+        if self._answered is not None:
+            if cmd.counter != self._answered:
+                d = p.counter_delta(cmd.counter, self._answered)
+                kind = "da_stale" if d >= 8 else "da_jump"
+                self._error(kind, f"DA_COMMAND counter {cmd.counter}, last sample {self._answered}")
+                return
+            if self._da_done:
+                self._error("da_repeated", f"second DA_COMMAND for sample {cmd.counter}")
+                return
+        self._da_done = True
+        if self.mode == "realtime":
+            rig.advance_to(self.now_s())
+        if rig.apply_da_codes(cmd.codes, arm=bool(cmd.flags & p.DaFlag.ARM)):
+            self.counts["da_commands"] += 1
+        else:
+            self.counts["refused"] += 1
+
+    def _on_maintenance(self, req: p.MaintenanceRequest) -> None:
+        if self.mode == "realtime":
+            self.rig.advance_to(self.now_s())
+        status, value = self.rig.maintenance(req.op, req.index, req.value)
+        if status != p.MaintStatus.OK:
+            self._error(
+                "maintenance",
+                f"maintenance op {req.op} index {req.index} value {req.value!r} refused: "
+                f"{p.MaintStatus(status).name}",
+            )
+        else:
+            self.counts["maintenance"] += 1
+        if not math.isfinite(value) or abs(value) > 3.4e38:
+            status, value = int(p.MaintStatus.FAILED), 0.0
+        self._send(p.MaintenanceReply(req.op, req.index, status, value, req.tag))
+        self._log_state()
+
+    # -- sending -------------------------------------------------------------------------------
+    def _send(self, frame: p.Frame) -> None:
+        self._send_msg(p.encode(frame))
+
+    def _send_msg(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg, timeout=0.05)
+            self.counts["tx_frames"] += 1
+        except (can.CanError, OSError) as exc:
+            self.counts["tx_errors"] += 1
+            if self.counts["tx_errors"] == 1:
+                log.warning("bus send failed: %s (further send errors only counted)", exc)
+
+    def _flush_delayed(self, now: float) -> None:
+        while self._delayed and self._delayed[0][0] <= now:
+            _, _, msg = heapq.heappop(self._delayed)
+            self._send_msg(msg)
+
+    def _heartbeat(self) -> None:
+        self._hb_counter = p.next_counter(self._hb_counter)
+        self._send(p.Heartbeat(self._hb_counter, self.heartbeat_state(), "rig"))
+
+    def heartbeat_state(self) -> p.HeartbeatState:
+        rig = self.rig
+        if rig.watchdog.tripped or rig.faults.any(rig.step_count):
+            return p.HeartbeatState.FAULT
+        if rig.bench_mode:
+            return p.HeartbeatState.BENCH
+        if self._last_request is None:
+            return p.HeartbeatState.INIT
+        if rig.watchdog.state == WatchdogState.ARMED:
+            return p.HeartbeatState.RUNNING
+        return p.HeartbeatState.IDLE
+
+    # -- accounting ----------------------------------------------------------------------------
+    def _error(self, kind: str, detail: str) -> None:
+        self.errors[kind] += 1
+        self.rig.rx_errors += 1
+        total = self.rig.rx_errors
+        now = time.monotonic()
+        if total == 1:
+            log.warning("bad input (%s): %s; counted in rx_errors, ignored", kind, detail)
+            self._logged_errors, self._last_error_log = total, now
+        elif now - self._last_error_log >= 1.0 and total > self._logged_errors:
+            summary = ", ".join(f"{k} {v}" for k, v in sorted(self.errors.items()))
+            log.warning(
+                "rx_errors %d (+%d in %.1f s): %s",
+                total,
+                total - self._logged_errors,
+                now - self._last_error_log,
+                summary,
+            )
+            self._logged_errors, self._last_error_log = total, now
+
+    def _log_state(self) -> None:
+        rig = self.rig
+        f = rig.faults
+        state = (
+            rig.watchdog.state,
+            rig.bench_mode,
+            tuple(rig.plant.mode),
+            rig.press_load,
+            f.drop_share,
+            f.delay_ms,
+            f.corrupt_share,
+            tuple(sorted(f.stuck)),
+            tuple(sorted(f.disconnected)),
+            f.amplifier,
+            f.burst_active(rig.step_count),
+        )
+        old, self._state = self._state, state
+        if old is None or old == state:
+            return
+        if old[0] != state[0]:
+            tripped = state[0] == WatchdogState.TRIPPED
+            at = rig.watchdog.tripped_at_step if tripped else rig.step_count
+            log.info(
+                "watchdog %s -> %s at t = %.4f s%s",
+                old[0].name,
+                state[0].name,
+                (at if at is not None else rig.step_count) * rig.step_s,
+                " (outputs 0 V until re-armed)" if tripped else "",
+            )
+        if old[1:4] != state[1:4]:
+            log.info(
+                "bench: joints %s, gauge load %.3f N",
+                ["free", "held", "spun"][state[2][0]] + "/" + ["free", "held", "spun"][state[2][1]],
+                state[3],
+            )
+        if old[4:] != state[4:]:
+            log.info(
+                "faults: drop %.2f, delay %.1f ms, corrupt %.2f, stuck %s, disconnected %s, "
+                "amplifier %s, noise burst %s",
+                *state[4:],
+            )
+
+
+def _hb_name(state: int) -> str:
+    try:
+        return p.HeartbeatState(state).name
+    except ValueError:
+        return str(state)
