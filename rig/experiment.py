@@ -1,0 +1,275 @@
+"""Experiment configuration: what ``rig run`` runs (TOML + ``--set``; DESIGN.md §7).
+
+The defaults are the thesis experiment (Appendix D.1): the controller parameters of
+:class:`rig.params.ControllerParams`, the circle reference ``ref_sig1``/``ref_sig2`` (amp
+0.07 m, period 4 s), 25 s (Figs. 5.5/5.6 span 25 s) at 250 Hz in real time, against a virtual
+rig that ``rig run`` starts as its own process over CAN (python-can ``udp_multicast``).
+
+Sections (each a pydantic model, ``extra="forbid"``; units SI):
+
+``[run]``        rate_hz, duration_s, mode (realtime | lockstep), seed, rig_id
+``[controller]`` :class:`rig.params.ControllerParams` (``lambda`` is the alias of ``lam``)
+``[trajectory]`` kind = circle | expression; amp, period; x1/x2 expressions
+``[backend]``    name (can | sim | entry point NAME), connect, transport (can | zenoh),
+                 can_interface, can_channel, endpoint, calibration, options, timeouts
+``[virtual_rig]`` options for the virtual rig ``rig run`` starts (config file, watchdog, start pose)
+``[safety]``     supervisor limits (rig.safety): missed samples, joint/velocity/force limits
+``[timing]``     spin, real-time settings (SCHED_FIFO, affinity, mlockall, gc.freeze), logger
+``[logging]``    flush interval, ring capacity
+``[telemetry]``  Zenoh publisher of decimated state (enabled, endpoint, publish_hz)
+``[inject]``     test-only fault injection (exception in the controller, NaN)
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from rig.params import ControllerParams
+
+_CFG = ConfigDict(extra="forbid", populate_by_name=True)
+
+DEFAULT_SCENARIO = "thesis_experiment.toml"
+
+
+def default_scenario_path() -> Path:
+    """The shipped thesis experiment (``rig/scenarios/thesis_experiment.toml``)."""
+    return Path(str(resources.files("rig") / "scenarios" / DEFAULT_SCENARIO))
+
+
+class RunSection(BaseModel):
+    """Sampling rate, duration and timing mode of the run."""
+
+    model_config = _CFG
+    rate_hz: float = Field(250.0, description="loop rate [Hz] (Appendix D: 250 Hz)")
+    duration_s: float = Field(25.0, description="run length [s] (Figs. 5.5/5.6: 25 s)")
+    mode: Literal["realtime", "lockstep"] = Field(
+        "realtime", description="realtime: rig has its own clock; lockstep: one period per cycle"
+    )
+    seed: int = Field(1, description="seed of the virtual rig (noise, sensor errors)")
+    rig_id: str = Field("virtual", description="name of the rig (telemetry key, logs)")
+
+    @field_validator("rate_hz")
+    @classmethod
+    def _rate(cls, v: float) -> float:
+        if not (math.isfinite(v) and 1.0 <= v <= 100_000.0):
+            raise ValueError(f"rate_hz = {v!r} must satisfy 1 <= rate_hz <= 100000 Hz")
+        return v
+
+    @field_validator("duration_s")
+    @classmethod
+    def _duration(cls, v: float) -> float:
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"duration_s = {v!r} must be > 0 s")
+        return v
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+class TrajectorySection(BaseModel):
+    """The reference x_r(t) per axis: Appendix D's circle or user expressions (metres)."""
+
+    model_config = _CFG
+    kind: Literal["circle", "expression"] = "circle"
+    amp: float = Field(0.07, description="circle radius [m] (Appendix D amp)")
+    period: float = Field(4.0, description="circle period [s] (Appendix D period)")
+    x1: str | None = Field(None, description="axis-1 expression in t [m] (kind = expression)")
+    x2: str | None = Field(None, description="axis-2 expression in t [m] (kind = expression)")
+
+    @field_validator("x1", "x2", mode="before")
+    @classmethod
+    def _number_is_expression(cls, v: Any) -> Any:
+        return repr(float(v)) if isinstance(v, int | float) and not isinstance(v, bool) else v
+
+    @model_validator(mode="after")
+    def _check(self) -> TrajectorySection:
+        if self.kind == "circle":
+            if not (self.amp > 0 and math.isfinite(self.amp)):
+                raise ValueError(f"trajectory.amp = {self.amp!r} must be > 0 m")
+            if not (self.period > 0 and math.isfinite(self.period)):
+                raise ValueError(f"trajectory.period = {self.period!r} must be > 0 s")
+        elif self.x1 is None or self.x2 is None:
+            raise ValueError("trajectory kind = 'expression' needs both x1 and x2 expressions")
+        return self
+
+    def build(self) -> list[Any]:
+        """One trajectory per axis (``traj(t) -> [x_r, x_r_dot, x_r_ddot]``)."""
+        from rig import trajectory as tr
+
+        if self.kind == "circle":
+            return [tr.circle_axis1(self.amp, self.period), tr.circle_axis2(self.amp, self.period)]
+        return [tr.expression(self.x1), tr.expression(self.x2)]
+
+
+class BackendSection(BaseModel):
+    """Which I/O backend and carrier; ``connect = false`` lets ``rig run`` start a virtual rig."""
+
+    model_config = _CFG
+    name: str = Field("can", description="backend: can | sim | an entry point of rig.io_backends")
+    connect: bool = Field(False, description="use a rig that is already running")
+    transport: Literal["can", "zenoh"] = Field("can", description="carrier of the can backend")
+    can_interface: str = Field("udp_multicast", description="python-can interface name")
+    can_channel: str | None = Field(
+        None, description="python-can channel (udp_multicast: a multicast group; default: auto)"
+    )
+    can_port: int | None = Field(None, description="udp_multicast port (default: auto)")
+    endpoint: str | None = Field(
+        None, description="zenoh endpoint of the rig, e.g. tcp/127.0.0.1:7448 (default: auto)"
+    )
+    calibration: str | None = Field(None, description="calibration TOML (its hash is logged)")
+    options: dict[str, Any] = Field(default_factory=dict, description="extra backend options")
+    startup_timeout_s: float = Field(20.0, description="wait this long for the first sample [s]")
+    sample_timeout_s: float | None = Field(
+        None,
+        description="read timeout per cycle [s]; default: 0.7 period (realtime), 2 s (lockstep)",
+    )
+
+
+class VirtualRigSection(BaseModel):
+    """The virtual rig ``rig run`` starts (``python -m virtual_hw``) when not ``connect``."""
+
+    model_config = _CFG
+    config: str | None = Field(None, description="virtual-hw --config TOML (plant, wall, ...)")
+    watchdog_ms: float = Field(50.0, description="virtual-hw --watchdog-ms")
+    start_at_reference: bool = Field(
+        True, description="reset the plant to the pose of x_r(0) before the run (reset_plant)"
+    )
+    extra_args: list[str] = Field(default_factory=list, description="more virtual-hw arguments")
+    stop_timeout_s: float = Field(5.0, description="SIGTERM, then SIGKILL after this [s]")
+
+
+class SafetySection(BaseModel):
+    """Safety supervisor limits (rig.safety). Defaults fit the Chapter 5 arm.
+
+    Joint angles: the potentiometers read +-10 V = +-2.09 rad about their offsets (q1: pi/2),
+    so readings at or beyond the limits below mean a rail (disconnected) or a lost arm; the
+    experiment stays within q1 in [0.8, 1.5] rad, q2 in [0.65, 1.4] rad (Fig. 5.5). The elbow
+    limits keep the arm off the singular configurations q2 = 0 and pi. Rates: the circle needs
+    under 1 rad/s; the tachos rail at 16.7 rad/s. Force: the experiment stays above -5 N
+    (Fig. 5.6e); the gauge rails at 90 N.
+    """
+
+    model_config = _CFG
+    max_missed: int = Field(20, description="stop after this many missed samples in a row")
+    q1_min: float = Field(0.0, description="joint 1 lower limit [rad]")
+    q1_max: float = Field(3.0, description="joint 1 upper limit [rad]")
+    q2_min: float = Field(0.15, description="joint 2 lower limit [rad] (singular at 0)")
+    q2_max: float = Field(2.0, description="joint 2 upper limit [rad]")
+    q_dot_max: float = Field(8.0, description="|joint rate| limit [rad/s]")
+    force_max_N: float = Field(40.0, description="|F1| limit [N]")
+    stop_on_hw_fault: bool = Field(True, description="stop on a rig fault flag")
+
+    @model_validator(mode="after")
+    def _check(self) -> SafetySection:
+        if self.max_missed < 1:
+            raise ValueError(f"safety.max_missed = {self.max_missed} must be >= 1")
+        if not self.q1_min < self.q1_max:
+            raise ValueError(f"safety.q1_min = {self.q1_min} must be < q1_max = {self.q1_max}")
+        if not self.q2_min < self.q2_max:
+            raise ValueError(f"safety.q2_min = {self.q2_min} must be < q2_max = {self.q2_max}")
+        for name in ("q_dot_max", "force_max_N"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"safety.{name} = {getattr(self, name)} must be > 0")
+        return self
+
+
+class TimingSection(BaseModel):
+    """Scheduler and real-time settings of the loop process (rig.loop, rig.rt)."""
+
+    model_config = _CFG
+    spin_us: float = Field(200.0, description="busy-wait the last spin_us before a deadline")
+    sched_fifo: bool = Field(True, description="SCHED_FIFO when permitted (reported if not)")
+    priority: int = Field(50, description="SCHED_FIFO priority 1..99")
+    cpus: list[int] = Field(default_factory=list, description="CPU affinity (empty: leave)")
+    mlockall: bool = Field(True, description="lock memory when permitted")
+    gc_freeze: bool = Field(True, description="gc.freeze() + disable after start-up")
+    logger: Literal["process", "thread"] = Field(
+        "process", description="log writer in the parent process or a thread of the loop"
+    )
+
+    @field_validator("priority")
+    @classmethod
+    def _prio(cls, v: int) -> int:
+        if not 1 <= v <= 99:
+            raise ValueError(f"timing.priority = {v} must be in 1..99 (SCHED_FIFO)")
+        return v
+
+
+class LoggingSection(BaseModel):
+    model_config = _CFG
+    flush_interval_s: float = Field(0.5, description="MCAP flush interval [s] (<= 1 s)")
+    ring_capacity: int = Field(1 << 16, description="records buffered between loop and logger")
+
+    @field_validator("flush_interval_s")
+    @classmethod
+    def _flush(cls, v: float) -> float:
+        if not 0 < v <= 1.0:
+            raise ValueError(f"logging.flush_interval_s = {v} must satisfy 0 < v <= 1 s")
+        return v
+
+
+class TelemetrySection(BaseModel):
+    """Decimated state over Zenoh for UIs (key ``rig/telemetry/<rig_id>``)."""
+
+    model_config = _CFG
+    enabled: bool = Field(True, description="publish telemetry")
+    telemetry_endpoint: str = Field("tcp/127.0.0.1:7447", description="zenoh endpoint")
+    telemetry_mode: Literal["listen", "connect"] = Field("listen", description="listen|connect")
+    publish_hz: float = Field(50.0, description="publish rate [Hz] (>= 30)")
+
+
+class InjectSection(BaseModel):
+    """Test-only fault injection (safety tests): off unless set."""
+
+    model_config = _CFG
+    controller_exception_at_s: float | None = Field(None, description="raise in controller [s]")
+    nan_at_s: float | None = Field(None, description="inject a NaN at this run time [s]")
+    nan_in: Literal["measurement", "u", "tau"] = Field("u", description="where the NaN goes")
+
+
+class ExperimentConfig(BaseModel):
+    """A complete experiment: everything ``rig run`` needs (see the module docstring)."""
+
+    model_config = _CFG
+    run: RunSection = Field(default_factory=RunSection)
+    controller: ControllerParams = Field(default_factory=ControllerParams)
+    trajectory: TrajectorySection = Field(default_factory=TrajectorySection)
+    backend: BackendSection = Field(default_factory=BackendSection)
+    virtual_rig: VirtualRigSection = Field(default_factory=VirtualRigSection)
+    safety: SafetySection = Field(default_factory=SafetySection)
+    timing: TimingSection = Field(default_factory=TimingSection)
+    logging: LoggingSection = Field(default_factory=LoggingSection)
+    telemetry: TelemetrySection = Field(default_factory=TelemetrySection)
+    inject: InjectSection = Field(default_factory=InjectSection)
+
+    def sample_timeout_s(self) -> float:
+        """Per-cycle read timeout: 0.7 period in real time, 2 s in lockstep (rig integrates)."""
+        if self.backend.sample_timeout_s is not None:
+            return self.backend.sample_timeout_s
+        return 0.7 * self.run.period_s if self.run.mode == "realtime" else 2.0
+
+
+def load_experiment(
+    path: Path | None = None, overrides: list[str] | None = None, *, defaults: bool = True
+) -> ExperimentConfig:
+    """Shipped defaults (thesis experiment) < ``path`` < ``overrides``; validated."""
+    from rig.config import apply_overrides, read_toml, validate
+
+    data: dict[str, Any] = read_toml(default_scenario_path()) if defaults else {}
+    if path is not None:
+        data = _merge(data, read_toml(path))
+    data = apply_overrides(ExperimentConfig, data, overrides or [])
+    return validate(ExperimentConfig, data)
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out

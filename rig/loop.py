@@ -1,0 +1,666 @@
+"""The timed control loop (DESIGN.md §3, issue 4 item 1): one process, one thread, one job.
+
+Per cycle k (Appendix D.1 main program, from ``AD_convert`` of one pass to ``DA_convert`` of the
+next -- the Pascal loop samples at the end of a pass and computes at the start of the next,
+which is the same sequence)::
+
+    request_sample(period)  ->  s = read_sample(timeout)          (AD_convert; hw seq + time)
+    t = s.hw_time - hw_time(0), dt = s.hw_time - previous hw_time  (controller dt from hardware)
+    m = SignalMap.ad_to_physical(s.volts)                          (AD_convert scaling)
+    x, x_dot = NominalArm.joint_to_task(q, q_dot)                  (JointToTask)
+    x_r = ref_sig1(t), ref_sig2(t)                                 (ref_sig1/2)
+    u = controller.step(t, dt, x, x_dot, (F1, 0), x_r)             (coupling, Controller 1, 2,
+                                                                    theta_hat update)
+    tau = NominalArm.inverse_dynamics(q, q_dot, u, (F1, 0))        (u_to_tau, eq. (2.5))
+    v = SignalMap.torque_to_da(tau) -> SafetySupervisor.checked_da (DA_convert, -9.99 sat)
+    write_da(v)
+
+On the first sample the controller is initialised as the Pascal main program does before its
+``repeat`` (``reset``, then the first pass with the nominal dt). Because t and dt come from the
+rig's timestamps, lockstep (the rig advances exactly one period per request) and real time run
+the same code path; only the pacing differs, and the backend chooses it (``backend.timing``).
+
+Pacing in real time (:class:`DeadlineClock`): absolute deadlines ``t0 + k * period`` on
+``time.perf_counter_ns``; sleep until ``spin_us`` before the deadline, then spin. A cycle that
+ends after the next deadline makes the loop skip the ticks whose deadlines have passed
+(counted in ``timing.skipped`` and the metric ``deadline_misses``) -- never a burst to catch up.
+
+Per-cycle accounting (record group ``timing``, microseconds): ``lateness_us`` wake-up minus
+deadline; ``rtt_us`` request to sample received; ``compute_us`` sample received to DA written;
+``cycle_us`` wake-up to DA written; ``sample_age_us`` request to DA written, the upper bound
+on the age of the sampled state when the command made from it goes out (the computation delay
+that DESIGN.md §9 warns about); cumulative counters ``missed`` (no sample within the
+timeout), ``stale`` (frames the backend dropped as stale/repeated), ``seq_gap`` (samples lost
+by sequence number), ``skipped``, ``overruns``, and ``log_dropped`` (records the logger
+could not take).
+
+Every record goes into a :class:`rig.runlog.RecordRing`; the MCAP writer drains it off this
+thread (a thread here, or the parent process). Events (start, faults, stop) go to ``emit``.
+
+``python -m rig.loop SPEC.json`` runs the loop as a child process of ``rig run`` (events as
+JSON lines on stdout).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.experiment import ExperimentConfig
+from rig.runlog import RecordLayout, RecordRing
+from rig.safety import SafetyStop, SafetySupervisor, StopRecord
+
+Emit = Callable[..., None]
+
+REFERENCE = ("x_r1", "x_r1_dot", "x_r1_ddot", "x_r2", "x_r2_dot", "x_r2_ddot")
+AD = ("F1", "q1", "q1_dot", "q2", "q2_dot")
+STATE = ("x1", "x2", "x1_dot", "x2_dot")
+COMMAND = ("u1", "u2", "tau1", "tau2", "da1", "da2")
+HW = ("seq", "hw_time_s", "dt", "status", "rx_errors")
+TIMING = (
+    "lateness_us",
+    "rtt_us",
+    "compute_us",
+    "cycle_us",
+    "sample_age_us",
+    "missed",
+    "consecutive_missed",
+    "stale",
+    "seq_gap",
+    "skipped",
+    "overruns",
+    "log_dropped",
+)
+
+
+def controller_internal_names(config: ExperimentConfig) -> list[str]:
+    """Names of ``controller.internals()`` for this configuration (fixed per n_axes)."""
+    from rig.controller import AdaptiveSlidingModeController
+
+    return [k for k in AdaptiveSlidingModeController(config.controller).internals() if k != "t"]
+
+
+def record_layout(config: ExperimentConfig) -> RecordLayout:
+    """The per-cycle record of :mod:`rig.runlog` (see the module docstring for each group)."""
+    names = ["cycle", "t", "valid"]
+    names += [f"reference.{n}" for n in REFERENCE]
+    names += [f"ad_volts.{n}" for n in AD]
+    names += [f"measurement.{n}" for n in AD]
+    names += [f"state.{n}" for n in STATE]
+    names += [f"controller.{n}" for n in controller_internal_names(config)]
+    names += [f"command.{n}" for n in COMMAND]
+    names += [f"hw.{n}" for n in HW]
+    names += [f"timing.{n}" for n in TIMING]
+    return RecordLayout(tuple(names))
+
+
+def pose_for_task_point(x: np.ndarray, arm: Any = None, frame: Any = None) -> np.ndarray:
+    """Joint angles (q1, q2) [rad] that put the tool at x (compliance frame) [m], elbow q2 > 0.
+
+    Inverse of Appendix D ``JointToTask``: xo = cRo^T (x - CO), then the planar 2R solution
+    cos q2 = (|xo|^2 - l1^2 - l2^2) / (2 l1 l2), q1 = atan2(xo2, xo1) - atan2(l2 sin q2,
+    l1 + l2 cos q2). Raises ValueError if x is out of reach.
+    """
+    from rig.model import ArmParameters, ComplianceFrame
+
+    arm = arm or ArmParameters()
+    frame = frame or ComplianceFrame()
+    R = np.asarray(frame.rotation)
+    xo = R.T @ (np.asarray(x, dtype=float) - np.asarray(frame.co))
+    d2 = float(xo @ xo)
+    c2 = (d2 - arm.l1**2 - arm.l2**2) / (2 * arm.l1 * arm.l2)
+    if not -1.0 <= c2 <= 1.0:
+        raise ValueError(f"task point x = {x!r} m is out of the arm's reach")
+    q2 = math.acos(c2)
+    q1 = math.atan2(xo[1], xo[0]) - math.atan2(arm.l2 * math.sin(q2), arm.l1 + arm.l2 * c2)
+    return np.array([q1, q2])
+
+
+class DeadlineClock:
+    """Absolute deadlines ``t0 + k * period`` on ``time.perf_counter_ns``; sleep, then spin."""
+
+    def __init__(self, period_s: float, spin_us: float = 200.0) -> None:
+        self.period_ns = round(period_s * 1e9)
+        self.spin_ns = round(max(0.0, spin_us) * 1e3)
+        self.t0_ns = 0
+        self.tick = 0
+
+    def start(self, t0_ns: int | None = None) -> None:
+        self.t0_ns = time.perf_counter_ns() if t0_ns is None else t0_ns
+        self.tick = 0
+
+    def deadline_ns(self, tick: int | None = None) -> int:
+        return self.t0_ns + (self.tick if tick is None else tick) * self.period_ns
+
+    def wait(self) -> int:
+        """Wait for the current tick's deadline; returns the wake-up time [ns]."""
+        target = self.deadline_ns()
+        now = time.perf_counter_ns()
+        remaining = target - now - self.spin_ns
+        if remaining > 0:
+            time.sleep(remaining * 1e-9)
+        now = time.perf_counter_ns()
+        while now < target:
+            now = time.perf_counter_ns()
+        return now
+
+    def advance(self, now_ns: int) -> int:
+        """Move to the next tick whose deadline is still ahead; returns the ticks skipped."""
+        nxt = self.tick + 1
+        if now_ns >= self.deadline_ns(nxt):
+            first_future = (now_ns - self.t0_ns) // self.period_ns + 1
+            skipped = int(first_future - nxt)
+            self.tick = int(first_future)
+            return skipped
+        self.tick = nxt
+        return 0
+
+
+class _Injector:
+    """Test-only fault injection (``[inject]``): an exception in the controller, a NaN."""
+
+    def __init__(self, config: ExperimentConfig) -> None:
+        inj = config.inject
+        self.exc_at = inj.controller_exception_at_s
+        self.nan_at = inj.nan_at_s
+        self.nan_in = inj.nan_in
+        self.active = self.exc_at is not None or self.nan_at is not None
+
+    def nan(self, where: str, t: float) -> bool:
+        return self.nan_at is not None and self.nan_in == where and t >= self.nan_at
+
+
+class ControlLoop:
+    """The per-cycle work and its accounting (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: ExperimentConfig,
+        backend: Any,
+        ring: RecordRing | None,
+        emit: Emit,
+        *,
+        layout: RecordLayout | None = None,
+        signal_map: Any = None,
+        supervisor: SafetySupervisor | None = None,
+    ) -> None:
+        from drivers.signals import SignalMap
+        from rig.controller import AdaptiveSlidingModeController
+        from rig.model import NominalArm
+
+        self.config = config
+        self.backend = backend
+        self.ring = ring
+        self.emit = emit
+        self.layout = layout or record_layout(config)
+        self.signals = signal_map or SignalMap()
+        self.arm = NominalArm()
+        self.controller = AdaptiveSlidingModeController(config.controller)
+        self.traj = config.trajectory.build()
+        self.supervisor = supervisor or SafetySupervisor(config.safety, emit=emit)
+        self.period_s = config.run.period_s
+        self.duration_s = config.run.duration_s
+        self.realtime = getattr(backend, "timing", "realtime") != "lockstep"
+        self.timeout_s = config.sample_timeout_s()
+        if not self.realtime and config.backend.sample_timeout_s is None:
+            self.timeout_s = 2.0
+        elif self.realtime and config.backend.sample_timeout_s is None:
+            self.timeout_s = 0.7 * self.period_s
+        self.clock = DeadlineClock(self.period_s, config.timing.spin_us)
+        self.inject = _Injector(config)
+        self._rec = np.full(self.layout.width, np.nan)
+        idx = self.layout.index
+        self._i_ctrl = [(idx[f"controller.{n}"], n) for n in controller_internal_names(config)]
+        self._ix = {n: idx[n] for n in self.layout.names}
+        # counters
+        self.cycles = 0
+        self.ticks = 0
+        self.missed = 0
+        self.skipped = 0
+        self.overruns = 0
+        self.seq_gap = 0
+        self.log_dropped = 0
+        self.stale = 0
+        self._hw0: float | None = None
+        self._prev_hw: float | None = None
+        self._prev_seq: int | None = None
+        self._missing_since: int | None = None
+        self.t = 0.0
+        self.last_status = None
+
+    # ---- helpers -----------------------------------------------------------------------------
+    def _event(self, kind: str, message: str, **data: Any) -> None:
+        with contextlib.suppress(Exception):
+            self.emit(kind, message, t=self.t, cycle=self.cycles, **data)
+
+    def _put(self, rec: np.ndarray) -> None:
+        if self.ring is None:
+            return
+        if not self.ring.put(rec, block=not self.realtime):
+            self.log_dropped += 1
+
+    def _stats(self) -> None:
+        try:
+            st = self.backend.stats()
+        except Exception:
+            return
+        self.stale = int(st.get("stale", 0)) + int(st.get("repeated", 0))
+
+    # ---- start-up ----------------------------------------------------------------------------
+    def wait_first_sample(self, timeout_s: float) -> Any:
+        """Poll the rig until a sample arrives (the rig may still be starting)."""
+        deadline = time.monotonic() + timeout_s
+        attempt = 0
+        while time.monotonic() < deadline:
+            self.supervisor.check_requests()
+            self.backend.request_sample(self.period_s)
+            s = self.backend.read_sample(min(0.25, max(self.timeout_s, 0.05)))
+            attempt += 1
+            if s is not None:
+                return s
+        raise SafetyStop(
+            "missed",
+            f"no sample from the rig within {timeout_s:g} s of start-up ({attempt} requests)",
+        )
+
+    def prepare(self) -> None:
+        """Open the link, get a first sample, arm the rig (DA 0 V), optional start pose."""
+        cfg = self.config
+        s = self.wait_first_sample(cfg.backend.startup_timeout_s)
+        self.backend.write_da(np.zeros(2))
+        if cfg.virtual_rig.start_at_reference and not cfg.backend.connect:
+            x0 = np.array([tr(0.0)[0] for tr in self.traj])
+            q0 = pose_for_task_point(x0)
+            try:
+                self.backend.maintenance("reset_plant", q1=float(q0[0]), q2=float(q0[1]))
+                self._event("info", f"virtual rig reset to q = {q0.round(4).tolist()} rad")
+            except NotImplementedError:
+                pass
+            except Exception as exc:
+                self._event("warning", f"reset_plant failed: {type(exc).__name__}: {exc}")
+        if s.status.watchdog_tripped or s.status.any_fault:
+            try:
+                self.backend.maintenance("rearm_watchdog")
+            except NotImplementedError:
+                pass
+            except Exception as exc:
+                self._event("warning", f"rearm_watchdog failed: {type(exc).__name__}: {exc}")
+            self.backend.write_da(np.zeros(2))
+        # flush the pipeline: a few fresh samples so the first cycle sees the rearmed status
+        for _ in range(3):
+            self.backend.request_sample(self.period_s)
+            s2 = self.backend.read_sample(max(self.timeout_s, 0.2))
+            if s2 is not None:
+                s = s2
+            self.backend.write_da(np.zeros(2))
+        if s.status.bench_mode:
+            raise SafetyStop("hw_fault", "the rig is in bench (maintenance) mode; not running")
+
+    # ---- the loop ----------------------------------------------------------------------------
+    def run(self) -> StopRecord:
+        """Run until a stop; always ends in the safe stop. Returns how it stopped."""
+        sup = self.supervisor
+        kind, message, data = "end", "end of run", {}
+        try:
+            self.prepare()
+            self._event(
+                "start",
+                f"loop started: {self.config.run.rate_hz:g} Hz, "
+                f"{'real time' if self.realtime else 'lockstep'}, "
+                f"backend {getattr(self.backend, 'name', '?')}",
+                rate_hz=self.config.run.rate_hz,
+                timing="realtime" if self.realtime else "lockstep",
+                sample_timeout_s=self.timeout_s,
+            )
+            self._loop()
+        except BaseException as exc:  # every way out ends in the safe stop
+            kind, message, data = SafetySupervisor.classify(exc)
+        data.update(
+            cycles=self.cycles,
+            ticks=self.ticks,
+            missed=self.missed,
+            skipped=self.skipped,
+            seq_gap=self.seq_gap,
+            log_dropped=self.log_dropped,
+        )
+        return sup.safe_stop(self.backend, kind, message, **data)
+
+    def _loop(self) -> None:
+        sup = self.supervisor
+        be = self.backend
+        sig = self.signals
+        arm = self.arm
+        ctrl = self.controller
+        traj1, traj2 = self.traj
+        rec = self._rec
+        ix = self._ix
+        P = self.period_s
+        realtime = self.realtime
+        clock = self.clock
+        inject = self.inject
+        perf = time.perf_counter_ns
+        nan = math.nan
+        first = True
+        end_t = self.duration_s - 0.5 * P
+        clock.start()
+        while True:
+            sup.check_requests()
+            if realtime:
+                deadline = clock.deadline_ns()
+                wake = clock.wait()
+                lateness_us = (wake - deadline) * 1e-3
+            else:
+                wake = perf()
+                lateness_us = nan
+            req = perf()
+            be.request_sample(P)
+            s = be.read_sample(self.timeout_s)
+            self.ticks += 1
+            rec.fill(nan)
+            rec[ix["cycle"]] = self.cycles
+            if s is None:
+                self.missed += 1
+                if self._missing_since is None:
+                    self._missing_since = self.cycles
+                    self._event("fault", f"missed sample at cycle {self.cycles}")
+                rec[ix["valid"]] = 0.0
+                rec[ix["t"]] = self.t + P * (sup.consecutive_missed + 1)
+                rec[ix["timing.lateness_us"]] = lateness_us
+                self._fill_counters(rec, ix, sup.consecutive_missed + 1)
+                self._put(rec)
+                sup.on_missed(self.cycles)
+                if realtime:
+                    now = perf()
+                    n = clock.advance(now)
+                    if n:
+                        self.skipped += n
+                        self.overruns += 1
+                continue
+            rx = s.rx_time_ns
+            if self._missing_since is not None:
+                self._event(
+                    "info",
+                    f"samples back after {sup.consecutive_missed} missed",
+                    consecutive=sup.consecutive_missed,
+                )
+                self._missing_since = None
+            sup.on_sample(s.status)
+            self.last_status = s.status
+            hw = float(s.hw_time_s)
+            if self._hw0 is None:
+                self._hw0 = hw
+                dt = P  # Appendix D: dt := 3.1e-3 (nominal) before the first pass
+            else:
+                dt = hw - self._prev_hw
+                if not dt > 0.0:
+                    raise SafetyStop(
+                        "exception",
+                        f"hardware time did not advance: dt = {dt!r} s at seq {s.seq}",
+                    )
+            if self._prev_seq is not None and s.seq > self._prev_seq + 1:
+                self.seq_gap += s.seq - self._prev_seq - 1
+            self._prev_seq = s.seq
+            self._prev_hw = hw
+            t = hw - self._hw0
+            self.t = t
+            if t >= end_t:
+                raise SafetyStop("end", f"end of run at t = {t:.4f} s")
+            v = s.volts
+            m = sig.ad_to_physical(v)
+            F1, q1, q1d, q2, q2d = m.F1, m.q1, m.q1_dot, m.q2, m.q2_dot
+            if inject.active and inject.nan("measurement", t):
+                F1 = nan
+            sup.check_measurement(F1, q1, q1d, q2, q2d)
+            q = np.array((q1, q2))
+            qd = np.array((q1d, q2d))
+            x, xd = arm.joint_to_task(q, qd)
+            sup.check_finite("task-space state x, x_dot", (x[0], x[1], xd[0], xd[1]))
+            r1 = traj1(t)
+            r2 = traj2(t)
+            x_r = np.array((r1, r2))
+            F = (F1, 0.0)  # F2 := 0, "because NO corner" (Appendix D.1)
+            if first:
+                ctrl.reset(t, x, xd, x_r)
+                first = False
+            if inject.active and inject.exc_at is not None and t >= inject.exc_at:
+                raise RuntimeError(f"injected exception inside the controller at t = {t:.4f} s")
+            u = ctrl.step(t, dt, x, xd, F, x_r)
+            if inject.active and inject.nan("u", t):
+                u = np.array((nan, u[1]))
+            sup.check_finite("controller output u", u)
+            tau = arm.inverse_dynamics(q, qd, u, F)
+            if inject.active and inject.nan("tau", t):
+                tau = np.array((tau[0], nan))
+            da = sup.checked_da(sig.torque_to_da(tau))
+            be.write_da(da)
+            done = perf()
+            # ---- record (after the command is out) ----
+            rec[ix["valid"]] = 1.0
+            rec[ix["t"]] = t
+            rec[ix["reference.x_r1"] : ix["reference.x_r1"] + 3] = r1
+            rec[ix["reference.x_r2"] : ix["reference.x_r2"] + 3] = r2
+            rec[ix["ad_volts.F1"] : ix["ad_volts.F1"] + 5] = v
+            b = ix["measurement.F1"]
+            rec[b] = F1
+            rec[b + 1] = q1
+            rec[b + 2] = q1d
+            rec[b + 3] = q2
+            rec[b + 4] = q2d
+            b = ix["state.x1"]
+            rec[b] = x[0]
+            rec[b + 1] = x[1]
+            rec[b + 2] = xd[0]
+            rec[b + 3] = xd[1]
+            internals = ctrl.internals()
+            for i, name in self._i_ctrl:
+                rec[i] = internals[name]
+            b = ix["command.u1"]
+            rec[b] = u[0]
+            rec[b + 1] = u[1]
+            rec[b + 2] = tau[0]
+            rec[b + 3] = tau[1]
+            rec[b + 4] = da[0]
+            rec[b + 5] = da[1]
+            b = ix["hw.seq"]
+            rec[b] = s.seq
+            rec[b + 1] = hw
+            rec[b + 2] = dt
+            st = s.status
+            rec[b + 3] = st.flags
+            rec[b + 4] = st.rx_errors
+            rec[ix["timing.lateness_us"]] = lateness_us
+            rec[ix["timing.rtt_us"]] = (rx - req) * 1e-3
+            rec[ix["timing.compute_us"]] = (done - rx) * 1e-3
+            rec[ix["timing.cycle_us"]] = (done - wake) * 1e-3
+            rec[ix["timing.sample_age_us"]] = (done - req) * 1e-3
+            if self.cycles % 64 == 0:
+                self._stats()
+            self._fill_counters(rec, ix, 0)
+            self._put(rec)
+            self.cycles += 1
+            if realtime:
+                n = clock.advance(perf())
+                if n:
+                    self.skipped += n
+                    self.overruns += 1
+
+    def _fill_counters(self, rec: np.ndarray, ix: dict[str, int], consecutive: int) -> None:
+        rec[ix["timing.missed"]] = self.missed
+        rec[ix["timing.consecutive_missed"]] = consecutive
+        rec[ix["timing.stale"]] = self.stale
+        rec[ix["timing.seq_gap"]] = self.seq_gap
+        rec[ix["timing.skipped"]] = self.skipped
+        rec[ix["timing.overruns"]] = self.overruns
+        rec[ix["timing.log_dropped"]] = self.log_dropped
+
+
+# --------------------------------------------------------------------------------------------
+# backend construction
+# --------------------------------------------------------------------------------------------
+
+
+def backend_options(config: ExperimentConfig) -> dict[str, Any]:
+    """Keyword options for ``drivers.backends.load_backend`` from the ``[backend]`` section."""
+    b = config.backend
+    opts: dict[str, Any] = {}
+    if b.name == "can":
+        if b.transport == "zenoh":
+            opts["interface"] = "zenoh"
+            if b.endpoint:
+                opts["endpoint"] = b.endpoint
+            if b.can_channel:
+                opts["channel"] = b.can_channel
+        else:
+            opts["interface"] = b.can_interface
+            if b.can_channel:
+                opts["channel"] = b.can_channel
+        opts["mode"] = config.run.mode
+    elif b.name == "sim":
+        opts["mode"] = config.run.mode
+        opts["seed"] = config.run.seed
+        if config.virtual_rig.config:
+            opts["config"] = config.virtual_rig.config
+        opts["watchdog_ms"] = config.virtual_rig.watchdog_ms
+    opts.update(b.options)
+    return opts
+
+
+def open_backend(config: ExperimentConfig) -> Any:
+    """Load and open the configured backend."""
+    from drivers.backends import load_backend
+
+    be = load_backend(config.backend.name, **backend_options(config))
+    be.open()
+    return be
+
+
+def load_signal_map(config: ExperimentConfig) -> tuple[Any, str | None]:
+    """The SignalMap (Appendix D defaults or the calibration file) and the calibration hash."""
+    from drivers.signals import SignalMap
+
+    if not config.backend.calibration:
+        return SignalMap(), None
+    from drivers.calibration_file import load_calibration
+
+    cal = load_calibration(config.backend.calibration)
+    sm = SignalMap.from_calibration(cal)
+    return sm, cal.content_hash
+
+
+# --------------------------------------------------------------------------------------------
+# running the loop (in this process, or as the child of `rig run`)
+# --------------------------------------------------------------------------------------------
+
+
+def run_loop(
+    config: ExperimentConfig,
+    ring: RecordRing | None,
+    emit: Emit,
+    *,
+    backend: Any = None,
+    apply_rt: bool = True,
+    install_signals: bool = True,
+    layout: RecordLayout | None = None,
+) -> StopRecord:
+    """Open the backend, apply the real-time settings, run the loop, always stop safely."""
+    from rig import rt
+
+    supervisor = SafetySupervisor(config.safety, emit=emit)
+    if install_signals:
+        supervisor.install_signal_handlers()
+    be = backend
+    report: dict[str, str] = {}
+    try:
+        try:
+            signal_map, _cal_hash = load_signal_map(config)
+            if be is None:
+                be = open_backend(config)
+            loop = ControlLoop(
+                config, be, ring, emit, layout=layout, signal_map=signal_map, supervisor=supervisor
+            )
+        except BaseException as exc:
+            kind, message, data = SafetySupervisor.classify(exc)
+            return supervisor.safe_stop(be, kind, f"start-up failed: {message}", **data)
+        if apply_rt:
+            t = config.timing
+            report = rt.apply(
+                sched_fifo=t.sched_fifo,
+                priority=t.priority,
+                cpus=t.cpus,
+                mlockall=t.mlockall,
+                gc_freeze=t.gc_freeze,
+            )
+            emit("info", "real-time settings: " + rt.summary(report), t=0.0, cycle=0, rt=report)
+        return loop.run()
+    finally:
+        if report:
+            rt.restore(report)
+        if be is not None:
+            with contextlib.suppress(Exception):
+                be.close()
+        if ring is not None:
+            ring.mark_closed()
+        supervisor.restore_signal_handlers()
+
+
+class _StdoutEmit:
+    """Events as JSON lines on a file descriptor (the child's stdout, read by ``rig run``)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+
+    def __call__(self, kind: str, message: str, t: float | None = None, cycle=None, **data):
+        from rig.runlog import _clean, _json_default
+
+        line = json.dumps(
+            _clean({"kind": kind, "message": message, "t": t, "cycle": cycle, "data": data}),
+            default=_json_default,
+        )
+        with contextlib.suppress(OSError):
+            os.write(self.fd, (line + "\n").encode())
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGTERM this process when the parent dies (prctl PR_SET_PDEATHSIG)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+    except Exception:
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Child entry: ``python -m rig.loop SPEC.json``; spec = {config, ring_path}."""
+    argv = sys.argv[1:] if argv is None else argv
+    spec = json.loads(Path(argv[0]).read_text())
+    _die_with_parent()
+    from rig.config import validate
+
+    config = validate(ExperimentConfig, spec["config"])
+    out_fd = os.dup(1)
+    os.dup2(2, 1)  # stray prints go to stderr; events own the original stdout
+    emit = _StdoutEmit(out_fd)
+    ring = RecordRing.attach(spec["ring_path"])
+    layout = record_layout(config)
+    if layout.width != ring.width:
+        emit("stop", "record layout differs from the logger's", reason="exception")
+        return 2
+    emit("info", f"loop process {os.getpid()} ready", t=0.0, cycle=0, pid=os.getpid())
+    stop = run_loop(config, ring, emit, layout=layout)
+    return 0 if stop.kind == "end" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,113 @@
+"""``rig report RUN``: metrics and figures of a run, re-made from its ``run.mcap``.
+
+Works on a finished run and on a killed one (the log is read up to its last flushed chunk;
+a run without a stop event is reported with ``stop_reason = "killed (log ends at t = ...)"``).
+The run's own resolved configuration (logged in ``/rig/config``) gives F_d, mu, the rate and
+the mode; without it the thesis defaults are used.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.experiment import ExperimentConfig
+from rig.metrics import compute_metrics, summary_lines
+
+
+def config_from_toml(text: str | None) -> ExperimentConfig:
+    """The run's configuration from its logged TOML (defaults if missing or unreadable)."""
+    if not text:
+        return ExperimentConfig()
+    try:
+        return ExperimentConfig.model_validate(tomllib.loads(text))
+    except Exception:
+        return ExperimentConfig()
+
+
+def run_metrics(
+    cols: Mapping[str, np.ndarray],
+    config: ExperimentConfig,
+    events: Sequence[Mapping[str, Any]] = (),
+    *,
+    timing: str | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """:func:`rig.metrics.compute_metrics` plus the stop reason and faults from the events."""
+    mode = timing or config.run.mode
+    m = compute_metrics(
+        cols,
+        F_d=config.controller.F_d,
+        mu=config.controller.mu,
+        rate_hz=config.run.rate_hz,
+        mode=mode,
+        n_axes=config.controller.n_axes,
+    )
+    stops = [e for e in events if e.get("kind") == "stop"]
+    faults = []
+    for e in events:
+        if e.get("kind") == "fault":
+            faults.append(str(e.get("message")))
+    if stops:
+        s = stops[-1]
+        data = s.get("data") or {}
+        m["stop_reason"] = data.get("reason", "?")
+        m["stop_message"] = s.get("message")
+        m["outputs_zeroed"] = data.get("outputs_zeroed")
+        if data.get("reason") not in (None, "end"):
+            faults.append(f"stop: {data.get('reason')}: {s.get('message')}")
+    else:
+        t = cols.get("t")
+        last = float(np.nanmax(t)) if t is not None and np.isfinite(t).any() else 0.0
+        m["stop_reason"] = "killed"
+        m["stop_message"] = f"the log ends at t = {last:.3f} s without a stop event"
+        faults.append(m["stop_message"])
+    # de-duplicate, keep order
+    seen: set[str] = set()
+    m["faults"] = [f for f in faults if not (f in seen or seen.add(f))]
+    m["backend"] = config.backend.name
+    m["transport"] = config.backend.transport if config.backend.name == "can" else None
+    if extra:
+        m.update(extra)
+    return m
+
+
+def write_metrics(metrics: Mapping[str, Any], out_dir: Path) -> Path:
+    p = Path(out_dir) / "metrics.json"
+    p.write_text(json.dumps(metrics, indent=2, sort_keys=True, default=str) + "\n")
+    return p
+
+
+def make_report(run_dir: Path | str, *, figures: bool = True) -> dict[str, Any]:
+    """Read ``RUN/run.mcap``, write ``metrics.json`` and the figures; returns the metrics."""
+    from rig.figures import make_figures
+    from rig.runlog import read_run
+
+    run_dir = Path(run_dir)
+    if run_dir.is_file():
+        run_dir = run_dir.parent
+    run = read_run(run_dir / "run.mcap")
+    config = config_from_toml(run.config_toml)
+    timing = (run.info or {}).get("timing")
+    for e in run.events:  # the timing the backend actually chose (``--connect``: the rig's)
+        if e.get("kind") == "start" and (e.get("data") or {}).get("timing"):
+            timing = e["data"]["timing"]
+    m = run_metrics(
+        run.columns,
+        config,
+        run.events,
+        timing=timing,
+        extra={"calibration_hash": run.calibration_hash, "log_complete": run.complete},
+    )
+    write_metrics(m, run_dir)
+    if figures and len(run):
+        make_figures(run.columns, run_dir, F_d=config.controller.F_d, title=run_dir.name)
+    return m
+
+
+__all__ = ["config_from_toml", "make_report", "run_metrics", "summary_lines", "write_metrics"]

@@ -1,0 +1,772 @@
+"""``rig run``, ``rig report``, ``rig export``, ``rig bench`` (issue 4 items 3, 5, 7).
+
+Process model of ``rig run`` (DESIGN.md §3)::
+
+    rig run (this process)          loop process                   virtual rig process
+    ----------------------          ------------                   -------------------
+    resolve config, run dir
+    start virtual-hw  ------------------------------------------>  python -m virtual_hw ...
+    start loop  ---------------->  python -m rig.loop SPEC.json
+    drain record ring  <--------   per-cycle record (shared mmap)
+    MCAP writer, telemetry,        events (JSON lines, stdout)
+    status line                    request/sample/DA  <---- CAN udp_multicast | Zenoh ---->
+    on exit: drain, stop event,
+    stop virtual-hw (TERM, KILL),
+    metrics.json, figures
+
+The loop process does only the loop: its records go into a lock-free ring in shared memory,
+so the MCAP encoding, the Zenoh telemetry and the rich status line never take its GIL or its
+core (``--in-process`` runs the loop in this process with the writer in a thread instead; rig
+bench measures both). Every child is started in its own session (a terminal Ctrl-C reaches
+``rig run`` only, which forwards it once), dies with its parent (PR_SET_PDEATHSIG), and is
+stopped with a timeout in a ``finally`` (SIGTERM, then SIGKILL).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import json
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from rig.experiment import ExperimentConfig
+
+# --------------------------------------------------------------------------------------------
+# configuration
+# --------------------------------------------------------------------------------------------
+
+
+def resolve_config(
+    config: Path | None = None,
+    sets: list[str] | None = None,
+    **cli: Any,
+) -> ExperimentConfig:
+    """Shipped thesis experiment < ``--config`` < command-line options < ``--set``."""
+    from rig.config import apply_overrides, read_toml, validate
+    from rig.experiment import _merge, default_scenario_path
+
+    data = read_toml(default_scenario_path())
+    if config is not None:
+        data = _merge(data, read_toml(config))
+    opts: dict[str, dict[str, Any]] = {}
+
+    def put(section: str, key: str, value: Any) -> None:
+        if value is not None:
+            opts.setdefault(section, {})[key] = value
+
+    put("run", "rate_hz", cli.get("rate"))
+    put("run", "duration_s", cli.get("duration"))
+    put("run", "mode", cli.get("mode"))
+    put("run", "seed", cli.get("seed"))
+    put("backend", "name", cli.get("backend"))
+    if cli.get("connect"):
+        put("backend", "connect", True)
+    put("backend", "transport", cli.get("transport"))
+    put("backend", "can_interface", cli.get("can_interface"))
+    put("backend", "can_channel", cli.get("can_channel"))
+    put("backend", "can_port", cli.get("can_port"))
+    put("backend", "endpoint", cli.get("endpoint"))
+    if cli.get("calibration") is not None:
+        put("backend", "calibration", str(cli["calibration"]))
+    put("telemetry", "telemetry_endpoint", cli.get("telemetry_endpoint"))
+    if cli.get("telemetry") is not None:
+        put("telemetry", "enabled", bool(cli["telemetry"]))
+    if cli.get("virtual_config") is not None:
+        put("virtual_rig", "config", str(cli["virtual_config"]))
+    data = _merge(data, opts)
+    data = apply_overrides(ExperimentConfig, data, list(sets or []))
+    return validate(ExperimentConfig, data)
+
+
+def _free_tcp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+    finally:
+        s.close()
+
+
+def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:
+    """Fill in the carrier addresses ``rig run`` picks itself for the virtual rig it starts.
+
+    udp_multicast: a free port and a group derived from it (isolation from other runs and
+    tests on this host); Zenoh: a free loopback TCP port that the rig listens on.
+    """
+    b = config.backend
+    if b.connect or b.name != "can":
+        return config
+    upd: dict[str, Any] = {}
+    if b.transport == "zenoh":
+        if not b.endpoint:
+            upd["endpoint"] = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    elif b.can_interface == "udp_multicast" and (not b.can_channel or not b.can_port):
+        from drivers.backends.can_backend import free_udp_multicast_config
+
+        free = free_udp_multicast_config()
+        upd["can_channel"] = b.can_channel or free["channel"]
+        upd["can_port"] = b.can_port or free["port"]
+    if not upd:
+        return config
+    return config.model_copy(update={"backend": b.model_copy(update=upd)})
+
+
+# --------------------------------------------------------------------------------------------
+# child processes
+# --------------------------------------------------------------------------------------------
+
+
+def _child_preexec() -> None:  # pragma: no cover - runs in the child between fork and exec
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+class ManagedProcess:
+    """A child process in its own session, dying with us, stopped with a timeout."""
+
+    def __init__(self, name: str, cmd: list[str], log_path: Path | None, **popen: Any) -> None:
+        self.name = name
+        self.cmd = cmd
+        self.log_path = log_path
+        self._log = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
+        env = dict(os.environ)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        self.proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=popen.pop("stdout", self._log),
+            stderr=popen.pop("stderr", self._log),
+            start_new_session=True,
+            preexec_fn=_child_preexec if sys.platform.startswith("linux") else None,
+            env=env,
+            **popen,
+        )
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def signal(self, sig: int) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            self.proc.send_signal(sig)
+
+    def stop(self, timeout_s: float = 5.0) -> int | None:
+        """SIGTERM, wait, SIGKILL, wait. Returns the exit code."""
+        try:
+            if self.proc.poll() is None:
+                self.signal(signal.SIGTERM)
+                try:
+                    self.proc.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    self.signal(signal.SIGKILL)
+                    self.proc.wait(timeout_s)
+        finally:
+            if self._log is not subprocess.DEVNULL:
+                with contextlib.suppress(Exception):
+                    self._log.close()
+        return self.proc.returncode
+
+
+def virtual_hw_command(config: ExperimentConfig) -> list[str]:
+    """``python -m virtual_hw ...`` for the rig ``rig run`` starts (carrier planned already)."""
+    b = config.backend
+    vr = config.virtual_rig
+    cmd = [sys.executable, "-m", "virtual_hw", "--mode", config.run.mode]
+    cmd += ["--seed", str(config.run.seed), "--watchdog-ms", f"{vr.watchdog_ms:g}"]
+    if b.transport == "zenoh":
+        cmd += ["--transport", "zenoh", "--endpoint", str(b.endpoint)]
+        cmd += ["--rig-id", config.run.rig_id]
+    else:
+        cmd += ["--transport", "can", "--can-interface", b.can_interface]
+        if b.can_channel:
+            cmd += ["--can-channel", str(b.can_channel)]
+        if b.can_port:
+            cmd += ["--can-port", str(b.can_port)]
+    if vr.config:
+        cmd += ["--config", str(vr.config)]
+    cmd += list(vr.extra_args)
+    return cmd
+
+
+def start_virtual_rig(config: ExperimentConfig, log_path: Path | None) -> ManagedProcess:
+    return ManagedProcess("virtual-hw", virtual_hw_command(config), log_path)
+
+
+# --------------------------------------------------------------------------------------------
+# the run
+# --------------------------------------------------------------------------------------------
+
+
+class _Status:
+    """The live status line (rich, from this process; never from the loop)."""
+
+    def __init__(self, console: Any, duration_s: float, enabled: bool) -> None:
+        self.console = console
+        self.duration_s = duration_s
+        self.enabled = enabled
+        self.live = None
+        self._last = 0.0
+        self._last_print = 0.0
+        self._rate: list[tuple[float, float]] = []
+
+    def __enter__(self) -> _Status:
+        if self.enabled and self.console is not None and self.console.is_terminal:
+            from rich.live import Live
+
+            self.live = Live("", console=self.console, refresh_per_second=4, transient=False)
+            self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.live is not None:
+            self.live.__exit__(None, None, None)
+
+    def update(self, row: dict[str, float | None]) -> None:
+        if not self.enabled or self.console is None:
+            return
+        now = time.monotonic()
+        if now - self._last < 0.25:
+            return
+        self._last = now
+        cyc = row.get("cycle") or 0.0
+        self._rate.append((now, cyc))
+        while len(self._rate) > 2 and now - self._rate[0][0] > 2.0:
+            self._rate.pop(0)
+        rate = None
+        if len(self._rate) >= 2 and self._rate[-1][0] > self._rate[0][0]:
+            (w0, c0), (w1, c1) = self._rate[0], self._rate[-1]
+            rate = (c1 - c0) / (w1 - w0)
+
+        def f(v: Any, fmt: str) -> str:
+            return "-" if v is None else format(v, fmt)
+
+        text = (
+            f"t {f(row.get('t'), '6.2f')}/{self.duration_s:g} s | "
+            f"{f(rate, '7.1f')} cycles/s | misses {int(row.get('missed') or 0)} | "
+            f"deadline misses {int(row.get('skipped') or 0)} | F1 {f(row.get('F1'), '6.2f')} N | "
+            f"k_hat {f(row.get('k_hat'), '.3g')} N/m"
+        )
+        if self.live is not None:
+            self.live.update(text)
+        elif now - self._last_print >= 5.0:
+            self._last_print = now
+            self.console.print(text, highlight=False)
+
+
+def _row_view(layout: Any, row: Any) -> dict[str, float | None]:
+    ix = layout.index
+
+    def g(name: str) -> float | None:
+        i = ix.get(name)
+        if i is None:
+            return None
+        v = float(row[i])
+        return v if v == v else None
+
+    return {
+        "t": g("t"),
+        "cycle": g("cycle"),
+        "F1": g("measurement.F1"),
+        "k_hat": g("controller.k_hat"),
+        "missed": g("timing.missed"),
+        "skipped": g("timing.skipped"),
+    }
+
+
+def _file_sha256(path: str | None) -> str | None:
+    if not path:
+        return None
+    import hashlib
+
+    try:
+        return "sha256:" + hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def default_out_dir() -> Path:
+    return Path("runs") / dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
+def execute_run(
+    config: ExperimentConfig,
+    out_dir: Path,
+    *,
+    console: Any = None,
+    status: bool = True,
+    loop_process: bool = True,
+    figures: bool = True,
+    on_started: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run the experiment end to end; returns the metrics (also in ``out_dir/metrics.json``)."""
+    import numpy as np
+
+    from rig.config import dump_toml
+    from rig.loop import load_signal_map, record_layout
+    from rig.report import run_metrics, write_metrics
+    from rig.runlog import LogPump, RecordRing, RunLogWriter, columns_from_rows
+    from rig.telemetry import TelemetryPublisher
+
+    say = (lambda s: console.print(s, highlight=False)) if console is not None else (lambda s: None)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config = plan_carrier(config)
+    config_toml = dump_toml(config)
+    (out_dir / "config.toml").write_text(config_toml)
+    _, cal_hash = load_signal_map(config)  # refuses a bad calibration file before anything runs
+    layout = record_layout(config)
+    ring = RecordRing.create(layout.width, capacity=config.logging.ring_capacity)
+    writer = RunLogWriter(
+        out_dir / "run.mcap", layout, flush_interval_s=config.logging.flush_interval_s
+    )
+    info = {
+        "timing": config.run.mode,
+        "backend": config.backend.name,
+        "transport": config.backend.transport,
+        "rate_hz": config.run.rate_hz,
+        "loop": "process" if loop_process else "in-process",
+        "calibration_file_sha256": _file_sha256(config.backend.calibration),
+        "python": sys.version.split()[0],
+        "host": socket.gethostname(),
+        "started": dt.datetime.now().isoformat(timespec="seconds"),
+    }
+    writer.write_config(config_toml, cal_hash, config.backend.calibration, info)
+    rows: list[Any] = []
+    telemetry: TelemetryPublisher | None = None
+    if config.telemetry.enabled:
+        telemetry = TelemetryPublisher(
+            layout,
+            rig_id=config.run.rig_id,
+            endpoint=config.telemetry.telemetry_endpoint,
+            mode=config.telemetry.telemetry_mode,
+            publish_hz=config.telemetry.publish_hz,
+            F_d=config.controller.F_d,
+            warn=lambda s: say(f"[yellow]{s}[/]"),
+        )
+        if not telemetry.start():
+            telemetry = None
+    stat = _Status(console, config.run.duration_s, status)
+    latest: dict[str, Any] = {}
+
+    def on_rows(batch: Any) -> None:
+        rows.append(batch)
+        if telemetry is not None:
+            telemetry.offer(batch)
+        latest["row"] = batch[-1]
+
+    pump = LogPump(ring, writer, on_rows=on_rows)
+    events: list[dict[str, Any]] = []
+    ev_queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+
+    def record_event(ev: dict[str, Any]) -> None:
+        events.append(ev)
+        writer.event(ev.get("kind", "info"), ev.get("message", ""), ev.get("t"), ev.get("cycle"),
+                     **(ev.get("data") or {}))  # fmt: skip
+        kind = ev.get("kind")
+        if kind == "fault" and telemetry is not None:
+            telemetry.note_fault()
+        if kind in ("fault", "warning"):
+            say(f"[yellow]{kind}:[/] {ev.get('message')}")
+        elif kind == "stop":
+            reason = (ev.get("data") or {}).get("reason")
+            colour = "green" if reason == "end" else "red"
+            zeroed = (ev.get("data") or {}).get("outputs_zeroed")
+            say(
+                f"[{colour}]stopped ({reason}):[/] {ev.get('message')} "
+                f"(DA outputs {'0 V' if zeroed else 'not confirmed; rig watchdog'})"
+            )
+        elif kind in ("start", "info"):
+            say(f"[dim]{ev.get('message')}[/]")
+
+    rig_proc: ManagedProcess | None = None
+    loop_proc: ManagedProcess | None = None
+    spec_path: str | None = None
+    old_handlers: dict[int, Any] = {}
+    forwarded: dict[str, int] = {"n": 0}
+
+    def forward(signum: int, frame: Any) -> None:
+        forwarded["n"] += 1
+        if loop_proc is not None and loop_proc.poll() is None:
+            loop_proc.signal(signum)
+
+    try:
+        if config.backend.name == "can" and not config.backend.connect:
+            rig_proc = start_virtual_rig(config, out_dir / "virtual_hw.log")
+            say(
+                f"[dim]virtual rig started (pid {rig_proc.pid}): "
+                f"{' '.join(virtual_hw_command(config)[1:])}[/]"
+            )
+        pids = {"rig_run": os.getpid(), "virtual_hw": rig_proc.pid if rig_proc else None}
+        if loop_process:
+            fd, spec_path = tempfile.mkstemp(prefix="rig-loop-", suffix=".json")
+            with os.fdopen(fd, "w") as fh:
+                json.dump(
+                    {
+                        "config": config.model_dump(mode="json", by_alias=True),
+                        "ring_path": ring.path,
+                    },
+                    fh,
+                )
+            loop_proc = ManagedProcess(
+                "loop",
+                [sys.executable, "-m", "rig.loop", spec_path],
+                out_dir / "loop.log",
+                stdout=subprocess.PIPE,
+            )
+            pids["loop"] = loop_proc.pid
+
+            def read_events() -> None:
+                assert loop_proc is not None and loop_proc.proc.stdout is not None
+                for line in loop_proc.proc.stdout:
+                    with contextlib.suppress(ValueError):
+                        ev_queue.put(json.loads(line))
+                ev_queue.put({"kind": "_eof"})
+
+            reader = threading.Thread(target=read_events, name="loop-events", daemon=True)
+            reader.start()
+        else:
+            pids["loop"] = os.getpid()
+        (out_dir / "pids.json").write_text(json.dumps(pids) + "\n")
+        if on_started is not None:
+            on_started(pids)
+
+        if loop_process:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(ValueError):
+                    old_handlers[sig] = signal.signal(sig, forward)
+            with stat:
+                eof = False
+                while True:
+                    n = pump.pump_once()
+                    while True:
+                        try:
+                            ev = ev_queue.get_nowait()
+                        except queue.Empty:
+                            break
+                        if ev.get("kind") == "_eof":
+                            eof = True
+                        else:
+                            record_event(ev)
+                    if "row" in latest:
+                        stat.update(_row_view(layout, latest["row"]))
+                    if eof and loop_proc.poll() is not None:
+                        break
+                    if (
+                        rig_proc is not None
+                        and rig_proc.poll() is not None
+                        and not forwarded.get("rig_dead")
+                    ):
+                        forwarded["rig_dead"] = 1
+                        say(f"[red]virtual rig exited (code {rig_proc.poll()})[/]")
+                    if n == 0:
+                        time.sleep(0.01)
+            pump.drain()
+            code = loop_proc.proc.wait(10)
+            if not any(e.get("kind") == "stop" for e in events):
+                how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+                record_event(
+                    {
+                        "kind": "stop",
+                        "message": f"loop process died ({how}) without a safe stop; "
+                        "the rig's watchdog zeroes the outputs",
+                        "t": float(latest["row"][layout.index["t"]]) if "row" in latest else None,
+                        "data": {"reason": "loop_died", "outputs_zeroed": False},
+                    }
+                )
+        else:
+            from rig.loop import run_loop
+
+            def emit(kind: str, message: str, t: float | None = None, cycle=None, **data: Any):
+                ev_queue.put(
+                    {"kind": kind, "message": message, "t": t, "cycle": cycle, "data": data}
+                )
+
+            pump.start()
+            stop_box: dict[str, Any] = {}
+
+            def status_loop() -> None:
+                while "stop" not in stop_box:
+                    while True:
+                        try:
+                            record_event(ev_queue.get_nowait())
+                        except queue.Empty:
+                            break
+                    if "row" in latest:
+                        stat.update(_row_view(layout, latest["row"]))
+                    time.sleep(0.05)
+
+            with stat:
+                th = threading.Thread(target=status_loop, name="rig-status", daemon=True)
+                th.start()
+                try:
+                    stop_box["record"] = run_loop(config, ring, emit, layout=layout)
+                finally:
+                    stop_box["stop"] = True
+                    th.join(5)
+            pump.stop()
+            while True:
+                try:
+                    record_event(ev_queue.get_nowait())
+                except queue.Empty:
+                    break
+    finally:
+        for sig, old in old_handlers.items():
+            with contextlib.suppress(ValueError, TypeError):
+                signal.signal(sig, old)
+        if loop_proc is not None:
+            loop_proc.stop(10.0)
+        if rig_proc is not None:
+            code = rig_proc.stop(config.virtual_rig.stop_timeout_s)
+            say(f"[dim]virtual rig stopped (exit code {code})[/]")
+        with contextlib.suppress(Exception):
+            pump.drain()
+        if telemetry is not None:
+            stops = [e for e in events if e.get("kind") == "stop"]
+            telemetry.finish((stops[-1].get("data") or {}).get("reason") if stops else None)
+            telemetry.close()
+        writer.close()
+        ring.close()
+        if spec_path:
+            with contextlib.suppress(OSError):
+                os.unlink(spec_path)
+
+    table = np.concatenate(rows) if rows else np.empty((0, layout.width))
+    cols = columns_from_rows(layout, table)
+    timing = config.run.mode
+    for e in events:
+        if e.get("kind") == "start" and (e.get("data") or {}).get("timing"):
+            timing = e["data"]["timing"]
+    metrics = run_metrics(
+        cols,
+        config,
+        events,
+        timing=timing,
+        extra={"calibration_hash": cal_hash, "log_complete": True, "out_dir": str(out_dir)},
+    )
+    write_metrics(metrics, out_dir)
+    if figures and len(table):
+        from rig.figures import make_figures
+
+        make_figures(cols, out_dir, F_d=config.controller.F_d, title=out_dir.name)
+    return metrics
+
+
+# --------------------------------------------------------------------------------------------
+# commands
+# --------------------------------------------------------------------------------------------
+
+
+def run(
+    config: Annotated[
+        Path | None, typer.Option("--config", "-c", help="Experiment TOML over the defaults.")
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override one key: key=value (e.g. lambda=20, rate_hz=1000)."),
+    ] = None,
+    backend: Annotated[
+        str | None, typer.Option("--backend", help="I/O backend: can | sim | an installed NAME.")
+    ] = None,
+    connect: Annotated[
+        bool, typer.Option("--connect", help="Use a rig that is already running (no spawn).")
+    ] = False,
+    transport: Annotated[
+        str | None, typer.Option("--transport", help="Carrier of the can backend: can | zenoh.")
+    ] = None,
+    can_interface: Annotated[
+        str | None, typer.Option("--can-interface", help="python-can interface (udp_multicast).")
+    ] = None,
+    can_channel: Annotated[
+        str | None, typer.Option("--can-channel", help="python-can channel (multicast group).")
+    ] = None,
+    can_port: Annotated[
+        int | None, typer.Option("--can-port", help="udp_multicast port (default: a free one).")
+    ] = None,
+    endpoint: Annotated[
+        str | None, typer.Option("--endpoint", help="Zenoh endpoint of the rig (tcp/HOST:PORT).")
+    ] = None,
+    rate: Annotated[
+        float | None, typer.Option("--rate", help="Loop rate [Hz] (default 250).")
+    ] = None,
+    mode: Annotated[
+        str | None, typer.Option("--mode", help="realtime | lockstep (default realtime).")
+    ] = None,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="Run length [s] (default 25).")
+    ] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Virtual rig seed.")] = None,
+    calibration: Annotated[
+        Path | None, typer.Option("--calibration", help="Calibration TOML (hash is logged).")
+    ] = None,
+    virtual_config: Annotated[
+        Path | None, typer.Option("--virtual-config", help="virtual-hw --config TOML.")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Run directory (default runs/<timestamp>).")
+    ] = None,
+    telemetry_endpoint: Annotated[
+        str | None,
+        typer.Option("--telemetry-endpoint", help="Zenoh telemetry endpoint (tcp/127.0.0.1:7447)."),
+    ] = None,
+    telemetry: Annotated[
+        bool | None, typer.Option("--telemetry/--no-telemetry", help="Publish telemetry.")
+    ] = None,
+    in_process: Annotated[
+        bool,
+        typer.Option("--in-process", help="Run the loop in this process (writer in a thread)."),
+    ] = False,
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figures.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live status line.")] = False,
+) -> None:
+    """Run the thesis experiment (Appendix D, circle + wall, F_d = -3 N) and print the metrics.
+
+    By default: 25 s at 250 Hz in real time against a virtual rig that this command starts as
+    its own process over CAN (python-can udp_multicast) and stops afterwards.
+    """
+    from rich.console import Console
+
+    from rig.config import ConfigError
+    from rig.metrics import summary_lines
+
+    console = Console(stderr=True)
+    try:
+        cfg = resolve_config(
+            config,
+            set_,
+            rate=rate,
+            duration=duration,
+            mode=mode,
+            seed=seed,
+            backend=backend,
+            connect=connect,
+            transport=transport,
+            can_interface=can_interface,
+            can_channel=can_channel,
+            can_port=can_port,
+            endpoint=endpoint,
+            calibration=calibration,
+            telemetry_endpoint=telemetry_endpoint,
+            telemetry=telemetry,
+            virtual_config=virtual_config,
+        )
+    except ConfigError as err:
+        console.print(f"[red]config error:[/] {err}")
+        raise typer.Exit(2) from None
+    out_dir = out if out is not None else default_out_dir()
+    try:
+        metrics = execute_run(
+            cfg,
+            out_dir,
+            console=console,
+            status=not quiet,
+            loop_process=not in_process,
+            figures=not no_figures,
+        )
+    except Exception as exc:  # set-up failures (calibration, ring, ...): say it, non-zero exit
+        console.print(f"[red]run failed:[/] {type(exc).__name__}: {exc}")
+        raise typer.Exit(1) from None
+    typer.echo("\n".join(summary_lines(metrics)))
+    typer.echo(f"run directory: {out_dir}")
+    raise typer.Exit(0 if metrics.get("stop_reason") == "end" else 1)
+
+
+def report(
+    run_dir: Annotated[Path, typer.Argument(help="Run directory (or its run.mcap).")],
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Metrics only.")] = False,
+) -> None:
+    """Re-make metrics.json and the figures of a run from its run.mcap (also a killed run)."""
+    from rig.metrics import summary_lines
+    from rig.report import make_report
+
+    path = run_dir if run_dir.is_dir() else run_dir.parent
+    if not (path / "run.mcap").exists():
+        typer.echo(f"no run.mcap in {path}", err=True)
+        raise typer.Exit(2)
+    m = make_report(path, figures=not no_figures)
+    typer.echo("\n".join(summary_lines(m)))
+    typer.echo(f"wrote {path / 'metrics.json'}" + ("" if no_figures else " and figures"))
+
+
+def export(
+    run_dir: Annotated[Path, typer.Argument(help="Run directory (or its run.mcap).")],
+    fmt: Annotated[
+        str, typer.Option("--format", "-f", help="csv | parquet | control-dat.")
+    ] = "csv",
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file.")] = None,
+) -> None:
+    """Export a run log as CSV, Parquet or the thesis's control.dat column order."""
+    from rig.export import FORMATS, SUFFIX
+    from rig.export import export as do_export
+    from rig.runlog import read_run
+
+    if fmt not in FORMATS:
+        typer.echo(f"--format {fmt!r} must be one of {', '.join(FORMATS)}", err=True)
+        raise typer.Exit(2)
+    path = run_dir if run_dir.is_dir() else run_dir.parent
+    if not (path / "run.mcap").exists():
+        typer.echo(f"no run.mcap in {path}", err=True)
+        raise typer.Exit(2)
+    run_data = read_run(path / "run.mcap")
+    target = out or (path / ("control.dat" if fmt == "control-dat" else f"run{SUFFIX[fmt]}"))
+    meta = {"calibration_hash": run_data.calibration_hash, "log_complete": run_data.complete}
+    do_export(run_data.columns, fmt, target, metadata=meta)
+    typer.echo(
+        f"wrote {target} ({len(run_data)} rows{'' if run_data.complete else ', log truncated'})"
+    )
+
+
+def bench(
+    rates: Annotated[
+        str, typer.Option("--rates", help="Comma-separated rates [Hz]; then x2 until it fails.")
+    ] = "250,500,1000",
+    transports: Annotated[
+        str, typer.Option("--transports", help="Comma-separated: sim,udp_multicast,zenoh.")
+    ] = "sim,udp_multicast,zenoh",
+    duration: Annotated[float, typer.Option("--duration", help="Seconds per point.")] = 3.0,
+    max_rate: Annotated[float, typer.Option("--max-rate", help="Stop doubling here [Hz].")] = 16000,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write the table as JSON.")
+    ] = None,
+) -> None:
+    """Measure loop timing per rate and transport against same-run baselines (never asserts)."""
+    from rich.console import Console
+
+    from rig.bench import run_bench
+
+    console = Console(stderr=True)
+    result = run_bench(
+        [float(r) for r in rates.split(",") if r.strip()],
+        [t.strip() for t in transports.split(",") if t.strip()],
+        duration_s=duration,
+        max_rate=max_rate,
+        console=console,
+    )
+    typer.echo(result["table"])
+    if out is not None:
+        out.write_text(json.dumps(result, indent=2, default=str) + "\n")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``run``, ``report``, ``export`` and ``bench`` to the ``rig`` application."""
+    app.command("run")(run)
+    app.command("report")(report)
+    app.command("export")(export)
+    app.command("bench")(bench)

@@ -1,0 +1,266 @@
+"""Safety supervisor of the control loop (DESIGN.md §8, issue 4 item 2).
+
+Every way out of a run ends in :meth:`SafetySupervisor.safe_stop`: the DA outputs are set to
+0 V (``IoBackend.zero_outputs``, repeated so that one lost frame does not matter), the reason
+is logged as a ``stop`` event and printed. The loop raises :class:`SafetyStop` for:
+
+* ``end``          the run reached its duration;
+* ``signal``       SIGINT or SIGTERM (handlers installed by :meth:`install_signal_handlers`);
+* ``missed``       ``max_missed`` samples in a row did not arrive (default 20, as libfranka);
+* ``hw_fault``     the rig reports a fault flag (watchdog tripped, sensor or amplifier fault);
+* ``limit``        a joint angle, joint rate or force beyond its limit (:class:`SafetySection`);
+* ``singular``     the nominal model met a singular configuration (q2 near 0 or pi);
+* ``non_finite``   a NaN or inf anywhere between the sample and the DA command;
+* ``exception``    any other exception (its type, message and traceback are logged).
+
+:meth:`checked_da` is the last gate before the wire: a DA command must be finite and within
+the card's +-9.99 V clamp (``drivers.signals.torque_to_da`` saturates; this re-checks it), or
+the run stops and nothing is sent.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import sys
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rig.experiment import SafetySection
+
+#: the +-9.99 V clamp of Appendix D.1 ``DA_convert``
+DA_CLAMP_V = 9.99
+
+STOP_KINDS = (
+    "end",
+    "signal",
+    "missed",
+    "hw_fault",
+    "limit",
+    "singular",
+    "non_finite",
+    "exception",
+    "parent_lost",
+)
+
+
+class SafetyStop(Exception):  # noqa: N818 - a stop, not an error
+    """Raised inside the loop to end the run; ``kind`` is one of :data:`STOP_KINDS`."""
+
+    def __init__(self, kind: str, message: str, **data: Any) -> None:
+        super().__init__(message)
+        self.kind = kind
+        self.message = message
+        self.data = data
+
+
+@dataclass
+class StopRecord:
+    """How a run ended: kind, message, extra data, and whether 0 V was confirmed sent."""
+
+    kind: str
+    message: str
+    data: dict[str, Any] = field(default_factory=dict)
+    outputs_zeroed: bool = False
+
+    @property
+    def is_fault(self) -> bool:
+        return self.kind not in ("end",)
+
+
+def _finite(name: str, values: Any) -> None:
+    """Raise ``SafetyStop('non_finite')`` unless every value is finite."""
+    arr = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise SafetyStop(
+            "non_finite",
+            f"non-finite {name} = {arr.tolist()!r}; nothing is sent",
+            where=name,
+            value=[None if not math.isfinite(x) else x for x in arr.ravel().tolist()],
+        )
+
+
+class SafetySupervisor:
+    """Checks every cycle and performs the safe stop. See the module docstring."""
+
+    def __init__(
+        self,
+        limits: SafetySection,
+        emit: Callable[..., None] | None = None,
+        out: Callable[[str], None] | None = None,
+    ) -> None:
+        self.limits = limits
+        self._emit = emit
+        self._out = out or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.consecutive_missed = 0
+        self.stop_request: tuple[str, str] | None = None
+        self._old_handlers: dict[int, Any] = {}
+        self.stopped: StopRecord | None = None
+
+    # ---- signals -----------------------------------------------------------------------------
+    def install_signal_handlers(self) -> None:
+        """SIGINT/SIGTERM request a stop at the next cycle (a second one stops at once)."""
+
+        def handler(signum: int, frame: Any) -> None:
+            name = signal.Signals(signum).name
+            if self.stop_request is not None:
+                raise SafetyStop("signal", f"{name} received again: stopping now", signal=name)
+            self.stop_request = ("signal", name)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            # not the main thread -> ValueError: the caller handles signals then
+            with contextlib.suppress(ValueError):
+                self._old_handlers[sig] = signal.signal(sig, handler)
+
+    def restore_signal_handlers(self) -> None:
+        for sig, old in self._old_handlers.items():
+            with contextlib.suppress(ValueError, TypeError):
+                signal.signal(sig, old)
+        self._old_handlers.clear()
+
+    def request_stop(self, kind: str, message: str) -> None:
+        """Ask the loop to stop at the next cycle (thread-safe enough: one assignment)."""
+        self.stop_request = (kind, message)
+
+    def check_requests(self) -> None:
+        if self.stop_request is not None:
+            kind, what = self.stop_request
+            if kind == "signal":
+                raise SafetyStop("signal", f"{what} received", signal=what)
+            raise SafetyStop(kind, what)
+
+    # ---- per-cycle checks --------------------------------------------------------------------
+    def on_missed(self, cycle: int) -> None:
+        """A sample did not arrive in time."""
+        self.consecutive_missed += 1
+        n = self.limits.max_missed
+        if self.consecutive_missed >= n:
+            raise SafetyStop(
+                "missed",
+                f"{self.consecutive_missed} samples in a row missed (limit {n}): link or rig lost",
+                consecutive=self.consecutive_missed,
+                cycle=cycle,
+            )
+
+    def on_sample(self, status: Any) -> None:
+        """A sample arrived: reset the miss counter, check the rig's fault flags."""
+        self.consecutive_missed = 0
+        if not self.limits.stop_on_hw_fault or status is None:
+            return
+        faults = [
+            name
+            for name in ("watchdog_tripped", "sensor_fault", "amplifier_fault")
+            if getattr(status, name, False)
+        ]
+        if faults:
+            raise SafetyStop("hw_fault", f"rig reports {', '.join(faults)}", flags=faults)
+
+    def check_measurement(self, F1: float, q1: float, q1_dot: float, q2: float, q2_dot: float):
+        """Finite values within the joint-angle, joint-rate and force limits."""
+        if not all(math.isfinite(v) for v in (F1, q1, q1_dot, q2, q2_dot)):
+            _finite("measurement (F1, q1, q1_dot, q2, q2_dot)", [F1, q1, q1_dot, q2, q2_dot])
+        lim = self.limits
+        if not lim.q1_min <= q1 <= lim.q1_max:
+            raise SafetyStop(
+                "limit", f"q1 = {q1:.4f} rad outside [{lim.q1_min}, {lim.q1_max}] rad", q1=q1
+            )
+        if not lim.q2_min <= q2 <= lim.q2_max:
+            raise SafetyStop(
+                "limit", f"q2 = {q2:.4f} rad outside [{lim.q2_min}, {lim.q2_max}] rad", q2=q2
+            )
+        for name, v in (("q1_dot", q1_dot), ("q2_dot", q2_dot)):
+            if abs(v) > lim.q_dot_max:
+                raise SafetyStop(
+                    "limit", f"|{name}| = {abs(v):.3f} rad/s > {lim.q_dot_max} rad/s", **{name: v}
+                )
+        if abs(F1) > lim.force_max_N:
+            raise SafetyStop("limit", f"|F1| = {abs(F1):.2f} N > {lim.force_max_N} N", F1=F1)
+
+    @staticmethod
+    def check_finite(name: str, values: Any) -> None:
+        """Stop (``non_finite``) unless every value is finite."""
+        _finite(name, values)
+
+    @staticmethod
+    def checked_da(volts: Any) -> np.ndarray:
+        """The last gate before the wire: finite and within +-9.99 V, else stop; shape (2,)."""
+        v = np.asarray(volts, dtype=float)
+        if v.shape != (2,):
+            raise SafetyStop("exception", f"DA command of shape {v.shape}, expected (2,)")
+        _finite("DA volts", v)
+        if np.any(np.abs(v) > DA_CLAMP_V + 1e-12):
+            raise SafetyStop(
+                "non_finite",
+                f"unsaturated DA volts {v.tolist()!r} (|v| > {DA_CLAMP_V} V); nothing is sent",
+                where="DA volts",
+            )
+        return v
+
+    # ---- stop --------------------------------------------------------------------------------
+    @staticmethod
+    def classify(exc: BaseException) -> tuple[str, str, dict[str, Any]]:
+        """Map an exception to (kind, message, data)."""
+        if isinstance(exc, SafetyStop):
+            return exc.kind, exc.message, dict(exc.data)
+        if isinstance(exc, KeyboardInterrupt):
+            return "signal", "SIGINT received (KeyboardInterrupt)", {"signal": "SIGINT"}
+        name = type(exc).__name__
+        tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+        try:
+            from rig.model import SingularConfigurationError
+        except ImportError:  # pragma: no cover - model always present in the package
+            SingularConfigurationError = ()  # type: ignore[assignment]
+        if SingularConfigurationError and isinstance(exc, SingularConfigurationError):
+            return "singular", f"singular configuration: {exc}", {"traceback": tb}
+        try:
+            from drivers.signals import NonFiniteOutputError
+        except ImportError:  # pragma: no cover
+            NonFiniteOutputError = ()  # type: ignore[assignment]
+        if NonFiniteOutputError and isinstance(exc, NonFiniteOutputError):
+            return "non_finite", str(exc), {"traceback": tb}
+        if isinstance(exc, FloatingPointError):
+            return "non_finite", f"{name}: {exc}", {"traceback": tb}
+        return "exception", f"{name}: {exc}", {"traceback": tb}
+
+    def safe_stop(
+        self,
+        backend: Any,
+        kind: str,
+        message: str,
+        repeats: int = 3,
+        **data: Any,
+    ) -> StopRecord:
+        """DA to 0 V (``repeats`` times), log and print the reason. Never raises."""
+        zeroed = False
+        errors: list[str] = []
+        if backend is not None:
+            for _ in range(max(1, repeats)):
+                try:
+                    backend.zero_outputs()
+                    zeroed = True
+                except Exception as exc:  # a dead link: the rig's watchdog is the last line
+                    errors.append(f"{type(exc).__name__}: {exc}")
+        rec = StopRecord(kind, message, dict(data), outputs_zeroed=zeroed)
+        if errors:
+            rec.data["zero_errors"] = errors[:3]
+        self.stopped = rec
+        line = f"safe stop [{kind}]: {message} -> DA outputs {'0 V' if zeroed else 'NOT confirmed'}"
+        if errors:
+            line += f" ({errors[0]}; the rig's watchdog zeroes them)"
+        with contextlib.suppress(Exception):
+            self._out(line)
+        if self._emit is not None:
+            with contextlib.suppress(Exception):
+                self._emit(
+                    "stop",
+                    message,
+                    reason=kind,
+                    outputs_zeroed=zeroed,
+                    **{k: v for k, v in rec.data.items() if k != "reason"},
+                )
+        return rec

@@ -1,0 +1,166 @@
+"""Safety supervisor: every way out ends at 0 V with the reason logged; nothing bad is sent."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import threading
+
+import numpy as np
+import pytest
+from loop_fakes import RigFake
+
+from rig.experiment import ExperimentConfig, SafetySection, load_experiment
+from rig.loop import DeadlineClock, run_loop
+from rig.safety import SafetyStop, SafetySupervisor
+
+
+def _cfg(*sets: str, rate: float = 500.0, duration: float = 1.5) -> ExperimentConfig:
+    return load_experiment(
+        overrides=[
+            f"rate_hz={rate}",
+            f"duration_s={duration}",
+            "mode=lockstep",
+            "telemetry.enabled=false",
+            *sets,
+        ]
+    )
+
+
+def _run(cfg: ExperimentConfig, backend: RigFake | None = None, install_signals: bool = False):
+    be = backend or RigFake()
+    events: list[tuple[str, str, dict]] = []
+    stop = run_loop(
+        cfg,
+        None,
+        lambda kind, msg, **d: events.append((kind, msg, d)),
+        backend=be,
+        apply_rt=False,
+        install_signals=install_signals,
+    )
+    return stop, be, events
+
+
+def _assert_safe(stop, be: RigFake, events, kind: str) -> None:
+    assert stop.kind == kind, stop.message
+    assert stop.outputs_zeroed
+    assert be.zeroed >= 1 and be.closed
+    assert be.rig.da_out == (0.0, 0.0)  # checked on the rig's side
+    for v in be.writes:  # nothing non-finite or unsaturated ever went out
+        assert np.all(np.isfinite(v)) and np.all(np.abs(v) <= 9.99)
+    stops = [e for e in events if e[0] == "stop"]
+    assert len(stops) == 1 and stops[0][2]["reason"] == kind
+
+
+def test_end_of_run_stops_at_zero_volts():
+    stop, be, ev = _run(_cfg(duration=0.5))
+    _assert_safe(stop, be, ev, "end")
+    assert 240 <= len(be.writes) <= 260  # 0.5 s at 500 Hz
+
+
+def test_exception_inside_controller():
+    stop, be, ev = _run(_cfg("controller_exception_at_s=0.2"))
+    _assert_safe(stop, be, ev, "exception")
+    assert "injected exception" in stop.message
+    assert "traceback" in stop.data
+
+
+@pytest.mark.parametrize("where", ["measurement", "u", "tau"])
+def test_injected_nan_never_reaches_the_wire(where: str):
+    stop, be, ev = _run(_cfg("nan_at_s=0.3", f"nan_in={where}"))
+    _assert_safe(stop, be, ev, "non_finite")
+    assert stop.data["cycles"] == 150  # cycles t = 0 .. 0.298 s; the one with the NaN sent nothing
+
+
+def test_missed_samples_in_a_row_stop_the_loop():
+    be = RigFake()
+    be.drop_after_s = 0.4
+    stop, be, ev = _run(_cfg("max_missed=20", "sample_timeout_s=0.001"), be)
+    _assert_safe(stop, be, ev, "missed")
+    assert stop.data["consecutive"] == 20
+    assert any(k == "fault" and "missed" in m for k, m, _ in ev)
+
+
+def test_hardware_fault_flag():
+    be = RigFake()
+    be.fault_after_s = 0.25
+    stop, be, ev = _run(_cfg(), be)
+    _assert_safe(stop, be, ev, "hw_fault")
+    assert "amplifier_fault" in stop.message
+
+
+def test_joint_limit():
+    be = RigFake()
+    be.override_volts = {3: 9.9}  # q2 potentiometer at the rail: 2.07 rad > q2_max
+    be.override_after_s = 0.2
+    stop, be, ev = _run(_cfg(), be)
+    _assert_safe(stop, be, ev, "limit")
+    assert "q2" in stop.message
+
+
+def test_force_limit():
+    be = RigFake()
+    be.override_volts = {0: -6.0}  # -54 N on the gauge
+    be.override_after_s = 0.2
+    stop, be, ev = _run(_cfg("force_max_N=40"), be)
+    _assert_safe(stop, be, ev, "limit")
+    assert "F1" in stop.message
+
+
+def test_singular_configuration():
+    be = RigFake()
+    be.override_volts = {3: 0.0}  # q2 = 0: the arm stretched
+    be.override_after_s = 0.2
+    stop, be, ev = _run(_cfg("q2_min=-1.0"), be)
+    _assert_safe(stop, be, ev, "singular")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signals_stop_safely(sig: int):
+    be = RigFake()
+    timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), sig))
+    timer.start()
+    old = signal.getsignal(sig)
+    try:
+        # hold a point in free space (no impact) until the signal comes
+        cfg = _cfg("trajectory.kind=expression", "x1=-0.07", "x2=-0.21", duration=1000.0)
+        stop, be, ev = _run(cfg, be, install_signals=True)
+    finally:
+        timer.cancel()
+        signal.signal(sig, old)
+    _assert_safe(stop, be, ev, "signal")
+    assert signal.Signals(sig).name in stop.message
+    assert signal.getsignal(sig) is old  # handlers restored
+
+
+def test_checked_da_refuses_nan_and_unsaturated():
+    SafetySupervisor.checked_da([1.0, -9.99])
+    with pytest.raises(SafetyStop) as e:
+        SafetySupervisor.checked_da([math.nan, 0.0])
+    assert e.value.kind == "non_finite"
+    with pytest.raises(SafetyStop) as e:
+        SafetySupervisor.checked_da([10.5, 0.0])
+    assert e.value.kind == "non_finite"
+
+
+def test_safe_stop_never_raises_on_a_dead_link():
+    class Dead:
+        def zero_outputs(self):
+            raise OSError("link down")
+
+    lines: list[str] = []
+    sup = SafetySupervisor(SafetySection(), out=lines.append)
+    rec = sup.safe_stop(Dead(), "missed", "gone")
+    assert not rec.outputs_zeroed
+    assert "watchdog" in lines[0]
+
+
+def test_deadline_clock_skips_missed_ticks_never_bursts():
+    clock = DeadlineClock(0.001, spin_us=0)
+    clock.start(t0_ns=0)
+    assert clock.advance(now_ns=500_000) == 0 and clock.tick == 1
+    # a cycle that ended 3.5 periods late: the ticks 2, 3, 4 are skipped, next is tick 5
+    assert clock.advance(now_ns=4_500_000) == 3
+    assert clock.tick == 5
+    assert clock.deadline_ns() == 5_000_000
