@@ -1,0 +1,88 @@
+"""Record an exchange over udp_multicast with python-can's own logger; decode it with cantools."""
+
+from __future__ import annotations
+
+import collections
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from drivers import protocol as p
+from drivers.backends.can_backend import CanBackend, free_udp_multicast_config
+
+PEER = Path(__file__).with_name("drivers_peer.py")
+
+
+def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def _wait_line(proc: subprocess.Popen, needle: str, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if needle in line:
+            return
+        if not line and proc.poll() is not None:
+            break
+    pytest.fail(f"{proc.args[:4]} did not print {needle!r}")
+
+
+def test_capture_decodes_with_cantools(tmp_path):
+    cfg = free_udp_multicast_config()
+    capture = tmp_path / "capture.asc"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    logger = subprocess.Popen(
+        [sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", cfg["channel"],
+         "--bus-kwargs", f"port={cfg['port']}", "-f", str(capture)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+    )  # fmt: skip
+    peer = None
+    try:
+        _wait_line(logger, "Connected to")
+        peer = subprocess.Popen(
+            [sys.executable, str(PEER), "--channel", cfg["channel"], "--port", str(cfg["port"])],
+            stdout=subprocess.PIPE, text=True, env=env,
+        )  # fmt: skip
+        _wait_line(peer, "ready")
+        with CanBackend(**cfg, heartbeat_s=0.0) as backend:  # timing "auto": probes the rig
+            backend.heartbeat_s = 0.001
+            for k in range(20):
+                backend.request_sample(0.004)
+                s = backend.read_sample(2.0)
+                assert s is not None and s.seq == k + 1
+                backend.write_da([0.5, -0.5])
+            assert backend.maintenance("read_da")["ok"]
+            stats = backend.stats()
+        # udp_multicast loops our own frames back to us: recognised by direction, not errors
+        assert stats["echoes"] > 0 and stats["rx_errors"] == 0
+        time.sleep(0.5)
+    finally:
+        if peer is not None:
+            _stop(peer)
+        _stop(logger, signal.SIGINT)  # can.logger flushes and closes the file on Ctrl-C
+    db = p.load_dbc()
+    names: collections.Counter[str] = collections.Counter()
+    with can.ASCReader(str(capture)) as reader:
+        for msg in reader:
+            assert not msg.is_extended_id
+            m = db.get_message_by_frame_id(msg.arbitration_id)  # every frame is in the DBC
+            db.decode_message(msg.arbitration_id, bytes(msg.data))  # ... and decodes
+            p.decode(msg)  # ... and the hand codec agrees it is well formed
+            names[m.name] += 1
+    assert names["SAMPLE_REQUEST"] == names["AD_SAMPLE"] == names["SAMPLE_META"] == 21
+    assert names["DA_COMMAND"] == 21  # 20 commands + the zero command of close()
+    assert names["MAINT_REQUEST"] == names["MAINT_REPLY"] == 2
+    assert names["LOOP_HEARTBEAT"] >= 1 and names["RIG_HEARTBEAT"] >= 1
