@@ -281,3 +281,11 @@ def test_free_udp_multicast_config_distinct():
     assert all(c["channel"].startswith("239.74.163.") for c in cfgs)
     assert len({c["port"] for c in cfgs}) == 3
     assert list(itertools.chain(*[c.keys() for c in cfgs[:1]])) == ["interface", "channel", "port"]
+
+
+def test_rig_loop_option_aliases(channel, rig):
+    b = CanBackend(interface="virtual", channel=channel, mode="lockstep", heartbeat_s=0)
+    assert b.timing == "lockstep"
+    with pytest.raises(ValueError, match="endpoint"):
+        CanBackend(interface="virtual", channel=channel, endpoint="tcp/127.0.0.1:1")
+    b.close()

@@ -72,3 +72,14 @@ def test_frame_drop_fault_is_a_miss():
         assert s is not None and s.seq == 4
         st = b.stats()
         assert st["timeouts"] == 1 and st["dropped_replies"] >= 2
+
+
+def test_options_used_by_the_rig_loop():
+    with pytest.raises(ValueError, match="lockstep only"):
+        SimBackend(mode="realtime")
+    with SimBackend(seed=1, mode="lockstep", watchdog_ms=5.0) as b:
+        assert b.rig.config.watchdog.timeout_ms == 5.0
+        _run(b, 1)
+        b.request_sample(0.02)  # 20 ms without a command: the 5 ms watchdog trips
+        s = b.read_sample(0.1)
+        assert s.status.watchdog_tripped

@@ -131,6 +131,14 @@ class CanBackend(IoBackend):
         heartbeat_s: float = 0.1,
         **bus_kwargs: Any,
     ) -> None:
+        # aliases the rig loop's config uses: mode=<timing> (zenoh's own mode is peer/router/
+        # client, a disjoint set, and is passed through), endpoint=<zenoh connect endpoint>
+        if bus_kwargs.get("mode") in ("auto", "realtime", "lockstep"):
+            timing = bus_kwargs.pop("mode")
+        if "endpoint" in bus_kwargs:
+            if interface != "zenoh":
+                raise ValueError(f"endpoint= is for interface 'zenoh', not {interface!r}")
+            bus_kwargs.setdefault("connect", bus_kwargs.pop("endpoint"))
         if timing not in ("auto", "realtime", "lockstep"):
             raise ValueError(f"timing = {timing!r} must be 'auto', 'realtime' or 'lockstep'")
         self._bus_args = dict(

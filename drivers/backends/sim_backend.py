@@ -29,7 +29,7 @@ from drivers.backends.base import AdSample, BackendError, IoBackend
 from drivers.backends.session import LoopSession, maintenance_requests, maintenance_result
 
 
-def _make_rig(config: Any, seed: int) -> Any:
+def _make_rig(config: Any, seed: int, watchdog_ms: float | None = None) -> Any:
     from virtual_hw.config import VirtualRigConfig, load_rig_config, validate_rig_config
     from virtual_hw.rig import VirtualRig
 
@@ -43,6 +43,10 @@ def _make_rig(config: Any, seed: int) -> Any:
         cfg = load_rig_config(config)
     else:
         raise TypeError(f"config = {config!r} must be a VirtualRigConfig, a dict or a TOML path")
+    if watchdog_ms is not None:
+        data = cfg.model_dump()
+        data.setdefault("watchdog", {})["timeout_ms"] = float(watchdog_ms)
+        cfg = validate_rig_config(data)
     return VirtualRig(cfg, seed=seed)
 
 
@@ -53,6 +57,8 @@ class SimBackend(IoBackend):
     :param seed: the rig's seed (a run is deterministic for a seed).
     :param rig: an existing ``virtual_hw.VirtualRig`` to drive instead.
     :param frame_faults: honour the rig's drop/delay/corrupt faults (default True).
+    :param mode: must be ``"lockstep"`` if given (the sim has no clock of its own).
+    :param watchdog_ms: override the rig config's watchdog timeout [ms].
     """
 
     name: ClassVar[str] = "sim"
@@ -64,7 +70,12 @@ class SimBackend(IoBackend):
         seed: int = 0,
         rig: Any = None,
         frame_faults: bool = True,
+        mode: str = "lockstep",
+        watchdog_ms: float | None = None,
     ) -> None:
+        if mode != "lockstep":
+            raise ValueError(f"mode = {mode!r}: the sim backend runs in lockstep only")
+        self._watchdog_ms = watchdog_ms
         self._config = config
         self._seed = int(seed)
         self._rig = rig
@@ -94,7 +105,7 @@ class SimBackend(IoBackend):
         if self._session is not None:
             return
         if self._rig is None:
-            self._rig = _make_rig(self._config, self._seed)
+            self._rig = _make_rig(self._config, self._seed, self._watchdog_ms)
         self._rig.lockstep = True
         gains = tuple(getattr(getattr(self._rig, "sensors", None), "ad_gains", (1,) * 5))
         self._session = LoopSession(gains)
