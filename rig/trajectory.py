@@ -128,7 +128,7 @@ class Chapter3Reference:
       P = 2 T_o + 4T. The thesis's windows fix the crossings: impact at ~2.7 s (Figs. 3.11(e),
       4.1(e): 2.6-2.95 s, switch at x_r = -0.1 m ~0.1 s earlier), leaving at ~8.05 s (Fig. 3.11(f):
       7.9-8.25 s), free motion tracked over 9-12.5 s (Fig. 3.11(c)), impacts again at ~34.9 s
-      (Fig. 3.19, 34.6-35.8 s window). With T_o = 4 s: crossing in at T_o/2 + T = 2.685 s, out
+      (Fig. 3.21(b), 34.6-35.8 s). With T_o = 4 s: crossing in at T_o/2 + T = 2.685 s, out
       at 3T_o/2 + 3T = 8.055 s, P = 10.74 s, impacts at 2.685 + n P (34.90 s for n = 3).
     - Fig. 4.5(b) puts the initial condition of axis 1 at x_1 ≈ -0.4 m (at rest), so the middle of
       the outer segment is a trough: T_o must be an even number of sine periods. We take 2 periods
@@ -137,7 +137,8 @@ class Chapter3Reference:
       period is the one free choice the figures leave (1 s, A = 0.028 m, would fit them as well);
       it is a parameter.
 
-    ``delay`` [s] shifts the whole signal: x_r(t) = canonical(t - delay).
+    ``delay`` [s] shifts the whole signal: x_r(t) = canonical(t - delay). ``_eval(t)`` is the
+    scalar fast path (a float tuple, a few microseconds) that the simulations call directly.
     """
 
     def __init__(

@@ -101,7 +101,7 @@ def test_reconstructed_timing_and_amplitudes():
     assert ref.crossing_in == pytest.approx(2.6849, abs=1e-4)  # Fig. 3.11(e): 2.6-2.95 s
     assert ref.crossing_out == pytest.approx(8.0547, abs=1e-4)  # Fig. 3.11(f): 7.9-8.25 s
     np.testing.assert_allclose(ref(0.0), [-ref.peak, 0.0, ref.amplitude * math.pi**2], atol=1e-12)
-    # periodic, and impacts again inside Fig. 3.19's 34.6-35.8 s window
+    # periodic, and impacts again inside Fig. 3.21(b)'s 34.6-35.8 s window
     np.testing.assert_allclose(ref(1.234), ref(1.234 + 3 * ref.period), atol=1e-10)
     assert 34.6 < ref.crossing_in + 3 * ref.period < 35.8
     t = np.linspace(0, 3 * ref.period, 30001)
