@@ -224,7 +224,10 @@ class ZenohBus(can.BusABC):
             config_file=config_file,
             config_json5=config_json5,
         )
-        self._session = zenoh.open(cfg)
+        try:
+            self._session = zenoh.open(cfg)
+        except Exception as exc:  # zenoh.ZError: bad endpoint, port in use, ...
+            raise can.CanInitializationError(f"zenoh session failed to open: {exc}") from exc
         try:
             self.node = _chunk("node", node or str(self._session.info.zid()))
             base = f"rig/{self.rig_id}"

@@ -100,6 +100,8 @@ def test_config_keys():
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is True
     with pytest.raises(ValueError, match="lease_ms"):
         make_config(lease_ms=1)
+    with pytest.raises(can.CanInitializationError, match="zenoh"):
+        ZenohBus(channel="x", listen="tcp/256.0.0.1:1")
     with pytest.raises(ValueError, match="channel"):
         ZenohBus(channel="a/b")
 
