@@ -323,5 +323,5 @@ def summary(metrics: dict[str, Any]) -> str:
         return f"Appendix B: no feasible (zeta, omega_n) on the grid ({n})."
     return (
         f"Appendix B optimum: zeta = {metrics['zeta']:.2f}, omega_n = {metrics['omega_n']:.2f} "
-        f"rad/s, cost = {metrics['cost']:.4g} ({n}; thesis: 0.80, 29.75, 9.87)"
+        f"rad/s, cost = {metrics['cost']:.4g} ({n}; thesis defaults: 0.80, 29.75, 9.87)"
     )
