@@ -203,7 +203,7 @@ class ZenohBus(can.BusABC):
     ) -> None:
         import zenoh
 
-        self.rig_id = _chunk("channel", str(channel))
+        self.rig_id = _chunk("channel", "default" if channel is None else str(channel))
         self.channel_info = f"zenoh rig/{self.rig_id}"
         self._rx: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
         self._closing = False

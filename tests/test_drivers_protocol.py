@@ -237,3 +237,30 @@ def test_random_frames_only_raise_protocol_error():
         accepted += 1
         assert p.decode(p.encode(f)) == f
     assert accepted > 0
+
+
+def test_all_4096_codes_exhaustively_against_the_dbc():
+    ad = DB.get_message_by_frame_id(p.AD_SAMPLE_ID)
+    da = DB.get_message_by_frame_id(p.DA_COMMAND_ID)
+    for code in range(4096):
+        f = p.AdSampleFrame(code & 0xF, (code, 4095 - code, code, 4095 - code, code))
+        data = p.encode_payload(f)[1]
+        assert ad.decode(data, scaling=False) == {
+            "counter": code & 0xF,
+            "ch0": code,
+            "ch1": 4095 - code,
+            "ch2": code,
+            "ch3": 4095 - code,
+            "ch4": code,
+        }
+        assert p.decode_payload(p.AD_SAMPLE_ID, data) == f
+        d = p.DaCommand(code & 0xF, (code, 4095 - code))
+        data = p.encode_payload(d)[1]
+        assert da.decode(data, scaling=False) == {
+            "counter": code & 0xF,
+            "da0": code,
+            "da1": 4095 - code,
+            "zero": 0,
+            "arm": 0,
+        }
+        assert p.decode_payload(p.DA_COMMAND_ID, data) == d
