@@ -239,6 +239,7 @@ def check(
     unit: str,
     nominal_gain: float | None = None,
     repeat: Repeatability | None = None,
+    hint: str = "more points or more samples per point",
 ) -> Verdict:
     """Check ``fit`` (and the repeated points ``repeat``) against ``tol``; reasons name the
     signal, the measured figure and the limit it broke."""
@@ -276,7 +277,7 @@ def check(
     if tol.max_gain_rel_stderr is not None and fit.gain_rel_stderr > tol.max_gain_rel_stderr:
         v.fail(
             f"{signal}: gain uncertainty {100 * fit.gain_rel_stderr:.3g} % (1 sigma) exceeds "
-            f"{100 * tol.max_gain_rel_stderr:.3g} % (more points or more samples per point)"
+            f"{100 * tol.max_gain_rel_stderr:.3g} % ({hint})"
         )
     if (
         tol.max_offset_stderr is not None

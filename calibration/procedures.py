@@ -745,7 +745,13 @@ class GaugeProcedure(Procedure):
         rep_pts = [p for p in loaded if p.step.tag == "repeat"]
         rep = repeatability([gain * (p.x - v0) for p in rep_pts]) if len(rep_pts) >= 2 else None
         verdict = check(
-            fit, self.tolerance, signal="F1", unit="N", nominal_gain=NOMINAL["F1"][0], repeat=rep
+            fit,
+            self.tolerance,
+            signal="F1",
+            unit="N",
+            nominal_gain=NOMINAL["F1"][0],
+            repeat=rep,
+            hint="more presses: the gauge reads each contact within +-10 %",
         )
         res_ = SignalResult(
             "F1",
@@ -995,6 +1001,7 @@ class MotorProcedure(Procedure):
             unit="N m",
             nominal_gain=-1.0 / NOMINAL[self.signal][0],
             repeat=rep,
+            hint="more contacts: each contact reads the gauge within +-10 %",
         )
         if lost > 0.2 * len(pts):
             verdict.fail(f"{self.signal}: the tip left the wall in {lost} of {len(pts)} contacts")

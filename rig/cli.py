@@ -13,6 +13,7 @@ import typer
 
 COMMAND_MODULES: list[str] = [
     "rig.sim.cli",
+    "calibration.cli",
 ]
 
 app = typer.Typer(

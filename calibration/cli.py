@@ -1,0 +1,244 @@
+"""``rig calibrate``: calibrate the rig's signals and write the driver layer's calibration file.
+
+Against a virtual rig (started here as its own process, like ``rig run`` does, or in-process with
+``--backend sim``) a scripted operator performs the bench actions; on a real rig (``--connect``)
+a person answers the prompts on the console (``--operator console``). A calibration that fails its
+tolerance is not written: the reasons are printed and the exit status is 1.
+
+Exit status: 0 written; 1 a tolerance failed (nothing written); 2 bad options; 3 the rig could not
+be reached or a measurement failed; 4 aborted by the operator.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+SIGNAL_HELP = "q1 q2 q1_dot q2_dot F1 tau1 tau2"
+
+
+def _parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``SIGNAL.param=value`` (e.g. ``F1.repeats=10``, ``tau1.contacts=20``) -> overrides."""
+    from rig.config import parse_value
+
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        sig, dot, param = key.strip().partition(".")
+        if not sep or not dot or not param:
+            raise typer.BadParameter(f"--set {item!r} must be SIGNAL.param=value (F1.repeats=10)")
+        value = parse_value(raw.strip())
+        if isinstance(value, list):
+            value = tuple(value)
+        out.setdefault(sig, {})[param] = value
+    return out
+
+
+def _split_signals(values: list[str] | None) -> list[str] | None:
+    if not values:
+        return None
+    out: list[str] = []
+    for v in values:
+        out += [s for s in v.replace(",", " ").split() if s]
+    return out or None
+
+
+def calibrate_cmd(
+    signals: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--signals", "-s", help=f"Signals to calibrate (comma list or repeat): {SIGNAL_HELP}."
+        ),
+    ] = None,
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Calibration file to write (TOML).")
+    ] = Path("calibration.toml"),
+    base: Annotated[
+        Path | None,
+        typer.Option(
+            "--base", help="Start from this calibration file (signals not calibrated are kept)."
+        ),
+    ] = None,
+    backend: Annotated[
+        str, typer.Option("--backend", help="I/O backend: can | sim | an installed NAME.")
+    ] = "can",
+    connect: Annotated[
+        bool, typer.Option("--connect", help="Use a rig that is already running (else start one).")
+    ] = False,
+    transport: Annotated[
+        str, typer.Option("--transport", help="Carrier of the can backend: can | zenoh.")
+    ] = "can",
+    can_interface: Annotated[
+        str, typer.Option("--can-interface", help="python-can interface (udp_multicast, ...).")
+    ] = "udp_multicast",
+    can_channel: Annotated[
+        str | None, typer.Option("--can-channel", help="python-can channel (default: a free one).")
+    ] = None,
+    can_port: Annotated[
+        int | None, typer.Option("--can-port", help="udp_multicast port (default: a free one).")
+    ] = None,
+    endpoint: Annotated[
+        str | None, typer.Option("--endpoint", help="Zenoh endpoint of the rig (tcp/HOST:PORT).")
+    ] = None,
+    mode: Annotated[
+        str,
+        typer.Option(
+            "--mode", help="Timing of a virtual rig started here: lockstep (fast) | realtime."
+        ),
+    ] = "lockstep",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of a virtual rig started here.")] = 1,
+    virtual_config: Annotated[
+        Path | None,
+        typer.Option("--virtual-config", help="virtual-hw --config TOML for the virtual rig."),
+    ] = None,
+    rig_id: Annotated[
+        str | None, typer.Option("--rig-id", help="Rig id written into the file (and zenoh key).")
+    ] = None,
+    operator: Annotated[
+        str | None,
+        typer.Option(
+            "--operator",
+            help="scripted (bench actions on a virtual rig) | console (a person answers prompts). "
+            "Default: scripted unless --connect.",
+        ),
+    ] = None,
+    operator_name: Annotated[
+        str | None, typer.Option("--operator-name", help="Name recorded in the file.")
+    ] = None,
+    tacho_method: Annotated[
+        str,
+        typer.Option("--tacho-method", help="rate (known spin rates) | pot (differentiated pot)."),
+    ] = "rate",
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Procedure parameter SIGNAL.param=value, e.g. F1.repeats=20, tau1.contacts=10, "
+            "q1.angles=[0.5,1.0,1.5].",
+        ),
+    ] = None,
+    rate: Annotated[
+        float, typer.Option("--rate", help="Sample rate of the measurements [Hz].")
+    ] = 1000.0,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Only the summary.")] = False,
+) -> None:
+    """Calibrate potentiometers, tachos, strain gauge and motor channels; write the file.
+
+    Runs the procedures (AD channel offsets, q1 q2, q1_dot q2_dot, F1, tau1 tau2), fits each by
+    least squares, checks its tolerance, and writes the calibration file of the driver layer
+    (with a report of every point as FILE.report.json). `rig run --calibration FILE` uses it.
+    """
+    from rich.console import Console
+
+    from calibration.procedures import (
+        CalibrationAbortedError,
+        CalibrationError,
+        Context,
+        Sampler,
+        calibrate,
+        default_procedures,
+    )
+    from calibration.prompts import ConsoleOperator, ScriptedOperator
+    from calibration.session import RigConnection, RigLink, build_calibration, report_dict
+    from drivers.calibration_file import CalibrationError as FileError
+    from drivers.calibration_file import load_calibration, save_calibration
+
+    console = Console(stderr=True, highlight=False)
+    say = console.print
+    if backend not in ("can", "sim") and not connect:
+        connect = True  # a third-party backend is a real rig
+    op_kind = operator or ("console" if connect else "scripted")
+    if op_kind not in ("scripted", "console"):
+        say(f"[red]--operator {op_kind!r} must be scripted or console[/]")
+        raise typer.Exit(2)
+    if mode not in ("lockstep", "realtime"):
+        say(f"[red]--mode {mode!r} must be lockstep or realtime[/]")
+        raise typer.Exit(2)
+    try:
+        overrides = _parse_sets(list(set_ or []))
+        procs = default_procedures(
+            _split_signals(signals), tacho_method=tacho_method, overrides=overrides
+        )
+    except (ValueError, TypeError, typer.BadParameter) as exc:
+        say(f"[red]bad option:[/] {exc}")
+        raise typer.Exit(2) from None
+    base_cal = None
+    if base is not None:
+        try:
+            base_cal = load_calibration(base)
+        except FileError as exc:
+            say(f"[red]{exc}[/]")
+            raise typer.Exit(2) from None
+    conn = RigConnection(
+        backend=backend,
+        connect=connect,
+        transport=transport,
+        can_interface=can_interface,
+        can_channel=can_channel,
+        can_port=can_port,
+        endpoint=endpoint,
+        mode=mode,
+        seed=seed,
+        virtual_config=str(virtual_config) if virtual_config else None,
+        rig_id=rig_id or (base_cal.rig_id if base_cal else "virtual"),
+    )
+    ctx = Context.from_calibration(base_cal) if base_cal is not None else Context()
+    log = None if quiet else (lambda s: say(s))
+    out = Path(out)
+    try:
+        with RigLink(conn) as link:
+            say(f"rig: {link.conn.describe()}; operator: {op_kind}")
+            be = link.backend
+            sampler = Sampler(be, period_s=1.0 / rate)
+            sampler.start()
+            op = ScriptedOperator(be, log=None) if op_kind == "scripted" else ConsoleOperator()
+            if op_kind == "scripted":
+                op.notify = log or (lambda s: None)  # type: ignore[method-assign]
+
+            def on_result(r) -> None:
+                colour = "green" if r.ok else "red"
+                say(f"[{colour}]{r.summary()}[/]")
+                if not quiet:
+                    for n in r.notes:
+                        say(f"    {n}")
+
+            report = calibrate(procs, sampler, op, ctx, on_result=on_result)
+    except CalibrationAbortedError as exc:
+        say(f"[yellow]aborted:[/] {exc}; nothing written")
+        raise typer.Exit(4) from None
+    except (CalibrationError, Exception) as exc:
+        say(f"[red]calibration failed:[/] {type(exc).__name__}: {exc}; nothing written")
+        raise typer.Exit(3) from None
+    if not report.ok:
+        say(f"[red]calibration NOT written to {out}: tolerance not met[/]")
+        for reason in report.failures:
+            say(f"  - {reason}")
+        raise typer.Exit(1)
+    cal = build_calibration(
+        report,
+        rig_id=conn.rig_id,
+        operator=operator_name or ("scripted operator" if op_kind == "scripted" else _user()),
+        base=base_cal,
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_calibration(cal, out)
+    rep_path = out.with_name(out.name + ".report.json")
+    rep_path.write_text(json.dumps(report_dict(report, cal), indent=2) + "\n")
+    say(f"[green]wrote {out}[/] ({cal.content_hash}); report {rep_path}")
+    typer.echo(str(out))
+
+
+def _user() -> str:
+    import getpass
+
+    try:
+        return getpass.getuser()
+    except Exception:
+        return "operator"
+
+
+def register(app: typer.Typer) -> None:
+    app.command("calibrate")(calibrate_cmd)
