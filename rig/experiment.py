@@ -142,6 +142,10 @@ class VirtualRigSection(BaseModel):
     )
     extra_args: list[str] = Field(default_factory=list, description="more virtual-hw arguments")
     stop_timeout_s: float = Field(5.0, description="SIGTERM, then SIGKILL after this [s]")
+    sched_fifo: bool = Field(
+        True, description="run the virtual rig SCHED_FIFO in real time (when permitted)"
+    )
+    priority: int = Field(45, description="its SCHED_FIFO priority (below the loop's 50)")
 
 
 class SafetySection(BaseModel):

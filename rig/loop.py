@@ -372,7 +372,7 @@ class ControlLoop:
                 self.missed += 1
                 if self._missing_since is None:
                     self._missing_since = self.cycles
-                    self._event("fault", f"missed sample at cycle {self.cycles}")
+                    self._event("fault", "missed sample", first_cycle=self.cycles)
                 rec[ix["valid"]] = 0.0
                 rec[ix["t"]] = self.t + P * (sup.consecutive_missed + 1)
                 rec[ix["timing.lateness_us"]] = lateness_us
@@ -510,23 +510,29 @@ class ControlLoop:
 
 
 def backend_options(config: ExperimentConfig) -> dict[str, Any]:
-    """Keyword options for ``drivers.backends.load_backend`` from the ``[backend]`` section."""
+    """Keyword options for ``drivers.backends.load_backend`` from the ``[backend]`` section.
+
+    ``can``: python-can names (``interface``, ``channel``, udp_multicast ``port``; Zenoh:
+    ``channel`` = the rig id and ``endpoint`` to connect to) and ``mode`` = the timing (a rig we
+    connect to is asked: ``auto``). ``sim``: the in-process virtual rig (lockstep only).
+    """
     b = config.backend
     opts: dict[str, Any] = {}
     if b.name == "can":
         if b.transport == "zenoh":
             opts["interface"] = "zenoh"
+            opts["channel"] = b.can_channel or config.run.rig_id
             if b.endpoint:
                 opts["endpoint"] = b.endpoint
-            if b.can_channel:
-                opts["channel"] = b.can_channel
         else:
             opts["interface"] = b.can_interface
             if b.can_channel:
                 opts["channel"] = b.can_channel
-        opts["mode"] = config.run.mode
+            if b.can_port:
+                opts["port"] = b.can_port
+        opts["mode"] = "auto" if b.connect else config.run.mode
     elif b.name == "sim":
-        opts["mode"] = config.run.mode
+        opts["mode"] = "lockstep"
         opts["seed"] = config.run.seed
         if config.virtual_rig.config:
             opts["config"] = config.virtual_rig.config

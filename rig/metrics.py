@@ -15,7 +15,9 @@ Windows (the definitions every number below depends on):
 * **force window**: from ``force_settle_s`` (default 0.5 s: longer than the -kp gate's rise
   delay t1 = 0.29 s plus the impact transient) after the impact until the end of the episode
   (L falls). ``force_mean_error_N``, ``force_rms_error_N``, ``force_mean_N``, ``force_std_N``
-  are over the force windows of all episodes.
+  are over the force windows of all episodes; ``force_adapted_*`` the same over the episodes
+  after the first one (the first contact is where k_hat adapts from theta_hat(0) = 1e-3, i.e.
+  k_hat = 1e3 N/m, towards the wall's stiffness; DESIGN.md §9's "after the first impact").
 * **impact transient**: from the impact to the start of the force window;
   ``force_peak_N`` is the most negative F1 of the run, ``force_overshoot_pct`` the worst
   ``(|min F1| - |F_d|) / |F_d|`` over the impact transients (0 when none exceeds F_d).
@@ -23,7 +25,9 @@ Windows (the definitions every number below depends on):
   alpha dynamics ``alpha_ddot + 2 lambda alpha_dot + lambda^2 alpha`` have decayed), not in
   contact, and t >= ``start_settle_s`` (default 0.5 s: the initial transient from where the arm
   stands to the reference). ``tracking_rms_m`` / ``tracking_max_m`` are per axis,
-  ``x_i - x_ri`` over the free-motion samples.
+  ``x_i - x_ri`` over the free-motion samples, from the *measured* x (12-bit potentiometers:
+  one code is 1e-3 rad, about 0.2-0.5 mm of x, so the raw maximum is a noise maximum);
+  ``tracking_max_smoothed_m`` is the maximum of the error averaged over a centred 10 ms window.
 * ``tracking_contact_rms_m``: axis-2 (sliding) error ``x2 - x_r2`` over the force windows.
 * ``k_hat_settle_s``: the first time after which k_hat stays within ``k_band`` (5 %) of
   ``k_hat_final``.
@@ -122,6 +126,7 @@ def compute_metrics(
 
     # ---- force -------------------------------------------------------------------------------
     force_mask = np.zeros_like(t, dtype=bool)
+    adapted_mask = np.zeros_like(t, dtype=bool)
     overshoots: list[float] = []
     impacts: list[float] = []
     for a, b in _episodes(L):
@@ -133,6 +138,8 @@ def compute_metrics(
         settle = np.flatnonzero(t[i0:b] >= t[i0] + force_settle_s)
         i1 = i0 + int(settle[0]) if settle.size else b
         force_mask[i1:b] = True
+        if len(impacts) > 1:
+            adapted_mask[i1:b] = True
         if i1 > i0:
             peak = float(np.min(F[i0:i1]))
             overshoots.append(max(0.0, (abs(peak) - abs(F_d)) / abs(F_d) * 100.0))
@@ -152,24 +159,35 @@ def compute_metrics(
         for k in ("force_mean_N", "force_std_N", "force_mean_error_N", "force_rms_error_N"):
             out[k] = None
         out["force_window_s"] = 0.0
+    Fa = F[adapted_mask]
+    out["force_adapted_mean_N"] = _f(np.mean(Fa)) if Fa.size else None
+    out["force_adapted_std_N"] = _f(np.std(Fa)) if Fa.size else None
+    out["force_adapted_mean_error_N"] = _f(np.mean(Fa - F_d)) if Fa.size else None
 
     # ---- tracking ----------------------------------------------------------------------------
     since_L = _time_since_off(t, L)
     free = (since_L >= free_settle_s) & ~contact & (t >= t[0] + start_settle_s)
-    rms, mx = [], []
+    rms, mx, mxs = [], [], []
+    dt_med = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    win = max(1, round(0.010 / dt_med)) if dt_med > 0 else 1
     for i in range(1, n_axes + 1):
         x = _get(cols, f"state.x{i}")
         xr = _get(cols, f"reference.x_r{i}")
         if x is None or xr is None:
             rms.append(None)
             mx.append(None)
+            mxs.append(None)
             continue
-        e = (x[valid] - xr[valid])[free]
+        e_all = x[valid] - xr[valid]
+        e = e_all[free]
         e = e[np.isfinite(e)]
         rms.append(_f(np.sqrt(np.mean(e**2))) if e.size else None)
         mx.append(_f(np.max(np.abs(e))) if e.size else None)
+        smooth = np.convolve(np.nan_to_num(e_all), np.ones(win) / win, mode="same")[free]
+        mxs.append(_f(np.max(np.abs(smooth))) if smooth.size else None)
     out["tracking_rms_m"] = rms
     out["tracking_max_m"] = mx
+    out["tracking_max_smoothed_m"] = mxs
     out["free_motion_s"] = _f(free.sum() * (np.median(np.diff(t)) if t.size > 1 else 0.0))
     x2 = _get(cols, "state.x2")
     xr2 = _get(cols, "reference.x_r2")
@@ -259,8 +277,11 @@ def summary_lines(m: Mapping[str, Any]) -> list[str]:
         f"rms error {fmt(m.get('force_rms_error_N'), 1, ' N')}, "
         f"peak {fmt(m.get('force_peak_N'), 1, ' N', 2)}, "
         f"overshoot {fmt(m.get('force_overshoot_pct'), 1, ' %', 1)}",
+        f"  after 1st contact: mean {fmt(m.get('force_adapted_mean_N'), 1, ' N')}, "
+        f"std {fmt(m.get('force_adapted_std_N'), 1, ' N')}",
         f"free-motion track  : rms {fmt(m.get('tracking_rms_m'), 1e3, ' mm')}, "
-        f"max {fmt(m.get('tracking_max_m'), 1e3, ' mm')}",
+        f"max {fmt(m.get('tracking_max_m'), 1e3, ' mm')} "
+        f"(10 ms smoothed {fmt(m.get('tracking_max_smoothed_m'), 1e3, ' mm')})",
         f"k_hat              : final {fmt(m.get('k_hat_final'), 1, ' N/m', 0)}, "
         f"settled (5 %) at {fmt(m.get('k_hat_settle_s'), 1, ' s', 2)}",
         f"timing             : lateness p50/p99 {fmt(m.get('lateness_p50_us'), 1, '', 0)}/"

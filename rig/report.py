@@ -67,9 +67,11 @@ def run_metrics(
         m["stop_reason"] = "killed"
         m["stop_message"] = f"the log ends at t = {last:.3f} s without a stop event"
         faults.append(m["stop_message"])
-    # de-duplicate, keep order
-    seen: set[str] = set()
-    m["faults"] = [f for f in faults if not (f in seen or seen.add(f))]
+    # one entry per distinct message, with its count ("missed sample (x12)")
+    counts: dict[str, int] = {}
+    for f in faults:
+        counts[f] = counts.get(f, 0) + 1
+    m["faults"] = [f if n == 1 else f"{f} (x{n})" for f, n in counts.items()]
     m["backend"] = config.backend.name
     m["transport"] = config.backend.transport if config.backend.name == "can" else None
     if extra:

@@ -129,17 +129,32 @@ def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:
 # --------------------------------------------------------------------------------------------
 
 
-def _child_preexec() -> None:  # pragma: no cover - runs in the child between fork and exec
-    with contextlib.suppress(Exception):
-        import ctypes
+def _child_preexec(fifo_priority: int = 0) -> Callable[[], None]:
+    """Runs in the child between fork and exec: die with the parent; optional SCHED_FIFO."""
 
-        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    def preexec() -> None:  # pragma: no cover - runs in the child
+        with contextlib.suppress(Exception):
+            import ctypes
+
+            ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        if fifo_priority > 0:
+            with contextlib.suppress(Exception):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
+
+    return preexec
 
 
 class ManagedProcess:
     """A child process in its own session, dying with us, stopped with a timeout."""
 
-    def __init__(self, name: str, cmd: list[str], log_path: Path | None, **popen: Any) -> None:
+    def __init__(
+        self,
+        name: str,
+        cmd: list[str],
+        log_path: Path | None,
+        fifo_priority: int = 0,
+        **popen: Any,
+    ) -> None:
         self.name = name
         self.cmd = cmd
         self.log_path = log_path
@@ -152,7 +167,7 @@ class ManagedProcess:
             stdout=popen.pop("stdout", self._log),
             stderr=popen.pop("stderr", self._log),
             start_new_session=True,
-            preexec_fn=_child_preexec if sys.platform.startswith("linux") else None,
+            preexec_fn=_child_preexec(fifo_priority) if sys.platform.startswith("linux") else None,
             env=env,
             **popen,
         )
@@ -207,7 +222,11 @@ def virtual_hw_command(config: ExperimentConfig) -> list[str]:
 
 
 def start_virtual_rig(config: ExperimentConfig, log_path: Path | None) -> ManagedProcess:
-    return ManagedProcess("virtual-hw", virtual_hw_command(config), log_path)
+    """The virtual rig stands in for hardware, so it gets SCHED_FIFO when permitted (and when
+    the run is real time): an emulated card that answers late is not what a real card does."""
+    vr = config.virtual_rig
+    prio = vr.priority if (vr.sched_fifo and config.run.mode == "realtime") else 0
+    return ManagedProcess("virtual-hw", virtual_hw_command(config), log_path, fifo_priority=prio)
 
 
 # --------------------------------------------------------------------------------------------
@@ -375,6 +394,7 @@ def execute_run(
     pump = LogPump(ring, writer, on_rows=on_rows)
     events: list[dict[str, Any]] = []
     ev_queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+    shown: dict[str, int] = {}
 
     def record_event(ev: dict[str, Any]) -> None:
         events.append(ev)
@@ -384,7 +404,12 @@ def execute_run(
         if kind == "fault" and telemetry is not None:
             telemetry.note_fault()
         if kind in ("fault", "warning"):
-            say(f"[yellow]{kind}:[/] {ev.get('message')}")
+            key = f"{kind}:{ev.get('message')}"
+            shown[key] = shown.get(key, 0) + 1
+            if shown[key] <= 3:
+                say(f"[yellow]{kind}:[/] {ev.get('message')} (t = {ev.get('t') or 0:.3f} s)")
+            elif shown[key] == 4:
+                say(f"[yellow]{kind}:[/] {ev.get('message')}: further ones counted, not printed")
         elif kind == "stop":
             reason = (ev.get("data") or {}).get("reason")
             colour = "green" if reason == "end" else "red"
