@@ -146,7 +146,7 @@ def calibrate_cmd(
     from drivers.calibration_file import CalibrationError as FileError
     from drivers.calibration_file import load_calibration, save_calibration
 
-    console = Console(stderr=True, highlight=False)
+    console = Console(stderr=True, highlight=False, soft_wrap=True)
     say = console.print
     if backend not in ("can", "sim") and not connect:
         connect = True  # a third-party backend is a real rig

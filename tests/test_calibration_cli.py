@@ -1,0 +1,143 @@
+"""``rig calibrate`` end to end: the file it writes, what it refuses, the virtual rig process."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from drivers.calibration_file import load_calibration
+from rig.cli import app
+
+VR_TOML = """
+[sensors.F1]
+gain_error = 0.08
+offset_error = 0.1
+[sensors.q1]
+gain_error = -0.04
+offset_error = 0.03
+[sensors.q2]
+gain_error = 0.03
+offset_error = -0.02
+[sensors.q1_dot]
+gain_error = 0.05
+offset_error = 0.02
+[sensors.q2_dot]
+gain_error = -0.05
+offset_error = -0.015
+"""
+
+
+@pytest.fixture
+def vr_config(tmp_path: Path) -> Path:
+    p = tmp_path / "rig.toml"
+    p.write_text(VR_TOML)
+    return p
+
+
+def true_scaling(path: Path, seed: int = 1) -> dict[str, tuple[float, float]]:
+    from virtual_hw.config import load_rig_config
+    from virtual_hw.rig import VirtualRig
+
+    return VirtualRig(load_rig_config(path), seed=seed).sensors.true_scaling()
+
+
+def invoke(*args: str):
+    return CliRunner().invoke(app, ["calibrate", *args], catch_exceptions=False)
+
+
+def test_calibrate_sim_writes_a_loadable_file_with_the_true_scaling(tmp_path, vr_config):
+    out = tmp_path / "cal.toml"
+    r = invoke(
+        "--backend", "sim", "--virtual-config", str(vr_config), "-s", "q1,q2", "-o", str(out)
+    )
+    assert r.exit_code == 0, r.output
+    cal = load_calibration(out)
+    truth = true_scaling(vr_config)
+    for s in ("q1", "q2"):
+        sig = getattr(cal.signals, s)
+        assert sig.gain == pytest.approx(truth[s][0], rel=1e-3)
+        assert abs(sig.offset - truth[s][1]) < 0.002
+        assert "known angles" in sig.method
+    assert cal.signals.F1.gain == 9.0 and "thesis default" in cal.signals.F1.method
+    assert cal.operator == "scripted operator" and cal.rig_id == "virtual"
+    report = json.loads((tmp_path / "cal.toml.report.json").read_text())
+    assert report["content_hash"] == cal.content_hash
+    assert len(report["signals"]["q1"]["fit_points"]) == 6
+
+
+def test_failed_tolerance_writes_nothing_and_says_why(tmp_path, vr_config):
+    out = tmp_path / "cal.toml"
+    r = invoke(
+        "--backend", "sim", "--virtual-config", str(vr_config), "-s", "F1", "-o", str(out),
+        "--set", "F1.repeats=1", "--set", "F1.repeat_count=3",
+    )  # fmt: skip
+    assert r.exit_code == 1
+    assert not out.exists()
+    assert "NOT written" in r.output and "F1: gain uncertainty" in r.output
+
+
+def test_base_file_keeps_the_signals_not_recalibrated(tmp_path, vr_config):
+    first = tmp_path / "a.toml"
+    assert invoke("--backend", "sim", "-s", "q1", "-o", str(first)).exit_code == 0
+    second = tmp_path / "b.toml"
+    r = invoke(
+        "--backend", "sim", "--virtual-config", str(vr_config), "-s", "q2", "--base", str(first),
+        "-o", str(second),
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    a, b = load_calibration(first), load_calibration(second)
+    assert b.signals.q1 == a.signals.q1
+    assert b.signals.q2.gain != a.signals.q2.gain
+
+
+def _valid_text(tmp_path: Path) -> str:
+    out = tmp_path / "ok.toml"
+    assert invoke("--backend", "sim", "-s", "q1", "-o", str(out)).exit_code == 0
+    return out.read_text()
+
+
+@pytest.mark.parametrize(
+    ("mutate", "field"),
+    [
+        (lambda t: t.replace("[signals.tau2]", "[ignored_tau2]"), "signals"),
+        (lambda t: t.replace("gain = 9.0", "gain = -9.0"), "signals.F1.gain"),
+        (lambda t: t.replace('unit = "N/V"', 'unit = "V/N"'), "signals.F1.unit"),
+        (lambda t: t + "\n[[[ broken\n", "not valid TOML"),
+    ],
+    ids=["missing-signal", "negative-gain", "wrong-unit", "broken-toml"],
+)
+def test_bad_calibration_file_is_refused_naming_the_field(tmp_path, mutate, field):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(mutate(_valid_text(tmp_path)))
+    r = invoke("--backend", "sim", "-s", "q1", "--base", str(bad), "-o", str(tmp_path / "x.toml"))
+    assert r.exit_code == 2
+    assert field in r.output
+    assert not (tmp_path / "x.toml").exists()
+
+
+def test_unknown_signal_is_a_usage_error(tmp_path):
+    r = invoke("--backend", "sim", "-s", "q3", "-o", str(tmp_path / "x.toml"))
+    assert r.exit_code == 2 and "unknown signal" in r.output
+
+
+@pytest.mark.parametrize("transport", ["can", "zenoh"])
+def test_calibrate_against_a_virtual_rig_process(tmp_path, vr_config, transport):
+    """`rig calibrate` starts virtual-hw as its own process (like `rig run`), calibrates
+    through the drivers only, and stops it."""
+    out = tmp_path / "cal.toml"
+    r = invoke(
+        "--transport", transport, "--virtual-config", str(vr_config), "-s", "q1,q2_dot",
+        "-o", str(out), "--set", "q2_dot.rates=[1.0,-1.0,2.0,-2.0]",
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    cal = load_calibration(out)
+    truth = true_scaling(vr_config)
+    assert cal.signals.q1.gain == pytest.approx(truth["q1"][0], rel=1e-3)
+    assert cal.signals.q2_dot.gain == pytest.approx(truth["q2_dot"][0], rel=3e-3)
+    assert abs(cal.signals.q2_dot.offset - truth["q2_dot"][1]) < 0.02
+    with open(out, "rb") as fh:
+        assert tomllib.load(fh)["format_version"] == 1
