@@ -1,0 +1,515 @@
+"""``virtual-hw`` as a separate process, talked to only through ``drivers`` (issue 3 acceptance).
+
+Every test runs once over python-can ``udp_multicast`` and once over Zenoh (``drivers.zenoh_bus``
+as the python-can interface ``zenoh``), with its own multicast group/port or loopback TCP port.
+The rig processes are module fixtures, always terminated (terminate, wait, kill) also on failure.
+Time checks use the rig's own clock (hardware timestamps, PING), never the wall clock.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from drivers import protocol as p
+from drivers.backends import load_backend
+from drivers.backends.can_backend import free_udp_multicast_config
+from drivers.card import code_to_volts, volts_to_code
+from drivers.signals import SignalMap
+
+pytestmark = pytest.mark.slow
+
+TRANSPORTS = ("udp_multicast", "zenoh")
+DT = 1e-3  # control period [s]
+K_WALL = 1e4  # default wall stiffness [N/m]
+FRICTIONLESS = """
+[plant]
+viscous = [0.0, 0.0]
+coulomb = [0.0, 0.0]
+stiction = [0.0, 0.0]
+"""
+
+
+# -- the independent model: Lanzon's arm as uniform rods, closed form (not the rig's URDF) --------
+M1, M2, L1, L2 = 0.484, 0.260, 0.30, 0.27
+BETA, CO = -math.pi / 2, (-0.532, -0.210)
+
+
+def arm_rhs(_t: float, y: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Planar 2R arm, links uniform rods (lc = l/2, I = m l^2/12), no gravity, no friction."""
+    _, q2, w1, w2 = y
+    lc1, lc2 = L1 / 2, L2 / 2
+    i1, i2 = M1 * L1**2 / 12, M2 * L2**2 / 12
+    c2, s2 = math.cos(q2), math.sin(q2)
+    h11 = M1 * lc1**2 + i1 + M2 * (L1**2 + lc2**2 + 2 * L1 * lc2 * c2) + i2
+    h12 = M2 * (lc2**2 + L1 * lc2 * c2) + i2
+    h22 = M2 * lc2**2 + i2
+    h = M2 * L1 * lc2 * s2
+    b = np.array([-h * (2 * w1 * w2 + w2**2), h * w1**2])
+    qdd = np.linalg.solve(np.array([[h11, h12], [h12, h22]]), tau - b)
+    return np.array([w1, w2, qdd[0], qdd[1]])
+
+
+def integrate_arm(q0: tuple[float, float], tau: np.ndarray, T: float) -> np.ndarray:
+    sol = solve_ivp(arm_rhs, (0.0, T), [*q0, 0.0, 0.0], args=(tau,), rtol=1e-10, atol=1e-12)
+    return sol.y[:, -1]
+
+
+def task_x(q1: float, q2: float) -> tuple[float, float]:
+    """Appendix D JointToTask position: x = CO + R(beta) xo."""
+    xo1 = L1 * math.cos(q1) + L2 * math.cos(q1 + q2)
+    xo2 = L1 * math.sin(q1) + L2 * math.sin(q1 + q2)
+    c, s = math.cos(BETA), math.sin(BETA)
+    return CO[0] + c * xo1 - s * xo2, CO[1] + s * xo1 + c * xo2
+
+
+def ik(x1: float, x2: float) -> tuple[float, float]:
+    """Joint angles (elbow q2 > 0) for compliance-frame point (x1, x2)."""
+    c, s = math.cos(BETA), math.sin(BETA)
+    d1, d2 = x1 - CO[0], x2 - CO[1]
+    xo1, xo2 = c * d1 + s * d2, -s * d1 + c * d2
+    c2 = (xo1**2 + xo2**2 - L1**2 - L2**2) / (2 * L1 * L2)
+    q2 = math.acos(c2)
+    q1 = math.atan2(xo2, xo1) - math.atan2(L2 * math.sin(q2), L1 + L2 * math.cos(q2))
+    return q1, q2
+
+
+def f32(x: float) -> float:
+    """What a float survives as in a MAINT_REQUEST (float32)."""
+    return float(np.float32(x))
+
+
+# -- processes -------------------------------------------------------------------------------------
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Carrier:
+    """How to reach one rig: the virtual-hw arguments and the drivers/python-can bus keywords."""
+
+    transport: str
+    rig_args: list[str]
+    bus_kwargs: dict
+
+    def raw_bus(self) -> can.BusABC:
+        kw = dict(self.bus_kwargs)
+        if self.transport == "zenoh":
+            bus = can.Bus(**kw, close_timeout=1.0)
+            assert bus.wait_for_peer(10.0)
+            return bus
+        return can.Bus(**kw)
+
+
+def make_carrier(transport: str, rig_id: str) -> Carrier:
+    if transport == "udp_multicast":
+        cfg = free_udp_multicast_config()
+        args = ["--transport", "can", "--can-interface", "udp_multicast"]
+        args += ["--can-channel", cfg["channel"], "--can-port", str(cfg["port"])]
+        return Carrier(transport, args, cfg)
+    ep = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    args = ["--transport", "zenoh", "--endpoint", ep, "--rig-id", rig_id]
+    return Carrier(transport, args, {"interface": "zenoh", "channel": rig_id, "connect": ep})
+
+
+@dataclass
+class RigProcess:
+    carrier: Carrier
+    proc: subprocess.Popen
+    lines: list[str] = field(default_factory=list)
+
+    @property
+    def log(self) -> str:
+        return "".join(self.lines)
+
+    def backend(self, **kw):
+        be = load_backend("can", **self.carrier.bus_kwargs, open_timeout_s=10.0, **kw)
+        be.open()
+        return be
+
+
+@contextmanager
+def virtual_hw(carrier: Carrier, *extra: str, ready_timeout: float = 60.0) -> Iterator[RigProcess]:
+    cmd = [sys.executable, "-m", "virtual_hw", *carrier.rig_args, *extra]
+    proc = subprocess.Popen(
+        cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
+    rp = RigProcess(carrier, proc)
+    ready = threading.Event()
+
+    def reader() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            rp.lines.append(line)
+            if "serving on" in line:
+                ready.set()
+
+    threading.Thread(target=reader, daemon=True).start()
+    try:
+        deadline = time.monotonic() + ready_timeout
+        while not ready.wait(0.1):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"virtual-hw did not start (rc {proc.poll()}):\n{rp.log}")
+        yield rp
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+
+
+def _config_file(tmp_path_factory, text: str) -> str:
+    path = Path(tmp_path_factory.mktemp("vhw")) / "rig.toml"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.fixture(scope="module", params=TRANSPORTS)
+def realtime_rig(request, tmp_path_factory) -> Iterator[RigProcess]:
+    carrier = make_carrier(request.param, f"rt{os.getpid()}")
+    cfg = _config_file(tmp_path_factory, FRICTIONLESS)
+    with virtual_hw(carrier, "--mode", "realtime", "--seed", "3", "--config", cfg) as rp:
+        yield rp
+
+
+@pytest.fixture(scope="module", params=TRANSPORTS)
+def lockstep_rig(request, tmp_path_factory) -> Iterator[RigProcess]:
+    carrier = make_carrier(request.param, f"ls{os.getpid()}")
+    cfg = _config_file(tmp_path_factory, FRICTIONLESS)
+    with virtual_hw(carrier, "--mode", "lockstep", "--seed", "3", "--config", cfg) as rp:
+        yield rp
+
+
+def _fresh(be) -> None:
+    """Bring a shared rig back to a known state: outputs 0 V, no bench, no faults, armed."""
+    be.zero_outputs()
+    be.maintenance("release")
+    be.maintenance("clear_faults")
+    be.maintenance("rearm_watchdog")
+
+
+def _cycle(be, volts, step=DT, timeout=2.0):
+    be.request_sample(step)
+    s = be.read_sample(timeout)
+    assert s is not None, be.stats()
+    if volts is not None:
+        be.write_da(volts)
+    return s
+
+
+def _pace(t_next: float) -> float:
+    """Sleep until perf_counter t_next (realtime loops in the tests); returns the next deadline."""
+    while True:
+        dt = t_next - time.perf_counter()
+        if dt <= 0:
+            return t_next + DT
+        time.sleep(min(dt, 0.0005))
+
+
+# -- the tests -------------------------------------------------------------------------------------
+def test_reads_all_five_signals_in_physical_units(realtime_rig):
+    with realtime_rig.backend() as be:
+        assert be.timing == "realtime"
+        _fresh(be)
+        be.maintenance("hold_joint", joint=0, angle=1.0)
+        be.maintenance("spin_joint", joint=1, rate=0.5)
+        be.maintenance("press_gauge", load=-3.0)
+        sm = SignalMap()  # nominal Appendix D scaling: the rig's true sensors are a few % off
+        meas = []
+        t_next = time.perf_counter()
+        for _ in range(150):
+            s = _cycle(be, None)
+            meas.append(sm.ad_to_physical(s.volts).as_array())
+            t_next = _pace(t_next)
+        true = be.maintenance("read_true")
+        be.maintenance("release")
+    m = np.array(meas[50:])  # after the gauge plate settled
+    assert s.status.bench_mode
+    assert np.mean(m[:, 0]) == pytest.approx(-3.0, rel=0.16)  # gauge: +-10 % per contact, +-2 %
+    assert m[-1, 1] == pytest.approx(1.0, abs=0.03)
+    assert np.mean(m[:, 2]) == pytest.approx(0.0, abs=0.05)
+    assert m[-1, 3] == pytest.approx(true["q2"], abs=0.05)
+    assert np.mean(m[:, 4]) == pytest.approx(0.5, rel=0.05)
+    assert true["F1"] == pytest.approx(-3.0)
+    assert true["q1"] == pytest.approx(1.0) and true["q2_dot"] == pytest.approx(0.5)
+
+
+TAU = np.array([0.2, 0.06])  # N m: joint 1 swings, joint 2 folds: the tool stays off the wall
+
+
+def _da_for(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The loop's DA volts for tau (DA_convert) and the torque the quantised volts stand for."""
+    volts = SignalMap().torque_to_da(tau)
+    quant = np.array([code_to_volts(volts_to_code(float(v))) for v in volts])
+    return volts, -quant / np.array([10 / 20, 10 / 5])
+
+
+def test_commanded_torque_moves_arm_like_the_model_lockstep(lockstep_rig):
+    q0 = (1.0, 1.3)
+    volts, tau = _da_for(TAU)
+    n = 400
+    with lockstep_rig.backend() as be:
+        assert be.timing == "lockstep"
+        _fresh(be)
+        be.maintenance("reset_plant", q1=q0[0], q2=q0[1])
+        start = be.maintenance("read_true")
+        for _ in range(n):
+            _cycle(be, volts)
+        true = be.maintenance("read_true")
+        be.zero_outputs()
+    q0 = (start["q1"], start["q2"])
+    # cycle 1 advanced with 0 V (the DA came after its sample): torque acted for n - 1 periods
+    ref = integrate_arm(q0, tau, (n - 1) * DT)
+    got = np.array([true["q1"], true["q2"], true["q1_dot"], true["q2_dot"]])
+    moved = ref[:2] - np.array(q0)
+    assert abs(moved[0]) > 0.3 and np.sign(got[0] - q0[0]) == np.sign(moved[0])
+    assert got[:2] - np.array(q0) == pytest.approx(moved, rel=0.01, abs=2e-4)
+    assert got[2:] == pytest.approx(ref[2:], rel=0.01, abs=2e-3)
+
+
+def test_commanded_torque_moves_arm_like_the_model_realtime(realtime_rig):
+    q0 = (1.0, 1.3)
+    volts, tau = _da_for(TAU)
+    sm = SignalMap()
+    with realtime_rig.backend() as be:
+        _fresh(be)
+        be.maintenance("reset_plant", q1=q0[0], q2=q0[1])
+        first = s = _cycle(be, volts)
+        t_next = time.perf_counter()
+        while s.hw_time_s - first.hw_time_s < 0.4:  # rig clock
+            t_next = _pace(t_next)
+            s = _cycle(be, volts)
+        last = _cycle(be, None)
+        be.zero_outputs()
+    m0 = sm.ad_to_physical(first.volts)
+    m1 = sm.ad_to_physical(last.volts)
+    T = last.hw_time_s - first.hw_time_s  # torque from (just after) the first sample on
+    ref = integrate_arm((m0.q1, m0.q2), tau, T)
+    moved = ref[:2] - np.array([m0.q1, m0.q2])
+    got = np.array([m1.q1, m1.q2]) - np.array([m0.q1, m0.q2])
+    assert abs(moved[0]) > 0.2
+    assert np.sign(got[0]) == np.sign(moved[0])
+    # sensor gains a few % off, 12-bit pots, a few hundred us of transport latency
+    assert got[0] == pytest.approx(moved[0], rel=0.10)
+    assert got[1] == pytest.approx(moved[1], rel=0.10, abs=0.01)
+
+
+@pytest.mark.parametrize("depth", [1e-3, 2e-4])
+def test_pressing_on_the_wall_gives_force_of_right_sign_and_size(realtime_rig, depth):
+    q = ik(depth, -0.21)
+    q32 = (f32(q[0]), f32(q[1]))
+    pen = task_x(*q32)[0]  # x1 > 0: inside the wall
+    sm = SignalMap()
+    with realtime_rig.backend() as be:
+        _fresh(be)
+        be.maintenance("reset_plant", q1=q32[0], q2=q32[1])
+        be.maintenance("hold_joint", joint=0, angle=q32[0])
+        be.maintenance("hold_joint", joint=1, angle=q32[1])
+        forces = []
+        t_next = time.perf_counter()
+        for _ in range(200):
+            s = _cycle(be, None)
+            forces.append(sm.ad_to_physical(s.volts).F1)
+            t_next = _pace(t_next)
+        true = be.maintenance("read_true")
+        # and just outside the wall: no force at all
+        qo = ik(-depth, -0.21)
+        be.maintenance("hold_joint", joint=0, angle=qo[0])
+        be.maintenance("hold_joint", joint=1, angle=qo[1])
+        outside = be.maintenance("read_true")
+        be.maintenance("release")
+    assert pen == pytest.approx(depth, rel=1e-3)
+    assert true["F1"] == pytest.approx(-K_WALL * pen, rel=1e-3)  # F1 = -k x1 (held: x1_dot = 0)
+    measured = float(np.mean(forces[100:]))
+    assert measured < 0.0  # pushing on the wall reads negative (F_d = -3 N convention)
+    # the gauge: +-10 % unrepeatability per contact, a few % gain error, offset, noise
+    assert measured == pytest.approx(-K_WALL * pen, rel=0.16, abs=0.3)
+    assert outside["F1"] == 0.0
+
+
+def test_watchdog_zeroes_outputs_and_sets_flag_realtime(realtime_rig):
+    volts, _ = _da_for(np.array([0.2, 0.05]))
+    with realtime_rig.backend() as be:
+        _fresh(be)
+        be.maintenance("hold_joint", joint=0, angle=1.0)  # keep the arm where it is
+        be.maintenance("hold_joint", joint=1, angle=1.3)
+        t_next = time.perf_counter()
+        for _ in range(100):
+            s = _cycle(be, volts)
+            t_next = _pace(t_next)
+        t_last_sample = s.hw_time_s  # the last DA_COMMAND answered this sample
+        t_ping = be.maintenance("ping")["value"]  # rig time after that DA_COMMAND arrived
+        da_before = be.maintenance("read_da")["volts"]
+        samples = []
+        for _ in range(150):  # keep sampling, stop commanding
+            samples.append(_cycle(be, None))
+            t_next = _pace(t_next)
+        da_after = be.maintenance("read_da")["volts"]
+        true = be.maintenance("read_true")
+        # latched until re-armed: a plain command is refused ...
+        _cycle(be, volts)
+        refused = be.maintenance("read_da")["volts"]
+        latched = _cycle(be, None).status.watchdog_tripped
+        # ... the maintenance re-arm clears it, and the next command is applied
+        be.maintenance("rearm_watchdog")
+        _cycle(be, volts)
+        applied = be.maintenance("read_da")["volts"]
+        be.zero_outputs()
+        be.maintenance("release")
+    assert da_before == pytest.approx(volts, abs=0.005)
+    timeout = 0.050
+    tripped = [x.hw_time_s for x in samples if x.status.watchdog_tripped]
+    healthy = [x.hw_time_s for x in samples if not x.status.watchdog_tripped]
+    assert tripped, "the watchdog never tripped"
+    # the DA_COMMAND reached the rig between t_last_sample and t_ping; the trip is due strictly
+    # after the timeout (within one 0.1 ms plant step), and no sample after that is healthy: the
+    # outputs are 0 V by the first sample after timeout + one control period (stricter, in fact)
+    trip_due = t_ping + timeout + 1e-4 + 1e-6
+    assert max(healthy) <= trip_due, (max(healthy), trip_due)
+    assert all(t > max(healthy) for t in tripped)  # latched once set
+    assert min(tripped) > t_last_sample + timeout  # not early
+    assert min(tripped) - max(healthy) < 0.01, "samples too far apart to tell"
+    assert da_after == [0.0, 0.0]
+    assert true["tau1"] == 0.0 and true["tau2"] == 0.0
+    assert refused == [0.0, 0.0] and latched
+    assert applied == pytest.approx(volts, abs=0.005)
+
+
+def test_watchdog_lockstep_is_exact(lockstep_rig):
+    volts, _ = _da_for(np.array([0.2, 0.05]))
+    with lockstep_rig.backend() as be:
+        _fresh(be)
+        be.maintenance("hold_joint", joint=0, angle=1.0)
+        be.maintenance("hold_joint", joint=1, angle=1.3)
+        for _ in range(20):
+            s = _cycle(be, volts)
+        t_last = s.hw_time_s
+        after = [_cycle(be, None) for _ in range(60)]
+        da = be.maintenance("read_da")["volts"]
+        be.maintenance("release")
+    flags = {round((x.hw_time_s - t_last) * 1e3): x.status.watchdog_tripped for x in after}
+    assert not flags[50]  # exactly the timeout without a command: still armed
+    assert flags[51]  # one period later: outputs 0 V, flag set
+    assert all(flags[k] for k in range(51, 61))
+    assert da == [0.0, 0.0]
+
+
+def _lockstep_run(be, n: int = 200) -> list[tuple[tuple[int, ...], float, int]]:
+    out = []
+    for k in range(n):
+        volts = SignalMap().torque_to_da([0.25 * math.sin(k / 20), 0.05 * math.cos(k / 30)])
+        s = _cycle(be, volts)
+        out.append((tuple(int(c) for c in s.codes), s.hw_time_s, s.status.flags))
+    return out
+
+
+def test_lockstep_same_seed_bit_identical(lockstep_rig, tmp_path):
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(FRICTIONLESS)
+    transport = lockstep_rig.carrier.transport
+    runs = []
+    for i in range(2):
+        carrier = make_carrier(transport, f"det{os.getpid()}x{i}")
+        with (
+            virtual_hw(carrier, "--mode", "lockstep", "--seed", "42") as rp,
+            rp.backend() as be,
+        ):
+            runs.append(_lockstep_run(be))
+    assert runs[0] == runs[1]
+    # and the same as the in-process virtual rig (the sim backend) with that seed
+    with load_backend("sim", seed=42) as sim:
+        sim.request_sample(0.0)  # the can backend's timing probe: a step-0 sample
+        assert sim.read_sample(1.0) is not None
+        assert _lockstep_run(sim) == runs[0]
+    codes = np.array([r[0] for r in runs[0]])
+    assert np.ptp(codes[:, 1]) > 10  # the arm moved: not a trivially constant record
+
+
+def test_random_frames_are_counted_and_survived(lockstep_rig):
+    rng = random.Random(1234)
+    frames = []
+    for _ in range(10_000):
+        ext = rng.random() < 0.1
+        ident = rng.getrandbits(29 if ext else 11)
+        n = rng.randint(0, 8)
+        data = bytes(rng.getrandbits(8) for _ in range(n))
+        frames.append(can.Message(arbitration_id=ident, is_extended_id=ext, data=data, dlc=n))
+    rejected = 0
+    for m in frames:
+        try:
+            p.decode(m)
+        except p.ProtocolError:
+            rejected += 1
+    with lockstep_rig.backend() as be:
+        _fresh(be)
+        before = _cycle(be, None).status.rx_errors
+        bus = lockstep_rig.carrier.raw_bus()
+        try:
+            for i, m in enumerate(frames):
+                bus.send(m)
+                if i % 20 == 19:
+                    time.sleep(0.001)  # do not overrun socket buffers / zenoh's DROP congestion
+        finally:
+            bus.shutdown()
+        time.sleep(0.5)
+        be.request_sample(0.0)  # RESYNC-free request: the rig may have seen random requests
+        s = None
+        for _ in range(5):
+            s = be.read_sample(2.0)
+            if s is not None:
+                break
+            be.request_sample(0.0)
+        assert s is not None, "the rig stopped answering"
+        _fresh(be)
+        after = _cycle(be, None).status.rx_errors
+    counted = after - before
+    assert rejected > 9000
+    assert counted >= 0.9 * rejected, (counted, rejected)  # a flood may lose a few frames
+    assert counted <= len(frames) + 10
+    assert "Traceback" not in lockstep_rig.log
+
+
+def test_sigterm_and_sigint_stop_cleanly():
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        carrier = make_carrier("udp_multicast", "sig")
+        with virtual_hw(carrier) as rp:
+            with rp.backend() as be:
+                _cycle(be, SignalMap().torque_to_da([0.1, 0.0]))
+            rp.proc.send_signal(sig)
+            rc = rp.proc.wait(10)
+        assert rc == 0, rp.log
+        assert "outputs 0 V" in rp.log and "stopped cleanly" in rp.log
+
+
+def test_bad_config_is_refused_naming_the_key(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[wall]\nstiffness = 1e9\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "virtual_hw", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2
+    assert "wall.stiffness" in r.stderr
