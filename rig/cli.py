@@ -15,6 +15,7 @@ COMMAND_MODULES: list[str] = [
     "rig.sim.cli",
     "calibration.cli",
     "rig.run_cli",
+    "rig.virtual_hw_cli",
 ]
 
 app = typer.Typer(
