@@ -1,0 +1,198 @@
+"""RigServer in-process on python-can's ``virtual`` bus: sequence rules, bad input, frame faults."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+
+import can
+import pytest
+
+from drivers import protocol as p
+from drivers.card import CODE_ZERO, volts_to_code
+from virtual_hw.rig import VirtualRig
+from virtual_hw.server import RigServer
+
+_ids = itertools.count()
+
+
+@pytest.fixture
+def setup():
+    channel = f"vhw-test-{next(_ids)}"
+    rig_bus = can.Bus(interface="virtual", channel=channel)
+    loop_bus = can.Bus(interface="virtual", channel=channel)
+    rig = VirtualRig(seed=1)
+    server = RigServer(rig, rig_bus, mode="lockstep")
+    try:
+        yield server, loop_bus
+    finally:
+        rig_bus.shutdown()
+        loop_bus.shutdown()
+
+
+def frames(bus: can.BusABC, timeout: float = 0.05) -> list:
+    out = []
+    while (m := bus.recv(timeout)) is not None:
+        out.append(p.decode(m))
+        timeout = 0.01
+    return out
+
+
+def send(server: RigServer, frame) -> None:
+    server.handle(p.encode(frame))
+
+
+def da(counter: int, volts=(-1.0, 0.5), flags: int = 0) -> p.DaCommand:
+    return p.DaCommand(counter, (volts_to_code(volts[0]), volts_to_code(volts[1])), flags)
+
+
+def test_lockstep_request_reply_and_counters(setup):
+    server, loop = setup
+    send(server, p.SampleRequest(0, 1000, p.RequestFlag.RESYNC))
+    ad, meta = frames(loop)
+    assert type(ad) is p.AdSampleFrame and type(meta) is p.SampleMeta
+    assert ad.counter == meta.counter == 0
+    assert meta.lockstep and meta.hw_time_us == 1000 and meta.rx_errors == 0
+    send(server, p.SampleRequest(0, 1000))  # repeated: refused, no advance
+    assert frames(loop) == []
+    assert server.rig.rx_errors == 1 and server.rig.time_s == pytest.approx(1e-3)
+    send(server, p.SampleRequest(3, 1000))  # jump: counted, but served
+    (ad, meta) = frames(loop)
+    assert meta.counter == 3 and meta.rx_errors == 2 and meta.hw_time_us == 2000
+
+
+def test_da_must_answer_the_last_sample_once(setup):
+    server, loop = setup
+    rig = server.rig
+    send(server, p.SampleRequest(5, 1000, p.RequestFlag.RESYNC))
+    frames(loop)
+    send(server, da(4))  # stale
+    send(server, da(7))  # jump
+    assert rig.da_out == (0.0, 0.0) and rig.rx_errors == 2
+    send(server, da(5, flags=p.DaFlag.ARM))
+    assert rig.da_out == pytest.approx((-1.0, 0.5), abs=0.005)
+    send(server, da(5, volts=(2.0, 2.0)))  # repeated
+    assert rig.da_out == pytest.approx((-1.0, 0.5), abs=0.005) and rig.rx_errors == 3
+    send(server, p.DaCommand(2, (CODE_ZERO + 100, CODE_ZERO), p.DaFlag.ZERO))  # ZERO: always
+    assert rig.da_out == (0.0, 0.0) and rig.rx_errors == 3
+
+
+def test_bad_frames_are_counted_and_ignored(setup):
+    server, loop = setup
+    rig = server.rig
+    bad = [
+        can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False),  # unknown id
+        can.Message(arbitration_id=p.DA_COMMAND_ID, data=b"\x00" * 3, is_extended_id=False),
+        can.Message(arbitration_id=p.SAMPLE_REQUEST_ID, data=b"\xff" * 5, is_extended_id=False),
+        can.Message(arbitration_id=p.MAINT_REQUEST_ID, data=b"\xee" * 8, is_extended_id=False),
+        can.Message(arbitration_id=0x100, data=b"\x00" * 5, is_extended_id=True),
+        can.Message(arbitration_id=0x100, is_remote_frame=True, dlc=5, is_extended_id=False),
+    ]
+    for m in bad:
+        server.handle(m)
+    assert rig.rx_errors == len(bad)
+    # a decodable maintenance request with a bad index is answered BAD_INDEX and counted
+    send(server, p.MaintenanceRequest(p.MaintOp.HOLD_JOINT, 9, 1.0, tag=7))
+    (rep,) = frames(loop)
+    assert rep.status == p.MaintStatus.BAD_INDEX and rep.tag == 7
+    assert rig.rx_errors == len(bad) + 1
+    # rig->loop frames on the bus (looped back) are echoes, not errors
+    send(server, p.AdSampleFrame(0, (0, 0, 0, 0, 0)))
+    send(server, p.Heartbeat(1, p.HeartbeatState.RUNNING, "rig"))
+    assert rig.rx_errors == len(bad) + 1 and server.counts["echoes"] == 2
+
+
+def test_maintenance_round_trip(setup):
+    server, loop = setup
+    send(server, p.MaintenanceRequest(p.MaintOp.HOLD_JOINT, 1, 0.8, tag=1))
+    send(server, p.MaintenanceRequest(p.MaintOp.READ_TRUE, p.ReadTrueIndex.Q2, 0.0, tag=2))
+    send(server, p.MaintenanceRequest(p.MaintOp.PING, 0, 0.0, tag=3))
+    r1, r2, r3 = frames(loop)
+    assert r1.ok and r2.ok and r3.ok
+    assert r2.value == pytest.approx(0.8) and (r1.tag, r2.tag, r3.tag) == (1, 2, 3)
+    send(server, p.SampleRequest(0, 1000, p.RequestFlag.RESYNC))
+    _, meta = frames(loop)
+    assert meta.bench_mode
+
+
+def test_frame_faults_drop_corrupt_delay(setup):
+    server, loop = setup
+    rig = server.rig
+    rig.inject_fault("drop", 1.0)
+    send(server, p.SampleRequest(0, 1000, p.RequestFlag.RESYNC))
+    assert frames(loop) == []
+    assert server.counts["dropped_samples"] == 1
+    rig.clear_faults()
+    rig.inject_fault("corrupt", 1.0)
+    # the same rig without the server: what the reply would have been
+    ref = VirtualRig(seed=1)
+    ref.lockstep = True
+    ref.advance(1e-3)
+    ref.sample()
+    ref.inject_fault("corrupt", 1.0)
+    ref.advance(1e-3)
+    codes, t, status = ref.sample()
+    clean = [
+        p.encode(p.AdSampleFrame(1, tuple(int(c) for c in codes))).data,
+        p.encode(p.SampleMeta(1, status.flags, round(t * 1e6), 0)).data,
+    ]
+    send(server, p.SampleRequest(1, 1000))
+    msgs = []
+    while (m := loop.recv(0.05)) is not None:
+        msgs.append(m)
+    assert len(msgs) == 2 and server.counts["corrupted_samples"] == 1
+    flipped = sum(
+        bin(a ^ b).count("1")
+        for m, c in zip(msgs, clean, strict=True)
+        for a, b in zip(m.data, c, strict=True)
+    )
+    assert flipped == 1
+    rig.clear_faults()
+    rig.inject_fault("delay", 30.0)
+    server._t0 = time.monotonic()
+    send(server, p.SampleRequest(2, 1000))
+    assert loop.recv(0.005) is None  # held back
+    time.sleep(0.04)
+    server._flush_delayed(server.now_s())
+    assert len(frames(loop)) == 2
+
+
+def test_serve_forever_heartbeats_and_stops_with_zero_outputs(setup):
+    server, loop = setup
+    server.rig.apply_da((-2.0, 1.0))
+    t = threading.Thread(target=server.serve_forever)
+    t.start()
+    try:
+        time.sleep(0.35)
+    finally:
+        server.stop()
+        t.join(2.0)
+    assert not t.is_alive()
+    got = frames(loop)
+    hbs = [f for f in got if type(f) is p.Heartbeat]
+    assert len(hbs) >= 3
+    assert hbs[-1].state == p.HeartbeatState.STOPPING
+    assert server.rig.da_out == (0.0, 0.0)
+
+
+def test_realtime_mode_follows_the_wall_clock(setup):
+    server, loop = setup
+    server.mode = "realtime"
+    server.rig.lockstep = False
+    t = threading.Thread(target=server.serve_forever)
+    t.start()
+    try:
+        time.sleep(0.3)
+        loop.send(p.encode(p.SampleRequest(0, 0, p.RequestFlag.RESYNC)))
+        deadline = time.monotonic() + 2.0
+        meta = None
+        while meta is None and time.monotonic() < deadline:
+            m = loop.recv(0.1)
+            if m is not None and m.arbitration_id == p.SAMPLE_META_ID:
+                meta = p.decode(m)
+    finally:
+        server.stop()
+        t.join(2.0)
+    assert meta is not None and not meta.lockstep
+    assert meta.hw_time_us > 250_000  # the plant integrated on its own clock meanwhile
