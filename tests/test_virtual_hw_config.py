@@ -56,3 +56,10 @@ def test_bad_files(tmp_path):
     bad.write_text("[wall\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_rig_config(bad)
+
+
+def test_shipped_default_toml_is_the_default_config():
+    from importlib import resources
+
+    path = resources.files("virtual_hw") / "rig_default.toml"
+    assert load_rig_config(str(path)) == VirtualRigConfig()
