@@ -424,17 +424,19 @@ class ControlLoop:
             q = np.array((q1, q2))
             qd = np.array((q1d, q2d))
             x, xd = arm.joint_to_task(q, qd)
-            sup.check_finite("task-space state x, x_dot", (x[0], x[1], xd[0], xd[1]))
+            xl = x.tolist()
+            xdl = xd.tolist()
+            sup.check_finite("task-space state x, x_dot", (*xl, *xdl))
             r1 = traj1(t)
             r2 = traj2(t)
-            x_r = np.array((r1, r2))
+            x_r = [r1.tolist(), r2.tolist()]
             F = (F1, 0.0)  # F2 := 0, "because NO corner" (Appendix D.1)
             if first:
-                ctrl.reset(t, x, xd, x_r)
+                ctrl.reset(t, xl, xdl, x_r)
                 first = False
             if inject.active and inject.exc_at is not None and t >= inject.exc_at:
                 raise RuntimeError(f"injected exception inside the controller at t = {t:.4f} s")
-            u = ctrl.step(t, dt, x, xd, F, x_r)
+            u = ctrl.step(t, dt, xl, xdl, F, x_r)
             if inject.active and inject.nan("u", t):
                 u = np.array((nan, u[1]))
             sup.check_finite("controller output u", u)
@@ -457,10 +459,7 @@ class ControlLoop:
             rec[b + 3] = q2
             rec[b + 4] = q2d
             b = ix["state.x1"]
-            rec[b] = x[0]
-            rec[b + 1] = x[1]
-            rec[b + 2] = xd[0]
-            rec[b + 3] = xd[1]
+            rec[b : b + 4] = (xl[0], xl[1], xdl[0], xdl[1])
             internals = ctrl.internals()
             for i, name in self._i_ctrl:
                 rec[i] = internals[name]
@@ -541,13 +540,23 @@ def backend_options(config: ExperimentConfig) -> dict[str, Any]:
     return opts
 
 
-def open_backend(config: ExperimentConfig) -> Any:
-    """Load and open the configured backend."""
-    from drivers.backends import load_backend
+def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | None = None) -> Any:
+    """Load and open the configured backend, retrying a rig that is not up yet (a process just
+    started, a rig still booting) until ``backend.startup_timeout_s``."""
+    from drivers.backends import BackendError, load_backend
 
-    be = load_backend(config.backend.name, **backend_options(config))
-    be.open()
-    return be
+    deadline = time.monotonic() + config.backend.startup_timeout_s
+    while True:
+        be = load_backend(config.backend.name, **backend_options(config))
+        try:
+            be.open()
+            return be
+        except BackendError:
+            with contextlib.suppress(Exception):
+                be.close()
+            if time.monotonic() >= deadline or (should_stop is not None and should_stop()):
+                raise
+            time.sleep(0.5)
 
 
 def load_signal_map(config: ExperimentConfig) -> tuple[Any, str | None]:
@@ -590,7 +599,7 @@ def run_loop(
         try:
             signal_map, _cal_hash = load_signal_map(config)
             if be is None:
-                be = open_backend(config)
+                be = open_backend(config, lambda: supervisor.stop_request is not None)
             loop = ControlLoop(
                 config, be, ring, emit, layout=layout, signal_map=signal_map, supervisor=supervisor
             )

@@ -529,6 +529,7 @@ class RunData:
     layout: list[str]
     complete: bool  # footer present (the writer closed the file)
     path: Path | None = None
+    last_cycle_logged_ns: int | None = None  # wall clock (time.time_ns) the last cycle was taken
 
     def __len__(self) -> int:
         return len(next(iter(self.columns.values()))) if self.columns else 0
@@ -597,6 +598,7 @@ def read_run(path: Path | str) -> RunData:
     cal_hash = None
     info: dict[str, Any] = {}
     layout: list[str] = []
+    last_pub: int | None = None
     for rec in records:
         if isinstance(rec, Channel):
             channels[rec.id] = rec.topic
@@ -604,6 +606,7 @@ def read_run(path: Path | str) -> RunData:
             topic = channels.get(rec.channel_id)
             if topic == CYCLE_TOPIC:
                 cycles.append(json.loads(rec.data))
+                last_pub = rec.publish_time
             elif topic == EVENT_TOPIC:
                 events.append(json.loads(rec.data))
             elif topic == CONFIG_TOPIC and config_toml is None:
@@ -642,6 +645,7 @@ def read_run(path: Path | str) -> RunData:
         layout=layout,
         complete=complete,
         path=path,
+        last_cycle_logged_ns=last_pub,
     )
 
 

@@ -74,15 +74,17 @@ class StopRecord:
 
 
 def _finite(name: str, values: Any) -> None:
-    """Raise ``SafetyStop('non_finite')`` unless every value is finite."""
-    arr = np.asarray(values, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise SafetyStop(
-            "non_finite",
-            f"non-finite {name} = {arr.tolist()!r}; nothing is sent",
-            where=name,
-            value=[None if not math.isfinite(x) else x for x in arr.ravel().tolist()],
-        )
+    """Raise ``SafetyStop('non_finite')`` unless every value is finite (scalar fast path)."""
+    vals = values.tolist() if isinstance(values, np.ndarray) else values
+    for x in vals:
+        if not math.isfinite(x):
+            arr = np.asarray(values, dtype=float).ravel().tolist()
+            raise SafetyStop(
+                "non_finite",
+                f"non-finite {name} = {arr!r}; nothing is sent",
+                where=name,
+                value=[v if math.isfinite(v) else None for v in arr],
+            )
 
 
 class SafetySupervisor:
@@ -189,14 +191,16 @@ class SafetySupervisor:
     @staticmethod
     def checked_da(volts: Any) -> np.ndarray:
         """The last gate before the wire: finite and within +-9.99 V, else stop; shape (2,)."""
-        v = np.asarray(volts, dtype=float)
+        v = volts if isinstance(volts, np.ndarray) else np.asarray(volts, dtype=float)
         if v.shape != (2,):
             raise SafetyStop("exception", f"DA command of shape {v.shape}, expected (2,)")
-        _finite("DA volts", v)
-        if np.any(np.abs(v) > DA_CLAMP_V + 1e-12):
+        a, b = v.tolist()
+        if not (math.isfinite(a) and math.isfinite(b)):
+            _finite("DA volts", v)
+        if abs(a) > DA_CLAMP_V + 1e-12 or abs(b) > DA_CLAMP_V + 1e-12:
             raise SafetyStop(
                 "non_finite",
-                f"unsaturated DA volts {v.tolist()!r} (|v| > {DA_CLAMP_V} V); nothing is sent",
+                f"unsaturated DA volts {[a, b]!r} (|v| > {DA_CLAMP_V} V); nothing is sent",
                 where="DA volts",
             )
         return v

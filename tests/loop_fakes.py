@@ -109,3 +109,180 @@ def exact_calibration(path, seed: int = 1, config=None):
     )
     save_calibration(cal, path)
     return path
+
+
+# ---- processes (virtual-hw, rig run) for the process-level tests ------------------------------
+
+import contextlib  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import signal  # noqa: E402
+import socket  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import threading  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+FREE_SPACE = ["--set", "trajectory.kind=expression", "--set", "x1=-0.07", "--set", "x2=-0.21"]
+
+
+def _stop(proc: subprocess.Popen, timeout: float = 5.0) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout)
+
+
+def free_tcp_port() -> int:
+    s = socket.socket()
+    try:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+    finally:
+        s.close()
+
+
+class VirtualHw:
+    """A ``python -m virtual_hw`` process on its own udp_multicast group/port or zenoh port."""
+
+    def __init__(self, log: Path, mode: str = "realtime", transport: str = "udp_multicast",
+                 seed: int = 1, watchdog_ms: float = 50.0) -> None:  # fmt: skip
+        from drivers.backends.can_backend import free_udp_multicast_config
+
+        cmd = [sys.executable, "-m", "virtual_hw", "--mode", mode, "--seed", str(seed),
+               "--watchdog-ms", str(watchdog_ms)]  # fmt: skip
+        if transport == "zenoh":
+            self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+            cmd += ["--transport", "zenoh", "--endpoint", self.endpoint, "--rig-id", "virtual"]
+            self.run_args = ["--transport", "zenoh", "--endpoint", self.endpoint]
+            self.backend_opts = {"interface": "zenoh", "channel": "virtual",
+                                 "endpoint": self.endpoint}  # fmt: skip
+        else:
+            free = free_udp_multicast_config()
+            self.channel, self.port = free["channel"], free["port"]
+            cmd += ["--transport", "can", "--can-interface", "udp_multicast",
+                    "--can-channel", self.channel, "--can-port", str(self.port)]  # fmt: skip
+            self.run_args = ["--can-channel", self.channel, "--can-port", str(self.port)]
+            self.backend_opts = {"interface": "udp_multicast", "channel": self.channel,
+                                 "port": self.port}  # fmt: skip
+        self.log = log
+        self._fh = open(log, "wb")  # noqa: SIM115
+        # like the rig `rig run` starts: SCHED_FIFO when permitted (hardware answers on time)
+        from rig.run_cli import _child_preexec
+
+        self.proc = subprocess.Popen(
+            cmd,
+            stdout=self._fh,
+            stderr=subprocess.STDOUT,
+            preexec_fn=_child_preexec(45 if mode == "realtime" else 0),
+        )
+
+    def wait_ready(self, timeout: float = 30.0) -> None:
+        """Until the rig answers a ping."""
+        deadline = time.monotonic() + timeout
+        while True:
+            assert self.proc.poll() is None, self.log.read_text()
+            try:
+                b = self.client()
+                try:
+                    b.maintenance("ping")
+                    return
+                finally:
+                    b.close()
+            except Exception:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.3)
+
+    def client(self):
+        """A maintenance-only client (never requests samples: the loop's session stays intact)."""
+        from drivers.backends import load_backend
+
+        b = load_backend("can", **self.backend_opts, mode="realtime", heartbeat_s=0.0,
+                         open_timeout_s=10.0, maintenance_timeout_s=2.0)  # fmt: skip
+        b.open()
+        return b
+
+    def read_da(self) -> list[float]:
+        b = self.client()
+        try:
+            deadline = time.monotonic() + 10
+            while True:
+                try:
+                    return b.maintenance("read_da")["volts"]
+                except Exception:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.2)
+        finally:
+            b.close()  # (its zero command comes after the reading)
+
+    def stop(self) -> None:
+        try:
+            _stop(self.proc)
+        finally:
+            self._fh.close()
+
+
+class RigRun:
+    """``python -m rig.cli run ...`` with its stderr collected line by line."""
+
+    def __init__(self, args: list[str], cwd: Path | None = None) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "rig.cli", "run", *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd, env=env,
+        )  # fmt: skip
+        self.lines: list[str] = []
+        self.out: list[str] = []
+        self._t = threading.Thread(target=self._read, args=(self.proc.stderr, self.lines))
+        self._t.daemon = True
+        self._t.start()
+        self._t2 = threading.Thread(target=self._read, args=(self.proc.stdout, self.out))
+        self._t2.daemon = True
+        self._t2.start()
+
+    @staticmethod
+    def _read(stream, sink: list[str]) -> None:
+        for line in stream:
+            sink.append(line.rstrip("\n"))
+
+    def wait_for(self, text: str, timeout: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(text in ln for ln in self.lines):
+                return
+            if self.proc.poll() is not None:
+                time.sleep(0.2)
+                if any(text in ln for ln in self.lines):
+                    return
+                raise AssertionError(f"rig run exited ({self.proc.returncode}):\n" + self.text())
+            time.sleep(0.05)
+        raise AssertionError(f"no {text!r} within {timeout} s:\n" + self.text())
+
+    def wait(self, timeout: float = 60.0) -> int:
+        code = self.proc.wait(timeout)
+        self._t.join(5)
+        self._t2.join(5)
+        return code
+
+    def text(self) -> str:
+        return "\n".join(self.lines + self.out)
+
+    def signal(self, sig: int) -> None:
+        os.kill(self.proc.pid, sig)
+
+    def stop(self) -> None:
+        _stop(self.proc, 10.0)
+
+
+def read_json(path: Path) -> dict:
+    return json.loads(Path(path).read_text())
+
+
+def kill_pid(pid: int, sig: int = signal.SIGKILL) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, sig)

@@ -1,0 +1,85 @@
+"""The thesis experiment end to end (issue 4 acceptance), lockstep so the numbers are exact.
+
+* 1 kHz lockstep, 25 s, the Appendix D experiment against the virtual rig (seed 1, wall 1e4 N/m)
+  with the rig calibrated (here: the rig's true sensor scaling, the best a calibration can do):
+  after the first impact the contact force averages F_d = -3 N within +-0.1 N with a standard
+  deviation of at most 0.3 N, and the free-motion tracking error stays below 1 mm.
+* The same experiment over Zenoh, over udp_multicast and in-process (``sim``) gives the same
+  samples, and a lockstep run repeats bit for bit for a seed.
+
+Why a calibration: with the thesis's nominal scaling constants the seed-1 rig's potentiometer
+errors put the wall 0.9 mm *before* x1 = 0 in the measured task space; the fictitious
+environment -x/theta_hat then needs theta_hat < 0 to hold 3 N (the target penetration at
+1e4 N/m is only 0.3 mm), the adaptation runs theta_hat into its projection bound and the force
+loop chatters (about -6 N, see the closing note of issue 4).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from loop_fakes import exact_calibration
+
+from rig.run_cli import execute_run, resolve_config
+from rig.runlog import read_run
+
+pytestmark = pytest.mark.slow
+
+
+def test_thesis_experiment_at_1khz_lockstep_meets_the_force_and_tracking_acceptance(tmp_path):
+    cal = exact_calibration(tmp_path / "cal.toml", seed=1)
+    cfg = resolve_config(
+        None,
+        ["telemetry.enabled=false"],
+        backend="sim",
+        mode="lockstep",
+        rate=1000,
+        duration=25.0,
+        seed=1,
+        calibration=cal,
+    )
+    m = execute_run(cfg, tmp_path / "run", figures=False)
+    assert m["stop_reason"] == "end"
+    assert m["cycles"] == 25000
+    assert len(m["impact_times_s"]) == 6  # one impact per 4 s period
+    assert abs(m["force_adapted_mean_N"] - (-3.0)) <= 0.1, m
+    assert m["force_adapted_std_N"] <= 0.3, m
+    assert max(m["tracking_rms_m"]) < 1e-3
+    assert max(m["tracking_max_smoothed_m"]) < 1e-3
+    assert 0.8e4 < m["k_hat_final"] < 1.2e4  # the adaptation found the wall (1e4 N/m)
+    assert m["calibration_hash"].startswith("sha256:")
+    assert m["missed_samples"] == 0 and m["deadline_misses"] == 0
+
+
+def _lockstep(tmp_path, name: str, **opts):
+    cfg = resolve_config(
+        None, ["telemetry.enabled=false"], mode="lockstep", rate=1000, duration=1.5, **opts
+    )
+    m = execute_run(cfg, tmp_path / name, figures=False)
+    assert m["stop_reason"] == "end", m
+    return m, read_run(tmp_path / name).columns
+
+
+def test_transports_give_the_same_run_and_lockstep_repeats_bit_for_bit(tmp_path):
+    runs = {
+        "sim": _lockstep(tmp_path, "sim", backend="sim"),
+        "udp": _lockstep(tmp_path, "udp"),
+        "udp-again": _lockstep(tmp_path, "udp-again"),
+        "zenoh": _lockstep(tmp_path, "zenoh", transport="zenoh"),
+    }
+    m_ref, ref = runs["sim"]
+    # everything but wall-clock timing and the carrier's sample numbering
+    keys = [k for k in ref if not k.startswith("timing.") and k != "hw.seq"]
+    assert len(ref["t"]) == 1500 and m_ref["impact_times_s"]  # through the first impact
+    for name, (m, cols) in runs.items():
+        if m["missed_samples"] == 0:  # every frame arrived: the very same run, bit for bit
+            for k in keys:
+                assert np.array_equal(ref[k], cols[k], equal_nan=True), f"{name}: {k} differs"
+        else:  # a carrier that drops frames (Zenoh uses CongestionControl.DROP): same within noise
+            assert name == "zenoh", f"{name} lost {m['missed_samples']} samples in lockstep"
+            for key in ("tracking_rms_m", "tracking_max_m"):
+                np.testing.assert_allclose(m[key], m_ref[key], rtol=0.25, err_msg=key)
+            assert m["force_peak_N"] == pytest.approx(m_ref["force_peak_N"], rel=0.25)
+            assert m["impact_times_s"] == pytest.approx(m_ref["impact_times_s"], abs=0.01)
+    # udp twice: the determinism of a lockstep run for a seed
+    assert runs["udp"][0]["missed_samples"] == runs["udp-again"][0]["missed_samples"] == 0

@@ -1,0 +1,197 @@
+"""Safety across processes (issue 4 acceptance): every way out leaves the rig at 0 V.
+
+The virtual rig is a separate ``virtual-hw`` process (udp_multicast, its own group/port); the
+loop is ``rig run`` (loop in its own process); the rig side is checked with the ``read_da``
+maintenance op. Where the point is that the *loop* zeroed the outputs, the rig's watchdog is set
+to 60 s so it cannot be what zeroed them. Every process is stopped by the ``procs``
+fixture (terminate, wait, kill), also when a test fails.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+import pytest
+from loop_fakes import RigRun, VirtualHw, kill_pid, read_json
+
+from rig.runlog import read_run
+
+pytestmark = pytest.mark.slow
+
+# a circle in free space (never reaches the wall): the arm moves, the torques are not zero
+MOVING = [
+    "--set", "trajectory.kind=expression",
+    "--set", "x1=-0.10 - 0.02*cos(2*pi*t/2)",
+    "--set", "x2=-0.21 + 0.02*sin(2*pi*t/2)",
+]  # fmt: skip
+COMMON = ["--no-telemetry", "--quiet", "--no-figures", "--rate", "250"]
+# where the point is not the missed-sample limit: a loaded CI machine may drop a few samples
+ROBUST = ["--set", "max_missed=500"]
+
+
+@pytest.fixture
+def procs():
+    """Everything a test starts is stopped here (also when the test fails)."""
+    started: list = []
+    yield started
+    for p in reversed(started):
+        p.stop()
+
+
+def _vh(procs, tmp_path, watchdog_ms: float) -> VirtualHw:
+    vh = VirtualHw(tmp_path / "vh.log", mode="realtime", watchdog_ms=watchdog_ms)
+    procs.append(vh)
+    vh.wait_ready()
+    return vh
+
+
+def _run(procs, args: list[str]) -> RigRun:
+    run = RigRun(args)
+    procs.append(run)
+    return run
+
+
+def _moving(vh: VirtualHw) -> list[float]:
+    da = vh.read_da()
+    assert max(abs(v) for v in da) > 0.005, f"outputs already ~0 V before the stop: {da}"
+    return da
+
+
+def _stop_event(out) -> dict:
+    run = read_run(out)
+    stops = [e for e in run.events if e["kind"] == "stop"]
+    assert stops, "no stop event in the log"
+    return stops[-1]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_leaves_the_rig_at_zero_volts(procs, tmp_path, sig):
+    vh = _vh(procs, tmp_path, 60000)
+    out = tmp_path / "run"
+    args = ["--connect", *vh.run_args, "--duration", "120", *COMMON, *ROBUST, *MOVING]
+    run = _run(procs, [*args, "--out", str(out)])
+    run.wait_for("loop started")
+    time.sleep(1.0)
+    _moving(vh)
+    run.signal(sig)
+    code = run.wait(30)
+    assert code == 1, run.text()
+    assert vh.read_da() == [0.0, 0.0]  # the rig's side; its watchdog (60 s) did not do it
+    m = read_json(out / "metrics.json")
+    assert m["stop_reason"] == "signal" and m["outputs_zeroed"] is True
+    ev = _stop_event(out)
+    assert signal.Signals(sig).name in ev["message"]
+    assert "stopped (signal)" in run.text()  # printed
+
+
+@pytest.mark.parametrize(
+    "sets, reason",
+    [
+        (["--set", "controller_exception_at_s=1.0"], "exception"),
+        (["--set", "nan_at_s=1.0", "--set", "nan_in=tau"], "non_finite"),
+        (["--set", "nan_at_s=1.0", "--set", "nan_in=measurement"], "non_finite"),
+    ],
+    ids=["controller-exception", "nan-tau", "nan-measurement"],
+)
+def test_fault_inside_the_loop_leaves_the_rig_at_zero_volts(procs, tmp_path, sets, reason):
+    vh = _vh(procs, tmp_path, 60000)
+    out = tmp_path / "run"
+    args = ["--connect", *vh.run_args, "--duration", "30", *COMMON, *ROBUST, *MOVING, *sets]
+    run = _run(procs, [*args, "--out", str(out)])
+    code = run.wait(60)
+    assert code == 1, run.text()
+    assert vh.read_da() == [0.0, 0.0]
+    m = read_json(out / "metrics.json")
+    assert m["stop_reason"] == reason, m
+    log = read_run(out)
+    # the last commands before the stop were finite and saturated; the faulty one never went out
+    da = np.column_stack([log.columns["command.da1"], log.columns["command.da2"]])
+    valid = log.columns["valid"] > 0
+    assert np.all(np.isfinite(da[valid])) and np.all(np.abs(da[valid]) <= 9.99)
+    assert log.columns["t"][valid][-1] < 1.0
+
+
+def test_killing_the_virtual_rig_stops_the_loop_within_the_missed_sample_limit(procs, tmp_path):
+    out = tmp_path / "run"
+    run = _run(procs, ["--duration", "120", *COMMON, *MOVING, "--out", str(out)])
+    run.wait_for("loop started")
+    time.sleep(1.0)
+    pids = read_json(out / "pids.json")
+    kill_pid(pids["virtual_hw"])
+    code = run.wait(30)
+    assert code == 1, run.text()
+    m = read_json(out / "metrics.json")
+    assert m["stop_reason"] == "missed", m
+    ev = _stop_event(out)
+    assert ev["data"]["consecutive"] == 20  # the default limit, not more
+    assert "missed" in run.text()
+
+
+def test_sigkill_of_the_loop_process_rig_watchdog_zeroes_outputs(procs, tmp_path):
+    vh = _vh(procs, tmp_path, 250)
+    out = tmp_path / "run"
+    args = ["--connect", *vh.run_args, "--duration", "120", *COMMON, *ROBUST, *MOVING]
+    run = _run(procs, [*args, "--out", str(out)])
+    run.wait_for("loop started")
+    time.sleep(1.0)
+    _moving(vh)
+    kill_pid(read_json(out / "pids.json")["loop"])
+    code = run.wait(30)
+    assert code == 1
+    deadline = time.monotonic() + 5
+    while vh.read_da() != [0.0, 0.0]:
+        assert time.monotonic() < deadline, "the rig's watchdog did not zero the outputs"
+        time.sleep(0.1)
+    assert "TRIPPED" in vh.log.read_text()
+    m = read_json(out / "metrics.json")
+    assert m["stop_reason"] == "loop_died"
+
+
+@pytest.mark.parametrize("in_process", [False, True], ids=["loop-process", "in-process"])
+def test_sigkill_of_rig_run_log_reads_back(procs, tmp_path, in_process):
+    """SIGKILL of ``rig run`` (the log writer): the MCAP reads back to <= 1 s before the kill,
+    ``rig report`` and every ``rig export`` format work on it, and the rig ends at 0 V."""
+    from typer.testing import CliRunner
+
+    from rig.cli import app
+
+    vh = _vh(procs, tmp_path, 250)
+    out = tmp_path / "run"
+    args = [
+        "--connect",
+        *vh.run_args,
+        "--duration",
+        "120",
+        *COMMON,
+        *ROBUST,
+        *MOVING,
+        "--out",
+        str(out),
+    ]
+    run = _run(procs, [*args, "--in-process"] if in_process else args)
+    run.wait_for("loop started")
+    time.sleep(2.5)
+    kill_wall = time.time()
+    run.signal(signal.SIGKILL)
+    run.wait(30)
+    deadline = time.monotonic() + 5
+    while vh.read_da() != [0.0, 0.0]:  # loop process: PDEATHSIG safe stop; else watchdog
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    log = read_run(out)
+    assert not log.complete and len(log) > 0
+    lost = kill_wall - log.last_cycle_logged_ns * 1e-9
+    assert lost <= 1.0, f"{lost:.3f} s of log lost"
+    assert log.config_toml and "rate_hz = 250.0" in log.config_toml
+    cli = CliRunner()
+    r = cli.invoke(app, ["report", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "killed" in read_json(out / "metrics.json")["stop_reason"]
+    assert (out / "fig5_6.png").exists()
+    for fmt in ("csv", "parquet", "control-dat"):
+        r = cli.invoke(app, ["export", str(out), "--format", fmt])
+        assert r.exit_code == 0, r.output
+    rows = np.loadtxt(out / "control.dat")
+    assert rows.shape[1] == 12 and rows.shape[0] == int((log.columns["valid"] > 0).sum())
