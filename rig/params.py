@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 #: Appendix D.1 uncertainty bounds (two axes); a one-axis controller takes their (1,1) entries.
 APPENDIX_D_U = (0.5, 0.5)
@@ -83,11 +83,30 @@ class ControllerParams(BaseModel):
             data.setdefault("V", [[APPENDIX_D_V[0][0]]])
         return data
 
+    @field_validator("*")
+    @classmethod
+    def _check_field(cls, value: Any, info: ValidationInfo) -> Any:
+        """Per-field conditions (and those against earlier fields: rho vs lambda, shapes)."""
+        check = _FIELD_CHECKS.get(info.field_name)
+        if check is not None:
+            msg = check(value, info.data)
+            if msg:
+                raise ValueError(msg)
+        return value
+
     @model_validator(mode="after")
-    def _check(self) -> ControllerParams:
-        errors = list(_violations(self))
-        if errors:
-            raise ValueError("; ".join(errors))
+    def _check_projection(self) -> ControllerParams:
+        if not self.k_min < self.k_max:
+            raise ValueError(
+                f"k_min = {self.k_min:g}, k_max = {self.k_max:g} must satisfy k_min < k_max "
+                "(projection interval of theta_hat = 1/k_hat)"
+            )
+        lo, hi = 1.0 / self.k_max, 1.0 / self.k_min
+        if self.projection and not lo * (1 - 1e-12) <= self.theta_hat0 <= hi * (1 + 1e-12):
+            raise ValueError(
+                f"theta_hat0 = {self.theta_hat0:g} must lie in [1/k_max, 1/k_min] = "
+                f"[{lo:g}, {hi:g}] when projection is on (or set projection = false)"
+            )
         return self
 
     # Convenience views used by the controller (plain floats/tuples, cheap to index).
@@ -102,81 +121,79 @@ class ControllerParams(BaseModel):
         return 1.0 / self.k_max, 1.0 / self.k_min
 
 
-def _finite(name: str, value: float) -> str | None:
-    if not math.isfinite(value):
-        return f"{name} = {value!r} must be a finite number"
+def _num(name: str, cond: str, ok, why: str):
+    """A check ``value -> message`` for one number: finite and ``ok(value)``."""
+
+    def check(v: float, data: dict) -> str | None:
+        if not math.isfinite(v) or not ok(v):
+            return f"{name} = {v:g} must satisfy {cond} ({why})"
+        return None
+
+    return check
+
+
+def _check_rho(v: float, data: dict) -> str | None:
+    lam = data.get("lam")
+    if lam is None or not math.isfinite(lam) or lam <= 0:
+        return None if (math.isfinite(v) and v > 0) else f"rho = {v:g} must satisfy rho > 0"
+    if not (math.isfinite(v) and 0 < v < 2 * lam):
+        return (
+            f"rho = {v:g} must satisfy 0 < rho < 2*lambda = {2 * lam:g} (Lemma 3.3.1: "
+            "W(q) = k(q+rho)/(q+lambda)^2 is SPR only if rho < 2 lambda; eqs. (4.15), (3.51))"
+        )
     return None
 
 
-def _violations(p: ControllerParams):
-    n = p.n_axes
-    for name in ("F_d", "lam", "eta", "mu", "rho", "gamma", "zeta", "omega_n", "t1", "t2"):
-        msg = _finite("lambda" if name == "lam" else name, getattr(p, name))
-        if msg:
-            yield msg
-    if p.lam <= 0:
-        yield f"lambda = {p.lam:g} must satisfy lambda > 0 (control bandwidth, eqs. (4.10), (4.17))"
-    if not 0 < p.rho < 2 * p.lam:
-        yield (
-            f"rho = {p.rho:g} must satisfy 0 < rho < 2*lambda = {2 * p.lam:g} (Lemma 3.3.1: "
-            "W(q) = k(q+rho)/(q+lambda)^2 is SPR only if rho < 2 lambda; eqs. (4.15), (3.51))"
-        )
-    if p.gamma <= 0:
-        yield f"gamma = {p.gamma:g} must satisfy gamma > 0 (adaptation gain, eq. (4.16))"
-    if p.eta <= 0:
-        yield f"eta = {p.eta:g} must satisfy eta > 0 (reaching condition, eqs. (4.12), (4.13))"
-    if p.mu <= 0:
-        yield f"mu = {p.mu:g} must satisfy mu > 0 (gating line x_r_dot + mu*x_r = 0, eq. (4.14))"
-    if not 0 < p.zeta < 1:
-        yield (
-            f"zeta = {p.zeta:g} must satisfy 0 < zeta < 1 (underdamped gating low-pass "
-            "omega_n^2/(q^2 + 2 zeta omega_n q + omega_n^2), Section 3.1.1, Appendix B)"
-        )
-    if p.omega_n <= 0:
-        yield f"omega_n = {p.omega_n:g} must satisfy omega_n > 0 (gating low-pass, Appendix B)"
-    if p.t1 < 0:
-        yield f"t1 = {p.t1:g} s must satisfy t1 >= 0 (rise delay of the -kp gate, Appendix D.1)"
-    if p.t2 < 0:
-        yield f"t2 = {p.t2:g} s must satisfy t2 >= 0 (fall delay of the -kp gate, Appendix D.1)"
-    if not (math.isfinite(p.Phi_s0) and p.Phi_s0 > 0):
-        yield f"Phi_s0 = {p.Phi_s0:g} must satisfy Phi(0) > 0 (boundary layer, eq. (4.12))"
-    if not (math.isfinite(p.phi_p0) and p.phi_p0 > 0):
-        yield f"phi_p0 = {p.phi_p0:g} must satisfy phi(0) > 0 (boundary layer, eq. (4.13))"
-    if not (math.isfinite(p.theta_hat0) and p.theta_hat0 > 0):
-        yield (
-            f"theta_hat0 = {p.theta_hat0:g} must satisfy theta_hat(0) > 0 "
-            "(theta_hat = 1/k_hat, eq. (4.16))"
-        )
-    if not p.F_d < 0:
-        yield f"F_d = {p.F_d:g} N must satisfy F_d < 0 (contact force pushes, F = -k x, Sec. 3.1.1)"
-    if not (0 < p.k_min < p.k_max and math.isfinite(p.k_max)):
-        yield (
-            f"k_min = {p.k_min:g}, k_max = {p.k_max:g} must satisfy 0 < k_min < k_max "
-            "(projection interval of theta_hat = 1/k_hat)"
-        )
-    elif p.projection and p.theta_hat0 > 0:
-        lo, hi = 1.0 / p.k_max, 1.0 / p.k_min
-        if not lo * (1 - 1e-12) <= p.theta_hat0 <= hi * (1 + 1e-12):
-            yield (
-                f"theta_hat0 = {p.theta_hat0:g} must lie in [1/k_max, 1/k_min] = [{lo:g}, {hi:g}]"
-                " when projection is on (or set projection = false)"
-            )
-    # Shapes and signs of the uncertainty bounds (Section 4.1).
-    if len(p.U) != n:
-        yield f"U = {p.U} must have n_axes = {n} entries (bounds U(X)_i, Section 4.1)"
-    elif any(not math.isfinite(u) or u < 0 for u in p.U):
-        yield f"U = {p.U} must be finite and >= 0 (|f_i - f_hat_i| <= U_i, Section 4.1)"
-    for name, mat in (("W", p.W), ("V", p.V)):
+def _check_vector(v: list[float], data: dict) -> str | None:
+    n = data.get("n_axes", len(v))
+    if len(v) != n:
+        return f"U = {v} must have n_axes = {n} entries (bounds U(X)_i of |f_i|, Section 4.1)"
+    if any(not math.isfinite(a) or a < 0 for a in v):
+        return f"U = {v} must be finite and >= 0 (|f_i - f_hat_i| <= U_i, Section 4.1)"
+    return None
+
+
+def _check_matrix(name: str):
+    def check(mat: list[list[float]], data: dict) -> str | None:
+        n = data.get("n_axes", len(mat))
         if len(mat) != n or any(len(row) != n for row in mat):
-            yield f"{name} = {mat} must be an n_axes x n_axes = {n}x{n} matrix (Section 4.1)"
-            continue
-        if any(not math.isfinite(v) or v < 0 for row in mat for v in row):
-            yield f"{name} = {mat} must be finite and >= 0 (uncertainty bounds, Section 4.1)"
-            continue
+            return f"{name} = {mat} must be an n_axes x n_axes = {n}x{n} matrix (Section 4.1)"
+        if any(not math.isfinite(a) or a < 0 for row in mat for a in row):
+            return f"{name} = {mat} must be finite and >= 0 (uncertainty bounds, Section 4.1)"
         if name == "V":
             for i in range(n):
                 if mat[i][i] < 1:
-                    yield (
+                    return (
                         f"V[{i}][{i}] = {mat[i][i]:g} must satisfy V_ii >= 1 (1/V_ii <= g_ii <= "
                         "V_ii is empty otherwise, Section 4.1, eq. (4.12))"
                     )
+        return None
+
+    return check
+
+
+_FIELD_CHECKS = {
+    "F_d": _num("F_d", "F_d < 0", lambda v: v < 0, "the contact force pushes, F = -k x, Sec 3.1"),
+    "lam": _num("lambda", "lambda > 0", lambda v: v > 0, "control bandwidth, eqs. (4.10), (4.17)"),
+    "eta": _num("eta", "eta > 0", lambda v: v > 0, "reaching condition, eqs. (4.12), (4.13)"),
+    "mu": _num("mu", "mu > 0", lambda v: v > 0, "gating line x_r_dot + mu*x_r = 0, eq. (4.14)"),
+    "rho": _check_rho,
+    "gamma": _num("gamma", "gamma > 0", lambda v: v > 0, "adaptation gain, eq. (4.16)"),
+    "U": _check_vector,
+    "W": _check_matrix("W"),
+    "V": _check_matrix("V"),
+    "zeta": _num(
+        "zeta", "0 < zeta < 1", lambda v: 0 < v < 1,
+        "underdamped gating low-pass omega_n^2/(q^2 + 2 zeta omega_n q + omega_n^2), Appendix B",
+    ),
+    "omega_n": _num("omega_n", "omega_n > 0", lambda v: v > 0, "gating low-pass, Appendix B"),
+    "t1": _num("t1", "t1 >= 0", lambda v: v >= 0, "rise delay of the -kp gate [s], Appendix D.1"),
+    "t2": _num("t2", "t2 >= 0", lambda v: v >= 0, "fall delay of the -kp gate [s], Appendix D.1"),
+    "theta_hat0": _num(
+        "theta_hat0", "theta_hat(0) > 0", lambda v: v > 0, "theta_hat = 1/k_hat, eq. (4.16)"
+    ),
+    "phi_p0": _num("phi_p0", "phi(0) > 0", lambda v: v > 0, "boundary layer, eq. (4.13)"),
+    "Phi_s0": _num("Phi_s0", "Phi(0) > 0", lambda v: v > 0, "boundary layer, eq. (4.12)"),
+    "k_min": _num("k_min", "k_min > 0", lambda v: v > 0, "projection bound [N/m]"),
+    "k_max": _num("k_max", "k_max > 0", lambda v: v > 0, "projection bound [N/m]"),
+}  # fmt: skip

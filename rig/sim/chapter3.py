@@ -187,7 +187,8 @@ def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -
     if config.figures:
         progress(0.92, "figures")
         names = FIGURES[config.stage]
-        fig_trajectories(res, out_dir / f"{names[0]}.png", TRAJ_WINDOWS_CH3, "Chapter 3")
+        windows = windows_from_references([ref], TRAJ_WINDOWS_CH3)
+        fig_trajectories(res, out_dir / f"{names[0]}.png", windows, f"Section 3.{config.stage}")
         fig_internals(res, out_dir / f"{names[1]}.png", params.F_d)
         fig_inputs(res, plant, out_dir / f"{names[2]}.png", params.F_d, IMPACT_ZOOM[config.stage])
         if names[3]:
@@ -214,14 +215,16 @@ def summary(metrics: dict) -> str:
             f"{head}: {m.get('duration_s')} s simulated in {m.get('sim_wall_s', 0):.1f} s "
             f"({m.get('sim_steps')} solver steps, {m.get('sim_segments')} segments)",
             f"  free-motion tracking  rms {_fmt(m.get('tracking_rms_m'), 1, ' m')}  "
-            f"max {_fmt(m.get('tracking_max_m'), 1, ' m')}",
+            f"max {_fmt(m.get('tracking_max_m'), 1, ' m')} (with the other axis's transients "
+            f"{_fmt(m.get('tracking_max_coupled_m'), 1, ' m')})",
             f"  force in contact      mean err {_fmt(m.get('force_mean_error_N'), 1, ' N')}  "
             f"rms err {_fmt(m.get('force_rms_error_N'), 1, ' N')}  "
             f"peak {_fmt(m.get('force_peak_N'), 1, ' N', 4)}  "
             f"overshoot {_fmt(m.get('force_overshoot_pct'), 1, ' %')}",
             f"  k_hat within 1 % (from {_fmt(m.get('k_hat_converged_s'), 1, ' s')}): overshoot "
-            f"{_fmt(m.get('force_overshoot_converged_pct'), 1, ' %')}, max |F - F_d| "
-            f"{_fmt(m.get('force_max_error_converged_N'), 1, ' N')}",
+            f"{_fmt(m.get('force_overshoot_converged_pct'), 1, ' %')}, steady max |F - F_d| "
+            f"{_fmt(m.get('force_max_error_converged_N'), 1, ' N')} (with the other axis's "
+            f"transients {_fmt(m.get('force_max_error_converged_coupled_N'), 1, ' N')})",
             f"  k_hat final {_fmt(m.get('k_hat_final'), 1, ' N/m', 5)}, within 5 % of k from "
             f"{_fmt(m.get('k_hat_settle_s'), 1, ' s', 3)}",
             f"  u: max |u| {_fmt(m.get('u_max_abs'), 1, ' m/s^2')}, max change per ms "
@@ -237,6 +240,28 @@ def summary(metrics: dict) -> str:
 # ----------------------------------------------------------------------------------------------
 #: Zoom windows of Fig. 3.11 (c, d: tracking errors; e: before hitting; f: after leaving).
 TRAJ_WINDOWS_CH3 = {"err": [(9.0, 12.5)], "hit": [(2.6, 2.95)], "leave": [(7.9, 8.25)]}
+
+
+def windows_from_references(refs, fallback: dict) -> dict:
+    """Fig. 3.11/4.1 zoom windows placed where each axis's reference crosses the wall.
+
+    The thesis's windows, relative to its crossings (in at ~2.685 s, out at ~8.055 s): before
+    hitting [c_in - 0.085, c_in + 0.265], after leaving [c_out - 0.155, c_out + 0.195], free-motion
+    errors [c_out + 0.945, c_out + 4.445] s. References without ``crossing_in``/``crossing_out``
+    (user trajectories) get ``fallback``.
+    """
+    out: dict[str, list] = {"err": [], "hit": [], "leave": []}
+    for i, ref in enumerate(refs):
+        c_in = getattr(ref, "crossing_in", None)
+        c_out = getattr(ref, "crossing_out", None)
+        if c_in is None or c_out is None:
+            for key in out:
+                out[key].append(_win(fallback[key], i))
+            continue
+        out["hit"].append((c_in - 0.085, c_in + 0.265))
+        out["leave"].append((c_out - 0.155, c_out + 0.195))
+        out["err"].append((c_out + 0.945, c_out + 4.445))
+    return out
 
 
 def _plt():
@@ -315,6 +340,9 @@ def fig_trajectories(res, path: Path, windows: dict, title: str) -> None:
                 ax.plot(t[m], res.x_r[i, 0][m], label=f"x_r{s}")
                 ax.plot(t[m], res.x[i][m], "--", label=f"x{s}")
                 ax.set_ylabel("[m]")
+                if np.any(m):  # zoom on the approach to / departure from the wall
+                    lo = float(np.min(res.x[i][m]))
+                    ax.set_ylim(lo - 0.1 * abs(lo) - 1e-3, 0.1 * abs(lo) + 1e-3)
             if k in (0, 1, 4, 5):
                 ax.legend(fontsize=7, loc="best")
             ax.grid(True, alpha=0.3)

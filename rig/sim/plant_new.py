@@ -440,15 +440,17 @@ def closed_loop_metrics(
       ``k_band`` k (5 %) until the end; ``k_hat_converged_s`` the same with
       ``k_converged_band`` (1 %). The ``*_converged`` keys repeat the force metrics over the
       impacts and force windows that start after ``k_hat_converged_s`` (``None`` if there are
-      none). The tighter band is needed because -kp regulates the *fictitious* force
+      none); ``force_max_error_converged_N`` ("steady") also leaves out the other axes' event
+      windows (below), ``force_max_error_converged_coupled_N`` keeps them. The tighter band
+      is needed because -kp regulates the *fictitious* force
       -x/theta_hat to F_d (DESIGN.md section 6), so the steady force is F_d k/k_hat: within
       0.1 N of F_d = -10 N only once k_hat is within 1 % of k.
     - **free motion** of axis i: L_i = 0 for at least ``free_settle_s`` since its last fall
       (the departure transient: x lags x_r leaving the wall, Fig. 3.11(f)), no contact
-      (F_i = 0), t >= ``start_settle_s``. ``tracking_*_m`` exclude, in addition, the windows
-      [t_e - 0.05 s, t_e + 0.5 s] (``event_window_s``) around every switching of L and every
-      impact of the *other* axes (their cross-coupling spikes, Section 4.3); the ``*_coupled_m``
-      keys keep those windows.
+      (F_i = 0), t >= ``start_settle_s``. ``tracking_*_m`` exclude, in addition, the *other
+      axes' event windows* [t_e - 0.05 s, t_e + 0.5 s] (``event_window_s``) around every
+      switching of L and every impact of another axis (their cross-coupling spikes, Section
+      4.3); the ``*_coupled_m`` keys keep those windows.
     - **control input**: on a uniform 1 ms resampling, ``u_max_step`` is the largest change of
       u in 1 ms (a jump would show here) and ``u_reversals_per_s`` the rate of sign changes of
       its increments (chattering would make it of order 1/(2 ms); a smooth u gives a few per s).
@@ -477,22 +479,13 @@ def closed_loop_metrics(
 
     impacts: list[dict] = []
     events: list[list[float]] = [[] for _ in range(n)]  # per axis: L switches and impacts
-    per = {
-        key: []
-        for key in (
-            "force_peak_N", "force_overshoot_pct", "force_mean_error_N", "force_rms_error_N",
-            "force_max_error_N", "force_overshoot_converged_pct", "force_mean_error_converged_N",
-            "force_rms_error_converged_N", "force_max_error_converged_N",
-        )
-    }  # fmt: skip
-    force_masks = []
+    fmasks, fmasks_conv, overs, overs_conv = [], [], [], []
     for i in range(n):
         F = res.F[i]
-        L = res.gate_L[i] > 0.5
         fmask = np.zeros(t.size, bool)
         fmask_conv = np.zeros(t.size, bool)
         over, over_conv = [], []
-        for a, b in _runs(L):
+        for a, b in _runs(res.gate_L[i] > 0.5):
             events[i].append(float(t[a]))
             if b < t.size:
                 events[i].append(float(t[b]))
@@ -521,37 +514,54 @@ def closed_loop_metrics(
             if converged:
                 over_conv.append(ov)
                 fmask_conv[i1:b] = True
-        force_masks.append(fmask)
-        e = F - F_d
-        per["force_peak_N"].append(float(np.min(F)))
-        per["force_overshoot_pct"].append(max(over) if over else None)
-        per["force_mean_error_N"].append(_wmean(e[fmask], w[fmask]))
-        per["force_rms_error_N"].append(_wrms(e[fmask], w[fmask]))
-        per["force_max_error_N"].append(_max_abs(e[fmask]))
-        per["force_overshoot_converged_pct"].append(max(over_conv) if over_conv else None)
-        per["force_mean_error_converged_N"].append(_wmean(e[fmask_conv], w[fmask_conv]))
-        per["force_rms_error_converged_N"].append(_wrms(e[fmask_conv], w[fmask_conv]))
-        per["force_max_error_converged_N"].append(_max_abs(e[fmask_conv]))
+        fmasks.append(fmask)
+        fmasks_conv.append(fmask_conv)
+        overs.append(over)
+        overs_conv.append(over_conv)
+
+    def quiet(i: int) -> np.ndarray:
+        """Samples away from the other axes' L switchings and impacts."""
+        q = np.ones(t.size, bool)
+        for j in range(n):
+            if j != i:
+                for te in events[j]:
+                    q &= ~((t >= te - event_window_s[0]) & (t <= te + event_window_s[1]))
+        return q
+
+    per: dict[str, list] = {}
+
+    def put(key: str, value) -> None:
+        per.setdefault(key, []).append(value)
+
+    for i in range(n):
+        e = res.F[i] - F_d
+        fm, fc = fmasks[i], fmasks_conv[i]
+        fq = fc & quiet(i)
+        put("force_peak_N", float(np.min(res.F[i])))
+        put("force_overshoot_pct", max(overs[i]) if overs[i] else None)
+        put("force_mean_error_N", _wmean(e[fm], w[fm]))
+        put("force_rms_error_N", _wrms(e[fm], w[fm]))
+        put("force_max_error_N", _max_abs(e[fm]))
+        put("force_overshoot_converged_pct", max(overs_conv[i]) if overs_conv[i] else None)
+        put("force_mean_error_converged_N", _wmean(e[fc], w[fc]))
+        put("force_rms_error_converged_N", _wrms(e[fc], w[fc]))
+        put("force_max_error_converged_N", _max_abs(e[fq]))
+        put("force_max_error_converged_coupled_N", _max_abs(e[fc]))
     out.update(per)
     out["impacts"] = impacts
 
     rms, mx, rms_c, mx_c, free_s = [], [], [], [], []
     for i in range(n):
         L = res.gate_L[i] > 0.5
-        last_on = np.where(L, t, -np.inf)
-        last_on = np.maximum.accumulate(last_on)
+        last_on = np.maximum.accumulate(np.where(L, t, -np.inf))
         free = (~L) & (t - last_on >= free_settle_s) & (res.F[i] == 0.0) & (t >= start_settle_s)
-        quiet = free.copy()
-        for j in range(n):
-            if j != i:
-                for te in events[j]:
-                    quiet &= ~((t >= te - event_window_s[0]) & (t <= te + event_window_s[1]))
+        fq = free & quiet(i)
         e = res.x[i] - res.x_r[i, 0]
-        rms.append(_wrms(e[quiet], w[quiet]))
-        mx.append(_max_abs(e[quiet]))
+        rms.append(_wrms(e[fq], w[fq]))
+        mx.append(_max_abs(e[fq]))
         rms_c.append(_wrms(e[free], w[free]))
         mx_c.append(_max_abs(e[free]))
-        free_s.append(float(w[quiet].sum()))
+        free_s.append(float(w[fq].sum()))
     out["tracking_rms_m"] = rms
     out["tracking_max_m"] = mx
     out["tracking_rms_coupled_m"] = rms_c
