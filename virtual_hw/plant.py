@@ -100,6 +100,7 @@ class ArmPlant:
         if not self.model.existFrame("ee"):
             raise ValueError(f"{path}: no frame named 'ee' (tool point at the tip of link 2)")
         self._fid = self.model.getFrameId("ee")
+        self._planar = self._planar_chain()
         self.friction = friction if friction is not None else KarnoppFriction()
         self.wall = wall if wall is not None else WallContact()
         self.frame = frame if frame is not None else ComplianceFrame()
@@ -120,6 +121,51 @@ class ArmPlant:
         self._cv = tuple(float(x) for x in f.viscous)
         self._dv = float(f.stick_velocity)
         self._can_stick = (f.can_stick(0), f.can_stick(1))
+
+    def _planar_chain(self) -> tuple[float, ...] | None:
+        """(p0x, p0y, th0, p1x, p1y, th1, p2x, p2y) if the chain is planar about z (both joints
+        revolute about z, placements rotating about z only), else None.
+
+        Then the tool point and its Jacobian have a closed form read off the URDF's placements,
+        xo = p0 + R(th0 + q1) p1 + R(th0 + th1 + q1 + q2) p2, cheaper per step than Pinocchio's
+        frame Jacobian (the dynamics stay Pinocchio's).
+        """
+        m = self.model
+        names = [m.joints[i].shortname() for i in (1, 2)]
+        if any(n != "JointModelRZ" for n in names):
+            return None
+        frame = m.frames[self._fid]
+        if frame.parentJoint != 2:
+            return None
+        out: list[float] = []
+        for se3 in (m.jointPlacements[1], m.jointPlacements[2], frame.placement):
+            R = se3.rotation
+            if abs(R[2, 2] - 1.0) > 1e-12:
+                return None
+            out += [float(se3.translation[0]), float(se3.translation[1])]
+            out.append(math.atan2(R[1, 0], R[0, 0]))
+        p0x, p0y, th0, p1x, p1y, th1, p2x, p2y, _ = out
+        return (p0x, p0y, th0, p1x, p1y, th1, p2x, p2y)
+
+    def _tool_kinematics(
+        self, q0: float, q1: float
+    ) -> tuple[float, float, float, float, float, float]:
+        """Tool point (xo1, xo2) [m] and Jacobian rows (J11, J12, J21, J22), base frame."""
+        p0x, p0y, th0, p1x, p1y, th1, p2x, p2y = self._planar  # type: ignore[misc]
+        a1 = th0 + q0
+        a2 = a1 + th1 + q1
+        c1, s1 = math.cos(a1), math.sin(a1)
+        c2, s2 = math.cos(a2), math.sin(a2)
+        r1x, r1y = c1 * p1x - s1 * p1y, s1 * p1x + c1 * p1y
+        r2x, r2y = c2 * p2x - s2 * p2y, s2 * p2x + c2 * p2y
+        return (
+            p0x + r1x + r2x,
+            p0y + r1y + r2y,
+            -(r1y + r2y),
+            -r2y,
+            r1x + r2x,
+            r2x,
+        )
 
     # -- configuration -----------------------------------------------------------------------
     def reset(self, q: tuple[float, float], v: tuple[float, float] = (0.0, 0.0)) -> None:
@@ -193,11 +239,14 @@ class ArmPlant:
         wall = self.wall
         contact = False
         if wall.enabled:
-            J = pin.computeFrameJacobian(model, data, q, self._fid, _LWA)
-            px, py = data.oMf[self._fid].translation.tolist()[:2]
+            if self._planar is not None:
+                px, py, ja0, ja1, jb0, jb1 = self._tool_kinematics(*q.tolist())
+            else:
+                J = pin.computeFrameJacobian(model, data, q, self._fid, _LWA)
+                px, py = data.oMf[self._fid].translation.tolist()[:2]
+                (ja0, ja1), (jb0, jb1) = J[:2, :].tolist()
             cb, sb = self._cb, self._sb
             x1 = self._co[0] + cb * px - sb * py
-            (ja0, ja1), (jb0, jb1) = J[:2, :].tolist()
             j0 = cb * ja0 - sb * jb0
             j1 = cb * ja1 - sb * jb1
             # candidate for contact: inside, or would get inside within the step at this speed
