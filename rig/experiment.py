@@ -72,11 +72,24 @@ class RunSection(BaseModel):
         return 1.0 / self.rate_hz
 
 
+class _Hold:
+    """x_r(t) = const: a point to hold (zero velocity and acceleration) [m]."""
+
+    def __init__(self, x: float) -> None:
+        import numpy as np
+
+        self._v = np.array([float(x), 0.0, 0.0])
+
+    def __call__(self, t: float) -> Any:
+        return self._v.copy()
+
+
 class TrajectorySection(BaseModel):
-    """The reference x_r(t) per axis: Appendix D's circle or user expressions (metres)."""
+    """The reference x_r(t) per axis: Appendix D's circle, a point to hold (x1, x2 numbers), or
+    user expressions in t (metres)."""
 
     model_config = _CFG
-    kind: Literal["circle", "expression"] = "circle"
+    kind: Literal["circle", "expression", "hold"] = "circle"
     amp: float = Field(0.07, description="circle radius [m] (Appendix D amp)")
     period: float = Field(4.0, description="circle period [s] (Appendix D period)")
     x1: str | None = Field(None, description="axis-1 expression in t [m] (kind = expression)")
@@ -95,7 +108,16 @@ class TrajectorySection(BaseModel):
             if not (self.period > 0 and math.isfinite(self.period)):
                 raise ValueError(f"trajectory.period = {self.period!r} must be > 0 s")
         elif self.x1 is None or self.x2 is None:
-            raise ValueError("trajectory kind = 'expression' needs both x1 and x2 expressions")
+            raise ValueError(f"trajectory kind = {self.kind!r} needs both x1 and x2")
+        elif self.kind == "hold":
+            for name in ("x1", "x2"):
+                try:
+                    float(getattr(self, name))
+                except ValueError:
+                    raise ValueError(
+                        f"trajectory.{name} = {getattr(self, name)!r} must be a number [m] "
+                        "for kind = 'hold'"
+                    ) from None
         return self
 
     def build(self) -> list[Any]:
@@ -104,6 +126,8 @@ class TrajectorySection(BaseModel):
 
         if self.kind == "circle":
             return [tr.circle_axis1(self.amp, self.period), tr.circle_axis2(self.amp, self.period)]
+        if self.kind == "hold":
+            return [_Hold(float(self.x1)), _Hold(float(self.x2))]
         return [tr.expression(self.x1), tr.expression(self.x2)]
 
 
@@ -195,6 +219,11 @@ class TimingSection(BaseModel):
     gc_freeze: bool = Field(True, description="gc.freeze() + disable after start-up")
     logger: Literal["process", "thread"] = Field(
         "process", description="log writer in the parent process or a thread of the loop"
+    )
+    pacing: Literal["auto", "realtime"] = Field(
+        "auto",
+        description="auto: the backend's timing decides; realtime: pace on deadlines even "
+        "against a lockstep backend (rig bench over sim)",
     )
 
     @field_validator("priority")

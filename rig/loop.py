@@ -210,7 +210,10 @@ class ControlLoop:
         self.supervisor = supervisor or SafetySupervisor(config.safety, emit=emit)
         self.period_s = config.run.period_s
         self.duration_s = config.run.duration_s
-        self.realtime = getattr(backend, "timing", "realtime") != "lockstep"
+        self.realtime = (
+            getattr(backend, "timing", "realtime") != "lockstep"
+            or config.timing.pacing == "realtime"
+        )
         self.timeout_s = config.sample_timeout_s()
         if not self.realtime and config.backend.sample_timeout_s is None:
             self.timeout_s = 2.0

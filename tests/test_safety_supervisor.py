@@ -124,7 +124,7 @@ def test_signals_stop_safely(sig: int):
     old = signal.getsignal(sig)
     try:
         # hold a point in free space (no impact) until the signal comes
-        cfg = _cfg("trajectory.kind=expression", "x1=-0.07", "x2=-0.21", duration=1000.0)
+        cfg = _cfg("trajectory.kind=hold", "x1=-0.07", "x2=-0.21", duration=1000.0)
         stop, be, ev = _run(cfg, be, install_signals=True)
     finally:
         timer.cancel()
