@@ -353,6 +353,10 @@ def execute_run(
     config_toml = dump_toml(config)
     (out_dir / "config.toml").write_text(config_toml)
     _, cal_hash = load_signal_map(config)  # refuses a bad calibration file before anything runs
+    if cal_hash is None:
+        say("[dim]no calibration file: Appendix D's nominal scaling constants[/]")
+    else:
+        say(f"[dim]calibration {config.backend.calibration} ({cal_hash[:19]}...)[/]")
     layout = record_layout(config)
     ring = RecordRing.create(layout.width, capacity=config.logging.ring_capacity)
     writer = RunLogWriter(

@@ -12,7 +12,7 @@ import pytest
 from loop_fakes import RigFake
 
 from rig.experiment import ExperimentConfig, SafetySection, load_experiment
-from rig.loop import DeadlineClock, run_loop
+from rig.loop import run_loop
 from rig.safety import SafetyStop, SafetySupervisor
 
 
@@ -154,13 +154,3 @@ def test_safe_stop_never_raises_on_a_dead_link():
     rec = sup.safe_stop(Dead(), "missed", "gone")
     assert not rec.outputs_zeroed
     assert "watchdog" in lines[0]
-
-
-def test_deadline_clock_skips_missed_ticks_never_bursts():
-    clock = DeadlineClock(0.001, spin_us=0)
-    clock.start(t0_ns=0)
-    assert clock.advance(now_ns=500_000) == 0 and clock.tick == 1
-    # a cycle that ended 3.5 periods late: the ticks 2, 3, 4 are skipped, next is tick 5
-    assert clock.advance(now_ns=4_500_000) == 3
-    assert clock.tick == 5
-    assert clock.deadline_ns() == 5_000_000

@@ -1,0 +1,171 @@
+"""The control cycle (rig.loop): Appendix D's order, dt from the hardware, accounting, pacing."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from loop_fakes import RigFake
+
+from rig.experiment import load_experiment
+from rig.loop import DeadlineClock, pose_for_task_point, record_layout, run_loop
+from rig.model import NominalArm
+from rig.runlog import RecordRing, columns_from_rows
+
+
+def _cfg(*sets: str, rate: float = 500.0, duration: float = 0.6):
+    return load_experiment(
+        overrides=[f"rate_hz={rate}", f"duration_s={duration}", "mode=lockstep", *sets]
+    )
+
+
+def _run(cfg, be, spy=None):
+    layout = record_layout(cfg)
+    ring = RecordRing.create(layout.width, capacity=100_000)
+    events: list = []
+    try:
+        if spy is not None:
+            import rig.loop as loop_mod
+
+            orig = loop_mod.ControlLoop.__init__
+
+            def init(self, *a, **k):
+                orig(self, *a, **k)
+                spy(self)
+
+            loop_mod.ControlLoop.__init__ = init
+        try:
+            stop = run_loop(cfg, ring, lambda *a, **k: events.append((a, k)), backend=be,
+                            apply_rt=False, install_signals=False, layout=layout)  # fmt: skip
+        finally:
+            if spy is not None:
+                loop_mod.ControlLoop.__init__ = orig
+        rows = ring.take()
+    finally:
+        ring.close()
+    return stop, columns_from_rows(layout, rows), events
+
+
+class JitterFake(RigFake):
+    """The rig's clock is what the controller must use: hw timestamps with jitter, and gaps."""
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.rng = np.random.default_rng(0)
+        self.n = 0
+        self.drop = set()
+
+    def request_sample(self, step_s):
+        # a real rig's period wobbles: advance 0.8 .. 1.2 periods
+        super().request_sample(step_s * (0.8 + 0.4 * self.rng.random()))
+
+    def read_sample(self, timeout_s):
+        self.n += 1
+        if self.n in self.drop:
+            return None
+        return super().read_sample(timeout_s)
+
+
+def test_dt_comes_from_hardware_timestamps_and_t_from_the_first_sample():
+    be = JitterFake()
+    be.drop = {50, 51}  # two missed samples in a row
+    seen: list[tuple[float, float]] = []
+
+    def spy(loop):
+        step = loop.controller.step
+
+        def wrapped(t, dt, *a):
+            seen.append((t, dt))
+            return step(t, dt, *a)
+
+        loop.controller.step = wrapped
+
+    stop, c, _ = _run(_cfg(), be, spy)
+    assert stop.kind == "end"
+    valid = c["valid"] > 0
+    hw = c["hw.hw_time_s"][valid]
+    t = c["t"][valid]
+    np.testing.assert_allclose(t, hw - hw[0], atol=1e-12)
+    dts = np.array([d for _, d in seen])
+    assert dts[0] == pytest.approx(1 / 500)  # Appendix D: the first pass uses the nominal dt
+    np.testing.assert_allclose(dts[1:], np.diff(hw), atol=1e-12)  # then the rig's clock
+    np.testing.assert_allclose(c["hw.dt"][valid][1:], np.diff(hw), atol=1e-12)
+    assert np.std(dts[1:]) > 1e-4  # the jitter really reached the controller
+    # the two missed ticks are in the log as such, and the next dt spans the gap
+    missed = np.flatnonzero(c["valid"] < 0.5)
+    assert len(missed) == 2 and np.isnan(c["measurement.F1"][missed]).all()
+    assert c["timing.missed"][-1] == 2
+    k = np.searchsorted(np.flatnonzero(valid), missed[-1])
+    assert dts[k] > 1.5 / 500
+
+
+def test_cycle_follows_appendix_d_order():
+    """ref_sig at the sample's t; JointToTask of the measured q; u_to_tau of u; DA_convert."""
+    be = RigFake()
+    _stop, c, _ = _run(_cfg(duration=0.3), be)
+    v = c["valid"] > 0
+    t = c["t"][v]
+    np.testing.assert_allclose(c["reference.x_r1"][v], -0.07 * np.cos(2 * np.pi * t / 4))
+    np.testing.assert_allclose(c["reference.x_r2"][v], -0.21 + 0.07 * np.sin(2 * np.pi * t / 4))
+    arm = NominalArm()
+    from drivers.signals import SignalMap
+
+    sm = SignalMap()
+    i = int(v.sum()) // 2
+    q = np.array([c["measurement.q1"][i], c["measurement.q2"][i]])
+    qd = np.array([c["measurement.q1_dot"][i], c["measurement.q2_dot"][i]])
+    x, _ = arm.joint_to_task(q, qd)
+    np.testing.assert_allclose([c["state.x1"][i], c["state.x2"][i]], x)
+    u = np.array([c["command.u1"][i], c["command.u2"][i]])
+    tau = arm.inverse_dynamics(q, qd, u, (c["measurement.F1"][i], 0.0))
+    np.testing.assert_allclose([c["command.tau1"][i], c["command.tau2"][i]], tau)
+    da = sm.torque_to_da(tau)
+    np.testing.assert_allclose([c["command.da1"][i], c["command.da2"][i]], da)
+    np.testing.assert_allclose(be.writes[-1], [c["command.da1"][-1], c["command.da2"][-1]])
+    # the controller's own u is what went into the law
+    np.testing.assert_allclose(c["controller.u1"][v], c["command.u1"][v])
+    assert c["controller.k_hat"][0] == pytest.approx(1e3)  # theta_hat(0) = 1e-3
+
+
+def test_realtime_pacing_runs_the_same_control_path_as_lockstep():
+    """Against a rig that advances exactly one period per request, deadline pacing changes
+    nothing but the timing columns: the controller sees the same samples and dt."""
+    cfg = _cfg(rate=250.0, duration=0.4)
+    _, lock, _ = _run(cfg, RigFake())
+    _, paced, _ = _run(_cfg("timing.pacing=realtime", rate=250.0, duration=0.4), RigFake())
+    for k in lock:
+        if not k.startswith("timing."):
+            assert np.array_equal(lock[k], paced[k], equal_nan=True), k
+    assert np.isnan(lock["timing.lateness_us"]).all()  # no deadlines in lockstep
+    assert np.isfinite(paced["timing.lateness_us"]).all()
+
+
+def test_status_seq_and_counters_are_logged():
+    be = RigFake()
+    _stop, c, events = _run(_cfg(duration=0.2), be)
+    v = c["valid"] > 0
+    assert np.all(np.diff(c["hw.seq"][v]) == 1) and c["timing.seq_gap"][-1] == 0
+    assert np.all(c["hw.status"][v] == dataclasses.replace(be.rig.status()).flags)
+    assert np.all(c["timing.compute_us"][v] > 0) and np.all(c["timing.rtt_us"][v] >= 0)
+    kinds = [a[0] for a, _ in events]
+    assert "start" in kinds and kinds[-1] == "stop"
+
+
+def test_deadline_clock_skips_missed_ticks_never_bursts():
+    clock = DeadlineClock(0.001, spin_us=0)
+    clock.start(t0_ns=0)
+    assert clock.advance(now_ns=500_000) == 0 and clock.tick == 1
+    # a cycle that ended 3.5 periods late: the ticks 2, 3, 4 are skipped, next is tick 5
+    assert clock.advance(now_ns=4_500_000) == 3
+    assert clock.tick == 5 and clock.deadline_ns() == 5_000_000
+
+
+def test_pose_for_task_point_inverts_joint_to_task():
+    arm = NominalArm()
+    for x in ([-0.07, -0.21], [0.0, -0.28], [-0.02, -0.15]):
+        q = pose_for_task_point(np.array(x))
+        assert q[1] > 0  # elbow branch of the experiment (Fig. 5.5f)
+        np.testing.assert_allclose(arm.joint_to_task(q, np.zeros(2))[0], x, atol=1e-12)
+    with pytest.raises(ValueError, match="reach"):
+        pose_for_task_point(np.array([0.5, -0.21]))
