@@ -207,28 +207,34 @@ def _fmt(v, scale=1.0, unit="", digits=3) -> str:
 
 
 def summary(metrics: dict) -> str:
-    """A few lines for the terminal."""
+    """A few lines for the terminal (per-axis values in brackets)."""
     m = metrics
     head = f"{m.get('scenario')}" + (f" stage {m['stage']}" if "stage" in m else "")
+    multi = len(m.get("tracking_max_m") or []) > 1
+
+    def coupled(key: str, unit: str) -> str:
+        return f" (incl. the other axis's transients {_fmt(m.get(key), 1, unit)})" if multi else ""
+
     return "\n".join(
         [
             f"{head}: {m.get('duration_s')} s simulated in {m.get('sim_wall_s', 0):.1f} s "
             f"({m.get('sim_steps')} solver steps, {m.get('sim_segments')} segments)",
-            f"  free-motion tracking  rms {_fmt(m.get('tracking_rms_m'), 1, ' m')}  "
-            f"max {_fmt(m.get('tracking_max_m'), 1, ' m')} (with the other axis's transients "
-            f"{_fmt(m.get('tracking_max_coupled_m'), 1, ' m')})",
-            f"  force in contact      mean err {_fmt(m.get('force_mean_error_N'), 1, ' N')}  "
-            f"rms err {_fmt(m.get('force_rms_error_N'), 1, ' N')}  "
-            f"peak {_fmt(m.get('force_peak_N'), 1, ' N', 4)}  "
-            f"overshoot {_fmt(m.get('force_overshoot_pct'), 1, ' %')}",
-            f"  k_hat within 1 % (from {_fmt(m.get('k_hat_converged_s'), 1, ' s')}): overshoot "
-            f"{_fmt(m.get('force_overshoot_converged_pct'), 1, ' %')}, steady max |F - F_d| "
-            f"{_fmt(m.get('force_max_error_converged_N'), 1, ' N')} (with the other axis's "
-            f"transients {_fmt(m.get('force_max_error_converged_coupled_N'), 1, ' N')})",
+            f"  free-motion tracking error: rms {_fmt(m.get('tracking_rms_m'), 1, ' m')}, "
+            f"max {_fmt(m.get('tracking_max_m'), 1, ' m')}"
+            + coupled("tracking_max_coupled_m", " m"),
+            f"  force after the impact transient: mean error "
+            f"{_fmt(m.get('force_mean_error_N'), 1, ' N')}, rms error "
+            f"{_fmt(m.get('force_rms_error_N'), 1, ' N')}; peak "
+            f"{_fmt(m.get('force_peak_N'), 1, ' N', 4)}, overshoot "
+            f"{_fmt(m.get('force_overshoot_pct'), 1, ' %')}",
+            f"  once k_hat is within 1 % of k (from {_fmt(m.get('k_hat_converged_s'), 1, ' s')}):"
+            f" overshoot {_fmt(m.get('force_overshoot_converged_pct'), 1, ' %')}, steady max "
+            f"|F - F_d| {_fmt(m.get('force_max_error_converged_N'), 1, ' N')}"
+            + coupled("force_max_error_converged_coupled_N", " N"),
             f"  k_hat final {_fmt(m.get('k_hat_final'), 1, ' N/m', 5)}, within 5 % of k from "
             f"{_fmt(m.get('k_hat_settle_s'), 1, ' s', 3)}",
-            f"  u: max |u| {_fmt(m.get('u_max_abs'), 1, ' m/s^2')}, max change per ms "
-            f"{_fmt(m.get('u_max_step'), 1, ' m/s^2')}, reversals "
+            f"  u: max |u| {_fmt(m.get('u_max_abs'), 1, ' m/s^2')}, largest change in 1 ms "
+            f"{_fmt(m.get('u_max_step'), 1, ' m/s^2')}, direction reversals "
             f"{_fmt(m.get('u_reversals_per_s'), 1, '/s')}",
             f"  thesis: {m.get('thesis')}",
         ]
@@ -398,7 +404,7 @@ def _surface(ax, plant, which: str) -> None:
         for b, x in enumerate(xs):
             G, f, M = plant.matrices([x] * n, [v] * n)
             Z[a, b] = {"f": f[0], "m": M[0][0], "g": G[0][0]}[which]
-    cs = ax.contourf(xs, vs, Z, levels=15, cmap="viridis")
+    cs = ax.pcolormesh(xs, vs, Z, shading="auto", cmap="viridis")
     ax.figure.colorbar(cs, ax=ax)
     ax.set_xlabel("x [m]", fontsize=8)
     ax.set_ylabel("x_dot [m/s]", fontsize=8)

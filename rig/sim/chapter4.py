@@ -32,7 +32,6 @@ from rig.sim.chapter3 import (
     SolverConfig,
     _panels,
     _plt,
-    fig_internals,
     fig_trajectories,
     summary,
     windows_from_references,
@@ -159,10 +158,8 @@ def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -
         fig_gates_portraits(res, out_dir / "fig4_4.png")
         fig_portrait_zoom(res, out_dir / "fig4_5.png", windows)
         fig_uncertainty(plant, out_dir / "fig4_6_8.png")
-        fig_internals(res, out_dir / "internals.png", p.F_d)
         m["figures"] = [
-            "fig4_1.png", "fig4_2.png", "fig4_3.png", "fig4_4.png", "fig4_5.png",
-            "fig4_6_8.png", "internals.png",
+            "fig4_1.png", "fig4_2.png", "fig4_3.png", "fig4_4.png", "fig4_5.png", "fig4_6_8.png",
         ]  # fmt: skip
     progress(1.0, "done")
     return m
@@ -345,7 +342,7 @@ def fig_uncertainty(plant, path: Path) -> None:
     slots = [(0, 0), (0, 1), (1, 0), (1, 1), (1, 2), (1, 3), (2, 0), (2, 1), (2, 2), (2, 3)]
     for nm, (r, c) in zip(names, slots, strict=True):
         ax = axs[r, c]
-        cs = ax.contourf(xs, vs, Z[nm], levels=15, cmap="viridis")
+        cs = ax.pcolormesh(xs, vs, Z[nm], shading="auto", cmap="viridis")
         fig.colorbar(cs, ax=ax)
         ax.set_title(f"{nm}(X)", fontsize=9)
         ax.set_xlabel("x [m]", fontsize=7)
