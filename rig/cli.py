@@ -14,6 +14,7 @@ import typer
 COMMAND_MODULES: list[str] = [
     "rig.sim.cli",
     "calibration.cli",
+    "rig.tui.cli",
     "rig.run_cli",
     "rig.virtual_hw_cli",
 ]

@@ -1,0 +1,104 @@
+"""``rig tui``: start the terminal UI (screens Connect, Calibrate, Run, Runs)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def tui_cmd(
+    backend: Annotated[str, typer.Option("--backend", help="I/O backend: can | sim.")] = "can",
+    connect: Annotated[
+        bool, typer.Option("--connect", help="Connect to a running rig (else start a virtual one).")
+    ] = False,
+    transport: Annotated[
+        str, typer.Option("--transport", help="Carrier of the can backend: can | zenoh.")
+    ] = "can",
+    can_interface: Annotated[
+        str, typer.Option("--can-interface", help="python-can interface.")
+    ] = "udp_multicast",
+    can_channel: Annotated[str | None, typer.Option("--can-channel", help="Channel.")] = None,
+    can_port: Annotated[int | None, typer.Option("--can-port", help="udp_multicast port.")] = None,
+    endpoint: Annotated[str | None, typer.Option("--endpoint", help="Zenoh endpoint.")] = None,
+    mode: Annotated[
+        str, typer.Option("--mode", help="Timing of a virtual rig started here.")
+    ] = "realtime",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of a virtual rig started here.")] = 1,
+    virtual_config: Annotated[
+        Path | None, typer.Option("--virtual-config", help="virtual-hw --config TOML.")
+    ] = None,
+    calibration: Annotated[
+        Path | None, typer.Option("--calibration", help="Calibration file to start from.")
+    ] = None,
+    cal_out: Annotated[
+        Path, typer.Option("--cal-out", help="Where Calibrate > Save writes.")
+    ] = Path("calibration.toml"),
+    runs_dir: Annotated[Path, typer.Option("--runs-dir", help="Run directories.")] = Path("runs"),
+    telemetry_endpoint: Annotated[
+        str | None,
+        typer.Option(
+            "--telemetry-endpoint",
+            help="Zenoh endpoint this UI listens on for run telemetry (default: a free "
+            "loopback port; runs started here connect to it).",
+        ),
+    ] = None,
+    auto_connect: Annotated[
+        bool, typer.Option("--auto-connect", help="Connect at start-up.")
+    ] = False,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="Fewer gauge presses and motor contacts (demos).")
+    ] = False,
+    rate: Annotated[float, typer.Option("--rate", help="Default run rate [Hz].")] = 250.0,
+    duration: Annotated[float, typer.Option("--duration", help="Default run length [s].")] = 25.0,
+) -> None:
+    """Terminal UI: connect to a rig, calibrate it, run the experiment and watch it live.
+
+    Keys: 1-4 switch screens (Connect, Calibrate, Run, Runs), e (or ctrl+e) E-STOP from any
+    screen, q quit; each screen lists its own keys in the footer.
+    """
+    from calibration.session import RigConnection
+    from rig.tui.app import RigTui
+
+    conn = RigConnection(
+        backend=backend,
+        connect=connect,
+        transport=transport,
+        can_interface=can_interface,
+        can_channel=can_channel,
+        can_port=can_port,
+        endpoint=endpoint,
+        mode=mode,
+        seed=seed,
+        virtual_config=str(virtual_config) if virtual_config else None,
+    )
+    app = RigTui(
+        conn,
+        calibration=calibration,
+        cal_out=cal_out,
+        runs_dir=runs_dir,
+        telemetry_endpoint=telemetry_endpoint,
+        auto_connect=auto_connect,
+        quick=quick,
+        run_rate=rate,
+        run_duration=duration,
+        log_dir=runs_dir,
+    )
+    import atexit
+    import signal
+
+    def _bye(signum, frame) -> None:  # tmux kill-session (SIGHUP), SIGTERM: clean exit
+        app.exit()
+
+    for sig in (signal.SIGHUP, signal.SIGTERM):
+        signal.signal(sig, _bye)
+    atexit.register(app.shutdown)  # the virtual rig and a run never outlive the UI
+    try:
+        app.run()
+    finally:
+        app.shutdown()
+
+
+def register(app: typer.Typer) -> None:
+    app.command("tui")(tui_cmd)

@@ -1,0 +1,161 @@
+"""Issue 5 acceptance: calibrate a badly calibrated virtual rig, then run the experiment with it.
+
+The virtual rig's true sensor gains and offsets are seeded off nominal by several percent (the
+gauge gain by 8 %, DESIGN.md §5), its motors by 4-5 %. ``rig calibrate`` with the scripted
+operator, full default procedures, must recover every sensor gain within 1 % and every offset
+within 0.01 rad, 0.02 rad/s or 0.05 N of the rig's true values (``VirtualRig.sensors``). The
+motor ratios are measured through the gauge, whose reading of each contact is off by up to
++-10 % (Chapter 5.3): their accuracy is bounded by that unrepeatability over the number of
+contacts, so they must lie within 3 sigma of the uncertainty the calibration states, and that
+uncertainty must be at most 1 %.
+
+Then a 1 kHz lockstep run of the thesis experiment with that calibration must have a mean
+contact-force error at least three times smaller than the same run with the nominal constants.
+"Error" is judged against what a perfectly calibrated gauge would read (the logged gauge volts
+through the rig's true scaling), and also as the run's own metrics.json reports it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.calibration_file import load_calibration
+
+pytestmark = pytest.mark.slow
+
+SEED = 1
+RIG_TOML = """
+rig_id = "badly-calibrated"
+[sensors.F1]
+gain_error = 0.08
+offset_error = 0.1
+[sensors.q1]
+gain_error = -0.04
+offset_error = 0.03
+[sensors.q2]
+gain_error = 0.03
+offset_error = -0.02
+[sensors.q1_dot]
+gain_error = 0.05
+offset_error = 0.02
+[sensors.q2_dot]
+gain_error = -0.05
+offset_error = -0.015
+[motors]
+gain_error = [0.05, -0.04]
+"""
+OFFSET_TOL = {"F1": 0.05, "q1": 0.01, "q2": 0.01, "q1_dot": 0.02, "q2_dot": 0.02}
+
+
+def rig(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "rig.cli", *args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, None)
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("acceptance")
+    (d / "rig.toml").write_text(RIG_TOML)
+    return d
+
+
+@pytest.fixture(scope="module")
+def truth(work):
+    from virtual_hw.config import load_rig_config
+    from virtual_hw.rig import VirtualRig
+
+    vr = VirtualRig(load_rig_config(work / "rig.toml"), seed=SEED)
+    m = vr.config.motors
+    ratios = {f"tau{i + 1}": m.v_tau_ratio[i] / (1 + m.gain_error[i]) for i in range(2)}
+    return vr.sensors.true_scaling(), ratios
+
+
+@pytest.fixture(scope="module")
+def calibration_file(work) -> Path:
+    out = work / "cal.toml"
+    r = rig(
+        "calibrate", "--backend", "sim", "--virtual-config", str(work / "rig.toml"),
+        "--seed", str(SEED), "--rig-id", "badly-calibrated", "-o", str(out),
+    )  # fmt: skip
+    print(r.stdout)
+    assert r.returncode == 0, r.stdout
+    return out
+
+
+def test_scripted_calibration_recovers_the_true_scaling(calibration_file, truth):
+    sensors, ratios = truth
+    cal = load_calibration(calibration_file)
+    report = json.loads(calibration_file.with_name("cal.toml.report.json").read_text())
+    lines = []
+    for name, (g, o) in sensors.items():
+        sig = getattr(cal.signals, name)
+        gain_err = sig.gain / g - 1
+        lines.append(f"{name}: gain {100 * gain_err:+.3f} %, offset {sig.offset - o:+.4f}")
+        assert abs(gain_err) < 0.01, lines[-1]
+        assert abs(sig.offset - o) < OFFSET_TOL[name], lines[-1]
+    for name, true_ratio in ratios.items():
+        sig = getattr(cal.signals, name)
+        sigma = report["signals"][name]["gain_rel_stderr"]
+        err = sig.gain / true_ratio - 1
+        lines.append(f"{name}: ratio {100 * err:+.3f} % (stated 1 sigma {100 * sigma:.2f} %)")
+        assert sigma <= 0.01, lines[-1]
+        assert abs(err) < 3 * sigma, lines[-1]
+    print("\n".join(lines))
+    assert cal.rig_id == "badly-calibrated"
+    assert set(report["ad_zero"]) == {"F1", "q1", "q1_dot", "q2", "q2_dot"}
+
+
+def _true_force_error(run_dir: Path, gauge: tuple[float, float]) -> float:
+    """Mean contact-force error of a run against a perfectly calibrated gauge."""
+    from rig.metrics import compute_metrics
+    from rig.runlog import read_run
+
+    data = read_run(run_dir)
+    cols = dict(data.columns)
+    g, o = gauge
+    cols["measurement.F1"] = g * np.asarray(cols["ad_volts.F1"], dtype=float) + o
+    m = compute_metrics(cols, F_d=-3.0, rate_hz=1000.0, mode="lockstep")
+    return abs(float(m["force_mean_error_N"]))
+
+
+def test_calibrated_run_has_a_three_times_smaller_force_error(work, calibration_file, truth):
+    sensors, _ = truth
+    results = {}
+    for label, extra in (("nominal", []), ("calibrated", ["--calibration", str(calibration_file)])):
+        out = work / f"run-{label}"
+        r = rig(
+            "run", "--backend", "sim", "--mode", "lockstep", "--rate", "1000",
+            "--virtual-config", str(work / "rig.toml"), "--seed", str(SEED),
+            "--no-figures", "-q", "-o", str(out), *extra,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stdout
+        metrics = json.loads((out / "metrics.json").read_text())
+        results[label] = (
+            _true_force_error(out, sensors["F1"]),
+            abs(metrics["force_mean_error_N"]),
+        )
+    (true_nom, meas_nom), (true_cal, meas_cal) = results["nominal"], results["calibrated"]
+    print(
+        f"mean |F - F_d| vs a true gauge: nominal {true_nom:.3f} N, calibrated {true_cal:.3f} N, "
+        f"ratio {true_nom / true_cal:.1f}; as measured: {meas_nom:.3f} N / {meas_cal:.3f} N"
+    )
+    assert math.isfinite(true_cal) and true_nom >= 3 * true_cal
+    assert meas_nom >= 3 * meas_cal
