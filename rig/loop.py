@@ -395,6 +395,7 @@ class ControlLoop:
                     "info",
                     f"samples back after {sup.consecutive_missed} missed",
                     consecutive=sup.consecutive_missed,
+                    quiet=True,
                 )
                 self._missing_since = None
             sup.on_sample(s.status)

@@ -424,7 +424,7 @@ def execute_run(
                 f"[{colour}]stopped ({reason}):[/] {ev.get('message')} "
                 f"(DA outputs {'0 V' if zeroed else 'not confirmed; rig watchdog'})"
             )
-        elif kind in ("start", "info"):
+        elif kind in ("start", "info") and not (ev.get("data") or {}).get("quiet"):
             say(f"[dim]{ev.get('message')}[/]")
 
     rig_proc: ManagedProcess | None = None

@@ -186,10 +186,11 @@ def test_sigkill_of_rig_run_log_reads_back(procs, tmp_path, in_process):
     assert lost <= 1.0, f"{lost:.3f} s of log lost"
     assert log.config_toml and "rate_hz = 250.0" in log.config_toml
     cli = CliRunner()
-    r = cli.invoke(app, ["report", str(out)])
+    # figures once (they take seconds); the metrics both times
+    r = cli.invoke(app, ["report", str(out), *(["--no-figures"] if in_process else [])])
     assert r.exit_code == 0, r.output
     assert "killed" in read_json(out / "metrics.json")["stop_reason"]
-    assert (out / "fig5_6.png").exists()
+    assert in_process or (out / "fig5_6.png").exists()
     for fmt in ("csv", "parquet", "control-dat"):
         r = cli.invoke(app, ["export", str(out), "--format", fmt])
         assert r.exit_code == 0, r.output
