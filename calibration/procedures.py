@@ -790,7 +790,7 @@ class MotorProcedure(Procedure):
     tau_lo: float | None = None
     tau_hi: float | None = None
     damping: float | None = None
-    contacts: int = 40
+    contacts: int = 60
     gap: float = 0.01
     quiet_s: float = 0.105
     approach_s: float = 0.2

@@ -38,12 +38,25 @@ from rig.tui.link import LiveSnapshot, RigWorker, VirtualRigHandle
 from rig.tui.runs import RunController, RunHistory, TelemetryListener
 from rig.tui.screens import CalibrateScreen, ConnectScreen, RunScreen, RunsScreen
 
-#: fewer presses / contacts for demonstrations (the tolerances stay; a quick gauge may fail them)
-QUICK_OVERRIDES: dict[str, dict[str, Any]] = {
-    "F1": {"repeats": 10, "repeat_count": 10},
-    "tau1": {"contacts": 10},
-    "tau2": {"contacts": 10},
-}
+
+def quick_overrides() -> dict[str, dict[str, Any]]:
+    """Fewer gauge presses and motor contacts for demonstrations, with the gain-uncertainty
+    limit loosened to match (1 % gauge, 3 % motors; the file states the uncertainty reached)."""
+    from calibration.fitting import Tolerance
+
+    gauge = Tolerance(
+        max_nonlinearity=0.03,
+        max_gain_rel_stderr=0.01,
+        max_offset_stderr=0.02,
+        max_repeatability=0.15,
+        min_points=4,
+    )
+    motor = Tolerance(max_nonlinearity=0.03, max_gain_rel_stderr=0.03, min_points=4)
+    return {
+        "F1": {"repeats": 20, "repeat_count": 20, "tolerance": gauge},
+        "tau1": {"contacts": 10, "tolerance": motor},
+        "tau2": {"contacts": 10, "tolerance": motor},
+    }
 
 
 def _free_tcp_port() -> int:
@@ -115,7 +128,7 @@ class RigTui(App):
         self.runs_dir = Path(runs_dir)
         self.telemetry_endpoint = telemetry_endpoint or f"tcp/127.0.0.1:{_free_tcp_port()}"
         self.auto_connect = auto_connect
-        self.procedure_overrides = dict(QUICK_OVERRIDES) if quick else {}
+        self.procedure_overrides = quick_overrides() if quick else {}
         self.experiment = experiment
         self.run_rate = run_rate
         self.run_duration = run_duration
@@ -235,6 +248,8 @@ class RigTui(App):
             self.rejected.pop(r.signal, None)
         else:
             self.rejected[r.signal] = r
+        with contextlib.suppress(Exception):
+            self.screen._refresh_list()  # the Calibrate screen's ticks
 
     def save_calibration(self) -> Path | None:
         from calibration.session import build_calibration, report_dict

@@ -276,6 +276,7 @@ class CalibrateScreen(RigScreen):
         Binding("a", "accept", "Accept"),
         Binding("r", "redo", "Redo"),
         Binding("x", "cancel", "Cancel"),
+        Binding("A", "all", "All"),
         Binding("b", "toggle_bench", "Bench"),
         Binding("s", "save", "Save"),
     ]
@@ -351,6 +352,11 @@ class CalibrateScreen(RigScreen):
         self._update_texts()
 
     def on_point(self, p: Point, k: int, n: int) -> None:
+        if p.step.signal != self.active and p.step.signal in SIGNALS:
+            self.active = p.step.signal  # "all": the next procedure began
+            self.points = []
+            self.result = None
+            self.query_one("#result", Static).update("")
         self.points.append(p)
         self.step_info = f"step {k + 1}/{n}, {len(self.points)} points"
         self._plot_points()
@@ -493,7 +499,12 @@ class CalibrateScreen(RigScreen):
             return
         self.start(self.selected_signal())
 
-    def start(self, signal: str) -> None:
+    def action_all(self) -> None:
+        """Every procedure in order (AD zero, pots, tachos, gauge, motors)."""
+        if self.state == "idle":
+            self.start(None)
+
+    def start(self, signal: str | None) -> None:
         app = self.rig
         if app.worker is None or not app.snapshot().connected:
             self.messages.append("connect to a rig first (key 1, then c)")
@@ -501,15 +512,17 @@ class CalibrateScreen(RigScreen):
             return
         from calibration.prompts import QueueOperator
 
-        self.active = signal
         self.points = []
         self.result = None
         self.step_info = ""
         self.query_one("#result", Static).update("")
         self._plot_points()
         self.state = "running"
-        procs = [p for p in default_procedures([signal], overrides=app.procedure_overrides)]
-        procs = [p for p in procs if p.signal != "zero" or app.ctx.zero is None]
+        wanted = [signal] if signal else None
+        procs = default_procedures(wanted, overrides=app.procedure_overrides)
+        procs = [p for p in procs if p.signal != "zero" or app.ctx.zero is None or not signal]
+        signal = signal or "all"
+        self.active = procs[0].signal if procs[0].signal in SIGNALS else procs[1].signal
         worker = app.worker
 
         def cb(kind: str, payload: Any) -> None:
@@ -523,15 +536,14 @@ class CalibrateScreen(RigScreen):
             worker.cancel_job = op.cancel
             error = None
             try:
-                report = calibrate(
+                calibrate(
                     procs,
                     sampler,
                     op,
                     app.ctx,
+                    on_result=lambda r: app.call_from_thread(app.record_result, r),
                     on_point=lambda p, k, n: app.call_from_thread(self.on_point, p, k, n),
                 )
-                for r in report.results:
-                    app.call_from_thread(app.record_result, r)
             except CalibrationAbortedError as exc:
                 error = f"{signal}: {exc}"
             except Exception as exc:
