@@ -111,6 +111,16 @@ def compute_metrics(
     valid_col = _get(cols, "valid")
     valid = np.isfinite(t_all) if valid_col is None else (valid_col > 0.5) & np.isfinite(t_all)
     t = t_all[valid]
+    if t.size == 0:  # not one computed cycle (every sample missed)
+        missed = _get(cols, "timing.missed")
+        return {
+            "cycles": 0,
+            "missed_samples": int(np.nanmax(missed)) if missed is not None else 0,
+            "deadline_misses": 0,
+            "faults": [],
+            "mode": mode,
+            "rate_hz": rate_hz,
+        }
     thr = F_d / 10.0 if contact_threshold_N is None else contact_threshold_N
     out: dict[str, Any] = {}
 

@@ -920,12 +920,12 @@ def _bench_point(
     valid = cols["valid"] > 0
     rtt = cols["timing.rtt_us"][valid]
     cyc = cols["timing.cycle_us"][valid]
-    ticks = m["cycles"] + (m.get("missed_samples") or 0) + (m.get("deadline_misses") or 0)
+    ticks = m.get("cycles", 0) + (m.get("missed_samples") or 0) + (m.get("deadline_misses") or 0)
     return {
         "transport": transport,
         "logger": logger,
         "rate_hz": rate,
-        "achieved_hz": m["cycles"] / duration_s if duration_s else None,
+        "achieved_hz": m.get("cycles", 0) / duration_s if duration_s else None,
         "lateness_p50_us": m.get("lateness_p50_us"),
         "lateness_p99_us": m.get("lateness_p99_us"),
         "miss_rate": ((m.get("missed_samples") or 0) + (m.get("deadline_misses") or 0))
@@ -979,7 +979,14 @@ def run_bench(
                 say(f"bare sleep loop at {rate:g} Hz ...")
                 bare[rate] = _bare_sleep_loop(rate, duration_s, spin)
             say(f"{tr} loop at {rate:g} Hz ...")
-            pt = _bench_point(tr, rate, duration_s, work)
+            try:
+                pt = _bench_point(tr, rate, duration_s, work)
+            except Exception as exc:  # a point that cannot run at all is a failed point
+                pt = {"transport": tr, "logger": "process", "rate_hz": rate, "achieved_hz": 0.0,
+                      "lateness_p50_us": None, "lateness_p99_us": None, "miss_rate": 1.0,
+                      "deadline_misses": None, "missed_samples": None, "compute_p99_us": None,
+                      "cycle_p99_us": None, "rtt_p50_us": None, "rtt_p99_us": None,
+                      "stop_reason": f"error: {type(exc).__name__}: {exc}"}  # fmt: skip
             points.append(pt)
             if tr == "udp_multicast" and rate in thread_logger_at:
                 say(f"{tr} loop at {rate:g} Hz, logger thread in the loop process ...")
@@ -996,8 +1003,12 @@ def run_bench(
         p["ratio_rtt_p50"] = (p["rtt_p50_us"] or 0) / pp["p50"] if pp["p50"] else None
         p["failed"] = _failed(p)
     table = format_bench(points, bare, ping)
+    if out_dir is None:
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)
     return {"points": points, "bare_sleep": bare, "pingpong": ping, "table": table,
-            "work_dir": str(work)}  # fmt: skip
+            "work_dir": str(out_dir) if out_dir else None}  # fmt: skip
 
 
 def format_bench(points: list[dict[str, Any]], bare: dict, ping: dict) -> str:

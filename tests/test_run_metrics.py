@@ -95,3 +95,6 @@ def test_missed_ticks_are_not_cycles():
 
 def test_empty_run():
     assert compute_metrics({"t": np.array([])})["cycles"] == 0
+    only_missed = {"t": np.array([0.001, 0.002]), "valid": np.zeros(2), "timing.missed": [1, 2]}
+    m = compute_metrics(only_missed)
+    assert m["cycles"] == 0 and m["missed_samples"] == 2
