@@ -18,8 +18,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
+import threading
+from collections.abc import Callable
 from typing import Any
 
 __all__ = ["build_parser", "main", "open_bus"]
@@ -113,6 +116,41 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+_STOP_SIGNALS = {signal.SIGTERM, signal.SIGINT}
+
+
+class SignalWaiter:
+    """SIGTERM / SIGINT taken by a dedicated thread (``signal.sigwait``), not by a Python handler.
+
+    The signals are blocked in every thread (call this before the bus starts its threads, which
+    inherit the mask) and a daemon thread waits for them. Why: a Python-level handler runs in the
+    main thread, which spends its time in ``bus.recv(timeout)``; with the Zenoh bus that is
+    ``queue.SimpleQueue.get(timeout)``, and in CPython 3.11 a signal handler run during that wait
+    can leave it waiting forever (negative remaining timeout = "no timeout"), so the process would
+    not exit. The first signal calls :attr:`target` (the server's stop); a second one ends the
+    process at once (outputs are already 0 V in the emulated card by then or moments later).
+    """
+
+    def __init__(self) -> None:
+        self.received = threading.Event()
+        self.target: Callable[[], None] | None = None
+        signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        threading.Thread(target=self._wait, name="virtual-hw-signals", daemon=True).start()
+
+    def _wait(self) -> None:
+        while True:
+            signum = signal.sigwait(_STOP_SIGNALS)
+            name = signal.Signals(signum).name
+            if self.received.is_set():
+                log.warning("second %s: exiting now", name)
+                logging.shutdown()
+                os._exit(0)
+            log.info("signal %s received", name)
+            self.received.set()
+            if self.target is not None:
+                self.target()
+
+
 def _parse_option(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise ValueError(f"--can-option {text!r} must be KEY=VALUE")
@@ -161,6 +199,7 @@ def open_bus(args: argparse.Namespace, rig_id: str):
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point; returns the exit status (0 on a clean stop)."""
     args = build_parser().parse_args(argv)
+    signals = SignalWaiter()
     logging.basicConfig(
         level=getattr(logging, args.log_level),
         stream=sys.stderr,
@@ -193,13 +232,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         where = f"{args.can_interface} channel {args.can_channel} port {args.can_port}"
     server = RigServer(rig, bus, mode=args.mode, where=where)
-
-    def _on_signal(signum, _frame) -> None:
-        log.info("signal %s received", signal.Signals(signum).name)
+    signals.target = server.stop
+    if signals.received.is_set():  # a signal before the server existed
         server.stop()
-
-    signal.signal(signal.SIGTERM, _on_signal)
-    signal.signal(signal.SIGINT, _on_signal)
     try:
         server.serve_forever()
     finally:
