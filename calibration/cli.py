@@ -123,6 +123,14 @@ def calibrate_cmd(
     rate: Annotated[
         float, typer.Option("--rate", help="Sample rate of the measurements [Hz].")
     ] = 1000.0,
+    rt_priority: Annotated[
+        int,
+        typer.Option(
+            "--rt-priority",
+            help="SCHED_FIFO priority of the sampling thread and of a virtual rig started here, "
+            "in real time, when permitted (0 = off).",
+        ),
+    ] = 30,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Only the summary.")] = False,
 ) -> None:
     """Calibrate potentiometers, tachos, strain gauge and motor channels; write the file.
@@ -142,7 +150,13 @@ def calibrate_cmd(
         default_procedures,
     )
     from calibration.prompts import ConsoleOperator, ScriptedOperator
-    from calibration.session import RigConnection, RigLink, build_calibration, report_dict
+    from calibration.session import (
+        RigConnection,
+        RigLink,
+        build_calibration,
+        realtime_thread,
+        report_dict,
+    )
     from drivers.calibration_file import CalibrationError as FileError
     from drivers.calibration_file import load_calibration, save_calibration
 
@@ -184,6 +198,7 @@ def calibrate_cmd(
         seed=seed,
         virtual_config=str(virtual_config) if virtual_config else None,
         rig_id=rig_id or (base_cal.rig_id if base_cal else "virtual"),
+        rig_priority=rt_priority + 10 if rt_priority > 0 else 0,
     )
     ctx = Context.from_calibration(base_cal) if base_cal is not None else Context()
     log = None if quiet else (lambda s: say(s))
@@ -192,6 +207,8 @@ def calibrate_cmd(
         with RigLink(conn) as link:
             say(f"rig: {link.conn.describe()}; operator: {op_kind}")
             be = link.backend
+            if be.timing == "realtime" and rt_priority > 0:
+                say(f"real-time sampling: {realtime_thread(rt_priority)}")
             sampler = Sampler(be, period_s=1.0 / rate)
             sampler.start()
             op = ScriptedOperator(be, log=None) if op_kind == "scripted" else ConsoleOperator()

@@ -34,7 +34,9 @@ The procedures, in the order :func:`default_procedures` runs them (each may use 
     quasi-static contact the motor torque balances the wall: ``tau = -J(q)^T F`` (the static
     form of eq. (2.5), F = (F1, 0) the wall's force on the tip in the compliance frame) plus the
     joint's Coulomb friction, which opposes the motion and so flips sign between the up and the
-    down ramp. Per contact ``tau = a V + c dir + b`` is fitted (dir = +1 up, -1 down) and the
+    down ramp. Per contact ``tau = a V + c dir + b`` is fitted (dir = +1 up, -1 down) with the
+    noise-free ramp command as the instrument (instrumental variables: V also carries the damping
+    term below, i.e. tacho noise, which would dilute an ordinary least-squares slope), and the
     amplifier ratio of ``DA_convert`` (``V = -ratio tau``) is ``-1/a`` averaged over contacts.
     F1 and q come from the calibrated gauge and potentiometers and J from
     :class:`rig.model.NominalArm`; velocity feedback from the calibrated tacho damps the
@@ -111,6 +113,10 @@ class CalibrationAbortedError(CalibrationError):
 
 #: short alias
 CalibrationAborted = CalibrationAbortedError
+
+
+class WatchdogTrippedError(CalibrationError):
+    """The rig's watchdog zeroed the outputs while a step was driving them (commands late)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -794,7 +800,7 @@ class MotorProcedure(Procedure):
     gap: float = 0.01
     quiet_s: float = 0.105
     approach_s: float = 0.2
-    ramp_s: float = 0.3
+    ramp_s: float | None = None
     skip: float = 0.1
     bins: int = 6
     tolerance: Tolerance = field(
@@ -816,7 +822,10 @@ class MotorProcedure(Procedure):
         # Joint 2 clamped at 0.5 rad: link 1 reaches the wall with a lever of ~0.15 m; joint 1
         # clamped at 1.25 rad: link 2 reaches it with a lever of ~0.11 m. The damping gives the
         # contact about critical damping for the default wall (1e4 N/m).
-        d = {1: (0.5, 0.5, 2.0, 6.0), 2: (1.25, 0.25, 1.0, 1.0)}[self.motor]
+        # Link 1 drives the whole arm onto the wall (about 14 Hz, lightly damped): its ramps are
+        # longer, so that what is left of the contact's oscillation averages out (0.3 s ramps
+        # read its ratio ~1 % low, 0.6 s ramps within ~0.5 %).
+        d = {1: (0.5, 0.5, 2.0, 6.0, 0.6), 2: (1.25, 0.25, 1.0, 1.0, 0.3)}[self.motor]
         if self.clamp_angle is None:
             self.clamp_angle = d[0]
         if self.tau_lo is None:
@@ -825,6 +834,8 @@ class MotorProcedure(Procedure):
             self.tau_hi = d[2]
         if self.damping is None:
             self.damping = d[3]
+        if self.ramp_s is None:
+            self.ramp_s = d[4]
 
     def method_text(self) -> str:
         return f"{self.contacts} contacts, torque ramps on the wall, tau = -J^T F"
@@ -953,14 +964,21 @@ class MotorProcedure(Procedure):
             raise CalibrationError(f"{self.signal}: too few samples on the ramps")
         if np.max(np.abs(F1[use])) < 0.5 or np.min(np.abs(F1[use])) < 0.2:
             return Point(step, 0.0, 0.0, 0.0, (("contact_lost", 1.0),))
-        X = np.column_stack([V[use], dirs[use], np.ones(int(use.sum()))])
-        (a, c, b), *_ = np.linalg.lstsq(X, tau[use], rcond=None)
-        # binned, direction-corrected (x, y) for plots and residuals
-        vu, yu = V[use], tau[use] - c * dirs[use]
-        edges = np.linspace(vu.min(), vu.max(), self.bins + 1)
+        # Instrumental variables: V holds the damping term, i.e. the tacho's noise, which the
+        # arm's inertia filters out of the contact force; ordinary least squares on V would
+        # dilute the slope. The noise-free ramp command is the instrument.
+        ramp = np.array([-drive.ratio * drive.push * p[0] for p in phases])
+        ones = np.ones(int(use.sum()))
+        X = np.column_stack([V[use], dirs[use], ones])
+        Z = np.column_stack([ramp[use], dirs[use], ones])
+        a, c, b = (float(v) for v in np.linalg.solve(Z.T @ X, Z.T @ tau[use]))
+        # binned (by the ramp command, not by the noisy V), direction-corrected (x, y) for plots
+        # and residuals
+        vu, yu, ru = V[use], tau[use] - c * dirs[use], ramp[use]
+        edges = np.linspace(ru.min(), ru.max(), self.bins + 1)
         series = []
         for lo, hi in itertools.pairwise(edges):
-            sel = (vu >= lo) & (vu <= hi)
+            sel = (ru >= lo) & (ru <= hi)
             if sel.any():
                 series.append((float(vu[sel].mean()), float(yu[sel].mean())))
         return Point(
@@ -1004,7 +1022,10 @@ class MotorProcedure(Procedure):
             hint="more contacts: each contact reads the gauge within +-10 %",
         )
         if lost > 0.2 * len(pts):
-            verdict.fail(f"{self.signal}: the tip left the wall in {lost} of {len(pts)} contacts")
+            verdict.fail(
+                f"{self.signal}: {lost} of {len(pts)} contacts lost (the tip left the wall, or "
+                "the watchdog cut the drive because commands came late)"
+            )
         out = SignalResult(
             self.signal,
             ratio,
@@ -1107,6 +1128,8 @@ class Sampler:
         self.cycles = 0
         #: longest single lockstep advance while settling [s]
         self.max_chunk_s = 0.02
+        #: watchdog trips re-armed while the outputs were at 0 V
+        self.watchdog_rearms = 0
         self._next = time.perf_counter()
         self._realtime = getattr(backend, "timing", "lockstep") == "realtime"
 
@@ -1159,16 +1182,33 @@ class Sampler:
             self.cycle(step)
             remaining -= step
 
-    @staticmethod
-    def check_status(s: Any) -> None:
+    def check_status(self, s: Any, da_in_force: np.ndarray | None = None) -> None:
+        """Abandon the measurement on a sensor or amplifier fault, or on a watchdog trip while
+        the outputs were meant to be driven. A trip while they were at 0 V changed nothing
+        physically (a late command on a busy host): the watchdog is re-armed and counted."""
         st = s.status
         for flag, what in (
             ("sensor_fault", "a sensor fault"),
             ("amplifier_fault", "an amplifier fault"),
-            ("watchdog_tripped", "that its watchdog tripped (DA commands stopped)"),
         ):
             if getattr(st, flag, False):
                 raise CalibrationError(f"the rig reports {what}: measurement abandoned")
+        if getattr(st, "watchdog_tripped", False):
+            driven = da_in_force is not None and bool(np.any(np.abs(da_in_force) > 0))
+            if driven or np.any(np.abs(self.da) > 0):
+                self.set_da((0.0, 0.0))
+                self.rearm()
+                raise WatchdogTrippedError(
+                    "the rig's watchdog tripped while the motors were driven (DA commands came "
+                    "too late): measurement abandoned"
+                )
+            self.rearm()
+
+    def rearm(self) -> None:
+        """Re-arm a tripped watchdog (outputs at 0 V); counted in :attr:`watchdog_rearms`."""
+        with contextlib.suppress(NotImplementedError):
+            self.backend.maintenance("rearm_watchdog")
+        self.watchdog_rearms += 1
 
     def run(self, n: int, drive: MotorRamp | None = None, keep: bool = True) -> Measurement | None:
         """``n`` sample periods (a drive, if given, sets the DA volts before each)."""
@@ -1190,7 +1230,7 @@ class Sampler:
                 continue
             last_volts = np.asarray(s.volts, dtype=float)
             if keep:
-                self.check_status(s)
+                self.check_status(s, in_force)
                 rows.append(last_volts)
                 times.append(float(s.hw_time_s))
                 das.append(in_force)
@@ -1251,7 +1291,16 @@ def run_procedure(
         for k, step in enumerate(steps):
             sampler.set_da((0.0, 0.0))
             value = operator.prepare(step, sampler, index=k)
-            m = sampler.measure(step)
+            try:
+                m = sampler.measure(step)
+            except WatchdogTrippedError as exc:
+                if step.drive is None:
+                    raise
+                # a driven contact cut short by the watchdog is lost, not the whole procedure
+                p = Point(step, 0.0, 0.0, 0.0, (("contact_lost", 1.0), ("watchdog", 1.0)))
+                points.append(p)
+                operator.notify(f"{proc.signal}: contact {k} lost: {exc}")
+                continue
             known = step.reference if value is None else float(value)
             p = proc.point(step, m, ctx, known)
             points.append(p)

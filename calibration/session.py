@@ -56,10 +56,17 @@ class RigConnection:
     watchdog_ms: float = 50.0
     options: dict[str, Any] = field(default_factory=dict)
     startup_timeout_s: float = 20.0
+    #: SCHED_FIFO priority of a real-time virtual rig started here (0 = none; when permitted)
+    rig_priority: int = 40
 
     @property
     def starts_virtual_rig(self) -> bool:
         return self.backend == "can" and not self.connect
+
+    @property
+    def fifo_priority(self) -> int:
+        """SCHED_FIFO priority for a virtual rig started here (real time only)."""
+        return self.rig_priority if self.mode == "realtime" else 0
 
     def planned(self) -> RigConnection:
         """A copy with the free carrier addresses filled in (for a virtual rig we start)."""
@@ -146,10 +153,39 @@ def _free_tcp_port() -> int:
         s.close()
 
 
-class VirtualRigProcess:
-    """A ``virtual-hw`` child process in its own session, stopped with a timeout."""
+def _fifo_preexec(priority: int):  # pragma: no cover - runs in the child before exec
+    def _pre() -> None:
+        with contextlib.suppress(Exception):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
-    def __init__(self, cmd: list[str], log_path: Path | None = None) -> None:
+    return _pre
+
+
+def realtime_thread(priority: int = 30) -> str:
+    """SCHED_FIFO for the calling thread when permitted (the sampler of a real-time
+    calibration, so that a busy host does not make its DA commands late); a report string."""
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return "off"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as exc:
+        return f"not permitted: {exc}"
+    return f"ok (SCHED_FIFO priority {priority})"
+
+
+def normal_thread() -> None:
+    """Back to SCHED_OTHER for the calling thread."""
+    with contextlib.suppress(Exception):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+class VirtualRigProcess:
+    """A ``virtual-hw`` child process in its own session, stopped with a timeout; with
+    ``fifo_priority`` > 0 it runs SCHED_FIFO when permitted (it stands in for hardware)."""
+
+    def __init__(
+        self, cmd: list[str], log_path: Path | None = None, fifo_priority: int = 0
+    ) -> None:
         self.cmd = cmd
         self.log_path = log_path
         self._log = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
@@ -162,6 +198,7 @@ class VirtualRigProcess:
             stderr=self._log,
             start_new_session=True,
             env=env,
+            preexec_fn=_fifo_preexec(fifo_priority) if fifo_priority > 0 else None,
         )
 
     def alive(self) -> bool:
@@ -203,7 +240,9 @@ class RigLink:
 
         try:
             if self.conn.starts_virtual_rig:
-                self.process = VirtualRigProcess(self.conn.virtual_hw_command(), self.log_path)
+                self.process = VirtualRigProcess(
+                    self.conn.virtual_hw_command(), self.log_path, self.conn.fifo_priority
+                )
             self.backend = load_backend(self.conn.backend, **self.conn.backend_options())
             self._open_backend()
             self._wait_ready()

@@ -213,3 +213,44 @@ def test_queue_operator_bridges_a_worker_thread_and_a_ui(rig):
     assert events.count("prepare") == 3 and "review" in events
     assert sampler.cycles > 3 * 20  # it idled while waiting
     assert not rig.rig.status().watchdog_tripped
+
+
+class LateCommands(BowedPot):
+    """A backend whose rig reports a tripped watchdog on some samples (commands came late)."""
+
+    def __init__(self, inner, trip_at):
+        super().__init__(inner)
+        self.trip_at = set(trip_at)
+        self.n = 0
+
+    def read_sample(self, timeout_s):
+        s = self.inner.read_sample(timeout_s)
+        self.n += 1
+        if s is not None and self.n in self.trip_at:
+            s = dataclasses.replace(s, status=dataclasses.replace(s.status, watchdog_tripped=True))
+        return s
+
+
+def test_a_watchdog_trip_loses_one_motor_contact_not_the_calibration():
+    b = make_backend(**{"wall.unrepeatability": 0.0})
+    try:
+        ctx = Context()
+        truth = b.rig.sensors.true_scaling()
+        for s in ("F1", "q1", "q2", "q1_dot", "q2_dot"):
+            ctx.gains[s], ctx.offsets[s] = truth[s]
+        proc = MotorProcedure(motor=2, contacts=6)
+        late = LateCommands(b, trip_at={400})  # inside the first contact's drive
+        res, _ = run(late, proc, ctx)
+        lost = [p for p in res.points if "contact_lost" in p.info_dict()]
+        assert len(lost) == 1 and lost[0].info_dict()["watchdog"] == 1.0
+        assert res.ok, res.verdict.reasons
+        assert res.gain == pytest.approx(true_ratio(b, 2), rel=0.01)
+        # a trip while the outputs are at 0 V is re-armed and does not disturb a pot
+        sampler = Sampler(LateCommands(b, trip_at={5, 9}))
+        sampler.start()
+        res2 = run_procedure(
+            PotentiometerProcedure(joint=1, samples=20), sampler, ScriptedOperator(b), Context()
+        )
+        assert res2.ok and sampler.watchdog_rearms == 2
+    finally:
+        b.close()

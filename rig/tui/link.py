@@ -27,9 +27,15 @@ from typing import Any
 import numpy as np
 
 from calibration.procedures import AD_CHANNELS, CalibrationError, Context, Sampler
-from calibration.session import RigConnection, RigLink, VirtualRigProcess
+from calibration.session import (
+    RigConnection,
+    RigLink,
+    VirtualRigProcess,
+    normal_thread,
+    realtime_thread,
+)
 
-MONITOR_STEP_S = 0.02
+MONITOR_STEP_S = 0.01
 
 
 @dataclass
@@ -53,6 +59,7 @@ class LiveSnapshot:
     job: str | None = None
     error: str | None = None
     timing: str = ""
+    watchdog_rearms: int = 0
 
 
 class VirtualRigHandle:
@@ -60,7 +67,9 @@ class VirtualRigHandle:
 
     def __init__(self, conn: RigConnection, log_path: Path | None = None) -> None:
         self.conn = conn.planned()
-        self.process = VirtualRigProcess(self.conn.virtual_hw_command(), log_path)
+        self.process = VirtualRigProcess(
+            self.conn.virtual_hw_command(), log_path, self.conn.fifo_priority
+        )
         self.log_path = log_path
 
     @property
@@ -102,6 +111,7 @@ class RigWorker:
         self.found = ""
         self.found_da: tuple[float, float] | None = None
         self.found_status: Any = None
+        self.rt_report = "off"
 
     # -- UI side ---------------------------------------------------------------------------
     def snapshot(self) -> LiveSnapshot:
@@ -202,11 +212,11 @@ class RigWorker:
             self.link.open()
             be = self.link.backend
             self._inspect(be)
+            if be.timing == "realtime":
+                self.rt_report = realtime_thread(30)  # this thread only, never the UI's
             self.sampler = Sampler(be, period_s=1e-3, listener=self._on_sample)
             self.sampler.start()
-            self._set(
-                connected=True, error=None, timing=be.timing, description=self.conn.describe()
-            )
+            self._set(connected=True, error=None, timing=be.timing)
             self.opened.set()
             last_house = 0.0
             while not self._stop.is_set():
@@ -233,6 +243,10 @@ class RigWorker:
                 self.sampler.cycle(MONITOR_STEP_S)
                 if be.timing == "lockstep":
                     time.sleep(MONITOR_STEP_S)  # rig time at about the wall-clock rate
+                last = self.sampler.last
+                if last is not None and last.status.watchdog_tripped:
+                    self.sampler.rearm()  # idle at 0 V: a late command on a busy host
+                    self._set(watchdog_rearms=self.sampler.watchdog_rearms)
                 now = time.monotonic()
                 if now - last_house > 0.5:
                     last_house = now
@@ -243,5 +257,6 @@ class RigWorker:
             self._set(connected=False)
             if self.link is not None:
                 self.link.close()
+            normal_thread()
             self.opened.set()
             self.finished.set()

@@ -231,7 +231,10 @@ class ConnectScreen(RigScreen):
             ft.append(" ")
 
         if st is not None:
-            flag("watchdog " + ("TRIPPED" if st.watchdog_tripped else "ok"), st.watchdog_tripped)
+            wd = "TRIPPED" if st.watchdog_tripped else "ok"
+            if snap.watchdog_rearms and not st.watchdog_tripped:
+                wd += f" (re-armed x{snap.watchdog_rearms} at 0 V)"
+            flag("watchdog " + wd, st.watchdog_tripped, bool(snap.watchdog_rearms))
             flag("sensor " + ("FAULT" if st.sensor_fault else "ok"), st.sensor_fault)
             flag("amplifier " + ("FAULT" if st.amplifier_fault else "ok"), st.amplifier_fault)
             flag("bench" if st.bench_mode else "no bench", False, st.bench_mode)
@@ -352,7 +355,11 @@ class CalibrateScreen(RigScreen):
         self._update_texts()
 
     def on_point(self, p: Point, k: int, n: int) -> None:
-        if p.step.signal != self.active and p.step.signal in SIGNALS:
+        if p.step.signal not in SIGNALS:  # the AD zero procedure: no fit of its own
+            self.step_info = "AD channel offsets measured"
+            self._update_texts()
+            return
+        if p.step.signal != self.active:
             self.active = p.step.signal  # "all": the next procedure began
             self.points = []
             self.result = None
