@@ -32,6 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
+#: zenoh tx queue of both ends (virtual-hw uses the same, virtual_hw.cli.ZENOH_TX_JSON5)
+ZENOH_TX = (
+    "{transport: {link: {tx: {queue: {size: {real_time: 8}, "
+    "congestion_control: {drop: {wait_before_drop: 20000}}}}}}}"
+)
 ECHO_REQUEST_ID = 0x100  # the ids of SAMPLE_REQUEST / AD_SAMPLE, so frame sizes match
 ECHO_REPLY_ID = 0x110
 
@@ -53,7 +58,7 @@ def carrier(transport: str, name: str) -> dict:
     ep = f"tcp/127.0.0.1:{_free_tcp_port()}"
     return {
         "transport": transport,
-        "bus": {"interface": "zenoh", "channel": name, "connect": ep},
+        "bus": {"interface": "zenoh", "channel": name, "connect": ep, "config_json5": ZENOH_TX},
         "endpoint": ep,
         "rig_id": name,
     }
@@ -70,6 +75,7 @@ def peer_bus(c: dict):
             listen=c["endpoint"],
             node="echo",
             close_timeout=1.0,
+            config_json5=ZENOH_TX,
         )
     return can.Bus(interface="udp_multicast", channel=c["channel"], port=c["port"])
 

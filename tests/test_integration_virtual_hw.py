@@ -119,6 +119,14 @@ class Carrier:
         return can.Bus(**kw)
 
 
+#: the loop side's zenoh tx queue (as virtual-hw sets its own, virtual_hw.cli.ZENOH_TX_JSON5): with
+#: zenoh's defaults (drop after 1 ms, 2 batches) a loaded 2-core machine loses ~1 frame in 200
+ZENOH_TX_JSON5 = (
+    "{transport: {link: {tx: {queue: {size: {real_time: 8}, "
+    "congestion_control: {drop: {wait_before_drop: 20000}}}}}}}"
+)
+
+
 def make_carrier(transport: str, rig_id: str) -> Carrier:
     if transport == "udp_multicast":
         cfg = free_udp_multicast_config()
@@ -127,7 +135,8 @@ def make_carrier(transport: str, rig_id: str) -> Carrier:
         return Carrier(transport, args, cfg)
     ep = f"tcp/127.0.0.1:{_free_tcp_port()}"
     args = ["--transport", "zenoh", "--endpoint", ep, "--rig-id", rig_id]
-    return Carrier(transport, args, {"interface": "zenoh", "channel": rig_id, "connect": ep})
+    kw = {"interface": "zenoh", "channel": rig_id, "connect": ep, "config_json5": ZENOH_TX_JSON5}
+    return Carrier(transport, args, kw)
 
 
 @dataclass

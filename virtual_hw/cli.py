@@ -167,6 +167,16 @@ def _parse_option(text: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
+#: Zenoh tx queue settings of the rig's session: zenoh drops a CongestionControl.DROP message
+#: (ZenohBus publishes that way) when its tx queue is not drained within wait_before_drop (default
+#: 1 ms, 2 batches): on a loaded 2-core machine that lost ~1 sample reply in 200. A CAN bus delays
+#: frames rather than dropping them; 20 ms and 8 batches give the same here.
+ZENOH_TX_JSON5 = (
+    "{transport: {link: {tx: {queue: {size: {real_time: 8}, "
+    "congestion_control: {drop: {wait_before_drop: 20000}}}}}}}"
+)
+
+
 def open_bus(args: argparse.Namespace, rig_id: str):
     """The python-can bus the rig serves on (``interface="zenoh"`` for the Zenoh transport)."""
     import can
@@ -178,6 +188,7 @@ def open_bus(args: argparse.Namespace, rig_id: str):
             "listen": args.endpoint,
             "node": f"{rig_id}-rig",
             "close_timeout": 0.8,
+            "config_json5": ZENOH_TX_JSON5,
         }
         if args.connect:
             kwargs["connect"] = list(args.connect)
