@@ -372,8 +372,13 @@ class AdaptiveSlidingModeController:
 
     @property
     def state(self) -> ControllerState:
-        """A snapshot (deep copy) of the controller state."""
+        """A snapshot (deep copy) of the controller state (use :meth:`internals` per cycle)."""
         return copy.deepcopy(self._state)
+
+    @property
+    def live_state(self) -> ControllerState:
+        """The controller's own state object, not a copy: read it, do not modify it."""
+        return self._state
 
     def internals(self) -> dict[str, float]:
         """Flat named internals for logs and telemetry (suffix = axis number 1..n)."""

@@ -267,7 +267,7 @@ def simulate(
     segments = 0
     last_report = -1.0
     while t < t_end - 1e-12:
-        st = ctrl._state
+        st = ctrl.live_state
         t_next = min([t_end, *(s for s in switch_L if s > t + 1e-12), ctrl.next_gate_time()])
         t_next = max(t_next, t + 1e-12)
         events = []
@@ -296,6 +296,11 @@ def simulate(
         if sol.status < 0:
             raise RuntimeError(f"solver failed at t = {sol.t[-1]:.6f} s: {sol.message}")
         segments += 1
+        if segments > 1000 + 200 * t_end:
+            raise RuntimeError(
+                f"{segments} integration segments by t = {t:.6f} s: the gates are switching "
+                "without end (chattering at a threshold)"
+            )
         seg_t = sol.t
         seg_y = sol.y
         # record the segment with the gates it was integrated with
@@ -339,7 +344,7 @@ def simulate(
 
 def _record(ctrl, plant: NewPlant, refs_f, ts, ys, n) -> dict[str, np.ndarray]:
     """Controller/plant signals at the solver's steps of one segment."""
-    st = ctrl._state
+    st = ctrl.live_state
     N = len(ts)
     out = {
         k: np.empty((n, N))
