@@ -35,11 +35,13 @@ def _finite(v: float) -> bool:
 
 
 def _fmt(v: float) -> str:
+    """A y-axis label of at most 7 characters."""
     if v == 0:
         return "0"
     a = abs(v)
     if a >= 1e4 or a < 1e-2:
-        return f"{v:.1e}"
+        txt = f"{v:.1e}"
+        return txt if len(txt) <= 7 else f"{v:.0e}"
     if a >= 100:
         return f"{v:.0f}"
     if a >= 10:

@@ -208,6 +208,8 @@ class ConnectScreen(RigScreen):
         text = Text()
         text.append("connected ", style="bold green")
         text.append(snap.description)
+        if app.last_found:
+            text.append("\n" + app.last_found, style="cyan")
         if snap.job:
             text.append(f"\nbusy: {snap.job}", style="cyan")
         if snap.error:
@@ -681,13 +683,17 @@ class RunScreen(RigScreen):
         st = self.query_one("#runstatus", Static)
         runner = app.runner
         state = last.get("state", "-") if last else "-"
-        if runner.running:
+        if runner.running and state == "stopped":
+            head = Text("STOPPED, writing the run directory ", style="bold yellow")
+        elif runner.running:
             head = Text("RUNNING ", style="bold green")
         elif runner.proc is not None:
             rc = runner.returncode
+            reason = str(last.get("reason") or "") if last else ""
+            by_estop = runner.estopped and (not reason or "signal" in reason)
             head = Text(
-                "E-STOPPED " if runner.estopped else f"ENDED (exit {rc}) ",
-                style="bold red" if runner.estopped or rc else "bold",
+                "E-STOPPED " if by_estop else f"ENDED (exit {rc}) ",
+                style="bold red" if by_estop or rc else "bold",
             )
         else:
             head = Text("idle (g: start) ", style="dim")
