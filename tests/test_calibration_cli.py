@@ -119,6 +119,39 @@ def test_bad_calibration_file_is_refused_naming_the_field(tmp_path, mutate, fiel
     assert not (tmp_path / "x.toml").exists()
 
 
+@pytest.mark.parametrize(
+    ("mutate", "field"),
+    [
+        (lambda t: t.replace("[signals.q2]", "[ignored_q2]"), "signals.q2"),
+        (lambda t: t.replace("gain = 9.0", "gain = 0.0"), "signals.F1.gain"),
+        (lambda t: t.replace('unit = "rad/V"', 'unit = "deg/V"', 1), "signals.q1.unit"),
+        (lambda t: t.replace("[signals.F1]", "[signals.F1"), "not valid TOML"),
+    ],
+    ids=["missing-signal", "zero-gain", "wrong-unit", "broken-toml"],
+)
+def test_rig_run_refuses_a_bad_calibration_file_naming_the_field(tmp_path, mutate, field):
+    """End to end through `rig run --calibration` (stream E's loop, stream C's loader)."""
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(mutate(_valid_text(tmp_path)))
+    cmd = [
+        sys.executable, "-m", "rig.cli", "run", "--backend", "sim", "--mode", "lockstep",
+        "--duration", "0.1", "--calibration", str(bad), "-q", "--no-figures",
+        "-o", str(tmp_path / "run"),
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    assert proc.returncode != 0
+    assert field in " ".join(out.split()), out
+
+
 def test_unknown_signal_is_a_usage_error(tmp_path):
     r = invoke("--backend", "sim", "-s", "q3", "-o", str(tmp_path / "x.toml"))
     assert r.exit_code == 2 and "unknown signal" in r.output
