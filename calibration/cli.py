@@ -153,6 +153,7 @@ def calibrate_cmd(
     from calibration.session import (
         RigConnection,
         RigLink,
+        StopSignals,
         build_calibration,
         realtime_thread,
         report_dict,
@@ -203,13 +204,15 @@ def calibrate_cmd(
     ctx = Context.from_calibration(base_cal) if base_cal is not None else Context()
     log = None if quiet else (lambda s: say(s))
     out = Path(out)
+    stop = StopSignals()
     try:
-        with RigLink(conn) as link:
+        with stop, RigLink(conn) as link:
             say(f"rig: {link.conn.describe()}; operator: {op_kind}")
             be = link.backend
             if be.timing == "realtime" and rt_priority > 0:
                 say(f"real-time sampling: {realtime_thread(rt_priority)}")
             sampler = Sampler(be, period_s=1.0 / rate)
+            sampler.stop_event = stop.event
             sampler.start()
             op = ScriptedOperator(be, log=None) if op_kind == "scripted" else ConsoleOperator()
             if op_kind == "scripted":
@@ -224,7 +227,8 @@ def calibrate_cmd(
 
             report = calibrate(procs, sampler, op, ctx, on_result=on_result)
     except CalibrationAbortedError as exc:
-        say(f"[yellow]aborted:[/] {exc}; nothing written")
+        by = f" ({stop.name})" if stop.name else ""
+        say(f"[yellow]aborted{by}:[/] {exc}; nothing written")
         raise typer.Exit(4) from None
     except (CalibrationError, Exception) as exc:
         say(f"[red]calibration failed:[/] {type(exc).__name__}: {exc}; nothing written")

@@ -1121,6 +1121,8 @@ class Sampler:
         self.timeout_s = float(timeout_s)
         self.max_misses = int(max_misses)
         self.listener = listener
+        #: set (by :class:`calibration.session.StopSignals`, a UI) to stop at the next exchange
+        self.stop_event: Any = None
         self.da = np.zeros(2)
         self.written = np.zeros(2)  # the DA volts the rig holds now (last written)
         self.last = None
@@ -1150,6 +1152,11 @@ class Sampler:
         """One exchange (the rig advances ``step_s``, default one period, in lockstep); returns
         the sample, or None if it was missed."""
         step = self.period_s if step_s is None else float(step_s)
+        if self.stop_event is not None and self.stop_event.is_set():
+            self.da = np.zeros(2)
+            with contextlib.suppress(Exception):
+                self.backend.zero_outputs()
+            raise CalibrationAbortedError("stopped by a signal: outputs at 0 V")
         if self._realtime:
             now = time.perf_counter()
             if self._next > now:

@@ -22,6 +22,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -153,12 +154,71 @@ def _free_tcp_port() -> int:
         s.close()
 
 
-def _fifo_preexec(priority: int):  # pragma: no cover - runs in the child before exec
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def _child_preexec(priority: int):  # pragma: no cover - runs in the child before exec
     def _pre() -> None:
+        # a child must not inherit the blocked stop signals of :class:`StopSignals`
         with contextlib.suppress(Exception):
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+        if priority > 0:
+            with contextlib.suppress(Exception):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
     return _pre
+
+
+class StopSignals:
+    """SIGINT / SIGTERM / SIGHUP taken by a ``sigwait`` thread instead of a Python handler.
+
+    A Python signal handler that runs while the main thread waits in
+    ``queue.SimpleQueue.get(timeout)`` (the Zenoh bus's receive) can leave that wait hanging for
+    ever on CPython 3.11 (contracts.md, Changes, virtual_hw). So, as ``virtual-hw`` does, the
+    signals are blocked and a thread waits for them; it sets :attr:`event`, which the calibration
+    sampler checks every exchange: the procedure stops, the outputs go to 0 V, nothing is written.
+    Enter it before any other thread starts (threads inherit the signal mask).
+    """
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signum: int | None = None
+        self._active = False
+        self._closing = False
+        self._thread: threading.Thread | None = None
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        with contextlib.suppress(Exception):
+            signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+            self._active = True
+            self._thread = threading.Thread(target=self._wait, name="stop-signals", daemon=True)
+            self._thread.start()
+        return self
+
+    def _wait(self) -> None:
+        with contextlib.suppress(Exception):
+            signum = signal.sigwait(set(STOP_SIGNALS))
+            if not self._closing:
+                self.signum = signum
+                self.event.set()
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name if self.signum else ""
+
+    def __exit__(self, *exc: object) -> None:
+        if not self._active:
+            return
+        th = self._thread
+        if th is not None and th.is_alive() and th.ident is not None:
+            self._closing = True  # wake the waiter, so it does not swallow later signals
+            with contextlib.suppress(Exception):
+                signal.pthread_kill(th.ident, signal.SIGHUP)
+            th.join(1.0)
+        with contextlib.suppress(Exception):
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
 
 
 def realtime_thread(priority: int = 30) -> str:
@@ -198,7 +258,7 @@ class VirtualRigProcess:
             stderr=self._log,
             start_new_session=True,
             env=env,
-            preexec_fn=_fifo_preexec(fifo_priority) if fifo_priority > 0 else None,
+            preexec_fn=_child_preexec(fifo_priority),
         )
 
     def alive(self) -> bool:

@@ -174,3 +174,28 @@ def test_calibrate_against_a_virtual_rig_process(tmp_path, vr_config, transport)
     assert abs(cal.signals.q2_dot.offset - truth["q2_dot"][1]) < 0.02
     with open(out, "rb") as fh:
         assert tomllib.load(fh)["format_version"] == 1
+
+
+def test_sigint_stops_the_calibration_zeroes_the_outputs_and_writes_nothing(tmp_path):
+    """Ctrl-C (or SIGTERM) is taken by a sigwait thread, not a Python handler (a handler inside
+    the Zenoh bus's queue wait can hang CPython 3.11): the procedure stops at the next exchange,
+    the outputs go to 0 V, the virtual rig process is stopped, nothing is written, exit 4."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "cal.toml"
+    cmd = [sys.executable, "-m", "rig.cli", "calibrate", "-s", "F1", "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(6.0)  # the rig process is up and the gauge is being pressed
+        proc.send_signal(signal.SIGINT)
+        text, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    assert proc.returncode == 4, text
+    assert "aborted (SIGINT)" in text and "outputs at 0 V" in text
+    assert not out.exists()
