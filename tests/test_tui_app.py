@@ -194,15 +194,21 @@ def test_run_and_estop_against_a_virtual_rig_process(tmp_path):
                 assert app.vrig is not None and app.vrig.alive()
                 await pilot.press("3")
                 await pilot.press("g")
-                assert await wait_for(pilot, lambda: app.runner.running, timeout=20)
+                assert await wait_for(pilot, lambda: app.runner.running, timeout=20), (
+                    app.run_message
+                )
+
+                def log() -> str:
+                    return "\n".join(app.runner.lines) + f"\n{app.run_message}"
+
                 # telemetry arrives over Zenoh and feeds the plots
-                assert await wait_for(pilot, lambda: len(app.history.t) > 10, timeout=40)
+                assert await wait_for(pilot, lambda: len(app.history.t) > 10, timeout=40), log()
                 await pilot.pause(0.5)
                 plot = app.screen.query_one("#p_x1")
                 assert plot.series and len(plot.series[0].x) > 10
                 assert "RUNNING" in screen_text(app)
                 before = app.worker
-                assert app.runner.running
+                assert app.runner.running, log()
                 await pilot.press("e")
                 assert app.runner.estopped
                 assert await wait_for(pilot, lambda: not app.runner.running, timeout=20)
@@ -218,7 +224,7 @@ def test_run_and_estop_against_a_virtual_rig_process(tmp_path):
                 assert w.found_status is not None and not w.found_status.watchdog_tripped
                 metrics = json.loads((app.runner.out_dir / "metrics.json").read_text())
                 assert metrics["outputs_zeroed"] is True
-                assert metrics["stop_reason"] == "signal", metrics.get("stop_message")
+                assert metrics["stop_reason"] == "signal", (metrics.get("stop_message"), log())
         finally:
             app.shutdown()
         assert app.vrig is None and not app.runner.running
