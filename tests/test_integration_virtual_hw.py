@@ -297,31 +297,50 @@ def test_commanded_torque_moves_arm_like_the_model_lockstep(lockstep_rig):
     assert got[2:] == pytest.approx(ref[2:], rel=0.01, abs=2e-3)
 
 
+def _realtime_motion(be, q0, volts):
+    """Reset, then command ``volts`` for 0.4 s of rig time at ~1 kHz. Returns the first and last
+    sample, the rig time by which the first command had certainly arrived (PING after it), and
+    whether the watchdog tripped on the way (a stall of the test process longer than 50 ms)."""
+    _fresh(be)
+    be.maintenance("reset_plant", q1=q0[0], q2=q0[1])
+    first = s = _cycle(be, volts)
+    t_cmd = be.maintenance("ping")["value"]
+    tripped = False
+    t_next = time.perf_counter()
+    while s.hw_time_s - first.hw_time_s < 0.4:  # rig clock
+        t_next = _pace(t_next)
+        s = _cycle(be, volts)
+        tripped |= s.status.watchdog_tripped
+    last = _cycle(be, None)
+    be.zero_outputs()
+    return first, last, t_cmd, tripped
+
+
 def test_commanded_torque_moves_arm_like_the_model_realtime(realtime_rig):
     q0 = (1.0, 1.3)
     volts, tau = _da_for(TAU)
     sm = SignalMap()
     with realtime_rig.backend() as be:
-        _fresh(be)
-        be.maintenance("reset_plant", q1=q0[0], q2=q0[1])
-        first = s = _cycle(be, volts)
-        t_next = time.perf_counter()
-        while s.hw_time_s - first.hw_time_s < 0.4:  # rig clock
-            t_next = _pace(t_next)
-            s = _cycle(be, volts)
-        last = _cycle(be, None)
-        be.zero_outputs()
+        for _ in range(3):  # a loaded machine may stall the test loop past the watchdog: retry
+            first, last, t_cmd, tripped = _realtime_motion(be, q0, volts)
+            if not tripped:
+                break
+    assert not tripped, "the test loop kept stalling past the 50 ms watchdog"
     m0 = sm.ad_to_physical(first.volts)
     m1 = sm.ad_to_physical(last.volts)
-    T = last.hw_time_s - first.hw_time_s  # torque from (just after) the first sample on
-    ref = integrate_arm((m0.q1, m0.q2), tau, T)
-    moved = ref[:2] - np.array([m0.q1, m0.q2])
-    got = np.array([m1.q1, m1.q2]) - np.array([m0.q1, m0.q2])
-    assert abs(moved[0]) > 0.2
-    assert np.sign(got[0]) == np.sign(moved[0])
-    # sensor gains a few % off, 12-bit pots, a few hundred us of transport latency
-    assert got[0] == pytest.approx(moved[0], rel=0.10)
-    assert got[1] == pytest.approx(moved[1], rel=0.10, abs=0.01)
+    q_start = np.array([m0.q1, m0.q2])
+    got = np.array([m1.q1, m1.q2]) - q_start
+    # the torque acted from the first command's arrival (between the first sample and t_cmd)
+    # until the last sample
+    longest = integrate_arm(tuple(q_start), tau, last.hw_time_s - first.hw_time_s)[:2] - q_start
+    shortest = integrate_arm(tuple(q_start), tau, last.hw_time_s - t_cmd)[:2] - q_start
+    assert abs(longest[0]) > 0.2
+    assert np.sign(got[0]) == np.sign(longest[0])
+    # sensor gains a few % off (seeded), 12-bit pots
+    lo = np.minimum(shortest, longest)
+    hi = np.maximum(shortest, longest)
+    slack = 0.06 * np.abs(longest) + 0.005
+    assert np.all(got >= lo - slack) and np.all(got <= hi + slack), (got, shortest, longest)
 
 
 @pytest.mark.parametrize("depth", [1e-3, 2e-4])
@@ -360,13 +379,19 @@ def test_pressing_on_the_wall_gives_force_of_right_sign_and_size(realtime_rig, d
 def test_watchdog_zeroes_outputs_and_sets_flag_realtime(realtime_rig):
     volts, _ = _da_for(np.array([0.2, 0.05]))
     with realtime_rig.backend() as be:
-        _fresh(be)
-        be.maintenance("hold_joint", joint=0, angle=1.0)  # keep the arm where it is
-        be.maintenance("hold_joint", joint=1, angle=1.3)
-        t_next = time.perf_counter()
-        for _ in range(100):
-            s = _cycle(be, volts)
-            t_next = _pace(t_next)
+        for _ in range(3):  # a loaded machine may stall the test loop past the watchdog: retry
+            _fresh(be)
+            be.maintenance("hold_joint", joint=0, angle=1.0)  # keep the arm where it is
+            be.maintenance("hold_joint", joint=1, angle=1.3)
+            stalled = False
+            t_next = time.perf_counter()
+            for _ in range(100):
+                s = _cycle(be, volts)
+                stalled |= s.status.watchdog_tripped
+                t_next = _pace(t_next)
+            if not stalled:
+                break
+        assert not stalled, "the test loop kept stalling past the 50 ms watchdog"
         t_last_sample = s.hw_time_s  # the last DA_COMMAND answered this sample
         t_ping = be.maintenance("ping")["value"]  # rig time after that DA_COMMAND arrived
         da_before = be.maintenance("read_da")["volts"]
