@@ -59,6 +59,8 @@ class RigConnection:
     startup_timeout_s: float = 20.0
     #: SCHED_FIFO priority of a real-time virtual rig started here (0 = none; when permitted)
     rig_priority: int = 40
+    #: the rig is a virtual one (answers the maintenance frames): wait for its ping on opening
+    virtual: bool = False
 
     @property
     def starts_virtual_rig(self) -> bool:
@@ -294,6 +296,8 @@ class RigLink:
         self.log_path = log_path
         self.process: VirtualRigProcess | None = None
         self.backend: Any = None
+        #: a rig we connected to did not answer a ping (no maintenance frames: a real rig)
+        self.ping_failed = False
 
     def open(self) -> RigLink:
         from drivers.backends import load_backend
@@ -326,7 +330,8 @@ class RigLink:
                 self.backend = load_backend(self.conn.backend, **self.conn.backend_options())
 
     def _wait_ready(self) -> None:
-        """Ping the rig until it answers (a virtual rig process takes a moment to start)."""
+        """Ping the rig until it answers (a virtual rig process takes a moment to start). A rig
+        we connect to is pinged once: a real one need not implement the maintenance frames."""
         deadline = time.monotonic() + self.conn.startup_timeout_s
         while True:
             try:
@@ -335,6 +340,9 @@ class RigLink:
             except NotImplementedError:
                 return  # a backend without maintenance (a real DAQ): nothing to ping
             except Exception:
+                if self.process is None and not self.conn.virtual:
+                    self.ping_failed = True
+                    return
                 if self.process is not None and not self.process.alive():
                     raise RuntimeError(
                         f"the virtual rig process exited with code {self.process.proc.returncode}"

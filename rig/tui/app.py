@@ -204,6 +204,8 @@ class RigTui(App):
             if hasattr(base, k):
                 setattr(base, k, v)
         self.link_state = f"connecting: {base.describe()} ..."
+        # the bench actions stand in for a person's hands only on a virtual rig
+        self.bench_assist = base.backend == "sim" or (base.backend == "can" and not base.connect)
 
         def open_link() -> None:
             conn = base

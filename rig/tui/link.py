@@ -74,8 +74,8 @@ class VirtualRigHandle:
 
     @property
     def connection(self) -> RigConnection:
-        """How a client reaches this rig (``connect = True``)."""
-        return replace(self.conn, connect=True)
+        """How a client reaches this rig (``connect = True``; a virtual rig: wait for its ping)."""
+        return replace(self.conn, connect=True, virtual=True)
 
     @property
     def pid(self) -> int:
