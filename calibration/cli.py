@@ -109,9 +109,13 @@ def calibrate_cmd(
         str | None, typer.Option("--operator-name", help="Name recorded in the file.")
     ] = None,
     tacho_method: Annotated[
-        str,
-        typer.Option("--tacho-method", help="rate (known spin rates) | pot (differentiated pot)."),
-    ] = "rate",
+        str | None,
+        typer.Option(
+            "--tacho-method",
+            help="rate (known spin rates) | pot (rate from the differentiated, calibrated pot; "
+            "what a person can do by hand). Default: rate for scripted, pot for console.",
+        ),
+    ] = None,
     set_: Annotated[
         list[str] | None,
         typer.Option(
@@ -172,11 +176,10 @@ def calibrate_cmd(
     if mode not in ("lockstep", "realtime"):
         say(f"[red]--mode {mode!r} must be lockstep or realtime[/]")
         raise typer.Exit(2)
+    tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
     try:
         overrides = _parse_sets(list(set_ or []))
-        procs = default_procedures(
-            _split_signals(signals), tacho_method=tacho_method, overrides=overrides
-        )
+        procs = default_procedures(_split_signals(signals), tacho_method=tacho, overrides=overrides)
     except (ValueError, TypeError, typer.BadParameter) as exc:
         say(f"[red]bad option:[/] {exc}")
         raise typer.Exit(2) from None
