@@ -23,7 +23,27 @@ Session settings (zenoh >= 1.0 configuration keys):
   established links stays on);
 - ``transport/link/tx/lease`` = ``lease_ms`` (default 1000 ms) and ``transport/link/tx/keep_alive``
   = ``keep_alive`` (default 4 keep-alives per lease): a hung or dead peer's link expires, and its
-  liveliness token disappears, within about 1 s.
+  liveliness token disappears, within about 1 s;
+- ``transport/link/tx/queue/size/real_time`` = ``tx_queue`` (default 16 batches, zenoh's maximum;
+  zenoh's default is 2): the bus publishes at ``Priority.REAL_TIME``, and a burst of three frames
+  (the rig's AD_SAMPLE + SAMPLE_META + RIG_HEARTBEAT) made the third ``send`` wait ~0.1 ms for
+  zenoh's tx thread with 2 batches (with ``DROP``: lost it when that thread was not scheduled
+  within 1 ms), ~3 us with 16.
+
+Delivery is CAN-like: lossless and in order. The publisher uses ``CongestionControl.BLOCK`` (a
+full zenoh tx queue delays ``send`` instead of dropping the frame; zenoh's ``DROP`` lost frames
+whenever its tx thread was not scheduled within 1 ms on a loaded machine), ``express=True`` (no
+batching delay) and ``Priority.REAL_TIME``. A full queue that does not drain for
+``transport/link/tx/queue/congestion_control/block/wait_before_close`` (5 s) closes the link, and
+a hung peer is dropped after the lease anyway, so ``send`` never blocks for ever.
+
+Receiving: the subscriber's callback runs directly on zenoh's network thread
+(``handlers.Callback(..., indirect=False)``, no hop through a second Python thread) and appends
+the frame to a deque; :meth:`ZenohBus.recv` waits on a lock that the callback releases, so a
+``recv(timeout)`` returns as soon as a frame arrives and at the latest after ``timeout`` (no
+polling). The wait is ``threading.Lock.acquire(timeout=...)``, which recomputes its timeout
+correctly after a signal handler ran (CPython 3.11's ``queue.SimpleQueue.get(timeout)`` can wait
+for ever in that case).
 
 Liveliness: each bus declares the token ``rig/<channel>/alive/<node>`` and watches
 ``rig/<channel>/alive/*`` (with history), so :attr:`ZenohBus.peers` lists the live peers and
@@ -39,10 +59,10 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import queue
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -136,6 +156,7 @@ def make_config(
     multicast_scouting: bool = False,
     lease_ms: int = 1000,
     keep_alive: int = 4,
+    tx_queue: int = 16,
     config_file: str | None = None,
     config_json5: str | None = None,
 ):
@@ -157,6 +178,8 @@ def make_config(
         raise ValueError(f"lease_ms = {lease_ms!r} must satisfy 50 <= lease_ms <= 3600000")
     if not (1 <= int(keep_alive) <= 100):
         raise ValueError(f"keep_alive = {keep_alive!r} must satisfy 1 <= keep_alive <= 100")
+    if not (1 <= int(tx_queue) <= 16):
+        raise ValueError(f"tx_queue = {tx_queue!r} must satisfy 1 <= tx_queue <= 16 (batches)")
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
     if listen is None:
@@ -165,6 +188,7 @@ def make_config(
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
     cfg.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms)))
     cfg.insert_json5("transport/link/tx/keep_alive", json.dumps(int(keep_alive)))
+    cfg.insert_json5("transport/link/tx/queue/size/real_time", json.dumps(int(tx_queue)))
     return cfg
 
 
@@ -179,6 +203,7 @@ class ZenohBus(can.BusABC):
     :param multicast_scouting: enable zenoh multicast scouting (default off).
     :param lease_ms: transport lease [ms]; a silent peer is dropped after it (default 1000).
     :param keep_alive: keep-alive messages per lease (default 4).
+    :param tx_queue: zenoh tx queue of the REAL_TIME priority, in batches (1..16, default 16).
     :param config_file: a zenoh JSON5 config file applied before the explicit settings.
     :param receive_own_messages: also receive the frames this bus sends.
     :param close_timeout: seconds :meth:`shutdown` waits for zenoh to close (default 2).
@@ -194,6 +219,7 @@ class ZenohBus(can.BusABC):
         multicast_scouting: bool | str = False,
         lease_ms: int | str = 1000,
         keep_alive: int | str = 4,
+        tx_queue: int | str = 16,
         config_file: str | None = None,
         config_json5: str | None = None,
         receive_own_messages: bool | str = False,
@@ -205,7 +231,10 @@ class ZenohBus(can.BusABC):
 
         self.rig_id = _chunk("channel", "default" if channel is None else str(channel))
         self.channel_info = f"zenoh rig/{self.rig_id}"
-        self._rx: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
+        # received frames (callback -> recv); _rx_ready is released whenever _rx may be non-empty
+        self._rx: deque[tuple[float, bytes]] = deque()
+        self._rx_ready = threading.Lock()
+        self._rx_ready.acquire()
         self._closing = False
         self._lock = threading.Lock()
         self._peers: set[str] = set()
@@ -221,6 +250,7 @@ class ZenohBus(can.BusABC):
             multicast_scouting=_as_bool(multicast_scouting),
             lease_ms=int(lease_ms),
             keep_alive=int(keep_alive),
+            tx_queue=int(tx_queue),
             config_file=config_file,
             config_json5=config_json5,
         )
@@ -247,7 +277,7 @@ class ZenohBus(can.BusABC):
             self._pub = self._session.declare_publisher(
                 self.frame_key,
                 express=True,
-                congestion_control=zenoh.CongestionControl.DROP,
+                congestion_control=zenoh.CongestionControl.BLOCK,
                 priority=zenoh.Priority.REAL_TIME,
             )
             self._entities.append(self._pub)
@@ -258,12 +288,18 @@ class ZenohBus(can.BusABC):
 
     # --- zenoh callbacks (zenoh threads) --------------------------------------------------------
     def _on_frame(self, sample: Any) -> None:
+        """Zenoh network thread: queue the frame and wake a waiting :meth:`recv`."""
         if self._closing:
             return
         try:
-            self._rx.put((time.time(), sample.payload.to_bytes()))
+            self._rx.append((time.time(), sample.payload.to_bytes()))
         except Exception:  # never let an exception escape into zenoh
             self.rx_errors += 1
+            return
+        try:  # last: the woken reader then hardly waits for this thread to drop the GIL
+            self._rx_ready.release()
+        except RuntimeError:  # already released: the reader will see this frame too
+            return
 
     def _on_liveliness(self, sample: Any) -> None:
         import zenoh
@@ -311,18 +347,22 @@ class ZenohBus(can.BusABC):
             raise can.CanOperationError(f"zenoh put failed: {exc}") from exc
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        """The oldest received frame; waits up to ``timeout`` [s] (None: for ever) for one."""
         deadline = None if timeout is None else time.monotonic() + timeout
+        rx = self._rx
         while True:
             try:
+                ts, payload = rx.popleft()
+            except IndexError:
+                # empty: wait until the callback releases _rx_ready (it may already have, for
+                # a frame taken meanwhile: then the deque is checked again, a harmless extra turn)
                 if deadline is None:
-                    ts, payload = self._rx.get()
-                else:
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        ts, payload = self._rx.get_nowait()
-                    else:
-                        ts, payload = self._rx.get(timeout=remaining)
-            except queue.Empty:
+                    self._rx_ready.acquire()
+                    continue
+                remaining = deadline - time.monotonic()
+                woken = remaining > 0 and self._rx_ready.acquire(timeout=remaining)
+                if woken or rx:
+                    continue
                 return None, False
             try:
                 return unpack_frame(payload, ts), False

@@ -6,8 +6,10 @@ import json
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
+import threading
 import time
 import uuid
 
@@ -96,6 +98,9 @@ def test_config_keys():
     assert json.loads(cfg.get_json("transport/link/tx/lease")) == 1000
     assert json.loads(cfg.get_json("transport/link/tx/keep_alive")) == 4
     assert json.loads(cfg.get_json("mode")) == "peer"
+    assert json.loads(cfg.get_json("transport/link/tx/queue/size/real_time")) == 16
+    with pytest.raises(ValueError, match="tx_queue"):
+        make_config(tx_queue=17)
     cfg = make_config(multicast_scouting=True, listen=["tcp/127.0.0.1:7"])
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is True
     with pytest.raises(ValueError, match="lease_ms"):
@@ -124,6 +129,99 @@ def test_two_buses_exchange_frames(pair):
     back = b.recv(5)
     assert back is not None and back.arbitration_id == 0x7FF
     assert a.recv(0.2) is None and b.recv(0.2) is None  # no own frames
+
+
+N_BACK_TO_BACK = 20_000
+
+
+def test_back_to_back_frames_arrive_complete_and_in_order(pair):
+    """Like a CAN bus, the carrier never drops a frame: 20 000 frames sent back-to-back in both
+    directions at once (CongestionControl.BLOCK; with DROP 7..35 % were lost here)."""
+    a, b = pair
+
+    def read_all(bus, out):
+        while len(out) < N_BACK_TO_BACK:
+            m = bus.recv(10.0)
+            if m is None:
+                return
+            out.append(struct.unpack_from("<I", m.data)[0])
+
+    def send_all(bus):
+        for i in range(N_BACK_TO_BACK):
+            data = struct.pack("<II", i, 0xA5A5A5A5)
+            bus.send(can.Message(arbitration_id=0x110, data=data, is_extended_id=False))
+
+    at_a: list[int] = []
+    at_b: list[int] = []
+    threads = [
+        threading.Thread(target=read_all, args=(a, at_a)),
+        threading.Thread(target=read_all, args=(b, at_b)),
+        threading.Thread(target=send_all, args=(a,)),
+        threading.Thread(target=send_all, args=(b,)),
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert not any(t.is_alive() for t in threads)
+    assert at_a == list(range(N_BACK_TO_BACK))
+    assert at_b == list(range(N_BACK_TO_BACK))
+    assert a.rx_errors == b.rx_errors == 0
+
+
+def test_recv_returns_the_frame_published_while_it_waits(pair):
+    """A recv with a long timeout wakes up for a frame sent from another thread meanwhile."""
+    a, b = pair
+    got: list = []
+    waiting = threading.Event()
+
+    def reader():
+        waiting.set()
+        got.append(a.recv(60.0))
+
+    t = threading.Thread(target=reader)
+    t.start()
+    assert waiting.wait(10)
+    time.sleep(0.1)  # the reader is inside recv by now
+    b.send(can.Message(arbitration_id=0x111, data=b"\x2a" * 8, is_extended_id=False))
+    t.join(30)  # well before the reader's 60 s timeout
+    assert not t.is_alive()
+    assert got[0] is not None and got[0].arbitration_id == 0x111
+    assert bytes(got[0].data) == b"\x2a" * 8
+    # and the next frames still arrive in order, one recv each
+    for i in range(3):
+        b.send(can.Message(arbitration_id=0x100 + i, data=b"", is_extended_id=False))
+    assert [a.recv(5).arbitration_id for _ in range(3)] == [0x100, 0x101, 0x102]
+    assert a.recv(0.05) is None
+
+
+@pytest.mark.timeout(60)
+def test_recv_timeout_survives_signal_handlers(endpoint, rig_id):
+    """Python signal handlers running while recv(timeout) waits never make it wait for ever
+    (CPython 3.11's SimpleQueue.get(timeout) did, here within a few hundred signals)."""
+    bus = can.Bus(interface="zenoh", channel=rig_id, listen=endpoint, node="sig")
+    handled: list[int] = []
+    old = signal.signal(signal.SIGUSR1, lambda *_: handled.append(1))
+    stop = threading.Event()
+    main = threading.main_thread().ident
+    assert main == threading.get_ident()
+
+    def kicker():
+        while not stop.is_set():
+            signal.pthread_kill(main, signal.SIGUSR1)
+            time.sleep(0.0007)
+
+    k = threading.Thread(target=kicker, daemon=True)
+    k.start()
+    try:
+        results = [bus.recv(0.01) for _ in range(300)]
+    finally:
+        stop.set()
+        k.join(5)
+        signal.signal(signal.SIGUSR1, old)
+        bus.shutdown()
+    assert results == [None] * 300
+    assert handled
 
 
 def test_receive_own_messages(endpoint, rig_id):
