@@ -10,13 +10,21 @@ Ground truth is the Borland Pascal unit ``DT2801`` of Appendix D.2 (thesis p. 99
 so a DA code is ``TRUNC((V + 10) * 4096 / 20)`` and an AD code ``c`` reads back as
 ``(c * 20 / 4096 - 10) / gain`` volts. The AD gain byte is ``log2(gain)`` with gain in 1/2/4/8: the
 card amplifies the input by ``gain`` before converting, so the emulated converter maps an input of
-``v`` volts to ``TRUNC((v * gain + 10) * 4096 / 20)``. The Pascal does not clamp (a code of 4096
-would overflow the high byte); here every code is clamped to 0..4095, i.e. a 12-bit card saturates
-at ``-10 V`` and ``+10 V - 1 LSB`` (1 LSB = 20/4096 V = 4.883 mV at gain 1).
+``v`` volts to the code nearest ``(v * gain + 10) * 4096 / 20`` (see below). The Pascal does not
+clamp (a code of 4096 would overflow the high byte); here every code is clamped to 0..4095, i.e. a
+12-bit card saturates at ``-10 V`` and ``+10 V - 1 LSB`` (1 LSB = 20/4096 V = 4.883 mV at gain 1).
 
-Truncation is used for both directions, as the Pascal does for the DAC (for ``V >= -10`` the
-argument is non-negative, so TRUNC is floor): a read-back ``code_to_volts(volts_to_code(v))``
-lies in ``(v - 1 LSB, v]``.
+Two conversions, one per direction:
+
+* DA (what Appendix D's software computes, ``Out_Voltage``): :func:`volts_to_code` /
+  :func:`volts_to_codes`, TRUNC (for ``V >= -10`` the argument is non-negative, so TRUNC is
+  floor): a read-back ``code_to_volts(volts_to_code(v))`` lies in ``(v - 1 LSB, v]``. The loop side
+  encodes its DA commands with it, and the emulated DAC decodes them with :func:`code_to_volts`.
+* AD (what the converter chip does): :func:`volts_to_code_nearest` /
+  :func:`volts_to_codes_nearest`, an ADC's conversion: mid-tread, unbiased. A real ADC's code
+  transitions sit at +-1/2 LSB around ``code * LSB``, so ``code_to_volts`` of its code is an
+  unbiased reading (error within +-1/2 LSB); TRUNC there would add a -1/2 LSB bias (2.4 mV, i.e.
+  0.5 mrad on a potentiometer) that no real card has.
 """
 
 from __future__ import annotations
@@ -70,6 +78,27 @@ def volts_to_code(v: float, gain: int = 1) -> int:
     return int(x)  # TRUNC (x > 0 here)
 
 
+def volts_to_code_nearest(v: float, gain: int = 1) -> int:
+    """Volts -> 12-bit code as an ADC converts: the nearest code, clamped to 0..4095.
+
+    An ADC's conversion: mid-tread, unbiased. ``floor((v*gain + 10)*4096/20 + 1/2)``: the code
+    transitions sit at +-1/2 LSB around ``code_to_volts(code, gain)``, so the read-back error lies
+    in ``[-1/2, +1/2) LSB`` (unlike the DA direction's TRUNC, :func:`volts_to_code`). ``gain`` is
+    the AD programmable gain (1/2/4/8), applied before the conversion (D.2 ``In_Voltage``).
+    Raises ``ValueError`` on NaN/inf.
+    """
+    if gain != 1:
+        _check_gain(gain)
+    x = (v * gain + OFFSET_V) * _SCALE + 0.5
+    if not math.isfinite(x):
+        raise ValueError(f"volts = {v!r} is not finite; refusing to convert to a card code")
+    if x <= 0.0:
+        return CODE_MIN
+    if x >= CODE_MAX:
+        return CODE_MAX
+    return int(x)  # floor (x > 0 here)
+
+
 def code_to_volts(code: int, gain: int = 1) -> float:
     """12-bit code -> volts, ``(code*20/4096 - 10)/gain`` (D.2 ``In_Voltage``)."""
     if gain != 1:
@@ -87,6 +116,16 @@ def volts_to_codes(v: Sequence[float] | np.ndarray, gain: int = 1) -> np.ndarray
     if not np.all(np.isfinite(x)):
         raise ValueError(f"volts = {v!r} contain a non-finite value; refusing to convert")
     return np.clip(np.trunc(np.clip(x, 0.0, float(CODE_MAX))), CODE_MIN, CODE_MAX).astype(np.int64)
+
+
+def volts_to_codes_nearest(v: Sequence[float] | np.ndarray, gain: int = 1) -> np.ndarray:
+    """Vectorised :func:`volts_to_code_nearest` (an ADC's conversion: mid-tread, unbiased)."""
+    if gain != 1:
+        _check_gain(gain)
+    x = (np.asarray(v, dtype=float) * gain + OFFSET_V) * _SCALE + 0.5
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"volts = {v!r} contain a non-finite value; refusing to convert")
+    return np.floor(np.clip(x, 0.0, float(CODE_MAX))).astype(np.int64)
 
 
 def codes_to_volts(codes: Sequence[int] | np.ndarray, gain: int = 1) -> np.ndarray:
@@ -139,8 +178,9 @@ class CodeCard(Card):
     """A card held as codes in memory: DA writes are quantised, AD inputs are set by the owner.
 
     Handy for tests and as the converter of an emulated rig: ``set_input(channel, volts)`` puts an
-    analog value on an AD pin; :meth:`read_volts` returns what the 12-bit card would report;
-    :attr:`da_codes` holds what the DAC outputs.
+    analog value on an AD pin; :meth:`read_volts` returns what the 12-bit card would report (the
+    ADC's nearest code, :func:`volts_to_code_nearest`); :attr:`da_codes` holds what the DAC
+    outputs (TRUNC, :func:`volts_to_code`, as D.2 ``Out_Voltage``).
     """
 
     def __init__(self, n_ad: int = N_AD, n_da: int = N_DA) -> None:
@@ -154,7 +194,7 @@ class CodeCard(Card):
         self.ad_inputs[channel] = volts
 
     def read_volts(self, channel: int, gain: int = 1) -> float:
-        return code_to_volts(volts_to_code(float(self.ad_inputs[channel]), gain), gain)
+        return code_to_volts(volts_to_code_nearest(float(self.ad_inputs[channel]), gain), gain)
 
     def write_volts(self, channel: int, v: float) -> None:
         if not 0 <= channel < self.n_da:
