@@ -244,7 +244,7 @@ def test_reads_all_five_signals_in_physical_units(realtime_rig):
         be.maintenance("hold_joint", joint=0, angle=1.0)
         be.maintenance("spin_joint", joint=1, rate=0.5)
         be.maintenance("press_gauge", load=-3.0)
-        sm = SignalMap()  # nominal Appendix D scaling: the rig's true sensors are a few % off
+        sm = SignalMap()  # nominal Appendix D scaling (= the default rig's true sensors)
         meas = []
         t_next = time.perf_counter()
         for _ in range(150):
@@ -255,7 +255,7 @@ def test_reads_all_five_signals_in_physical_units(realtime_rig):
         be.maintenance("release")
     m = np.array(meas[50:])  # after the gauge plate settled
     assert s.status.bench_mode
-    assert np.mean(m[:, 0]) == pytest.approx(-3.0, rel=0.16)  # gauge: +-10 % per contact, +-2 %
+    assert np.mean(m[:, 0]) == pytest.approx(-3.0, rel=0.16)  # gauge: +-10 % per contact
     assert m[-1, 1] == pytest.approx(1.0, abs=0.03)
     assert np.mean(m[:, 2]) == pytest.approx(0.0, abs=0.05)
     assert m[-1, 3] == pytest.approx(true["q2"], abs=0.05)

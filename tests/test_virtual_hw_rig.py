@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from drivers.card import code_to_volts, volts_to_code
+from drivers.card import code_to_volts, volts_to_code_nearest
 from drivers.protocol import FaultKind, MaintOp, MaintStatus, ReadTrueIndex
 from virtual_hw.config import validate_rig_config
 from virtual_hw.rig import VirtualRig
@@ -42,16 +42,26 @@ def test_sample_reads_nominal_scaling_when_exact():
     q = rig.plant.q
     for ch, (name, value) in enumerate(zip(NOMINAL, [0.0, q[0], 0.0, q[1], 0.0], strict=True)):
         g, o = NOMINAL[name]
-        assert codes[ch] == volts_to_code((value - o) / g)
-        # reading back with the nominal scaling is within one LSB of the truth
-        assert abs(g * code_to_volts(int(codes[ch])) + o - value) <= g * 20 / 4096 + 1e-12
+        assert codes[ch] == volts_to_code_nearest((value - o) / g)  # the ADC: nearest code
+        # reading back with the nominal scaling is within half an LSB of the truth (unbiased)
+        assert abs(g * code_to_volts(int(codes[ch])) + o - value) <= g * 0.5 * 20 / 4096 + 1e-12
     assert not status.any_fault and not status.bench_mode
 
 
+def test_default_rig_sensors_are_the_nominal_constants():
+    """The thesis's constants are the default rig's calibration (virtual_hw/config.py)."""
+    for seed in (0, 1, 7):
+        for name, (g, o) in VirtualRig(seed=seed).sensors.true_scaling().items():
+            assert (g, o) == pytest.approx(NOMINAL[name], rel=0, abs=1e-15), name
+
+
 def test_true_sensor_errors_are_seeded_and_bounded():
-    a = VirtualRig(seed=5).sensors.true_scaling()
-    b = VirtualRig(seed=5).sensors.true_scaling()
-    c = VirtualRig(seed=6).sensors.true_scaling()
+    spreads = validate_rig_config(
+        {"sensors": {"gain_error_spread": 0.02, "offset_error_spread_v": 0.01}}
+    )
+    a = VirtualRig(spreads, seed=5).sensors.true_scaling()
+    b = VirtualRig(spreads, seed=5).sensors.true_scaling()
+    c = VirtualRig(spreads, seed=6).sensors.true_scaling()
     assert a == b and a != c
     for name, (g, o) in a.items():
         g_nom, o_nom = NOMINAL[name]

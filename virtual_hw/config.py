@@ -10,7 +10,7 @@ value is reported as ``key = value: reason`` (:class:`ConfigError`), e.g.
 SI units throughout: s, m, rad, N, N m, V. ``virtual_hw`` does not import ``rig``; this module has
 its own tiny loader (:func:`load_rig_config`).
 
-Example (the calibration stream's "badly calibrated rig")::
+Example (a rig off nominal, to calibrate; the full one is ``virtual_hw/rig_off_nominal.toml``)::
 
     [sensors.F1]
     gain_error = 0.08        # true gauge amplifier gain 8 % above the nominal 9 N/V
@@ -257,10 +257,18 @@ class SensorsConfig(_Model):
 
     gain_error_spread (relative) and offset_error_spread_v [V at the sensor output]: the half-width
     of the uniform seeded draw used for every gain_error / offset_error left at None.
+
+    By default both are 0: the default rig's TRUE sensor gains and offsets EQUAL the nominal ones
+    of Appendix D.1 (``AD_convert``): the thesis's constants are this rig's calibration, as they
+    were the thesis rig's. Noise, the 12-bit card, the gauge's +-10 % unrepeatability per contact,
+    friction and the distributed-mass mismatch all stay. A rig with sensors off nominal (for
+    calibration work) sets gain_error / offset_error per channel or these spreads:
+    ``virtual_hw/rig_off_nominal.toml``. The force loop is hypersensitive to it: at 1e4 N/m the
+    3 N target penetration is 0.3 mm, and 0.1 % of potentiometer gain error moves x1 by ~0.15 mm.
     """
 
-    gain_error_spread: float = 0.02
-    offset_error_spread_v: float = 0.01
+    gain_error_spread: float = 0.0
+    offset_error_spread_v: float = 0.0
     F1: SensorChannelConfig = SensorChannelConfig(noise_rms_v=0.01)
     q1: SensorChannelConfig = SensorChannelConfig(noise_rms_v=0.002)
     q1_dot: SensorChannelConfig = SensorChannelConfig(noise_rms_v=0.01)

@@ -12,7 +12,9 @@ calibration measures. The sensor outputs
 
 plus, during a noise burst (fault), extra white noise of the burst's rms on every channel. The
 errors left unset in the configuration are drawn once from the seed: gain_error uniform in
-+-gain_error_spread, offset_error uniform in +-offset_error_spread_v volts (times g_nom).
++-gain_error_spread, offset_error uniform in +-offset_error_spread_v volts (times g_nom). Both
+spreads are 0 by default: the default rig's true scaling IS the nominal one (the thesis's constants
+are its calibration); ``virtual_hw/rig_off_nominal.toml`` is a rig to calibrate.
 The card (``virtual_hw.card``) then applies its gain, clamps and quantises to 12 bits.
 """
 
