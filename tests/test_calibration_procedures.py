@@ -1,7 +1,8 @@
 """Calibration procedures against the in-process virtual rig (sim backend, lockstep).
 
 Each procedure is run with the scripted operator (bench actions through
-``IoBackend.maintenance``) on a rig whose true sensor gains and offsets are seeded off nominal,
+``IoBackend.maintenance``) on a rig whose true sensor gains and offsets are set off nominal
+(``OFF_NOMINAL``, as virtual_hw/rig_off_nominal.toml; the default rig's sensors are nominal),
 and the result is compared with the rig's true scaling (``VirtualRig.sensors.true_scaling``).
 The parameters are cut down (few presses, few contacts) so the tests stay fast; the full default
 procedures are exercised by tests/test_calibration_acceptance.py.
@@ -42,6 +43,7 @@ OFF_NOMINAL = {
     "sensors.q1_dot.gain_error": 0.05,
     "sensors.q1_dot.offset_error": 0.02,
     "sensors.q2_dot.gain_error": -0.05,
+    "sensors.q2_dot.offset_error": -0.015,
     "motors.gain_error": (0.05, -0.04),
 }
 
