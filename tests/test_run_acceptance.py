@@ -1,24 +1,27 @@
 """The thesis experiment end to end (issue 4 acceptance), lockstep so the numbers are exact.
 
-* 1 kHz lockstep, 25 s, the Appendix D experiment against the virtual rig (seed 1, wall 1e4 N/m)
-  with the rig calibrated (here: the rig's true sensor scaling, the best a calibration can do):
-  after the first impact the contact force averages F_d = -3 N within +-0.1 N with a standard
-  deviation of at most 0.3 N, and the free-motion tracking error stays below 1 mm.
+* 1 kHz lockstep, 25 s, the Appendix D experiment against the DEFAULT virtual rig (seed 1, wall
+  1e4 N/m) with Appendix D's NOMINAL constants (no calibration file): after the first impact the
+  contact force averages F_d = -3 N within +-0.1 N with a standard deviation of at most 0.3 N,
+  the free-motion tracking error stays below 1 mm and k_hat finds the wall.
+* 250 Hz lockstep (the thesis's rate), same rig and constants: close to its stability edge but
+  stable for the whole 25 s (DESIGN.md section 9: the force swings about +-1.5 N around roughly
+  -2.5 N).
 * The same experiment over Zenoh, over udp_multicast and in-process (``sim``) gives the same
   samples, and a lockstep run repeats bit for bit for a seed.
 
-Why a calibration: with the thesis's nominal scaling constants the seed-1 rig's potentiometer
-errors put the wall 0.9 mm *before* x1 = 0 in the measured task space; the fictitious
-environment -x/theta_hat then needs theta_hat < 0 to hold 3 N (the target penetration at
-1e4 N/m is only 0.3 mm), the adaptation runs theta_hat into its projection bound and the force
-loop chatters (about -6 N, see the closing note of issue 4).
+Why no calibration: the default virtual rig's true sensor gains and offsets equal Appendix D's
+nominal constants (virtual_hw/config.py, ``SensorsConfig``): the thesis's constants were its
+rig's calibration. The loop is hypersensitive to that (at 1e4 N/m the 3 N target penetration is
+0.3 mm and 0.1 % of potentiometer gain error moves x1 by ~0.15 mm); a rig whose sensors are off
+nominal needs ``rig calibrate`` first (tests/test_calibration_acceptance.py,
+virtual_hw/rig_off_nominal.toml).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from loop_fakes import exact_calibration
 
 from rig.run_cli import execute_run, resolve_config
 from rig.runlog import read_run
@@ -26,19 +29,22 @@ from rig.runlog import read_run
 pytestmark = pytest.mark.slow
 
 
-def test_thesis_experiment_at_1khz_lockstep_meets_the_force_and_tracking_acceptance(tmp_path):
-    cal = exact_calibration(tmp_path / "cal.toml", seed=1)
+def _thesis_run(tmp_path, rate: int):
+    """25 s lockstep run of the Appendix D experiment: default rig, seed 1, nominal constants."""
     cfg = resolve_config(
         None,
         ["telemetry.enabled=false"],
         backend="sim",
         mode="lockstep",
-        rate=1000,
+        rate=rate,
         duration=25.0,
         seed=1,
-        calibration=cal,
     )
-    m = execute_run(cfg, tmp_path / "run", figures=False)
+    return execute_run(cfg, tmp_path / f"run-{rate}", figures=False)
+
+
+def test_thesis_experiment_at_1khz_lockstep_meets_the_force_and_tracking_acceptance(tmp_path):
+    m = _thesis_run(tmp_path, 1000)
     assert m["stop_reason"] == "end"
     assert m["cycles"] == 25000
     assert len(m["impact_times_s"]) == 6  # one impact per 4 s period
@@ -47,8 +53,18 @@ def test_thesis_experiment_at_1khz_lockstep_meets_the_force_and_tracking_accepta
     assert max(m["tracking_rms_m"]) < 1e-3
     assert max(m["tracking_max_smoothed_m"]) < 1e-3
     assert 0.8e4 < m["k_hat_final"] < 1.2e4  # the adaptation found the wall (1e4 N/m)
-    assert m["calibration_hash"].startswith("sha256:")
     assert m["missed_samples"] == 0 and m["deadline_misses"] == 0
+
+
+def test_thesis_experiment_at_250hz_lockstep_stays_stable_for_25s(tmp_path):
+    m = _thesis_run(tmp_path, 250)
+    assert m["stop_reason"] == "end", m
+    assert m["cycles"] == 6250
+    assert len(m["impact_times_s"]) == 6
+    # near the stability edge: a mean force of the right sign and size, swinging by ~+-1.5 N
+    assert -3.5 <= m["force_adapted_mean_N"] <= -1.5, m
+    assert m["force_adapted_std_N"] <= 2.5, m
+    assert max(m["tracking_rms_m"]) < 1e-3
 
 
 def _lockstep(tmp_path, name: str, **opts):
