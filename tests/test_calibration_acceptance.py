@@ -1,16 +1,18 @@
 """Issue 5 acceptance: calibrate a badly calibrated virtual rig, then run the experiment with it.
 
-The virtual rig's true sensor gains and offsets are seeded off nominal by several percent (the
-gauge gain by 8 %, DESIGN.md §5), its motors by 4-5 %. ``rig calibrate`` with the scripted
-operator, full default procedures, must recover every sensor gain within 1 % and every offset
-within 0.01 rad, 0.02 rad/s or 0.05 N of the rig's true values (``VirtualRig.sensors``). The
-motor ratios are measured through the gauge, whose reading of each contact is off by up to
-+-10 % (Chapter 5.3): their accuracy is bounded by that unrepeatability over the number of
-contacts, so they must lie within 3 sigma of the uncertainty the calibration states, and that
-uncertainty must be at most 1 %.
+The rig is ``virtual_hw/rig_off_nominal.toml``, passed explicitly (the DEFAULT virtual rig's
+sensors are Appendix D's nominal constants, so it needs no calibration): its true sensor gains and
+offsets are off nominal by several percent (the gauge gain by 8 %, the pots and tachos by 3-5 %
+with offsets), its motors by 4-5 %. ``rig calibrate`` with the scripted operator, full default
+procedures, must recover every sensor gain within 1 % and every offset within 0.01 rad,
+0.02 rad/s or 0.05 N of the rig's true values (``VirtualRig.sensors``). The motor ratios are
+measured through the gauge, whose reading of each contact is off by up to +-10 % (Chapter 5.3):
+their accuracy is bounded by that unrepeatability over the number of contacts, so they must lie
+within 3 sigma of the uncertainty the calibration states, and that uncertainty must be at most 1 %.
 
 Then a 1 kHz lockstep run of the thesis experiment with that calibration must have a mean
-contact-force error at least three times smaller than the same run with the nominal constants.
+contact-force error at least three times smaller than the same run (same off-nominal rig) with
+the nominal constants, and hold F_d = -3 N within +-0.1 N on average after the first impact.
 "Error" is judged against what a perfectly calibrated gauge would read (the logged gauge volts
 through the rig's true scaling), and also as the run's own metrics.json reports it.
 """
@@ -21,6 +23,7 @@ import json
 import math
 import subprocess
 import sys
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -31,26 +34,8 @@ from drivers.calibration_file import load_calibration
 pytestmark = pytest.mark.slow
 
 SEED = 1
-RIG_TOML = """
-rig_id = "badly-calibrated"
-[sensors.F1]
-gain_error = 0.08
-offset_error = 0.1
-[sensors.q1]
-gain_error = -0.04
-offset_error = 0.03
-[sensors.q2]
-gain_error = 0.03
-offset_error = -0.02
-[sensors.q1_dot]
-gain_error = 0.05
-offset_error = 0.02
-[sensors.q2_dot]
-gain_error = -0.05
-offset_error = -0.015
-[motors]
-gain_error = [0.05, -0.04]
-"""
+#: the shipped off-nominal rig (gauge +8 %, pots/tachos 3-5 % with offsets, motors 4-5 %)
+RIG_TOML = Path(str(resources.files("virtual_hw") / "rig_off_nominal.toml"))
 OFFSET_TOL = {"F1": 0.05, "q1": 0.01, "q2": 0.01, "q1_dot": 0.02, "q2_dot": 0.02}
 
 
@@ -72,17 +57,15 @@ def rig(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("acceptance")
-    (d / "rig.toml").write_text(RIG_TOML)
-    return d
+    return tmp_path_factory.mktemp("acceptance")
 
 
 @pytest.fixture(scope="module")
-def truth(work):
+def truth():
     from virtual_hw.config import load_rig_config
     from virtual_hw.rig import VirtualRig
 
-    vr = VirtualRig(load_rig_config(work / "rig.toml"), seed=SEED)
+    vr = VirtualRig(load_rig_config(RIG_TOML), seed=SEED)
     m = vr.config.motors
     ratios = {f"tau{i + 1}": m.v_tau_ratio[i] / (1 + m.gain_error[i]) for i in range(2)}
     return vr.sensors.true_scaling(), ratios
@@ -92,8 +75,8 @@ def truth(work):
 def calibration_file(work) -> Path:
     out = work / "cal.toml"
     r = rig(
-        "calibrate", "--backend", "sim", "--virtual-config", str(work / "rig.toml"),
-        "--seed", str(SEED), "--rig-id", "badly-calibrated", "-o", str(out),
+        "calibrate", "--backend", "sim", "--virtual-config", str(RIG_TOML),
+        "--seed", str(SEED), "--rig-id", "off-nominal", "-o", str(out),
     )  # fmt: skip
     print(r.stdout)
     assert r.returncode == 0, r.stdout
@@ -119,12 +102,13 @@ def test_scripted_calibration_recovers_the_true_scaling(calibration_file, truth)
         assert sigma <= 0.01, lines[-1]
         assert abs(err) < 3 * sigma, lines[-1]
     print("\n".join(lines))
-    assert cal.rig_id == "badly-calibrated"
+    assert cal.rig_id == "off-nominal"
     assert set(report["ad_zero"]) == {"F1", "q1", "q1_dot", "q2", "q2_dot"}
 
 
-def _true_force_error(run_dir: Path, gauge: tuple[float, float]) -> float:
-    """Mean contact-force error of a run against a perfectly calibrated gauge."""
+def _true_force_error(run_dir: Path, gauge: tuple[float, float]) -> tuple[float, float]:
+    """Mean contact-force error of a run against a perfectly calibrated gauge, and the mean
+    force after the first impact that gauge reads."""
     from rig.metrics import compute_metrics
     from rig.runlog import read_run
 
@@ -133,7 +117,7 @@ def _true_force_error(run_dir: Path, gauge: tuple[float, float]) -> float:
     g, o = gauge
     cols["measurement.F1"] = g * np.asarray(cols["ad_volts.F1"], dtype=float) + o
     m = compute_metrics(cols, F_d=-3.0, rate_hz=1000.0, mode="lockstep")
-    return abs(float(m["force_mean_error_N"]))
+    return abs(float(m["force_mean_error_N"])), float(m["force_adapted_mean_N"])
 
 
 def test_calibrated_run_has_a_three_times_smaller_force_error(work, calibration_file, truth):
@@ -143,19 +127,28 @@ def test_calibrated_run_has_a_three_times_smaller_force_error(work, calibration_
         out = work / f"run-{label}"
         r = rig(
             "run", "--backend", "sim", "--mode", "lockstep", "--rate", "1000",
-            "--virtual-config", str(work / "rig.toml"), "--seed", str(SEED),
+            "--virtual-config", str(RIG_TOML), "--seed", str(SEED),
             "--no-figures", "-q", "-o", str(out), *extra,
         )  # fmt: skip
         assert r.returncode == 0, r.stdout
         metrics = json.loads((out / "metrics.json").read_text())
+        true_err, true_mean = _true_force_error(out, sensors["F1"])
         results[label] = (
-            _true_force_error(out, sensors["F1"]),
+            true_err,
             abs(metrics["force_mean_error_N"]),
+            true_mean,
+            metrics["force_adapted_mean_N"],
         )
-    (true_nom, meas_nom), (true_cal, meas_cal) = results["nominal"], results["calibrated"]
+    nom, cal = results["nominal"], results["calibrated"]
+    (true_nom, meas_nom, _, _), (true_cal, meas_cal, true_mean_cal, meas_mean_cal) = nom, cal
     print(
         f"mean |F - F_d| vs a true gauge: nominal {true_nom:.3f} N, calibrated {true_cal:.3f} N, "
-        f"ratio {true_nom / true_cal:.1f}; as measured: {meas_nom:.3f} N / {meas_cal:.3f} N"
+        f"ratio {true_nom / true_cal:.1f}; as measured: {meas_nom:.3f} N / {meas_cal:.3f} N; "
+        f"calibrated mean F after the first impact {meas_mean_cal:.3f} N "
+        f"({true_mean_cal:.3f} N by a true gauge)"
     )
     assert math.isfinite(true_cal) and true_nom >= 3 * true_cal
     assert meas_nom >= 3 * meas_cal
+    # the calibrated run holds the thesis's force: -3 N +- 0.1 N on average after the first impact
+    assert abs(meas_mean_cal - (-3.0)) <= 0.1, cal
+    assert abs(true_mean_cal - (-3.0)) <= 0.1, cal
