@@ -16,18 +16,14 @@ $(STAMP): pyproject.toml $(wildcard tests/plugins/*/pyproject.toml)
 	for p in tests/plugins/*/; do if [ -f "$$p/pyproject.toml" ]; then $(PY) -m pip install --quiet -e "$$p" || exit 1; fi; done
 	touch $(STAMP)
 
-# The virtual rig's sensors are seeded off the thesis's nominal constants (DESIGN.md section 5), so
-# `make run` calibrates the AD channels once (scripted operator, in-process rig of the same seed,
-# cached in runs/) and runs the experiment with that calibration; without one, `rig run` uses
-# Appendix D's nominal constants. RUN_ARGS adds options, e.g. make run RUN_ARGS="--rate 1000".
-RUN_CAL  := runs/calibration-virtual-seed1.toml
+# The default virtual rig's sensors match Appendix D's constants, as the thesis's rig did (its
+# constants were that rig's calibration), so `make run` is plain `rig run` with them. A rig to
+# calibrate first: virtual_hw/rig_off_nominal.toml (README.md, "Run the experiment").
+# RUN_ARGS adds options, e.g. make run RUN_ARGS="--rate 1000".
 RUN_ARGS ?=
 
 run: $(STAMP)
-	@test -f $(RUN_CAL) || $(VENV)/bin/rig calibrate --backend sim --seed 1 \
-		--signals q1,q2,q1_dot,q2_dot,F1 --out $(RUN_CAL) \
-		|| echo "calibration failed: running with the nominal constants"
-	$(VENV)/bin/rig run $$(test -f $(RUN_CAL) && echo --calibration $(RUN_CAL)) $(RUN_ARGS)
+	$(VENV)/bin/rig run $(RUN_ARGS)
 
 test: $(STAMP)
 	$(PY) -m ruff check .
