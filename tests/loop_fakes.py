@@ -75,42 +75,6 @@ class RigFake(IoBackend):
         raise NotImplementedError
 
 
-def exact_calibration(path, seed: int = 1, config=None):
-    """A calibration file with the virtual rig's TRUE sensor scaling for ``seed`` (an oracle:
-    what a perfect calibration would find). Returns the path."""
-    import datetime as dt
-
-    from drivers.calibration_file import Calibration, save_calibration
-    from drivers.signals import DEFAULT_SCALES, UNITS
-    from virtual_hw.rig import VirtualRig
-
-    rig = VirtualRig(config, seed=seed)
-    true = rig.sensors.true_scaling()
-    today = dt.date(2026, 1, 1)
-    signals = {}
-    for name in ("F1", "q1", "q1_dot", "q2", "q2_dot", "tau1", "tau2"):
-        gain, offset = true.get(name, (DEFAULT_SCALES[name].gain, DEFAULT_SCALES[name].offset))
-        signals[name] = {
-            "gain": float(gain),
-            "offset": float(offset),
-            "unit": UNITS[name],
-            "date": today,
-            "residual": 0.0,
-            "method": "virtual rig true scaling (test oracle)",
-        }
-    cal = Calibration.model_validate(
-        {
-            "format_version": 1,
-            "rig_id": "virtual",
-            "operator": "test oracle",
-            "date": today,
-            "signals": signals,
-        }
-    )
-    save_calibration(cal, path)
-    return path
-
-
 # ---- processes (virtual-hw, rig run) for the process-level tests ------------------------------
 
 import contextlib  # noqa: E402
