@@ -150,6 +150,8 @@ class RigProcess:
         return "".join(self.lines)
 
     def backend(self, **kw):
+        # maintenance replies can be late on a loaded machine, never lost: wait for them
+        kw.setdefault("maintenance_timeout_s", 10.0)
         be = load_backend("can", **self.carrier.bus_kwargs, open_timeout_s=10.0, **kw)
         be.open()
         return be
@@ -218,10 +220,38 @@ def _fresh(be) -> None:
     be.maintenance("rearm_watchdog")
 
 
-def _cycle(be, volts, step=DT, timeout=2.0):
+#: how long a test waits for the rig before calling it unresponsive [s] (wall clock, generous: a
+#: loaded CI machine can deschedule the rig process or the test for seconds)
+PATIENCE_S = 30.0
+WATCHDOG_S = 0.050  # virtual-hw's default --watchdog-ms
+TRIALS = 5  # attempts at a real-time measurement that a stall of this process can spoil
+
+
+def _sample(be, step: float = DT, timeout: float = 2.0):
+    """Request a sample and return it.
+
+    Lockstep: the rig answers every request exactly once and the carriers are lossless (CAN-like),
+    so the test waits for that answer (re-requesting would advance the plant a second time and
+    change the run); no answer within PATIENCE_S is a lost frame, reported with the backend's
+    counters. Real time: any fresh sample is as good as the one asked for, so a read that times
+    out (the rig or this process descheduled, a datagram lost) is re-requested; the late answer
+    to the first request is dropped by the backend as ``stale``.
+    """
     be.request_sample(step)
-    s = be.read_sample(timeout)
-    assert s is not None, be.stats()
+    if be.timing == "lockstep":
+        s = be.read_sample(PATIENCE_S)
+        assert s is not None, f"lockstep: no answer within {PATIENCE_S} s (lost?) {be.stats()}"
+        return s
+    deadline = time.monotonic() + PATIENCE_S
+    while (s := be.read_sample(timeout)) is None:
+        assert time.monotonic() < deadline, f"no sample within {PATIENCE_S} s: {be.stats()}"
+        be.request_sample(step)
+    return s
+
+
+def _cycle(be, volts, step=DT, timeout=2.0):
+    """One loop cycle: a sample (see :func:`_sample`), then the DA command answering it."""
+    s = _sample(be, step, timeout)
     if volts is not None:
         be.write_da(volts)
     return s
@@ -321,7 +351,7 @@ def test_commanded_torque_moves_arm_like_the_model_realtime(realtime_rig):
     volts, tau = _da_for(TAU)
     sm = SignalMap()
     with realtime_rig.backend() as be:
-        for _ in range(3):  # a loaded machine may stall the test loop past the watchdog: retry
+        for _ in range(TRIALS):  # a loaded machine may stall the test loop past the watchdog
             first, last, t_cmd, tripped = _realtime_motion(be, q0, volts)
             if not tripped:
                 break
@@ -376,43 +406,66 @@ def test_pressing_on_the_wall_gives_force_of_right_sign_and_size(realtime_rig, d
     assert outside["F1"] == 0.0
 
 
+def _watchdog_trial(be, volts):
+    """Command ``volts`` for 100 cycles at ~1 kHz, then keep sampling without commanding.
+
+    Returns ``(t_last_sample, t_ping, da_before, samples)``, or a string saying why this trial
+    cannot tell (this process, not the rig, was descheduled at the wrong moment: past the
+    watchdog while commanding, before reading the DA back, or for so long that no two samples
+    bracket the trip closely); the caller then tries again. Rig times only, no wall clock."""
+    _fresh(be)
+    be.maintenance("hold_joint", joint=0, angle=1.0)  # keep the arm where it is
+    be.maintenance("hold_joint", joint=1, angle=1.3)
+    t_next = time.perf_counter()
+    for _ in range(100):
+        s = _cycle(be, volts)
+        if s.status.watchdog_tripped:
+            return "the test loop stalled past the watchdog while commanding"
+        t_next = _pace(t_next)
+    t_last_sample = s.hw_time_s  # the last DA_COMMAND answered this sample
+    t_ping = be.maintenance("ping")["value"]  # rig time after that DA_COMMAND arrived
+    da_before = be.maintenance("read_da")["volts"]
+    t_read = be.maintenance("ping")["value"]  # rig time after that read
+    samples = []
+    for _ in range(150):  # keep sampling, stop commanding
+        samples.append(_cycle(be, None))
+        t_next = _pace(t_next)
+    if t_read >= t_last_sample + WATCHDOG_S:
+        return "the DA read-back came after the watchdog could have tripped"
+    healthy = [x.hw_time_s for x in samples if not x.status.watchdog_tripped]
+    tripped = [x.hw_time_s for x in samples if x.status.watchdog_tripped]
+    if tripped and min(tripped) - max(healthy, default=t_read) >= 0.02:
+        return "no two samples within 20 ms around the trip"
+    return t_last_sample, t_ping, da_before, samples
+
+
 def test_watchdog_zeroes_outputs_and_sets_flag_realtime(realtime_rig):
     volts, _ = _da_for(np.array([0.2, 0.05]))
     with realtime_rig.backend() as be:
-        for _ in range(3):  # a loaded machine may stall the test loop past the watchdog: retry
-            _fresh(be)
-            be.maintenance("hold_joint", joint=0, angle=1.0)  # keep the arm where it is
-            be.maintenance("hold_joint", joint=1, angle=1.3)
-            stalled = False
-            t_next = time.perf_counter()
-            for _ in range(100):
-                s = _cycle(be, volts)
-                stalled |= s.status.watchdog_tripped
-                t_next = _pace(t_next)
-            if not stalled:
+        for _ in range(TRIALS):
+            trial = _watchdog_trial(be, volts)
+            if not isinstance(trial, str):
                 break
-        assert not stalled, "the test loop kept stalling past the 50 ms watchdog"
-        t_last_sample = s.hw_time_s  # the last DA_COMMAND answered this sample
-        t_ping = be.maintenance("ping")["value"]  # rig time after that DA_COMMAND arrived
-        da_before = be.maintenance("read_da")["volts"]
-        samples = []
-        for _ in range(150):  # keep sampling, stop commanding
-            samples.append(_cycle(be, None))
-            t_next = _pace(t_next)
+        assert not isinstance(trial, str), f"{TRIALS} trials, none conclusive; last: {trial}"
+        t_last_sample, t_ping, da_before, samples = trial
         da_after = be.maintenance("read_da")["volts"]
         true = be.maintenance("read_true")
         # latched until re-armed: a plain command is refused ...
         _cycle(be, volts)
         refused = be.maintenance("read_da")["volts"]
         latched = _cycle(be, None).status.watchdog_tripped
-        # ... the maintenance re-arm clears it, and the next command is applied
-        be.maintenance("rearm_watchdog")
-        _cycle(be, volts)
-        applied = be.maintenance("read_da")["volts"]
+        # ... the maintenance re-arm clears it, and the next command is applied (read back
+        # before the watchdog could trip again, by the rig's clock; else once more)
+        for _ in range(TRIALS):
+            be.maintenance("rearm_watchdog")
+            s = _cycle(be, volts)
+            applied = be.maintenance("read_da")["volts"]
+            if be.maintenance("ping")["value"] < s.hw_time_s + WATCHDOG_S:
+                break
         be.zero_outputs()
         be.maintenance("release")
     assert da_before == pytest.approx(volts, abs=0.005)
-    timeout = 0.050
+    timeout = WATCHDOG_S
     tripped = [x.hw_time_s for x in samples if x.status.watchdog_tripped]
     healthy = [x.hw_time_s for x in samples if not x.status.watchdog_tripped]
     assert tripped, "the watchdog never tripped"
@@ -421,10 +474,10 @@ def test_watchdog_zeroes_outputs_and_sets_flag_realtime(realtime_rig):
     # outputs are 0 V by the first sample after timeout + one control period (stricter, in fact)
     # (t_ping is a float32 in the MAINT_REPLY: a few us of rounding after a minute of rig time)
     trip_due = t_ping + timeout + 1e-4 + 1e-4
-    assert max(healthy) <= trip_due, (max(healthy), trip_due)
-    assert all(t > max(healthy) for t in tripped)  # latched once set
+    last_ok = max(healthy, default=t_last_sample)
+    assert last_ok <= trip_due, (last_ok, trip_due)
+    assert all(t > last_ok for t in tripped)  # latched once set
     assert min(tripped) > t_last_sample + timeout  # not early
-    assert min(tripped) - max(healthy) < 0.02, "samples too far apart to tell"
     assert da_after == [0.0, 0.0]
     assert true["tau1"] == 0.0 and true["tau2"] == 0.0
     assert refused == [0.0, 0.0] and latched
@@ -481,6 +534,24 @@ def test_lockstep_same_seed_bit_identical(lockstep_rig, tmp_path):
     assert np.ptp(codes[:, 1]) > 10  # the arm moved: not a trivially constant record
 
 
+def _barrier(bus: can.BusABC, tag: int) -> None:
+    """Return once the rig has handled every frame sent on ``bus`` so far: a PING sent on that
+    same bus (one sender's frames arrive in order) and its reply (no wall-clock waits)."""
+    bus.send(p.encode(p.MaintenanceRequest(p.MaintOp.PING, 0, 0.0, tag)))
+    deadline = time.monotonic() + PATIENCE_S
+    while time.monotonic() < deadline:
+        m = bus.recv(0.5)
+        if m is None:
+            continue
+        try:
+            f = p.decode(m)
+        except p.ProtocolError:
+            continue  # our own random frames looped back (udp_multicast)
+        if type(f) is p.MaintenanceReply and f.tag == tag and f.op == p.MaintOp.PING:
+            return
+    raise AssertionError(f"the rig did not answer PING {tag} within {PATIENCE_S} s")
+
+
 def test_random_frames_are_counted_and_survived(lockstep_rig):
     rng = random.Random(1234)
     frames = []
@@ -503,11 +574,10 @@ def test_random_frames_are_counted_and_survived(lockstep_rig):
         try:
             for i, m in enumerate(frames):
                 bus.send(m)
-                if i % 20 == 19:
-                    time.sleep(0.001)  # do not overrun socket buffers / zenoh's DROP congestion
+                if i % 100 == 99:  # never more than 100 frames queued: no socket buffer overrun
+                    _barrier(bus, tag=i % 250 + 1)
         finally:
             bus.shutdown()
-        time.sleep(0.5)
         be.request_sample(0.0)  # RESYNC-free request: the rig may have seen random requests
         s = None
         for _ in range(5):
@@ -520,7 +590,7 @@ def test_random_frames_are_counted_and_survived(lockstep_rig):
         after = _cycle(be, None).status.rx_errors
     counted = after - before
     assert rejected > 9000
-    assert counted >= 0.9 * rejected, (counted, rejected)  # a flood may lose a few frames
+    assert counted >= rejected, (counted, rejected)  # paced by _barrier: nothing is lost
     assert counted <= len(frames) + 10
     assert "Traceback" not in lockstep_rig.log
 
