@@ -45,6 +45,14 @@ polling). The wait is ``threading.Lock.acquire(timeout=...)``, which recomputes 
 correctly after a signal handler ran (CPython 3.11's ``queue.SimpleQueue.get(timeout)`` can wait
 for ever in that case).
 
+Scheduling: zenoh delivers frames through its own threads (its runtime's ``rx-N``/``net-N``/...
+threads and a Python callback thread per subscriber). A reader that runs at a real-time
+priority (the loop's ``SCHED_FIFO``) would otherwise wait for SCHED_OTHER threads that queue
+behind every other job on a loaded machine (measured: 20-sample stalls, watchdog trips). So
+:meth:`ZenohBus.recv` gives the carrier's threads the scheduling policy and priority of the
+thread that calls it, whenever that changes (``follow_reader_priority=True``, Linux; best effort,
+a refusal is logged once).
+
 Liveliness: each bus declares the token ``rig/<channel>/alive/<node>`` and watches
 ``rig/<channel>/alive/*`` (with history), so :attr:`ZenohBus.peers` lists the live peers and
 :attr:`ZenohBus.peers_lost` counts peers that went away.
@@ -59,6 +67,8 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
+import re
 import struct
 import threading
 import time
@@ -79,6 +89,28 @@ _FD = 0x01
 _BRS = 0x02
 _ESI = 0x04
 _FORBIDDEN = set("/*$#?")
+_ZENOH_THREAD = re.compile(r"(app|acc|net|rx|tx)-\d+")  # zenoh's runtime threads (tokio)
+_SCHED = hasattr(os, "sched_getscheduler") and os.path.isdir("/proc/self/task")
+
+
+def _task_ids() -> set[int]:
+    """Native ids of this process's threads (Linux ``/proc/self/task``)."""
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
+
+
+def _zenoh_runtime_threads() -> set[int]:
+    out = set()
+    for tid in _task_ids():
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                if _ZENOH_THREAD.fullmatch(f.read().strip()):
+                    out.add(tid)
+        except OSError:
+            continue
+    return out
 
 
 def pack_frame(msg: can.Message) -> bytes:
@@ -207,6 +239,8 @@ class ZenohBus(can.BusABC):
     :param config_file: a zenoh JSON5 config file applied before the explicit settings.
     :param receive_own_messages: also receive the frames this bus sends.
     :param close_timeout: seconds :meth:`shutdown` waits for zenoh to close (default 2).
+    :param follow_reader_priority: give zenoh's delivery threads the scheduling policy/priority of
+        the thread calling :meth:`recv` (default True; see the module docstring).
     """
 
     def __init__(
@@ -224,6 +258,7 @@ class ZenohBus(can.BusABC):
         config_json5: str | None = None,
         receive_own_messages: bool | str = False,
         close_timeout: float | str = 2.0,
+        follow_reader_priority: bool | str = True,
         can_filters: can.typechecking.CanFilters | None = None,
         **kwargs: Any,
     ) -> None:
@@ -243,6 +278,12 @@ class ZenohBus(can.BusABC):
         self._close_timeout = float(close_timeout)
         self._entities: list[Any] = []
         self._session = None
+        self._follow = _SCHED and _as_bool(follow_reader_priority)
+        self._sched = (
+            (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) if _SCHED else None
+        )
+        self._sched_warned = False
+        threads_before = _task_ids() if self._follow else set()
         cfg = make_config(
             connect=_endpoints(connect),
             listen=_endpoints(listen),
@@ -284,6 +325,8 @@ class ZenohBus(can.BusABC):
         except BaseException:
             self._close_zenoh()
             raise
+        # the threads zenoh(-python) started for this bus (callback threads, maybe the runtime)
+        self._own_threads = (_task_ids() - threads_before) if self._follow else set()
         super().__init__(channel=self.rig_id, can_filters=can_filters, **kwargs)
 
     # --- zenoh callbacks (zenoh threads) --------------------------------------------------------
@@ -346,8 +389,33 @@ class ZenohBus(can.BusABC):
         except Exception as exc:
             raise can.CanOperationError(f"zenoh put failed: {exc}") from exc
 
+    def _follow_reader(self) -> None:
+        """Give the carrier's threads this thread's scheduling policy/priority if it changed."""
+        try:
+            policy = os.sched_getscheduler(0)
+            sched = (policy, os.sched_getparam(0).sched_priority)
+        except OSError:
+            return
+        if sched == self._sched:
+            return
+        self._sched = sched
+        param = os.sched_param(sched[1])
+        failed = ""
+        for tid in self._own_threads | _zenoh_runtime_threads():
+            try:
+                os.sched_setscheduler(tid, policy, param)
+            except ProcessLookupError:
+                continue
+            except OSError as exc:
+                failed = exc.strerror or str(exc)
+        if failed and not self._sched_warned:
+            self._sched_warned = True
+            log.warning("zenoh bus: cannot give its threads the reader's priority: %s", failed)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         """The oldest received frame; waits up to ``timeout`` [s] (None: for ever) for one."""
+        if self._follow:
+            self._follow_reader()
         deadline = None if timeout is None else time.monotonic() + timeout
         rx = self._rx
         while True:

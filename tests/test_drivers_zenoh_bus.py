@@ -224,6 +224,52 @@ def test_recv_timeout_survives_signal_handlers(endpoint, rig_id):
     assert handled
 
 
+def _policies(tids):
+    out = {}
+    for tid in tids:
+        try:
+            out[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+        except OSError:
+            continue  # a thread that ended meanwhile
+    return out
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux scheduling API")
+def test_recv_gives_the_zenoh_threads_the_readers_priority(pair):
+    """A SCHED_FIFO reader (the loop) does not wait for SCHED_OTHER zenoh threads; back to
+    SCHED_OTHER with the reader."""
+    from drivers import zenoh_bus
+
+    a, b = pair
+    result: dict = {}
+
+    def reader():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(3))
+        except PermissionError:
+            result["skip"] = True
+            return
+        try:
+            b.send(can.Message(arbitration_id=0x110, data=b"", is_extended_id=False))
+            result["frame"] = a.recv(5.0)
+            result["fifo"] = _policies(a._own_threads | zenoh_bus._zenoh_runtime_threads())
+        finally:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            a.recv(0.01)
+            result["other"] = _policies(a._own_threads | zenoh_bus._zenoh_runtime_threads())
+
+    t = threading.Thread(target=reader)
+    t.start()
+    t.join(30)
+    assert not t.is_alive()
+    if result.get("skip"):
+        pytest.skip("SCHED_FIFO not permitted here")
+    assert result["frame"] is not None and result["frame"].arbitration_id == 0x110
+    assert result["fifo"] and a._own_threads  # the subscriber's callback thread(s), the runtime
+    assert set(result["fifo"].values()) == {(os.SCHED_FIFO, 3)}
+    assert set(result["other"].values()) == {(os.SCHED_OTHER, 0)}
+
+
 def test_receive_own_messages(endpoint, rig_id):
     bus = can.Bus(interface="zenoh", channel=rig_id, listen=endpoint, receive_own_messages=True)
     try:
