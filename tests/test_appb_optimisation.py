@@ -16,8 +16,9 @@ from rig.sim import appendix_b
 runner = CliRunner()
 
 
-def brute_force(cfg: appendix_b.Config):
-    """The listing, point by point, with scipy.signal's tf2ss / step / lsim as Matlab does it."""
+def brute_force_points(cfg: appendix_b.Config) -> np.ndarray:
+    """The listing, point by point, with scipy.signal's tf2ss / step / lsim as Matlab does it:
+    rows (zeta, omega_n, max(x_d), cost) for every grid point in the listing's loop order."""
     import scipy.signal as sig
 
     t = appendix_b.matlab_range(cfg.t_start, cfg.t_step, cfg.t_end)
@@ -39,12 +40,29 @@ def brute_force(cfg: appendix_b.Config):
                     xr_2dot + 2 * lam * xr_dot + lam**2 * xr
                 ) * (lpf_gate - 1)
                 _, x_d, _ = sig.lsim(sys_xd, input_Xd, t, X0=[cfg.x_d_dot0, cfg.x_d0])
-                if max(x_d) < (-cfg.feasibility_factor * F_d / k):
-                    cost = np.sum(((-x_d - (F_d / k)) ** 2) * t * cfg.cost_factor)
-                    rows.append((zeta, wn, cost))
-    rows = np.array(rows)
-    i = int(np.argmin(rows[:, 2]))
-    return rows[i, 0], rows[i, 1], rows[i, 2], len(rows)
+                cost = np.sum(((-x_d - (F_d / k)) ** 2) * t * cfg.cost_factor)
+                rows.append((zeta, wn, max(x_d), cost))
+    return np.array(rows)
+
+
+def brute_force(cfg: appendix_b.Config, points: np.ndarray | None = None):
+    """The listing's optimum: (zeta, omega_n, cost, number of feasible points)."""
+    rows = brute_force_points(cfg) if points is None else points
+    rows = rows[rows[:, 2] < (-cfg.feasibility_factor * cfg.F_d / cfg.k)]  # if max(x_d) < ...
+    i = int(np.argmin(rows[:, 3]))
+    return rows[i, 0], rows[i, 1], rows[i, 3], len(rows)
+
+
+#: a coarse lambda = 20 grid (brute force costs ~25 ms per point) that still holds the thesis's
+#: optimum (0.80, 29.75) and infeasible points (low zeta)
+COARSE = ["lambda=20", "zeta_min=0.5", "zeta_step=0.05", "wn_min=20.75", "wn_step=1.5"]
+
+
+@pytest.fixture(scope="module")
+def coarse():
+    """The COARSE config and its brute-force points, computed once for the tests below."""
+    cfg = load_config(appendix_b.Config, None, COARSE)
+    return cfg, brute_force_points(cfg)
 
 
 def _run(tmp_path, *sets):
@@ -86,24 +104,26 @@ def test_tf2ss_initial_state_order():
     assert (y[1] - y[0]) / 1e-3 == pytest.approx(0.9649, rel=0.05)
 
 
-def test_vectorised_grid_equals_brute_force_on_a_coarse_grid():
-    sets = ["lambda=20", "zeta_min=0.5", "zeta_step=0.05", "wn_min=22", "wn_step=1.5"]
-    cfg = load_config(appendix_b.Config, None, sets)
+def test_vectorised_grid_equals_brute_force_on_a_coarse_grid(coarse):
+    cfg, points = coarse
     grid = appendix_b.evaluate_grid(cfg)
     zeta, wn, cost = appendix_b.optimum(grid)
-    bz, bw, bc, n = brute_force(cfg)
+    bz, bw, bc, n = brute_force(cfg, points)
     assert (zeta, wn) == pytest.approx((bz, bw), abs=1e-12)
     assert cost == pytest.approx(bc, rel=1e-9)
     assert int(grid["feasible"].sum()) == n
+    assert 0 < n < len(points)  # feasible and infeasible points on this grid
+    # and every point, not only the optimum (same loop order: zeta-major)
+    np.testing.assert_allclose(grid["max_x_d"].ravel(), points[:, 2], rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(grid["cost"].ravel(), points[:, 3], rtol=1e-9)
 
 
-@pytest.mark.slow
-def test_lambda_20_run_equals_brute_force(tmp_path):
-    """``rig simulate appB --set lambda=20`` (on a 0.02 x 0.5 grid, to keep brute force short)."""
-    sets = ["lambda=20", "zeta_step=0.02", "wn_step=0.5"]
-    metrics, _ = _run(tmp_path, *sets)
+def test_lambda_20_run_equals_brute_force(tmp_path, coarse):
+    """``rig simulate appB --set lambda=20`` (on the COARSE grid, to keep brute force short)."""
+    cfg, points = coarse
+    metrics, _ = _run(tmp_path, *COARSE)
     assert (metrics["zeta"], metrics["omega_n"]) != pytest.approx((0.80, 29.75), abs=1e-6)
-    bz, bw, bc, n = brute_force(load_config(appendix_b.Config, None, sets))
+    bz, bw, bc, n = brute_force(cfg, points)
     assert metrics["zeta"] == pytest.approx(bz, abs=1e-9)
     assert metrics["omega_n"] == pytest.approx(bw, abs=1e-9)
     assert metrics["cost"] == pytest.approx(bc, rel=1e-9)
