@@ -39,20 +39,34 @@ RIG_TOML = Path(str(resources.files("virtual_hw") / "rig_off_nominal.toml"))
 OFFSET_TOL = {"F1": 0.05, "q1": 0.01, "q2": 0.01, "q1_dot": 0.02, "q2_dot": 0.02}
 
 
-def rig(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def start_rig(log: Path, *args: str) -> subprocess.Popen:
+    """``python -m rig.cli ARGS`` in the background, its output to ``log``."""
     cmd = [sys.executable, "-m", "rig.cli", *args]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    with open(log, "wb") as fh:  # the child keeps its own descriptor
+        return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT)
+
+
+def finish(proc: subprocess.Popen, log: Path, timeout: float = 600) -> subprocess.CompletedProcess:
+    """Wait for a :func:`start_rig` process (stopped with a timeout whatever happens)."""
     try:
-        out, _ = proc.communicate(timeout=timeout)
+        proc.wait(timeout)
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
-    return subprocess.CompletedProcess(cmd, proc.returncode, out, None)
+        _stop(proc)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, log.read_text(), None)
+
+
+def rig(log: Path, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return finish(start_rig(log, *args), log, timeout)
 
 
 @pytest.fixture(scope="module")
@@ -71,10 +85,33 @@ def truth():
     return vr.sensors.true_scaling(), ratios
 
 
+def run_args(work: Path, label: str, *extra: str) -> list[str]:
+    """``rig run`` of the thesis experiment, 1 kHz lockstep, on the off-nominal rig."""
+    return [
+        "run", "--backend", "sim", "--mode", "lockstep", "--rate", "1000",
+        "--virtual-config", str(RIG_TOML), "--seed", str(SEED),
+        "--no-figures", "-q", "-o", str(work / f"run-{label}"), *extra,
+    ]  # fmt: skip
+
+
 @pytest.fixture(scope="module")
-def calibration_file(work) -> Path:
+def nominal_run(work):
+    """The run with the nominal constants needs no calibration: it is started at once and runs
+    (its own process, the machine's other core) while the calibration does; stopped at the end
+    of the module whatever happens."""
+    log = work / "run-nominal.log"
+    proc = start_rig(log, *run_args(work, "nominal"))
+    try:
+        yield proc, log
+    finally:
+        _stop(proc)
+
+
+@pytest.fixture(scope="module")
+def calibration_file(work, nominal_run) -> Path:  # nominal_run: started first, runs alongside
     out = work / "cal.toml"
     r = rig(
+        work / "calibrate.log",
         "calibrate", "--backend", "sim", "--virtual-config", str(RIG_TOML),
         "--seed", str(SEED), "--rig-id", "off-nominal", "-o", str(out),
     )  # fmt: skip
@@ -120,16 +157,18 @@ def _true_force_error(run_dir: Path, gauge: tuple[float, float]) -> tuple[float,
     return abs(float(m["force_mean_error_N"])), float(m["force_adapted_mean_N"])
 
 
-def test_calibrated_run_has_a_three_times_smaller_force_error(work, calibration_file, truth):
+def test_calibrated_run_has_a_three_times_smaller_force_error(
+    work, nominal_run, calibration_file, truth
+):
     sensors, _ = truth
     results = {}
-    for label, extra in (("nominal", []), ("calibrated", ["--calibration", str(calibration_file)])):
+    for label in ("nominal", "calibrated"):
         out = work / f"run-{label}"
-        r = rig(
-            "run", "--backend", "sim", "--mode", "lockstep", "--rate", "1000",
-            "--virtual-config", str(RIG_TOML), "--seed", str(SEED),
-            "--no-figures", "-q", "-o", str(out), *extra,
-        )  # fmt: skip
+        if label == "nominal":  # started before the calibration, see nominal_run
+            r = finish(*nominal_run)
+        else:
+            args = run_args(work, label, "--calibration", str(calibration_file))
+            r = rig(work / f"run-{label}.log", *args)
         assert r.returncode == 0, r.stdout
         metrics = json.loads((out / "metrics.json").read_text())
         true_err, true_mean = _true_force_error(out, sensors["F1"])
