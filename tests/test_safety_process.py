@@ -53,9 +53,16 @@ def _run(procs, args: list[str]) -> RigRun:
     return run
 
 
-def _moving(vh: VirtualHw) -> list[float]:
-    da = vh.read_da()
-    assert max(abs(v) for v in da) > 0.005, f"outputs already ~0 V before the stop: {da}"
+def _moving(vh: VirtualHw, timeout: float = 30.0) -> list[float]:
+    """Wait until the loop drives the rig (its DA outputs, read on the rig's side, are not ~0 V),
+    so that 0 V after the stop means something. Polled: no guess at how long start-up takes."""
+    deadline = time.monotonic() + timeout
+    while True:
+        da = vh.read_da()
+        if max(abs(v) for v in da) > 0.005:
+            return da
+        assert time.monotonic() < deadline, f"outputs still ~0 V {timeout} s after start: {da}"
+        time.sleep(0.1)
     return da
 
 
@@ -73,7 +80,6 @@ def test_signal_leaves_the_rig_at_zero_volts(procs, tmp_path, sig):
     args = ["--connect", *vh.run_args, "--duration", "120", *COMMON, *ROBUST, *MOVING]
     run = _run(procs, [*args, "--out", str(out)])
     run.wait_for("loop started")
-    time.sleep(1.0)
     _moving(vh)
     run.signal(sig)
     code = run.wait(30)
@@ -135,7 +141,6 @@ def test_sigkill_of_the_loop_process_rig_watchdog_zeroes_outputs(procs, tmp_path
     args = ["--connect", *vh.run_args, "--duration", "120", *COMMON, *ROBUST, *MOVING]
     run = _run(procs, [*args, "--out", str(out)])
     run.wait_for("loop started")
-    time.sleep(1.0)
     _moving(vh)
     kill_pid(read_json(out / "pids.json")["loop"])
     code = run.wait(30)
