@@ -20,6 +20,11 @@ virtual_hw/rig_off_nominal.toml).
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -43,28 +48,53 @@ def _thesis_run(tmp_path, rate: int):
     return execute_run(cfg, tmp_path / f"run-{rate}", figures=False)
 
 
-def test_thesis_experiment_at_1khz_lockstep_meets_the_force_and_tracking_acceptance(tmp_path):
-    m = _thesis_run(tmp_path, 1000)
-    assert m["stop_reason"] == "end"
-    assert m["cycles"] == 25000
-    assert len(m["impact_times_s"]) == 6  # one impact per 4 s period
-    assert abs(m["force_adapted_mean_N"] - (-3.0)) <= 0.1, m
-    assert m["force_adapted_std_N"] <= 0.3, m
-    assert max(m["tracking_rms_m"]) < 1e-3
-    assert max(m["tracking_max_smoothed_m"]) < 1e-3
-    assert 0.8e4 < m["k_hat_final"] < 1.2e4  # the adaptation found the wall (1e4 N/m)
-    assert m["missed_samples"] == 0 and m["deadline_misses"] == 0
+_BACKGROUND = """
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+from test_run_acceptance import _thesis_run
+for rate in (1000, 250):
+    _thesis_run(Path(sys.argv[2]), rate)
+"""
 
 
-def test_thesis_experiment_at_250hz_lockstep_stays_stable_for_25s(tmp_path):
-    m = _thesis_run(tmp_path, 250)
-    assert m["stop_reason"] == "end", m
-    assert m["cycles"] == 6250
-    assert len(m["impact_times_s"]) == 6
-    # near the stability edge: a mean force of the right sign and size, swinging by ~+-1.5 N
-    assert -3.5 <= m["force_adapted_mean_N"] <= -1.5, m
-    assert m["force_adapted_std_N"] <= 2.5, m
-    assert max(m["tracking_rms_m"]) < 1e-3
+@pytest.fixture(scope="module")
+def thesis_runs(background_thesis_runs):
+    """``thesis_runs(rate)`` -> the metrics of that 25 s run (see background_thesis_runs)."""
+    proc, out, log = background_thesis_runs
+    try:
+        code = proc.wait(600)
+    finally:
+        _stop(proc)
+    assert code == 0, log.read_text()
+    return lambda rate: json.loads((out / f"run-{rate}" / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module", autouse=True)
+def background_thesis_runs(tmp_path_factory):
+    """The two 25 s thesis runs (1 kHz, then 250 Hz: ``_thesis_run`` in a process of their own)
+    need nothing from the other tests, so they start with the module and run on the machine's
+    other core while the transport test runs (it comes first in this file). Stopped at the end
+    of the module whatever happens."""
+    out = tmp_path_factory.mktemp("thesis")
+    log = out / "runs.log"
+    with open(log, "wb") as fh:
+        cmd = [sys.executable, "-c", _BACKGROUND, str(Path(__file__).parent), str(out)]
+        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT)
+    try:
+        yield proc, out, log
+    finally:
+        _stop(proc)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
 
 
 def _lockstep(tmp_path, name: str, **opts):
@@ -99,3 +129,27 @@ def test_transports_give_the_same_run_and_lockstep_repeats_bit_for_bit(tmp_path)
             assert m["impact_times_s"] == pytest.approx(m_ref["impact_times_s"], abs=0.01)
     # udp twice: the determinism of a lockstep run for a seed
     assert runs["udp"][0]["missed_samples"] == runs["udp-again"][0]["missed_samples"] == 0
+
+
+def test_thesis_experiment_at_1khz_lockstep_meets_the_force_and_tracking_acceptance(thesis_runs):
+    m = thesis_runs(1000)
+    assert m["stop_reason"] == "end"
+    assert m["cycles"] == 25000
+    assert len(m["impact_times_s"]) == 6  # one impact per 4 s period
+    assert abs(m["force_adapted_mean_N"] - (-3.0)) <= 0.1, m
+    assert m["force_adapted_std_N"] <= 0.3, m
+    assert max(m["tracking_rms_m"]) < 1e-3
+    assert max(m["tracking_max_smoothed_m"]) < 1e-3
+    assert 0.8e4 < m["k_hat_final"] < 1.2e4  # the adaptation found the wall (1e4 N/m)
+    assert m["missed_samples"] == 0 and m["deadline_misses"] == 0
+
+
+def test_thesis_experiment_at_250hz_lockstep_stays_stable_for_25s(thesis_runs):
+    m = thesis_runs(250)
+    assert m["stop_reason"] == "end", m
+    assert m["cycles"] == 6250
+    assert len(m["impact_times_s"]) == 6
+    # near the stability edge: a mean force of the right sign and size, swinging by ~+-1.5 N
+    assert -3.5 <= m["force_adapted_mean_N"] <= -1.5, m
+    assert m["force_adapted_std_N"] <= 2.5, m
+    assert max(m["tracking_rms_m"]) < 1e-3
