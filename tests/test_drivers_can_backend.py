@@ -205,6 +205,25 @@ def test_timing_auto_probe(channel):
         bus.shutdown()
 
 
+def test_timing_probe_is_repeated_until_the_rig_answers(channel):
+    """Start-up race (udp_multicast: a rig not bound yet never sees the datagram): the first
+    probes get no answer; open() re-sends the same probe and the first loop sample is seq 1."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    r = ScriptedRig(bus, lockstep=True)
+    r.script = lambda req, normal: [] if len(r.requests) <= 2 else None  # deaf at first
+    r.start()
+    try:
+        with CanBackend(interface="virtual", channel=channel, heartbeat_s=0) as b:
+            assert b.timing == "lockstep"
+            assert len(r.requests) >= 3
+            assert all(q.counter == 0 and q.flags & p.RequestFlag.RESYNC for q in r.requests)
+            s = _cycle(b)
+            assert s.seq == 1
+    finally:
+        r.stop()
+        bus.shutdown()
+
+
 def test_timing_auto_without_rig_fails_cleanly(channel):
     b = CanBackend(interface="virtual", channel=channel, open_timeout_s=0.2)
     with pytest.raises(BackendError, match="no sample"):

@@ -21,7 +21,10 @@ anyway). Isolation therefore needs a distinct **port** (and group) per rig/test:
 (loop->rig ids) and counted as ``echoes``, not as errors.
 
 Timing: ``timing="lockstep"`` or ``"realtime"`` is what the loop is told; ``"auto"`` (default) asks
-the rig once in :meth:`CanBackend.open` (a SAMPLE_REQUEST with step 0) and uses its LOCKSTEP flag.
+the rig in :meth:`CanBackend.open` (a SAMPLE_REQUEST with step 0) and uses its LOCKSTEP flag. The
+probe is repeated (the same frame: counter 0 with RESYNC, which a rig always serves) every 0.1 s,
+growing to 0.5 s, until a rig answers or ``open_timeout_s`` ends: over udp_multicast a rig that
+has not bound its socket yet never sees a datagram, so a single probe loses the start-up race.
 
 Bad input never kills the backend: undecodable or foreign frames, carrier errors, stale, repeated
 or jumping counters are counted in :meth:`CanBackend.stats` and ignored.
@@ -199,17 +202,30 @@ class CanBackend(IoBackend):
                     f"no rig on {self._bus.channel_info} within {self.open_timeout_s} s"
                 )
             if self._requested_timing == "auto":
-                self.request_sample(0.0)
-                s = self.read_sample(self.open_timeout_s)
-                if s is None:
-                    raise BackendError(
-                        f"no sample from the rig on {self._bus.channel_info} within "
-                        f"{self.open_timeout_s} s (timing probe)"
-                    )
+                s = self._probe()
                 self.timing = "lockstep" if s.status.lockstep else "realtime"
         except BaseException:
             self.close()
             raise
+
+    def _probe(self) -> AdSample:
+        """The timing probe: one SAMPLE_REQUEST (step 0, RESYNC), re-sent until answered."""
+        probe = self._session.request(0.0)
+        self._ready = None
+        deadline = time.perf_counter() + self.open_timeout_s
+        wait = 0.1
+        while True:
+            self._send(probe)
+            remaining = deadline - time.perf_counter()
+            s = self.read_sample(max(0.0, min(wait, remaining)))
+            if s is not None:
+                return s
+            if time.perf_counter() >= deadline:
+                raise BackendError(
+                    f"no sample from the rig on {self.bus.channel_info} within "
+                    f"{self.open_timeout_s} s (timing probe)"
+                )
+            wait = min(2 * wait, 0.5)
 
     def close(self) -> None:
         if self._closed:
