@@ -180,22 +180,41 @@ def test_sigint_stops_the_calibration_zeroes_the_outputs_and_writes_nothing(tmp_
     """Ctrl-C (or SIGTERM) is taken by a sigwait thread, not a Python handler (a handler inside
     the Zenoh bus's queue wait can hang CPython 3.11): the procedure stops at the next exchange,
     the outputs go to 0 V, the virtual rig process is stopped, nothing is written, exit 4."""
+    import os
     import signal
     import subprocess
     import sys
-    import time
+    import threading
 
     out = tmp_path / "cal.toml"
     cmd = [sys.executable, "-m", "rig.cli", "calibrate", "-s", "F1", "-o", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    )
+    lines: list[str] = []
+    pressing = threading.Event()
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            if "Strain gauge" in line:
+                pressing.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     try:
-        time.sleep(6.0)  # the rig process is up and the gauge is being pressed
+        # the rig process is up and the gauge procedure has started (it presses for ~25 s)
+        assert pressing.wait(60), "".join(lines)
         proc.send_signal(signal.SIGINT)
-        text, _ = proc.communicate(timeout=60)
+        proc.wait(60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
+    reader.join(5)
+    text = "".join(lines)
     assert proc.returncode == 4, text
     assert "aborted (SIGINT)" in text and "outputs at 0 V" in text
     assert not out.exists()
