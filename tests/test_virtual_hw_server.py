@@ -183,9 +183,14 @@ def test_realtime_mode_follows_the_wall_clock(setup):
     t = threading.Thread(target=server.serve_forever)
     t.start()
     try:
-        time.sleep(0.3)
+        # serving once its first heartbeat is out; then let its clock run 0.3 s (its own clock:
+        # however late this thread or the server's got the CPU)
+        assert loop.recv(5.0) is not None
+        while server.now_s() < 0.3:
+            time.sleep(0.01)
+        t_sent = server.now_s()
         loop.send(p.encode(p.SampleRequest(0, 0, p.RequestFlag.RESYNC)))
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + 5.0
         meta = None
         while meta is None and time.monotonic() < deadline:
             m = loop.recv(0.1)
@@ -195,4 +200,5 @@ def test_realtime_mode_follows_the_wall_clock(setup):
         server.stop()
         t.join(2.0)
     assert meta is not None and not meta.lockstep
-    assert meta.hw_time_us > 250_000  # the plant integrated on its own clock meanwhile
+    # the plant integrated on its own clock meanwhile (step_us = 0: lockstep would say 0)
+    assert meta.hw_time_us * 1e-6 >= t_sent - 2e-3 >= 0.25
