@@ -149,18 +149,22 @@ def test_pump_thread_drains_ring(tmp_path: Path):
 
 _WRITER_SCRIPT = textwrap.dedent(
     """
-    import sys, time
+    import os, sys, time
     import numpy as np
     from rig.runlog import RecordLayout, RunLogWriter
     layout = RecordLayout(("cycle", "t", "timing.wall_s"))
     w = RunLogWriter(sys.argv[1], layout, flush_interval_s=float(sys.argv[2]))
     w.write_config("x = 1\\n", None)
+    # every row handed to the writer, noted with an unbuffered write (survives SIGKILL)
+    produced = os.open(sys.argv[3], os.O_WRONLY | os.O_CREAT | os.O_APPEND)
     k = 0
     t0 = time.monotonic()
     print("ready", flush=True)
     while True:
         now = time.monotonic() - t0
-        w.write_rows(np.array([[k, k * 1e-3, time.time()]]))
+        wall = time.time()
+        w.write_rows(np.array([[k, k * 1e-3, wall]]))
+        os.write(produced, f"{k} {wall!r}\\n".encode())
         k += 1
         time.sleep(0.001)
     """
@@ -170,15 +174,15 @@ _WRITER_SCRIPT = textwrap.dedent(
 def test_sigkill_loses_at_most_one_second(tmp_path: Path):
     flush_s = 0.5  # the default; the requirement is <= 1 s
     path = tmp_path / "run.mcap"
+    produced = tmp_path / "produced.txt"
     proc = subprocess.Popen(
-        [sys.executable, "-c", _WRITER_SCRIPT, str(path), str(flush_s)],
+        [sys.executable, "-c", _WRITER_SCRIPT, str(path), str(flush_s), str(produced)],
         stdout=subprocess.PIPE,
         text=True,
     )
     try:
         assert proc.stdout.readline().strip() == "ready"
         time.sleep(2.5)
-        kill_wall = time.time()
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(5)
     finally:
@@ -188,6 +192,11 @@ def test_sigkill_loses_at_most_one_second(tmp_path: Path):
     run = read_run(path)
     assert not run.complete
     assert len(run) > 0
+    # lost = what the writer had been given but not yet put on disk, by the writer's own clock
+    # (not the wall clock at the kill: a writer descheduled for a while before it produced
+    # nothing meanwhile, and so lost nothing)
+    last_k, last_produced = produced.read_text().splitlines()[-1].split()
     last_wall = float(run.col("wall_s")[-1])
-    assert kill_wall - last_wall <= 1.0 + 0.05, f"lost {kill_wall - last_wall:.3f} s"
+    lost = float(last_produced) - last_wall
+    assert lost <= 1.0 + 0.05, f"lost {lost:.3f} s (rows {int(run.col('cycle')[-1])}..{last_k})"
     assert run.config_toml == "x = 1\n"
