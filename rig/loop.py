@@ -58,7 +58,7 @@ import numpy as np
 
 from rig.experiment import ExperimentConfig
 from rig.runlog import RecordLayout, RecordRing
-from rig.safety import SafetyStop, SafetySupervisor, StopRecord
+from rig.safety import SafetyStop, SafetySupervisor, SignalWaiter, StopRecord
 
 Emit = Callable[..., None]
 
@@ -590,12 +590,19 @@ def run_loop(
     apply_rt: bool = True,
     install_signals: bool = True,
     layout: RecordLayout | None = None,
+    signal_waiter: SignalWaiter | None = None,
 ) -> StopRecord:
-    """Open the backend, apply the real-time settings, run the loop, always stop safely."""
+    """Open the backend, apply the real-time settings, run the loop, always stop safely.
+
+    Signals: ``signal_waiter`` (the loop process: a sigwait thread, see
+    :class:`rig.safety.SignalWaiter`), else with ``install_signals`` Python handlers (in-process
+    use; restored at the end)."""
     from rig import rt
 
     supervisor = SafetySupervisor(config.safety, emit=emit)
-    if install_signals:
+    if signal_waiter is not None:
+        signal_waiter.attach(supervisor)
+    elif install_signals:
         supervisor.install_signal_handlers()
     be = backend
     report: dict[str, str] = {}
@@ -661,7 +668,11 @@ def _die_with_parent() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Child entry: ``python -m rig.loop SPEC.json``; spec = {config, ring_path}."""
+    """Child entry: ``python -m rig.loop SPEC.json``; spec = {config, ring_path}.
+
+    SIGINT/SIGTERM (and the parent's death, PR_SET_PDEATHSIG) are taken by a sigwait thread
+    set up before anything else (:class:`rig.safety.SignalWaiter`)."""
+    signals = SignalWaiter()
     argv = sys.argv[1:] if argv is None else argv
     spec = json.loads(Path(argv[0]).read_text())
     _die_with_parent()
@@ -677,7 +688,7 @@ def main(argv: list[str] | None = None) -> int:
         emit("stop", "record layout differs from the logger's", reason="exception")
         return 2
     emit("info", f"loop process {os.getpid()} ready", t=0.0, cycle=0, pid=os.getpid())
-    stop = run_loop(config, ring, emit, layout=layout)
+    stop = run_loop(config, ring, emit, layout=layout, signal_waiter=signals)
     return 0 if stop.kind == "end" else 1
 
 

@@ -5,7 +5,8 @@ Every way out of a run ends in :meth:`SafetySupervisor.safe_stop`: the DA output
 is logged as a ``stop`` event and printed. The loop raises :class:`SafetyStop` for:
 
 * ``end``          the run reached its duration;
-* ``signal``       SIGINT or SIGTERM (handlers installed by :meth:`install_signal_handlers`);
+* ``signal``       SIGINT or SIGTERM (handlers installed by :meth:`install_signal_handlers`, or
+                   taken by a :class:`SignalWaiter` thread in the loop process);
 * ``missed``       ``max_missed`` samples in a row did not arrive (default 20, as libfranka);
 * ``hw_fault``     the rig reports a fault flag (watchdog tripped, sensor or amplifier fault);
 * ``limit``        a joint angle, joint rate or force beyond its limit (:class:`SafetySection`);
@@ -20,10 +21,12 @@ the run stops and nothing is sent.
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import math
 import signal
 import sys
+import threading
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -85,6 +88,72 @@ def _finite(name: str, values: Any) -> None:
                 where=name,
                 value=[v if math.isfinite(v) else None for v in arr],
             )
+
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class SignalWaiter:
+    """SIGINT / SIGTERM taken by a ``signal.sigwait`` thread, not by a Python handler.
+
+    For a process's entry point (``python -m rig.loop``): construct it first, before any other
+    thread exists (threads inherit the blocked mask; a carrier's threads start when the bus
+    opens). Why: a Python-level handler runs in the main thread, which spends the run inside
+    ``bus.recv(timeout)``; with the Zenoh bus that is ``queue.SimpleQueue.get(timeout)``, and on
+    CPython 3.11 a signal handled during that wait can leave it waiting forever (a negative
+    remaining timeout becomes "no timeout"): the loop would never reach its safe stop. The same
+    pattern as ``virtual_hw.cli.SignalWaiter``.
+
+    The first signal calls :meth:`SafetySupervisor.request_stop` (``("signal", "SIGTERM")``):
+    the loop stops at its next cycle check, DA 0 V, reason logged. A second one stops at once:
+    ``_thread.interrupt_main`` runs this class's handler in the main thread at its next bytecode
+    (after the current blocking call returns; no real signal interrupts it), which raises
+    :class:`SafetyStop` -- as the in-process handlers of :meth:`SafetySupervisor.
+    install_signal_handlers` do.
+    """
+
+    def __init__(self) -> None:
+        self.received: list[str] = []
+        self._supervisor: SafetySupervisor | None = None
+        self._lock = threading.RLock()  # the main thread's handler may run inside attach()
+        self._raise_pending = False
+        for sig in _STOP_SIGNALS:
+            with contextlib.suppress(ValueError):
+                signal.signal(sig, self._handler)
+        signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        threading.Thread(target=self._wait, name="rig-loop-signals", daemon=True).start()
+
+    def attach(self, supervisor: SafetySupervisor) -> None:
+        """Send stop requests to ``supervisor`` (also one for a signal received before)."""
+        with self._lock:
+            self._supervisor = supervisor
+            if self.received:
+                supervisor.request_stop("signal", self.received[0])
+
+    def _note(self, name: str) -> bool:
+        """Record a signal; True if it is a repeated one (stop at once)."""
+        with self._lock:
+            self.received.append(name)
+            if len(self.received) > 1:
+                return True
+            if self._supervisor is not None:
+                self._supervisor.request_stop("signal", name)
+            return False
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        """Main thread: after :meth:`_wait` asked for it (``interrupt_main``) -- or for a real
+        signal that a thread started before this object (not blocking it) took."""
+        name = signal.Signals(signum).name
+        if self._raise_pending or self._note(name):
+            self._raise_pending = False
+            raise SafetyStop("signal", f"{name} received again: stopping now", signal=name)
+
+    def _wait(self) -> None:
+        while True:
+            signum = signal.sigwait(_STOP_SIGNALS)
+            if self._note(signal.Signals(signum).name):
+                self._raise_pending = True
+                _thread.interrupt_main(signum)
 
 
 class SafetySupervisor:
