@@ -169,7 +169,24 @@ class VirtualRigSection(BaseModel):
     sched_fifo: bool = Field(
         True, description="run the virtual rig SCHED_FIFO in real time (when permitted)"
     )
-    priority: int = Field(45, description="its SCHED_FIFO priority (below the loop's 50)")
+    priority: int = Field(
+        60,
+        description="its SCHED_FIFO priority, above the loop's 50 (the emulated hardware is "
+        "never held up by the loop's computation or spin-wait), applied by the rig once it is "
+        "on the bus (virtual-hw --rt-priority)",
+    )
+    cpus: list[int] = Field(
+        default_factory=list, description="its CPU affinity (virtual-hw --cpus; empty: leave)"
+    )
+    share_cpu: Literal["auto", "always", "never"] = Field(
+        "auto",
+        description="pin the loop and this rig to one CPU (picked by process id) in real "
+        "time, so that a stall of that CPU (a vCPU frozen by the hypervisor, RT throttling) "
+        "pauses the emulated hardware and the loop together instead of tripping the "
+        "watchdog or missing samples; auto: when the rate is <= 500 Hz (both fit in one "
+        "CPU), the carrier is not Zenoh (its delivery threads) and neither timing.cpus nor "
+        "virtual_rig.cpus is set",
+    )
 
 
 class SafetySection(BaseModel):

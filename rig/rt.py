@@ -87,12 +87,20 @@ def apply(
     mlockall: bool = True,
     gc_freeze: bool = True,
 ) -> dict[str, str]:
-    """Apply the requested settings; a report per setting (never raises)."""
+    """Apply the requested settings; a report per setting (never raises).
+
+    SCHED_FIFO comes last: ``mlockall`` faults in every mapped page (~70 ms here) and
+    ``gc.collect()`` walks the start-up heap (~45 ms); done at real-time priority that is a
+    ~115 ms burst in which no other real-time task of priority <= ours runs on this CPU (measured:
+    another loop starting up held a CPU for 98 ms, and the rig's watchdog tripped).
+    """
     report: dict[str, str] = {}
     report["affinity"] = set_affinity(list(cpus or []))
+    mlock = lock_memory() if mlockall else "off"
+    gcf = freeze_gc() if gc_freeze else "off"
     report["sched_fifo"] = set_fifo(priority) if sched_fifo else "off"
-    report["mlockall"] = lock_memory() if mlockall else "off"
-    report["gc_freeze"] = freeze_gc() if gc_freeze else "off"
+    report["mlockall"] = mlock
+    report["gc_freeze"] = gcf
     return report
 
 

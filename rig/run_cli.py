@@ -124,19 +124,65 @@ def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:
     return config.model_copy(update={"backend": b.model_copy(update=upd)})
 
 
+#: ``virtual_rig.share_cpu = "auto"`` pins the loop and the virtual rig to one CPU up to this
+#: rate: per cycle the loop takes ~0.7 ms of CPU and the rig ~0.4 ms (2-vCPU VM), so at 1 kHz
+#: they need a CPU each (measured: 650-840 Hz shared vs 860-920 Hz apart).
+SHARE_CPU_MAX_HZ = 500.0
+
+
+def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
+    """CPU affinity of the loop and of the virtual rig ``rig run`` starts (``share_cpu``).
+
+    Why one CPU: on a VM a vCPU is sometimes frozen by the hypervisor (measured on the 2-vCPU
+    VM under load: 3-8 ms in every 100 ms host period once the VM exceeds its CPU quota, and
+    now and then 50-100 ms), and SCHED_FIFO tasks are held up to 50 ms by RT throttling. With
+    the loop and the emulated rig on different CPUs such a stall stops only one of them: the
+    loop alone -> the rig's watchdog trips (no DA for 50 ms); the rig alone -> the loop misses
+    samples (20 in a row stop the run). On one CPU the stall pauses both (the rig slips its clock
+    over its own pauses, ``virtual_hw.server``), so the run goes on with skipped ticks. Not for
+    Zenoh (auto): its delivery threads would stay free while the two main threads share a CPU
+    (measured: shared 0/2 runs complete, apart 2/2 with 5 misses).
+    """
+    b, vr, t = config.backend, config.virtual_rig, config.timing
+    if b.connect or b.name != "can" or config.run.mode != "realtime" or vr.share_cpu == "never":
+        return config
+    if vr.share_cpu == "auto" and (
+        config.run.rate_hz > SHARE_CPU_MAX_HZ or t.cpus or vr.cpus or b.transport == "zenoh"
+    ):
+        return config
+    try:
+        available = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return config
+    if len(available) < 2 and vr.share_cpu == "auto":
+        return config
+    # one of the CPUs, by process id: concurrent runs (test suites) spread over the CPUs
+    cpus = list(t.cpus or vr.cpus or [available[os.getpid() % len(available)]])
+    return config.model_copy(
+        update={
+            "timing": t.model_copy(update={"cpus": cpus}),
+            "virtual_rig": vr.model_copy(update={"cpus": cpus}),
+        }
+    )
+
+
 # --------------------------------------------------------------------------------------------
 # child processes
 # --------------------------------------------------------------------------------------------
 
 
-def _child_preexec(fifo_priority: int = 0) -> Callable[[], None]:
-    """Runs in the child between fork and exec: die with the parent; optional SCHED_FIFO."""
+def _child_preexec(fifo_priority: int = 0, block_signals: bool = False) -> Callable[[], None]:
+    """Runs in the child between fork and exec: die with the parent; optional SCHED_FIFO;
+    optionally SIGINT/SIGTERM blocked from exec on (the loop takes them in a sigwait thread,
+    :class:`rig.safety.SignalWaiter`; every thread its imports start inherits the mask)."""
 
     def preexec() -> None:  # pragma: no cover - runs in the child
         with contextlib.suppress(Exception):
             import ctypes
 
             ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        if block_signals:
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
         if fifo_priority > 0:
             with contextlib.suppress(Exception):
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
@@ -153,6 +199,7 @@ class ManagedProcess:
         cmd: list[str],
         log_path: Path | None,
         fifo_priority: int = 0,
+        block_signals: bool = False,
         **popen: Any,
     ) -> None:
         self.name = name
@@ -161,13 +208,18 @@ class ManagedProcess:
         self._log = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
+        # 2x2 linear algebra: no BLAS worker threads (they spin after a call, at the child's
+        # real-time priority once it has one)
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")
         self.proc = subprocess.Popen(
             cmd,
             stdin=subprocess.DEVNULL,
             stdout=popen.pop("stdout", self._log),
             stderr=popen.pop("stderr", self._log),
             start_new_session=True,
-            preexec_fn=_child_preexec(fifo_priority) if sys.platform.startswith("linux") else None,
+            preexec_fn=_child_preexec(fifo_priority, block_signals)
+            if sys.platform.startswith("linux")
+            else None,
             env=env,
             **popen,
         )
@@ -217,16 +269,23 @@ def virtual_hw_command(config: ExperimentConfig) -> list[str]:
             cmd += ["--can-port", str(b.can_port)]
     if vr.config:
         cmd += ["--config", str(vr.config)]
+    if vr.sched_fifo and config.run.mode == "realtime":
+        cmd += ["--rt-priority", str(vr.priority)]
+    if vr.cpus:
+        cmd += ["--cpus", ",".join(str(c) for c in vr.cpus)]
     cmd += list(vr.extra_args)
     return cmd
 
 
 def start_virtual_rig(config: ExperimentConfig, log_path: Path | None) -> ManagedProcess:
     """The virtual rig stands in for hardware, so it gets SCHED_FIFO when permitted (and when
-    the run is real time): an emulated card that answers late is not what a real card does."""
-    vr = config.virtual_rig
-    prio = vr.priority if (vr.sched_fifo and config.run.mode == "realtime") else 0
-    return ManagedProcess("virtual-hw", virtual_hw_command(config), log_path, fifo_priority=prio)
+    the run is real time): an emulated card that answers late is not what a real card does.
+
+    The rig switches itself to SCHED_FIFO once it is on the bus (``virtual-hw --rt-priority``),
+    not from exec on: its ~1 s of imports at real-time priority would starve the other
+    real-time tasks of its CPU and spend that CPU's real-time budget. Its priority is above the
+    loop's (hardware is never preempted by the controller's computation or spin-wait)."""
+    return ManagedProcess("virtual-hw", virtual_hw_command(config), log_path)
 
 
 # --------------------------------------------------------------------------------------------
@@ -350,6 +409,13 @@ def execute_run(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     config = plan_carrier(config)
+    shared = plan_cpus(config)
+    if shared is not config:
+        say(
+            f"[dim]loop and virtual rig share CPU {shared.timing.cpus} "
+            f"(virtual_rig.share_cpu = {config.virtual_rig.share_cpu})[/]"
+        )
+        config = shared
     config_toml = dump_toml(config)
     (out_dir / "config.toml").write_text(config_toml)
     _, cal_hash = load_signal_map(config)  # refuses a bad calibration file before anything runs
@@ -460,6 +526,7 @@ def execute_run(
                 "loop",
                 [sys.executable, "-m", "rig.loop", spec_path],
                 out_dir / "loop.log",
+                block_signals=True,
                 stdout=subprocess.PIPE,
             )
             pids["loop"] = loop_proc.pid

@@ -108,6 +108,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="rig name (zenoh key chunk rig/<id>/..., logs); overrides the config (default rig1)",
     )
     ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="once started and on the bus: SCHED_FIFO priority N (1..99) for every thread, memory "
+        "locked, start-up objects frozen out of the garbage collector (0 = scheduling unchanged)",
+    )
+    ap.add_argument(
+        "--cpus",
+        default=None,
+        metavar="LIST",
+        help="CPU affinity once started, e.g. 1 or 0,1 (default: leave)",
+    )
+    ap.add_argument(
         "--log-level",
         default="INFO",
         choices=("DEBUG", "INFO", "WARNING", "ERROR"),
@@ -149,6 +163,64 @@ class SignalWaiter:
             self.received.set()
             if self.target is not None:
                 self.target()
+
+
+def realtime_setup(priority: int, cpus: list[int] | None = None) -> str:
+    """Real-time settings of the serving process, applied after start-up; a report, never raises.
+
+    Only after the imports and the bus are up: a process that is SCHED_FIFO from exec on spends
+    its ~1 s of imports at real-time priority, which starves every task of that priority or
+    below on its CPU (another rig serving a loop) and spends the CPU's real-time budget
+    (``sched_rt_runtime_us``: the kernel then runs SCHED_OTHER tasks for up to 50 ms while every
+    real-time task on that CPU waits -- longer than the watchdog). Every thread gets the
+    priority (a carrier's receive threads deliver the frames). ``gc.freeze()`` moves the start-up
+    objects out of the collector's reach, so a collection while serving is short.
+    """
+    import ctypes
+    import ctypes.util
+    import gc
+
+    parts = []
+    if cpus:
+        try:
+            os.sched_setaffinity(0, set(cpus))
+            parts.append(f"cpus {sorted(os.sched_getaffinity(0))}")
+        except (OSError, AttributeError) as exc:
+            parts.append(f"cpus {cpus}: {exc}")
+    # the heavy parts first (mlockall faults every page in, collect walks the heap: ~0.1 s),
+    # the real-time priority last, so they do not run at it
+    if priority > 0:
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            rc = libc.mlockall(1 | 2)  # MCL_CURRENT | MCL_FUTURE
+            parts.append(
+                "memory locked" if rc == 0 else f"mlockall: {os.strerror(ctypes.get_errno())}"
+            )
+        except (OSError, AttributeError) as exc:
+            parts.append(f"mlockall: {exc}")
+    gc.collect()
+    gc.freeze()
+    parts.append(f"{gc.get_freeze_count()} start-up objects frozen out of the gc")
+    if priority > 0:
+        if not 1 <= priority <= 99 or not hasattr(os, "sched_setscheduler"):
+            parts.append(f"SCHED_FIFO {priority}: not available")
+        else:
+            try:
+                tids = [int(t) for t in os.listdir("/proc/self/task")]
+            except OSError:
+                tids = [0]
+            done, why = 0, ""
+            for tid in tids:
+                try:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+                    done += 1
+                except OSError as exc:
+                    why = exc.strerror or str(exc)
+            parts.append(
+                f"SCHED_FIFO {priority} on {done}/{len(tids)} threads"
+                + (f" (not permitted: {why})" if why else "")
+            )
+    return "; ".join(parts)
 
 
 def _parse_option(text: str) -> tuple[str, Any]:
@@ -243,6 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         where = f"{args.can_interface} channel {args.can_channel} port {args.can_port}"
     server = RigServer(rig, bus, mode=args.mode, where=where)
+    cpus = [int(c) for c in args.cpus.split(",") if c.strip()] if args.cpus else None
+    log.info("real-time settings: %s", realtime_setup(args.rt_priority, cpus))
     signals.target = server.stop
     if signals.received.is_set():  # a signal before the server existed
         server.stop()

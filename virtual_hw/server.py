@@ -11,6 +11,27 @@ Modes (DESIGN.md section 3):
   first catches the plant up to the instant it arrived, then is answered at once with AD_SAMPLE
   + SAMPLE_META (hw_time_us = the rig's clock). ``step_us`` is ignored. If the process was stalled
   for more than ``max_catch_up_s`` (1 s), the clock is slipped and that is logged.
+
+  Event time = arrival time, as on a card: a frame takes effect at the instant the carrier
+  received it (the bus timestamp, e.g. the kernel's SO_TIMESTAMPNS on udp_multicast, when it is
+  plausible: within ``max_catch_up_s`` before now), not when this Python process got around to
+  reading it. So when the process itself is stalled (preempted, its vCPU throttled by the host,
+  RT throttling), the frames that arrived meanwhile are applied at their own times: the plant
+  is never advanced past an input that is waiting in the socket (idle catch-up to "now" happens
+  only after a read found the socket empty), a DA_COMMAND counts for the watchdog when it
+  arrived, and a sample is taken at the instant it was requested. After such a stall the
+  backlog is read at once; a SAMPLE_REQUEST that a newer one in the backlog supersedes is not
+  answered (the loop gave up on it; answering the whole backlog would only delay the answer it
+  waits for), counted in ``counts["superseded"]`` (not an rx error).
+
+  Pauses: hardware never stalls, but this emulator can (a vCPU frozen by the hypervisor for
+  10-100 ms, real-time throttling). When the serving loop finds it did not run for more than
+  ``pause_s`` (20 ms; its reads wait at most ``idle_s``), the emulated world pauses with it: the
+  rig's clock is slipped by the time it was not running (the plant does not move, the watchdog
+  does not count it), logged and counted in ``counts["pauses"]`` / ``counts["paused_ms"]``. A
+  stall of the loop alone still trips the watchdog, and a stall of the rig alone still shows as
+  missing samples at the loop: only the emulator's own absence is not charged to the emulated
+  hardware.
 * ``lockstep``: each SAMPLE_REQUEST advances the plant by exactly ``step_us`` with the held DA,
   then samples: for a seed, the samples are bit-identical from run to run. The watchdog runs on
   that simulated clock (a loop that stops asking also stops the arm).
@@ -45,7 +66,7 @@ import heapq
 import logging
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from typing import Literal
 
 import can
@@ -73,6 +94,7 @@ class RigServer:
         idle_s: float = 0.002,
         max_catch_up_s: float = 1.0,
         where: str | None = None,
+        pause_s: float = 0.02,
     ) -> None:
         if mode not in ("realtime", "lockstep"):
             raise ValueError(f"mode = {mode!r} must be 'realtime' or 'lockstep'")
@@ -84,6 +106,8 @@ class RigServer:
         self.heartbeat_s = heartbeat_s
         self.idle_s = idle_s
         self.max_catch_up_s = max_catch_up_s
+        self.pause_s = pause_s
+        self._last_pause_log = -math.inf
         self._stop = False
         self._t0 = 0.0
         self._last_request: int | None = None
@@ -98,6 +122,10 @@ class RigServer:
         self._last_error_log = 0.0
         self._state: tuple | None = None
         self._loop_seen = False
+        self._backlog: deque[can.Message] = deque()
+        self._event_s: float | None = None  # arrival time [rig s] of the frame being handled
+        #: a frame this late [s] means this process was stalled: read the backlog at once
+        self.stall_s = 2.0 * idle_s
 
     # -- control -------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -121,17 +149,27 @@ class RigServer:
             self.rig.seed,
         )
         next_hb = 0.0
+        realtime = self.mode == "realtime"
+        idle = True  # the last read found no frame waiting: the plant may advance to "now"
+        last = self.now_s()
         try:
             while not self._stop:
                 now = self.now_s()
-                if self.mode == "realtime":
-                    self._catch_up(now)
+                if realtime:
+                    if now - last > self.pause_s:
+                        now = self._pause(now - last - self.idle_s)
+                    last = now
+                    if idle:
+                        self._catch_up(now)
                 if self._delayed:
                     self._flush_delayed(now)
                 if now >= next_hb:
                     self._heartbeat()
                     next_hb = now + self.heartbeat_s
                     self._log_state()
+                if self._backlog:
+                    self.handle(self._backlog.popleft())
+                    continue
                 timeout = min(self.idle_s, max(0.0, next_hb - now))
                 if self._delayed:
                     timeout = min(timeout, max(0.0, self._delayed[0][0] - now))
@@ -141,10 +179,25 @@ class RigServer:
                     self._error("carrier", f"bus receive failed: {exc}")
                     time.sleep(0.01)
                     continue
-                if msg is not None:
-                    self.handle(msg)
+                idle = msg is None
+                if msg is None:
+                    continue
+                if realtime and self.now_s() - self._arrival_s(msg) > self.stall_s:
+                    self._read_backlog()
+                self.handle(msg)
         finally:
             self.shutdown_outputs()
+
+    def _read_backlog(self, limit: int = 256) -> None:
+        """After a stall: take every frame already waiting (they are handled in order)."""
+        while len(self._backlog) < limit:
+            try:
+                m = self.bus.recv(0.0)
+            except (can.CanError, OSError, ValueError):
+                return
+            if m is None:
+                return
+            self._backlog.append(m)
 
     def shutdown_outputs(self) -> None:
         """Outputs to 0 V now and say STOPPING (idempotent)."""
@@ -160,13 +213,51 @@ class RigServer:
         )
 
     # -- clock ---------------------------------------------------------------------------------
-    def _catch_up(self, now: float) -> None:
-        behind = now - self.rig.time_s
+    def _catch_up(self, t: float) -> None:
+        """Realtime: integrate the plant up to rig time ``t`` [s] (slip the clock if the process
+        was stalled for more than ``max_catch_up_s``)."""
+        behind = t - self.rig.time_s
         if behind > self.max_catch_up_s:
             log.warning("rig clock %.3f s behind wall time: slipping the clock", behind)
-            self._t0 += behind - self.rig.step_s
-            now = self.now_s()
-        self.rig.advance_to(now)
+            shift = behind - self.rig.step_s
+            self._t0 += shift
+            t -= shift
+            if self._event_s is not None:
+                self._event_s -= shift
+        self.rig.advance_to(t)
+
+    def _pause(self, gap_s: float) -> float:
+        """This process did not run for ``gap_s`` [s]: slip the clock (see the module
+        docstring); returns the new now."""
+        self._t0 += gap_s
+        self.counts["pauses"] += 1
+        self.counts["paused_ms"] += round(gap_s * 1e3)
+        wall = time.monotonic()
+        if wall - self._last_pause_log >= 1.0:
+            self._last_pause_log = wall
+            log.warning(
+                "rig process was not running for %.1f ms (host/vCPU stall or RT throttling): "
+                "emulated time paused (%d pauses, %d ms so far)",
+                gap_s * 1e3,
+                self.counts["pauses"],
+                self.counts["paused_ms"],
+            )
+        return self.now_s()
+
+    def _arrival_s(self, msg: can.Message) -> float:
+        """Rig time [s] at which ``msg`` arrived: its bus timestamp (wall clock, as python-can
+        interfaces stamp received frames) when plausible, else now."""
+        now = self.now_s()
+        ts = msg.timestamp
+        if ts:
+            t = ts - (time.time() - time.monotonic()) - self._t0
+            if now - self.max_catch_up_s <= t <= now + 1e-3:
+                return min(t, now)
+        return now
+
+    def _event_time(self) -> float:
+        """Rig time of the input being handled (realtime; now outside :meth:`handle`)."""
+        return self.now_s() if self._event_s is None else self._event_s
 
     # -- frames --------------------------------------------------------------------------------
     def handle(self, msg: can.Message) -> None:
@@ -177,6 +268,16 @@ class RigServer:
         except p.ProtocolError as exc:
             self._error("decode", str(exc))
             return
+        if self.mode == "realtime":
+            self._event_s = self._arrival_s(msg)
+            try:
+                self._dispatch(frame)
+            finally:
+                self._event_s = None
+        else:
+            self._dispatch(frame)
+
+    def _dispatch(self, frame: p.Frame) -> None:
         t = type(frame)
         if t is p.SampleRequest:
             self._on_request(frame)
@@ -217,7 +318,10 @@ class RigServer:
         if self.mode == "lockstep":
             rig.advance(req.step_us * 1e-6)
         else:
-            rig.advance_to(self.now_s())
+            if any(m.arbitration_id == p.SAMPLE_REQUEST_ID for m in self._backlog):
+                self.counts["superseded"] += 1  # a newer request waits: answer that one
+                return
+            self._catch_up(self._event_time())
         codes, t, status = rig.sample()
         self.counts["samples"] += 1
         self._answered = req.counter
@@ -254,6 +358,8 @@ class RigServer:
     def _on_da(self, cmd: p.DaCommand) -> None:
         rig = self.rig
         if cmd.flags & p.DaFlag.ZERO:
+            if self.mode == "realtime":
+                self._catch_up(self._event_time())
             rig.apply_da_codes(cmd.codes, zero=True, arm=bool(cmd.flags & p.DaFlag.ARM))
             self.counts["zero_commands"] += 1
             return
@@ -271,7 +377,7 @@ class RigServer:
                 return
         self._da_done = True
         if self.mode == "realtime":
-            rig.advance_to(self.now_s())
+            self._catch_up(self._event_time())
         if rig.apply_da_codes(cmd.codes, arm=bool(cmd.flags & p.DaFlag.ARM)):
             self.counts["da_commands"] += 1
         else:
@@ -279,7 +385,7 @@ class RigServer:
 
     def _on_maintenance(self, req: p.MaintenanceRequest) -> None:
         if self.mode == "realtime":
-            self.rig.advance_to(self.now_s())
+            self._catch_up(self._event_time())
         status, value = self.rig.maintenance(req.op, req.index, req.value)
         if status != p.MaintStatus.OK:
             self._error(

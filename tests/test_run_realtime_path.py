@@ -1,0 +1,159 @@
+"""The real-time path's scheduling plan and the virtual rig's event timing (no wall-clock speed).
+
+* ``rig run`` plans the CPUs (``virtual_rig.share_cpu``) and starts the rig with its real-time
+  settings as options (``--rt-priority``, ``--cpus``), applied by the rig after start-up;
+* the realtime RigServer applies a frame at its arrival time (the bus timestamp), skips a
+  SAMPLE_REQUEST that a newer one waiting in its backlog supersedes, and slips its clock over
+  its own pauses.
+
+Times here are set explicitly (timestamps half a second in the past, a 0.1 s pause), with
+margins far larger than any scheduling jitter.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+
+import can
+import pytest
+
+from drivers import protocol as p
+from rig.experiment import ExperimentConfig
+from rig.run_cli import SHARE_CPU_MAX_HZ, plan_cpus, resolve_config, virtual_hw_command
+from virtual_hw.rig import VirtualRig
+from virtual_hw.server import RigServer
+
+_ids = itertools.count()
+
+
+def _config(*sets: str) -> ExperimentConfig:
+    return resolve_config(None, list(sets))
+
+
+def _cpus() -> list[int]:
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return []
+
+
+@pytest.mark.skipif(len(_cpus()) < 2, reason="needs two CPUs")
+def test_loop_and_virtual_rig_share_one_cpu_at_250_hz():
+    cfg = plan_cpus(_config())
+    assert cfg.run.rate_hz <= SHARE_CPU_MAX_HZ
+    assert len(cfg.timing.cpus) == 1 and cfg.timing.cpus == cfg.virtual_rig.cpus
+    assert cfg.timing.cpus[0] in _cpus()
+    cmd = virtual_hw_command(cfg)
+    assert cmd[cmd.index("--cpus") + 1] == str(cfg.timing.cpus[0])
+    assert cmd[cmd.index("--rt-priority") + 1] == str(cfg.virtual_rig.priority)
+    assert cfg.virtual_rig.priority > cfg.timing.priority  # hardware above the loop
+
+
+@pytest.mark.parametrize(
+    "sets",
+    [
+        ["rate_hz=1000"],  # a CPU each
+        ["backend.transport=zenoh"],  # zenoh's delivery threads
+        ["virtual_rig.share_cpu=never"],
+        ["timing.cpus=[0]"],  # the operator's choice
+        ["run.mode=lockstep"],
+        ["backend.connect=true"],  # not our rig
+    ],
+)
+def test_no_shared_cpu_where_it_does_not_fit(sets):
+    cfg = _config(*sets)
+    assert plan_cpus(cfg) is cfg
+
+
+def test_always_shares_the_given_cpu():
+    cfg = plan_cpus(_config("rate_hz=1000", "virtual_rig.share_cpu=always", "timing.cpus=[0]"))
+    assert cfg.timing.cpus == [0] and cfg.virtual_rig.cpus == [0]
+
+
+def test_no_real_time_options_for_a_lockstep_rig():
+    cmd = virtual_hw_command(_config("run.mode=lockstep"))
+    assert "--rt-priority" not in cmd and "--cpus" not in cmd
+
+
+@pytest.fixture
+def realtime():
+    channel = f"rt-path-{next(_ids)}"
+    rig_bus = can.Bus(interface="virtual", channel=channel)
+    loop_bus = can.Bus(interface="virtual", channel=channel)
+    server = RigServer(VirtualRig(seed=1), rig_bus, mode="realtime")
+    server._t0 = time.monotonic() - 0.9  # the rig has been serving for 0.9 s (< max_catch_up_s)
+    try:
+        yield server, loop_bus
+    finally:
+        rig_bus.shutdown()
+        loop_bus.shutdown()
+
+
+def _replies(bus: can.BusABC) -> list:
+    out = []
+    while (m := bus.recv(0.05)) is not None:
+        out.append(p.decode(m))
+    return out
+
+
+def _request(counter: int, age_s: float = 0.0, flags: int = 0) -> can.Message:
+    msg = p.encode(p.SampleRequest(counter, 0, flags))
+    msg.timestamp = time.time() - age_s
+    return msg
+
+
+def test_a_request_is_sampled_at_its_arrival_time(realtime):
+    server, loop = realtime
+    server.handle(_request(0, age_s=0.5, flags=p.RequestFlag.RESYNC))
+    meta = [f for f in _replies(loop) if type(f) is p.SampleMeta]
+    assert len(meta) == 1
+    # arrived 0.5 s ago, rig time then ~0.4 s: sampled there, not at "now" (~0.9 s)
+    assert 0.2e6 < meta[0].hw_time_us < 0.65e6
+    assert server.rig.time_s < 0.65
+
+
+def test_an_implausible_timestamp_means_now(realtime):
+    server, loop = realtime
+    msg = _request(0, flags=p.RequestFlag.RESYNC)
+    msg.timestamp = 12.0  # another clock (a device's own): not within the last second
+    server.handle(msg)
+    meta = [f for f in _replies(loop) if type(f) is p.SampleMeta]
+    assert meta and meta[0].hw_time_us > 0.8e6
+
+
+def test_a_request_superseded_in_the_backlog_is_not_answered(realtime):
+    server, loop = realtime
+    older, newer = _request(0, 0.2, p.RequestFlag.RESYNC), _request(1, 0.1)
+    server._backlog.append(newer)
+    server.handle(older)
+    assert server.counts["superseded"] == 1
+    assert _replies(loop) == []
+    server.handle(server._backlog.popleft())
+    got = _replies(loop)
+    assert [type(f) for f in got] == [p.AdSampleFrame, p.SampleMeta]
+    assert got[0].counter == 1
+    assert server.rig.rx_errors == 0  # skipping the older one is not a counter jump
+
+
+def test_a_lockstep_request_is_never_skipped():
+    channel = f"rt-path-{next(_ids)}"
+    rig_bus = can.Bus(interface="virtual", channel=channel)
+    loop = can.Bus(interface="virtual", channel=channel)
+    try:
+        server = RigServer(VirtualRig(seed=1), rig_bus, mode="lockstep")
+        server._backlog.append(p.encode(p.SampleRequest(1, 1000, 0)))
+        server.handle(p.encode(p.SampleRequest(0, 1000, p.RequestFlag.RESYNC)))
+        assert len(_replies(loop)) == 2 and server.counts["superseded"] == 0
+    finally:
+        rig_bus.shutdown()
+        loop.shutdown()
+
+
+def test_a_pause_of_the_rig_process_pauses_the_emulated_clock(realtime):
+    server, _ = realtime
+    before = server.now_s()
+    after = server._pause(0.1)
+    assert after < before - 0.05  # the 0.1 s the process was away are not rig time
+    assert server.counts["pauses"] == 1 and server.counts["paused_ms"] == 100
