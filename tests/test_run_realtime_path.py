@@ -157,17 +157,3 @@ def test_a_pause_of_the_rig_process_pauses_the_emulated_clock(realtime):
     after = server._pause(0.1)
     assert after < before - 0.05  # the 0.1 s the process was away are not rig time
     assert server.counts["pauses"] == 1 and server.counts["paused_ms"] == 100
-
-
-def test_sample_times_always_advance(realtime):
-    """Two requests within one plant step (or both arrived while the rig was paused): the
-    second sample still has a later hardware time (the loop stops on one that repeats)."""
-    server, loop = realtime
-    t = time.time() - 0.3
-    first, second = _request(0, flags=p.RequestFlag.RESYNC), _request(1)
-    first.timestamp = second.timestamp = t
-    server.handle(first)
-    server.handle(second)
-    metas = [f for f in _replies(loop) if type(f) is p.SampleMeta]
-    assert [m.counter for m in metas] == [0, 1]
-    assert metas[1].hw_time_us > metas[0].hw_time_us

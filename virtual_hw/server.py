@@ -124,7 +124,6 @@ class RigServer:
         self._loop_seen = False
         self._backlog: deque[can.Message] = deque()
         self._event_s: float | None = None  # arrival time [rig s] of the frame being handled
-        self._last_sample_s = -math.inf  # rig time of the last sample sent
         #: a frame this late [s] means this process was stalled: read the backlog at once
         self.stall_s = 2.0 * idle_s
 
@@ -323,13 +322,7 @@ class RigServer:
                 self.counts["superseded"] += 1  # a newer request waits: answer that one
                 return
             self._catch_up(self._event_time())
-            if rig.time_s <= self._last_sample_s:
-                # two requests within one plant step, or one that arrived while this process
-                # was paused: the rig's clock still moves on between samples (the loop stops
-                # on a hardware time that does not advance)
-                rig.advance(rig.step_s)
         codes, t, status = rig.sample()
-        self._last_sample_s = t
         self.counts["samples"] += 1
         self._answered = req.counter
         self._da_done = False
