@@ -275,20 +275,29 @@ def test_reads_all_five_signals_in_physical_units(realtime_rig):
         be.maintenance("spin_joint", joint=1, rate=0.5)
         be.maintenance("press_gauge", load=-3.0)
         sm = SignalMap()  # nominal Appendix D scaling (= the default rig's true sensors)
-        meas = []
+        meas, hw = [], []
         t_next = time.perf_counter()
         for _ in range(150):
             s = _cycle(be, None)
             meas.append(sm.ad_to_physical(s.volts).as_array())
+            hw.append(s.hw_time_s)
             t_next = _pace(t_next)
+        t_a = be.maintenance("ping")["value"]  # rig time before ...
         true = be.maintenance("read_true")
+        t_b = be.maintenance("ping")["value"]  # ... and after the true values were read
         be.maintenance("release")
-    m = np.array(meas[50:])  # after the gauge plate settled
+    hw = np.array(hw)
+    m = np.array(meas)[hw - hw[0] >= 0.05]  # after the gauge plate settled (50 ms, rig time)
+    assert len(m) >= 50
     assert s.status.bench_mode
     assert np.mean(m[:, 0]) == pytest.approx(-3.0, rel=0.16)  # gauge: +-10 % per contact
     assert m[-1, 1] == pytest.approx(1.0, abs=0.03)
     assert np.mean(m[:, 2]) == pytest.approx(0.0, abs=0.05)
-    assert m[-1, 3] == pytest.approx(true["q2"], abs=0.05)
+    # q2 turns at exactly 0.5 rad/s: back from the read (between t_a and t_b) to the last sample
+    # (float32 times in the replies: a few us)
+    q2_lo = true["q2"] - 0.5 * (t_b - hw[-1])
+    q2_hi = true["q2"] - 0.5 * (t_a - hw[-1])
+    assert q2_lo - 0.05 <= m[-1, 3] <= q2_hi + 0.05, (m[-1, 3], q2_lo, q2_hi)
     assert np.mean(m[:, 4]) == pytest.approx(0.5, rel=0.05)
     assert true["F1"] == pytest.approx(-3.0)
     assert true["q1"] == pytest.approx(1.0) and true["q2_dot"] == pytest.approx(0.5)
