@@ -170,10 +170,11 @@ class VirtualRigSection(BaseModel):
         True, description="run the virtual rig SCHED_FIFO in real time (when permitted)"
     )
     priority: int = Field(
-        60,
-        description="its SCHED_FIFO priority, above the loop's 50 (the emulated hardware is "
-        "never held up by the loop's computation or spin-wait), applied by the rig once it is "
-        "on the bus (virtual-hw --rt-priority)",
+        40,
+        description="its SCHED_FIFO priority, below the loop's timing.priority: on the CPU "
+        "they share the rig runs only while the loop waits (for its sample or its next "
+        "deadline), so it never preempts the loop's computation; applied by the rig once it "
+        "is on the bus (virtual-hw --rt-priority)",
     )
     cpus: list[int] = Field(
         default_factory=list, description="its CPU affinity (virtual-hw --cpus; empty: leave)"
@@ -181,12 +182,19 @@ class VirtualRigSection(BaseModel):
     share_cpu: Literal["auto", "always", "never"] = Field(
         "auto",
         description="pin the loop and this rig to one CPU (picked by process id) in real "
-        "time, so that a stall of that CPU (a vCPU frozen by the hypervisor, RT throttling) "
-        "pauses the emulated hardware and the loop together instead of tripping the "
-        "watchdog or missing samples; auto: when the rate is <= 500 Hz (both fit in one "
-        "CPU), the carrier is not Zenoh (its delivery threads) and neither timing.cpus nor "
-        "virtual_rig.cpus is set",
+        "time, the rig below the loop, and keep this process (logger, telemetry) off that "
+        "CPU: a stall of the CPU (a vCPU frozen by the hypervisor) pauses the emulated "
+        "hardware and the loop together instead of tripping the watchdog or missing samples, "
+        "and the rig's and the loop's hand-offs stay on one CPU; auto: unless the carrier is "
+        "Zenoh (its delivery threads) or timing.cpus / virtual_rig.cpus is set",
     )
+
+    @field_validator("priority")
+    @classmethod
+    def _prio(cls, v: int) -> int:
+        if not 1 <= v <= 99:
+            raise ValueError(f"virtual_rig.priority = {v} must be in 1..99 (SCHED_FIFO)")
+        return v
 
 
 class SafetySection(BaseModel):

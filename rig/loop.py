@@ -7,11 +7,11 @@ which is the same sequence)::
     request_sample(period)  ->  s = read_sample(timeout)          (AD_convert; hw seq + time)
     t = s.hw_time - hw_time(0), dt = s.hw_time - previous hw_time  (controller dt from hardware)
     m = SignalMap.ad_to_physical(s.volts)                          (AD_convert scaling)
-    x, x_dot = NominalArm.joint_to_task(q, q_dot)                  (JointToTask)
+    x, x_dot = NominalArm.task_state(q, q_dot)                     (JointToTask)
     x_r = ref_sig1(t), ref_sig2(t)                                 (ref_sig1/2)
     u = controller.step(t, dt, x, x_dot, (F1, 0), x_r)             (coupling, Controller 1, 2,
                                                                     theta_hat update)
-    tau = NominalArm.inverse_dynamics(q, q_dot, u, (F1, 0))        (u_to_tau, eq. (2.5))
+    tau = NominalArm.torque(q, q_dot, u, (F1, 0))                  (u_to_tau, eq. (2.5))
     v = SignalMap.torque_to_da(tau) -> SafetySupervisor.checked_da (DA_convert, -9.99 sat)
     write_da(v)
 
@@ -425,12 +425,10 @@ class ControlLoop:
             if inject.active and inject.nan("measurement", t):
                 F1 = nan
             sup.check_measurement(F1, q1, q1d, q2, q2d)
-            q = np.array((q1, q2))
-            qd = np.array((q1d, q2d))
-            x, xd = arm.joint_to_task(q, qd)
-            xl = x.tolist()
-            xdl = xd.tolist()
-            sup.check_finite("task-space state x, x_dot", (*xl, *xdl))
+            x1, x2, x1d, x2d = arm.task_state(q1, q2, q1d, q2d)
+            xl = [x1, x2]
+            xdl = [x1d, x2d]
+            sup.check_finite("task-space state x, x_dot", (x1, x2, x1d, x2d))
             r1 = traj1(t)
             r2 = traj2(t)
             x_r = [r1.tolist(), r2.tolist()]
@@ -444,9 +442,10 @@ class ControlLoop:
             if inject.active and inject.nan("u", t):
                 u = np.array((nan, u[1]))
             sup.check_finite("controller output u", u)
-            tau = arm.inverse_dynamics(q, qd, u, F)
+            u1, u2 = u.tolist()
+            tau = arm.torque(q1, q2, q1d, q2d, u1, u2, F1, 0.0)
             if inject.active and inject.nan("tau", t):
-                tau = np.array((tau[0], nan))
+                tau = (tau[0], nan)
             da = sup.checked_da(sig.torque_to_da(tau))
             be.write_da(da)
             done = perf()
@@ -463,13 +462,13 @@ class ControlLoop:
             rec[b + 3] = q2
             rec[b + 4] = q2d
             b = ix["state.x1"]
-            rec[b : b + 4] = (xl[0], xl[1], xdl[0], xdl[1])
+            rec[b : b + 4] = (x1, x2, x1d, x2d)
             internals = ctrl.internals()
             for i, name in self._i_ctrl:
                 rec[i] = internals[name]
             b = ix["command.u1"]
-            rec[b] = u[0]
-            rec[b + 1] = u[1]
+            rec[b] = u1
+            rec[b + 1] = u2
             rec[b + 2] = tau[0]
             rec[b + 3] = tau[1]
             rec[b + 4] = da[0]

@@ -157,6 +157,16 @@ class NominalArm:
         self._co = np.array(self.frame.co)
         self._zero2 = np.zeros(2)
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        a = self.arm
+        # closed-form coefficients of the planar 2R dynamics (see :meth:`task_state`,
+        # :meth:`torque`): H11 = c0 + 2 c1 cos q2, H12 = c2 + c1 cos q2, H22 = c2,
+        # h = c1 sin q2 (-(2 q1_dot q2_dot + q2_dot^2), q1_dot^2)
+        self._c0 = a.m1 * a.lc1**2 + a.I1 + a.m2 * (a.l1**2 + a.lc2**2) + a.I2
+        self._c1 = a.m2 * a.l1 * a.lc2
+        self._c2 = a.m2 * a.lc2**2 + a.I2
+        (r00, r01), (r10, r11) = self._R.tolist()
+        self._r = (r00, r01, r10, r11)
+        self._cof = (float(self._co[0]), float(self._co[1]))
 
     # -- model ---------------------------------------------------------------------------------
     @staticmethod
@@ -225,6 +235,84 @@ class NominalArm:
         """det J [m^2] (= l1 l2 sin q2, since det cRo = 1)."""
         J = self.jacobian(q)
         return float(J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0])
+
+    # -- the per-cycle path: closed form on floats ---------------------------------------------
+    def task_state(
+        self, q1: float, q2: float, q1_dot: float, q2_dot: float
+    ) -> tuple[float, float, float, float]:
+        """(x1, x2, x1_dot, x2_dot) of Appendix D ``JointToTask`` in closed form [m, m/s].
+
+        xo = (l1 c1 + l2 c12, l1 s1 + l2 s12), xo_dot = Jo q_dot, x = CO + cRo xo,
+        x_dot = cRo xo_dot. The same numbers as :meth:`joint_to_task` (Pinocchio) to rounding
+        (tests/test_model_kinematics.py), on plain floats: this runs every cycle of the loop.
+        """
+        l1, l2 = self.arm.l1, self.arm.l2
+        q12 = q1 + q2
+        c1, s1 = math.cos(q1), math.sin(q1)
+        c12, s12 = math.cos(q12), math.sin(q12)
+        xo1 = l1 * c1 + l2 * c12
+        xo2 = l1 * s1 + l2 * s12
+        w12 = q1_dot + q2_dot
+        vo1 = -l1 * s1 * q1_dot - l2 * s12 * w12
+        vo2 = l1 * c1 * q1_dot + l2 * c12 * w12
+        r00, r01, r10, r11 = self._r
+        co1, co2 = self._cof
+        return (
+            co1 + r00 * xo1 + r01 * xo2,
+            co2 + r10 * xo1 + r11 * xo2,
+            r00 * vo1 + r01 * vo2,
+            r10 * vo1 + r11 * vo2,
+        )
+
+    def torque(
+        self, q1: float, q2: float, q1_dot: float, q2_dot: float, u1: float, u2: float,
+        F1: float, F2: float = 0.0,
+    ) -> tuple[float, float]:  # fmt: skip
+        """Eq. (2.5) in closed form: tau = H_hat J^-1 (u - J_dot q_dot) + h_hat - J^T F [N m].
+
+        The planar 2R arm (horizontal, no gravity: Appendix D ``hh``) with point masses or
+        rods: H11 = m1 lc1^2 + I1 + m2 (l1^2 + lc2^2 + 2 l1 lc2 c2) + I2,
+        H12 = m2 (lc2^2 + l1 lc2 c2) + I2, H22 = m2 lc2^2 + I2,
+        h = m2 l1 lc2 s2 (-(2 q1_dot q2_dot + q2_dot^2), q1_dot^2), J = cRo Jo,
+        J_dot q_dot = cRo (-(l1 c1 q1_dot^2 + l2 c12 w^2), -(l1 s1 q1_dot^2 + l2 s12 w^2)) with
+        w = q1_dot + q2_dot. The same numbers as :meth:`inverse_dynamics` (Pinocchio's CRBA and
+        RNEA) to rounding (tests/test_model_dynamics.py), on plain floats: this runs every cycle.
+        Raises :class:`SingularConfigurationError` if |det J| < ``singular_det``.
+        """
+        l1, l2 = self.arm.l1, self.arm.l2
+        q12 = q1 + q2
+        c1, s1 = math.cos(q1), math.sin(q1)
+        c12, s12 = math.cos(q12), math.sin(q12)
+        c2, s2 = math.cos(q2), math.sin(q2)
+        # base-frame Jacobian Jo and the drift acceleration Jo_dot q_dot
+        a11 = -l1 * s1 - l2 * s12
+        a12 = -l2 * s12
+        a21 = l1 * c1 + l2 * c12
+        a22 = l2 * c12
+        w12 = q1_dot + q2_dot
+        d1 = -(l1 * c1 * q1_dot * q1_dot + l2 * c12 * w12 * w12)
+        d2 = -(l1 * s1 * q1_dot * q1_dot + l2 * s12 * w12 * w12)
+        r00, r01, r10, r11 = self._r
+        j11 = r00 * a11 + r01 * a21
+        j12 = r00 * a12 + r01 * a22
+        j21 = r10 * a11 + r11 * a21
+        j22 = r10 * a12 + r11 * a22
+        det = j11 * j22 - j12 * j21
+        if not abs(det) >= self.singular_det:  # also catches NaN
+            self._check_singular(np.array([[j11, j12], [j21, j22]]), np.array([q1, q2]))
+        e1 = u1 - (r00 * d1 + r01 * d2)
+        e2 = u2 - (r10 * d1 + r11 * d2)
+        qdd1 = (j22 * e1 - j12 * e2) / det
+        qdd2 = (-j21 * e1 + j11 * e2) / det
+        c0, k, c22 = self._c0, self._c1, self._c2
+        H11 = c0 + 2.0 * k * c2
+        H12 = c22 + k * c2
+        hh = k * s2
+        return (
+            H11 * qdd1 + H12 * qdd2 - hh * (2.0 * q1_dot * q2_dot + q2_dot * q2_dot)
+            - (j11 * F1 + j21 * F2),
+            H12 * qdd1 + c22 * qdd2 + hh * q1_dot * q1_dot - (j12 * F1 + j22 * F2),
+        )  # fmt: skip
 
     # -- dynamics ------------------------------------------------------------------------------
     def mass_matrix(self, q) -> np.ndarray:

@@ -124,31 +124,29 @@ def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:
     return config.model_copy(update={"backend": b.model_copy(update=upd)})
 
 
-#: ``virtual_rig.share_cpu = "auto"`` pins the loop and the virtual rig to one CPU up to this
-#: rate: per cycle the loop takes ~0.7 ms of CPU and the rig ~0.4 ms (2-vCPU VM), so at 1 kHz
-#: they need a CPU each (measured: 650-840 Hz shared vs 860-920 Hz apart).
-SHARE_CPU_MAX_HZ = 500.0
-
-
 def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
     """CPU affinity of the loop and of the virtual rig ``rig run`` starts (``share_cpu``).
 
-    Why one CPU: on a VM a vCPU is sometimes frozen by the hypervisor (measured on the 2-vCPU
-    VM under load: 3-8 ms in every 100 ms host period once the VM exceeds its CPU quota, and
-    now and then 50-100 ms), and SCHED_FIFO tasks are held up to 50 ms by RT throttling. With
-    the loop and the emulated rig on different CPUs such a stall stops only one of them: the
-    loop alone -> the rig's watchdog trips (no DA for 50 ms); the rig alone -> the loop misses
-    samples (20 in a row stop the run). On one CPU the stall pauses both (the rig slips its clock
-    over its own pauses, ``virtual_hw.server``), so the run goes on with skipped ticks. Not for
-    Zenoh (auto): its delivery threads would stay free while the two main threads share a CPU
-    (measured: shared 0/2 runs complete, apart 2/2 with 5 misses).
+    The plan: the loop (SCHED_FIFO ``timing.priority``) and the emulated rig (SCHED_FIFO
+    ``virtual_rig.priority``, below the loop) on one CPU, this process (log writer, telemetry,
+    status line) on the others (:func:`keep_off_cpus`).
+
+    - The rig below the loop on the same CPU can never preempt the loop's computation: it runs
+      while the loop waits for its sample (it is what the loop waits for) or for its next
+      deadline. The hand-offs (request -> sample -> command) stay on one CPU: no wake-up of an
+      idle vCPU, which costs hundreds of microseconds on a VM.
+    - On a VM a vCPU is sometimes frozen by the hypervisor (measured on a 2-vCPU VM under load:
+      3-8 ms in every 100 ms once the VM exceeds its quota, now and then 50-100 ms). With the
+      loop and the emulated rig on different CPUs such a stall stops only one of them: the loop
+      alone -> the rig's watchdog trips; the rig alone -> the loop misses samples. On one CPU
+      the stall pauses both (the rig slips its clock over its own pauses, ``virtual_hw.server``).
+    - Not for Zenoh (auto): its delivery threads would stay free while the two main threads
+      share a CPU (measured: shared 0/2 runs complete, apart 2/2 with 5 misses).
     """
     b, vr, t = config.backend, config.virtual_rig, config.timing
     if b.connect or b.name != "can" or config.run.mode != "realtime" or vr.share_cpu == "never":
         return config
-    if vr.share_cpu == "auto" and (
-        config.run.rate_hz > SHARE_CPU_MAX_HZ or t.cpus or vr.cpus or b.transport == "zenoh"
-    ):
+    if vr.share_cpu == "auto" and (t.cpus or vr.cpus or b.transport == "zenoh"):
         return config
     try:
         available = sorted(os.sched_getaffinity(0))
@@ -164,6 +162,20 @@ def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
             "virtual_rig": vr.model_copy(update={"cpus": cpus}),
         }
     )
+
+
+def keep_off_cpus(rt_cpus: list[int]) -> list[int] | None:
+    """Move this process (and the threads it starts later) off the real-time CPUs, when other
+    CPUs are left; returns the CPUs it now runs on, or None if it was left alone."""
+    try:
+        available = set(os.sched_getaffinity(0))
+        rest = available - set(rt_cpus)
+        if not rest or rest == available:
+            return None
+        os.sched_setaffinity(0, rest)
+    except (AttributeError, OSError):
+        return None
+    return sorted(rest)
 
 
 # --------------------------------------------------------------------------------------------
@@ -283,8 +295,8 @@ def start_virtual_rig(config: ExperimentConfig, log_path: Path | None) -> Manage
 
     The rig switches itself to SCHED_FIFO once it is on the bus (``virtual-hw --rt-priority``),
     not from exec on: its ~1 s of imports at real-time priority would starve the other
-    real-time tasks of its CPU and spend that CPU's real-time budget. Its priority is above the
-    loop's (hardware is never preempted by the controller's computation or spin-wait)."""
+    real-time tasks of its CPU and spend that CPU's real-time budget. Its priority is below the
+    loop's (:func:`plan_cpus`: it never preempts the loop's computation)."""
     return ManagedProcess("virtual-hw", virtual_hw_command(config), log_path)
 
 
@@ -416,6 +428,15 @@ def execute_run(
             f"(virtual_rig.share_cpu = {config.virtual_rig.share_cpu})[/]"
         )
         config = shared
+    own_cpus: set[int] | None = None
+    if loop_process and config.timing.cpus and config.virtual_rig.cpus == config.timing.cpus:
+        with contextlib.suppress(AttributeError, OSError):
+            own_cpus = os.sched_getaffinity(0)
+        rest = keep_off_cpus(config.timing.cpus)
+        if rest is None:
+            own_cpus = None
+        else:
+            say(f"[dim]log writer and telemetry (this process) on CPU {rest}[/]")
     config_toml = dump_toml(config)
     (out_dir / "config.toml").write_text(config_toml)
     _, cal_hash = load_signal_map(config)  # refuses a bad calibration file before anything runs
@@ -626,6 +647,9 @@ def execute_run(
                 except queue.Empty:
                     break
     finally:
+        if own_cpus is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, own_cpus)
         for sig, old in old_handlers.items():
             with contextlib.suppress(ValueError, TypeError):
                 signal.signal(sig, old)

@@ -126,3 +126,26 @@ def test_repeated_calls_are_independent():
     arm.joint_to_task(b[0], b[1])
     arm.jdot_qdot(b[0], b[1])
     np.testing.assert_array_equal(arm.inverse_dynamics(*a), first)
+
+
+@pytest.mark.parametrize("params", [ArmParameters(), ArmParameters.uniform_rods()])
+def test_closed_form_per_cycle_path_matches_pinocchio(params):
+    """The loop's float path (task_state, torque) is Pinocchio's model to rounding."""
+    arm = NominalArm(params)
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        q = rng.uniform([0.0, 0.3], [3.0, 2.8])
+        qd = rng.uniform(-3.0, 3.0, 2)
+        u = rng.uniform(-5.0, 5.0, 2)
+        F = rng.uniform(-10.0, 10.0, 2)
+        x, xd = arm.joint_to_task(q, qd)
+        np.testing.assert_allclose(arm.task_state(*q, *qd), [*x, *xd], rtol=0, atol=1e-14)
+        tau = arm.inverse_dynamics(q, qd, u, F)
+        np.testing.assert_allclose(arm.torque(*q, *qd, *u, *F), tau, rtol=1e-12, atol=1e-13)
+
+
+def test_closed_form_torque_refuses_a_singular_configuration():
+    from rig.model import SingularConfigurationError
+
+    with pytest.raises(SingularConfigurationError, match="singular"):
+        NominalArm().torque(1.0, 1e-4, 0.0, 0.0, 0.0, 0.0, 0.0)

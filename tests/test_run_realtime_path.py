@@ -21,7 +21,7 @@ import pytest
 
 from drivers import protocol as p
 from rig.experiment import ExperimentConfig
-from rig.run_cli import SHARE_CPU_MAX_HZ, plan_cpus, resolve_config, virtual_hw_command
+from rig.run_cli import keep_off_cpus, plan_cpus, resolve_config, virtual_hw_command
 from virtual_hw.rig import VirtualRig
 from virtual_hw.server import RigServer
 
@@ -40,21 +40,34 @@ def _cpus() -> list[int]:
 
 
 @pytest.mark.skipif(len(_cpus()) < 2, reason="needs two CPUs")
-def test_loop_and_virtual_rig_share_one_cpu_at_250_hz():
-    cfg = plan_cpus(_config())
-    assert cfg.run.rate_hz <= SHARE_CPU_MAX_HZ
+@pytest.mark.parametrize("rate", ["250", "1000"])
+def test_loop_and_virtual_rig_share_one_cpu_the_rig_below_the_loop(rate):
+    cfg = plan_cpus(_config(f"rate_hz={rate}"))
     assert len(cfg.timing.cpus) == 1 and cfg.timing.cpus == cfg.virtual_rig.cpus
     assert cfg.timing.cpus[0] in _cpus()
     cmd = virtual_hw_command(cfg)
     assert cmd[cmd.index("--cpus") + 1] == str(cfg.timing.cpus[0])
     assert cmd[cmd.index("--rt-priority") + 1] == str(cfg.virtual_rig.priority)
-    assert cfg.virtual_rig.priority > cfg.timing.priority  # hardware above the loop
+    # below the loop: on their CPU the rig never preempts the loop's computation
+    assert cfg.virtual_rig.priority < cfg.timing.priority
+
+
+@pytest.mark.skipif(len(_cpus()) < 2, reason="needs two CPUs")
+def test_the_logger_process_moves_off_the_real_time_cpu():
+    before = os.sched_getaffinity(0)
+    try:
+        rt = [min(before)]
+        rest = keep_off_cpus(rt)
+        assert rest == sorted(before - set(rt))
+        assert os.sched_getaffinity(0) == set(rest)
+        assert keep_off_cpus(rest) is None  # nothing would be left: left alone
+    finally:
+        os.sched_setaffinity(0, before)
 
 
 @pytest.mark.parametrize(
     "sets",
     [
-        ["rate_hz=1000"],  # a CPU each
         ["backend.transport=zenoh"],  # zenoh's delivery threads
         ["virtual_rig.share_cpu=never"],
         ["timing.cpus=[0]"],  # the operator's choice
@@ -68,7 +81,7 @@ def test_no_shared_cpu_where_it_does_not_fit(sets):
 
 
 def test_always_shares_the_given_cpu():
-    cfg = plan_cpus(_config("rate_hz=1000", "virtual_rig.share_cpu=always", "timing.cpus=[0]"))
+    cfg = plan_cpus(_config("virtual_rig.share_cpu=always", "timing.cpus=[0]"))
     assert cfg.timing.cpus == [0] and cfg.virtual_rig.cpus == [0]
 
 
