@@ -264,8 +264,54 @@ def compute_metrics(
         out["rate_hz"] = float(rate_hz)
     if mode is not None:
         out["mode"] = mode
+    out.update(realtime_verdict(out) if realtime and rate_hz else {"realtime_held": None})
     out["faults"] = []
     return out
+
+
+#: real time is held when the loop achieves this share of its rate ...
+REALTIME_MIN_RATE = 0.99
+#: ... and loses at most this share of its ticks (deadline misses + missed samples)
+REALTIME_MAX_LOST = 0.005
+
+
+def realtime_verdict(m: Mapping[str, Any]) -> dict[str, Any]:
+    """Whether a real-time run held its rate: ``realtime_held`` and ``realtime_note``.
+
+    Held means at least 99 % of the rate achieved and at most 0.5 % of the ticks lost (deadline
+    misses plus missed samples). When it is not held, the note says so in those terms, with the
+    loop's compute p99 against the period, and what to do instead: a stop on a physical limit
+    after the loop lost its rate is most likely a consequence, not the cause.
+    """
+    rate = float(m.get("rate_hz") or 0.0)
+    achieved = m.get("achieved_rate_hz")
+    ticks = max(1.0, float(m.get("duration_s") or 0.0) * rate)
+    lost = int(m.get("deadline_misses") or 0) + int(m.get("missed_samples") or 0)
+    held = (
+        achieved is not None and achieved >= REALTIME_MIN_RATE * rate
+        and lost <= REALTIME_MAX_LOST * ticks
+    )  # fmt: skip
+    period_us = 1e6 / rate if rate > 0 else float("nan")
+    comp = m.get("compute_p99_us")
+    comp_txt = (
+        f"compute p99 {comp:.0f} us = {100 * comp / period_us:.0f} % of the {period_us:.0f} us "
+        "period"
+        if comp is not None
+        else "compute p99 -"
+    )
+    ach_txt = f"{achieved:.1f} Hz" if achieved is not None else "-"
+    note = (
+        f"real time {'held' if held else 'NOT held'}: {ach_txt} of {rate:g} Hz, "
+        f"{m.get('deadline_misses') or 0} deadline misses and {m.get('missed_samples') or 0} "
+        f"missed samples ({100 * lost / ticks:.1f} % of the ticks), {comp_txt}"
+    )
+    if not held:
+        note += (
+            ". This machine did not keep the loop's rate, and a stop on a limit may follow "
+            "from that. Run it with --mode lockstep (exact, as fast as the CPU allows) or at a "
+            "lower --rate."
+        )
+    return {"realtime_held": bool(held), "realtime_note": note}
 
 
 def summary_lines(m: Mapping[str, Any]) -> list[str]:
@@ -301,4 +347,6 @@ def summary_lines(m: Mapping[str, Any]) -> list[str]:
         f"stale {m.get('stale_samples')}",
         f"faults             : {', '.join(m.get('faults') or []) or 'none'}",
     ]
+    if m.get("realtime_held") is False and m.get("realtime_note"):
+        lines.append(str(m["realtime_note"]))
     return lines

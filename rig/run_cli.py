@@ -808,8 +808,12 @@ def run(
     except Exception as exc:  # set-up failures (calibration, ring, ...): say it, non-zero exit
         console.print(f"[red]run failed:[/] {type(exc).__name__}: {exc}")
         raise typer.Exit(1) from None
-    typer.echo("\n".join(summary_lines(metrics)))
+    lines = summary_lines(metrics)
+    verdict = [ln for ln in lines if ln.startswith("real time NOT held")]
+    typer.echo("\n".join(ln for ln in lines if ln not in verdict))
     typer.echo(f"run directory: {out_dir}")
+    for ln in verdict:  # the last word: what failed was the machine's timing, not the physics
+        console.print(f"[red]{ln}[/]", highlight=False, soft_wrap=True)
     raise typer.Exit(0 if metrics.get("stop_reason") == "end" else 1)
 
 

@@ -98,3 +98,23 @@ def test_empty_run():
     only_missed = {"t": np.array([0.001, 0.002]), "valid": np.zeros(2), "timing.missed": [1, 2]}
     m = compute_metrics(only_missed)
     assert m["cycles"] == 0 and m["missed_samples"] == 2
+
+
+def test_realtime_verdict_says_plainly_when_the_rate_was_not_held():
+    from rig.metrics import realtime_verdict, summary_lines
+
+    bad = {"rate_hz": 250.0, "achieved_rate_hz": 211.0, "duration_s": 6.8,
+           "deadline_misses": 277, "missed_samples": 3, "compute_p99_us": 3800.0}  # fmt: skip
+    v = realtime_verdict(bad)
+    assert v["realtime_held"] is False
+    note = v["realtime_note"]
+    assert "real time NOT held" in note and "211.0 Hz of 250 Hz" in note
+    assert "277 deadline misses" in note and "compute p99 3800 us = 95 % of the 4000 us" in note
+    assert "--mode lockstep" in note and "--rate" in note
+    lines = summary_lines({**bad, **v, "stop_reason": "limit"})
+    assert lines[-1] == note
+    good = {"rate_hz": 250.0, "achieved_rate_hz": 249.8, "duration_s": 25.0,
+            "deadline_misses": 5, "missed_samples": 0, "compute_p99_us": 300.0}  # fmt: skip
+    v = realtime_verdict(good)
+    assert v["realtime_held"] is True
+    assert not any("NOT held" in ln for ln in summary_lines({**good, **v}))
