@@ -314,8 +314,10 @@ class ControlLoop:
         """Run until a stop; always ends in the safe stop. Returns how it stopped."""
         sup = self.supervisor
         kind, message, data = "end", "end of run", {}
+        started_ns: int | None = None
         try:
             self.prepare()
+            started_ns = time.perf_counter_ns()
             self._event(
                 "start",
                 f"loop started: {self.config.run.rate_hz:g} Hz, "
@@ -336,6 +338,8 @@ class ControlLoop:
             seq_gap=self.seq_gap,
             log_dropped=self.log_dropped,
         )
+        if started_ns is not None:  # wall time of the cycles (real-time factor in lockstep)
+            data["wall_s"] = (time.perf_counter_ns() - started_ns) * 1e-9
         return sup.safe_stop(self.backend, kind, message, **data)
 
     def _loop(self) -> None:

@@ -344,7 +344,12 @@ def summary_lines(m: Mapping[str, Any]) -> list[str]:
         f"{fmt(m.get('lateness_p99_us'), 1, ' us', 0)}, compute p99 "
         f"{fmt(m.get('compute_p99_us'), 1, ' us', 0)}, deadline misses "
         f"{m.get('deadline_misses')}, missed samples {m.get('missed_samples')}, "
-        f"stale {m.get('stale_samples')}",
+        f"stale {m.get('stale_samples')}"
+        + (
+            f", {m['realtime_factor']:.1f}x real time ({m['loop_wall_s']:.2f} s of wall time)"
+            if m.get("mode") == "lockstep" and m.get("realtime_factor")
+            else ""
+        ),
         f"faults             : {', '.join(m.get('faults') or []) or 'none'}",
     ]
     if m.get("realtime_held") is False and m.get("realtime_note"):

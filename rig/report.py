@@ -59,6 +59,10 @@ def run_metrics(
         m["stop_reason"] = data.get("reason", "?")
         m["stop_message"] = s.get("message")
         m["outputs_zeroed"] = data.get("outputs_zeroed")
+        wall = data.get("wall_s")
+        if isinstance(wall, int | float) and wall > 0:
+            m["loop_wall_s"] = float(wall)
+            m["realtime_factor"] = (m.get("duration_s") or 0.0) / float(wall)
         if data.get("reason") not in (None, "end"):
             faults.append(f"stop: {data.get('reason')}: {s.get('message')}")
     else:
