@@ -200,3 +200,17 @@ def test_sigkill_loses_at_most_one_second(tmp_path: Path):
     lost = float(last_produced) - last_wall
     assert lost <= 1.0 + 0.05, f"lost {lost:.3f} s (rows {int(run.col('cycle')[-1])}..{last_k})"
     assert run.config_toml == "x = 1\n"
+
+
+def test_encoded_rows_are_the_json_of_to_message():
+    import json
+
+    import numpy as np
+
+    from rig.runlog import RecordLayout
+
+    layout = RecordLayout(("cycle", "t", "a.x", "a.y", "b.z"))
+    rows = np.array([[0.0, 0.001, 1e-300, -2.5, np.nan], [1.0, 0.002, np.inf, 3.0, 1 / 3]])
+    for row, data in zip(rows, layout.encode_rows(rows), strict=True):
+        assert json.loads(data) == layout.to_message(row)
+    assert json.loads(layout.encode_rows(rows)[1])["b"]["z"] == 1 / 3  # round trip, exactly
