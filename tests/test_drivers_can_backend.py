@@ -308,3 +308,20 @@ def test_rig_loop_option_aliases(channel, rig):
     with pytest.raises(ValueError, match="endpoint"):
         CanBackend(interface="virtual", channel=channel, endpoint="tcp/127.0.0.1:1")
     b.close()
+
+
+def test_udp_multicast_stays_on_the_host_unless_told():
+    import socket
+
+    from drivers.backends.can_backend import free_udp_multicast_config, host_only, open_bus
+
+    assert host_only({"interface": "udp_multicast"})["hop_limit"] == 0
+    assert host_only({"interface": "udp_multicast", "hop_limit": 3})["hop_limit"] == 3
+    assert "hop_limit" not in host_only({"interface": "virtual"})
+    bus = open_bus(**free_udp_multicast_config())
+    try:
+        sock = bus._multicast._socket
+        ttl = sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL)
+        assert ttl == 0
+    finally:
+        bus.shutdown()

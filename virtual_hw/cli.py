@@ -276,7 +276,9 @@ def open_bus(args: argparse.Namespace, rig_id: str):
         k, v = _parse_option(opt)
         given[k] = v
     cfg = can.util.load_config(path=args.can_config, config=given, context=args.can_context)
-    return can.Bus(ignore_config=True, **cfg)
+    from drivers.backends.can_backend import host_only  # like `can`: imported when serving
+
+    return can.Bus(ignore_config=True, **host_only(cfg))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -76,6 +76,19 @@ def free_udp_multicast_config(group_prefix: str = "239.74.163") -> dict[str, Any
     }
 
 
+#: udp_multicast frames stay on this host unless a hop limit is given: python-can's default of 1
+#: puts every frame on the LAN segment; 0 keeps them on the host (multicast loopback delivers
+#: them to every local bus of the group and port)
+UDP_MULTICAST_HOP_LIMIT = 0
+
+
+def host_only(cfg: dict[str, Any]) -> dict[str, Any]:
+    """``cfg`` (python-can bus keywords) with udp_multicast's hop limit defaulted to 0."""
+    if cfg.get("interface") == "udp_multicast" and "hop_limit" not in cfg:
+        return {**cfg, "hop_limit": UDP_MULTICAST_HOP_LIMIT}
+    return cfg
+
+
 def open_bus(
     interface: str | None = None,
     channel: Any = None,
@@ -96,7 +109,7 @@ def open_bus(
             "no CAN interface given (interface=..., a config file, or CAN_INTERFACE)"
         )
     try:
-        return can.Bus(ignore_config=True, **cfg)
+        return can.Bus(ignore_config=True, **host_only(cfg))
     except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
         raise BackendError(f"cannot open CAN bus {cfg}: {exc}") from exc
 
