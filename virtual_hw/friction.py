@@ -19,8 +19,9 @@ Model, per joint i (torques in N m, velocities in rad/s):
 
 The velocity reset makes the stuck state exact (no creep) and the band only needs to be wider than
 the velocity noise of the integrator, not than h * acceleration. The stick/slip solve for the
-coupled two joints lives in :meth:`virtual_hw.plant.ArmPlant.step` (it needs the inertia matrix);
-this module holds the parameters and the single-joint rules.
+coupled two joints lives in the plant step (it needs the inertia matrix): the pure-Python
+reference :meth:`virtual_hw.plant.ArmPlant._step` and its compiled twin in
+:mod:`virtual_hw.kernel`; this module holds the parameters and the single-joint rules.
 """
 
 from __future__ import annotations

@@ -15,13 +15,23 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
+from virtual_hw import kernel as _k
 from virtual_hw.config import MotorsConfig
 
 __all__ = ["Amplifiers"]
 
 
 class Amplifiers:
-    """Both power amplifiers + motors, stepped at the plant step ``step_s`` [s]."""
+    """Both power amplifiers + motors, stepped at the plant step ``step_s`` [s].
+
+    Saturation and the fault act on the target torque when the volts or the fault change
+    (:meth:`set_volts`, :meth:`set_fault`); :meth:`step` (and the compiled rig kernel,
+    ``virtual_hw.kernel.rig_steps``, with the same arithmetic) moves the torque to the target,
+    at once or through the lag. Torque, target and lag factor live in one float64 array
+    (layout ``virtual_hw.kernel.A_*``); :attr:`torque` is a view of it.
+    """
 
     def __init__(self, config: MotorsConfig, step_s: float) -> None:
         self.config = config
@@ -29,11 +39,32 @@ class Amplifiers:
             -(1.0 + config.gain_error[i]) / config.v_tau_ratio[i] for i in range(2)
         )  # N m per V
         self._lim = tuple(float(x) for x in config.torque_limit)
-        self._alpha = 1.0 - math.exp(-step_s / config.lag_s) if config.lag_s > 0 else 1.0
+        #: torque, target [N m] and lag factor, shared with the kernel (``virtual_hw.kernel.A_*``)
+        self._a = np.zeros(_k.N_A)
+        self._a[_k.A_ALPHA] = 1.0 - math.exp(-step_s / config.lag_s) if config.lag_s > 0 else 1.0
+        self._alpha = float(self._a[_k.A_ALPHA])
+        self._torque = self._a[_k.A_TAU0 : _k.A_TAU1 + 1]
         self.volts = (0.0, 0.0)
         self.fault = False
-        self.target = (0.0, 0.0)
-        self.torque = [0.0, 0.0]
+
+    @property
+    def torque(self) -> np.ndarray:
+        """Motor torques (2,) [N m] of the last step (a view of the state)."""
+        return self._torque
+
+    @torque.setter
+    def torque(self, value) -> None:
+        self._torque[:] = value
+
+    @property
+    def target(self) -> tuple[float, float]:
+        """Torques (2,) [N m] the amplifiers move to: saturated command, 0 on a fault."""
+        a = self._a
+        return float(a[_k.A_TGT0]), float(a[_k.A_TGT1])
+
+    @target.setter
+    def target(self, value: tuple[float, float]) -> None:
+        self._a[_k.A_TGT0], self._a[_k.A_TGT1] = value
 
     def set_volts(self, v0: float, v1: float) -> None:
         """Hold DA volts (v0, v1) [V] at the amplifier inputs (zero-order hold)."""
@@ -61,10 +92,13 @@ class Amplifiers:
 
     def step(self) -> tuple[float, float]:
         """Advance the lag one step; returns the torques (tau1, tau2) [N m] for that step."""
-        if self._alpha >= 1.0:
-            self.torque[0], self.torque[1] = self.target
+        s = self._a
+        tau0, tau1, tgt0, tgt1, a = s.tolist()
+        if a >= 1.0:
+            tau0, tau1 = tgt0, tgt1
         else:
-            a = self._alpha
-            self.torque[0] += a * (self.target[0] - self.torque[0])
-            self.torque[1] += a * (self.target[1] - self.torque[1])
-        return self.torque[0], self.torque[1]
+            tau0 += a * (tgt0 - tau0)
+            tau1 += a * (tgt1 - tau1)
+        s[_k.A_TAU0] = tau0
+        s[_k.A_TAU1] = tau1
+        return tau0, tau1

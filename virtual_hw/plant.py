@@ -27,9 +27,14 @@ when x1 + h a <= 0.
 Joints can be constrained by the stick phase of friction (q_dot_i = 0 with a reaction torque within
 stiction) or by a bench action (an operator's hand holding the joint at an angle, or a drive
 spinning it at a known rate): constrained joints have q_ddot_i = 0 and the free ones obey
-H_FF q_ddot_F = tau_F, solved in closed form for the 2 x 2 case. The per-step arithmetic is on
-Python floats (three Pinocchio calls per step: CRBA, nonLinearEffects, frame Jacobian), which is
-faster than numpy for 2 x 2 algebra.
+H_FF q_ddot_F = tau_F, solved in closed form for the 2 x 2 case.
+
+Two implementations of the same step: the compiled kernel (``virtual_hw.kernel``, numba; the
+closed-form H and h of the planar chain with the link parameters read from the URDF once, many
+steps per call), used by default, and the pure-Python reference :meth:`ArmPlant._step` (Pinocchio's
+CRBA and nonLinearEffects every step, arithmetic on Python floats), used with ``kernel=False``, for
+a chain that is not planar about z, and by the tests that compare the two. The state lives in one
+float64 array that both write (:attr:`ArmPlant.q` and :attr:`ArmPlant.v` are views of it).
 """
 
 from __future__ import annotations
@@ -41,12 +46,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from virtual_hw import kernel as _k
 from virtual_hw.friction import KarnoppFriction
+from virtual_hw.kernel import FREE, HELD, SPUN
 from virtual_hw.wall import ComplianceFrame, WallContact
 
 __all__ = ["FREE", "HELD", "SPUN", "ArmPlant", "default_urdf_path", "inverse_kinematics"]
 
-FREE, HELD, SPUN = 0, 1, 2
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
@@ -76,10 +82,14 @@ def inverse_kinematics(
 class ArmPlant:
     """The planar 2R arm + wall contact + Karnopp friction, stepped at a fixed step ``step_s``.
 
-    State: :attr:`q` [rad], :attr:`v` [rad/s] (numpy (2,)), :attr:`force` (last contact force F1,
-    N).
+    State: :attr:`q` [rad], :attr:`v` [rad/s] (numpy (2,), views of the state array: assigning
+    copies into it), :attr:`force` (last contact force F1, N), :attr:`stuck` and
+    :attr:`reaction` (constraint torque on each constrained joint, N m) of the last step.
     Constraints per joint in :attr:`mode`: FREE, HELD (at :attr:`target`, rad) or SPUN (at
-    :attr:`target`, rad/s).
+    :attr:`target`, rad/s). ``kernel`` (default True) steps with the compiled kernel
+    (:mod:`virtual_hw.kernel`, compiled or loaded from its cache here); False, or a chain that is
+    not planar about z, steps with the pure-Python reference :meth:`_step`. :attr:`use_kernel`
+    tells which, and can be switched at any time (same state).
     """
 
     def __init__(
@@ -90,6 +100,7 @@ class ArmPlant:
         frame: ComplianceFrame | None = None,
         step_s: float = 1e-4,
         q0: tuple[float, float] = (0.0, 1.0),
+        kernel: bool = True,
     ) -> None:
         path = Path(urdf) if urdf is not None else default_urdf_path()
         self.model = pin.buildModelFromUrdf(str(path))
@@ -108,19 +119,106 @@ class ArmPlant:
         self._cb = math.cos(self.frame.beta)
         self._sb = math.sin(self.frame.beta)
         self._co = tuple(float(c) for c in self.frame.co)
-        self.q = np.array(q0, dtype=float)
-        self.v = np.zeros(2)
-        self.force = 0.0
+        #: the state array the kernel and the reference step write (layout: ``kernel.X_*``)
+        self._x = np.zeros(_k.N_X)
+        self._q = self._x[_k.X_Q0 : _k.X_Q1 + 1]
+        self._v = self._x[_k.X_V0 : _k.X_V1 + 1]
+        self._q[:] = q0
         self.mode = [FREE, FREE]
         self.target = [0.0, 0.0]
-        self.stuck = [False, False]
-        self.reaction = [0.0, 0.0]  # constraint torque on each constrained joint [N m]
         f = self.friction
         self._fc = tuple(float(x) for x in f.coulomb)
         self._fs = tuple(float(x) for x in f.stiction)
         self._cv = tuple(float(x) for x in f.viscous)
         self._dv = float(f.stick_velocity)
         self._can_stick = (f.can_stick(0), f.can_stick(1))
+        self._chain = _k.arm_parameters(self.model, self._fid)
+        self._p: np.ndarray | None = None
+        self._p_wall: WallContact | None = None
+        self._p_h = math.nan
+        self._use_kernel = False
+        self.use_kernel = kernel
+
+    @property
+    def use_kernel(self) -> bool:
+        """Step with the compiled kernel (True) or the pure-Python reference :meth:`_step`."""
+        return self._use_kernel
+
+    @use_kernel.setter
+    def use_kernel(self, on: bool) -> None:
+        self._use_kernel = bool(on) and self._chain is not None
+        if self._use_kernel:
+            _k.ensure_compiled()
+
+    # -- state (views of / properties over the state array) -----------------------------------
+    @property
+    def q(self) -> np.ndarray:
+        """Joint angles (2,) [rad] (a view of the state: writes go to the plant)."""
+        return self._q
+
+    @q.setter
+    def q(self, value) -> None:
+        self._q[:] = value
+
+    @property
+    def v(self) -> np.ndarray:
+        """Joint velocities (2,) [rad/s] (a view of the state: writes go to the plant)."""
+        return self._v
+
+    @v.setter
+    def v(self, value) -> None:
+        self._v[:] = value
+
+    @property
+    def force(self) -> float:
+        """Contact force F1 of the last step [N] (<= 0: the wall pushes, compliance frame)."""
+        return float(self._x[_k.X_F])
+
+    @force.setter
+    def force(self, value: float) -> None:
+        self._x[_k.X_F] = value
+
+    @property
+    def stuck(self) -> list[bool]:
+        """Per joint: stuck in stiction in the last step."""
+        x = self._x
+        return [bool(x[_k.X_S0]), bool(x[_k.X_S1])]
+
+    @stuck.setter
+    def stuck(self, value) -> None:
+        self._x[_k.X_S0] = 1.0 if value[0] else 0.0
+        self._x[_k.X_S1] = 1.0 if value[1] else 0.0
+
+    @property
+    def reaction(self) -> list[float]:
+        """Constraint torque on each constrained joint in the last step [N m] (0 if free)."""
+        x = self._x
+        return [float(x[_k.X_R0]), float(x[_k.X_R1])]
+
+    @reaction.setter
+    def reaction(self, value) -> None:
+        self._x[_k.X_R0] = value[0]
+        self._x[_k.X_R1] = value[1]
+
+    def kernel_parameters(self) -> np.ndarray:
+        """The kernel's parameter array (layout ``kernel.P_*``): the arm's link parameters, step,
+        compliance frame, wall and friction; rebuilt if :attr:`wall` or :attr:`h` changed."""
+        if self._p is None or self.wall is not self._p_wall or self.h != self._p_h:
+            if self._chain is None:
+                raise ValueError("the arm is not a planar chain about z: no kernel parameters")
+            p = self._chain.copy()
+            w = self.wall
+            p[_k.P_H] = self.h
+            p[_k.P_CB], p[_k.P_SB], p[_k.P_CO0] = self._cb, self._sb, self._co[0]
+            p[_k.P_WALL] = 1.0 if w.enabled else 0.0
+            p[_k.P_K], p[_k.P_D] = float(w.stiffness), float(w.damping)
+            p[_k.P_FC0], p[_k.P_FC1] = self._fc
+            p[_k.P_FS0], p[_k.P_FS1] = self._fs
+            p[_k.P_CV0], p[_k.P_CV1] = self._cv
+            p[_k.P_DV] = self._dv
+            p[_k.P_CS0], p[_k.P_CS1] = (1.0 if c else 0.0 for c in self._can_stick)
+            self._p, self._p_wall, self._p_h = p, self.wall, self.h
+        return self._p
 
     def _planar_chain(self) -> tuple[float, ...] | None:
         """(p0x, p0y, th0, p1x, p1y, th1, p2x, p2y) if the chain is planar about z (both joints
@@ -222,16 +320,36 @@ class ArmPlant:
     # -- dynamics ----------------------------------------------------------------------------
     def step(self, tau0: float, tau1: float, n: int = 1) -> float:
         """Advance ``n`` steps with motor torques (tau0, tau1) [N m] held; returns F1 [N]."""
-        for _ in range(n):
-            self._step(tau0, tau1)
+        if self.use_kernel:
+            mode, tgt = self.mode, self.target
+            _k.plant_steps(
+                int(n),
+                self._x,
+                self.kernel_parameters(),
+                float(tau0),
+                float(tau1),
+                int(mode[0]),
+                int(mode[1]),
+                float(tgt[0]),
+                float(tgt[1]),
+            )
+        else:
+            for _ in range(n):
+                self._step(tau0, tau1)
         return self.force
 
+    def _step_reference(self, tm0: float, tm1: float) -> None:
+        """One step of the pure-Python reference (same as :meth:`_step`)."""
+        self._step(tm0, tm1)
+
     def _step(self, tm0: float, tm1: float) -> None:  # one fused step, on purpose
+        """One step of the pure-Python reference implementation (Pinocchio's CRBA and
+        nonLinearEffects; the kernel's ``_plant_step`` is the same algorithm, compiled)."""
         model, data, h = self.model, self.data, self.h
-        q = self.q
-        v0, v1 = self.v.tolist()
+        q, xs = self._q, self._x
+        v0, v1 = self._v.tolist()
         (m00, m01), (_, m11) = pin.crba(model, data, q).tolist()
-        b0, b1 = pin.nonLinearEffects(model, data, q, self.v).tolist()
+        b0, b1 = pin.nonLinearEffects(model, data, q, self._v).tolist()
         cv0, cv1 = self._cv
         tau0 = tm0 - b0 - cv0 * v0
         tau1 = tm1 - b1 - cv1 * v1
@@ -346,18 +464,21 @@ class ArmPlant:
             break
         n0 = vp0 if pres0 else (0.0 if s0 else v0 + h * qdd0)
         n1 = vp1 if pres1 else (0.0 if s1 else v1 + h * qdd1)
-        self.stuck = [s0, s1]
-        self.reaction = [
+        xs[_k.X_S0] = s0
+        xs[_k.X_S1] = s1
+        xs[_k.X_R0] = (
             m00 * qdd0 + m01 * qdd1 - (tau0 + (j0 * F if contact else 0.0))
             if (s0 or pres0)
-            else 0.0,
+            else 0.0
+        )
+        xs[_k.X_R1] = (
             m01 * qdd0 + m11 * qdd1 - (tau1 + (j1 * F if contact else 0.0))
             if (s1 or pres1)
-            else 0.0,
-        ]
-        self.force = F
-        self.v[0] = n0
-        self.v[1] = n1
+            else 0.0
+        )
+        xs[_k.X_F] = F
+        xs[_k.X_V0] = n0
+        xs[_k.X_V1] = n1
         if mode0 == HELD:
             q[0] = self.target[0]
         else:

@@ -30,6 +30,7 @@ from virtual_hw.card import EmulatedCard
 from virtual_hw.config import VirtualRigConfig
 from virtual_hw.faults import FaultState, check_channel, check_share, fault_kind
 from virtual_hw.friction import KarnoppFriction
+from virtual_hw.kernel import G_NEW, rig_steps
 from virtual_hw.motors import Amplifiers
 from virtual_hw.plant import FREE, ArmPlant, inverse_kinematics
 from virtual_hw.sensors import SensorBank
@@ -183,8 +184,24 @@ class VirtualRig:
 
     def _integrate(self, m: int) -> None:
         plant, gauge, amps = self.plant, self.gauge, self.amps
-        step, gstep = plant._step, gauge.step
         press = self.press_load
+        if plant.use_kernel:
+            # the compiled kernel (virtual_hw.kernel.rig_steps): amplifiers, plant and gauge for
+            # m steps in as few calls as there are new contacts (their factor is drawn here)
+            x, p, a, g = plant._x, plant.kernel_parameters(), amps._a, gauge._g
+            mode, tgt = plant.mode, plant.target
+            mode0, mode1, tgt0, tgt1 = int(mode[0]), int(mode[1]), float(tgt[0]), float(tgt[1])
+            press = float(press)
+            done = 0
+            while done < m:
+                done += rig_steps(m - done, x, p, a, g, press, mode0, mode1, tgt0, tgt1)
+                if g[G_NEW]:
+                    g[G_NEW] = 0.0
+                    gauge.new_contact()
+            self.step_count += m
+            return
+        # the pure-Python reference
+        step, gstep = plant._step, gauge.step
         if not amps.lagged:
             t0, t1 = amps.step()
             for _ in range(m):

@@ -42,6 +42,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
+from virtual_hw import kernel as _k
+
 __all__ = ["ComplianceFrame", "GaugePlate", "WallContact"]
 
 
@@ -89,6 +91,11 @@ class GaugePlate:
     State (y [N], y_dot [N/s]); :meth:`step` advances one plant step with the input held (ZOH).
     Each new contact draws a gain factor in 1 +- ``unrepeatability`` from ``rng``;
     :meth:`new_contact` forces a fresh draw (a bench press is a new contact).
+
+    The state and the discretised matrices live in one float64 array (layout
+    ``virtual_hw.kernel.G_*``) that :meth:`step` and the compiled rig kernel both advance; the
+    kernel stops after a step that starts a new contact so that :meth:`new_contact` draws the
+    factor here, from ``rng``, in the same order as :meth:`step` would.
     """
 
     def __init__(
@@ -107,16 +114,45 @@ class GaugePlate:
         aug[:2, :2] = A * step_s
         aug[:2, 2:] = B * step_s
         E = expm(aug)
-        (self._p00, self._p01), (self._p10, self._p11) = E[:2, :2].tolist()
-        self._g0, self._g1 = E[:2, 2].tolist()
-        self.y = 0.0
-        self.y_dot = 0.0
+        g = np.zeros(_k.N_G)
+        g[_k.G_P00], g[_k.G_P01], g[_k.G_P10], g[_k.G_P11] = E[:2, :2].ravel().tolist()
+        g[_k.G_G0], g[_k.G_G1] = E[:2, 2].tolist()
+        self._quiet_steps_needed = max(1, round(recontact_s / step_s))
+        g[_k.G_NEED] = self._quiet_steps_needed
+        g[_k.G_QUIET] = self._quiet_steps_needed  # start "long out of contact"
+        #: state + matrices, shared with the kernel (``virtual_hw.kernel.G_*``)
+        self._g = g
         self.unrepeatability = unrepeatability
         self._rng = rng
         self.factor = 1.0
-        self._quiet_steps_needed = max(1, round(recontact_s / step_s))
-        self._quiet_steps = self._quiet_steps_needed  # start "long out of contact"
         self.contacts = 0
+
+    @property
+    def y(self) -> float:
+        """Force in the plate's mount [N] (before the unrepeatability factor)."""
+        return float(self._g[_k.G_Y])
+
+    @y.setter
+    def y(self, value: float) -> None:
+        self._g[_k.G_Y] = value
+
+    @property
+    def y_dot(self) -> float:
+        """Its rate [N/s]."""
+        return float(self._g[_k.G_YD])
+
+    @y_dot.setter
+    def y_dot(self, value: float) -> None:
+        self._g[_k.G_YD] = value
+
+    @property
+    def _quiet_steps(self) -> int:
+        """Steps since the input force was last non-zero."""
+        return int(self._g[_k.G_QUIET])
+
+    @_quiet_steps.setter
+    def _quiet_steps(self, value: int) -> None:
+        self._g[_k.G_QUIET] = value
 
     def new_contact(self) -> None:
         """Draw a new unrepeatability factor (start of a contact)."""
@@ -125,22 +161,23 @@ class GaugePlate:
         self.contacts += 1
 
     def step(self, force: float) -> None:
-        """Advance one step with input force [N] held."""
+        """Advance one step with input force [N] held (the reference of the kernel's step)."""
+        g = self._g
         if force != 0.0:
-            if self._quiet_steps >= self._quiet_steps_needed:
+            if g[_k.G_QUIET] >= self._quiet_steps_needed:
                 self.new_contact()
-            self._quiet_steps = 0
+            g[_k.G_QUIET] = 0.0
         else:
-            self._quiet_steps += 1
-        y, yd = self.y, self.y_dot
-        self.y = self._p00 * y + self._p01 * yd + self._g0 * force
-        self.y_dot = self._p10 * y + self._p11 * yd + self._g1 * force
+            g[_k.G_QUIET] += 1.0
+        y, yd, _, _, p00, p01, p10, p11, g0, g1 = g[: _k.G_G1 + 1].tolist()
+        g[_k.G_Y] = p00 * y + p01 * yd + g0 * force
+        g[_k.G_YD] = p10 * y + p11 * yd + g1 * force
 
     @property
     def reading(self) -> float:
         """The force the gauges report [N] (before the amplifier's gain/offset): factor * y."""
-        return self.factor * self.y
+        return self.factor * float(self._g[_k.G_Y])
 
     def reset(self) -> None:
-        self.y = 0.0
-        self.y_dot = 0.0
+        self._g[_k.G_Y] = 0.0
+        self._g[_k.G_YD] = 0.0
