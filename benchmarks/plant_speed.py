@@ -1,16 +1,23 @@
 #!/usr/bin/env python3
 """Speed of the virtual rig's plant: fine-step rate and real-time factor (measures only).
 
-Integrates 2 s of simulated time at the default 10 kHz step in four situations (free swing,
-pressing on the default 1e4 N/m wall, pressing on a 1e8 N/m wall, stuck in stiction) through
-``VirtualRig.advance`` in 1 ms chunks with a sample and a DA command every 1 ms, as the server does
-for a 1 kHz loop, and prints steps per second and the real-time factor (simulated s per wall s).
+Integrates simulated time at the default 10 kHz step in five situations (free swing, pressing on
+the default 1e4 N/m wall, pressing on a 1e8 N/m wall, stuck in stiction, pressing through lagged
+amplifiers) through ``VirtualRig.advance`` in 1 ms chunks, with the compiled kernel
+(``virtual_hw.kernel``, the default) and with the pure-Python reference step
+(``plant.use_kernel = False``), in the same run, and prints steps per second, microseconds per
+plant step and the real-time factor (simulated s per wall-clock s) of each, and their ratio:
 
-    .venv/bin/python benchmarks/plant_speed.py
+* ``loop``: a DA command, ``advance(1 ms)`` and a sample every 1 ms, as the server does for a
+  1 kHz loop (the sample and the DA command are the same Python code on both sides);
+* ``plant``: ``advance(1 ms)`` only, the DA held: the time-stepping alone.
+
+    .venv/bin/python benchmarks/plant_speed.py [--seconds S]
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 
 from virtual_hw.config import validate_rig_config
@@ -18,31 +25,63 @@ from virtual_hw.plant import inverse_kinematics
 from virtual_hw.rig import VirtualRig
 
 
-def run(name: str, data: dict, volts, q0=None, seconds: float = 2.0) -> None:
-    if q0 is not None:
-        data = {**data, "plant": {**data.get("plant", {}), "q0": list(q0)}}
+def _rig(data: dict, kernel: bool) -> VirtualRig:
     rig = VirtualRig(validate_rig_config(data), seed=0)
+    rig.plant.use_kernel = kernel
+    return rig
+
+
+def measure(data: dict, volts, kernel: bool, seconds: float, loop: bool) -> tuple[float, float]:
+    """(wall-clock s per plant step, final F1 [N]) over ``seconds`` of simulated time."""
+    rig = _rig(data, kernel)
     n = round(seconds / 1e-3)
+    rig.apply_da(volts)
     t0 = time.perf_counter()
-    for _ in range(n):
-        rig.apply_da(volts)
-        rig.advance(1e-3)
-        rig.sample()
+    if loop:
+        for _ in range(n):
+            rig.apply_da(volts)
+            rig.advance(1e-3)
+            rig.sample()
+    else:
+        for k in range(n):
+            if k % 40 == 0:
+                rig.apply_da(volts)  # keep the 50 ms watchdog fed
+            rig.advance(1e-3)
     wall = time.perf_counter() - t0
-    steps = rig.step_count
-    print(
-        f"{name:<28} {steps / wall:>10.0f} steps/s  {seconds / wall:6.1f} x real time  "
-        f"({wall / steps * 1e6:.1f} us/step, F1 {rig.true_state()['F_true']:.2f} N)"
-    )
+    return wall / rig.step_count, rig.plant.force
+
+
+def _fmt(per_step: float, step_s: float = 1e-4) -> str:
+    return f"{1 / per_step:>9.0f} {per_step * 1e6:>7.2f} {step_s / per_step:>7.1f}x"
 
 
 def main() -> None:
-    near_wall = inverse_kinematics((-0.001, -0.21))
-    print("plant step 1e-4 s (10 kHz), sample + DA every 1 ms")
-    run("free swing", {}, (-0.2, -0.1))
-    run("pressing, wall 1e4 N/m", {}, (0.0, 0.1), q0=near_wall)
-    run("pressing, wall 1e8 N/m", {"wall": {"stiffness": 1e8}}, (0.0, 0.1), q0=near_wall)
-    run("stuck (torque < stiction)", {}, (-0.01, -0.01))
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=1.0, help="simulated s per measurement")
+    args = ap.parse_args()
+    near_wall = {"plant": {"q0": list(inverse_kinematics((-0.001, -0.21)))}}
+    cases = [
+        ("free swing", {}, (-0.2, -0.1)),
+        ("pressing, wall 1e4 N/m", near_wall, (0.0, 0.1)),
+        ("pressing, wall 1e8 N/m", {**near_wall, "wall": {"stiffness": 1e8}}, (0.0, 0.1)),
+        ("stuck (torque < stiction)", {}, (-0.01, -0.01)),
+        ("pressing, amps lag 2 ms", {**near_wall, "motors": {"lag_s": 0.002}}, (0.0, 0.1)),
+    ]
+    _rig({}, True)  # compile (or load from the cache) before timing
+    print(
+        f"plant step 1e-4 s (10 kHz), advance in 1 ms chunks, {args.seconds:g} s simulated each; "
+        "steps/s, us/step, x real time"
+    )
+    head = f"{'kernel':>27} {'reference':>27} {'ratio':>6}"
+    print(f"{'case':<27} {'mode':<6}{head}   F1 [N] kernel / ref")
+    for name, data, volts in cases:
+        for loop in (True, False):
+            k, fk = measure(data, volts, True, args.seconds, loop)
+            r, fr = measure(data, volts, False, args.seconds, loop)
+            print(
+                f"{name:<27} {'loop' if loop else 'plant':<6}{_fmt(k)}   {_fmt(r)} "
+                f"{r / k:>6.1f}   {fk:.3f} / {fr:.3f}"
+            )
 
 
 if __name__ == "__main__":
