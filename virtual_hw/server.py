@@ -80,6 +80,10 @@ __all__ = ["RigServer"]
 log = logging.getLogger("virtual_hw")
 
 _LOOP_TO_RIG = (p.SampleRequest, p.DaCommand, p.MaintenanceRequest)
+# flag bits as plain ints for the per-frame path (an IntFlag operation costs a microsecond)
+_RESYNC = int(p.RequestFlag.RESYNC)
+_ZERO = int(p.DaFlag.ZERO)
+_ARM = int(p.DaFlag.ARM)
 
 
 class RigServer:
@@ -297,7 +301,7 @@ class RigServer:
             self.counts["echoes"] += 1  # rig->loop frames (own frames looped back, other rigs)
 
     def _on_request(self, req: p.SampleRequest) -> None:
-        if req.flags & p.RequestFlag.RESYNC:
+        if req.flags & _RESYNC:
             if self._last_request is not None:
                 log.info("loop resynchronised (counter %d)", req.counter)
             else:
@@ -357,10 +361,10 @@ class RigServer:
 
     def _on_da(self, cmd: p.DaCommand) -> None:
         rig = self.rig
-        if cmd.flags & p.DaFlag.ZERO:
+        if cmd.flags & _ZERO:
             if self.mode == "realtime":
                 self._catch_up(self._event_time())
-            rig.apply_da_codes(cmd.codes, zero=True, arm=bool(cmd.flags & p.DaFlag.ARM))
+            rig.apply_da_codes(cmd.codes, zero=True, arm=(cmd.flags & _ARM) != 0)
             self.counts["zero_commands"] += 1
             return
         if rig.faults.drop(rig.frame_rng):
@@ -378,7 +382,7 @@ class RigServer:
         self._da_done = True
         if self.mode == "realtime":
             self._catch_up(self._event_time())
-        if rig.apply_da_codes(cmd.codes, arm=bool(cmd.flags & p.DaFlag.ARM)):
+        if rig.apply_da_codes(cmd.codes, arm=(cmd.flags & _ARM) != 0):
             self.counts["da_commands"] += 1
         else:
             self.counts["refused"] += 1

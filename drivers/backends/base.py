@@ -25,6 +25,15 @@ class BackendError(RuntimeError):
     """A backend could not be opened or an operation failed (bad data is counted, not raised)."""
 
 
+# the StatusFlag bits as plain ints (an IntFlag operation costs a microsecond or more)
+_WATCHDOG_TRIPPED = int(StatusFlag.WATCHDOG_TRIPPED)
+_SENSOR_FAULT = int(StatusFlag.SENSOR_FAULT)
+_AMPLIFIER_FAULT = int(StatusFlag.AMPLIFIER_FAULT)
+_BENCH_MODE = int(StatusFlag.BENCH_MODE)
+_LOCKSTEP = int(StatusFlag.LOCKSTEP)
+_FAULT_INJECTED = int(StatusFlag.FAULT_INJECTED)
+
+
 @dataclass(frozen=True, slots=True)
 class RigStatus:
     """Status and fault flags of the rig at a sample (SAMPLE_META); ``rx_errors`` is the number of
@@ -42,25 +51,25 @@ class RigStatus:
     def flags(self) -> int:
         """The SAMPLE_META status byte (:class:`drivers.protocol.StatusFlag`)."""
         return (
-            (StatusFlag.WATCHDOG_TRIPPED if self.watchdog_tripped else 0)
-            | (StatusFlag.SENSOR_FAULT if self.sensor_fault else 0)
-            | (StatusFlag.AMPLIFIER_FAULT if self.amplifier_fault else 0)
-            | (StatusFlag.BENCH_MODE if self.bench_mode else 0)
-            | (StatusFlag.LOCKSTEP if self.lockstep else 0)
-            | (StatusFlag.FAULT_INJECTED if self.fault_injected else 0)
+            (_WATCHDOG_TRIPPED if self.watchdog_tripped else 0)
+            | (_SENSOR_FAULT if self.sensor_fault else 0)
+            | (_AMPLIFIER_FAULT if self.amplifier_fault else 0)
+            | (_BENCH_MODE if self.bench_mode else 0)
+            | (_LOCKSTEP if self.lockstep else 0)
+            | (_FAULT_INJECTED if self.fault_injected else 0)
         )
 
     @classmethod
     def from_flags(cls, status: int, rx_errors: int = 0) -> RigStatus:
-        """Build from the SAMPLE_META status byte."""
+        """Build from the SAMPLE_META status byte (plain int masks: this runs every cycle)."""
         return cls(
-            watchdog_tripped=bool(status & StatusFlag.WATCHDOG_TRIPPED),
-            sensor_fault=bool(status & StatusFlag.SENSOR_FAULT),
-            amplifier_fault=bool(status & StatusFlag.AMPLIFIER_FAULT),
-            bench_mode=bool(status & StatusFlag.BENCH_MODE),
-            lockstep=bool(status & StatusFlag.LOCKSTEP),
-            rx_errors=rx_errors,
-            fault_injected=bool(status & StatusFlag.FAULT_INJECTED),
+            (status & _WATCHDOG_TRIPPED) != 0,
+            (status & _SENSOR_FAULT) != 0,
+            (status & _AMPLIFIER_FAULT) != 0,
+            (status & _BENCH_MODE) != 0,
+            (status & _LOCKSTEP) != 0,
+            rx_errors,
+            (status & _FAULT_INJECTED) != 0,
         )
 
     @property
