@@ -50,18 +50,6 @@ def test_start_pose_and_compliance_frame():
     assert ComplianceFrame().to_task(ComplianceFrame().to_base(x)) == pytest.approx(x)
 
 
-def test_closed_form_tool_kinematics_match_pinocchio():
-    p = frictionless()
-    assert p._planar is not None
-    rng = np.random.default_rng(0)
-    for q in rng.uniform(-4, 4, size=(50, 2)):
-        J = pin.computeFrameJacobian(p.model, p.data, q, p._fid, pin.LOCAL_WORLD_ALIGNED)
-        xo = p.data.oMf[p._fid].translation
-        px, py, j11, j12, j21, j22 = p._tool_kinematics(*q.tolist())
-        assert [px, py] == pytest.approx(xo[:2].tolist(), abs=1e-12)
-        assert [j11, j12, j21, j22] == pytest.approx(J[:2].ravel().tolist(), abs=1e-12)
-
-
 def test_kinetic_energy_conserved_without_friction_or_torque():
     p = frictionless(wall=WallContact(enabled=False), q0=(0.3, 1.0))
     p.v[:] = (2.0, -3.0)

@@ -1,10 +1,13 @@
-"""Compiled fine-step kernel of the virtual rig (numba): many plant steps in one call.
+"""The fine-step plant of the virtual rig, compiled (numba): many plant steps in one call.
 
-The same model and the same arithmetic as the pure-Python reference step
-(:meth:`virtual_hw.plant.ArmPlant._step`, :meth:`virtual_hw.wall.GaugePlate.step`,
-:meth:`virtual_hw.motors.Amplifiers.step`), with Pinocchio's CRBA / nonLinearEffects replaced by
-the closed form of a planar 2R chain (joints revolute about z, joint placements rotating about z
-only, no gravity: the arm moves in the horizontal plane, thesis Section 5.1 and eq. (2.1)).
+The one definition of the arm + wall + friction + bench-constraint step (:func:`advance`), of the
+planar chain's closed-form H, h and tool kinematics, and of the rig's amplifier + plant + gauge
+steps (:func:`rig_steps`; :meth:`virtual_hw.wall.GaugePlate.step` and
+:meth:`virtual_hw.motors.Amplifiers.step` are the Python forms of its gauge and amplifier parts).
+The same source runs two ways: compiled (the functions of this module, the default of
+:class:`virtual_hw.plant.ArmPlant`) and interpreted (:data:`interpreted`: each kernel's
+``py_func``, calling the other kernels' ``py_func`` too; ``ArmPlant(kernel=False)``), so the
+tests can check the compilation against the source and the physics against Pinocchio.
 
 Dynamics. With ``ci`` the centre of mass of link i and ``Ii`` its inertia about the vertical axis
 through ``ci`` (both in the frame of joint i), ``p1`` / ``th1`` the placement of joint 2 in the
@@ -24,17 +27,20 @@ The joint placement of joint 1 (``p0``, ``th0``) only moves the tool point, not 
 link parameters are read once from the Pinocchio model (:func:`arm_parameters`); the tests check
 H, h and the accelerations against ``crba`` / ``nonLinearEffects`` / ``aba``.
 
-Integration, contact, friction and constraints: exactly the algorithm documented in
-:mod:`virtual_hw.plant` (semi-implicit Euler; backward-Euler contact force through the arm's
-mobility, clamped <= 0; Karnopp stick-slip with up to 8 passes of the stick / break-away /
-zero-crossing logic; HELD / SPUN bench constraints). Units: SI (rad, rad/s, N m, N, m, s).
+Integration, contact, friction and constraints (:func:`advance`, given H, h and the tool
+Jacobian, from the closed form or, for a chain that is not planar about z, from Pinocchio): the
+algorithm documented in :mod:`virtual_hw.plant` (semi-implicit Euler; backward-Euler contact
+force through the arm's mobility, clamped <= 0; Karnopp stick-slip with up to 8 passes of the
+stick / break-away / zero-crossing logic; HELD / SPUN bench constraints). Units: SI (rad, rad/s,
+N m, N, m, s).
 
 State lives in small float64 arrays owned by the Python objects (layouts: the ``X_*``, ``P_*``,
 ``A_*`` and ``G_*`` indices below), so ``plant.q``, ``plant.v``, ``gauge.y``, ``amps.torque`` are
 views of, or properties over, the very memory the kernel writes. Randomness stays in Python:
 :func:`rig_steps` returns right after the step in which the gauge sees a new contact (flag
 ``G_NEW``), so the caller draws the unrepeatability factor from its seeded generator in the same
-order as the reference path (the factor only scales the reading, never the dynamics).
+order as :meth:`virtual_hw.wall.GaugePlate.step` (the factor only scales the reading, never the
+dynamics).
 
 Compilation: numba compiles on first call and caches the machine code on disk (``cache=True``,
 in ``__pycache__``); :func:`ensure_compiled` does that once per process and logs one warning
@@ -45,19 +51,25 @@ from __future__ import annotations
 
 import logging
 import math
+import types
 
 import numpy as np
 from numba import njit
 from numba.core import event
+from numba.core.dispatcher import Dispatcher
 
 __all__ = [
+    "advance",
     "arm_parameters",
+    "dynamics",
     "ensure_compiled",
     "forward_dynamics",
+    "interpreted",
     "mass_matrix",
     "nonlinear_effects",
     "plant_steps",
     "rig_steps",
+    "tool_kinematics",
 ]
 
 log = logging.getLogger(__name__)
@@ -94,8 +106,8 @@ N_G = 11
 
 def arm_parameters(model, frame_id: int) -> np.ndarray | None:
     """Kernel parameters of the arm (``P_H11C`` .. ``P_P2Y`` filled, the rest 0) read from a
-    Pinocchio model, or None if the chain is not planar about z (then only the reference step
-    applies).
+    Pinocchio model, or None if the chain is not planar about z (then the plant takes H, h and
+    the tool Jacobian from Pinocchio and steps with the interpreted :func:`advance`).
 
     Planar: both joints revolute about z, the joint placements and the tool frame's placement
     rotate about z only, and the tool frame hangs on joint 2. Only the inertias about z and the
@@ -130,22 +142,47 @@ def arm_parameters(model, frame_id: int) -> np.ndarray | None:
     return p
 
 
-# -- closed-form dynamics (also used by the tests against Pinocchio) ----------------------------
+# -- closed-form dynamics and kinematics (also used by the tests against Pinocchio) -------------
+@njit(cache=True)
+def dynamics(
+    q1: float, v0: float, v1: float, p: np.ndarray
+) -> tuple[float, float, float, float, float]:
+    """(H11, H12, H22) [kg m^2] and the Coriolis / centrifugal torques h = C(q, q_dot) q_dot
+    (h1, h2) [N m] (no gravity) at elbow angle ``q1`` (joint 2, rad; H and h do not depend on q0)
+    and joint velocities (v0, v1) [rad/s]."""
+    phi = p[P_TH1] + q1
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    md = p[P_E] * cphi + p[P_F] * sphi  # m2 D
+    mdp = p[P_F] * cphi - p[P_E] * sphi  # m2 D'
+    m11 = p[P_H22C]
+    return p[P_H11C] + 2.0 * md, m11 + md, m11, mdp * (2.0 * v0 * v1 + v1 * v1), -mdp * v0 * v0
+
+
 @njit(cache=True)
 def mass_matrix(q1: float, p: np.ndarray) -> tuple[float, float, float]:
-    """(H11, H12, H22) [kg m^2] at elbow angle ``q1`` (joint 2, rad; H does not depend on q0)."""
-    phi = p[P_TH1] + q1
-    md = p[P_E] * math.cos(phi) + p[P_F] * math.sin(phi)  # m2 D
-    m11 = p[P_H22C]
-    return p[P_H11C] + 2.0 * md, m11 + md, m11
+    """(H11, H12, H22) [kg m^2] at elbow angle ``q1`` (see :func:`dynamics`)."""
+    m00, m01, m11, _, _ = dynamics(q1, 0.0, 0.0, p)
+    return m00, m01, m11
 
 
 @njit(cache=True)
 def nonlinear_effects(q1: float, v0: float, v1: float, p: np.ndarray) -> tuple[float, float]:
-    """Coriolis / centrifugal torques h = C(q, q_dot) q_dot [N m] (no gravity)."""
-    phi = p[P_TH1] + q1
-    mdp = p[P_F] * math.cos(phi) - p[P_E] * math.sin(phi)  # m2 D'
-    return mdp * (2.0 * v0 * v1 + v1 * v1), -mdp * v0 * v0
+    """Coriolis / centrifugal torques h = C(q, q_dot) q_dot [N m] (see :func:`dynamics`)."""
+    _, _, _, b0, b1 = dynamics(q1, v0, v1, p)
+    return b0, b1
+
+
+@njit(cache=True)
+def _mobility(m00: float, m01: float, m11: float, c0: bool, c1: bool) -> tuple[float, float, float]:
+    """(W11, W12, W22): W = H_FF^-1 padded with zeros, for joints constrained (c0, c1) or free."""
+    if c0 and c1:
+        return 0.0, 0.0, 0.0
+    if c0:
+        return 0.0, 0.0, 1.0 / m11
+    if c1:
+        return 1.0 / m00, 0.0, 0.0
+    det = m00 * m11 - m01 * m01
+    return m11 / det, -m01 / det, m00 / det
 
 
 @njit(cache=True)
@@ -153,18 +190,60 @@ def forward_dynamics(
     q1: float, v0: float, v1: float, t0: float, t1: float, p: np.ndarray
 ) -> tuple[float, float]:
     """q_ddot = H^-1 (tau - h) [rad/s^2] for joint torques (t0, t1) [N m], both joints free."""
-    m00, m01, m11 = mass_matrix(q1, p)
-    b0, b1 = nonlinear_effects(q1, v0, v1, p)
+    m00, m01, m11, b0, b1 = dynamics(q1, v0, v1, p)
+    w00, w01, w11 = _mobility(m00, m01, m11, False, False)
     g0, g1 = t0 - b0, t1 - b1
-    det = m00 * m11 - m01 * m01
-    return (m11 * g0 - m01 * g1) / det, (m00 * g1 - m01 * g0) / det
+    return w00 * g0 + w01 * g1, w01 * g0 + w11 * g1
+
+
+@njit(cache=True)
+def tool_kinematics(
+    q0: float, q1: float, p: np.ndarray
+) -> tuple[float, float, float, float, float, float]:
+    """Tool point (xo1, xo2) [m] and Jacobian rows (J11, J12, J21, J22) [m/rad], base frame:
+    xo = p0 + R(th0 + q0) p1 + R(th0 + th1 + q0 + q1) p2."""
+    a1 = p[P_TH0] + q0
+    a2 = a1 + p[P_TH1] + q1
+    c1, s1 = math.cos(a1), math.sin(a1)
+    c2, s2 = math.cos(a2), math.sin(a2)
+    p1x, p1y, p2x, p2y = p[P_P1X], p[P_P1Y], p[P_P2X], p[P_P2Y]
+    r1x, r1y = c1 * p1x - s1 * p1y, s1 * p1x + c1 * p1y
+    r2x, r2y = c2 * p2x - s2 * p2y, s2 * p2x + c2 * p2y
+    return p[P_P0X] + r1x + r2x, p[P_P0Y] + r1y + r2y, -(r1y + r2y), -r2y, r1x + r2x, r2x
 
 
 # -- one fine step -------------------------------------------------------------------------------
 @njit(cache=True)
-def _plant_step(
+def _coulomb(constrained: bool, brk: float, fc: float, v: float) -> float:
+    """Coulomb torque on a joint [N m]: 0 if constrained, ``brk`` fc when breaking away in the
+    direction ``brk`` (+-1), else -fc sgn(v)."""
+    if constrained:
+        return 0.0
+    if brk != 0.0:
+        return brk * fc
+    return -fc if v > 0.0 else (fc if v < 0.0 else 0.0)
+
+
+@njit(cache=True)
+def _stick_ratio(r: float, fs: float) -> float:
+    """|r| / fs: the friction torque r [N m] a stuck joint needs, in units of its stiction."""
+    if fs > 0:
+        return abs(r) / fs
+    return math.inf if r != 0 else 0.0
+
+
+@njit(cache=True)
+def _next_v(pres: bool, vp: float, s: bool, v: float, h: float, qdd: float) -> float:
+    """Velocity at the end of the step: prescribed, stuck (0) or v + h q_ddot."""
+    return vp if pres else (0.0 if s else v + h * qdd)
+
+
+@njit(cache=True)
+def advance(
     x: np.ndarray,
     p: np.ndarray,
+    dyn: tuple[float, float, float, float, float],
+    tool: tuple[float, float, float, float, float, float],
     tm0: float,
     tm1: float,
     mode0: int,
@@ -172,19 +251,14 @@ def _plant_step(
     tgt0: float,
     tgt1: float,
 ) -> None:
-    """One semi-implicit Euler step of :meth:`virtual_hw.plant.ArmPlant._step` (same algorithm)."""
+    """One semi-implicit Euler step of the state ``x`` with motor torques (tm0, tm1) [N m], the
+    bench constraints (``mode``, ``tgt``) and the arm's (H11, H12, H22, h1, h2) ``dyn`` and tool
+    point and Jacobian ``tool`` (as :func:`tool_kinematics`; unused when the wall is off) at the
+    state's q and q_dot: the contact, friction and constraint algorithm of :mod:`virtual_hw.plant`.
+    """
     h = p[P_H]
     q0, q1, v0, v1 = x[X_Q0], x[X_Q1], x[X_V0], x[X_V1]
-    # dynamics: H and h of the planar chain
-    phi = p[P_TH1] + q1
-    cphi, sphi = math.cos(phi), math.sin(phi)
-    md = p[P_E] * cphi + p[P_F] * sphi
-    mdp = p[P_F] * cphi - p[P_E] * sphi
-    m11 = p[P_H22C]
-    m01 = m11 + md
-    m00 = p[P_H11C] + 2.0 * md
-    b0 = mdp * (2.0 * v0 * v1 + v1 * v1)
-    b1 = -mdp * v0 * v0
+    m00, m01, m11, b0, b1 = dyn
     tau0 = tm0 - b0 - p[P_CV0] * v0
     tau1 = tm1 - b1 - p[P_CV1] * v1
 
@@ -192,24 +266,12 @@ def _plant_step(
     x1 = j0 = j1 = 0.0
     k = d = 0.0
     if p[P_WALL] != 0.0:
-        # tool point and Jacobian (base frame), as ArmPlant._tool_kinematics
-        a1 = p[P_TH0] + q0
-        a2 = a1 + p[P_TH1] + q1
-        c1, s1 = math.cos(a1), math.sin(a1)
-        c2, s2 = math.cos(a2), math.sin(a2)
-        p1x, p1y, p2x, p2y = p[P_P1X], p[P_P1Y], p[P_P2X], p[P_P2Y]
-        r1x, r1y = c1 * p1x - s1 * p1y, s1 * p1x + c1 * p1y
-        r2x, r2y = c2 * p2x - s2 * p2y, s2 * p2x + c2 * p2y
-        px = p[P_P0X] + r1x + r2x
-        py = p[P_P0Y] + r1y + r2y
-        ja0 = -(r1y + r2y)
-        ja1 = -r2y
-        jb0 = r1x + r2x
-        jb1 = r2x
+        px, py, ja0, ja1, jb0, jb1 = tool
         cb, sb = p[P_CB], p[P_SB]
         x1 = p[P_CO0] + cb * px - sb * py
         j0 = cb * ja0 - sb * jb0
         j1 = cb * ja1 - sb * jb1
+        # candidate for contact: inside, or would get inside within the step at this speed
         xd1 = j0 * v0 + j1 * v1
         contact = x1 > 0.0 or x1 + 2.0 * h * xd1 > 0.0
         k, d = p[P_K], p[P_D]
@@ -227,39 +289,15 @@ def _plant_step(
     crossing_checked = False
     F = 0.0
     qdd0 = qdd1 = 0.0
-    n0 = n1 = 0.0
     for _ in range(8):
         c0 = pres0 or s0
         c1 = pres1 or s1
-        # friction on free joints
-        if c0:
-            f0 = 0.0
-        elif brk0 != 0.0:
-            f0 = brk0 * fc0
-        else:
-            f0 = -fc0 if v0 > 0.0 else (fc0 if v0 < 0.0 else 0.0)
-        if c1:
-            f1 = 0.0
-        elif brk1 != 0.0:
-            f1 = brk1 * fc1
-        else:
-            f1 = -fc1 if v1 > 0.0 else (fc1 if v1 < 0.0 else 0.0)
-        # mobility W = H_FF^-1 padded with zeros
-        if c0 and c1:
-            w00 = w01 = w11 = 0.0
-        elif c0:
-            w00 = w01 = 0.0
-            w11 = 1.0 / m11
-        elif c1:
-            w11 = w01 = 0.0
-            w00 = 1.0 / m00
-        else:
-            det = m00 * m11 - m01 * m01
-            w00, w01, w11 = m11 / det, -m01 / det, m00 / det
-        g0 = tau0 + f0
-        g1 = tau1 + f1
+        w00, w01, w11 = _mobility(m00, m01, m11, c0, c1)
+        g0 = tau0 + _coulomb(c0, brk0, fc0, v0)
+        g1 = tau1 + _coulomb(c1, brk1, fc1, v1)
         F = 0.0
         if contact:
+            # backward-Euler contact force through the mobility, clamped <= 0
             vn0 = vp0 if c0 else v0 + h * (w00 * g0 + w01 * g1)
             vn1 = vp1 if c1 else v1 + h * (w01 * g0 + w11 * g1)
             a0 = j0 * vn0 + j1 * vn1
@@ -278,12 +316,12 @@ def _plant_step(
             worst, ratio, rsign = -1, 1.0, 0.0
             if s0:
                 r0 = m00 * qdd0 + m01 * qdd1 - (tau0 + j0 * F if contact else tau0)
-                rr = abs(r0) / fs0 if fs0 > 0 else (math.inf if r0 != 0 else 0.0)
+                rr = _stick_ratio(r0, fs0)
                 if rr > ratio:
                     worst, ratio, rsign = 0, rr, math.copysign(1.0, r0)
             if s1:
                 r1 = m01 * qdd0 + m11 * qdd1 - (tau1 + j1 * F if contact else tau1)
-                rr = abs(r1) / fs1 if fs1 > 0 else (math.inf if r1 != 0 else 0.0)
+                rr = _stick_ratio(r1, fs1)
                 if rr > ratio:
                     worst, ratio, rsign = 1, rr, math.copysign(1.0, r1)
             if worst == 0:
@@ -292,10 +330,11 @@ def _plant_step(
             if worst == 1:
                 s1, brk1 = False, rsign
                 continue
-        n0 = vp0 if pres0 else (0.0 if s0 else v0 + h * qdd0)
-        n1 = vp1 if pres1 else (0.0 if s1 else v1 + h * qdd1)
+        # zero-crossing check (once): a slipping joint that would reverse becomes a candidate
         if not crossing_checked:
             crossing_checked = True
+            n0 = _next_v(pres0, vp0, s0, v0, h, qdd0)
+            n1 = _next_v(pres1, vp1, s1, v1, h, qdd1)
             flip0 = not c0 and brk0 == 0.0 and cs0 and v0 * n0 < 0.0
             flip1 = not c1 and brk1 == 0.0 and cs1 and v1 * n1 < 0.0
             if flip0 or flip1:
@@ -303,8 +342,8 @@ def _plant_step(
                 s1 = s1 or flip1
                 continue
         break
-    n0 = vp0 if pres0 else (0.0 if s0 else v0 + h * qdd0)
-    n1 = vp1 if pres1 else (0.0 if s1 else v1 + h * qdd1)
+    n0 = _next_v(pres0, vp0, s0, v0, h, qdd0)
+    n1 = _next_v(pres1, vp1, s1, v1, h, qdd1)
     x[X_S0] = 1.0 if s0 else 0.0
     x[X_S1] = 1.0 if s1 else 0.0
     if s0 or pres0:
@@ -323,6 +362,9 @@ def _plant_step(
 
 
 # -- many steps ----------------------------------------------------------------------------------
+_NO_TOOL = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
 @njit(cache=True)
 def plant_steps(
     n: int,
@@ -335,9 +377,13 @@ def plant_steps(
     tgt0: float,
     tgt1: float,
 ) -> None:
-    """``n`` plant steps with the motor torques (tm0, tm1) [N m] held (``ArmPlant.step``)."""
+    """``n`` plant steps with the motor torques (tm0, tm1) [N m] held (``ArmPlant.step``): the
+    closed-form :func:`dynamics` and :func:`tool_kinematics`, then :func:`advance`."""
     for _ in range(n):
-        _plant_step(x, p, tm0, tm1, mode0, mode1, tgt0, tgt1)
+        q1 = x[X_Q1]
+        dyn = dynamics(q1, x[X_V0], x[X_V1], p)
+        tool = tool_kinematics(x[X_Q0], q1, p) if p[P_WALL] != 0.0 else _NO_TOOL
+        advance(x, p, dyn, tool, tm0, tm1, mode0, mode1, tgt0, tgt1)
 
 
 @njit(cache=True)
@@ -369,7 +415,7 @@ def rig_steps(
         else:
             a[A_TAU0] += alpha * (a[A_TGT0] - a[A_TAU0])
             a[A_TAU1] += alpha * (a[A_TGT1] - a[A_TAU1])
-        _plant_step(x, p, a[A_TAU0], a[A_TAU1], mode0, mode1, tgt0, tgt1)
+        plant_steps(1, x, p, a[A_TAU0], a[A_TAU1], mode0, mode1, tgt0, tgt1)
         # gauge plate (GaugePlate.step)
         f = x[X_F] + press
         new = False
@@ -420,3 +466,25 @@ def ensure_compiled() -> None:
         plant_steps(0, x, p, 0.0, 0.0, FREE, FREE, 0.0, 0.0)
         rig_steps(0, x, p, a, g, 0.0, FREE, FREE, 0.0, 0.0)
     _compiled = True
+
+
+# -- the same source, interpreted ----------------------------------------------------------------
+def _interpreted_twins() -> types.SimpleNamespace:
+    """The ``py_func`` of every kernel above, rebound to a copy of this module's globals in which
+    the kernels are these twins too: a twin runs interpreted all the way down (no compiled code,
+    no compilation), on the same arrays."""
+    scope = dict(globals())
+    twins = {}
+    for name, obj in scope.items():
+        if isinstance(obj, Dispatcher):
+            f = obj.py_func
+            twin = types.FunctionType(f.__code__, scope, f.__name__, f.__defaults__, f.__closure__)
+            twin.__doc__, twin.__qualname__ = f.__doc__, f.__qualname__
+            twins[name] = twin
+    scope.update(twins)
+    return types.SimpleNamespace(**twins)
+
+
+#: the kernels as pure Python (``interpreted.plant_steps``, ``interpreted.rig_steps``, ...):
+#: the same source as the compiled functions, run by the interpreter
+interpreted = _interpreted_twins()
