@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -31,6 +30,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+
+from drivers.host.ports import free_tcp_port
 
 #: zenoh tx queue of both ends (virtual-hw uses the same, virtual_hw.cli.ZENOH_TX_JSON5)
 ZENOH_TX = (
@@ -42,10 +43,6 @@ ECHO_REPLY_ID = 0x110
 
 
 # -- carriers --------------------------------------------------------------------------------------
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def carrier(transport: str, name: str) -> dict:
@@ -55,7 +52,7 @@ def carrier(transport: str, name: str) -> dict:
 
         cfg = free_udp_multicast_config()
         return {"transport": transport, "bus": cfg, "channel": cfg["channel"], "port": cfg["port"]}
-    ep = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     return {
         "transport": transport,
         "bus": {"interface": "zenoh", "channel": name, "connect": ep, "config_json5": ZENOH_TX},

@@ -39,7 +39,7 @@ The procedures, in the order :func:`default_procedures` runs them (each may use 
     term below, i.e. tacho noise, which would dilute an ordinary least-squares slope), and the
     amplifier ratio of ``DA_convert`` (``V = -ratio tau``) is ``-1/a`` averaged over contacts.
     F1 and q come from the calibrated gauge and potentiometers and J from
-    :class:`rig.model.NominalArm`; velocity feedback from the calibrated tacho damps the
+    :class:`rig.control.model.NominalArm`; velocity feedback from the calibrated tacho damps the
     lightly-damped contact (a damping torque ``-c q_dot``, zero at rest, so it does not bias the
     static balance). Because every contact draws a new gauge factor, the ratio is only as good
     as ``unrepeatability / sqrt(contacts)``: the result states that uncertainty.
@@ -370,7 +370,7 @@ class Context:
     def arm(self):
         """The nominal arm (Appendix D geometry l1 = 0.30 m, l2 = 0.27 m, compliance frame)."""
         if self._arm is None:
-            from rig.model import NominalArm
+            from rig.control.model import NominalArm
 
             self._arm = NominalArm()
         return self._arm

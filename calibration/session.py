@@ -36,6 +36,7 @@ from calibration.procedures import (
     SignalResult,
 )
 from drivers.calibration_file import Calibration, default_calibration, parse_calibration
+from drivers.host.ports import free_tcp_port
 from drivers.signals import SIGNALS as FILE_SIGNALS
 
 
@@ -78,7 +79,7 @@ class RigConnection:
         if self.transport == "zenoh":
             if self.endpoint:
                 return self
-            return replace(self, endpoint=f"tcp/127.0.0.1:{_free_tcp_port()}")
+            return replace(self, endpoint=f"tcp/127.0.0.1:{free_tcp_port()}")
         if self.can_interface == "udp_multicast" and (not self.can_channel or not self.can_port):
             from drivers.backends.can_backend import free_udp_multicast_config
 
@@ -91,7 +92,7 @@ class RigConnection:
         return self
 
     def backend_options(self) -> dict[str, Any]:
-        """Keywords for :func:`drivers.backends.load_backend` (as ``rig.loop.backend_options``)."""
+        """Keywords for :func:`drivers.backends.load_backend`."""
         opts: dict[str, Any] = {}
         if self.backend == "can":
             if self.transport == "zenoh":
@@ -143,17 +144,6 @@ class RigConnection:
         )
         who = "rig already running" if self.connect else f"virtual rig ({self.mode})"
         return f"can over {where}, {who}"
-
-
-def _free_tcp_port() -> int:
-    import socket
-
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-    finally:
-        s.close()
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)

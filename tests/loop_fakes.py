@@ -135,7 +135,7 @@ class VirtualHw:
         self.log = log
         self._fh = open(log, "wb")  # noqa: SIM115
         # like the rig `rig run` starts: SCHED_FIFO when permitted (hardware answers on time)
-        from rig.run_cli import _child_preexec
+        from rig.connection.processes import _child_preexec
 
         self.proc = subprocess.Popen(
             cmd,

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from rig.cli import app
 from rig.config import ConfigError, load_config
-from rig.sim import appendix_b
+from rig.thesis import appendix_b
 
 runner = CliRunner()
 

@@ -146,8 +146,8 @@ def test_scripted_calibration_recovers_the_true_scaling(calibration_file, truth)
 def _true_force_error(run_dir: Path, gauge: tuple[float, float]) -> tuple[float, float]:
     """Mean contact-force error of a run against a perfectly calibrated gauge, and the mean
     force after the first impact that gauge reads."""
-    from rig.metrics import compute_metrics
-    from rig.runlog import read_run
+    from rig.results.metrics import compute_metrics
+    from rig.run.runlog import read_run
 
     data = read_run(run_dir)
     cols = dict(data.columns)

@@ -31,7 +31,7 @@ from calibration.procedures import (
     run_procedure,
 )
 from calibration.prompts import ConsoleOperator, QueueOperator, ScriptedOperator
-from drivers.backends.sim_backend import SimBackend
+from virtual_hw.sim_backend import SimBackend
 
 OFF_NOMINAL = {
     "sensors.F1.gain_error": 0.08,

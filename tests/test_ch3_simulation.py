@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from rig.config import load_config
-from rig.sim import chapter3
+from rig.thesis import chapter3
 
 
 def _config(*overrides: str) -> chapter3.Config:

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from rig.config import load_config
-from rig.sim import chapter4
+from rig.thesis import chapter4
 
 pytestmark = pytest.mark.slow
 

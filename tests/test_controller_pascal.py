@@ -15,8 +15,8 @@ import math
 import numpy as np
 import pytest
 
-from rig.controller import AdaptiveSlidingModeController
-from rig.params import ControllerParams
+from rig.control.controller import AdaptiveSlidingModeController
+from rig.control.params import ControllerParams
 
 
 class PascalController:

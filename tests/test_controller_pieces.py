@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from rig.controller import (
+from rig.control.controller import (
     NEVER,
     AdaptiveSlidingModeController,
     Phi_dot,
@@ -24,7 +24,7 @@ from rig.controller import (
     sat,
     sliding_variable,
 )
-from rig.params import ControllerParams
+from rig.control.params import ControllerParams
 
 DT = 1.0 / 128  # exact in binary, so gate delays compare exactly
 

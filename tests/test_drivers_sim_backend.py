@@ -1,4 +1,4 @@
-"""drivers.backends.sim_backend: the virtual rig in-process through the wire codec (lockstep)."""
+"""virtual_hw.sim_backend: the virtual rig in-process through the wire codec (lockstep)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("virtual_hw.rig")
 
 from drivers.backends import load_backend
-from drivers.backends.sim_backend import SimBackend
 from drivers.card import code_to_volts, volts_to_code
 from drivers.signals import SignalMap
+from virtual_hw.sim_backend import SimBackend
 
 
 def _run(b, n, da=(0.0, 0.0), step=0.001):

@@ -1,11 +1,11 @@
-"""rig.export: CSV, Parquet and Appendix D's control.dat from run columns."""
+"""rig.results.export: CSV, Parquet and Appendix D's control.dat from run columns."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from rig.export import CONTROL_DAT_COLUMNS, export
+from rig.results.export import CONTROL_DAT_COLUMNS, export
 
 
 def _cols(n: int = 5) -> dict[str, np.ndarray]:

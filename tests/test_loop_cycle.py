@@ -1,4 +1,4 @@
-"""The control cycle (rig.loop): Appendix D's order, dt from the hardware, accounting, pacing."""
+"""The control cycle (rig.run.loop): Appendix D's order, dt from the hardware, accounting."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from loop_fakes import RigFake
 
-from rig.experiment import load_experiment
-from rig.loop import DeadlineClock, pose_for_task_point, record_layout, run_loop
-from rig.model import NominalArm
-from rig.runlog import RecordRing, columns_from_rows
+from rig.control.model import NominalArm
+from rig.run.experiment import load_experiment
+from rig.run.loop import DeadlineClock, pose_for_task_point, record_layout, run_loop
+from rig.run.runlog import RecordRing, columns_from_rows
 
 
 def _cfg(*sets: str, rate: float = 500.0, duration: float = 0.6):
@@ -26,7 +26,7 @@ def _run(cfg, be, spy=None):
     events: list = []
     try:
         if spy is not None:
-            import rig.loop as loop_mod
+            import rig.run.loop as loop_mod
 
             orig = loop_mod.ControlLoop.__init__
 

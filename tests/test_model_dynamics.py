@@ -1,4 +1,4 @@
-"""rig.model inverse dynamics (2.5) against Pinocchio RNEA and a port of Appendix D u_to_tau."""
+"""rig.control.model inverse dynamics (2.5) vs Pinocchio RNEA and a port of Appendix D u_to_tau."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from rig.model import ArmParameters, NominalArm
+from rig.control.model import ArmParameters, NominalArm
 
 BETA = -math.pi / 2
 
@@ -145,7 +145,7 @@ def test_closed_form_per_cycle_path_matches_pinocchio(params):
 
 
 def test_closed_form_torque_refuses_a_singular_configuration():
-    from rig.model import SingularConfigurationError
+    from rig.control.model import SingularConfigurationError
 
     with pytest.raises(SingularConfigurationError, match="singular"):
         NominalArm().torque(1.0, 1e-4, 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -1,4 +1,4 @@
-"""rig.model kinematics: Appendix D JointToTask / u_to_tau closed forms and finite differences."""
+"""rig.control.model kinematics: Appendix D JointToTask/u_to_tau closed forms, finite diffs."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rig.model import ArmParameters, ComplianceFrame, NominalArm, SingularConfigurationError
+from rig.control.model import ArmParameters, ComplianceFrame, NominalArm, SingularConfigurationError
 
 L1, L2 = 0.30, 0.27
 BETA = -math.pi / 2

@@ -7,7 +7,7 @@ from pydantic import ValidationError
 from typer.testing import CliRunner
 
 from rig.config import ConfigError, load_config
-from rig.params import ControllerParams
+from rig.control.params import ControllerParams
 
 
 def _message(**kw) -> str:
@@ -77,7 +77,7 @@ def test_projection_off_allows_theta_outside_bounds():
 
 
 def test_config_loader_reports_key_and_reason(tmp_path):
-    from rig.sim.chapter4 import Config
+    from rig.thesis.chapter4 import Config
 
     with pytest.raises(ConfigError) as err:
         load_config(Config, None, ["rho=60"])

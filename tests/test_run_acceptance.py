@@ -28,8 +28,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.run_cli import execute_run, resolve_config
-from rig.runlog import read_run
+from rig.run.experiment import resolve_config
+from rig.run.runlog import read_run
+from rig.run.supervise import execute_run
 
 pytestmark = pytest.mark.slow
 

@@ -11,7 +11,7 @@ from loop_fakes import RigRun, read_json
 from typer.testing import CliRunner
 
 from rig.cli import app
-from rig.export import CONTROL_DAT_COLUMNS
+from rig.results.export import CONTROL_DAT_COLUMNS
 
 FREE = [
     "--set", "trajectory.kind=expression",
@@ -133,7 +133,7 @@ def test_export_formats(finished_run, tmp_path):
 
 
 def test_run_log_has_the_config_calibration_hash_and_events(finished_run):
-    from rig.runlog import read_run
+    from rig.run.runlog import read_run
 
     log = read_run(finished_run)
     assert log.complete

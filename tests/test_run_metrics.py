@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rig.metrics import compute_metrics, summary_lines
+from rig.results.metrics import compute_metrics, summary_lines
 
 
 def _circle_run(rate=1000.0, duration=12.0, F_ss=-3.0, noise=0.0, track_err=2e-4, seed=0):
@@ -101,7 +101,7 @@ def test_empty_run():
 
 
 def test_realtime_verdict_says_plainly_when_the_rate_was_not_held():
-    from rig.metrics import realtime_verdict, summary_lines
+    from rig.results.metrics import realtime_verdict, summary_lines
 
     bad = {"rate_hz": 250.0, "achieved_rate_hz": 211.0, "duration_s": 6.8,
            "deadline_misses": 277, "missed_samples": 3, "compute_p99_us": 3800.0}  # fmt: skip

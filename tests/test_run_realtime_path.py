@@ -20,8 +20,8 @@ import can
 import pytest
 
 from drivers import protocol as p
-from rig.experiment import ExperimentConfig
-from rig.run_cli import keep_off_cpus, plan_cpus, resolve_config, virtual_hw_command
+from rig.connection.virtual_rig import keep_off_cpus, plan_cpus, virtual_hw_command
+from rig.run.experiment import ExperimentConfig, resolve_config
 from virtual_hw.rig import VirtualRig
 from virtual_hw.server import RigServer
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from loop_fakes import RigFake
 
-from rig.experiment import ExperimentConfig, SafetySection, load_experiment
-from rig.loop import run_loop
-from rig.safety import SafetyStop, SafetySupervisor
+from rig.run.experiment import ExperimentConfig, SafetySection, load_experiment
+from rig.run.loop import run_loop
+from rig.run.safety import SafetyStop, SafetySupervisor
 
 
 def _cfg(*sets: str, rate: float = 500.0, duration: float = 1.5) -> ExperimentConfig:

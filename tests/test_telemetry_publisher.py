@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from loop_fakes import free_tcp_port
 
-from rig import telemetry as tm
-from rig.experiment import ExperimentConfig
-from rig.loop import record_layout
+from rig.run import telemetry as tm
+from rig.run.experiment import ExperimentConfig
+from rig.run.loop import record_layout
 
 CONTRACT = {"t", "x_r", "x", "F1", "F_d", "tau", "u", "k_hat", "rate_hz", "misses", "faults",
             "state"}  # fmt: skip
@@ -100,7 +100,8 @@ def test_unusable_endpoint_switches_telemetry_off():
 
 @pytest.mark.slow
 def test_a_run_publishes_telemetry_to_a_remote_listener(tmp_path):
-    from rig.run_cli import execute_run, resolve_config
+    from rig.run.experiment import resolve_config
+    from rig.run.supervise import execute_run
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     got, close = _collect(endpoint, mode="listen")  # a UI on "another machine", listening

@@ -1,4 +1,4 @@
-"""rig.trajectory: derivatives against finite differences, the Appendix B spline, the joins."""
+"""rig.control.trajectory: derivatives vs finite differences, the Appendix B spline, the joins."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rig.trajectory import (
+from rig.control.trajectory import (
     Chapter3Reference,
     Trajectory,
     chapter3_test_reference,

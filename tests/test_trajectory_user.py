@@ -1,4 +1,4 @@
-"""rig.trajectory user trajectories: tabulated (cubic spline) and expression (safe evaluation)."""
+"""rig.control.trajectory user trajectories: tabulated (cubic spline), expression (safe eval)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rig.trajectory import expression, tabulated
+from rig.control.trajectory import expression, tabulated
 
 
 def test_tabulated_reproduces_a_smooth_signal_and_its_derivatives():

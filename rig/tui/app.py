@@ -34,6 +34,7 @@ from textual.binding import Binding
 
 from calibration.procedures import CalibrationReport, Context, SignalResult
 from calibration.session import RigConnection
+from drivers.host.ports import free_tcp_port
 from rig.tui.link import LiveSnapshot, RigWorker, VirtualRigHandle
 from rig.tui.runs import RunController, RunHistory, TelemetryListener
 from rig.tui.screens import CalibrateScreen, ConnectScreen, RunScreen, RunsScreen
@@ -57,17 +58,6 @@ def quick_overrides() -> dict[str, dict[str, Any]]:
         "tau1": {"contacts": 10, "tolerance": motor},
         "tau2": {"contacts": 10, "tolerance": motor},
     }
-
-
-def _free_tcp_port() -> int:
-    import socket
-
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-    finally:
-        s.close()
 
 
 class RigTui(App):
@@ -126,7 +116,7 @@ class RigTui(App):
         self.last_calibration: Path | None = calibration
         self.cal_out = Path(cal_out)
         self.runs_dir = Path(runs_dir)
-        self.telemetry_endpoint = telemetry_endpoint or f"tcp/127.0.0.1:{_free_tcp_port()}"
+        self.telemetry_endpoint = telemetry_endpoint or f"tcp/127.0.0.1:{free_tcp_port()}"
         self.auto_connect = auto_connect
         self.procedure_overrides = quick_overrides() if quick else {}
         self.experiment = experiment

@@ -32,7 +32,8 @@ FIELDS = ("t", "x_r", "x", "F1", "F_d", "tau", "u", "k_hat", "rate_hz", "misses"
 class TelemetryListener:
     """A Zenoh session listening on ``endpoint``; runs connect their publishers to it.
 
-    Messages (JSON dicts, ``rig.telemetry``) are kept in a bounded deque; :meth:`drain` hands the
+    Messages (JSON dicts, ``rig.run.telemetry``) are kept in a bounded deque; :meth:`drain` hands
+    the
     new ones to the UI thread.
     """
 
@@ -45,7 +46,7 @@ class TelemetryListener:
         self.error: str | None = None
 
     def start(self) -> bool:
-        from rig.telemetry import subscribe
+        from rig.run.telemetry import subscribe
 
         try:
             self._close = subscribe(self.endpoint, self._on, mode="listen")

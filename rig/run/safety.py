@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.experiment import SafetySection
+from rig.run.experiment import SafetySection
 
 #: the +-9.99 V clamp of Appendix D.1 ``DA_convert``
 DA_CLAMP_V = 9.99
@@ -96,7 +96,7 @@ _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 class SignalWaiter:
     """SIGINT / SIGTERM taken by a ``signal.sigwait`` thread, not by a Python handler.
 
-    For a process's entry point (``python -m rig.loop``): construct it first, before any other
+    For a process's entry point (``python -m rig.run.loop``): construct it first, before any other
     thread exists (threads inherit the blocked mask; a carrier's threads start when the bus
     opens). Why: a Python-level handler runs in the main thread, which spends the run inside
     ``bus.recv(timeout)``; with the Zenoh bus that is ``queue.SimpleQueue.get(timeout)``, and on
@@ -285,7 +285,7 @@ class SafetySupervisor:
         name = type(exc).__name__
         tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
         try:
-            from rig.model import SingularConfigurationError
+            from rig.control.model import SingularConfigurationError
         except ImportError:  # pragma: no cover - model always present in the package
             SingularConfigurationError = ()  # type: ignore[assignment]
         if SingularConfigurationError and isinstance(exc, SingularConfigurationError):

@@ -86,7 +86,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rig.params import ControllerParams
+from rig.control.params import ControllerParams
 
 #: Appendix D marks "never happened" rise/fall instants with 1e9 s and tests ``< 5e8``.
 NEVER = 1e9

@@ -53,7 +53,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from rig.controller import (
+from rig.control.controller import (
     AXIS_STATE_NAMES,
     N_AXIS_STATES,
     AdaptiveSlidingModeController,

@@ -12,11 +12,11 @@ import importlib
 import typer
 
 COMMAND_MODULES: list[str] = [
-    "rig.sim.cli",
+    "rig.cli.simulate",
     "calibration.cli",
-    "rig.tui.cli",
-    "rig.run_cli",
-    "rig.virtual_hw_cli",
+    "rig.cli.tui",
+    "rig.cli.run",
+    "rig.cli.virtual_hw",
 ]
 
 app = typer.Typer(

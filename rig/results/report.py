@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from rig.experiment import ExperimentConfig
-from rig.metrics import compute_metrics, summary_lines
+from rig.results.metrics import compute_metrics, summary_lines
+from rig.run.experiment import ExperimentConfig
 
 
 def config_from_toml(text: str | None) -> ExperimentConfig:
@@ -38,7 +38,7 @@ def run_metrics(
     timing: str | None = None,
     extra: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """:func:`rig.metrics.compute_metrics` plus the stop reason and faults from the events."""
+    """:func:`rig.results.metrics.compute_metrics` plus the stop reason and the faults."""
     mode = timing or config.run.mode
     m = compute_metrics(
         cols,
@@ -91,8 +91,8 @@ def write_metrics(metrics: Mapping[str, Any], out_dir: Path) -> Path:
 
 def make_report(run_dir: Path | str, *, figures: bool = True) -> dict[str, Any]:
     """Read ``RUN/run.mcap``, write ``metrics.json`` and the figures; returns the metrics."""
-    from rig.figures import make_figures
-    from rig.runlog import read_run
+    from rig.results.figures import make_figures
+    from rig.run.runlog import read_run
 
     run_dir = Path(run_dir)
     if run_dir.is_file():

@@ -1,11 +1,12 @@
 """``rig simulate ch4``: the two-axis simulation of Section 4.3 (Appendix C parameters).
 
-Two axes of the "new plant" (:mod:`rig.sim.plant_new`: x_ddot = G(X) u + f(X) + M(X) F, walls at
+Two axes of the "new plant" (:mod:`rig.thesis.task_plant`: x_ddot = G(X) u + f(X) + M(X) F, walls at
 x_1 = 0 and x_2 = 0, k = 1e7 N/m, coupled uncertainty within U, V, W), the multivariable
-controller of Section 4.2 (:mod:`rig.controller`, n = 2), integrated together in continuous time
-by a stiff solver in segments between gate switchings (DESIGN.md section 6). References: axis 1
-``chapter3_test_reference``, axis 2 ``chapter4_axis2_reference`` (the same signal a quarter
-period later; both from :mod:`rig.trajectory`). 40 s, theta_hat(0) = 1e-8 (k_hat(0) = 1e8 N/m),
+controller of Section 4.2 (:mod:`rig.control.controller`, n = 2), integrated together in
+continuous time by a stiff solver in segments between gate switchings (DESIGN.md section 6).
+References: axis 1 ``chapter3_test_reference``, axis 2 ``chapter4_axis2_reference`` (the same
+signal a quarter period later; both from :mod:`rig.control.trajectory`). 40 s,
+theta_hat(0) = 1e-8 (k_hat(0) = 1e8 N/m),
 F_d = -10 N, rho = 20, gamma = 1.2e-11 (Fig. C.2), adaptation ``"sum"`` (DESIGN.md section 6;
 ``--set adaptation=select`` gives the flip-flop of Fig. C.4), no projection.
 
@@ -25,8 +26,8 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from rig.params import ControllerParams
-from rig.sim.chapter3 import (
+from rig.control.params import ControllerParams
+from rig.thesis.chapter3 import (
     MetricsConfig,
     PlantConfig,
     SolverConfig,
@@ -97,7 +98,7 @@ def magnification_windows(res, settle_s: float) -> list[tuple[float, float]]:
     """Fig. 4.3(d, f) windows: the force window (impact + ``settle_s`` to the fall of L) of the
     force-control episode that contains the thesis's window start (25.5 s / 28.5 s), else the
     thesis's window."""
-    from rig.sim.plant_new import _runs
+    from rig.thesis.task_plant import _runs
 
     t = res.t
     out = []
@@ -116,9 +117,9 @@ def magnification_windows(res, settle_s: float) -> list[tuple[float, float]]:
 
 def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -> dict:
     """Simulate Section 4.3, write its figures to ``out_dir`` and return the metrics."""
-    from rig.controller import AdaptiveSlidingModeController
-    from rig.sim.plant_new import NewPlant, closed_loop_metrics, simulate
-    from rig.trajectory import chapter3_test_reference, chapter4_axis2_reference
+    from rig.control.controller import AdaptiveSlidingModeController
+    from rig.control.trajectory import chapter3_test_reference, chapter4_axis2_reference
+    from rig.thesis.task_plant import NewPlant, closed_loop_metrics, simulate
 
     p = config.controller
     r = config.reference
@@ -255,7 +256,7 @@ def fig_alpha_u_force(res, path: Path, F_d: float, settle_s: float = 0.5) -> Non
 
 def fig_gates_portraits(res, path: Path) -> None:
     """Fig. 4.4: (a) gating functions per axis, (b) position and velocity portraits."""
-    from rig.sim.chapter3 import _gate_plot
+    from rig.thesis.chapter3 import _gate_plot
 
     plt = _plt()
     fig = plt.figure(figsize=(12, 7), layout="constrained")

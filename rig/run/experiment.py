@@ -1,19 +1,19 @@
 """Experiment configuration: what ``rig run`` runs (TOML + ``--set``; DESIGN.md §7).
 
 The defaults are the thesis experiment (Appendix D.1): the controller parameters of
-:class:`rig.params.ControllerParams`, the circle reference ``ref_sig1``/``ref_sig2`` (amp
+:class:`rig.control.params.ControllerParams`, the circle reference ``ref_sig1``/``ref_sig2`` (amp
 0.07 m, period 4 s), 25 s (Figs. 5.5/5.6 span 25 s) at 250 Hz in real time, against a virtual
 rig that ``rig run`` starts as its own process over CAN (python-can ``udp_multicast``).
 
 Sections (each a pydantic model, ``extra="forbid"``; units SI):
 
 ``[run]``        rate_hz, duration_s, mode (realtime | lockstep), seed, rig_id
-``[controller]`` :class:`rig.params.ControllerParams` (``lambda`` is the alias of ``lam``)
+``[controller]`` :class:`rig.control.params.ControllerParams` (``lambda`` is the alias of ``lam``)
 ``[trajectory]`` kind = circle | expression; amp, period; x1/x2 expressions
 ``[backend]``    name (can | sim | entry point NAME), connect, transport (can | zenoh),
                  can_interface, can_channel, endpoint, calibration, options, timeouts
 ``[virtual_rig]`` options for the virtual rig ``rig run`` starts (config file, watchdog, start pose)
-``[safety]``     supervisor limits (rig.safety): missed samples, joint/velocity/force limits
+``[safety]``     supervisor limits (rig.run.safety): missed samples, joint/velocity/force limits
 ``[timing]``     spin, real-time settings (SCHED_FIFO, affinity, mlockall, gc.freeze), logger
 ``[logging]``    flush interval, ring capacity
 ``[telemetry]``  Zenoh publisher of decimated state (enabled, endpoint, publish_hz)
@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from rig.params import ControllerParams
+from rig.control.params import ControllerParams
 
 _CFG = ConfigDict(extra="forbid", populate_by_name=True)
 
@@ -122,7 +122,7 @@ class TrajectorySection(BaseModel):
 
     def build(self) -> list[Any]:
         """One trajectory per axis (``traj(t) -> [x_r, x_r_dot, x_r_ddot]``)."""
-        from rig import trajectory as tr
+        from rig.control import trajectory as tr
 
         if self.kind == "circle":
             return [tr.circle_axis1(self.amp, self.period), tr.circle_axis2(self.amp, self.period)]
@@ -198,7 +198,7 @@ class VirtualRigSection(BaseModel):
 
 
 class SafetySection(BaseModel):
-    """Safety supervisor limits (rig.safety). Defaults fit the Chapter 5 arm.
+    """Safety supervisor limits (rig.run.safety). Defaults fit the Chapter 5 arm.
 
     Joint angles: the potentiometers read +-10 V = +-2.09 rad about their offsets (q1: pi/2),
     so readings at or beyond the limits below mean a rail (disconnected) or a lost arm; the
@@ -233,7 +233,7 @@ class SafetySection(BaseModel):
 
 
 class TimingSection(BaseModel):
-    """Scheduler and real-time settings of the loop process (rig.loop, rig.rt)."""
+    """Scheduler and real-time settings of the loop process (rig.run.loop, rig.run.rt)."""
 
     model_config = _CFG
     spin_us: float = Field(200.0, description="busy-wait the last spin_us before a deadline")
@@ -331,3 +331,45 @@ def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
     for k, v in top.items():
         out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
+
+
+def resolve_config(
+    config: Path | None = None,
+    sets: list[str] | None = None,
+    **cli: Any,
+) -> ExperimentConfig:
+    """Shipped thesis experiment < ``--config`` < command-line options < ``--set``."""
+    from rig.config import apply_overrides, read_toml, validate
+    from rig.run.experiment import _merge, default_scenario_path
+
+    data = read_toml(default_scenario_path())
+    if config is not None:
+        data = _merge(data, read_toml(config))
+    opts: dict[str, dict[str, Any]] = {}
+
+    def put(section: str, key: str, value: Any) -> None:
+        if value is not None:
+            opts.setdefault(section, {})[key] = value
+
+    put("run", "rate_hz", cli.get("rate"))
+    put("run", "duration_s", cli.get("duration"))
+    put("run", "mode", cli.get("mode"))
+    put("run", "seed", cli.get("seed"))
+    put("backend", "name", cli.get("backend"))
+    if cli.get("connect"):
+        put("backend", "connect", True)
+    put("backend", "transport", cli.get("transport"))
+    put("backend", "can_interface", cli.get("can_interface"))
+    put("backend", "can_channel", cli.get("can_channel"))
+    put("backend", "can_port", cli.get("can_port"))
+    put("backend", "endpoint", cli.get("endpoint"))
+    if cli.get("calibration") is not None:
+        put("backend", "calibration", str(cli["calibration"]))
+    put("telemetry", "telemetry_endpoint", cli.get("telemetry_endpoint"))
+    if cli.get("telemetry") is not None:
+        put("telemetry", "enabled", bool(cli["telemetry"]))
+    if cli.get("virtual_config") is not None:
+        put("virtual_rig", "config", str(cli["virtual_config"]))
+    data = _merge(data, opts)
+    data = apply_overrides(ExperimentConfig, data, list(sets or []))
+    return validate(ExperimentConfig, data)

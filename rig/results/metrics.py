@@ -1,6 +1,6 @@
 """Run metrics (DESIGN.md §7 keys) from the per-cycle columns of a run log.
 
-Inputs are the flat columns of :func:`rig.runlog.read_run` (or of the in-memory record table):
+Inputs are the flat columns of :func:`rig.run.runlog.read_run` (or of the in-memory record table):
 ``t``, ``valid``, ``reference.x_r{i}[_dot]``, ``state.x{i}``, ``measurement.F1``,
 ``controller.k_hat`` / ``controller.theta_hat``, ``timing.*``. SI units; timing in us.
 
@@ -32,7 +32,7 @@ Windows (the definitions every number below depends on):
 * ``k_hat_settle_s``: the first time after which k_hat stays within ``k_band`` (5 %) of
   ``k_hat_final``.
 
-Timing keys come from the loop's accounting (see :mod:`rig.loop`): ``deadline_misses`` are ticks
+Timing keys come from the loop's accounting (see :mod:`rig.run.loop`): ``deadline_misses`` are ticks
 skipped because a cycle overran its period, ``lateness_*`` the wake-up lateness of each cycle
 relative to its absolute deadline (real time only; ``None`` in lockstep, which has no
 deadlines), ``compute_p99_us`` the time from wake-up to the DA command written.

@@ -355,7 +355,7 @@ class RunLogWriter:
         self.flush_interval_s = flush_interval_s
         self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile=PROFILE, library="rig.runlog")
+        self._writer.start(profile=PROFILE, library="rig.run.runlog")
         self._lock = threading.Lock()
         self.t0_ns = time.time_ns()
         self._last_t = 0.0

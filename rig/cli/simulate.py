@@ -11,7 +11,7 @@ from typing import Annotated
 import typer
 
 from rig.config import ConfigError, apply_overrides, dump_toml, read_toml, validate
-from rig.sim import SCENARIOS
+from rig.thesis import SCENARIOS
 
 
 def _default_config_path(module) -> Path:

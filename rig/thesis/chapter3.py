@@ -1,8 +1,9 @@
 """``rig simulate ch3 --stage 1|2|3``: the SISO simulations of Chapter 3 (Sections 3.1-3.3).
 
-One axis, the "new plant" of :mod:`rig.sim.plant_new` with the wall at x = 0 (k = 1e7 N/m), the
-controller of :mod:`rig.controller` with n = 1, integrated together in continuous time by a stiff
-solver (DESIGN.md section 6), on the Section 3.1.2 test reference (``chapter3_test_reference``:
+One axis, the "new plant" of :mod:`rig.thesis.task_plant` with the wall at x = 0 (k = 1e7 N/m),
+the controller of :mod:`rig.control.controller` with n = 1, integrated together in continuous time
+by a stiff solver (DESIGN.md section 6), on the Section 3.1.2 test reference
+(``chapter3_test_reference``:
 sine outside the wall, the Appendix B quintic crossing x_r = 0 at 1 m/s, sine inside).
 
 Stages (what each section assumes; applied on top of ``rig/scenarios/ch3.toml``):
@@ -25,7 +26,7 @@ Figures (PNG, thesis layout, file names after the thesis's figure numbers of the
 trajectories (a-f as Fig. 3.11), internals (alpha, x_d, Phi, k phi, s, -kp as Fig. 3.12), inputs
 (u, F, gates, uncertainty functions as Fig. 3.13/3.16), and for stage 3 adaptation (k_hat,
 Omega_bar, gates as Fig. 3.22). The module's figure helpers draw one stacked sub-plot per axis,
-so :mod:`rig.sim.chapter4` uses them for its two-axis figures.
+so :mod:`rig.thesis.chapter4` uses them for its two-axis figures.
 """
 
 from __future__ import annotations
@@ -38,13 +39,13 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from rig.params import ControllerParams
+from rig.control.params import ControllerParams
 
 DEFAULT_CONFIG = "ch3.toml"
 
 
 class ReferenceConfig(BaseModel):
-    """Parameters of ``rig.trajectory.chapter3_test_reference``."""
+    """Parameters of ``rig.control.trajectory.chapter3_test_reference``."""
 
     model_config = ConfigDict(extra="forbid")
     sine_period: float = Field(2.0, description="period of the outer/inner sines [s]")
@@ -53,7 +54,7 @@ class ReferenceConfig(BaseModel):
 
 
 class PlantConfig(BaseModel):
-    """The new plant's wall (the uncertainty functions are fixed, see rig.sim.plant_new)."""
+    """The new plant's wall (the uncertainty functions are fixed, see rig.thesis.task_plant)."""
 
     model_config = ConfigDict(extra="forbid")
     k: float = Field(1e7, description="environment stiffness [N/m]")
@@ -86,7 +87,7 @@ class SolverConfig(BaseModel):
 
 
 class MetricsConfig(BaseModel):
-    """Windows of :func:`rig.sim.plant_new.closed_loop_metrics`."""
+    """Windows of :func:`rig.thesis.task_plant.closed_loop_metrics`."""
 
     model_config = ConfigDict(extra="forbid")
     impact_settle_s: float = Field(0.5, ge=0)
@@ -156,9 +157,9 @@ def stage_controller(cfg: Config) -> tuple[ControllerParams, bool]:
 
 def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -> dict:
     """Simulate the stage, write its figures to ``out_dir`` and return the metrics."""
-    from rig.controller import AdaptiveSlidingModeController
-    from rig.sim.plant_new import NewPlant, closed_loop_metrics, simulate
-    from rig.trajectory import chapter3_test_reference
+    from rig.control.controller import AdaptiveSlidingModeController
+    from rig.control.trajectory import chapter3_test_reference
+    from rig.thesis.task_plant import NewPlant, closed_loop_metrics, simulate
 
     params, known_gain = stage_controller(config)
     duration = config.duration or (25.0 if config.stage in (1, 2) else 40.0)

@@ -34,10 +34,10 @@ timeout), ``stale`` (frames the backend dropped as stale/repeated), ``seq_gap`` 
 by sequence number), ``skipped``, ``overruns``, and ``log_dropped`` (records the logger
 could not take).
 
-Every record goes into a :class:`rig.runlog.RecordRing`; the MCAP writer drains it off this
+Every record goes into a :class:`rig.run.runlog.RecordRing`; the MCAP writer drains it off this
 thread (a thread here, or the parent process). Events (start, faults, stop) go to ``emit``.
 
-``python -m rig.loop SPEC.json`` runs the loop as a child process of ``rig run`` (events as
+``python -m rig.run.loop SPEC.json`` runs the loop as a child process of ``rig run`` (events as
 JSON lines on stdout).
 """
 
@@ -56,9 +56,10 @@ from typing import Any
 
 import numpy as np
 
-from rig.experiment import ExperimentConfig
-from rig.runlog import RecordLayout, RecordRing
-from rig.safety import SafetyStop, SafetySupervisor, SignalWaiter, StopRecord
+from rig.connection.backends import load_signal_map, open_backend
+from rig.run.experiment import ExperimentConfig
+from rig.run.runlog import RecordLayout, RecordRing
+from rig.run.safety import SafetyStop, SafetySupervisor, SignalWaiter, StopRecord
 
 Emit = Callable[..., None]
 
@@ -85,13 +86,13 @@ TIMING = (
 
 def controller_internal_names(config: ExperimentConfig) -> list[str]:
     """Names of ``controller.internals()`` for this configuration (fixed per n_axes)."""
-    from rig.controller import AdaptiveSlidingModeController
+    from rig.control.controller import AdaptiveSlidingModeController
 
     return [k for k in AdaptiveSlidingModeController(config.controller).internals() if k != "t"]
 
 
 def record_layout(config: ExperimentConfig) -> RecordLayout:
-    """The per-cycle record of :mod:`rig.runlog` (see the module docstring for each group)."""
+    """The per-cycle record of :mod:`rig.run.runlog` (see the module docstring for each group)."""
     names = ["cycle", "t", "valid"]
     names += [f"reference.{n}" for n in REFERENCE]
     names += [f"ad_volts.{n}" for n in AD]
@@ -111,7 +112,7 @@ def pose_for_task_point(x: np.ndarray, arm: Any = None, frame: Any = None) -> np
     cos q2 = (|xo|^2 - l1^2 - l2^2) / (2 l1 l2), q1 = atan2(xo2, xo1) - atan2(l2 sin q2,
     l1 + l2 cos q2). Raises ValueError if x is out of reach.
     """
-    from rig.model import ArmParameters, ComplianceFrame
+    from rig.control.model import ArmParameters, ComplianceFrame
 
     arm = arm or ArmParameters()
     frame = frame or ComplianceFrame()
@@ -195,8 +196,8 @@ class ControlLoop:
         supervisor: SafetySupervisor | None = None,
     ) -> None:
         from drivers.signals import SignalMap
-        from rig.controller import AdaptiveSlidingModeController
-        from rig.model import NominalArm
+        from rig.control.controller import AdaptiveSlidingModeController
+        from rig.control.model import NominalArm
 
         self.config = config
         self.backend = backend
@@ -515,70 +516,6 @@ class ControlLoop:
 # --------------------------------------------------------------------------------------------
 
 
-def backend_options(config: ExperimentConfig) -> dict[str, Any]:
-    """Keyword options for ``drivers.backends.load_backend`` from the ``[backend]`` section.
-
-    ``can``: python-can names (``interface``, ``channel``, udp_multicast ``port``; Zenoh:
-    ``channel`` = the rig id and ``endpoint`` to connect to) and ``mode`` = the timing (a rig we
-    connect to is asked: ``auto``). ``sim``: the in-process virtual rig (lockstep only).
-    """
-    b = config.backend
-    opts: dict[str, Any] = {}
-    if b.name == "can":
-        if b.transport == "zenoh":
-            opts["interface"] = "zenoh"
-            opts["channel"] = b.can_channel or config.run.rig_id
-            if b.endpoint:
-                opts["endpoint"] = b.endpoint
-        else:
-            opts["interface"] = b.can_interface
-            if b.can_channel:
-                opts["channel"] = b.can_channel
-            if b.can_port:
-                opts["port"] = b.can_port
-        opts["mode"] = "auto" if b.connect else config.run.mode
-    elif b.name == "sim":
-        opts["mode"] = "lockstep"
-        opts["seed"] = config.run.seed
-        if config.virtual_rig.config:
-            opts["config"] = config.virtual_rig.config
-        opts["watchdog_ms"] = config.virtual_rig.watchdog_ms
-    opts.update(b.options)
-    return opts
-
-
-def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | None = None) -> Any:
-    """Load and open the configured backend, retrying a rig that is not up yet (a process just
-    started, a rig still booting) until ``backend.startup_timeout_s``."""
-    from drivers.backends import BackendError, load_backend
-
-    deadline = time.monotonic() + config.backend.startup_timeout_s
-    while True:
-        be = load_backend(config.backend.name, **backend_options(config))
-        try:
-            be.open()
-            return be
-        except BackendError:
-            with contextlib.suppress(Exception):
-                be.close()
-            if time.monotonic() >= deadline or (should_stop is not None and should_stop()):
-                raise
-            time.sleep(0.5)
-
-
-def load_signal_map(config: ExperimentConfig) -> tuple[Any, str | None]:
-    """The SignalMap (Appendix D defaults or the calibration file) and the calibration hash."""
-    from drivers.signals import SignalMap
-
-    if not config.backend.calibration:
-        return SignalMap(), None
-    from drivers.calibration_file import load_calibration
-
-    cal = load_calibration(config.backend.calibration)
-    sm = SignalMap.from_calibration(cal)
-    return sm, cal.content_hash
-
-
 # --------------------------------------------------------------------------------------------
 # running the loop (in this process, or as the child of `rig run`)
 # --------------------------------------------------------------------------------------------
@@ -598,9 +535,9 @@ def run_loop(
     """Open the backend, apply the real-time settings, run the loop, always stop safely.
 
     Signals: ``signal_waiter`` (the loop process: a sigwait thread, see
-    :class:`rig.safety.SignalWaiter`), else with ``install_signals`` Python handlers (in-process
+    :class:`rig.run.safety.SignalWaiter`), else with ``install_signals`` Python handlers (in-process
     use; restored at the end)."""
-    from rig import rt
+    from rig.run import rt
 
     supervisor = SafetySupervisor(config.safety, emit=emit)
     if signal_waiter is not None:
@@ -649,7 +586,7 @@ class _StdoutEmit:
         self.fd = fd
 
     def __call__(self, kind: str, message: str, t: float | None = None, cycle=None, **data):
-        from rig.runlog import _clean, _json_default
+        from rig.run.runlog import _clean, _json_default
 
         line = json.dumps(
             _clean({"kind": kind, "message": message, "t": t, "cycle": cycle, "data": data}),
@@ -671,10 +608,10 @@ def _die_with_parent() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Child entry: ``python -m rig.loop SPEC.json``; spec = {config, ring_path}.
+    """Child entry: ``python -m rig.run.loop SPEC.json``; spec = {config, ring_path}.
 
     SIGINT/SIGTERM (and the parent's death, PR_SET_PDEATHSIG) are taken by a sigwait thread
-    set up before anything else (:class:`rig.safety.SignalWaiter`)."""
+    set up before anything else (:class:`rig.run.safety.SignalWaiter`)."""
     signals = SignalWaiter()
     argv = sys.argv[1:] if argv is None else argv
     spec = json.loads(Path(argv[0]).read_text())

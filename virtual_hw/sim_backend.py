@@ -10,7 +10,7 @@ protocol, the counters, the 32-bit clock unwrapping and the DA quantisation, and
 over ``sim`` gives the same numbers as one over a bus. The frame faults of the rig (drop, delay,
 corrupt; ``virtual_hw.faults``) are honoured with the rig's ``frame_rng``.
 
-``virtual_hw`` is imported lazily (only ``drivers.backends.sim_backend`` may import it).
+``virtual_hw`` is imported lazily (only ``virtual_hw.sim_backend`` may import it).
 """
 
 from __future__ import annotations

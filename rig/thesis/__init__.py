@@ -13,7 +13,7 @@ A scenario is a module exposing:
 from __future__ import annotations
 
 SCENARIOS: dict[str, str] = {
-    "appB": "rig.sim.appendix_b",
-    "ch3": "rig.sim.chapter3",
-    "ch4": "rig.sim.chapter4",
+    "appB": "rig.thesis.appendix_b",
+    "ch3": "rig.thesis.chapter3",
+    "ch4": "rig.thesis.chapter4",
 }

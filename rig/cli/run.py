@@ -1,0 +1,269 @@
+"""``rig run``, ``rig report``, ``rig export``, ``rig bench`` (issue 4 items 3, 5, 7).
+
+Process model of ``rig run`` (DESIGN.md §3)::
+
+    rig run (this process)          loop process                   virtual rig process
+    ----------------------          ------------                   -------------------
+    resolve config, run dir
+    start virtual-hw  ------------------------------------------>  python -m virtual_hw ...
+    start loop  ---------------->  python -m rig.run.loop SPEC.json
+    drain record ring  <--------   per-cycle record (shared mmap)
+    MCAP writer, telemetry,        events (JSON lines, stdout)
+    status line                    request/sample/DA  <---- CAN udp_multicast | Zenoh ---->
+    on exit: drain, stop event,
+    stop virtual-hw (TERM, KILL),
+    metrics.json, figures
+
+The loop process does only the loop: its records go into a lock-free ring in shared memory,
+so the MCAP encoding, the Zenoh telemetry and the rich status line never take its GIL or its
+core (``--in-process`` runs the loop in this process with the writer in a thread instead; rig
+bench measures both). Every child is started in its own session (a terminal Ctrl-C reaches
+``rig run`` only, which forwards it once), dies with its parent (PR_SET_PDEATHSIG), and is
+stopped with a timeout in a ``finally`` (SIGTERM, then SIGKILL).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rig.run.bench import run_bench
+from rig.run.experiment import resolve_config
+from rig.run.supervise import default_out_dir, execute_run
+
+# --------------------------------------------------------------------------------------------
+# configuration
+# --------------------------------------------------------------------------------------------
+
+
+# --------------------------------------------------------------------------------------------
+# child processes
+# --------------------------------------------------------------------------------------------
+
+
+# --------------------------------------------------------------------------------------------
+# the run
+# --------------------------------------------------------------------------------------------
+
+
+# --------------------------------------------------------------------------------------------
+# commands
+# --------------------------------------------------------------------------------------------
+
+
+def run(
+    config: Annotated[
+        Path | None, typer.Option("--config", "-c", help="Experiment TOML over the defaults.")
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override one key: key=value (e.g. lambda=20, rate_hz=1000)."),
+    ] = None,
+    backend: Annotated[
+        str | None, typer.Option("--backend", help="I/O backend: can | sim | an installed NAME.")
+    ] = None,
+    connect: Annotated[
+        bool, typer.Option("--connect", help="Use a rig that is already running (no spawn).")
+    ] = False,
+    transport: Annotated[
+        str | None, typer.Option("--transport", help="Carrier of the can backend: can | zenoh.")
+    ] = None,
+    can_interface: Annotated[
+        str | None, typer.Option("--can-interface", help="python-can interface (udp_multicast).")
+    ] = None,
+    can_channel: Annotated[
+        str | None, typer.Option("--can-channel", help="python-can channel (multicast group).")
+    ] = None,
+    can_port: Annotated[
+        int | None, typer.Option("--can-port", help="udp_multicast port (default: a free one).")
+    ] = None,
+    endpoint: Annotated[
+        str | None, typer.Option("--endpoint", help="Zenoh endpoint of the rig (tcp/HOST:PORT).")
+    ] = None,
+    rate: Annotated[
+        float | None, typer.Option("--rate", help="Loop rate [Hz] (default 250).")
+    ] = None,
+    mode: Annotated[
+        str | None, typer.Option("--mode", help="realtime | lockstep (default realtime).")
+    ] = None,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="Run length [s] (default 25).")
+    ] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Virtual rig seed.")] = None,
+    calibration: Annotated[
+        Path | None, typer.Option("--calibration", help="Calibration TOML (hash is logged).")
+    ] = None,
+    virtual_config: Annotated[
+        Path | None, typer.Option("--virtual-config", help="virtual-hw --config TOML.")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Run directory (default runs/<timestamp>).")
+    ] = None,
+    telemetry_endpoint: Annotated[
+        str | None,
+        typer.Option("--telemetry-endpoint", help="Zenoh telemetry endpoint (tcp/127.0.0.1:7447)."),
+    ] = None,
+    telemetry: Annotated[
+        bool | None, typer.Option("--telemetry/--no-telemetry", help="Publish telemetry.")
+    ] = None,
+    in_process: Annotated[
+        bool,
+        typer.Option(
+            "--in-process",
+            help="Run the loop in this process, the log writer in a thread (timing.logger).",
+        ),
+    ] = False,
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figures.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live status line.")] = False,
+) -> None:
+    """Run the thesis experiment (Appendix D, circle + wall, F_d = -3 N) and print the metrics.
+
+    By default: 25 s at 250 Hz in real time against a virtual rig that this command starts as
+    its own process over CAN (python-can udp_multicast) and stops afterwards.
+    """
+    from rich.console import Console
+
+    from rig.config import ConfigError
+    from rig.results.metrics import summary_lines
+
+    console = Console(stderr=True)
+    try:
+        cfg = resolve_config(
+            config,
+            set_,
+            rate=rate,
+            duration=duration,
+            mode=mode,
+            seed=seed,
+            backend=backend,
+            connect=connect,
+            transport=transport,
+            can_interface=can_interface,
+            can_channel=can_channel,
+            can_port=can_port,
+            endpoint=endpoint,
+            calibration=calibration,
+            telemetry_endpoint=telemetry_endpoint,
+            telemetry=telemetry,
+            virtual_config=virtual_config,
+        )
+    except ConfigError as err:
+        console.print(f"[red]config error:[/] {err}")
+        raise typer.Exit(2) from None
+    out_dir = out if out is not None else default_out_dir()
+    try:
+        metrics = execute_run(
+            cfg,
+            out_dir,
+            console=console,
+            status=not quiet,
+            loop_process=False if in_process else None,
+            figures=not no_figures,
+        )
+    except Exception as exc:  # set-up failures (calibration, ring, ...): say it, non-zero exit
+        console.print(f"[red]run failed:[/] {type(exc).__name__}: {exc}")
+        raise typer.Exit(1) from None
+    lines = summary_lines(metrics)
+    verdict = [ln for ln in lines if ln.startswith("real time NOT held")]
+    typer.echo("\n".join(ln for ln in lines if ln not in verdict))
+    typer.echo(f"run directory: {out_dir}")
+    for ln in verdict:  # the last word: what failed was the machine's timing, not the physics
+        console.print(f"[red]{ln}[/]", highlight=False, soft_wrap=True)
+    raise typer.Exit(0 if metrics.get("stop_reason") == "end" else 1)
+
+
+def report(
+    run_dir: Annotated[Path, typer.Argument(help="Run directory (or its run.mcap).")],
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Metrics only.")] = False,
+) -> None:
+    """Re-make metrics.json and the figures of a run from its run.mcap (also a killed run)."""
+    from rig.results.metrics import summary_lines
+    from rig.results.report import make_report
+
+    path = run_dir if run_dir.is_dir() else run_dir.parent
+    if not (path / "run.mcap").exists():
+        typer.echo(f"no run.mcap in {path}", err=True)
+        raise typer.Exit(2)
+    m = make_report(path, figures=not no_figures)
+    typer.echo("\n".join(summary_lines(m)))
+    typer.echo(f"wrote {path / 'metrics.json'}" + ("" if no_figures else " and figures"))
+
+
+def export(
+    run_dir: Annotated[Path, typer.Argument(help="Run directory (or its run.mcap).")],
+    fmt: Annotated[
+        str, typer.Option("--format", "-f", help="csv | parquet | control-dat.")
+    ] = "csv",
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file.")] = None,
+) -> None:
+    """Export a run log as CSV, Parquet or the thesis's control.dat column order."""
+    from rig.results.export import FORMATS, SUFFIX
+    from rig.results.export import export as do_export
+    from rig.run.runlog import read_run
+
+    if fmt not in FORMATS:
+        typer.echo(f"--format {fmt!r} must be one of {', '.join(FORMATS)}", err=True)
+        raise typer.Exit(2)
+    path = run_dir if run_dir.is_dir() else run_dir.parent
+    if not (path / "run.mcap").exists():
+        typer.echo(f"no run.mcap in {path}", err=True)
+        raise typer.Exit(2)
+    run_data = read_run(path / "run.mcap")
+    target = out or (path / ("control.dat" if fmt == "control-dat" else f"run{SUFFIX[fmt]}"))
+    meta = {"calibration_hash": run_data.calibration_hash, "log_complete": run_data.complete}
+    do_export(run_data.columns, fmt, target, metadata=meta)
+    typer.echo(
+        f"wrote {target} ({len(run_data)} rows{'' if run_data.complete else ', log truncated'})"
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# rig bench
+# --------------------------------------------------------------------------------------------
+
+
+def bench(
+    rates: Annotated[
+        str, typer.Option("--rates", help="Comma-separated rates [Hz]; then x2 until it fails.")
+    ] = "250,500,1000",
+    transports: Annotated[
+        str, typer.Option("--transports", help="Comma-separated: sim,udp_multicast,zenoh.")
+    ] = "sim,udp_multicast,zenoh",
+    duration: Annotated[float, typer.Option("--duration", help="Seconds per point.")] = 3.0,
+    max_rate: Annotated[float, typer.Option("--max-rate", help="Stop doubling here [Hz].")] = 16000,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write the table as JSON.")
+    ] = None,
+) -> None:
+    """Measure loop timing per rate and transport against same-run baselines (never asserts).
+
+    Each point is a real ``rig run`` (loop process, logger, a virtual rig process in real time;
+    ``sim``: the in-process rig, paced on deadlines) holding a point in free space. Baselines:
+    the bare deadline/sleep loop with the same real-time settings, and each transport's bare
+    ping-pong with an echo process. Rates past the given ones double until a point fails
+    (not 'end', > 5 % missed ticks, or < 95 % of the rate).
+    """
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    result = run_bench(
+        [float(r) for r in rates.split(",") if r.strip()],
+        [t.strip() for t in transports.split(",") if t.strip()],
+        duration_s=duration,
+        max_rate=max_rate,
+        console=console,
+    )
+    typer.echo(result["table"])
+    if out is not None:
+        out.write_text(json.dumps(result, indent=2, default=str) + "\n")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``run``, ``report``, ``export`` and ``bench`` to the ``rig`` application."""
+    app.command("run")(run)
+    app.command("report")(report)
+    app.command("export")(export)
+    app.command("bench")(bench)

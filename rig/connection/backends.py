@@ -1,0 +1,82 @@
+"""Load and open the I/O backend a run or a calibration talks to (``[backend]`` of the experiment).
+
+The backend is found by name (``drivers.backends.load_backend``: ``can``, ``sim``, or an operator's
+package registered under the ``rig.io_backends`` entry point group); the options come from the
+experiment's ``[backend]`` section in python-can's own terms; the signal map is Appendix D's
+constants or the calibration file's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from drivers.backends import BackendError, load_backend
+from drivers.calibration_file import load_calibration
+from drivers.signals import SignalMap
+
+if TYPE_CHECKING:
+    from rig.run.experiment import ExperimentConfig
+
+
+def backend_options(config: ExperimentConfig) -> dict[str, Any]:
+    """Keyword options for ``drivers.backends.load_backend`` from the ``[backend]`` section.
+
+    ``can``: python-can names (``interface``, ``channel``, udp_multicast ``port``; Zenoh:
+    ``channel`` = the rig id and ``endpoint`` to connect to) and ``mode`` = the timing (a rig we
+    connect to is asked: ``auto``). ``sim``: the in-process virtual rig (lockstep only).
+    """
+    b = config.backend
+    opts: dict[str, Any] = {}
+    if b.name == "can":
+        if b.transport == "zenoh":
+            opts["interface"] = "zenoh"
+            opts["channel"] = b.can_channel or config.run.rig_id
+            if b.endpoint:
+                opts["endpoint"] = b.endpoint
+        else:
+            opts["interface"] = b.can_interface
+            if b.can_channel:
+                opts["channel"] = b.can_channel
+            if b.can_port:
+                opts["port"] = b.can_port
+        opts["mode"] = "auto" if b.connect else config.run.mode
+    elif b.name == "sim":
+        opts["mode"] = "lockstep"
+        opts["seed"] = config.run.seed
+        if config.virtual_rig.config:
+            opts["config"] = config.virtual_rig.config
+        opts["watchdog_ms"] = config.virtual_rig.watchdog_ms
+    opts.update(b.options)
+    return opts
+
+
+def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | None = None) -> Any:
+    """Load and open the configured backend, retrying a rig that is not up yet (a process just
+    started, a rig still booting) until ``backend.startup_timeout_s``."""
+
+    deadline = time.monotonic() + config.backend.startup_timeout_s
+    while True:
+        be = load_backend(config.backend.name, **backend_options(config))
+        try:
+            be.open()
+            return be
+        except BackendError:
+            with contextlib.suppress(Exception):
+                be.close()
+            if time.monotonic() >= deadline or (should_stop is not None and should_stop()):
+                raise
+            time.sleep(0.5)
+
+
+def load_signal_map(config: ExperimentConfig) -> tuple[Any, str | None]:
+    """The SignalMap (Appendix D defaults or the calibration file) and the calibration hash."""
+
+    if not config.backend.calibration:
+        return SignalMap(), None
+
+    cal = load_calibration(config.backend.calibration)
+    sm = SignalMap.from_calibration(cal)
+    return sm, cal.content_hash

@@ -1,0 +1,2 @@
+"""What a run leaves: metrics, the report, thesis-style figures and exports (CSV, Parquet,
+``control.dat``)."""

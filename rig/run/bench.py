@@ -1,0 +1,293 @@
+"""``rig bench``'s measurements: loop timing per rate and transport through the ``rig run`` path,
+against baselines measured in the same run (a bare sleep loop, the carrier's ping-pong). It
+measures; nothing here asserts a speed."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from drivers.host.ports import free_tcp_port
+from rig.connection.processes import ManagedProcess
+from rig.run.experiment import ExperimentConfig, resolve_config
+from rig.run.supervise import execute_run
+
+_BARE_LOOP = """
+import json, sys, time
+import numpy as np
+from rig.run import rt
+from rig.run.loop import DeadlineClock
+rate, dur, spin = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+report = rt.apply()
+clock = DeadlineClock(1.0 / rate, spin)
+n = int(rate * dur)
+lat = np.empty(n)
+skipped = 0
+clock.start()
+for i in range(n):
+    d = clock.deadline_ns()
+    w = clock.wait()
+    lat[i] = (w - d) * 1e-3
+    skipped += clock.advance(time.perf_counter_ns())
+print(json.dumps({"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                  "ticks": n + skipped, "skipped": skipped, "rt": report}))
+"""
+
+
+_ECHO_PEER = """
+import json, sys
+import can
+c = json.loads(sys.argv[1])
+if c["transport"] == "zenoh":
+    bus = can.Bus(interface="zenoh", channel="bench", listen=c["endpoint"], node="echo",
+                  close_timeout=1.0)
+else:
+    bus = can.Bus(interface="udp_multicast", channel=c["channel"], port=c["port"])
+print("ready", flush=True)
+try:
+    while True:
+        m = bus.recv(1.0)
+        if m is None:
+            continue
+        if m.arbitration_id == 0x100:
+            bus.send(can.Message(arbitration_id=0x110, data=m.data, is_extended_id=False))
+        elif m.arbitration_id == 0x7FF:
+            break
+finally:
+    bus.shutdown()
+"""
+
+
+def _bare_sleep_loop(rate: float, duration_s: float, spin_us: float) -> dict[str, Any]:
+    """The DeadlineClock alone (same rt settings, own process): the pacing baseline."""
+    out = subprocess.run(
+        [sys.executable, "-c", _BARE_LOOP, str(rate), str(duration_s), str(spin_us)],
+        capture_output=True,
+        text=True,
+        timeout=duration_s + 60,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _pingpong(transport: str, n: int = 2000) -> dict[str, Any]:
+    """The carrier's bare ping-pong with an echo process (8-byte frame out, one back) [us]."""
+    import numpy as np
+
+    if transport == "sim":
+        from virtual_hw.rig import VirtualRig
+
+        rig = VirtualRig(seed=1)
+        rig.apply_da((0.0, 0.0), arm=True)
+        ts = []
+        for _ in range(n):
+            t0 = time.perf_counter_ns()
+            rig.advance(1e-3)
+            rig.sample()
+            ts.append(time.perf_counter_ns() - t0)
+        a = np.array(ts) * 1e-3
+        return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+                "what": "VirtualRig.advance(1 ms) + sample(), in-process"}  # fmt: skip
+    import can
+
+    if transport == "zenoh":
+        c = {"transport": "zenoh", "endpoint": f"tcp/127.0.0.1:{free_tcp_port()}"}
+    else:
+        from drivers.backends.can_backend import free_udp_multicast_config
+
+        free = free_udp_multicast_config()
+        c = {"transport": "udp_multicast", "channel": free["channel"], "port": free["port"]}
+    peer = ManagedProcess(
+        "echo", [sys.executable, "-c", _ECHO_PEER, json.dumps(c)], None, stdout=subprocess.PIPE
+    )
+    bus = None
+    try:
+        assert peer.proc.stdout is not None
+        peer.proc.stdout.readline()  # "ready"
+        if transport == "zenoh":
+            bus = can.Bus(interface="zenoh", channel="bench", connect=c["endpoint"],
+                          close_timeout=1.0)  # fmt: skip
+            bus.wait_for_peer(10.0)
+        else:
+            bus = can.Bus(interface="udp_multicast", channel=c["channel"], port=c["port"])
+        msg = can.Message(arbitration_id=0x100, data=bytes(5), is_extended_id=False)
+        ts = []
+        for i in range(n + 100):
+            t0 = time.perf_counter_ns()
+            bus.send(msg)
+            while True:
+                r = bus.recv(1.0)
+                if r is None or r.arbitration_id == 0x110:
+                    break
+            if i >= 100 and r is not None:
+                ts.append(time.perf_counter_ns() - t0)
+        with contextlib.suppress(Exception):
+            bus.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
+    finally:
+        if bus is not None:
+            bus.shutdown()
+        peer.stop(5.0)
+    a = np.array(ts) * 1e-3
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "what": f"{transport} echo process, 5-byte frame"}  # fmt: skip
+
+
+def _bench_point(
+    transport: str, rate: float, duration_s: float, out_dir: Path, logger: str = "process"
+) -> dict[str, Any]:
+    """One loop-timing point: the real ``rig run`` path (loop process, logger, virtual rig
+    process in real time), holding a point in free space."""
+    sets = [
+        "telemetry.enabled=false",
+        "trajectory.kind=hold",
+        "x1=-0.07",
+        "x2=-0.21",
+        "max_missed=1000000",
+        f"timing.logger={logger}",
+    ]
+    opts: dict[str, Any] = {"rate": rate, "duration": duration_s, "mode": "realtime"}
+    if transport == "sim":
+        opts["backend"] = "sim"
+        sets.append("timing.pacing=realtime")
+    elif transport == "zenoh":
+        opts["transport"] = "zenoh"
+    cfg = resolve_config(None, sets, **opts)
+    name = f"{transport}-{rate:g}Hz-{logger}"
+    m = execute_run(cfg, out_dir / name, status=False, figures=False)
+    from rig.run.runlog import read_run
+
+    cols = read_run(out_dir / name).columns
+    import numpy as np
+
+    valid = cols["valid"] > 0
+    rtt = cols["timing.rtt_us"][valid]
+    cyc = cols["timing.cycle_us"][valid]
+    ticks = m.get("cycles", 0) + (m.get("missed_samples") or 0) + (m.get("deadline_misses") or 0)
+    return {
+        "transport": transport,
+        "logger": logger,
+        "rate_hz": rate,
+        "achieved_hz": m.get("cycles", 0) / duration_s if duration_s else None,
+        "lateness_p50_us": m.get("lateness_p50_us"),
+        "lateness_p99_us": m.get("lateness_p99_us"),
+        "miss_rate": ((m.get("missed_samples") or 0) + (m.get("deadline_misses") or 0))
+        / max(1, ticks),
+        "deadline_misses": m.get("deadline_misses"),
+        "missed_samples": m.get("missed_samples"),
+        "compute_p99_us": m.get("compute_p99_us"),
+        "cycle_p99_us": float(np.percentile(cyc, 99)) if cyc.size else None,
+        "rtt_p50_us": float(np.percentile(rtt, 50)) if rtt.size else None,
+        "rtt_p99_us": float(np.percentile(rtt, 99)) if rtt.size else None,
+        "stop_reason": m.get("stop_reason"),
+    }
+
+
+def _failed(p: dict[str, Any]) -> bool:
+    return (
+        p["stop_reason"] != "end"
+        or p["miss_rate"] > 0.05
+        or (p["achieved_hz"] or 0) < 0.95 * p["rate_hz"]
+    )
+
+
+def run_bench(
+    rates: list[float],
+    transports: list[str],
+    *,
+    duration_s: float = 3.0,
+    max_rate: float = 16000.0,
+    console: Any = None,
+    thread_logger_at: tuple[float, ...] = (1000.0,),
+    out_dir: Path | None = None,
+) -> dict[str, Any]:
+    """Loop timing per transport and rate (doubling past the list until it fails), with the
+    bare sleep loop and each transport's bare ping-pong measured in the same run."""
+    say = (lambda s: console.print(s, highlight=False)) if console is not None else (lambda s: None)
+    work = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="rig-bench-"))
+    spin = ExperimentConfig().timing.spin_us
+    points: list[dict[str, Any]] = []
+    bare: dict[float, dict[str, Any]] = {}
+    ping: dict[str, dict[str, Any]] = {}
+    for tr in transports:
+        say(f"[bold]{tr}[/]: bare ping-pong ...")
+        ping[tr] = _pingpong(tr)
+        rate_list = sorted(set(rates))
+        r = rate_list[-1]
+        while r * 2 <= max_rate:
+            r *= 2
+            rate_list.append(r)
+        for rate in rate_list:
+            if rate not in bare:
+                say(f"bare sleep loop at {rate:g} Hz ...")
+                bare[rate] = _bare_sleep_loop(rate, duration_s, spin)
+            say(f"{tr} loop at {rate:g} Hz ...")
+            try:
+                pt = _bench_point(tr, rate, duration_s, work)
+            except Exception as exc:  # a point that cannot run at all is a failed point
+                pt = {"transport": tr, "logger": "process", "rate_hz": rate, "achieved_hz": 0.0,
+                      "lateness_p50_us": None, "lateness_p99_us": None, "miss_rate": 1.0,
+                      "deadline_misses": None, "missed_samples": None, "compute_p99_us": None,
+                      "cycle_p99_us": None, "rtt_p50_us": None, "rtt_p99_us": None,
+                      "stop_reason": f"error: {type(exc).__name__}: {exc}"}  # fmt: skip
+            points.append(pt)
+            if tr == "udp_multicast" and rate in thread_logger_at:
+                say(f"{tr} loop at {rate:g} Hz, logger thread in the loop process ...")
+                points.append(_bench_point(tr, rate, duration_s, work, logger="thread"))
+            if rate > max(rates) and _failed(pt):
+                break
+    for p in points:
+        b = bare[p["rate_hz"]]
+        pp = ping[p["transport"]]
+        p["bare_lateness_p50_us"] = b["p50"]
+        p["bare_lateness_p99_us"] = b["p99"]
+        p["ratio_lateness_p99"] = (p["lateness_p99_us"] or 0) / b["p99"] if b["p99"] else None
+        p["pingpong_p50_us"] = pp["p50"]
+        p["ratio_rtt_p50"] = (p["rtt_p50_us"] or 0) / pp["p50"] if pp["p50"] else None
+        p["failed"] = _failed(p)
+    table = format_bench(points, bare, ping)
+    if out_dir is None:
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)
+    return {"points": points, "bare_sleep": bare, "pingpong": ping, "table": table,
+            "work_dir": str(out_dir) if out_dir else None}  # fmt: skip
+
+
+def format_bench(points: list[dict[str, Any]], bare: dict, ping: dict) -> str:
+    def f(v: Any, fmt: str = ".0f") -> str:
+        return "-" if v is None else format(v, fmt)
+
+    head = (
+        f"{'transport':<14}{'logger':<8}{'rate':>7}{'achieved':>10}{'lat p50':>9}{'lat p99':>9}"
+        f"{'miss %':>8}{'comp p99':>9}{'rtt p50':>9}{'rtt p99':>9}"
+        f"{'lat99/bare':>11}{'rtt50/ping':>11}  result"
+    )
+    lines = ["loop timing (us; realtime pacing; rig run's process model)", head, "-" * len(head)]
+    for p in points:
+        lines.append(
+            f"{p['transport']:<14}{p['logger']:<8}{p['rate_hz']:>7.0f}"
+            f"{f(p['achieved_hz'], '.1f'):>10}"
+            f"{f(p['lateness_p50_us'], '.1f'):>9}{f(p['lateness_p99_us']):>9}"
+            f"{100 * p['miss_rate']:>8.2f}{f(p['compute_p99_us']):>9}{f(p['rtt_p50_us']):>9}"
+            f"{f(p['rtt_p99_us']):>9}{f(p['ratio_lateness_p99'], '.2f'):>11}"
+            f"{f(p['ratio_rtt_p50'], '.2f'):>11}  {'FAIL' if p['failed'] else 'ok'}"
+            f"{'' if p['stop_reason'] == 'end' else ' (' + str(p['stop_reason']) + ')'}"
+        )
+    lines.append("")
+    lines.append("baselines measured in the same run:")
+    for rate, b in sorted(bare.items()):
+        lines.append(
+            f"  bare sleep loop {rate:>7.0f} Hz: lateness p50 {b['p50']:.1f} us, "
+            f"p99 {b['p99']:.0f} us, skipped {b['skipped']}/{b['ticks']}"
+        )
+    for tr, pp in ping.items():
+        lines.append(
+            f"  ping-pong {tr:<14}: p50 {pp['p50']:.0f} us, p99 {pp['p99']:.0f} us ({pp['what']})"
+        )
+    return "\n".join(lines)
