@@ -1,5 +1,5 @@
 # make run  - set up .venv if needed, then run the thesis experiment against the virtual rig
-# make test - set up .venv if needed, then lint and run the whole test suite
+# make test - set up .venv if needed, then lint (ruff, the layer contract) and run the whole test suite
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -28,11 +28,13 @@ run: $(STAMP)
 test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
+	$(VENV)/bin/lint-imports
 
 format: $(STAMP)
 	$(PY) -m ruff format .

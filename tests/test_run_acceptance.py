@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig.results.report import run_and_report
 from rig.run.experiment import resolve_config
 from rig.run.runlog import read_run
-from rig.run.supervise import execute_run
 
 pytestmark = pytest.mark.slow
 
@@ -46,7 +46,7 @@ def _thesis_run(tmp_path, rate: int):
         duration=25.0,
         seed=1,
     )
-    return execute_run(cfg, tmp_path / f"run-{rate}", figures=False)
+    return run_and_report(cfg, tmp_path / f"run-{rate}", figures=False)
 
 
 _BACKGROUND = """
@@ -102,7 +102,7 @@ def _lockstep(tmp_path, name: str, **opts):
     cfg = resolve_config(
         None, ["telemetry.enabled=false"], mode="lockstep", rate=1000, duration=1.5, **opts
     )
-    m = execute_run(cfg, tmp_path / name, figures=False)
+    m = run_and_report(cfg, tmp_path / name, figures=False)
     assert m["stop_reason"] == "end", m
     return m, read_run(tmp_path / name).columns
 

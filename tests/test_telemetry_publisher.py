@@ -100,8 +100,8 @@ def test_unusable_endpoint_switches_telemetry_off():
 
 @pytest.mark.slow
 def test_a_run_publishes_telemetry_to_a_remote_listener(tmp_path):
+    from rig.results.report import run_and_report
     from rig.run.experiment import resolve_config
-    from rig.run.supervise import execute_run
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     got, close = _collect(endpoint, mode="listen")  # a UI on "another machine", listening
@@ -115,7 +115,7 @@ def test_a_run_publishes_telemetry_to_a_remote_listener(tmp_path):
             duration=2.0,
             telemetry_endpoint=endpoint,
         )
-        m = execute_run(cfg, tmp_path / "run", figures=False)
+        m = run_and_report(cfg, tmp_path / "run", figures=False)
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and not any(x["state"] == "stopped" for x in got):
             time.sleep(0.05)

@@ -30,9 +30,10 @@ from typing import Annotated
 
 import typer
 
-from rig.run.bench import run_bench
+from rig.results.bench import run_bench
+from rig.results.report import run_and_report
 from rig.run.experiment import resolve_config
-from rig.run.supervise import default_out_dir, execute_run
+from rig.run.supervise import default_out_dir
 
 # --------------------------------------------------------------------------------------------
 # configuration
@@ -155,7 +156,7 @@ def run(
         raise typer.Exit(2) from None
     out_dir = out if out is not None else default_out_dir()
     try:
-        metrics = execute_run(
+        metrics = run_and_report(
             cfg,
             out_dir,
             console=console,

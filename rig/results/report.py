@@ -18,6 +18,8 @@ import numpy as np
 
 from rig.results.metrics import compute_metrics, summary_lines
 from rig.run.experiment import ExperimentConfig
+from rig.run.runlog import columns_from_rows
+from rig.run.supervise import RunOutcome, execute_run
 
 
 def config_from_toml(text: str | None) -> ExperimentConfig:
@@ -87,6 +89,36 @@ def write_metrics(metrics: Mapping[str, Any], out_dir: Path) -> Path:
     p = Path(out_dir) / "metrics.json"
     p.write_text(json.dumps(metrics, indent=2, sort_keys=True, default=str) + "\n")
     return p
+
+
+def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
+    """The metrics of a finished run (written to ``metrics.json``) and its figures."""
+    config, out_dir = outcome.config, outcome.out_dir
+    cols = columns_from_rows(outcome.layout, outcome.table)
+    metrics = run_metrics(
+        cols,
+        config,
+        outcome.events,
+        timing=outcome.timing,
+        extra={
+            "calibration_hash": outcome.calibration_hash,
+            "log_complete": True,
+            "out_dir": str(out_dir),
+        },
+    )
+    write_metrics(metrics, out_dir)
+    if figures and len(outcome.table):
+        from rig.results.figures import make_figures  # matplotlib: only when drawing
+
+        make_figures(cols, out_dir, F_d=config.controller.F_d, title=out_dir.name)
+    return metrics
+
+
+def run_and_report(
+    config: ExperimentConfig, out_dir: Path, *, figures: bool = True, **supervise: Any
+) -> dict[str, Any]:
+    """:func:`rig.run.supervise.execute_run` then :func:`report_run`; returns the metrics."""
+    return report_run(execute_run(config, Path(out_dir), **supervise), figures=figures)
 
 
 def make_report(run_dir: Path | str, *, figures: bool = True) -> dict[str, Any]:

@@ -39,9 +39,14 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from rig.config import dump_toml
+from rig.connection.backends import load_signal_map
 from rig.connection.processes import ManagedProcess
 from rig.connection.virtual_rig import (
     keep_off_cpus,
@@ -51,6 +56,9 @@ from rig.connection.virtual_rig import (
     virtual_hw_command,
 )
 from rig.run.experiment import ExperimentConfig
+from rig.run.loop import record_layout
+from rig.run.runlog import LogPump, RecordLayout, RecordRing, RunLogWriter
+from rig.run.telemetry import TelemetryPublisher
 
 
 class _Status:
@@ -143,6 +151,341 @@ def default_out_dir() -> Path:
     return Path("runs") / dt.datetime.now().strftime("%Y%m%d-%H%M%S")
 
 
+@dataclass
+class RunOutcome:
+    """What a finished run hands to its report (:mod:`rig.results.report`): the resolved
+    configuration, the run directory, the record layout and every record written, the events
+    (start, faults, stop), the calibration hash and the timing mode the loop ran in."""
+
+    config: ExperimentConfig
+    out_dir: Path
+    layout: RecordLayout
+    table: np.ndarray
+    events: list[dict[str, Any]]
+    calibration_hash: str | None
+    timing: str
+
+
+class RunSupervisor:
+    """One run of the experiment, in named steps (see the module docstring for the processes).
+
+    :meth:`run` = :meth:`plan` (carrier, CPUs, config.toml, calibration) -> :meth:`open_log`
+    (record ring, MCAP writer, telemetry) -> :meth:`start_rig` -> :meth:`run_loop_process` or
+    :meth:`run_loop_here` -> :meth:`close` (always: stop the children with a timeout, drain,
+    close the log) -> :class:`RunOutcome`.
+    """
+
+    def __init__(
+        self,
+        config: ExperimentConfig,
+        out_dir: Path,
+        *,
+        console: Any = None,
+        status: bool = True,
+        loop_process: bool | None = None,
+        on_started: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.out_dir = Path(out_dir)
+        self.console = console
+        self.status_enabled = status
+        if loop_process is None:
+            loop_process = config.timing.logger == "process"
+        self.loop_process = loop_process
+        self.on_started = on_started
+        self.events: list[dict[str, Any]] = []
+        self.rows: list[np.ndarray] = []
+        self.latest: dict[str, Any] = {}
+        self.cal_hash: str | None = None
+        self.telemetry: TelemetryPublisher | None = None
+        self.rig_proc: ManagedProcess | None = None
+        self.loop_proc: ManagedProcess | None = None
+        self._own_cpus: set[int] | None = None
+        self._spec_path: str | None = None
+        self._old_handlers: dict[int, Any] = {}
+        self._shown: dict[str, int] = {}
+        self._rig_dead_said = False
+        self._ev_queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+
+    def say(self, text: str) -> None:
+        if self.console is not None:
+            self.console.print(text, highlight=False)
+
+    # -- steps ---------------------------------------------------------------------------------
+    def run(self) -> RunOutcome:
+        """Run the experiment end to end (the outputs end at 0 V whatever happens)."""
+        self.plan()
+        self.open_log()
+        try:
+            self.start_rig()
+            if self.loop_process:
+                self.run_loop_process()
+            else:
+                self.run_loop_here()
+        finally:
+            self.close()
+        table = np.concatenate(self.rows) if self.rows else np.empty((0, self.layout.width))
+        timing = self.config.run.mode
+        for e in self.events:
+            if e.get("kind") == "start" and (e.get("data") or {}).get("timing"):
+                timing = e["data"]["timing"]
+        return RunOutcome(
+            self.config, self.out_dir, self.layout, table, self.events, self.cal_hash, timing
+        )
+
+    def plan(self) -> None:
+        """Carrier addresses, the CPU plan, the run directory's config.toml, the calibration."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        config = plan_carrier(self.config)
+        shared = plan_cpus(config)
+        if shared is not config:
+            self.say(
+                f"[dim]loop and virtual rig share CPU {shared.timing.cpus} "
+                f"(virtual_rig.share_cpu = {config.virtual_rig.share_cpu})[/]"
+            )
+            config = shared
+        t, vr = config.timing, config.virtual_rig
+        if self.loop_process and t.cpus and vr.cpus == t.cpus:
+            with contextlib.suppress(AttributeError, OSError):
+                self._own_cpus = os.sched_getaffinity(0)
+            rest = keep_off_cpus(t.cpus)
+            if rest is None:
+                self._own_cpus = None
+            else:
+                self.say(f"[dim]log writer and telemetry (this process) on CPU {rest}[/]")
+        self.config = config
+        self.config_toml = dump_toml(config)
+        (self.out_dir / "config.toml").write_text(self.config_toml)
+        _, self.cal_hash = load_signal_map(config)  # a bad calibration file: refused here
+        if self.cal_hash is None:
+            self.say("[dim]no calibration file: Appendix D's nominal scaling constants[/]")
+        else:
+            self.say(f"[dim]calibration {config.backend.calibration} ({self.cal_hash[:19]}...)[/]")
+
+    def open_log(self) -> None:
+        """The record ring the loop writes, the MCAP writer that drains it, telemetry."""
+        config = self.config
+        self.layout = record_layout(config)
+        self.ring = RecordRing.create(self.layout.width, capacity=config.logging.ring_capacity)
+        self.writer = RunLogWriter(
+            self.out_dir / "run.mcap", self.layout, flush_interval_s=config.logging.flush_interval_s
+        )
+        info = {
+            "timing": config.run.mode,
+            "backend": config.backend.name,
+            "transport": config.backend.transport,
+            "rate_hz": config.run.rate_hz,
+            "loop": "process" if self.loop_process else "in-process",
+            "calibration_file_sha256": _file_sha256(config.backend.calibration),
+            "python": sys.version.split()[0],
+            "host": socket.gethostname(),
+            "started": dt.datetime.now().isoformat(timespec="seconds"),
+        }
+        self.writer.write_config(self.config_toml, self.cal_hash, config.backend.calibration, info)
+        if config.telemetry.enabled:
+            tel = config.telemetry
+            self.telemetry = TelemetryPublisher(
+                self.layout,
+                rig_id=config.run.rig_id,
+                endpoint=tel.telemetry_endpoint,
+                mode=tel.telemetry_mode,
+                publish_hz=tel.publish_hz,
+                F_d=config.controller.F_d,
+                warn=lambda s: self.say(f"[yellow]{s}[/]"),
+            )
+            if not self.telemetry.start():
+                self.telemetry = None
+        self.status = _Status(self.console, config.run.duration_s, self.status_enabled)
+        self.pump = LogPump(self.ring, self.writer, on_rows=self._on_rows)
+
+    def _on_rows(self, batch: np.ndarray) -> None:
+        self.rows.append(batch)
+        if self.telemetry is not None:
+            self.telemetry.offer(batch)
+        self.latest["row"] = batch[-1]
+
+    def record_event(self, ev: dict[str, Any]) -> None:
+        """Log an event of the loop (MCAP, telemetry) and say what matters on the console."""
+        self.events.append(ev)
+        kind, msg, data = ev.get("kind"), ev.get("message"), ev.get("data") or {}
+        self.writer.event(kind or "info", msg or "", ev.get("t"), ev.get("cycle"), **data)
+        if kind == "fault" and self.telemetry is not None:
+            self.telemetry.note_fault()
+        if kind in ("fault", "warning"):
+            key = f"{kind}:{msg}"
+            self._shown[key] = n = self._shown.get(key, 0) + 1
+            if n <= 3:
+                self.say(f"[yellow]{kind}:[/] {msg} (t = {ev.get('t') or 0:.3f} s)")
+            elif n == 4:
+                self.say(f"[yellow]{kind}:[/] {msg}: further ones counted, not printed")
+        elif kind == "stop":
+            reason = data.get("reason")
+            colour = "green" if reason == "end" else "red"
+            zeroed = "0 V" if data.get("outputs_zeroed") else "not confirmed; rig watchdog"
+            self.say(f"[{colour}]stopped ({reason}):[/] {msg} (DA outputs {zeroed})")
+        elif kind in ("start", "info") and not data.get("quiet"):
+            self.say(f"[dim]{msg}[/]")
+
+    def start_rig(self) -> None:
+        """The virtual rig process (unless the run connects to a rig that is already there)."""
+        config = self.config
+        if config.backend.name == "can" and not config.backend.connect:
+            self.rig_proc = start_virtual_rig(config, self.out_dir / "virtual_hw.log")
+            cmd = " ".join(virtual_hw_command(config)[1:])
+            self.say(f"[dim]virtual rig started (pid {self.rig_proc.pid}): {cmd}[/]")
+
+    def _pids(self) -> None:
+        pids = {
+            "rig_run": os.getpid(),
+            "virtual_hw": self.rig_proc.pid if self.rig_proc else None,
+            "loop": self.loop_proc.pid if self.loop_proc else os.getpid(),
+        }
+        (self.out_dir / "pids.json").write_text(json.dumps(pids) + "\n")
+        if self.on_started is not None:
+            self.on_started(pids)
+
+    def _start_loop_process(self) -> None:
+        fd, self._spec_path = tempfile.mkstemp(prefix="rig-loop-", suffix=".json")
+        spec = {
+            "config": self.config.model_dump(mode="json", by_alias=True),
+            "ring_path": self.ring.path,
+        }
+        with os.fdopen(fd, "w") as fh:
+            json.dump(spec, fh)
+        self.loop_proc = ManagedProcess(
+            "loop",
+            [sys.executable, "-m", "rig.run.loop", self._spec_path],
+            self.out_dir / "loop.log",
+            block_signals=True,
+            stdout=subprocess.PIPE,
+        )
+        threading.Thread(target=self._read_events, name="loop-events", daemon=True).start()
+
+    def _read_events(self) -> None:
+        """The loop process's events: JSON lines on its stdout (a thread of this process)."""
+        assert self.loop_proc is not None and self.loop_proc.proc.stdout is not None
+        for line in self.loop_proc.proc.stdout:
+            with contextlib.suppress(ValueError):
+                self._ev_queue.put(json.loads(line))
+        self._ev_queue.put({"kind": "_eof"})
+
+    def _forward(self, signum: int, frame: Any) -> None:
+        """SIGINT/SIGTERM to ``rig run``: the loop process decides (its safe stop)."""
+        if self.loop_proc is not None and self.loop_proc.poll() is None:
+            self.loop_proc.signal(signum)
+
+    def _drain_events(self) -> bool:
+        """Record the queued events; True once the loop process's output has ended."""
+        eof = False
+        while True:
+            try:
+                ev = self._ev_queue.get_nowait()
+            except queue.Empty:
+                return eof
+            if ev.get("kind") == "_eof":
+                eof = True
+            else:
+                self.record_event(ev)
+
+    def run_loop_process(self) -> None:
+        """The loop in its own process; this one drains the ring and watches the children."""
+        self._start_loop_process()
+        self._pids()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(ValueError):
+                self._old_handlers[sig] = signal.signal(sig, self._forward)
+        assert self.loop_proc is not None
+        eof = False
+        with self.status:
+            while not (eof and self.loop_proc.poll() is not None):
+                n = self.pump.pump_once()
+                eof = self._drain_events() or eof
+                if "row" in self.latest:
+                    self.status.update(_row_view(self.layout, self.latest["row"]))
+                self._watch_rig()
+                if n == 0:
+                    time.sleep(0.01)
+        self.pump.drain()
+        self._note_silent_death(self.loop_proc.proc.wait(10))
+
+    def _watch_rig(self) -> None:
+        rig = self.rig_proc
+        if rig is not None and rig.poll() is not None and not self._rig_dead_said:
+            self._rig_dead_said = True
+            self.say(f"[red]virtual rig exited (code {rig.poll()})[/]")
+
+    def _note_silent_death(self, code: int | None) -> None:
+        """A loop process that died without its stop event (SIGKILL): say so in the log."""
+        if any(e.get("kind") == "stop" for e in self.events):
+            return
+        how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+        row = self.latest.get("row")
+        self.record_event(
+            {
+                "kind": "stop",
+                "message": f"loop process died ({how}) without a safe stop; "
+                "the rig's watchdog zeroes the outputs",
+                "t": float(row[self.layout.index["t"]]) if row is not None else None,
+                "data": {"reason": "loop_died", "outputs_zeroed": False},
+            }
+        )
+
+    def run_loop_here(self) -> None:
+        """The loop in this process (``--in-process``), the log writer in a thread."""
+        from rig.run.loop import run_loop
+
+        def emit(kind: str, message: str, t: float | None = None, cycle=None, **data: Any):
+            self._ev_queue.put({"kind": kind, "message": message, "t": t, "cycle": cycle,
+                                "data": data})  # fmt: skip
+
+        self._pids()
+        self.pump.start()
+        done = threading.Event()
+
+        def status_loop() -> None:
+            while not done.is_set():
+                self._drain_events()
+                if "row" in self.latest:
+                    self.status.update(_row_view(self.layout, self.latest["row"]))
+                time.sleep(0.05)
+
+        with self.status:
+            th = threading.Thread(target=status_loop, name="rig-status", daemon=True)
+            th.start()
+            try:
+                run_loop(self.config, self.ring, emit, layout=self.layout)
+            finally:
+                done.set()
+                th.join(5)
+        self.pump.stop()
+        self._drain_events()
+
+    def close(self) -> None:
+        """Always: CPUs and signal handlers back, children stopped with a timeout, log closed."""
+        if self._own_cpus is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, self._own_cpus)
+        for sig, old in self._old_handlers.items():
+            with contextlib.suppress(ValueError, TypeError):
+                signal.signal(sig, old)
+        if self.loop_proc is not None:
+            self.loop_proc.stop(10.0)
+        if self.rig_proc is not None:
+            code = self.rig_proc.stop(self.config.virtual_rig.stop_timeout_s)
+            self.say(f"[dim]virtual rig stopped (exit code {code})[/]")
+        with contextlib.suppress(Exception):
+            self.pump.drain()
+        if self.telemetry is not None:
+            stops = [e for e in self.events if e.get("kind") == "stop"]
+            self.telemetry.finish((stops[-1].get("data") or {}).get("reason") if stops else None)
+            self.telemetry.close()
+        self.writer.close()
+        self.ring.close()
+        if self._spec_path:
+            with contextlib.suppress(OSError):
+                os.unlink(self._spec_path)
+
+
 def execute_run(
     config: ExperimentConfig,
     out_dir: Path,
@@ -150,290 +493,16 @@ def execute_run(
     console: Any = None,
     status: bool = True,
     loop_process: bool | None = None,
-    figures: bool = True,
     on_started: Callable[[dict[str, Any]], None] | None = None,
-) -> dict[str, Any]:
-    """Run the experiment end to end; returns the metrics (also in ``out_dir/metrics.json``)."""
-    import numpy as np
-
-    from rig.config import dump_toml
-    from rig.connection.backends import load_signal_map
-    from rig.results.report import run_metrics, write_metrics
-    from rig.run.loop import record_layout
-    from rig.run.runlog import LogPump, RecordRing, RunLogWriter, columns_from_rows
-    from rig.run.telemetry import TelemetryPublisher
-
-    say = (lambda s: console.print(s, highlight=False)) if console is not None else (lambda s: None)
-    if loop_process is None:
-        loop_process = config.timing.logger == "process"
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    config = plan_carrier(config)
-    shared = plan_cpus(config)
-    if shared is not config:
-        say(
-            f"[dim]loop and virtual rig share CPU {shared.timing.cpus} "
-            f"(virtual_rig.share_cpu = {config.virtual_rig.share_cpu})[/]"
-        )
-        config = shared
-    own_cpus: set[int] | None = None
-    if loop_process and config.timing.cpus and config.virtual_rig.cpus == config.timing.cpus:
-        with contextlib.suppress(AttributeError, OSError):
-            own_cpus = os.sched_getaffinity(0)
-        rest = keep_off_cpus(config.timing.cpus)
-        if rest is None:
-            own_cpus = None
-        else:
-            say(f"[dim]log writer and telemetry (this process) on CPU {rest}[/]")
-    config_toml = dump_toml(config)
-    (out_dir / "config.toml").write_text(config_toml)
-    _, cal_hash = load_signal_map(config)  # refuses a bad calibration file before anything runs
-    if cal_hash is None:
-        say("[dim]no calibration file: Appendix D's nominal scaling constants[/]")
-    else:
-        say(f"[dim]calibration {config.backend.calibration} ({cal_hash[:19]}...)[/]")
-    layout = record_layout(config)
-    ring = RecordRing.create(layout.width, capacity=config.logging.ring_capacity)
-    writer = RunLogWriter(
-        out_dir / "run.mcap", layout, flush_interval_s=config.logging.flush_interval_s
-    )
-    info = {
-        "timing": config.run.mode,
-        "backend": config.backend.name,
-        "transport": config.backend.transport,
-        "rate_hz": config.run.rate_hz,
-        "loop": "process" if loop_process else "in-process",
-        "calibration_file_sha256": _file_sha256(config.backend.calibration),
-        "python": sys.version.split()[0],
-        "host": socket.gethostname(),
-        "started": dt.datetime.now().isoformat(timespec="seconds"),
-    }
-    writer.write_config(config_toml, cal_hash, config.backend.calibration, info)
-    rows: list[Any] = []
-    telemetry: TelemetryPublisher | None = None
-    if config.telemetry.enabled:
-        telemetry = TelemetryPublisher(
-            layout,
-            rig_id=config.run.rig_id,
-            endpoint=config.telemetry.telemetry_endpoint,
-            mode=config.telemetry.telemetry_mode,
-            publish_hz=config.telemetry.publish_hz,
-            F_d=config.controller.F_d,
-            warn=lambda s: say(f"[yellow]{s}[/]"),
-        )
-        if not telemetry.start():
-            telemetry = None
-    stat = _Status(console, config.run.duration_s, status)
-    latest: dict[str, Any] = {}
-
-    def on_rows(batch: Any) -> None:
-        rows.append(batch)
-        if telemetry is not None:
-            telemetry.offer(batch)
-        latest["row"] = batch[-1]
-
-    pump = LogPump(ring, writer, on_rows=on_rows)
-    events: list[dict[str, Any]] = []
-    ev_queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
-    shown: dict[str, int] = {}
-
-    def record_event(ev: dict[str, Any]) -> None:
-        events.append(ev)
-        writer.event(ev.get("kind", "info"), ev.get("message", ""), ev.get("t"), ev.get("cycle"),
-                     **(ev.get("data") or {}))  # fmt: skip
-        kind = ev.get("kind")
-        if kind == "fault" and telemetry is not None:
-            telemetry.note_fault()
-        if kind in ("fault", "warning"):
-            key = f"{kind}:{ev.get('message')}"
-            shown[key] = shown.get(key, 0) + 1
-            if shown[key] <= 3:
-                say(f"[yellow]{kind}:[/] {ev.get('message')} (t = {ev.get('t') or 0:.3f} s)")
-            elif shown[key] == 4:
-                say(f"[yellow]{kind}:[/] {ev.get('message')}: further ones counted, not printed")
-        elif kind == "stop":
-            reason = (ev.get("data") or {}).get("reason")
-            colour = "green" if reason == "end" else "red"
-            zeroed = (ev.get("data") or {}).get("outputs_zeroed")
-            say(
-                f"[{colour}]stopped ({reason}):[/] {ev.get('message')} "
-                f"(DA outputs {'0 V' if zeroed else 'not confirmed; rig watchdog'})"
-            )
-        elif kind in ("start", "info") and not (ev.get("data") or {}).get("quiet"):
-            say(f"[dim]{ev.get('message')}[/]")
-
-    rig_proc: ManagedProcess | None = None
-    loop_proc: ManagedProcess | None = None
-    spec_path: str | None = None
-    old_handlers: dict[int, Any] = {}
-    forwarded: dict[str, int] = {"n": 0}
-
-    def forward(signum: int, frame: Any) -> None:
-        forwarded["n"] += 1
-        if loop_proc is not None and loop_proc.poll() is None:
-            loop_proc.signal(signum)
-
-    try:
-        if config.backend.name == "can" and not config.backend.connect:
-            rig_proc = start_virtual_rig(config, out_dir / "virtual_hw.log")
-            say(
-                f"[dim]virtual rig started (pid {rig_proc.pid}): "
-                f"{' '.join(virtual_hw_command(config)[1:])}[/]"
-            )
-        pids = {"rig_run": os.getpid(), "virtual_hw": rig_proc.pid if rig_proc else None}
-        if loop_process:
-            fd, spec_path = tempfile.mkstemp(prefix="rig-loop-", suffix=".json")
-            with os.fdopen(fd, "w") as fh:
-                json.dump(
-                    {
-                        "config": config.model_dump(mode="json", by_alias=True),
-                        "ring_path": ring.path,
-                    },
-                    fh,
-                )
-            loop_proc = ManagedProcess(
-                "loop",
-                [sys.executable, "-m", "rig.run.loop", spec_path],
-                out_dir / "loop.log",
-                block_signals=True,
-                stdout=subprocess.PIPE,
-            )
-            pids["loop"] = loop_proc.pid
-
-            def read_events() -> None:
-                assert loop_proc is not None and loop_proc.proc.stdout is not None
-                for line in loop_proc.proc.stdout:
-                    with contextlib.suppress(ValueError):
-                        ev_queue.put(json.loads(line))
-                ev_queue.put({"kind": "_eof"})
-
-            reader = threading.Thread(target=read_events, name="loop-events", daemon=True)
-            reader.start()
-        else:
-            pids["loop"] = os.getpid()
-        (out_dir / "pids.json").write_text(json.dumps(pids) + "\n")
-        if on_started is not None:
-            on_started(pids)
-
-        if loop_process:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                with contextlib.suppress(ValueError):
-                    old_handlers[sig] = signal.signal(sig, forward)
-            with stat:
-                eof = False
-                while True:
-                    n = pump.pump_once()
-                    while True:
-                        try:
-                            ev = ev_queue.get_nowait()
-                        except queue.Empty:
-                            break
-                        if ev.get("kind") == "_eof":
-                            eof = True
-                        else:
-                            record_event(ev)
-                    if "row" in latest:
-                        stat.update(_row_view(layout, latest["row"]))
-                    if eof and loop_proc.poll() is not None:
-                        break
-                    if (
-                        rig_proc is not None
-                        and rig_proc.poll() is not None
-                        and not forwarded.get("rig_dead")
-                    ):
-                        forwarded["rig_dead"] = 1
-                        say(f"[red]virtual rig exited (code {rig_proc.poll()})[/]")
-                    if n == 0:
-                        time.sleep(0.01)
-            pump.drain()
-            code = loop_proc.proc.wait(10)
-            if not any(e.get("kind") == "stop" for e in events):
-                how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-                record_event(
-                    {
-                        "kind": "stop",
-                        "message": f"loop process died ({how}) without a safe stop; "
-                        "the rig's watchdog zeroes the outputs",
-                        "t": float(latest["row"][layout.index["t"]]) if "row" in latest else None,
-                        "data": {"reason": "loop_died", "outputs_zeroed": False},
-                    }
-                )
-        else:
-            from rig.run.loop import run_loop
-
-            def emit(kind: str, message: str, t: float | None = None, cycle=None, **data: Any):
-                ev_queue.put(
-                    {"kind": kind, "message": message, "t": t, "cycle": cycle, "data": data}
-                )
-
-            pump.start()
-            stop_box: dict[str, Any] = {}
-
-            def status_loop() -> None:
-                while "stop" not in stop_box:
-                    while True:
-                        try:
-                            record_event(ev_queue.get_nowait())
-                        except queue.Empty:
-                            break
-                    if "row" in latest:
-                        stat.update(_row_view(layout, latest["row"]))
-                    time.sleep(0.05)
-
-            with stat:
-                th = threading.Thread(target=status_loop, name="rig-status", daemon=True)
-                th.start()
-                try:
-                    stop_box["record"] = run_loop(config, ring, emit, layout=layout)
-                finally:
-                    stop_box["stop"] = True
-                    th.join(5)
-            pump.stop()
-            while True:
-                try:
-                    record_event(ev_queue.get_nowait())
-                except queue.Empty:
-                    break
-    finally:
-        if own_cpus is not None:
-            with contextlib.suppress(OSError):
-                os.sched_setaffinity(0, own_cpus)
-        for sig, old in old_handlers.items():
-            with contextlib.suppress(ValueError, TypeError):
-                signal.signal(sig, old)
-        if loop_proc is not None:
-            loop_proc.stop(10.0)
-        if rig_proc is not None:
-            code = rig_proc.stop(config.virtual_rig.stop_timeout_s)
-            say(f"[dim]virtual rig stopped (exit code {code})[/]")
-        with contextlib.suppress(Exception):
-            pump.drain()
-        if telemetry is not None:
-            stops = [e for e in events if e.get("kind") == "stop"]
-            telemetry.finish((stops[-1].get("data") or {}).get("reason") if stops else None)
-            telemetry.close()
-        writer.close()
-        ring.close()
-        if spec_path:
-            with contextlib.suppress(OSError):
-                os.unlink(spec_path)
-
-    table = np.concatenate(rows) if rows else np.empty((0, layout.width))
-    cols = columns_from_rows(layout, table)
-    timing = config.run.mode
-    for e in events:
-        if e.get("kind") == "start" and (e.get("data") or {}).get("timing"):
-            timing = e["data"]["timing"]
-    metrics = run_metrics(
-        cols,
+) -> RunOutcome:
+    """Run the experiment end to end (:class:`RunSupervisor`); its report is
+    :func:`rig.results.report.report_run`."""
+    sup = RunSupervisor(
         config,
-        events,
-        timing=timing,
-        extra={"calibration_hash": cal_hash, "log_complete": True, "out_dir": str(out_dir)},
+        out_dir,
+        console=console,
+        status=status,
+        loop_process=loop_process,
+        on_started=on_started,
     )
-    write_metrics(metrics, out_dir)
-    if figures and len(table):
-        from rig.results.figures import make_figures
-
-        make_figures(cols, out_dir, F_d=config.controller.F_d, title=out_dir.name)
-    return metrics
+    return sup.run()

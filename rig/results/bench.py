@@ -15,8 +15,8 @@ from typing import Any
 
 from drivers.host.ports import free_tcp_port
 from rig.connection.processes import ManagedProcess
+from rig.results.report import run_and_report
 from rig.run.experiment import ExperimentConfig, resolve_config
-from rig.run.supervise import execute_run
 
 _BARE_LOOP = """
 import json, sys, time
@@ -159,7 +159,7 @@ def _bench_point(
         opts["transport"] = "zenoh"
     cfg = resolve_config(None, sets, **opts)
     name = f"{transport}-{rate:g}Hz-{logger}"
-    m = execute_run(cfg, out_dir / name, status=False, figures=False)
+    m = run_and_report(cfg, out_dir / name, status=False, figures=False)
     from rig.run.runlog import read_run
 
     cols = read_run(out_dir / name).columns
