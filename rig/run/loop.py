@@ -105,6 +105,21 @@ def record_layout(config: ExperimentConfig) -> RecordLayout:
     return RecordLayout(tuple(names))
 
 
+def record_groups(layout: RecordLayout) -> dict[str, slice]:
+    """The record's groups as slices ("cycle" = the top-level cycle, t, valid), each contiguous
+    in :func:`record_layout`'s order, so a cycle packs its record group by group."""
+    spans: dict[str, list[int]] = {}
+    for i, name in enumerate(layout.names):
+        group = name.split(".", 1)[0] if "." in name else "cycle"
+        spans.setdefault(group, []).append(i)
+    out = {}
+    for group, idx in spans.items():
+        if idx != list(range(idx[0], idx[-1] + 1)):
+            raise ValueError(f"record group {group!r} is not contiguous in the layout")
+        out[group] = slice(idx[0], idx[-1] + 1)
+    return out
+
+
 def pose_for_task_point(x: np.ndarray, arm: Any = None, frame: Any = None) -> np.ndarray:
     """Joint angles (q1, q2) [rad] that put the tool at x (compliance frame) [m], elbow q2 > 0.
 
@@ -177,8 +192,15 @@ class _Injector:
         self.nan_in = inj.nan_in
         self.active = self.exc_at is not None or self.nan_at is not None
 
-    def nan(self, where: str, t: float) -> bool:
-        return self.nan_at is not None and self.nan_in == where and t >= self.nan_at
+    def value(self, where: str, t: float, value: float) -> float:
+        """NaN in place of ``value`` at ``where`` (measurement | u | tau) from ``nan_at_s``."""
+        if self.nan_at is not None and self.nan_in == where and t >= self.nan_at:
+            return math.nan
+        return value
+
+    def raise_in_controller(self, t: float) -> None:
+        if self.exc_at is not None and t >= self.exc_at:
+            raise RuntimeError(f"injected exception inside the controller at t = {t:.4f} s")
 
 
 class ControlLoop:
@@ -225,7 +247,8 @@ class ControlLoop:
         self._rec = np.full(self.layout.width, np.nan)
         idx = self.layout.index
         self._i_ctrl = [(idx[f"controller.{n}"], n) for n in controller_internal_names(config)]
-        self._ix = {n: idx[n] for n in self.layout.names}
+        self._group = record_groups(self.layout)
+        self._first = True
         # counters
         self.cycles = 0
         self.ticks = 0
@@ -328,7 +351,7 @@ class ControlLoop:
                 timing="realtime" if self.realtime else "lockstep",
                 sample_timeout_s=self.timeout_s,
             )
-            self._loop()
+            message = self._loop()
         except BaseException as exc:  # every way out ends in the safe stop
             kind, message, data = SafetySupervisor.classify(exc)
         data.update(
@@ -343,172 +366,181 @@ class ControlLoop:
             data["wall_s"] = (time.perf_counter_ns() - started_ns) * 1e-9
         return sup.safe_stop(self.backend, kind, message, **data)
 
-    def _loop(self) -> None:
-        sup = self.supervisor
-        be = self.backend
-        sig = self.signals
-        arm = self.arm
-        ctrl = self.controller
-        traj1, traj2 = self.traj
-        rec = self._rec
-        ix = self._ix
-        P = self.period_s
-        realtime = self.realtime
-        clock = self.clock
-        inject = self.inject
-        perf = time.perf_counter_ns
-        nan = math.nan
-        first = True
-        end_t = self.duration_s - 0.5 * P
-        clock.start()
+    def _loop(self) -> str:
+        """The cycles, each pace -> read -> update -> write -> record (Appendix D.1's main
+        loop); returns the message of a normal end, raises :class:`SafetyStop` otherwise."""
+        end_t = self.duration_s - 0.5 * self.period_s
+        check_requests = self.supervisor.check_requests
+        self.clock.start()
         while True:
-            sup.check_requests()
-            if realtime:
-                deadline = clock.deadline_ns()
-                wake = clock.wait()
-                lateness_us = (wake - deadline) * 1e-3
-            else:
-                wake = perf()
-                lateness_us = nan
-            req = perf()
-            be.request_sample(P)
-            s = be.read_sample(self.timeout_s)
-            self.ticks += 1
-            rec.fill(nan)
-            rec[ix["cycle"]] = self.cycles
+            check_requests()
+            wake, lateness_us = self._pace()
+            req = time.perf_counter_ns()
+            s = self.read()
             if s is None:
-                self.missed += 1
-                if self._missing_since is None:
-                    self._missing_since = self.cycles
-                    self._event("fault", "missed sample", first_cycle=self.cycles)
-                rec[ix["valid"]] = 0.0
-                rec[ix["t"]] = self.t + P * (sup.consecutive_missed + 1)
-                rec[ix["timing.lateness_us"]] = lateness_us
-                self._fill_counters(rec, ix, sup.consecutive_missed + 1)
-                self._put(rec)
-                sup.on_missed(self.cycles)
-                if realtime:
-                    now = perf()
-                    n = clock.advance(now)
-                    if n:
-                        self.skipped += n
-                        self.overruns += 1
-                continue
-            rx = s.rx_time_ns
-            if self._missing_since is not None:
-                self._event(
-                    "info",
-                    f"samples back after {sup.consecutive_missed} missed",
-                    consecutive=sup.consecutive_missed,
-                    quiet=True,
-                )
-                self._missing_since = None
-            sup.on_sample(s.status)
-            self.last_status = s.status
-            hw = float(s.hw_time_s)
-            if self._hw0 is None:
-                self._hw0 = hw
-                dt = P  # Appendix D: dt := 3.1e-3 (nominal) before the first pass
+                self._record_missed(lateness_us)
             else:
-                dt = hw - self._prev_hw
-                if not dt > 0.0:
-                    raise SafetyStop(
-                        "exception",
-                        f"hardware time did not advance: dt = {dt!r} s at seq {s.seq}",
-                    )
-            if self._prev_seq is not None and s.seq > self._prev_seq + 1:
-                self.seq_gap += s.seq - self._prev_seq - 1
-            self._prev_seq = s.seq
-            self._prev_hw = hw
-            t = hw - self._hw0
-            self.t = t
-            if t >= end_t:
-                raise SafetyStop("end", f"end of run at t = {t:.4f} s")
-            v = s.volts
-            m = sig.ad_to_physical(v)
-            F1, q1, q1d, q2, q2d = m.F1, m.q1, m.q1_dot, m.q2, m.q2_dot
-            if inject.active and inject.nan("measurement", t):
-                F1 = nan
-            sup.check_measurement(F1, q1, q1d, q2, q2d)
-            x1, x2, x1d, x2d = arm.task_state(q1, q2, q1d, q2d)
-            xl = [x1, x2]
-            xdl = [x1d, x2d]
-            sup.check_finite("task-space state x, x_dot", (x1, x2, x1d, x2d))
-            r1 = traj1(t)
-            r2 = traj2(t)
-            x_r = [r1.tolist(), r2.tolist()]
-            F = (F1, 0.0)  # F2 := 0, "because NO corner" (Appendix D.1)
-            if first:
-                ctrl.reset(t, xl, xdl, x_r)
-                first = False
-            if inject.active and inject.exc_at is not None and t >= inject.exc_at:
-                raise RuntimeError(f"injected exception inside the controller at t = {t:.4f} s")
-            u = ctrl.step(t, dt, xl, xdl, F, x_r)
-            if inject.active and inject.nan("u", t):
-                u = np.array((nan, u[1]))
-            sup.check_finite("controller output u", u)
-            u1, u2 = u.tolist()
-            tau = arm.torque(q1, q2, q1d, q2d, u1, u2, F1, 0.0)
-            if inject.active and inject.nan("tau", t):
-                tau = (tau[0], nan)
-            da = sup.checked_da(sig.torque_to_da(tau))
-            be.write_da(da)
-            done = perf()
-            # ---- record (after the command is out) ----
-            rec[ix["valid"]] = 1.0
-            rec[ix["t"]] = t
-            rec[ix["reference.x_r1"] : ix["reference.x_r1"] + 3] = r1
-            rec[ix["reference.x_r2"] : ix["reference.x_r2"] + 3] = r2
-            rec[ix["ad_volts.F1"] : ix["ad_volts.F1"] + 5] = v
-            b = ix["measurement.F1"]
-            rec[b] = F1
-            rec[b + 1] = q1
-            rec[b + 2] = q1d
-            rec[b + 3] = q2
-            rec[b + 4] = q2d
-            b = ix["state.x1"]
-            rec[b : b + 4] = (x1, x2, x1d, x2d)
-            internals = ctrl.internals()
-            for i, name in self._i_ctrl:
-                rec[i] = internals[name]
-            b = ix["command.u1"]
-            rec[b] = u1
-            rec[b + 1] = u2
-            rec[b + 2] = tau[0]
-            rec[b + 3] = tau[1]
-            rec[b + 4] = da[0]
-            rec[b + 5] = da[1]
-            b = ix["hw.seq"]
-            rec[b] = s.seq
-            rec[b + 1] = hw
-            rec[b + 2] = dt
-            st = s.status
-            rec[b + 3] = st.flags
-            rec[b + 4] = st.rx_errors
-            rec[ix["timing.lateness_us"]] = lateness_us
-            rec[ix["timing.rtt_us"]] = (rx - req) * 1e-3
-            rec[ix["timing.compute_us"]] = (done - rx) * 1e-3
-            rec[ix["timing.cycle_us"]] = (done - wake) * 1e-3
-            rec[ix["timing.sample_age_us"]] = (done - req) * 1e-3
-            if self.cycles % 64 == 0:
-                self._stats()
-            self._fill_counters(rec, ix, 0)
-            self._put(rec)
-            self.cycles += 1
-            if realtime:
-                n = clock.advance(perf())
-                if n:
-                    self.skipped += n
-                    self.overruns += 1
+                t, dt = self._sample_time(s)
+                if t >= end_t:
+                    return f"end of run at t = {t:.4f} s"
+                cycle = self.update(s, t, dt)
+                self.write(cycle[-1])
+                done = time.perf_counter_ns()
+                self._record(s, t, dt, cycle, (wake, req, s.rx_time_ns, done), lateness_us)
+                self.cycles += 1
+            if self.realtime:
+                self._next_tick()
 
-    def _fill_counters(self, rec: np.ndarray, ix: dict[str, int], consecutive: int) -> None:
-        rec[ix["timing.missed"]] = self.missed
-        rec[ix["timing.consecutive_missed"]] = consecutive
-        rec[ix["timing.stale"]] = self.stale
-        rec[ix["timing.seq_gap"]] = self.seq_gap
-        rec[ix["timing.skipped"]] = self.skipped
-        rec[ix["timing.overruns"]] = self.overruns
-        rec[ix["timing.log_dropped"]] = self.log_dropped
+    # ---- the steps of a cycle ------------------------------------------------------------------
+    def _pace(self) -> tuple[int, float]:
+        """Real time: wait for this tick's deadline; returns (wake-up [ns], lateness [us])."""
+        if not self.realtime:
+            return time.perf_counter_ns(), math.nan
+        deadline = self.clock.deadline_ns()
+        wake = self.clock.wait()
+        return wake, (wake - deadline) * 1e-3
+
+    def _next_tick(self) -> None:
+        """Skip the ticks whose deadlines have passed (counted), never burst to catch up."""
+        n = self.clock.advance(time.perf_counter_ns())
+        if n:
+            self.skipped += n
+            self.overruns += 1
+
+    def read(self) -> Any:
+        """AD_convert: request the sample of this tick and wait for it (None if it is missed)."""
+        self.backend.request_sample(self.period_s)
+        s = self.backend.read_sample(self.timeout_s)
+        self.ticks += 1
+        sup = self.supervisor
+        if s is None:
+            self.missed += 1
+            if self._missing_since is None:
+                self._missing_since = self.cycles
+                self._event("fault", "missed sample", first_cycle=self.cycles)
+            return None
+        if self._missing_since is not None:
+            n = sup.consecutive_missed
+            self._event("info", f"samples back after {n} missed", consecutive=n, quiet=True)
+            self._missing_since = None
+        sup.on_sample(s.status)
+        self.last_status = s.status
+        return s
+
+    def _sample_time(self, s: Any) -> tuple[float, float]:
+        """(t, dt) [s] from the hardware's timestamps: t since the first sample, dt since the
+        last one (Appendix D: dt := 3.1e-3, the nominal period, before the first pass)."""
+        hw = float(s.hw_time_s)
+        if self._hw0 is None:
+            self._hw0 = hw
+            dt = self.period_s
+        else:
+            dt = hw - self._prev_hw
+            if not dt > 0.0:
+                raise SafetyStop(
+                    "exception", f"hardware time did not advance: dt = {dt!r} s at seq {s.seq}"
+                )
+        if self._prev_seq is not None and s.seq > self._prev_seq + 1:
+            self.seq_gap += s.seq - self._prev_seq - 1
+        self._prev_seq = s.seq
+        self._prev_hw = hw
+        self.t = t = hw - self._hw0
+        return t, dt
+
+    def update(self, s: Any, t: float, dt: float) -> tuple:
+        """One pass of the controller: AD_convert scaling, JointToTask, ref_sig1/2, Controller
+        (eqs. (4.10)-(4.18)), u_to_tau (eq. (2.5)), DA_convert with the safety gate.
+
+        Returns (measurement (F1, q1, q1_dot, q2, q2_dot), state (x1, x2, x1_dot, x2_dot),
+        reference rows r1, r2, u (u1, u2), tau, DA volts)."""
+        sup, inject = self.supervisor, self.inject
+        m = self.signals.ad_to_physical(s.volts)
+        F1, q1, q1d, q2, q2d = m.F1, m.q1, m.q1_dot, m.q2, m.q2_dot
+        if inject.active:
+            F1 = inject.value("measurement", t, F1)
+        sup.check_measurement(F1, q1, q1d, q2, q2d)
+        x = self.arm.task_state(q1, q2, q1d, q2d)
+        sup.check_finite("task-space state x, x_dot", x)
+        xl, xdl = [x[0], x[1]], [x[2], x[3]]
+        traj1, traj2 = self.traj
+        r1, r2 = traj1(t), traj2(t)
+        x_r = [r1.tolist(), r2.tolist()]
+        F = (F1, 0.0)  # F2 := 0, "because NO corner" (Appendix D.1)
+        if self._first:
+            self.controller.reset(t, xl, xdl, x_r)
+            self._first = False
+        if inject.active:
+            inject.raise_in_controller(t)
+        u = self.controller.step(t, dt, xl, xdl, F, x_r)
+        u1, u2 = u.tolist()
+        if inject.active:
+            u1 = inject.value("u", t, u1)
+        sup.check_finite("controller output u", (u1, u2))
+        tau = self.arm.torque(q1, q2, q1d, q2d, u1, u2, F1, 0.0)
+        if inject.active:
+            tau = (tau[0], inject.value("tau", t, tau[1]))
+        da = sup.checked_da(self.signals.torque_to_da(tau))
+        return (F1, q1, q1d, q2, q2d), x, r1, r2, (u1, u2), tau, da
+
+    def write(self, da: np.ndarray) -> None:
+        """DA_convert: the checked volts to the card."""
+        self.backend.write_da(da)
+
+    # ---- the per-cycle record (after the command is out) ----------------------------------------
+    def _record(
+        self, s: Any, t: float, dt: float, cycle: tuple, stamps: tuple, lateness_us: float
+    ) -> None:
+        """Pack the cycle's record by group (:func:`record_layout`) and hand it to the logger."""
+        meas, x, r1, r2, u, tau, da = cycle
+        wake, req, rx, done = stamps
+        rec, g = self._rec, self._group
+        rec.fill(math.nan)
+        rec[g["cycle"]] = (self.cycles, t, 1.0)  # cycle, t, valid
+        rec[g["reference"]] = (*r1.tolist(), *r2.tolist())  # REFERENCE
+        rec[g["ad_volts"]] = s.volts  # AD
+        rec[g["measurement"]] = meas  # AD
+        rec[g["state"]] = x  # STATE
+        internals = self.controller.internals()
+        for i, name in self._i_ctrl:
+            rec[i] = internals[name]
+        rec[g["command"]] = (*u, *tau, *da.tolist())  # COMMAND
+        st = s.status
+        rec[g["hw"]] = (s.seq, float(s.hw_time_s), dt, st.flags, st.rx_errors)  # HW
+        timing = (
+            lateness_us,
+            (rx - req) * 1e-3,  # rtt: request -> sample
+            (done - rx) * 1e-3,  # compute: sample -> DA written
+            (done - wake) * 1e-3,  # cycle: wake-up -> DA written
+            (done - req) * 1e-3,  # sample age when the command goes out
+        )
+        if self.cycles % 64 == 0:
+            self._stats()
+        rec[g["timing"]] = (*timing, *self._counters(0))  # TIMING
+        self._put(rec)
+
+    def _record_missed(self, lateness_us: float) -> None:
+        """The record of a tick without a sample (valid = 0); counts toward the missed limit."""
+        sup = self.supervisor
+        rec, g = self._rec, self._group
+        rec.fill(math.nan)
+        consecutive = sup.consecutive_missed + 1
+        rec[g["cycle"]] = (self.cycles, self.t + self.period_s * consecutive, 0.0)
+        nan = math.nan
+        rec[g["timing"]] = (lateness_us, nan, nan, nan, nan, *self._counters(consecutive))
+        self._put(rec)
+        sup.on_missed(self.cycles)
+
+    def _counters(self, consecutive: int) -> tuple:
+        """The cumulative counters of TIMING (after its five per-cycle times)."""
+        return (
+            self.missed,
+            consecutive,
+            self.stale,
+            self.seq_gap,
+            self.skipped,
+            self.overruns,
+            self.log_dropped,
+        )
 
 
 # --------------------------------------------------------------------------------------------
