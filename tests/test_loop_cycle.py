@@ -10,8 +10,10 @@ from loop_fakes import RigFake
 
 from rig.control.model import NominalArm
 from rig.run.experiment import load_experiment
-from rig.run.loop import DeadlineClock, pose_for_task_point, record_layout, run_loop
-from rig.run.runlog import RecordRing, columns_from_rows
+from rig.run.loop import pose_for_task_point, run_loop
+from rig.run.pacing import DeadlineClock
+from rig.run.record import columns_from_rows, record_layout
+from rig.run.ring import RecordRing
 
 
 def _cfg(*sets: str, rate: float = 500.0, duration: float = 0.6):

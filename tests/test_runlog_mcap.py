@@ -151,7 +151,8 @@ _WRITER_SCRIPT = textwrap.dedent(
     """
     import os, sys, time
     import numpy as np
-    from rig.run.runlog import RecordLayout, RunLogWriter
+    from rig.run.record import RecordLayout
+    from rig.run.runlog import RunLogWriter
     layout = RecordLayout(("cycle", "t", "timing.wall_s"))
     w = RunLogWriter(sys.argv[1], layout, flush_interval_s=float(sys.argv[2]))
     w.write_config("x = 1\\n", None)
@@ -207,7 +208,7 @@ def test_encoded_rows_are_the_json_of_to_message():
 
     import numpy as np
 
-    from rig.run.runlog import RecordLayout
+    from rig.run.record import RecordLayout
 
     layout = RecordLayout(("cycle", "t", "a.x", "a.y", "b.z"))
     rows = np.array([[0.0, 0.001, 1e-300, -2.5, np.nan], [1.0, 0.002, np.inf, 3.0, 1 / 3]])

@@ -11,7 +11,7 @@ from loop_fakes import free_tcp_port
 
 from rig.run import telemetry as tm
 from rig.run.experiment import ExperimentConfig
-from rig.run.loop import record_layout
+from rig.run.record import record_layout
 
 CONTRACT = {"t", "x_r", "x", "F1", "F_d", "tau", "u", "k_hat", "rate_hz", "misses", "faults",
             "state"}  # fmt: skip

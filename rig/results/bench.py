@@ -22,7 +22,7 @@ _BARE_LOOP = """
 import json, sys, time
 import numpy as np
 from rig.run import rt
-from rig.run.loop import DeadlineClock
+from rig.run.pacing import DeadlineClock
 rate, dur, spin = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
 report = rt.apply()
 clock = DeadlineClock(1.0 / rate, spin)

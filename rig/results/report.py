@@ -18,7 +18,7 @@ import numpy as np
 
 from rig.results.metrics import compute_metrics, summary_lines
 from rig.run.experiment import ExperimentConfig
-from rig.run.runlog import columns_from_rows
+from rig.run.record import columns_from_rows
 from rig.run.supervise import RunOutcome, execute_run
 
 

@@ -34,7 +34,7 @@ timeout), ``stale`` (frames the backend dropped as stale/repeated), ``seq_gap`` 
 by sequence number), ``skipped``, ``overruns``, and ``log_dropped`` (records the logger
 could not take).
 
-Every record goes into a :class:`rig.run.runlog.RecordRing`; the MCAP writer drains it off this
+Every record goes into a :class:`rig.run.ring.RecordRing`; the MCAP writer drains it off this
 thread (a thread here, or the parent process). Events (start, faults, stop) go to ``emit``.
 
 ``python -m rig.run.loop SPEC.json`` runs the loop as a child process of ``rig run`` (events as
@@ -58,66 +58,12 @@ import numpy as np
 
 from rig.connection.backends import load_signal_map, open_backend
 from rig.run.experiment import ExperimentConfig
-from rig.run.runlog import RecordLayout, RecordRing
+from rig.run.pacing import DeadlineClock
+from rig.run.record import RecordLayout, controller_internal_names, record_groups, record_layout
+from rig.run.ring import RecordRing
 from rig.run.safety import SafetyStop, SafetySupervisor, SignalWaiter, StopRecord
 
 Emit = Callable[..., None]
-
-REFERENCE = ("x_r1", "x_r1_dot", "x_r1_ddot", "x_r2", "x_r2_dot", "x_r2_ddot")
-AD = ("F1", "q1", "q1_dot", "q2", "q2_dot")
-STATE = ("x1", "x2", "x1_dot", "x2_dot")
-COMMAND = ("u1", "u2", "tau1", "tau2", "da1", "da2")
-HW = ("seq", "hw_time_s", "dt", "status", "rx_errors")
-TIMING = (
-    "lateness_us",
-    "rtt_us",
-    "compute_us",
-    "cycle_us",
-    "sample_age_us",
-    "missed",
-    "consecutive_missed",
-    "stale",
-    "seq_gap",
-    "skipped",
-    "overruns",
-    "log_dropped",
-)
-
-
-def controller_internal_names(config: ExperimentConfig) -> list[str]:
-    """Names of ``controller.internals()`` for this configuration (fixed per n_axes)."""
-    from rig.control.controller import AdaptiveSlidingModeController
-
-    return [k for k in AdaptiveSlidingModeController(config.controller).internals() if k != "t"]
-
-
-def record_layout(config: ExperimentConfig) -> RecordLayout:
-    """The per-cycle record of :mod:`rig.run.runlog` (see the module docstring for each group)."""
-    names = ["cycle", "t", "valid"]
-    names += [f"reference.{n}" for n in REFERENCE]
-    names += [f"ad_volts.{n}" for n in AD]
-    names += [f"measurement.{n}" for n in AD]
-    names += [f"state.{n}" for n in STATE]
-    names += [f"controller.{n}" for n in controller_internal_names(config)]
-    names += [f"command.{n}" for n in COMMAND]
-    names += [f"hw.{n}" for n in HW]
-    names += [f"timing.{n}" for n in TIMING]
-    return RecordLayout(tuple(names))
-
-
-def record_groups(layout: RecordLayout) -> dict[str, slice]:
-    """The record's groups as slices ("cycle" = the top-level cycle, t, valid), each contiguous
-    in :func:`record_layout`'s order, so a cycle packs its record group by group."""
-    spans: dict[str, list[int]] = {}
-    for i, name in enumerate(layout.names):
-        group = name.split(".", 1)[0] if "." in name else "cycle"
-        spans.setdefault(group, []).append(i)
-    out = {}
-    for group, idx in spans.items():
-        if idx != list(range(idx[0], idx[-1] + 1)):
-            raise ValueError(f"record group {group!r} is not contiguous in the layout")
-        out[group] = slice(idx[0], idx[-1] + 1)
-    return out
 
 
 def pose_for_task_point(x: np.ndarray, arm: Any = None, frame: Any = None) -> np.ndarray:
@@ -140,46 +86,6 @@ def pose_for_task_point(x: np.ndarray, arm: Any = None, frame: Any = None) -> np
     q2 = math.acos(c2)
     q1 = math.atan2(xo[1], xo[0]) - math.atan2(arm.l2 * math.sin(q2), arm.l1 + arm.l2 * c2)
     return np.array([q1, q2])
-
-
-class DeadlineClock:
-    """Absolute deadlines ``t0 + k * period`` on ``time.perf_counter_ns``; sleep, then spin."""
-
-    def __init__(self, period_s: float, spin_us: float = 200.0) -> None:
-        self.period_ns = round(period_s * 1e9)
-        self.spin_ns = round(max(0.0, spin_us) * 1e3)
-        self.t0_ns = 0
-        self.tick = 0
-
-    def start(self, t0_ns: int | None = None) -> None:
-        self.t0_ns = time.perf_counter_ns() if t0_ns is None else t0_ns
-        self.tick = 0
-
-    def deadline_ns(self, tick: int | None = None) -> int:
-        return self.t0_ns + (self.tick if tick is None else tick) * self.period_ns
-
-    def wait(self) -> int:
-        """Wait for the current tick's deadline; returns the wake-up time [ns]."""
-        target = self.deadline_ns()
-        now = time.perf_counter_ns()
-        remaining = target - now - self.spin_ns
-        if remaining > 0:
-            time.sleep(remaining * 1e-9)
-        now = time.perf_counter_ns()
-        while now < target:
-            now = time.perf_counter_ns()
-        return now
-
-    def advance(self, now_ns: int) -> int:
-        """Move to the next tick whose deadline is still ahead; returns the ticks skipped."""
-        nxt = self.tick + 1
-        if now_ns >= self.deadline_ns(nxt):
-            first_future = (now_ns - self.t0_ns) // self.period_ns + 1
-            skipped = int(first_future - nxt)
-            self.tick = int(first_future)
-            return skipped
-        self.tick = nxt
-        return 0
 
 
 class _Injector:

@@ -27,34 +27,24 @@ Units are SI throughout (s, m, rad, N, N m, V); timing fields are in microsecond
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import mmap
-import os
-import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import msgspec
 import numpy as np
 
-#: JSON encoder of the per-cycle messages (NaN and inf are written as null)
-_ENCODER = msgspec.json.Encoder()
+from rig.run.record import RecordLayout
+from rig.run.ring import RecordRing
 
 CYCLE_TOPIC = "/rig/cycle"
 EVENT_TOPIC = "/rig/events"
 CONFIG_TOPIC = "/rig/config"
 PROFILE = "compliant-rig"
-
-_MAGIC = 0x31474E4952474952  # "RIGRING1" little-endian
-_HEADER_WORDS = 8  # magic, width, capacity, written, read, overflow, closed, spare
-_H_MAGIC, _H_WIDTH, _H_CAP, _H_WRITTEN, _H_READ, _H_OVERFLOW, _H_CLOSED = range(7)
-_HEADER_BYTES = _HEADER_WORDS * 8
 
 
 # --------------------------------------------------------------------------------------------
@@ -62,220 +52,9 @@ _HEADER_BYTES = _HEADER_WORDS * 8
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class RecordLayout:
-    """Names of the columns of a per-cycle record, ``"group.field"`` or a bare top-level name.
-
-    The order is the order of the ``float64`` record. Non-finite values (a missed tick has no
-    measurement) are stored as NaN and written to JSON as ``null``.
-    """
-
-    names: tuple[str, ...]
-    index: dict[str, int] = field(init=False, repr=False, compare=False)
-    _groups: tuple[tuple[str | None, tuple[tuple[str, int], ...]], ...] = field(
-        init=False, repr=False, compare=False
-    )
-
-    def __post_init__(self) -> None:
-        if len(set(self.names)) != len(self.names):
-            dupes = sorted({n for n in self.names if self.names.count(n) > 1})
-            raise ValueError(f"record layout has duplicate names: {dupes}")
-        object.__setattr__(self, "index", {n: i for i, n in enumerate(self.names)})
-        groups: dict[str | None, list[tuple[str, int]]] = {}
-        for i, name in enumerate(self.names):
-            group, _, leaf = name.rpartition(".")
-            groups.setdefault(group or None, []).append((leaf, i))
-        object.__setattr__(
-            self, "_groups", tuple((g, tuple(members)) for g, members in groups.items())
-        )
-
-    @property
-    def width(self) -> int:
-        return len(self.names)
-
-    def to_message(self, row: Sequence[float]) -> dict[str, Any]:
-        """Nested JSON-ready dict of one record (NaN -> None)."""
-        vals = row.tolist() if isinstance(row, np.ndarray) else list(row)
-        out: dict[str, Any] = {}
-        for group, members in self._groups:
-            target = out if group is None else out.setdefault(group, {})
-            for leaf, i in members:
-                v = vals[i]
-                target[leaf] = None if v != v or v in (math.inf, -math.inf) else v
-        return out
-
-    def encode_rows(self, rows: np.ndarray) -> list[bytes]:
-        """JSON of :meth:`to_message` for each row of ``rows`` (m, width), NaN/inf -> null.
-
-        The same documents as ``json.dumps(to_message(row))`` (floats in their shortest
-        round-trip form), about 6x faster: msgspec's encoder, fed plain dicts built from one
-        ``tolist()`` of the batch. The log writer keeps up with a lockstep loop this way.
-        """
-        enc = _ENCODER.encode
-        groups = self._groups
-        out = []
-        for vals in rows.tolist():
-            msg: dict[str, Any] = {}
-            for group, members in groups:
-                if group is None:
-                    for leaf, i in members:
-                        msg[leaf] = vals[i]
-                else:
-                    msg[group] = {leaf: vals[i] for leaf, i in members}
-            out.append(enc(msg))
-        return out
-
-    def json_schema(self) -> dict[str, Any]:
-        """JSON schema of :meth:`to_message` (every leaf a number or null)."""
-        number = {"type": ["number", "null"]}
-        props: dict[str, Any] = {}
-        for group, members in self._groups:
-            if group is None:
-                for leaf, _ in members:
-                    props[leaf] = number
-            else:
-                props[group] = {
-                    "type": "object",
-                    "properties": {leaf: number for leaf, _ in members},
-                }
-        return {"title": "rig.Cycle", "type": "object", "properties": props}
-
-
 # --------------------------------------------------------------------------------------------
 # ring
 # --------------------------------------------------------------------------------------------
-
-
-def _ring_dir() -> str | None:
-    return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
-
-
-class RecordRing:
-    """Single-producer/single-consumer ring of fixed-width ``float64`` records in an mmap.
-
-    ``RecordRing.create(width, capacity)`` makes a new file-backed ring (in ``/dev/shm`` when
-    available); ``RecordRing.attach(path)`` opens it from another process. The producer calls
-    :meth:`put`; the consumer :meth:`take`. The record is stored before the write counter is
-    advanced, and counters are aligned 8-byte words, which is ordered on x86-64 (TSO).
-    """
-
-    def __init__(self, path: str, mm: mmap.mmap, owner: bool) -> None:
-        self.path = path
-        self._mm = mm
-        self._owner = owner
-        self._header = np.frombuffer(mm, dtype=np.uint64, count=_HEADER_WORDS, offset=0)
-        if int(self._header[_H_MAGIC]) != _MAGIC:
-            raise ValueError(f"{path} is not a record ring")
-        self.width = int(self._header[_H_WIDTH])
-        self.capacity = int(self._header[_H_CAP])
-        self._data = np.ndarray(
-            (self.capacity, self.width), dtype=np.float64, buffer=mm, offset=_HEADER_BYTES
-        )
-        self._written = int(self._header[_H_WRITTEN])
-
-    @classmethod
-    def create(
-        cls, width: int, capacity: int = 1 << 15, directory: str | None = None
-    ) -> RecordRing:
-        """Create a ring file of ``capacity`` records of ``width`` columns."""
-        fd, path = tempfile.mkstemp(prefix="rig-ring-", suffix=".bin", dir=directory or _ring_dir())
-        size = _HEADER_BYTES + width * capacity * 8
-        try:
-            os.ftruncate(fd, size)
-            mm = mmap.mmap(fd, size)
-        finally:
-            os.close(fd)
-        header = np.frombuffer(mm, dtype=np.uint64, count=_HEADER_WORDS, offset=0)
-        header[:] = 0
-        header[_H_WIDTH] = width
-        header[_H_CAP] = capacity
-        header[_H_MAGIC] = _MAGIC
-        del header
-        return cls(path, mm, owner=True)
-
-    @classmethod
-    def attach(cls, path: str) -> RecordRing:
-        """Open an existing ring file (the other side)."""
-        fd = os.open(path, os.O_RDWR)
-        try:
-            size = os.fstat(fd).st_size
-            mm = mmap.mmap(fd, size)
-        finally:
-            os.close(fd)
-        return cls(path, mm, owner=False)
-
-    # producer -------------------------------------------------------------------------------
-    def free(self) -> int:
-        """Records that can be put without overwriting unread ones."""
-        return self.capacity - (self._written - int(self._header[_H_READ]))
-
-    def put(self, record: np.ndarray, block: bool = False, timeout_s: float = 5.0) -> bool:
-        """Store one record. If the ring is full: wait (``block``) or drop and count it.
-
-        Returns False when the record was dropped.
-        """
-        if self._written - int(self._header[_H_READ]) >= self.capacity:
-            if not block:
-                self._header[_H_OVERFLOW] += np.uint64(1)
-                return False
-            deadline = time.monotonic() + timeout_s
-            while self._written - int(self._header[_H_READ]) >= self.capacity:
-                if time.monotonic() > deadline:
-                    self._header[_H_OVERFLOW] += np.uint64(1)
-                    return False
-                time.sleep(0.0005)
-        self._data[self._written % self.capacity] = record
-        self._written += 1
-        self._header[_H_WRITTEN] = self._written
-        return True
-
-    def mark_closed(self) -> None:
-        """Producer is done (consumer drains what is left and stops)."""
-        self._header[_H_CLOSED] = 1
-
-    # consumer -------------------------------------------------------------------------------
-    @property
-    def closed(self) -> bool:
-        return bool(self._header[_H_CLOSED])
-
-    @property
-    def overflows(self) -> int:
-        return int(self._header[_H_OVERFLOW])
-
-    @property
-    def written(self) -> int:
-        return int(self._header[_H_WRITTEN])
-
-    def take(self, max_records: int | None = None) -> np.ndarray:
-        """Copy out the records written since the last call (shape (m, width))."""
-        read = int(self._header[_H_READ])
-        written = int(self._header[_H_WRITTEN])
-        n = written - read
-        if max_records is not None:
-            n = min(n, max_records)
-        if n <= 0:
-            return np.empty((0, self.width))
-        start = read % self.capacity
-        if start + n <= self.capacity:
-            out = self._data[start : start + n].copy()
-        else:
-            first = self.capacity - start
-            out = np.concatenate([self._data[start:], self._data[: n - first]])
-        self._header[_H_READ] = read + n
-        return out
-
-    def close(self) -> None:
-        """Unmap; the creating side also removes the file."""
-        del self._header, self._data
-        # a view may still be alive somewhere; the mapping then goes with the process
-        with contextlib.suppress(BufferError):
-            self._mm.close()
-        if self._owner:
-            self.unlink()
-
-    def unlink(self) -> None:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(self.path)
 
 
 # --------------------------------------------------------------------------------------------
@@ -672,9 +451,3 @@ def read_run(path: Path | str) -> RunData:
         path=path,
         last_cycle_logged_ns=last_pub,
     )
-
-
-def columns_from_rows(layout: RecordLayout, rows: np.ndarray) -> dict[str, np.ndarray]:
-    """Columns of an in-memory record table (same shape as :func:`read_run` returns)."""
-    rows = np.asarray(rows, dtype=np.float64).reshape(-1, layout.width)
-    return {name: rows[:, i].copy() for i, name in enumerate(layout.names)}

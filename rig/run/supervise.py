@@ -56,8 +56,9 @@ from rig.connection.virtual_rig import (
     virtual_hw_command,
 )
 from rig.run.experiment import ExperimentConfig
-from rig.run.loop import record_layout
-from rig.run.runlog import LogPump, RecordLayout, RecordRing, RunLogWriter
+from rig.run.record import RecordLayout, record_layout
+from rig.run.ring import RecordRing
+from rig.run.runlog import LogPump, RunLogWriter
 from rig.run.telemetry import TelemetryPublisher
 
 

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.run.runlog import RecordLayout
+from rig.run.record import RecordLayout
 
 KEY_PREFIX = "rig/telemetry"
 
