@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from rig.control.controller import (
+from rig.control.controller import AdaptiveSlidingModeController
+from rig.control.equations import (
     NEVER,
-    AdaptiveSlidingModeController,
     Phi_dot,
     alpha_ddot,
     control_law,

@@ -57,8 +57,8 @@ from rig.control.controller import (
     AXIS_STATE_NAMES,
     N_AXIS_STATES,
     AdaptiveSlidingModeController,
-    gating_line,
 )
+from rig.control.equations import gating_line
 
 # Coefficients of the internal functions (see module docstring).
 _A = (5.0, 2.0, 0.3)
