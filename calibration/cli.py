@@ -46,96 +46,115 @@ def _split_signals(values: list[str] | None) -> list[str] | None:
     return out or None
 
 
+SignalsOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--signals", "-s", help=f"Signals to calibrate (comma list or repeat): {SIGNAL_HELP}."
+    ),
+]
+OutOpt = Annotated[Path, typer.Option("--out", "-o", help="Calibration file to write (TOML).")]
+BaseOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--base", help="Start from this calibration file (signals not calibrated are kept)."
+    ),
+]
+BackendOpt = Annotated[
+    str, typer.Option("--backend", help="I/O backend: can | sim | an installed NAME.")
+]
+ConnectOpt = Annotated[
+    bool, typer.Option("--connect", help="Use a rig that is already running (else start one).")
+]
+TransportOpt = Annotated[
+    str, typer.Option("--transport", help="Carrier of the can backend: can | zenoh.")
+]
+CanInterfaceOpt = Annotated[
+    str, typer.Option("--can-interface", help="python-can interface (udp_multicast, ...).")
+]
+CanChannelOpt = Annotated[
+    str | None, typer.Option("--can-channel", help="python-can channel (default: a free one).")
+]
+CanPortOpt = Annotated[
+    int | None, typer.Option("--can-port", help="udp_multicast port (default: a free one).")
+]
+EndpointOpt = Annotated[
+    str | None, typer.Option("--endpoint", help="Zenoh endpoint of the rig (tcp/HOST:PORT).")
+]
+ModeOpt = Annotated[
+    str,
+    typer.Option(
+        "--mode", help="Timing of a virtual rig started here: lockstep (fast) | realtime."
+    ),
+]
+SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of a virtual rig started here.")]
+VirtualConfigOpt = Annotated[
+    Path | None,
+    typer.Option("--virtual-config", help="virtual-hw --config TOML for the virtual rig."),
+]
+RigIdOpt = Annotated[
+    str | None, typer.Option("--rig-id", help="Rig id written into the file (and zenoh key).")
+]
+OperatorOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--operator",
+        help="scripted (bench actions on a virtual rig) | console (a person answers prompts). "
+        "Default: scripted unless --connect.",
+    ),
+]
+OperatorNameOpt = Annotated[
+    str | None, typer.Option("--operator-name", help="Name recorded in the file.")
+]
+TachoMethodOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--tacho-method",
+        help="rate (known spin rates) | pot (rate from the differentiated, calibrated pot; "
+        "what a person can do by hand). Default: rate for scripted, pot for console.",
+    ),
+]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="Procedure parameter SIGNAL.param=value, e.g. F1.repeats=20, tau1.contacts=10, "
+        "q1.angles=[0.5,1.0,1.5].",
+    ),
+]
+RateOpt = Annotated[float, typer.Option("--rate", help="Sample rate of the measurements [Hz].")]
+RtPriorityOpt = Annotated[
+    int,
+    typer.Option(
+        "--rt-priority",
+        help="SCHED_FIFO priority of the sampling thread and of a virtual rig started here, "
+        "in real time, when permitted (0 = off).",
+    ),
+]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="Only the summary.")]
+
+
 def calibrate_cmd(
-    signals: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--signals", "-s", help=f"Signals to calibrate (comma list or repeat): {SIGNAL_HELP}."
-        ),
-    ] = None,
-    out: Annotated[
-        Path, typer.Option("--out", "-o", help="Calibration file to write (TOML).")
-    ] = Path("calibration.toml"),
-    base: Annotated[
-        Path | None,
-        typer.Option(
-            "--base", help="Start from this calibration file (signals not calibrated are kept)."
-        ),
-    ] = None,
-    backend: Annotated[
-        str, typer.Option("--backend", help="I/O backend: can | sim | an installed NAME.")
-    ] = "can",
-    connect: Annotated[
-        bool, typer.Option("--connect", help="Use a rig that is already running (else start one).")
-    ] = False,
-    transport: Annotated[
-        str, typer.Option("--transport", help="Carrier of the can backend: can | zenoh.")
-    ] = "can",
-    can_interface: Annotated[
-        str, typer.Option("--can-interface", help="python-can interface (udp_multicast, ...).")
-    ] = "udp_multicast",
-    can_channel: Annotated[
-        str | None, typer.Option("--can-channel", help="python-can channel (default: a free one).")
-    ] = None,
-    can_port: Annotated[
-        int | None, typer.Option("--can-port", help="udp_multicast port (default: a free one).")
-    ] = None,
-    endpoint: Annotated[
-        str | None, typer.Option("--endpoint", help="Zenoh endpoint of the rig (tcp/HOST:PORT).")
-    ] = None,
-    mode: Annotated[
-        str,
-        typer.Option(
-            "--mode", help="Timing of a virtual rig started here: lockstep (fast) | realtime."
-        ),
-    ] = "lockstep",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of a virtual rig started here.")] = 1,
-    virtual_config: Annotated[
-        Path | None,
-        typer.Option("--virtual-config", help="virtual-hw --config TOML for the virtual rig."),
-    ] = None,
-    rig_id: Annotated[
-        str | None, typer.Option("--rig-id", help="Rig id written into the file (and zenoh key).")
-    ] = None,
-    operator: Annotated[
-        str | None,
-        typer.Option(
-            "--operator",
-            help="scripted (bench actions on a virtual rig) | console (a person answers prompts). "
-            "Default: scripted unless --connect.",
-        ),
-    ] = None,
-    operator_name: Annotated[
-        str | None, typer.Option("--operator-name", help="Name recorded in the file.")
-    ] = None,
-    tacho_method: Annotated[
-        str | None,
-        typer.Option(
-            "--tacho-method",
-            help="rate (known spin rates) | pot (rate from the differentiated, calibrated pot; "
-            "what a person can do by hand). Default: rate for scripted, pot for console.",
-        ),
-    ] = None,
-    set_: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--set",
-            help="Procedure parameter SIGNAL.param=value, e.g. F1.repeats=20, tau1.contacts=10, "
-            "q1.angles=[0.5,1.0,1.5].",
-        ),
-    ] = None,
-    rate: Annotated[
-        float, typer.Option("--rate", help="Sample rate of the measurements [Hz].")
-    ] = 1000.0,
-    rt_priority: Annotated[
-        int,
-        typer.Option(
-            "--rt-priority",
-            help="SCHED_FIFO priority of the sampling thread and of a virtual rig started here, "
-            "in real time, when permitted (0 = off).",
-        ),
-    ] = 30,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Only the summary.")] = False,
+    signals: SignalsOpt = None,
+    out: OutOpt = Path("calibration.toml"),
+    base: BaseOpt = None,
+    backend: BackendOpt = "can",
+    connect: ConnectOpt = False,
+    transport: TransportOpt = "can",
+    can_interface: CanInterfaceOpt = "udp_multicast",
+    can_channel: CanChannelOpt = None,
+    can_port: CanPortOpt = None,
+    endpoint: EndpointOpt = None,
+    mode: ModeOpt = "lockstep",
+    seed: SeedOpt = 1,
+    virtual_config: VirtualConfigOpt = None,
+    rig_id: RigIdOpt = None,
+    operator: OperatorOpt = None,
+    operator_name: OperatorNameOpt = None,
+    tacho_method: TachoMethodOpt = None,
+    set_: SetOpt = None,
+    rate: RateOpt = 1000.0,
+    rt_priority: RtPriorityOpt = 30,
+    quiet: QuietOpt = False,
 ) -> None:
     """Calibrate potentiometers, tachos, strain gauge and motor channels; write the file.
 
@@ -145,25 +164,8 @@ def calibrate_cmd(
     """
     from rich.console import Console
 
-    from calibration.procedures import (
-        CalibrationAbortedError,
-        CalibrationError,
-        Context,
-        Sampler,
-        calibrate,
-        default_procedures,
-    )
-    from calibration.prompts import ConsoleOperator, ScriptedOperator
-    from calibration.session import (
-        RigConnection,
-        RigLink,
-        StopSignals,
-        build_calibration,
-        realtime_thread,
-        report_dict,
-    )
-    from drivers.calibration_file import CalibrationError as FileError
-    from drivers.calibration_file import load_calibration, save_calibration
+    from calibration.procedures import Context
+    from calibration.session import RigConnection
 
     console = Console(stderr=True, highlight=False, soft_wrap=True)
     say = console.print
@@ -177,19 +179,8 @@ def calibrate_cmd(
         say(f"[red]--mode {mode!r} must be lockstep or realtime[/]")
         raise typer.Exit(2)
     tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
-    try:
-        overrides = _parse_sets(list(set_ or []))
-        procs = default_procedures(_split_signals(signals), tacho_method=tacho, overrides=overrides)
-    except (ValueError, TypeError, typer.BadParameter) as exc:
-        say(f"[red]bad option:[/] {exc}")
-        raise typer.Exit(2) from None
-    base_cal = None
-    if base is not None:
-        try:
-            base_cal = load_calibration(base)
-        except FileError as exc:
-            say(f"[red]{exc}[/]")
-            raise typer.Exit(2) from None
+    procs = _procedures(say, signals, set_, tacho)
+    base_cal = _load_base(say, base)
     conn = RigConnection(
         backend=backend,
         connect=connect,
@@ -205,8 +196,46 @@ def calibrate_cmd(
         rig_priority=rt_priority + 10 if rt_priority > 0 else 0,
     )
     ctx = Context.from_calibration(base_cal) if base_cal is not None else Context()
+    report = _run(say, conn, procs, ctx, op_kind, rate=rate, rt_priority=rt_priority, quiet=quiet)
+    operator_name = operator_name or ("scripted operator" if op_kind == "scripted" else _user())
+    _write(say, report, Path(out), rig_id=conn.rig_id, operator=operator_name, base=base_cal)
+
+
+def _procedures(say, signals: list[str] | None, set_: list[str] | None, tacho: str) -> list:
+    """The procedures the options ask for; a bad option exits 2."""
+    from calibration.procedures import default_procedures
+
+    try:
+        overrides = _parse_sets(list(set_ or []))
+        return default_procedures(_split_signals(signals), tacho_method=tacho, overrides=overrides)
+    except (ValueError, TypeError, typer.BadParameter) as exc:
+        say(f"[red]bad option:[/] {exc}")
+        raise typer.Exit(2) from None
+
+
+def _load_base(say, base: Path | None):
+    """The ``--base`` calibration file (None without one); one that does not load exits 2."""
+    from drivers.calibration_file import CalibrationError as FileError
+    from drivers.calibration_file import load_calibration
+
+    if base is None:
+        return None
+    try:
+        return load_calibration(base)
+    except FileError as exc:
+        say(f"[red]{exc}[/]")
+        raise typer.Exit(2) from None
+
+
+def _run(say, conn, procs, ctx, op_kind: str, *, rate: float, rt_priority: int, quiet: bool):
+    """Open the rig, run the procedures with the operator, return the report; an abort (the
+    operator, SIGINT/SIGTERM) exits 4, a measurement or rig failure 3."""
+    from calibration.errors import CalibrationAbortedError, ProcedureError
+    from calibration.procedures import Sampler, calibrate
+    from calibration.prompts import ConsoleOperator, ScriptedOperator
+    from calibration.session import RigLink, StopSignals, realtime_thread
+
     log = None if quiet else (lambda s: say(s))
-    out = Path(out)
     stop = StopSignals()
     try:
         with stop, RigLink(conn) as link:
@@ -228,25 +257,27 @@ def calibrate_cmd(
                     for n in r.notes:
                         say(f"    {n}")
 
-            report = calibrate(procs, sampler, op, ctx, on_result=on_result)
+            return calibrate(procs, sampler, op, ctx, on_result=on_result)
     except CalibrationAbortedError as exc:
         by = f" ({stop.name})" if stop.name else ""
         say(f"[yellow]aborted{by}:[/] {exc}; nothing written")
         raise typer.Exit(4) from None
-    except (CalibrationError, Exception) as exc:
+    except (ProcedureError, Exception) as exc:
         say(f"[red]calibration failed:[/] {type(exc).__name__}: {exc}; nothing written")
         raise typer.Exit(3) from None
+
+
+def _write(say, report, out: Path, *, rig_id: str, operator: str, base) -> None:
+    """Write the calibration file and its report; a failed tolerance writes nothing, exits 1."""
+    from calibration.session import build_calibration, report_dict
+    from drivers.calibration_file import save_calibration
+
     if not report.ok:
         say(f"[red]calibration NOT written to {out}: tolerance not met[/]")
         for reason in report.failures:
             say(f"  - {reason}")
         raise typer.Exit(1)
-    cal = build_calibration(
-        report,
-        rig_id=conn.rig_id,
-        operator=operator_name or ("scripted operator" if op_kind == "scripted" else _user()),
-        base=base_cal,
-    )
+    cal = build_calibration(report, rig_id=rig_id, operator=operator, base=base)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_calibration(cal, out)
     rep_path = out.with_name(out.name + ".report.json")

@@ -26,7 +26,8 @@ import threading
 from collections.abc import Callable
 from typing import IO, Any
 
-from calibration.procedures import CalibrationAbortedError, SignalResult, Step
+from calibration.errors import CalibrationAbortedError
+from calibration.procedures import SignalResult, Step
 
 
 class Operator:

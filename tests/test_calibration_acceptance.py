@@ -1,4 +1,4 @@
-"""Issue 5 acceptance: calibrate a badly calibrated virtual rig, then run the experiment with it.
+"""Acceptance: calibrate a badly calibrated virtual rig, then run the experiment with it.
 
 The rig is ``virtual_hw/rig_off_nominal.toml``, passed explicitly (the DEFAULT virtual rig's
 sensors are Appendix D's nominal constants, so it needs no calibration): its true sensor gains and

@@ -17,8 +17,8 @@ import threading
 import numpy as np
 import pytest
 
+from calibration.errors import CalibrationAbortedError
 from calibration.procedures import (
-    CalibrationAbortedError,
     Context,
     GaugeProcedure,
     MotorProcedure,

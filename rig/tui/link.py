@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from calibration.procedures import AD_CHANNELS, CalibrationError, Context, Sampler
+from calibration.errors import ProcedureError
+from calibration.procedures import AD_CHANNELS, Context, Sampler
 from calibration.session import (
     RigConnection,
     RigLink,
@@ -230,7 +231,7 @@ class RigWorker:
                     self._set(job=title)
                     try:
                         job(self.sampler)
-                    except CalibrationError as exc:
+                    except ProcedureError as exc:
                         self._set(error=f"{title}: {exc}")
                     except Exception as exc:  # a job must never take the link down
                         self._set(error=f"{title}: {type(exc).__name__}: {exc}")

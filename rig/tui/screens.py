@@ -19,14 +19,14 @@ from textual.screen import Screen
 from textual.widgets import DataTable, Footer, Header, Input, OptionList, Select, Static
 from textual.widgets.option_list import Option
 
+from calibration.errors import CalibrationAbortedError
 from calibration.procedures import (
     AD_CHANNELS,
+    CALIBRATED_SIGNALS,
     GAIN_UNIT,
     NOMINAL,
     OFFSET_UNIT,
     PHYS_UNIT,
-    SIGNALS,
-    CalibrationAbortedError,
     Point,
     SignalResult,
     Step,
@@ -308,7 +308,9 @@ class CalibrateScreen(RigScreen):
     def compose(self) -> ComposeResult:
         yield Header(show_clock=False)
         with Horizontal():
-            yield OptionList(*[Option(self._label(s), id=s) for s in SIGNALS], id="signals")
+            yield OptionList(
+                *[Option(self._label(s), id=s) for s in CALIBRATED_SIGNALS], id="signals"
+            )
             with Vertical(id="wizard"):
                 yield Static("", id="title")
                 yield Static("", id="prompt")
@@ -335,11 +337,11 @@ class CalibrateScreen(RigScreen):
     def selected_signal(self) -> str:
         ol = self.query_one("#signals", OptionList)
         idx = ol.highlighted if ol.highlighted is not None else 0
-        return SIGNALS[idx]
+        return CALIBRATED_SIGNALS[idx]
 
     def _refresh_list(self) -> None:
         ol = self.query_one("#signals", OptionList)
-        for i, s in enumerate(SIGNALS):
+        for i, s in enumerate(CALIBRATED_SIGNALS):
             ol.replace_option_prompt_at_index(i, self._label(s))
 
     # -- worker callbacks (called in the UI thread through call_from_thread) ----------------
@@ -357,7 +359,7 @@ class CalibrateScreen(RigScreen):
         self._update_texts()
 
     def on_point(self, p: Point, k: int, n: int) -> None:
-        if p.step.signal not in SIGNALS:  # the AD zero procedure: no fit of its own
+        if p.step.signal not in CALIBRATED_SIGNALS:  # the AD zero procedure: no fit of its own
             self.step_info = "AD channel offsets measured"
             self._update_texts()
             return
@@ -531,7 +533,7 @@ class CalibrateScreen(RigScreen):
         procs = default_procedures(wanted, overrides=app.procedure_overrides)
         procs = [p for p in procs if p.signal != "zero" or app.ctx.zero is None or not signal]
         signal = signal or "all"
-        self.active = procs[0].signal if procs[0].signal in SIGNALS else procs[1].signal
+        self.active = procs[0].signal if procs[0].signal in CALIBRATED_SIGNALS else procs[1].signal
         worker = app.worker
 
         def cb(kind: str, payload: Any) -> None:
