@@ -39,13 +39,10 @@ from typing import Any, Literal
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
+from drivers.errors import CalibrationError
 from drivers.signals import DEFAULT_SCALES, SIGNALS, UNITS
 
 FORMAT_VERSION = 1
-
-
-class CalibrationError(ValueError):
-    """A calibration file was refused; the message names the file and the field."""
 
 
 class SignalCalibration(BaseModel):

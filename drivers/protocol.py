@@ -37,6 +37,8 @@ from pathlib import Path
 
 import can
 
+from drivers.errors import ProtocolError
+
 DBC_PATH: Path = Path(__file__).with_name("rig.dbc")
 
 # --- frame ids ---------------------------------------------------------------------------------
@@ -77,10 +79,6 @@ CODE_MAX = 4095
 STEP_US_MAX = (1 << 24) - 1
 HW_TIME_MODULO = 1 << 32
 RX_ERRORS_MAX = 0xFFFF
-
-
-class ProtocolError(ValueError):
-    """A frame not in the protocol (unknown id, wrong DLC, garbage), or one that cannot be sent."""
 
 
 class StatusFlag(IntFlag):

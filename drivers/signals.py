@@ -29,6 +29,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from drivers.errors import NonFiniteOutputError
+
 if TYPE_CHECKING:
     from drivers.calibration_file import Calibration
 
@@ -65,10 +67,6 @@ OFFSET_UNITS: dict[str, str] = {
 }
 #: DA clamp of DA_convert [V]
 DA_CLAMP_V: float = 9.99
-
-
-class NonFiniteOutputError(ValueError):
-    """A torque to be sent to a DA channel is NaN or infinite (DESIGN §8: never sent)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -16,11 +16,9 @@ from typing import Any, TypeVar
 import tomli_w
 from pydantic import BaseModel, ValidationError
 
+from rig.errors import ConfigError
+
 M = TypeVar("M", bound=BaseModel)
-
-
-class ConfigError(ValueError):
-    """A configuration value was refused; the message names the key, the value and why."""
 
 
 def _field_names(model: type[BaseModel]) -> dict[str, str]:

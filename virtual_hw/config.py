@@ -30,6 +30,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from virtual_hw.errors import VirtualRigConfigError as ConfigError
+
 __all__ = [
     "SIGNALS",
     "ConfigError",
@@ -48,10 +50,6 @@ __all__ = [
 #: AD signal names in channel order (DESIGN.md section 4, Appendix D.1 ``AD_convert``).
 SIGNALS: tuple[str, ...] = ("F1", "q1", "q1_dot", "q2", "q2_dot")
 _AD_GAINS = (1, 2, 4, 8)
-
-
-class ConfigError(ValueError):
-    """A virtual-rig configuration value was refused; the message names the key and why."""
 
 
 class _Model(BaseModel):

@@ -15,14 +15,11 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
+from drivers.errors import BackendError as BackendError  # the backend API's error
 from drivers.protocol import StatusFlag
 
 #: largest |DA volts| a backend accepts (the card's range; signals.py clamps at 9.99 V before this).
 DA_LIMIT_V = 10.0
-
-
-class BackendError(RuntimeError):
-    """A backend could not be opened or an operation failed (bad data is counted, not raised)."""
 
 
 # the StatusFlag bits as plain ints (an IntFlag operation costs a microsecond or more)

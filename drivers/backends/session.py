@@ -25,8 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from drivers.backends.base import AdSample, BackendError, RigStatus, check_da_volts
+from drivers.backends.base import AdSample, RigStatus, check_da_volts
 from drivers.card import AD_GAINS, CODE_ZERO, volts_to_code
+from drivers.errors import MaintenanceError
 from drivers.protocol import (
     HW_TIME_MODULO,
     STEP_US_MAX,
@@ -54,10 +55,6 @@ COUNTERS = (
     "incomplete",
     "hw_time_backwards",
 )
-
-
-class MaintenanceError(BackendError):
-    """The rig refused a maintenance request (status not OK) or did not answer."""
 
 
 class LoopSession:

@@ -35,20 +35,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from rig.errors import SingularConfigurationError
+
 __all__ = [
     "ArmParameters",
     "ComplianceFrame",
     "NominalArm",
     "SingularConfigurationError",
 ]
-
-
-class SingularConfigurationError(RuntimeError):
-    """The arm is at or near a kinematic singularity (q2 near 0 or pi): J cannot be inverted.
-
-    Raised when |det J| = l1 l2 |sin q2| falls below :attr:`NominalArm.singular_det`; the law (2.5)
-    needs J^-1 and is never evaluated by dividing by such a determinant.
-    """
 
 
 @dataclass(frozen=True)

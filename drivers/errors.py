@@ -1,0 +1,49 @@
+"""Every exception the driver layer raises, in one place (python-can's ``can/exceptions.py``).
+
+::
+
+    DriverError
+     +-- ProtocolError         a frame not in the protocol, or one that cannot be sent (ValueError)
+     +-- CalibrationError      a calibration file refused, naming the file and field (ValueError)
+     +-- NonFiniteOutputError  a NaN/inf torque for a DA channel: never sent (ValueError)
+     +-- BackendError          a backend could not be opened or an operation failed (RuntimeError)
+          +-- MaintenanceError the rig refused a maintenance request or did not answer
+
+Bad data on the wire is counted, not raised: these are for the caller's mistakes and for links
+that cannot be used.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "BackendError",
+    "CalibrationError",
+    "DriverError",
+    "MaintenanceError",
+    "NonFiniteOutputError",
+    "ProtocolError",
+]
+
+
+class DriverError(Exception):
+    """Base of every exception of :mod:`drivers`."""
+
+
+class ProtocolError(DriverError, ValueError):
+    """A frame not in the protocol (unknown id, wrong DLC, garbage), or one that cannot be sent."""
+
+
+class CalibrationError(DriverError, ValueError):
+    """A calibration file was refused; the message names the file and the field."""
+
+
+class NonFiniteOutputError(DriverError, ValueError):
+    """A torque to be sent to a DA channel is NaN or infinite: it is never sent."""
+
+
+class BackendError(DriverError, RuntimeError):
+    """A backend could not be opened or an operation failed (bad data is counted, not raised)."""
+
+
+class MaintenanceError(BackendError):
+    """The rig refused a maintenance request (status not OK) or did not answer."""

@@ -1,0 +1,26 @@
+"""Every exception of the controller side (``rig``) that callers catch, in one place.
+
+- :class:`ConfigError` (ValueError): an experiment, scenario or study value was refused; the
+  message names the key, the value and why.
+- :class:`SingularConfigurationError` (RuntimeError): the arm is at or near a kinematic
+  singularity, where the law (2.5) needs J^-1.
+
+A run's stop (end, a limit, a lost link, a signal) is not an error: it is
+:class:`rig.run.safety.SafetyStop`, turned into the safe stop at 0 V.
+"""
+
+from __future__ import annotations
+
+__all__ = ["ConfigError", "SingularConfigurationError"]
+
+
+class ConfigError(ValueError):
+    """A configuration value was refused; the message names the key, the value and why."""
+
+
+class SingularConfigurationError(RuntimeError):
+    """The arm is at or near a kinematic singularity (q2 near 0 or pi): J cannot be inverted.
+
+    Raised when |det J| = l1 l2 |sin q2| falls below :attr:`NominalArm.singular_det`; the law (2.5)
+    needs J^-1 and is never evaluated by dividing by such a determinant.
+    """
