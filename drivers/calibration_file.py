@@ -126,12 +126,6 @@ class Calibration(BaseModel):
         """``sha256:<hex>`` of :meth:`canonical_json`."""
         return "sha256:" + hashlib.sha256(self.canonical_json().encode()).hexdigest()
 
-    def signal_map(self):
-        """The :class:`drivers.signals.SignalMap` of this calibration."""
-        from drivers.signals import SignalMap
-
-        return SignalMap.from_calibration(self)
-
 
 def _format_errors(exc: ValidationError) -> str:
     lines = []

@@ -29,6 +29,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from rig.config import apply_overrides, read_toml, validate
+from rig.control import trajectory as tr
 from rig.control.params import ControllerParams
 
 _CFG = ConfigDict(extra="forbid", populate_by_name=True)
@@ -122,8 +124,6 @@ class TrajectorySection(BaseModel):
 
     def build(self) -> list[Any]:
         """One trajectory per axis (``traj(t) -> [x_r, x_r_dot, x_r_ddot]``)."""
-        from rig.control import trajectory as tr
-
         if self.kind == "circle":
             return [tr.circle_axis1(self.amp, self.period), tr.circle_axis2(self.amp, self.period)]
         if self.kind == "hold":
@@ -317,8 +317,6 @@ def load_experiment(
     path: Path | None = None, overrides: list[str] | None = None, *, defaults: bool = True
 ) -> ExperimentConfig:
     """Shipped defaults (thesis experiment) < ``path`` < ``overrides``; validated."""
-    from rig.config import apply_overrides, read_toml, validate
-
     data: dict[str, Any] = read_toml(default_scenario_path()) if defaults else {}
     if path is not None:
         data = _merge(data, read_toml(path))
@@ -339,9 +337,6 @@ def resolve_config(
     **cli: Any,
 ) -> ExperimentConfig:
     """Shipped thesis experiment < ``--config`` < command-line options < ``--set``."""
-    from rig.config import apply_overrides, read_toml, validate
-    from rig.run.experiment import _merge, default_scenario_path
-
     data = read_toml(default_scenario_path())
     if config is not None:
         data = _merge(data, read_toml(config))

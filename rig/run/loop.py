@@ -56,11 +56,16 @@ from typing import Any
 
 import numpy as np
 
+from drivers.signals import SignalMap
+from rig.config import validate
 from rig.connection.backends import load_signal_map, open_backend
+from rig.control.controller import AdaptiveSlidingModeController
+from rig.control.model import ArmParameters, ComplianceFrame, NominalArm
 from rig.run.experiment import ExperimentConfig
 from rig.run.pacing import DeadlineClock
 from rig.run.record import RecordLayout, controller_internal_names, record_groups, record_layout
 from rig.run.ring import RecordRing
+from rig.run.runlog import _clean, _json_default
 from rig.run.safety import SafetyStop, SafetySupervisor, SignalWaiter, StopRecord
 
 Emit = Callable[..., None]
@@ -73,8 +78,6 @@ def pose_for_task_point(x: np.ndarray, arm: Any = None, frame: Any = None) -> np
     cos q2 = (|xo|^2 - l1^2 - l2^2) / (2 l1 l2), q1 = atan2(xo2, xo1) - atan2(l2 sin q2,
     l1 + l2 cos q2). Raises ValueError if x is out of reach.
     """
-    from rig.control.model import ArmParameters, ComplianceFrame
-
     arm = arm or ArmParameters()
     frame = frame or ComplianceFrame()
     R = np.asarray(frame.rotation)
@@ -123,10 +126,6 @@ class ControlLoop:
         signal_map: Any = None,
         supervisor: SafetySupervisor | None = None,
     ) -> None:
-        from drivers.signals import SignalMap
-        from rig.control.controller import AdaptiveSlidingModeController
-        from rig.control.model import NominalArm
-
         self.config = config
         self.backend = backend
         self.ring = ring
@@ -524,8 +523,6 @@ class _StdoutEmit:
         self.fd = fd
 
     def __call__(self, kind: str, message: str, t: float | None = None, cycle=None, **data):
-        from rig.run.runlog import _clean, _json_default
-
         line = json.dumps(
             _clean({"kind": kind, "message": message, "t": t, "cycle": cycle, "data": data}),
             default=_json_default,
@@ -554,8 +551,6 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     spec = json.loads(Path(argv[0]).read_text())
     _die_with_parent()
-    from rig.config import validate
-
     config = validate(ExperimentConfig, spec["config"])
     out_fd = os.dup(1)
     os.dup2(2, 1)  # stray prints go to stderr; events own the original stdout

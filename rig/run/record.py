@@ -20,6 +20,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from rig.control.controller import AdaptiveSlidingModeController
 from rig.run.experiment import ExperimentConfig
 
 #: JSON encoder of the per-cycle messages (NaN and inf are written as null)
@@ -144,8 +145,6 @@ TIMING = (
 
 def controller_internal_names(config: ExperimentConfig) -> list[str]:
     """Names of ``controller.internals()`` for this configuration (fixed per n_axes)."""
-    from rig.control.controller import AdaptiveSlidingModeController
-
     return [k for k in AdaptiveSlidingModeController(config.controller).internals() if k != "t"]
 
 

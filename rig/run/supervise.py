@@ -56,6 +56,7 @@ from rig.connection.virtual_rig import (
     virtual_hw_command,
 )
 from rig.run.experiment import ExperimentConfig
+from rig.run.loop import run_loop
 from rig.run.record import RecordLayout, record_layout
 from rig.run.ring import RecordRing
 from rig.run.runlog import LogPump, RunLogWriter
@@ -433,7 +434,6 @@ class RunSupervisor:
 
     def run_loop_here(self) -> None:
         """The loop in this process (``--in-process``), the log writer in a thread."""
-        from rig.run.loop import run_loop
 
         def emit(kind: str, message: str, t: float | None = None, cycle=None, **data: Any):
             self._ev_queue.put({"kind": kind, "message": message, "t": t, "cycle": cycle,

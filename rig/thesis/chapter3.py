@@ -39,7 +39,10 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from rig.control.controller import AdaptiveSlidingModeController
 from rig.control.params import ControllerParams
+from rig.control.trajectory import chapter3_test_reference
+from rig.thesis.task_plant import NewPlant, closed_loop_metrics, simulate
 
 DEFAULT_CONFIG = "ch3.toml"
 
@@ -157,10 +160,6 @@ def stage_controller(cfg: Config) -> tuple[ControllerParams, bool]:
 
 def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -> dict:
     """Simulate the stage, write its figures to ``out_dir`` and return the metrics."""
-    from rig.control.controller import AdaptiveSlidingModeController
-    from rig.control.trajectory import chapter3_test_reference
-    from rig.thesis.task_plant import NewPlant, closed_loop_metrics, simulate
-
     params, known_gain = stage_controller(config)
     duration = config.duration or (25.0 if config.stage in (1, 2) else 40.0)
     plant = NewPlant(

@@ -26,17 +26,21 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from rig.control.controller import AdaptiveSlidingModeController
 from rig.control.params import ControllerParams
+from rig.control.trajectory import chapter3_test_reference, chapter4_axis2_reference
 from rig.thesis.chapter3 import (
     MetricsConfig,
     PlantConfig,
     SolverConfig,
+    _gate_plot,
     _panels,
     _plt,
     fig_trajectories,
     summary,
     windows_from_references,
 )
+from rig.thesis.task_plant import NewPlant, _runs, closed_loop_metrics, simulate
 
 DEFAULT_CONFIG = "ch4.toml"
 
@@ -98,8 +102,6 @@ def magnification_windows(res, settle_s: float) -> list[tuple[float, float]]:
     """Fig. 4.3(d, f) windows: the force window (impact + ``settle_s`` to the fall of L) of the
     force-control episode that contains the thesis's window start (25.5 s / 28.5 s), else the
     thesis's window."""
-    from rig.thesis.task_plant import _runs
-
     t = res.t
     out = []
     for i, (a0, b0) in enumerate(MAG_WINDOWS):
@@ -117,10 +119,6 @@ def magnification_windows(res, settle_s: float) -> list[tuple[float, float]]:
 
 def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -> dict:
     """Simulate Section 4.3, write its figures to ``out_dir`` and return the metrics."""
-    from rig.control.controller import AdaptiveSlidingModeController
-    from rig.control.trajectory import chapter3_test_reference, chapter4_axis2_reference
-    from rig.thesis.task_plant import NewPlant, closed_loop_metrics, simulate
-
     p = config.controller
     r = config.reference
     refs = [
@@ -256,8 +254,6 @@ def fig_alpha_u_force(res, path: Path, F_d: float, settle_s: float = 0.5) -> Non
 
 def fig_gates_portraits(res, path: Path) -> None:
     """Fig. 4.4: (a) gating functions per axis, (b) position and velocity portraits."""
-    from rig.thesis.chapter3 import _gate_plot
-
     plt = _plt()
     fig = plt.figure(figsize=(12, 7), layout="constrained")
     fig.suptitle("Section 4.3: gating functions and trajectory portraits")
