@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.host.ports import free_tcp_port
+from drivers.host.processes import stop_process
 
 #: zenoh tx queue of both ends (virtual-hw uses the same, virtual_hw.cli.ZENOH_TX_JSON5)
 ZENOH_TX = (
@@ -126,13 +127,7 @@ def process(cmd: list[str], ready: str, timeout: float = 60.0) -> Iterator[subpr
                 raise RuntimeError(f"{cmd[:4]} did not start:\n{''.join(lines)}")
         yield proc
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+        stop_process(proc)
 
 
 # -- measurements ----------------------------------------------------------------------------------

@@ -18,11 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
-import os
 import signal
-import subprocess
-import sys
-import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -36,8 +32,11 @@ from calibration.procedures import (
     SignalResult,
 )
 from drivers.calibration_file import Calibration, default_calibration, parse_calibration
-from drivers.host.ports import free_tcp_port
+from drivers.host import realtime
+from drivers.host.processes import ManagedProcess
+from drivers.host.signals import SignalThread
 from drivers.signals import SIGNALS as FILE_SIGNALS
+from rig.connection.virtual_rig import free_carrier, virtual_hw_args
 
 
 @dataclass
@@ -58,7 +57,8 @@ class RigConnection:
     watchdog_ms: float = 50.0
     options: dict[str, Any] = field(default_factory=dict)
     startup_timeout_s: float = 20.0
-    #: SCHED_FIFO priority of a real-time virtual rig started here (0 = none; when permitted)
+    #: SCHED_FIFO priority of a real-time virtual rig started here, which it applies itself once
+    #: on the bus (``virtual-hw --rt-priority``; 0 = none; when permitted)
     rig_priority: int = 40
     #: the rig is a virtual one (answers the maintenance frames): wait for its ping on opening
     virtual: bool = False
@@ -73,40 +73,20 @@ class RigConnection:
         return self.rig_priority if self.mode == "realtime" else 0
 
     def planned(self) -> RigConnection:
-        """A copy with the free carrier addresses filled in (for a virtual rig we start)."""
+        """A copy with the free carrier addresses filled in (for a virtual rig we start), picked
+        as ``rig run`` picks them."""
         if not self.starts_virtual_rig:
             return self
-        if self.transport == "zenoh":
-            if self.endpoint:
-                return self
-            return replace(self, endpoint=f"tcp/127.0.0.1:{free_tcp_port()}")
-        if self.can_interface == "udp_multicast" and (not self.can_channel or not self.can_port):
-            from drivers.backends.can_backend import free_udp_multicast_config
-
-            free = free_udp_multicast_config()
-            return replace(
-                self,
-                can_channel=self.can_channel or free["channel"],
-                can_port=self.can_port or free["port"],
-            )
-        return self
+        upd = free_carrier(self)
+        return replace(self, **upd) if upd else self
 
     def backend_options(self) -> dict[str, Any]:
         """Keywords for :func:`drivers.backends.load_backend`."""
         opts: dict[str, Any] = {}
         if self.backend == "can":
-            if self.transport == "zenoh":
-                opts["interface"] = "zenoh"
-                opts["channel"] = self.can_channel or self.rig_id
-                if self.endpoint:
-                    opts["endpoint"] = self.endpoint
-            else:
-                opts["interface"] = self.can_interface
-                if self.can_channel:
-                    opts["channel"] = self.can_channel
-                if self.can_port:
-                    opts["port"] = self.can_port
-            opts["mode"] = "auto" if self.connect else self.mode
+            from rig.connection.backends import can_options  # imports python-can: when used
+
+            opts = can_options(self, rig_id=self.rig_id, mode=self.mode)
         elif self.backend == "sim":
             opts["seed"] = self.seed
             if self.virtual_config:
@@ -116,20 +96,22 @@ class RigConnection:
         return opts
 
     def virtual_hw_command(self) -> list[str]:
-        """``python -m virtual_hw ...`` for the rig we start (carrier planned already)."""
-        cmd = [sys.executable, "-m", "virtual_hw", "--mode", self.mode, "--seed", str(self.seed)]
-        cmd += ["--watchdog-ms", f"{self.watchdog_ms:g}", "--rig-id", self.rig_id]
-        if self.transport == "zenoh":
-            cmd += ["--transport", "zenoh", "--endpoint", str(self.endpoint)]
-        else:
-            cmd += ["--transport", "can", "--can-interface", self.can_interface]
-            if self.can_channel:
-                cmd += ["--can-channel", str(self.can_channel)]
-            if self.can_port:
-                cmd += ["--can-port", str(self.can_port)]
-        if self.virtual_config:
-            cmd += ["--config", str(self.virtual_config)]
-        return cmd
+        """``python -m virtual_hw ...`` for the rig we start (carrier planned already), built as
+        ``rig run`` builds it: a real-time rig switches itself to SCHED_FIFO (``--rt-priority``)
+        once it is on the bus, not from exec on."""
+        return virtual_hw_args(
+            mode=self.mode,
+            seed=self.seed,
+            watchdog_ms=self.watchdog_ms,
+            transport=self.transport,
+            can_interface=self.can_interface,
+            can_channel=self.can_channel,
+            can_port=self.can_port,
+            endpoint=self.endpoint,
+            rig_id=self.rig_id,
+            config=self.virtual_config,
+            rt_priority=self.fifo_priority,
+        )
 
     def describe(self) -> str:
         if self.backend == "sim":
@@ -146,132 +128,51 @@ class RigConnection:
         return f"can over {where}, {who}"
 
 
+#: what stops a calibration: Ctrl-C, a kill, and the operator's terminal going away
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-def _child_preexec(priority: int):  # pragma: no cover - runs in the child before exec
-    def _pre() -> None:
-        # a child must not inherit the blocked stop signals of :class:`StopSignals`
-        with contextlib.suppress(Exception):
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
-        if priority > 0:
-            with contextlib.suppress(Exception):
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+class StopSignals(SignalThread):
+    """Calibration's stop signals (:data:`STOP_SIGNALS`), taken by a sigwait thread
+    (:class:`drivers.host.signals.SignalThread`, which says why not a Python handler).
 
-    return _pre
-
-
-class StopSignals:
-    """SIGINT / SIGTERM / SIGHUP taken by a ``sigwait`` thread instead of a Python handler.
-
-    A Python signal handler that runs while the main thread waits in
-    ``queue.SimpleQueue.get(timeout)`` (the Zenoh bus's receive) can leave that wait hanging for
-    ever on CPython 3.11 (contracts.md, Changes, virtual_hw). So, as ``virtual-hw`` does, the
-    signals are blocked and a thread waits for them; it sets :attr:`event`, which the calibration
-    sampler checks every exchange: the procedure stops, the outputs go to 0 V, nothing is written.
-    Enter it before any other thread starts (threads inherit the signal mask).
+    Enter it in the main thread before any other starts. The first signal sets :attr:`event`,
+    which the calibration sampler checks every exchange: the procedure stops, the outputs go to
+    0 V, nothing is written. No escalation: a second signal stays pending until the end of the
+    ``with`` (after the rig link has closed and zeroed the outputs), then takes its usual effect.
     """
 
     def __init__(self) -> None:
-        self.event = threading.Event()
-        self.signum: int | None = None
-        self._active = False
-        self._closing = False
-        self._thread: threading.Thread | None = None
-
-    def __enter__(self) -> StopSignals:
-        if threading.current_thread() is not threading.main_thread():
-            return self
-        with contextlib.suppress(Exception):
-            signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-            self._active = True
-            self._thread = threading.Thread(target=self._wait, name="stop-signals", daemon=True)
-            self._thread.start()
-        return self
-
-    def _wait(self) -> None:
-        with contextlib.suppress(Exception):
-            signum = signal.sigwait(set(STOP_SIGNALS))
-            if not self._closing:
-                self.signum = signum
-                self.event.set()
-
-    @property
-    def name(self) -> str:
-        return signal.Signals(self.signum).name if self.signum else ""
-
-    def __exit__(self, *exc: object) -> None:
-        if not self._active:
-            return
-        th = self._thread
-        if th is not None and th.is_alive() and th.ident is not None:
-            self._closing = True  # wake the waiter, so it does not swallow later signals
-            with contextlib.suppress(Exception):
-                signal.pthread_kill(th.ident, signal.SIGHUP)
-            th.join(1.0)
-        with contextlib.suppress(Exception):
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+        super().__init__(signals=STOP_SIGNALS, name="calibration-signals")
 
 
 def realtime_thread(priority: int = 30) -> str:
-    """SCHED_FIFO for the calling thread when permitted (the sampler of a real-time
-    calibration, so that a busy host does not make its DA commands late); a report string."""
-    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
-        return "off"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError) as exc:
-        return f"not permitted: {exc}"
-    return f"ok (SCHED_FIFO priority {priority})"
+    """SCHED_FIFO for the calling thread when permitted (the sampler of a real-time calibration,
+    so that a busy host does not make its DA commands late); a report string, ``"off"`` for 0."""
+    return realtime.set_fifo(priority) if priority > 0 else "off"
 
 
 def normal_thread() -> None:
     """Back to SCHED_OTHER for the calling thread."""
-    with contextlib.suppress(Exception):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    realtime.set_other()
 
 
-class VirtualRigProcess:
-    """A ``virtual-hw`` child process in its own session, stopped with a timeout; with
-    ``fifo_priority`` > 0 it runs SCHED_FIFO when permitted (it stands in for hardware)."""
+class VirtualRigProcess(ManagedProcess):
+    """A ``virtual-hw`` child that lives until :meth:`stop`, whichever thread started it: the
+    TUI starts it from a worker thread that ends at once, and ``PR_SET_PDEATHSIG`` fires when
+    the starting *thread* ends (:func:`drivers.host.processes.child_preexec`).
+
+    ``fifo_priority`` > 0: the rig applies that SCHED_FIFO priority itself once it is on the bus
+    (``--rt-priority``, added unless ``cmd`` has it already, as
+    :meth:`RigConnection.virtual_hw_command` gives it), never from exec on.
+    """
 
     def __init__(
         self, cmd: list[str], log_path: Path | None = None, fifo_priority: int = 0
     ) -> None:
-        self.cmd = cmd
-        self.log_path = log_path
-        self._log = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
-        env = dict(os.environ)
-        env.setdefault("PYTHONUNBUFFERED", "1")
-        self.proc = subprocess.Popen(
-            cmd,
-            stdin=subprocess.DEVNULL,
-            stdout=self._log,
-            stderr=self._log,
-            start_new_session=True,
-            env=env,
-            preexec_fn=_child_preexec(fifo_priority),
-        )
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def stop(self, timeout_s: float = 5.0) -> int | None:
-        try:
-            if self.proc.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    self.proc.send_signal(signal.SIGTERM)
-                try:
-                    self.proc.wait(timeout_s)
-                except subprocess.TimeoutExpired:
-                    with contextlib.suppress(ProcessLookupError):
-                        self.proc.kill()
-                    self.proc.wait(timeout_s)
-        finally:
-            if self._log is not subprocess.DEVNULL:
-                with contextlib.suppress(Exception):
-                    self._log.close()
-        return self.proc.returncode
+        if fifo_priority > 0 and "--rt-priority" not in cmd:
+            cmd = [*cmd, "--rt-priority", str(fifo_priority)]
+        super().__init__("virtual-hw", cmd, log_path, die_with_parent=False)
 
 
 class RigLink:
@@ -284,7 +185,7 @@ class RigLink:
     def __init__(self, conn: RigConnection, log_path: Path | None = None) -> None:
         self.conn = conn.planned()
         self.log_path = log_path
-        self.process: VirtualRigProcess | None = None
+        self.process: ManagedProcess | None = None
         self.backend: Any = None
         #: a rig we connected to did not answer a ping (no maintenance frames: a real rig)
         self.ping_failed = False
@@ -294,8 +195,8 @@ class RigLink:
 
         try:
             if self.conn.starts_virtual_rig:
-                self.process = VirtualRigProcess(
-                    self.conn.virtual_hw_command(), self.log_path, self.conn.fifo_priority
+                self.process = ManagedProcess(
+                    "virtual-hw", self.conn.virtual_hw_command(), self.log_path
                 )
             self.backend = load_backend(self.conn.backend, **self.conn.backend_options())
             self._open_backend()

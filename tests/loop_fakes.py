@@ -81,32 +81,15 @@ import contextlib  # noqa: E402
 import json  # noqa: E402
 import os  # noqa: E402
 import signal  # noqa: E402
-import socket  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import threading  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from drivers.host.ports import free_tcp_port  # noqa: E402
+from drivers.host.processes import stop_process  # noqa: E402
+
 FREE_SPACE = ["--set", "trajectory.kind=expression", "--set", "x1=-0.07", "--set", "x2=-0.21"]
-
-
-def _stop(proc: subprocess.Popen, timeout: float = 5.0) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout)
-
-
-def free_tcp_port() -> int:
-    s = socket.socket()
-    try:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-    finally:
-        s.close()
 
 
 class VirtualHw:
@@ -132,17 +115,13 @@ class VirtualHw:
             self.run_args = ["--can-channel", self.channel, "--can-port", str(self.port)]
             self.backend_opts = {"interface": "udp_multicast", "channel": self.channel,
                                  "port": self.port}  # fmt: skip
+        if mode == "realtime":
+            # as `rig run` starts its rig: SCHED_FIFO when permitted (hardware answers on time),
+            # applied by the rig itself once it is on the bus, not from exec on
+            cmd += ["--rt-priority", "45"]
         self.log = log
         self._fh = open(log, "wb")  # noqa: SIM115
-        # like the rig `rig run` starts: SCHED_FIFO when permitted (hardware answers on time)
-        from rig.connection.processes import _child_preexec
-
-        self.proc = subprocess.Popen(
-            cmd,
-            stdout=self._fh,
-            stderr=subprocess.STDOUT,
-            preexec_fn=_child_preexec(45 if mode == "realtime" else 0),
-        )
+        self.proc = subprocess.Popen(cmd, stdout=self._fh, stderr=subprocess.STDOUT)
 
     def wait_ready(self, timeout: float = 30.0) -> None:
         """Until the rig answers a ping."""
@@ -186,7 +165,7 @@ class VirtualHw:
 
     def stop(self) -> None:
         try:
-            _stop(self.proc)
+            stop_process(self.proc)
         finally:
             self._fh.close()
 
@@ -240,7 +219,7 @@ class RigRun:
         os.kill(self.proc.pid, sig)
 
     def stop(self) -> None:
-        _stop(self.proc, 10.0)
+        stop_process(self.proc, timeout_s=10.0)
 
 
 def read_json(path: Path) -> dict:

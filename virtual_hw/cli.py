@@ -19,11 +19,10 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import signal
 import sys
-import threading
-from collections.abc import Callable
 from typing import Any
+
+from drivers.host.signals import SignalThread
 
 __all__ = ["build_parser", "main", "open_bus"]
 
@@ -130,97 +129,34 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-_STOP_SIGNALS = {signal.SIGTERM, signal.SIGINT}
-
-
-class SignalWaiter:
-    """SIGTERM / SIGINT taken by a dedicated thread (``signal.sigwait``), not by a Python handler.
-
-    The signals are blocked in every thread (call this before the bus starts its threads, which
-    inherit the mask) and a daemon thread waits for them. Why: a Python-level handler runs in the
-    main thread, which spends its time in ``bus.recv(timeout)``; with the Zenoh bus that is
-    ``queue.SimpleQueue.get(timeout)``, and in CPython 3.11 a signal handler run during that wait
-    can leave it waiting forever (negative remaining timeout = "no timeout"), so the process would
-    not exit. The first signal calls :attr:`target` (the server's stop); a second one ends the
-    process at once (outputs are already 0 V in the emulated card by then or moments later).
-    """
-
-    def __init__(self) -> None:
-        self.received = threading.Event()
-        self.target: Callable[[], None] | None = None
-        signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-        threading.Thread(target=self._wait, name="virtual-hw-signals", daemon=True).start()
-
-    def _wait(self) -> None:
-        while True:
-            signum = signal.sigwait(_STOP_SIGNALS)
-            name = signal.Signals(signum).name
-            if self.received.is_set():
-                log.warning("second %s: exiting now", name)
-                logging.shutdown()
-                os._exit(0)
-            log.info("signal %s received", name)
-            self.received.set()
-            if self.target is not None:
-                self.target()
+def _exit_now(sig) -> None:
+    """A second stop signal: exit at once (the emulated card's outputs are at 0 V by then, or
+    moments later, from the first)."""
+    log.warning("second %s: exiting now", sig.name)
+    logging.shutdown()
+    os._exit(0)
 
 
 def realtime_setup(priority: int, cpus: list[int] | None = None) -> str:
-    """Real-time settings of the serving process, applied after start-up; a report, never raises.
+    """The serving process's real-time settings (:mod:`drivers.host.realtime`), applied once the
+    imports are done and the bus is up; a one-line report, never raises.
 
-    Only after the imports and the bus are up: a process that is SCHED_FIFO from exec on spends
-    its ~1 s of imports at real-time priority, which starves every task of that priority or
-    below on its CPU (another rig serving a loop) and spends the CPU's real-time budget
-    (``sched_rt_runtime_us``: the kernel then runs SCHED_OTHER tasks for up to 50 ms while every
-    real-time task on that CPU waits -- longer than the watchdog). Every thread gets the
-    priority (a carrier's receive threads deliver the frames). ``gc.freeze()`` moves the start-up
-    objects out of the collector's reach, so a collection while serving is short.
-    """
-    import ctypes
-    import ctypes.util
-    import gc
+    With ``priority`` > 0: memory locked, then SCHED_FIFO at ``priority`` for every thread (a
+    carrier's receive threads deliver the frames the rig answers). Always: the start-up objects
+    frozen out of the collector's reach, so a collection while serving is short (the collector
+    itself stays on)."""
+    from drivers.host import realtime
 
-    parts = []
-    if cpus:
-        try:
-            os.sched_setaffinity(0, set(cpus))
-            parts.append(f"cpus {sorted(os.sched_getaffinity(0))}")
-        except (OSError, AttributeError) as exc:
-            parts.append(f"cpus {cpus}: {exc}")
-    # the heavy parts first (mlockall faults every page in, collect walks the heap: ~0.1 s),
-    # the real-time priority last, so they do not run at it
-    if priority > 0:
-        try:
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-            rc = libc.mlockall(1 | 2)  # MCL_CURRENT | MCL_FUTURE
-            parts.append(
-                "memory locked" if rc == 0 else f"mlockall: {os.strerror(ctypes.get_errno())}"
-            )
-        except (OSError, AttributeError) as exc:
-            parts.append(f"mlockall: {exc}")
-    gc.collect()
-    gc.freeze()
-    parts.append(f"{gc.get_freeze_count()} start-up objects frozen out of the gc")
-    if priority > 0:
-        if not 1 <= priority <= 99 or not hasattr(os, "sched_setscheduler"):
-            parts.append(f"SCHED_FIFO {priority}: not available")
-        else:
-            try:
-                tids = [int(t) for t in os.listdir("/proc/self/task")]
-            except OSError:
-                tids = [0]
-            done, why = 0, ""
-            for tid in tids:
-                try:
-                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-                    done += 1
-                except OSError as exc:
-                    why = exc.strerror or str(exc)
-            parts.append(
-                f"SCHED_FIFO {priority} on {done}/{len(tids)} threads"
-                + (f" (not permitted: {why})" if why else "")
-            )
-    return "; ".join(parts)
+    report = realtime.apply(
+        sched_fifo=priority > 0,
+        priority=priority,
+        cpus=cpus,
+        mlockall=priority > 0,
+        gc_freeze=True,
+        gc_disable=False,
+        all_threads=True,
+    )
+    return realtime.summary(report)
 
 
 def _parse_option(text: str) -> tuple[str, Any]:
@@ -284,7 +220,8 @@ def open_bus(args: argparse.Namespace, rig_id: str):
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point; returns the exit status (0 on a clean stop)."""
     args = build_parser().parse_args(argv)
-    signals = SignalWaiter()
+    # before any thread exists (the bus starts its own): see drivers.host.signals
+    signals = SignalThread(on_repeat=_exit_now, name="virtual-hw-signals").start()
     logging.basicConfig(
         level=getattr(logging, args.log_level),
         stream=sys.stderr,
@@ -319,9 +256,12 @@ def main(argv: list[str] | None = None) -> int:
     server = RigServer(rig, bus, mode=args.mode, where=where)
     cpus = [int(c) for c in args.cpus.split(",") if c.strip()] if args.cpus else None
     log.info("real-time settings: %s", realtime_setup(args.rt_priority, cpus))
-    signals.target = server.stop
-    if signals.received.is_set():  # a signal before the server existed
+
+    def stop(sig) -> None:
+        log.info("signal %s received", sig.name)
         server.stop()
+
+    signals.set_target(stop)  # also for a signal that came before the server existed
     try:
         server.serve_forever()
     finally:

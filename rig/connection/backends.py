@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from drivers.backends import BackendError, load_backend
 from drivers.calibration_file import load_calibration
@@ -19,6 +19,38 @@ from drivers.signals import SignalMap
 
 if TYPE_CHECKING:
     from rig.run.experiment import ExperimentConfig
+
+
+class Carrier(Protocol):
+    """Where a rig is reached over ``can``: ``rig run``'s ``[backend]`` section and calibration's
+    :class:`calibration.session.RigConnection` both have these fields."""
+
+    transport: str
+    can_interface: str
+    can_channel: str | None
+    can_port: int | None
+    endpoint: str | None
+    connect: bool
+
+
+def can_options(c: Carrier, *, rig_id: str, mode: str) -> dict[str, Any]:
+    """``load_backend("can", ...)`` keywords in python-can's names: ``interface``, ``channel``,
+    udp_multicast ``port``; Zenoh: ``channel`` = the rig id and ``endpoint`` to connect to; and
+    ``mode`` = the timing (a rig we connect to is asked: ``auto``)."""
+    opts: dict[str, Any] = {}
+    if c.transport == "zenoh":
+        opts["interface"] = "zenoh"
+        opts["channel"] = c.can_channel or rig_id
+        if c.endpoint:
+            opts["endpoint"] = c.endpoint
+    else:
+        opts["interface"] = c.can_interface
+        if c.can_channel:
+            opts["channel"] = c.can_channel
+        if c.can_port:
+            opts["port"] = c.can_port
+    opts["mode"] = "auto" if c.connect else mode
+    return opts
 
 
 def backend_options(config: ExperimentConfig) -> dict[str, Any]:
@@ -31,18 +63,7 @@ def backend_options(config: ExperimentConfig) -> dict[str, Any]:
     b = config.backend
     opts: dict[str, Any] = {}
     if b.name == "can":
-        if b.transport == "zenoh":
-            opts["interface"] = "zenoh"
-            opts["channel"] = b.can_channel or config.run.rig_id
-            if b.endpoint:
-                opts["endpoint"] = b.endpoint
-        else:
-            opts["interface"] = b.can_interface
-            if b.can_channel:
-                opts["channel"] = b.can_channel
-            if b.can_port:
-                opts["port"] = b.can_port
-        opts["mode"] = "auto" if b.connect else config.run.mode
+        opts = can_options(b, rig_id=config.run.rig_id, mode=config.run.mode)
     elif b.name == "sim":
         opts["mode"] = "lockstep"
         opts["seed"] = config.run.seed

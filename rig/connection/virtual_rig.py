@@ -1,5 +1,7 @@
 """The virtual rig that ``rig run`` starts as its own process: its carrier addresses, the CPU
-plan it shares with the loop, and its command line (``python -m virtual_hw ...``).
+plan it shares with the loop, and its command line (``python -m virtual_hw ...``). ``rig
+calibrate`` and the TUI start theirs with the same carrier plan (:func:`free_carrier`) and
+command line (:func:`virtual_hw_args`).
 
 This module starts the process; it does not import ``virtual_hw`` (the emulated rig is a peer on
 the bus, reached through the same protocol as a real one).
@@ -13,31 +15,40 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from drivers.host.ports import free_tcp_port
-from rig.connection.processes import ManagedProcess
+from drivers.host.processes import ManagedProcess
 
 if TYPE_CHECKING:
+    from rig.connection.backends import Carrier
     from rig.run.experiment import ExperimentConfig
 
 
-def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:
-    """Fill in the carrier addresses ``rig run`` picks itself for the virtual rig it starts.
+def free_carrier(c: Carrier) -> dict[str, Any]:
+    """The carrier addresses still to fill in for a virtual rig we start, as ``{field: value}``
+    (empty when there are none to pick).
 
     udp_multicast: a free port and a group derived from it (isolation from other runs and
     tests on this host); Zenoh: a free loopback TCP port that the rig listens on.
     """
-    b = config.backend
-    if b.connect or b.name != "can":
-        return config
-    upd: dict[str, Any] = {}
-    if b.transport == "zenoh":
-        if not b.endpoint:
-            upd["endpoint"] = f"tcp/127.0.0.1:{free_tcp_port()}"
-    elif b.can_interface == "udp_multicast" and (not b.can_channel or not b.can_port):
+    if c.transport == "zenoh":
+        return {} if c.endpoint else {"endpoint": f"tcp/127.0.0.1:{free_tcp_port()}"}
+    if c.can_interface == "udp_multicast" and (not c.can_channel or not c.can_port):
         from drivers.backends.can_backend import free_udp_multicast_config
 
         free = free_udp_multicast_config()
-        upd["can_channel"] = b.can_channel or free["channel"]
-        upd["can_port"] = b.can_port or free["port"]
+        return {
+            "can_channel": c.can_channel or free["channel"],
+            "can_port": c.can_port or free["port"],
+        }
+    return {}
+
+
+def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:
+    """Fill in the carrier addresses ``rig run`` picks itself for the virtual rig it starts
+    (:func:`free_carrier`)."""
+    b = config.backend
+    if b.connect or b.name != "can":
+        return config
+    upd = free_carrier(b)
     if not upd:
         return config
     return config.model_copy(update={"backend": b.model_copy(update=upd)})
@@ -97,29 +108,67 @@ def keep_off_cpus(rt_cpus: list[int]) -> list[int] | None:
     return sorted(rest)
 
 
+def virtual_hw_args(
+    *,
+    mode: str,
+    seed: int,
+    watchdog_ms: float,
+    transport: str = "can",
+    can_interface: str = "udp_multicast",
+    can_channel: str | None = None,
+    can_port: int | None = None,
+    endpoint: str | None = None,
+    rig_id: str | None = None,
+    config: str | Path | None = None,
+    rt_priority: int = 0,
+    cpus: list[int] | None = None,
+    extra: list[str] | None = None,
+) -> list[str]:
+    """``python -m virtual_hw ...`` for a virtual rig started as our child (``rig run``,
+    ``rig calibrate``, the TUI), its carrier planned already.
+
+    ``rt_priority`` > 0 becomes ``--rt-priority``: the rig switches itself to SCHED_FIFO once it
+    is on the bus, never from exec on (:mod:`drivers.host.realtime` says why)."""
+    cmd = [sys.executable, "-m", "virtual_hw", "--mode", mode]
+    cmd += ["--seed", str(seed), "--watchdog-ms", f"{watchdog_ms:g}"]
+    if transport == "zenoh":
+        cmd += ["--transport", "zenoh", "--endpoint", str(endpoint)]
+    else:
+        cmd += ["--transport", "can", "--can-interface", can_interface]
+        if can_channel:
+            cmd += ["--can-channel", str(can_channel)]
+        if can_port:
+            cmd += ["--can-port", str(can_port)]
+    if rig_id is not None:
+        cmd += ["--rig-id", rig_id]
+    if config:
+        cmd += ["--config", str(config)]
+    if rt_priority > 0:
+        cmd += ["--rt-priority", str(rt_priority)]
+    if cpus:
+        cmd += ["--cpus", ",".join(str(c) for c in cpus)]
+    return cmd + list(extra or [])
+
+
 def virtual_hw_command(config: ExperimentConfig) -> list[str]:
     """``python -m virtual_hw ...`` for the rig ``rig run`` starts (carrier planned already)."""
     b = config.backend
     vr = config.virtual_rig
-    cmd = [sys.executable, "-m", "virtual_hw", "--mode", config.run.mode]
-    cmd += ["--seed", str(config.run.seed), "--watchdog-ms", f"{vr.watchdog_ms:g}"]
-    if b.transport == "zenoh":
-        cmd += ["--transport", "zenoh", "--endpoint", str(b.endpoint)]
-        cmd += ["--rig-id", config.run.rig_id]
-    else:
-        cmd += ["--transport", "can", "--can-interface", b.can_interface]
-        if b.can_channel:
-            cmd += ["--can-channel", str(b.can_channel)]
-        if b.can_port:
-            cmd += ["--can-port", str(b.can_port)]
-    if vr.config:
-        cmd += ["--config", str(vr.config)]
-    if vr.sched_fifo and config.run.mode == "realtime":
-        cmd += ["--rt-priority", str(vr.priority)]
-    if vr.cpus:
-        cmd += ["--cpus", ",".join(str(c) for c in vr.cpus)]
-    cmd += list(vr.extra_args)
-    return cmd
+    return virtual_hw_args(
+        mode=config.run.mode,
+        seed=config.run.seed,
+        watchdog_ms=vr.watchdog_ms,
+        transport=b.transport,
+        can_interface=b.can_interface,
+        can_channel=b.can_channel,
+        can_port=b.can_port,
+        endpoint=b.endpoint,
+        rig_id=config.run.rig_id if b.transport == "zenoh" else None,
+        config=vr.config,
+        rt_priority=vr.priority if vr.sched_fifo and config.run.mode == "realtime" else 0,
+        cpus=vr.cpus,
+        extra=vr.extra_args,
+    )
 
 
 def start_virtual_rig(config: ExperimentConfig, log_path: Path | None) -> ManagedProcess:

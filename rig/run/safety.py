@@ -1,4 +1,4 @@
-"""Safety supervisor of the control loop (DESIGN.md §8, issue 4 item 2).
+"""Safety supervisor of the control loop (DESIGN.md §8).
 
 Every way out of a run ends in :meth:`SafetySupervisor.safe_stop`: the DA outputs are set to
 0 V (``IoBackend.zero_outputs``, repeated so that one lost frame does not matter), the reason
@@ -26,7 +26,6 @@ import contextlib
 import math
 import signal
 import sys
-import threading
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.host.signals import STOP_SIGNALS, SignalThread
 from rig.run.experiment import SafetySection
 
 #: the +-9.99 V clamp of Appendix D.1 ``DA_convert``
@@ -90,70 +90,48 @@ def _finite(name: str, values: Any) -> None:
             )
 
 
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
 class SignalWaiter:
-    """SIGINT / SIGTERM taken by a ``signal.sigwait`` thread, not by a Python handler.
+    """SIGINT / SIGTERM of the loop process (``python -m rig.run.loop``), taken by a sigwait
+    thread (:class:`drivers.host.signals.SignalThread`, which says why not a Python handler).
 
-    For a process's entry point (``python -m rig.run.loop``): construct it first, before any other
-    thread exists (threads inherit the blocked mask; a carrier's threads start when the bus
-    opens). Why: a Python-level handler runs in the main thread, which spends the run inside
-    ``bus.recv(timeout)``; with the Zenoh bus that is ``queue.SimpleQueue.get(timeout)``, and on
-    CPython 3.11 a signal handled during that wait can leave it waiting forever (a negative
-    remaining timeout becomes "no timeout"): the loop would never reach its safe stop. The same
-    pattern as ``virtual_hw.cli.SignalWaiter``.
-
-    The first signal calls :meth:`SafetySupervisor.request_stop` (``("signal", "SIGTERM")``):
-    the loop stops at its next cycle check, DA 0 V, reason logged. A second one stops at once:
-    ``_thread.interrupt_main`` runs this class's handler in the main thread at its next bytecode
-    (after the current blocking call returns; no real signal interrupts it), which raises
-    :class:`SafetyStop` -- as the in-process handlers of :meth:`SafetySupervisor.
-    install_signal_handlers` do.
+    Construct it first, before any other thread exists (threads inherit the blocked mask; a
+    carrier's threads start when the bus opens). The first signal calls
+    :meth:`SafetySupervisor.request_stop` (``("signal", "SIGTERM")``; :meth:`attach` passes on
+    one that came before): the loop stops at its next cycle check, DA 0 V, reason logged. A second
+    one stops at once: ``_thread.interrupt_main`` runs this class's handler in the main thread at
+    its next bytecode (after the current blocking call returns; no real signal interrupts it),
+    which raises :class:`SafetyStop` -- as the in-process handlers of
+    :meth:`SafetySupervisor.install_signal_handlers` do.
     """
 
     def __init__(self) -> None:
-        self.received: list[str] = []
-        self._supervisor: SafetySupervisor | None = None
-        self._lock = threading.RLock()  # the main thread's handler may run inside attach()
         self._raise_pending = False
-        for sig in _STOP_SIGNALS:
+        for sig in STOP_SIGNALS:
             with contextlib.suppress(ValueError):
                 signal.signal(sig, self._handler)
-        signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-        threading.Thread(target=self._wait, name="rig-loop-signals", daemon=True).start()
+        self.thread = SignalThread(on_repeat=self._stop_now, name="rig-loop-signals").start()
+
+    @property
+    def received(self) -> list[str]:
+        """The names of the signals received so far."""
+        return [s.name for s in self.thread.received]
 
     def attach(self, supervisor: SafetySupervisor) -> None:
         """Send stop requests to ``supervisor`` (also one for a signal received before)."""
-        with self._lock:
-            self._supervisor = supervisor
-            if self.received:
-                supervisor.request_stop("signal", self.received[0])
+        self.thread.set_target(lambda sig: supervisor.request_stop("signal", sig.name))
 
-    def _note(self, name: str) -> bool:
-        """Record a signal; True if it is a repeated one (stop at once)."""
-        with self._lock:
-            self.received.append(name)
-            if len(self.received) > 1:
-                return True
-            if self._supervisor is not None:
-                self._supervisor.request_stop("signal", name)
-            return False
+    def _stop_now(self, sig: signal.Signals) -> None:
+        """The sigwait thread, on a repeated signal: have the main thread raise."""
+        self._raise_pending = True
+        _thread.interrupt_main(int(sig))
 
     def _handler(self, signum: int, frame: Any) -> None:
-        """Main thread: after :meth:`_wait` asked for it (``interrupt_main``) -- or for a real
+        """Main thread: after :meth:`_stop_now` asked for it (``interrupt_main``) -- or for a real
         signal that a thread started before this object (not blocking it) took."""
         name = signal.Signals(signum).name
-        if self._raise_pending or self._note(name):
+        if self._raise_pending or self.thread.note(signum):
             self._raise_pending = False
             raise SafetyStop("signal", f"{name} received again: stopping now", signal=name)
-
-    def _wait(self) -> None:
-        while True:
-            signum = signal.sigwait(_STOP_SIGNALS)
-            if self._note(signal.Signals(signum).name):
-                self._raise_pending = True
-                _thread.interrupt_main(signum)
 
 
 class SafetySupervisor:
@@ -183,7 +161,7 @@ class SafetySupervisor:
                 raise SafetyStop("signal", f"{name} received again: stopping now", signal=name)
             self.stop_request = ("signal", name)
 
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in STOP_SIGNALS:
             # not the main thread -> ValueError: the caller handles signals then
             with contextlib.suppress(ValueError):
                 self._old_handlers[sig] = signal.signal(sig, handler)

@@ -1,0 +1,202 @@
+"""Real-time settings of a rig process, each used when permitted and reported when not.
+
+The loop (:func:`rig.run.loop.run_loop`, through :mod:`rig.run.rt`), the virtual rig
+(``virtual-hw --rt-priority``) and calibration's sampling thread all use these:
+
+* ``SCHED_FIFO`` at a priority (``os.sched_setscheduler``; needs CAP_SYS_NICE or an rtprio
+  limit), for the calling thread or for every thread of the process (``all_threads``);
+* CPU affinity (``os.sched_setaffinity``: on Linux the calling thread and the threads it starts
+  afterwards; threads already running keep theirs);
+* ``mlockall(MCL_CURRENT | MCL_FUTURE)`` through ctypes (needs CAP_IPC_LOCK or a memlock limit), so
+  that no page fault on a swapped-out or not yet touched page lands inside a cycle;
+* ``gc.freeze()`` after a collection: the start-up objects move out of the cyclic collector's
+  reach, so a collection while running is short; with ``gc_disable`` the collector is also off
+  until :func:`restore` (the loop allocates no reference cycles, so it never needs to run there).
+
+Why these rules, which every caller keeps:
+
+* **Only after start-up.** A process that is SCHED_FIFO from exec on spends its ~1 s of imports
+  at real-time priority: that starves every task of its priority or below on its CPU (another rig
+  serving a loop) and spends the CPU's real-time budget (``sched_rt_runtime_us``: the kernel then
+  runs SCHED_OTHER tasks for up to 50 ms while every real-time task on that CPU waits -- longer
+  than the rig's watchdog). So child processes are never started at real-time priority
+  (:class:`drivers.host.processes.ManagedProcess`); each applies its own once it is up.
+* **The heavy parts before the priority.** ``mlockall`` faults in every mapped page (~70 ms here)
+  and ``gc.collect()`` walks the start-up heap (~45 ms); done at real-time priority that is a
+  ~115 ms burst in which no other real-time task of our priority or below runs on this CPU
+  (measured: another loop starting up held a CPU for 98 ms, and the rig's watchdog tripped).
+  :func:`apply` therefore sets SCHED_FIFO last.
+* **Every thread gets the priority where every thread serves the real-time path**
+  (``all_threads=True``, the virtual rig: a carrier's receive threads deliver the frames it
+  answers). The loop raises only its own thread: run in-process it shares the process with the
+  log writer, telemetry and status threads, which must not run at the loop's priority (the Zenoh
+  bus gives its own delivery threads its reader's priority itself, ``drivers.zenoh_bus``).
+
+:func:`apply` returns a report ``{setting: "ok ..." | "not permitted: ..." | "off" | ...}`` that
+the caller logs and prints; :func:`restore` undoes what the report says was done.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import gc
+import os
+from typing import Any
+
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+
+__all__ = [
+    "apply",
+    "freeze_gc",
+    "lock_memory",
+    "restore",
+    "set_affinity",
+    "set_fifo",
+    "set_other",
+    "summary",
+    "thread_ids",
+    "unlock_memory",
+]
+
+
+def _libc() -> Any:
+    name = ctypes.util.find_library("c") or "libc.so.6"
+    return ctypes.CDLL(name, use_errno=True)
+
+
+def thread_ids() -> list[int]:
+    """The kernel thread ids of this process (``/proc/self/task``); ``[0]`` (the calling thread)
+    where that is not available."""
+    try:
+        return sorted(int(t) for t in os.listdir("/proc/self/task"))
+    except (OSError, ValueError):
+        return [0]
+
+
+def _set_policy(policy: int, priority: int, tids: list[int]) -> tuple[int, int, OSError | None]:
+    """``(threads changed, threads found, the last refusal)``; a thread that ended meanwhile is
+    not counted."""
+    done, found, why = 0, 0, None
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+        except ProcessLookupError:
+            continue
+        except OSError as exc:
+            found += 1
+            why = exc
+        else:
+            found += 1
+            done += 1
+    return done, found, why
+
+
+def set_fifo(priority: int, *, all_threads: bool = False) -> str:
+    """SCHED_FIFO at ``priority`` for the calling thread, or for every thread of the process."""
+    if not hasattr(os, "sched_setscheduler"):
+        return "not available on this platform"
+    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    if not lo <= priority <= hi:
+        return f"not available: priority {priority} outside {lo}..{hi}"
+    done, found, why = _set_policy(os.SCHED_FIFO, priority, thread_ids() if all_threads else [0])
+    on = f" on {done}/{found} threads" if all_threads else ""
+    if done and why is None:
+        return f"ok (SCHED_FIFO priority {priority}{on})"
+    if done:  # some threads refused: still worth undoing in restore()
+        return f"ok (SCHED_FIFO priority {priority}{on}; the others: {why})"
+    if isinstance(why, PermissionError):
+        return f"not permitted: {why.strerror} (needs CAP_SYS_NICE or an rtprio limit)"
+    return f"failed: {why}"
+
+
+def set_other(*, all_threads: bool = False) -> None:
+    """Back to SCHED_OTHER: the calling thread, or every thread of the process."""
+    if hasattr(os, "sched_setscheduler"):
+        _set_policy(os.SCHED_OTHER, 0, thread_ids() if all_threads else [0])
+
+
+def set_affinity(cpus: list[int]) -> str:
+    """Run on ``cpus`` (this thread and the threads it starts from now on); ``"off"`` if none."""
+    if not cpus:
+        return "off"
+    if not hasattr(os, "sched_setaffinity"):
+        return "not available on this platform"
+    try:
+        os.sched_setaffinity(0, set(cpus))
+    except OSError as exc:
+        return f"failed: {exc}"
+    return f"ok (cpus {sorted(os.sched_getaffinity(0))})"
+
+
+def lock_memory() -> str:
+    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: every page now mapped and mapped later stays in."""
+    try:
+        libc = _libc()
+        rc = libc.mlockall(MCL_CURRENT | MCL_FUTURE)
+    except (OSError, AttributeError) as exc:
+        return f"not available: {exc}"
+    if rc != 0:
+        err = ctypes.get_errno()
+        why = os.strerror(err)
+        if err in (1, 12):  # EPERM, ENOMEM (RLIMIT_MEMLOCK)
+            return f"not permitted: {why} (needs CAP_IPC_LOCK or a larger memlock limit)"
+        return f"failed: {why}"
+    return "ok (MCL_CURRENT|MCL_FUTURE)"
+
+
+def unlock_memory() -> None:
+    with contextlib.suppress(OSError, AttributeError):
+        _libc().munlockall()
+
+
+def freeze_gc(disable: bool = True) -> str:
+    """Collect, then freeze the survivors out of the collector's reach; ``disable``: and turn the
+    collector off (until :func:`restore`)."""
+    gc.collect()
+    gc.freeze()
+    if disable:
+        gc.disable()
+        return f"ok (frozen {gc.get_freeze_count()} objects, collector off during the run)"
+    return f"ok (frozen {gc.get_freeze_count()} start-up objects, collector on)"
+
+
+def apply(
+    *,
+    sched_fifo: bool = True,
+    priority: int = 50,
+    cpus: list[int] | None = None,
+    mlockall: bool = True,
+    gc_freeze: bool = True,
+    gc_disable: bool = True,
+    all_threads: bool = False,
+) -> dict[str, str]:
+    """Apply the requested settings, SCHED_FIFO last (module docstring); a report per setting,
+    in the order ``affinity, sched_fifo, mlockall, gc_freeze``. Never raises."""
+    report: dict[str, str] = {}
+    report["affinity"] = set_affinity(list(cpus or []))
+    mlock = lock_memory() if mlockall else "off"
+    gcf = freeze_gc(gc_disable) if gc_freeze else "off"
+    report["sched_fifo"] = set_fifo(priority, all_threads=all_threads) if sched_fifo else "off"
+    report["mlockall"] = mlock
+    report["gc_freeze"] = gcf
+    return report
+
+
+def restore(report: dict[str, str], *, all_threads: bool = False) -> None:
+    """Undo what :func:`apply` did that matters afterwards (collector, memory lock, scheduling:
+    ``all_threads`` as given to :func:`apply`)."""
+    if report.get("gc_freeze", "").startswith("ok"):
+        gc.enable()
+        gc.unfreeze()
+    if report.get("mlockall", "").startswith("ok"):
+        unlock_memory()
+    if report.get("sched_fifo", "").startswith("ok"):
+        set_other(all_threads=all_threads)
+
+
+def summary(report: dict[str, Any]) -> str:
+    """One line: ``sched_fifo: ok ..., mlockall: not permitted ...``."""
+    return "; ".join(f"{k}: {v}" for k, v in report.items())
