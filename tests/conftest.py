@@ -10,13 +10,24 @@ Both profiles switch off hypothesis's per-example ``deadline`` (200 ms) and its 
 health check: they measure wall-clock time, and on a shared, preempted 2-core machine an example
 can take longer for reasons that have nothing to do with the code under test. Tests that pass
 their own ``@settings(max_examples=...)`` keep that number.
+
+Child processes: the ``processes`` fixture (:class:`Processes`) starts them and always stops them
+(SIGTERM, a timeout, SIGKILL), also when a test fails; code outside a test function (a module
+fixture, a context manager) calls :func:`drivers.host.processes.stop_process` itself.
 """
 
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+from collections.abc import Iterator
+from typing import Any
 
+import pytest
 from hypothesis import HealthCheck, settings
+
+from drivers.host.processes import stop_process
 
 _NOT_TIMED = {"deadline": None, "suppress_health_check": [HealthCheck.too_slow]}
 settings.register_profile("dev", max_examples=100, **_NOT_TIMED)
@@ -32,3 +43,72 @@ def _profile() -> str:
 
 
 settings.load_profile(_profile())
+
+
+# ---- child processes -------------------------------------------------------------------------
+class Processes:
+    """Child processes a test starts, each stopped at the end whatever happens: its stop signal
+    (SIGTERM unless given), a timeout, then SIGKILL (:func:`drivers.host.processes.stop_process`,
+    the helper every rig process uses). Objects that own a child and have a ``stop()`` method
+    (``loop_fakes.VirtualHw``, ``loop_fakes.RigRun``) are registered with :meth:`add`. Stopped in
+    the reverse order of starting."""
+
+    def __init__(self) -> None:
+        self._started: list[tuple[Any, dict[str, Any]]] = []
+
+    def start(
+        self,
+        cmd: list[str],
+        *,
+        stop_signal: int = signal.SIGTERM,
+        timeout_s: float = 5.0,
+        kill_timeout_s: float | None = None,
+        **popen: Any,
+    ) -> subprocess.Popen:
+        """``subprocess.Popen(cmd, **popen)``, stopped with ``stop_signal`` at the end."""
+        proc = subprocess.Popen(cmd, **popen)
+        how = {"sig": stop_signal, "timeout_s": timeout_s, "kill_timeout_s": kill_timeout_s}
+        self._started.append((proc, how))
+        return proc
+
+    def add(self, child: Any) -> Any:
+        """Register an object with a ``stop()`` method (or a ``Popen``) to stop at the end."""
+        self._started.append((child, {}))
+        return child
+
+    def stop(self, child: Any, **how: Any) -> int | None:
+        """Stop one now (a test that checks what the child left behind); ``how`` overrides the
+        signal and timeouts given to :meth:`start`."""
+        for i, (c, given) in enumerate(self._started):
+            if c is child:
+                del self._started[i]
+                return self._stop(child, {**given, **how})
+        return self._stop(child, how)
+
+    @staticmethod
+    def _stop(child: Any, how: dict[str, Any]) -> int | None:
+        if isinstance(child, subprocess.Popen):
+            return stop_process(child, **how)
+        return child.stop()
+
+    def stop_all(self) -> None:
+        """Stop every child still registered (all of them, even when one fails to stop)."""
+        errors: list[BaseException] = []
+        while self._started:
+            child, how = self._started.pop()
+            try:
+                self._stop(child, how)
+            except Exception as exc:
+                errors.append(exc)
+        if errors:
+            raise errors[0]
+
+
+@pytest.fixture
+def processes() -> Iterator[Processes]:
+    """The test's child processes (:class:`Processes`), always stopped at its end."""
+    procs = Processes()
+    try:
+        yield procs
+    finally:
+        procs.stop_all()

@@ -19,16 +19,6 @@ from drivers.backends.can_backend import CanBackend, free_udp_multicast_config
 PEER = Path(__file__).with_name("drivers_peer.py")
 
 
-def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-
-
 def _wait_line(proc: subprocess.Popen, needle: str, timeout: float = 30.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -40,21 +30,24 @@ def _wait_line(proc: subprocess.Popen, needle: str, timeout: float = 30.0) -> No
     pytest.fail(f"{proc.args[:4]} did not print {needle!r}")
 
 
-def test_capture_decodes_with_cantools(tmp_path):
+def test_capture_decodes_with_cantools(tmp_path, processes):
     cfg = free_udp_multicast_config()
     capture = tmp_path / "capture.asc"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    logger = subprocess.Popen(
+    stop = {"timeout_s": 10.0, "kill_timeout_s": 5.0}
+    # can.logger flushes and closes the file on Ctrl-C
+    logger = processes.start(
         [sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", cfg["channel"],
          "--bus-kwargs", f"port={cfg['port']}", "-f", str(capture)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+        stop_signal=signal.SIGINT, **stop,
     )  # fmt: skip
     peer = None
     try:
         _wait_line(logger, "Connected to")
-        peer = subprocess.Popen(
+        peer = processes.start(
             [sys.executable, str(PEER), "--channel", cfg["channel"], "--port", str(cfg["port"])],
-            stdout=subprocess.PIPE, text=True, env=env,
+            stdout=subprocess.PIPE, text=True, env=env, **stop,
         )  # fmt: skip
         _wait_line(peer, "ready")
         with CanBackend(**cfg, heartbeat_s=0.0) as backend:  # timing "auto": probes the rig
@@ -69,10 +62,10 @@ def test_capture_decodes_with_cantools(tmp_path):
         # udp_multicast loops our own frames back to us: recognised by direction, not errors
         assert stats["echoes"] > 0 and stats["rx_errors"] == 0
         time.sleep(0.5)
-    finally:
+    finally:  # before the capture is read
         if peer is not None:
-            _stop(peer)
-        _stop(logger, signal.SIGINT)  # can.logger flushes and closes the file on Ctrl-C
+            processes.stop(peer)
+        processes.stop(logger)
     db = p.load_dbc()
     names: collections.Counter[str] = collections.Counter()
     with can.ASCReader(str(capture)) as reader:

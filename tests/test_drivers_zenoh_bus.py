@@ -311,10 +311,10 @@ time.sleep(120)
 """
 
 
-def test_hung_peer_is_noticed_by_the_lease(endpoint, rig_id):
+def test_hung_peer_is_noticed_by_the_lease(endpoint, rig_id, processes):
     """A peer that stops (SIGSTOP, not closed) disappears after the 1 s lease, not zenoh's 10 s."""
     loop = can.Bus(interface="zenoh", channel=rig_id, listen=endpoint, node="loop")
-    proc = subprocess.Popen(
+    proc = processes.start(
         [sys.executable, "-c", PEER, rig_id, endpoint], stdout=subprocess.PIPE, text=True
     )
     try:
@@ -332,12 +332,7 @@ def test_hung_peer_is_noticed_by_the_lease(endpoint, rig_id):
         assert time.monotonic() - t1 < 10
     finally:
         os.kill(proc.pid, signal.SIGCONT)
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        processes.stop(proc)
         loop.shutdown()
 
 

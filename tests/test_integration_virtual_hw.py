@@ -31,6 +31,7 @@ from drivers.backends import load_backend
 from drivers.backends.can_backend import free_udp_multicast_config
 from drivers.card import code_to_volts, volts_to_code
 from drivers.host.ports import free_tcp_port
+from drivers.host.processes import stop_process
 from drivers.signals import SignalMap
 
 pytestmark = pytest.mark.slow
@@ -177,13 +178,7 @@ def virtual_hw(carrier: Carrier, *extra: str, ready_timeout: float = 60.0) -> It
                 raise RuntimeError(f"virtual-hw did not start (rc {proc.poll()}):\n{rp.log}")
         yield rp
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+        stop_process(proc)
 
 
 def _config_file(tmp_path_factory, text: str) -> str:

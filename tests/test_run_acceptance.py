@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drivers.host.processes import stop_process
 from rig.results.report import run_and_report
 from rig.run.experiment import resolve_config
 from rig.run.runlog import read_run
@@ -66,7 +67,7 @@ def thesis_runs(background_thesis_runs):
     try:
         code = proc.wait(600)
     finally:
-        _stop(proc)
+        stop_process(proc)
     assert code == 0, log.read_text()
     return lambda rate: json.loads((out / f"run-{rate}" / "metrics.json").read_text())
 
@@ -85,17 +86,7 @@ def background_thesis_runs(tmp_path_factory):
     try:
         yield proc, out, log
     finally:
-        _stop(proc)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        stop_process(proc)
 
 
 def _lockstep(tmp_path, name: str, **opts):

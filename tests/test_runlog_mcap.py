@@ -172,24 +172,20 @@ _WRITER_SCRIPT = textwrap.dedent(
 )
 
 
-def test_sigkill_loses_at_most_one_second(tmp_path: Path):
+def test_sigkill_loses_at_most_one_second(tmp_path: Path, processes):
     flush_s = 0.5  # the default; the requirement is <= 1 s
     path = tmp_path / "run.mcap"
     produced = tmp_path / "produced.txt"
-    proc = subprocess.Popen(
+    proc = processes.start(
         [sys.executable, "-c", _WRITER_SCRIPT, str(path), str(flush_s), str(produced)],
         stdout=subprocess.PIPE,
         text=True,
+        stop_signal=signal.SIGKILL,  # if the test fails before its own kill
     )
-    try:
-        assert proc.stdout.readline().strip() == "ready"
-        time.sleep(2.5)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(5)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
+    assert proc.stdout.readline().strip() == "ready"
+    time.sleep(2.5)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(5)
     run = read_run(path)
     assert not run.complete
     assert len(run) > 0

@@ -3,8 +3,8 @@
 The virtual rig is a separate ``virtual-hw`` process (udp_multicast, its own group/port); the
 loop is ``rig run`` (loop in its own process); the rig side is checked with the ``read_da``
 maintenance op. Where the point is that the *loop* zeroed the outputs, the rig's watchdog is set
-to 60 s so it cannot be what zeroed them. Every process is stopped by the ``procs``
-fixture (terminate, wait, kill), also when a test fails.
+to 60 s so it cannot be what zeroed them. Every process is stopped by the ``processes``
+fixture of ``conftest.py`` (terminate, wait, kill), also when a test fails.
 """
 
 from __future__ import annotations
@@ -31,25 +31,16 @@ COMMON = ["--no-telemetry", "--quiet", "--no-figures", "--rate", "250"]
 ROBUST = ["--set", "max_missed=500"]
 
 
-@pytest.fixture
-def procs():
-    """Everything a test starts is stopped here (also when the test fails)."""
-    started: list = []
-    yield started
-    for p in reversed(started):
-        p.stop()
-
-
-def _vh(procs, tmp_path, watchdog_ms: float) -> VirtualHw:
+def _vh(processes, tmp_path, watchdog_ms: float) -> VirtualHw:
     vh = VirtualHw(tmp_path / "vh.log", mode="realtime", watchdog_ms=watchdog_ms)
-    procs.append(vh)
+    processes.add(vh)
     vh.wait_ready()
     return vh
 
 
-def _run(procs, args: list[str]) -> RigRun:
+def _run(processes, args: list[str]) -> RigRun:
     run = RigRun(args)
-    procs.append(run)
+    processes.add(run)
     return run
 
 
@@ -74,11 +65,11 @@ def _stop_event(out) -> dict:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_signal_leaves_the_rig_at_zero_volts(procs, tmp_path, sig):
-    vh = _vh(procs, tmp_path, 60000)
+def test_signal_leaves_the_rig_at_zero_volts(processes, tmp_path, sig):
+    vh = _vh(processes, tmp_path, 60000)
     out = tmp_path / "run"
     args = ["--connect", *vh.run_args, "--duration", "120", *COMMON, *ROBUST, *MOVING]
-    run = _run(procs, [*args, "--out", str(out)])
+    run = _run(processes, [*args, "--out", str(out)])
     run.wait_for("loop started")
     _moving(vh)
     run.signal(sig)
@@ -101,11 +92,11 @@ def test_signal_leaves_the_rig_at_zero_volts(procs, tmp_path, sig):
     ],
     ids=["controller-exception", "nan-tau", "nan-measurement"],
 )
-def test_fault_inside_the_loop_leaves_the_rig_at_zero_volts(procs, tmp_path, sets, reason):
-    vh = _vh(procs, tmp_path, 60000)
+def test_fault_inside_the_loop_leaves_the_rig_at_zero_volts(processes, tmp_path, sets, reason):
+    vh = _vh(processes, tmp_path, 60000)
     out = tmp_path / "run"
     args = ["--connect", *vh.run_args, "--duration", "30", *COMMON, *ROBUST, *MOVING, *sets]
-    run = _run(procs, [*args, "--out", str(out)])
+    run = _run(processes, [*args, "--out", str(out)])
     code = run.wait(60)
     assert code == 1, run.text()
     assert vh.read_da() == [0.0, 0.0]
@@ -119,9 +110,9 @@ def test_fault_inside_the_loop_leaves_the_rig_at_zero_volts(procs, tmp_path, set
     assert log.columns["t"][valid][-1] < 1.0
 
 
-def test_killing_the_virtual_rig_stops_the_loop_within_the_missed_sample_limit(procs, tmp_path):
+def test_killing_the_virtual_rig_stops_the_loop_within_the_missed_sample_limit(processes, tmp_path):
     out = tmp_path / "run"
-    run = _run(procs, ["--duration", "120", *COMMON, *MOVING, "--out", str(out)])
+    run = _run(processes, ["--duration", "120", *COMMON, *MOVING, "--out", str(out)])
     run.wait_for("loop started")
     time.sleep(1.0)
     pids = read_json(out / "pids.json")
@@ -135,11 +126,11 @@ def test_killing_the_virtual_rig_stops_the_loop_within_the_missed_sample_limit(p
     assert "missed" in run.text()
 
 
-def test_sigkill_of_the_loop_process_rig_watchdog_zeroes_outputs(procs, tmp_path):
-    vh = _vh(procs, tmp_path, 250)
+def test_sigkill_of_the_loop_process_rig_watchdog_zeroes_outputs(processes, tmp_path):
+    vh = _vh(processes, tmp_path, 250)
     out = tmp_path / "run"
     args = ["--connect", *vh.run_args, "--duration", "120", *COMMON, *ROBUST, *MOVING]
-    run = _run(procs, [*args, "--out", str(out)])
+    run = _run(processes, [*args, "--out", str(out)])
     run.wait_for("loop started")
     _moving(vh)
     kill_pid(read_json(out / "pids.json")["loop"])
@@ -155,14 +146,14 @@ def test_sigkill_of_the_loop_process_rig_watchdog_zeroes_outputs(procs, tmp_path
 
 
 @pytest.mark.parametrize("in_process", [False, True], ids=["loop-process", "in-process"])
-def test_sigkill_of_rig_run_log_reads_back(procs, tmp_path, in_process):
+def test_sigkill_of_rig_run_log_reads_back(processes, tmp_path, in_process):
     """SIGKILL of ``rig run`` (the log writer): the MCAP reads back to <= 1 s before the kill,
     ``rig report`` and every ``rig export`` format work on it, and the rig ends at 0 V."""
     from typer.testing import CliRunner
 
     from rig.cli import app
 
-    vh = _vh(procs, tmp_path, 250)
+    vh = _vh(processes, tmp_path, 250)
     out = tmp_path / "run"
     args = [
         "--connect",
@@ -175,7 +166,7 @@ def test_sigkill_of_rig_run_log_reads_back(procs, tmp_path, in_process):
         "--out",
         str(out),
     ]
-    run = _run(procs, [*args, "--in-process"] if in_process else args)
+    run = _run(processes, [*args, "--in-process"] if in_process else args)
     run.wait_for("loop started")
     time.sleep(2.5)
     kill_wall = time.time()
