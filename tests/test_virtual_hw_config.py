@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from virtual_hw.config import ConfigError, VirtualRigConfig, load_rig_config, validate_rig_config
+from virtual_hw.config import VirtualRigConfig, load_rig_config, validate_rig_config
+from virtual_hw.errors import VirtualRigConfigError
 
 
 def test_defaults_are_the_thesis_rig():
@@ -44,17 +45,17 @@ def test_toml_file(tmp_path):
     ],
 )
 def test_errors_name_the_key(data, key):
-    with pytest.raises(ConfigError) as err:
+    with pytest.raises(VirtualRigConfigError) as err:
         validate_rig_config(data)
     assert key in str(err.value)
 
 
 def test_bad_files(tmp_path):
-    with pytest.raises(ConfigError, match="does not exist"):
+    with pytest.raises(VirtualRigConfigError, match="does not exist"):
         load_rig_config(tmp_path / "nope.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[wall\n")
-    with pytest.raises(ConfigError, match="not valid TOML"):
+    with pytest.raises(VirtualRigConfigError, match="not valid TOML"):
         load_rig_config(bad)
 
 

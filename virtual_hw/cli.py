@@ -227,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
         stream=sys.stderr,
         format="%(asctime)s virtual-hw %(levelname)s %(message)s",
     )
-    from virtual_hw.config import ConfigError, load_rig_config
+    from virtual_hw.config import load_rig_config
+    from virtual_hw.errors import VirtualRigConfigError
 
     overrides: dict[str, Any] = {}
     if args.watchdog_ms is not None:
@@ -236,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides["rig_id"] = args.rig_id
     try:
         config = load_rig_config(args.config, overrides)
-    except ConfigError as err:
+    except VirtualRigConfigError as err:
         log.error("configuration refused: %s", err)
         return 2
 

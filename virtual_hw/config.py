@@ -4,7 +4,7 @@ A TOML file has the sections ``[plant]``, ``[motors]``, ``[wall]``, ``[sensors]`
 sub-table per AD signal: ``[sensors.F1]``, ``[sensors.q1]``, ``[sensors.q1_dot]``, ``[sensors.q2]``,
 ``[sensors.q2_dot]``), ``[faults]`` and ``[watchdog]``; every key is optional and defaults to the
 thesis rig (Chapter 5, Appendix D). Unknown keys are refused (``extra="forbid"``) and every refused
-value is reported as ``key = value: reason`` (:class:`ConfigError`), e.g.
+value is reported as ``key = value: reason`` (:class:`VirtualRigConfigError`), e.g.
 ``wall.stiffness = 1e9: must satisfy 1e3 <= k <= 1e8 N/m``.
 
 SI units throughout: s, m, rad, N, N m, V. ``virtual_hw`` does not import ``rig``; this module has
@@ -30,17 +30,17 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from virtual_hw.errors import VirtualRigConfigError as ConfigError
+from virtual_hw.errors import VirtualRigConfigError
 
 __all__ = [
     "SIGNALS",
-    "ConfigError",
     "FaultsConfig",
     "MotorsConfig",
     "PlantConfig",
     "SensorChannelConfig",
     "SensorsConfig",
     "VirtualRigConfig",
+    "VirtualRigConfigError",
     "WallConfig",
     "WatchdogConfig",
     "load_rig_config",
@@ -407,11 +407,12 @@ def _format(err: ValidationError, data: dict[str, Any]) -> str:
 
 
 def validate_rig_config(data: dict[str, Any]) -> VirtualRigConfig:
-    """Validate a dict (e.g. parsed TOML) into :class:`VirtualRigConfig`; :class:`ConfigError`."""
+    """Validate a dict (e.g. parsed TOML) into :class:`VirtualRigConfig` (raises
+    :class:`VirtualRigConfigError`)."""
     try:
         return VirtualRigConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_format(err, data)) from None
+        raise VirtualRigConfigError(_format(err, data)) from None
 
 
 def load_rig_config(
@@ -425,16 +426,16 @@ def load_rig_config(
             with open(path, "rb") as fh:
                 data = tomllib.load(fh)
         except FileNotFoundError:
-            raise ConfigError(f"config file {path} does not exist") from None
+            raise VirtualRigConfigError(f"config file {path} does not exist") from None
         except tomllib.TOMLDecodeError as err:
-            raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+            raise VirtualRigConfigError(f"config file {path} is not valid TOML: {err}") from None
     for key, value in (overrides or {}).items():
         node = data
         *parents, leaf = key.split(".")
         for part in parents:
             child = node.setdefault(part, {})
             if not isinstance(child, dict):
-                raise ConfigError(f"{key}: '{part}' is not a section")
+                raise VirtualRigConfigError(f"{key}: '{part}' is not a section")
             node = child
         node[leaf] = value
     return validate_rig_config(data)

@@ -21,9 +21,18 @@ from typing import Any
 
 from drivers.host.signals import STOP_SIGNALS
 
-__all__ = ["ManagedProcess", "child_preexec", "stop_process"]
+__all__ = ["ManagedProcess", "child_preexec", "exit_with_parent", "stop_process"]
 
 PR_SET_PDEATHSIG = 1
+
+
+def exit_with_parent() -> None:
+    """Linux: SIGTERM this process when its parent goes (``prctl(PR_SET_PDEATHSIG)``); a no-op
+    where that is not available."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def child_preexec(block_signals: bool = False, die_with_parent: bool = True) -> Callable[[], None]:
@@ -43,10 +52,7 @@ def child_preexec(block_signals: bool = False, die_with_parent: bool = True) -> 
 
     def preexec() -> None:  # pragma: no cover - runs in the child
         if die_with_parent:
-            with contextlib.suppress(Exception):
-                import ctypes
-
-                ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+            exit_with_parent()
         signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
     return preexec

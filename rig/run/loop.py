@@ -47,7 +47,6 @@ import contextlib
 import json
 import math
 import os
-import signal
 import sys
 import time
 from collections.abc import Callable
@@ -56,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.host.processes import exit_with_parent
 from drivers.signals import SignalMap
 from rig.config import validate
 from rig.connection.backends import load_signal_map, open_backend
@@ -531,17 +531,6 @@ class _StdoutEmit:
             os.write(self.fd, (line + "\n").encode())
 
 
-def _die_with_parent() -> None:
-    """Linux: SIGTERM this process when the parent dies (prctl PR_SET_PDEATHSIG)."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
-    except Exception:
-        pass
-
-
 def main(argv: list[str] | None = None) -> int:
     """Child entry: ``python -m rig.run.loop SPEC.json``; spec = {config, ring_path}.
 
@@ -550,7 +539,7 @@ def main(argv: list[str] | None = None) -> int:
     signals = SignalWaiter()
     argv = sys.argv[1:] if argv is None else argv
     spec = json.loads(Path(argv[0]).read_text())
-    _die_with_parent()
+    exit_with_parent()
     config = validate(ExperimentConfig, spec["config"])
     out_fd = os.dup(1)
     os.dup2(2, 1)  # stray prints go to stderr; events own the original stdout
