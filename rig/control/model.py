@@ -238,7 +238,7 @@ class NominalArm:
 
         xo = (l1 c1 + l2 c12, l1 s1 + l2 s12), xo_dot = Jo q_dot, x = CO + cRo xo,
         x_dot = cRo xo_dot. The same numbers as :meth:`joint_to_task` (Pinocchio) to rounding
-        (tests/test_model_kinematics.py), on plain floats: this runs every cycle of the loop.
+        (tests/rig/control/test_model_kinematics.py), on plain floats: this runs every cycle.
         """
         l1, l2 = self.arm.l1, self.arm.l2
         q12 = q1 + q2
@@ -270,7 +270,8 @@ class NominalArm:
         h = m2 l1 lc2 s2 (-(2 q1_dot q2_dot + q2_dot^2), q1_dot^2), J = cRo Jo,
         J_dot q_dot = cRo (-(l1 c1 q1_dot^2 + l2 c12 w^2), -(l1 s1 q1_dot^2 + l2 s12 w^2)) with
         w = q1_dot + q2_dot. The same numbers as :meth:`inverse_dynamics` (Pinocchio's CRBA and
-        RNEA) to rounding (tests/test_model_dynamics.py), on plain floats: this runs every cycle.
+        RNEA) to rounding (tests/rig/control/test_model_dynamics.py), on plain floats: it runs
+        every cycle.
         Raises :class:`SingularConfigurationError` if |det J| < ``singular_det``.
         """
         l1, l2 = self.arm.l1, self.arm.l2

@@ -16,7 +16,7 @@ import pytest
 from drivers import protocol as p
 from drivers.backends.can_backend import CanBackend, free_udp_multicast_config
 
-PEER = Path(__file__).with_name("drivers_peer.py")
+PEER = Path(__file__).resolve().parents[1] / "drivers_peer.py"
 
 
 def _wait_line(proc: subprocess.Popen, needle: str, timeout: float = 30.0) -> None:

@@ -413,7 +413,7 @@ def test_one_compile_notice_on_a_cold_cache_none_when_warm(tmp_path):
         "import logging; logging.basicConfig(level=logging.WARNING);"
         "from virtual_hw.plant import ArmPlant; ArmPlant().step(0.1, 0.0, 10)"
     )
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     runs = [
         subprocess.run(
             [sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True

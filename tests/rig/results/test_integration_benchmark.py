@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "roundtrip.py"
+SCRIPT = Path(__file__).resolve().parents[3] / "benchmarks" / "roundtrip.py"
 
 
 @pytest.mark.slow

@@ -5,7 +5,7 @@ Each procedure is run with the scripted operator (bench actions through
 (``OFF_NOMINAL``, as virtual_hw/rig_off_nominal.toml; the default rig's sensors are nominal),
 and the result is compared with the rig's true scaling (``VirtualRig.sensors.true_scaling``).
 The parameters are cut down (few presses, few contacts) so the tests stay fast; the full default
-procedures are exercised by tests/test_calibration_acceptance.py.
+procedures are exercised by tests/calibration/test_calibration_acceptance.py.
 """
 
 from __future__ import annotations

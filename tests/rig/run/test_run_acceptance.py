@@ -14,7 +14,7 @@ Why no calibration: the default virtual rig's true sensor gains and offsets equa
 nominal constants (virtual_hw/config.py, ``SensorsConfig``): the thesis's constants were its
 rig's calibration. The loop is hypersensitive to that (at 1e4 N/m the 3 N target penetration is
 0.3 mm and 0.1 % of potentiometer gain error moves x1 by ~0.15 mm); a rig whose sensors are off
-nominal needs ``rig calibrate`` first (tests/test_calibration_acceptance.py,
+nominal needs ``rig calibrate`` first (tests/calibration/test_calibration_acceptance.py,
 virtual_hw/rig_off_nominal.toml).
 """
 
