@@ -3,7 +3,8 @@
 ``rig.dbc`` is the single source of truth for the layout (classic CAN, 11-bit ids, <= 8 data bytes,
 little-endian/Intel signals, spare bits zero); this module is the fast path used every control cycle
 (``int.from_bytes`` and shifts, ``struct`` for the float32), and
-``tests/drivers/test_drivers_protocol.py`` checks it against cantools + the DBC for every frame and its edge values.
+``tests/drivers/test_drivers_protocol.py`` checks it against cantools + the DBC for every frame
+and its edge values.
 
 Frames (bit positions are LSB-first in the little-endian 64-bit payload)::
 
