@@ -17,6 +17,18 @@ from typing import Annotated, Any
 
 import typer
 
+from rig.connection.options import (
+    BackendOpt,
+    CanChannelOpt,
+    CanInterfaceOpt,
+    CanPortOpt,
+    ConnectOpt,
+    EndpointOpt,
+    SeedOpt,
+    TransportOpt,
+    VirtualConfigOpt,
+)
+
 SIGNAL_HELP = "q1 q2 q1_dot q2_dot F1 tau1 tau2"
 
 
@@ -59,37 +71,11 @@ BaseOpt = Annotated[
         "--base", help="Start from this calibration file (signals not calibrated are kept)."
     ),
 ]
-BackendOpt = Annotated[
-    str, typer.Option("--backend", help="I/O backend: can | sim | an installed NAME.")
-]
-ConnectOpt = Annotated[
-    bool, typer.Option("--connect", help="Use a rig that is already running (else start one).")
-]
-TransportOpt = Annotated[
-    str, typer.Option("--transport", help="Carrier of the can backend: can | zenoh.")
-]
-CanInterfaceOpt = Annotated[
-    str, typer.Option("--can-interface", help="python-can interface (udp_multicast, ...).")
-]
-CanChannelOpt = Annotated[
-    str | None, typer.Option("--can-channel", help="python-can channel (default: a free one).")
-]
-CanPortOpt = Annotated[
-    int | None, typer.Option("--can-port", help="udp_multicast port (default: a free one).")
-]
-EndpointOpt = Annotated[
-    str | None, typer.Option("--endpoint", help="Zenoh endpoint of the rig (tcp/HOST:PORT).")
-]
 ModeOpt = Annotated[
     str,
     typer.Option(
         "--mode", help="Timing of a virtual rig started here: lockstep (fast) | realtime."
     ),
-]
-SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of a virtual rig started here.")]
-VirtualConfigOpt = Annotated[
-    Path | None,
-    typer.Option("--virtual-config", help="virtual-hw --config TOML for the virtual rig."),
 ]
 RigIdOpt = Annotated[
     str | None, typer.Option("--rig-id", help="Rig id written into the file (and zenoh key).")

@@ -1,26 +1,5 @@
-"""``rig run``, ``rig report``, ``rig export``, ``rig bench`` (issue 4 items 3, 5, 7).
-
-Process model of ``rig run`` (DESIGN.md §3)::
-
-    rig run (this process)          loop process                   virtual rig process
-    ----------------------          ------------                   -------------------
-    resolve config, run dir
-    start virtual-hw  ------------------------------------------>  python -m virtual_hw ...
-    start loop  ---------------->  python -m rig.run.loop SPEC.json
-    drain record ring  <--------   per-cycle record (shared mmap)
-    MCAP writer, telemetry,        events (JSON lines, stdout)
-    status line                    request/sample/DA  <---- CAN udp_multicast | Zenoh ---->
-    on exit: drain, stop event,
-    stop virtual-hw (TERM, KILL),
-    metrics.json, figures
-
-The loop process does only the loop: its records go into a lock-free ring in shared memory,
-so the MCAP encoding, the Zenoh telemetry and the rich status line never take its GIL or its
-core (``--in-process`` runs the loop in this process with the writer in a thread instead; rig
-bench measures both). Every child is started in its own session (a terminal Ctrl-C reaches
-``rig run`` only, which forwards it once), dies with its parent (PR_SET_PDEATHSIG), and is
-stopped with a timeout in a ``finally`` (SIGTERM, then SIGKILL).
-"""
+"""``rig run``, ``rig report``, ``rig export``, ``rig bench``: the commands; the run itself and
+its processes are :mod:`rig.run.supervise`, its metrics and figures :mod:`rig.results.report`."""
 
 from __future__ import annotations
 
@@ -30,6 +9,17 @@ from typing import Annotated
 
 import typer
 
+from rig.connection.options import (
+    BackendOpt,
+    CanChannelOpt,
+    CanInterfaceOpt,
+    CanPortOpt,
+    ConnectOpt,
+    EndpointOpt,
+    SeedOpt,
+    TransportOpt,
+    VirtualConfigOpt,
+)
 from rig.results.bench import run_bench
 from rig.results.report import run_and_report
 from rig.run.experiment import resolve_config
@@ -63,27 +53,13 @@ def run(
         list[str] | None,
         typer.Option("--set", help="Override one key: key=value (e.g. lambda=20, rate_hz=1000)."),
     ] = None,
-    backend: Annotated[
-        str | None, typer.Option("--backend", help="I/O backend: can | sim | an installed NAME.")
-    ] = None,
-    connect: Annotated[
-        bool, typer.Option("--connect", help="Use a rig that is already running (no spawn).")
-    ] = False,
-    transport: Annotated[
-        str | None, typer.Option("--transport", help="Carrier of the can backend: can | zenoh.")
-    ] = None,
-    can_interface: Annotated[
-        str | None, typer.Option("--can-interface", help="python-can interface (udp_multicast).")
-    ] = None,
-    can_channel: Annotated[
-        str | None, typer.Option("--can-channel", help="python-can channel (multicast group).")
-    ] = None,
-    can_port: Annotated[
-        int | None, typer.Option("--can-port", help="udp_multicast port (default: a free one).")
-    ] = None,
-    endpoint: Annotated[
-        str | None, typer.Option("--endpoint", help="Zenoh endpoint of the rig (tcp/HOST:PORT).")
-    ] = None,
+    backend: BackendOpt = None,
+    connect: ConnectOpt = False,
+    transport: TransportOpt = None,
+    can_interface: CanInterfaceOpt = None,
+    can_channel: CanChannelOpt = None,
+    can_port: CanPortOpt = None,
+    endpoint: EndpointOpt = None,
     rate: Annotated[
         float | None, typer.Option("--rate", help="Loop rate [Hz] (default 250).")
     ] = None,
@@ -93,13 +69,11 @@ def run(
     duration: Annotated[
         float | None, typer.Option("--duration", help="Run length [s] (default 25).")
     ] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Virtual rig seed.")] = None,
+    seed: SeedOpt = None,
     calibration: Annotated[
         Path | None, typer.Option("--calibration", help="Calibration TOML (hash is logged).")
     ] = None,
-    virtual_config: Annotated[
-        Path | None, typer.Option("--virtual-config", help="virtual-hw --config TOML.")
-    ] = None,
+    virtual_config: VirtualConfigOpt = None,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Run directory (default runs/<timestamp>).")
     ] = None,

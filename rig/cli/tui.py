@@ -7,28 +7,32 @@ from typing import Annotated
 
 import typer
 
+from rig.connection.options import (
+    BackendOpt,
+    CanChannelOpt,
+    CanInterfaceOpt,
+    CanPortOpt,
+    ConnectOpt,
+    EndpointOpt,
+    SeedOpt,
+    TransportOpt,
+    VirtualConfigOpt,
+)
+
 
 def tui_cmd(
-    backend: Annotated[str, typer.Option("--backend", help="I/O backend: can | sim.")] = "can",
-    connect: Annotated[
-        bool, typer.Option("--connect", help="Connect to a running rig (else start a virtual one).")
-    ] = False,
-    transport: Annotated[
-        str, typer.Option("--transport", help="Carrier of the can backend: can | zenoh.")
-    ] = "can",
-    can_interface: Annotated[
-        str, typer.Option("--can-interface", help="python-can interface.")
-    ] = "udp_multicast",
-    can_channel: Annotated[str | None, typer.Option("--can-channel", help="Channel.")] = None,
-    can_port: Annotated[int | None, typer.Option("--can-port", help="udp_multicast port.")] = None,
-    endpoint: Annotated[str | None, typer.Option("--endpoint", help="Zenoh endpoint.")] = None,
+    backend: BackendOpt = "can",
+    connect: ConnectOpt = False,
+    transport: TransportOpt = "can",
+    can_interface: CanInterfaceOpt = "udp_multicast",
+    can_channel: CanChannelOpt = None,
+    can_port: CanPortOpt = None,
+    endpoint: EndpointOpt = None,
     mode: Annotated[
         str, typer.Option("--mode", help="Timing of a virtual rig started here.")
     ] = "realtime",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of a virtual rig started here.")] = 1,
-    virtual_config: Annotated[
-        Path | None, typer.Option("--virtual-config", help="virtual-hw --config TOML.")
-    ] = None,
+    seed: SeedOpt = 1,
+    virtual_config: VirtualConfigOpt = None,
     calibration: Annotated[
         Path | None, typer.Option("--calibration", help="Calibration file to start from.")
     ] = None,
