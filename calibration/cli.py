@@ -17,17 +17,7 @@ from typing import Annotated, Any
 
 import typer
 
-from rig.connection.options import (
-    BackendOpt,
-    CanChannelOpt,
-    CanInterfaceOpt,
-    CanPortOpt,
-    ConnectOpt,
-    EndpointOpt,
-    SeedOpt,
-    TransportOpt,
-    VirtualConfigOpt,
-)
+from rig.connection import options as reach
 
 SIGNAL_HELP = "q1 q2 q1_dot q2_dot F1 tau1 tau2"
 
@@ -123,16 +113,16 @@ def calibrate_cmd(
     signals: SignalsOpt = None,
     out: OutOpt = Path("calibration.toml"),
     base: BaseOpt = None,
-    backend: BackendOpt = "can",
-    connect: ConnectOpt = False,
-    transport: TransportOpt = "can",
-    can_interface: CanInterfaceOpt = "udp_multicast",
-    can_channel: CanChannelOpt = None,
-    can_port: CanPortOpt = None,
-    endpoint: EndpointOpt = None,
+    backend: reach.BackendOpt = "can",
+    connect: reach.ConnectOpt = False,
+    transport: reach.TransportOpt = "can",
+    can_interface: reach.CanInterfaceOpt = "udp_multicast",
+    can_channel: reach.CanChannelOpt = None,
+    can_port: reach.CanPortOpt = None,
+    endpoint: reach.EndpointOpt = None,
     mode: ModeOpt = "lockstep",
-    seed: SeedOpt = 1,
-    virtual_config: VirtualConfigOpt = None,
+    seed: reach.SeedOpt = 1,
+    virtual_config: reach.VirtualConfigOpt = None,
     rig_id: RigIdOpt = None,
     operator: OperatorOpt = None,
     operator_name: OperatorNameOpt = None,

@@ -9,17 +9,7 @@ from typing import Annotated
 
 import typer
 
-from rig.connection.options import (
-    BackendOpt,
-    CanChannelOpt,
-    CanInterfaceOpt,
-    CanPortOpt,
-    ConnectOpt,
-    EndpointOpt,
-    SeedOpt,
-    TransportOpt,
-    VirtualConfigOpt,
-)
+from rig.connection import options as reach
 from rig.results.bench import run_bench
 from rig.results.report import run_and_report
 from rig.run.experiment import resolve_config
@@ -53,13 +43,13 @@ def run(
         list[str] | None,
         typer.Option("--set", help="Override one key: key=value (e.g. lambda=20, rate_hz=1000)."),
     ] = None,
-    backend: BackendOpt = None,
-    connect: ConnectOpt = False,
-    transport: TransportOpt = None,
-    can_interface: CanInterfaceOpt = None,
-    can_channel: CanChannelOpt = None,
-    can_port: CanPortOpt = None,
-    endpoint: EndpointOpt = None,
+    backend: reach.BackendOpt = None,
+    connect: reach.ConnectOpt = False,
+    transport: reach.TransportOpt = None,
+    can_interface: reach.CanInterfaceOpt = None,
+    can_channel: reach.CanChannelOpt = None,
+    can_port: reach.CanPortOpt = None,
+    endpoint: reach.EndpointOpt = None,
     rate: Annotated[
         float | None, typer.Option("--rate", help="Loop rate [Hz] (default 250).")
     ] = None,
@@ -69,11 +59,11 @@ def run(
     duration: Annotated[
         float | None, typer.Option("--duration", help="Run length [s] (default 25).")
     ] = None,
-    seed: SeedOpt = None,
+    seed: reach.SeedOpt = None,
     calibration: Annotated[
         Path | None, typer.Option("--calibration", help="Calibration TOML (hash is logged).")
     ] = None,
-    virtual_config: VirtualConfigOpt = None,
+    virtual_config: reach.VirtualConfigOpt = None,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Run directory (default runs/<timestamp>).")
     ] = None,

@@ -7,32 +7,22 @@ from typing import Annotated
 
 import typer
 
-from rig.connection.options import (
-    BackendOpt,
-    CanChannelOpt,
-    CanInterfaceOpt,
-    CanPortOpt,
-    ConnectOpt,
-    EndpointOpt,
-    SeedOpt,
-    TransportOpt,
-    VirtualConfigOpt,
-)
+from rig.connection import options as reach
 
 
 def tui_cmd(
-    backend: BackendOpt = "can",
-    connect: ConnectOpt = False,
-    transport: TransportOpt = "can",
-    can_interface: CanInterfaceOpt = "udp_multicast",
-    can_channel: CanChannelOpt = None,
-    can_port: CanPortOpt = None,
-    endpoint: EndpointOpt = None,
+    backend: reach.BackendOpt = "can",
+    connect: reach.ConnectOpt = False,
+    transport: reach.TransportOpt = "can",
+    can_interface: reach.CanInterfaceOpt = "udp_multicast",
+    can_channel: reach.CanChannelOpt = None,
+    can_port: reach.CanPortOpt = None,
+    endpoint: reach.EndpointOpt = None,
     mode: Annotated[
         str, typer.Option("--mode", help="Timing of a virtual rig started here.")
     ] = "realtime",
-    seed: SeedOpt = 1,
-    virtual_config: VirtualConfigOpt = None,
+    seed: reach.SeedOpt = 1,
+    virtual_config: reach.VirtualConfigOpt = None,
     calibration: Annotated[
         Path | None, typer.Option("--calibration", help="Calibration file to start from.")
     ] = None,
