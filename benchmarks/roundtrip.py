@@ -11,7 +11,7 @@ measures, in the same run:
    SAMPLE_META) -> ``write_da`` (DA_COMMAND), back to back, in realtime and lockstep mode;
 
 and prints p50 / p99 [us] and the ratio to the baseline of the same transport. It measures; it
-asserts nothing about speed (DESIGN.md section 8). Usage::
+asserts nothing about speed (docs/design.md §8). Usage::
 
     .venv/bin/python benchmarks/roundtrip.py                      # 3000 cycles per case
     .venv/bin/python benchmarks/roundtrip.py -n 200 --transport zenoh --json out.json

@@ -47,7 +47,7 @@ __all__ = [
     "validate_rig_config",
 ]
 
-#: AD signal names in channel order (DESIGN.md section 4, Appendix D.1 ``AD_convert``).
+#: AD signal names in channel order (docs/design.md §4, Appendix D.1 ``AD_convert``).
 SIGNALS: tuple[str, ...] = ("F1", "q1", "q1_dot", "q2", "q2_dot")
 _AD_GAINS = (1, 2, 4, 8)
 
@@ -211,7 +211,7 @@ class SensorChannelConfig(_Model):
     """One AD signal's true sensor: physical = (1 + gain_error) nominal_gain volts + offset.
 
     gain_error (relative) and offset_error (physical units: N, rad, rad/s, added to the nominal
-    offset) of the TRUE sensor with respect to the nominal scaling of DESIGN.md section 4; None =
+    offset) of the TRUE sensor with respect to the nominal scaling of docs/design.md §4; None =
     drawn (seeded) uniformly within the sensors' spreads. noise_rms_v [V]: white noise at the
     sensor output. ad_gain: the card's programmable gain on this channel (1, 2, 4, 8).
     """
@@ -367,7 +367,7 @@ class WatchdogConfig(_Model):
 
 
 class VirtualRigConfig(_Model):
-    """The whole virtual rig (DESIGN.md section 5): plant, motors, wall, sensors, faults, watchdog.
+    """The whole virtual rig (docs/design.md §5): plant, motors, wall, sensors, faults, watchdog.
 
     rig_id names the rig (heartbeats, logs, Zenoh liveliness token)."""
 

@@ -1,4 +1,4 @@
-"""Fault injection of the virtual rig (DESIGN.md section 5; ``drivers.protocol.FaultKind``).
+"""Fault injection of the virtual rig (docs/design.md §5; ``drivers.protocol.FaultKind``).
 
 Kinds (``value`` meaning): DROP (share 0..1 of cyclic frames dropped: sample replies the rig does
 not send and DA commands it does not take), DELAY (ms added before every sample reply is sent),

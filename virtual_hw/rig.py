@@ -1,7 +1,7 @@
 """VirtualRig: the emulated rig in-process (plant, amps, wall, gauge, sensors, card, watchdog).
 
 Used by the ``virtual-hw`` server process (``virtual_hw.server``) and by the in-process ``sim``
-backend of ``drivers``. The API is that of /work/contracts.md::
+backend of ``drivers``. The API::
 
     rig = VirtualRig(config, seed)
     rig.apply_da(volts)           # zero-order hold of both DA outputs [V]

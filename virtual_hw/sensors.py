@@ -1,6 +1,6 @@
 """Sensors of the true rig: strain-gauge amplifier, potentiometers and tacho generators.
 
-Each AD signal s has a nominal scaling (DESIGN.md section 4, Appendix D.1 ``AD_convert``)
+Each AD signal s has a nominal scaling (docs/design.md §4, Appendix D.1 ``AD_convert``)
 
     physical = g_nom volts + o_nom:  F1 9 N/V;  q1 (pi/2)/7.5 rad/V + pi/2 rad;
         q1_dot 5/3 rad/s/V;  q2 (pi/2)/7.5 rad/V;  q2_dot 5/3 rad/s/V,
@@ -28,7 +28,7 @@ from virtual_hw.config import SIGNALS, SensorsConfig
 
 __all__ = ["NOMINAL", "SensorBank"]
 
-#: nominal (gain, offset) of each AD signal, channel order (DESIGN.md section 4)
+#: nominal (gain, offset) of each AD signal, channel order (docs/design.md §4)
 NOMINAL: dict[str, tuple[float, float]] = {
     "F1": (9.0, 0.0),
     "q1": ((math.pi / 2) / 7.5, math.pi / 2),

@@ -4,7 +4,7 @@ One thread, one python-can bus (``udp_multicast``, ``zenoh`` via ``drivers.zenoh
 real interface); frames are encoded and decoded only with ``drivers.protocol`` (``drivers/rig.dbc``
 is the layout's source of truth).
 
-Modes (DESIGN.md section 3):
+Modes (docs/design.md §3):
 
 * ``realtime``: the plant integrates on this process's own monotonic clock: between frames the
   loop advances the rig to "now" (bus reads time out every ``idle_s``, 2 ms), and a SAMPLE_REQUEST

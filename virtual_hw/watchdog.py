@@ -1,4 +1,4 @@
-"""The rig's DA watchdog (DESIGN.md section 5; issue 3 item 5).
+"""The rig's DA watchdog (docs/design.md §5).
 
 Time is the rig's own clock, counted in plant steps (integer, so lockstep runs are deterministic):
 in realtime mode that clock follows the process's monotonic clock, in lockstep mode it is the

@@ -93,7 +93,7 @@ class AdSample:
 
 
 def check_da_volts(volts: Any, n: int = 2) -> np.ndarray:
-    """Validate a DA command: shape (n,), every value finite and ``|v| <= 10 V`` (DESIGN §8).
+    """Validate a DA command: shape (n,), every value finite, ``|v| <= 10 V`` (docs/design.md §8).
 
     Raises ``ValueError`` naming the channel and the value; a backend never sends such a value.
     """

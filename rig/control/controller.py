@@ -6,7 +6,7 @@ The controller is the one Appendix D.1 ran on the arm, with its state named for 
 The equations (4.10)-(4.18) and the gates are written out, one function each, in
 :mod:`rig.control.equations`.
 
-Decisions where the thesis or Appendix D leave room (DESIGN.md section 6):
+Decisions where the thesis or Appendix D leave room (docs/design.md §6):
 
 - Omega_bar is per axis (eq. (4.15)). Appendix D keeps ONE omega_bar (``states[1,2]``) shared by
   both axes; with at most one axis in contact the two are the same, because Omega_bar of an
@@ -22,7 +22,7 @@ Decisions where the thesis or Appendix D leave room (DESIGN.md section 6):
 - Projection (``projection=True``, the rig default): theta_hat is kept in [1/k_max, 1/k_min].
   The thesis has no bound; paper reproductions switch it off.
 
-One definition, two uses (DESIGN.md section 6)
+One definition, two uses (docs/design.md §6)
 ----------------------------------------------
 The equations above are written once, as the small functions of this module, and composed two
 ways:

@@ -26,7 +26,7 @@ Per axis i (task-space coordinate x_i of the compliance frame, wall at x_i = 0):
 
 Gates (Appendix D ``gating_sigs``; the thesis's L_mu^{zeta,omega_n}):
 
-- L = 1 if x_r_dot + mu x_r >= 0 else 0. DESIGN.md section 6: this is Appendix D's form; the
+- L = 1 if x_r_dot + mu x_r >= 0 else 0. docs/design.md §6: this is Appendix D's form; the
   text's ``x_r + mu x_r_dot`` contradicts the switching point of Appendix B.
 - gate_lpf: the step response of omega_n^2/(q^2 + 2 zeta omega_n q + omega_n^2) from the last
   rise of L (or its complement from the last fall), evaluated in closed form as Appendix D does.

@@ -34,7 +34,7 @@ class ControllerParams(BaseModel):
     """Design constants of eqs. (4.10)-(4.18); defaults are the Appendix D.1 experiment values.
 
     ``adaptation`` selects how the one estimate theta_hat = 1/k_hat is driven when several axes
-    are in contact (DESIGN.md section 6): ``"sum"`` adds the per-axis terms -gamma*Omega_bar_i*
+    are in contact (docs/design.md §6): ``"sum"`` adds the per-axis terms -gamma*Omega_bar_i*
     (F_i - F_d) (the Lyapunov argument of Appendix A.2 summed over i), ``"select"`` uses the
     term of the axis that entered contact last (the S-R flip-flop of Fig. C.4), ``"off"`` holds
     theta_hat at ``theta_hat0`` (known stiffness, Sections 3.1, 3.2 and 4.1).

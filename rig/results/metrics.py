@@ -1,4 +1,4 @@
-"""Run metrics (DESIGN.md §7 keys) from the per-cycle columns of a run log.
+"""Run metrics (docs/design.md §7 keys) from the per-cycle columns of a run log.
 
 Inputs are the flat columns of :func:`rig.run.runlog.read_run` (or of the in-memory record table):
 ``t``, ``valid``, ``reference.x_r{i}[_dot]``, ``state.x{i}``, ``measurement.F1``,
@@ -7,8 +7,8 @@ Inputs are the flat columns of :func:`rig.run.runlog.read_run` (or of the in-mem
 Windows (the definitions every number below depends on):
 
 * **force control** of axis 1 is where the gating signal of Appendix D ``gating_sigs`` is on:
-  ``L = (x_r_dot + mu * x_r >= 0)`` (DESIGN.md §6: Appendix D's form). For the Appendix D circle
-  it is on for t in [0.90, 2.90] s of each 4 s period (the reference enters the wall at 1 s).
+  ``L = (x_r_dot + mu * x_r >= 0)`` (docs/design.md §6: Appendix D's form). For the Appendix D
+  circle it is on for t in [0.90, 2.90] s of each 4 s period (the reference enters the wall at 1 s).
 * **contact**: ``F1 < contact_threshold_N`` (default ``F_d / 10``: a tenth of the desired force,
   well above the gauge noise and below anything the controller regulates to).
 * **impact** of a force-control episode: the first contact sample in it.
@@ -17,7 +17,7 @@ Windows (the definitions every number below depends on):
   (L falls). ``force_mean_error_N``, ``force_rms_error_N``, ``force_mean_N``, ``force_std_N``
   are over the force windows of all episodes; ``force_adapted_*`` the same over the episodes
   after the first one (the first contact is where k_hat adapts from theta_hat(0) = 1e-3, i.e.
-  k_hat = 1e3 N/m, towards the wall's stiffness; DESIGN.md §9's "after the first impact").
+  k_hat = 1e3 N/m, towards the wall's stiffness; docs/design.md §9's "after the first impact").
 * **impact transient**: from the impact to the start of the force window;
   ``force_peak_N`` is the most negative F1 of the run, ``force_overshoot_pct`` the worst
   ``(|min F1| - |F_d|) / |F_d|`` over the impact transients (0 when none exceeds F_d).
@@ -104,7 +104,7 @@ def compute_metrics(
     k_band: float = 0.05,
     n_axes: int = 2,
 ) -> dict[str, Any]:
-    """The DESIGN.md §7 metrics of a run (see the module docstring for every window)."""
+    """The docs/design.md §7 metrics of a run (see the module docstring for every window)."""
     t_all = _get(cols, "t")
     if t_all is None or t_all.size == 0:
         return {"cycles": 0, "faults": []}

@@ -1,4 +1,4 @@
-"""Experiment configuration: what ``rig run`` runs (TOML + ``--set``; DESIGN.md §7).
+"""Experiment configuration: what ``rig run`` runs (TOML + ``--set``; docs/design.md §7).
 
 The defaults are the thesis experiment (Appendix D.1): the controller parameters of
 :class:`rig.control.params.ControllerParams`, the circle reference ``ref_sig1``/``ref_sig2`` (amp

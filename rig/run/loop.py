@@ -1,4 +1,4 @@
-"""The timed control loop (DESIGN.md §3, issue 4 item 1): one process, one thread, one job.
+"""The timed control loop (docs/design.md §3): one process, one thread, one job.
 
 Per cycle k (Appendix D.1 main program, from ``AD_convert`` of one pass to ``DA_convert`` of the
 next -- the Pascal loop samples at the end of a pass and computes at the start of the next,
@@ -29,7 +29,7 @@ Per-cycle accounting (record group ``timing``, microseconds): ``lateness_us`` wa
 deadline; ``rtt_us`` request to sample received; ``compute_us`` sample received to DA written;
 ``cycle_us`` wake-up to DA written; ``sample_age_us`` request to DA written, the upper bound
 on the age of the sampled state when the command made from it goes out (the computation delay
-that DESIGN.md §9 warns about); cumulative counters ``missed`` (no sample within the
+that docs/design.md §9 warns about); cumulative counters ``missed`` (no sample within the
 timeout), ``stale`` (frames the backend dropped as stale/repeated), ``seq_gap`` (samples lost
 by sequence number), ``skipped``, ``overruns``, and ``log_dropped`` (records the logger
 could not take).

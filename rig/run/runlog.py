@@ -1,6 +1,6 @@
 """Run log: the per-cycle record ring, the MCAP writer that drains it, and the reader.
 
-Data flow (DESIGN.md §3, §7):
+Data flow (docs/design.md §3, §7):
 
 * The control loop packs one fixed-layout ``float64`` record per tick (reference, AD volts,
   physical measurements, task-space state, controller internals, tau, DA volts, timing) and

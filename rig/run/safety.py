@@ -1,4 +1,4 @@
-"""Safety supervisor of the control loop (DESIGN.md §8).
+"""Safety supervisor of the control loop (docs/design.md §8).
 
 Every way out of a run ends in :meth:`SafetySupervisor.safe_stop`: the DA outputs are set to
 0 V (``IoBackend.zero_outputs``, repeated so that one lost frame does not matter), the reason

@@ -1,7 +1,7 @@
 """Supervision of a run (``rig run``): the run directory, the virtual rig and loop processes, the
 log writer, telemetry and the status line, the stop, metrics and figures.
 
-Process model (DESIGN.md section 3)::
+Process model (docs/design.md §3)::
 
     rig run (this process)          loop process                   virtual rig process
     ----------------------          ------------                   -------------------

@@ -1,4 +1,4 @@
-"""Telemetry: decimated run state over Zenoh for UIs here or on another machine (issue 4 item 6).
+"""Telemetry: decimated run state over Zenoh for UIs here or on another machine.
 
 The publisher runs where the log is written (the ``rig run`` parent process, or the logger
 thread of an in-process run) -- never on the loop thread -- and sees every record batch the

@@ -2,7 +2,7 @@
 
 One axis, the "new plant" of :mod:`rig.thesis.task_plant` with the wall at x = 0 (k = 1e7 N/m),
 the controller of :mod:`rig.control.controller` with n = 1, integrated together in continuous time
-by a stiff solver (DESIGN.md section 6), on the Section 3.1.2 test reference
+by a stiff solver (docs/design.md §6), on the Section 3.1.2 test reference
 (``chapter3_test_reference``:
 sine outside the wall, the Appendix B quintic crossing x_r = 0 at 1 m/s, sine inside).
 

@@ -3,11 +3,11 @@
 Two axes of the "new plant" (:mod:`rig.thesis.task_plant`: x_ddot = G(X) u + f(X) + M(X) F, walls at
 x_1 = 0 and x_2 = 0, k = 1e7 N/m, coupled uncertainty within U, V, W), the multivariable
 controller of Section 4.2 (:mod:`rig.control.controller`, n = 2), integrated together in
-continuous time by a stiff solver in segments between gate switchings (DESIGN.md section 6).
+continuous time by a stiff solver in segments between gate switchings (docs/design.md §6).
 References: axis 1 ``chapter3_test_reference``, axis 2 ``chapter4_axis2_reference`` (the same
 signal a quarter period later; both from :mod:`rig.control.trajectory`). 40 s,
 theta_hat(0) = 1e-8 (k_hat(0) = 1e8 N/m),
-F_d = -10 N, rho = 20, gamma = 1.2e-11 (Fig. C.2), adaptation ``"sum"`` (DESIGN.md section 6;
+F_d = -10 N, rho = 20, gamma = 1.2e-11 (Fig. C.2), adaptation ``"sum"`` (docs/design.md §6;
 ``--set adaptation=select`` gives the flip-flop of Fig. C.4), no projection.
 
 Figures after the thesis's (each panel with one sub-plot per axis): fig4_1 (trajectories,

@@ -24,7 +24,7 @@ from zero:
 (j the other axis). ``known_gain=True`` (Section 3.1: no uncertain term multiplying u) sets
 G = I. g has mean 1 over its argument, as the thesis's g(X) (Fig. 3.16(d)).
 
-Closed loop (DESIGN.md section 6): controller states and plant are integrated together by a stiff
+Closed loop (docs/design.md §6): controller states and plant are integrated together by a stiff
 solver (LSODA by default; Radau or BDF selectable) in *segments* between the instants where a
 gate can switch, because the gates are discrete and their switching comes with jumps (the -kp
 integrator reset, the Omega_bar reset). Segment ends are
@@ -387,7 +387,7 @@ def _record(ctrl, plant: NewPlant, refs_f, ts, ys, n) -> dict[str, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------------------------
-# Metrics of a closed-loop run (DESIGN.md section 7 keys where they apply)
+# Metrics of a closed-loop run (docs/design.md §7 keys where they apply)
 # ----------------------------------------------------------------------------------------------
 def _weights(t: np.ndarray) -> np.ndarray:
     """Trapezoid time weights of non-uniform samples (solver steps) [s]."""
@@ -448,7 +448,7 @@ def closed_loop_metrics(
       none); ``force_max_error_converged_N`` ("steady") also leaves out the other axes' event
       windows (below), ``force_max_error_converged_coupled_N`` keeps them. The tighter band
       is needed because -kp regulates the *fictitious* force
-      -x/theta_hat to F_d (DESIGN.md section 6), so the steady force is F_d k/k_hat: within
+      -x/theta_hat to F_d (docs/design.md §6), so the steady force is F_d k/k_hat: within
       0.1 N of F_d = -10 N only once k_hat is within 1 % of k.
     - **free motion** of axis i: L_i = 0 for at least ``free_settle_s`` since its last fall
       (the departure transient: x lags x_r leaving the wall, Fig. 3.11(f)), no contact

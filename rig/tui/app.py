@@ -1,4 +1,4 @@
-"""``rig tui``: the terminal UI for calibration and runs (textual; issue 5 item 2).
+"""``rig tui``: the terminal UI for calibration and runs (textual).
 
 Screens (keys 1-4 or F1-F4; every key is in the footer; usable at 80 x 24):
 
@@ -12,7 +12,7 @@ Screens (keys 1-4 or F1-F4; every key is in the footer; usable at 80 x 24):
    path, and a status line (rate, misses, faults).
 4. **Runs** - past runs with their metrics and where their figures are.
 
-Process model (DESIGN.md §3): the rig link lives in one thread worker that owns the backend
+Process model (docs/design.md §3): the rig link lives in one thread worker that owns the backend
 (:mod:`rig.tui.link`); a run is ``rig run`` in its own process whose telemetry publisher connects
 to the Zenoh endpoint this app listens on (:mod:`rig.tui.runs`). While a run drives the rig, the
 link steps aside (closed) and reconnects afterwards; the virtual rig process the app started

@@ -1,6 +1,6 @@
 """Runs from the TUI: ``rig run`` as a child process, its telemetry over Zenoh, past runs.
 
-The control loop never runs in the TUI process (DESIGN.md §3): :class:`RunController` starts
+The control loop never runs in the TUI process (docs/design.md §3): :class:`RunController` starts
 ``rig run ... --telemetry`` as a child in its own session, and the run's telemetry publisher
 *connects* to the endpoint the TUI listens on (:class:`TelemetryListener`, loopback by default),
 so the TUI's plots are fed by Zenoh messages and the loop's timing is never touched by the UI.

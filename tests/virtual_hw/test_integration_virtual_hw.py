@@ -1,4 +1,4 @@
-"""``virtual-hw`` as a separate process, talked to only through ``drivers`` (issue 3 acceptance).
+"""``virtual-hw`` as a separate process, talked to only through ``drivers``.
 
 Every test runs once over python-can ``udp_multicast`` and once over Zenoh (``drivers.zenoh_bus``
 as the python-can interface ``zenoh``), with its own multicast group/port or loopback TCP port.

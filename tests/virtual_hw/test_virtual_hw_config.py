@@ -73,7 +73,7 @@ def test_default_sensors_are_nominal_and_off_nominal_toml_is_several_percent_off
     assert c.sensors.gain_error_spread == 0 and c.sensors.offset_error_spread_v == 0
     off = load_rig_config(str(resources.files("virtual_hw") / "rig_off_nominal.toml"))
     gains = {s: off.sensors.channel(s).gain_error for s in ("F1", "q1", "q1_dot", "q2", "q2_dot")}
-    assert gains["F1"] == 0.08  # issue 5: the gauge gain 8 % off
+    assert gains["F1"] == 0.08  # the gauge gain 8 % off
     assert all(0.03 <= abs(g) <= 0.06 for s, g in gains.items() if s != "F1"), gains
     assert all(off.sensors.channel(s).offset_error for s in gains)  # every offset set, non-zero
     assert 0.03 <= min(map(abs, off.motors.gain_error)) <= max(map(abs, off.motors.gain_error))

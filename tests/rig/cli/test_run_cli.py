@@ -1,4 +1,4 @@
-"""``rig run``, ``rig report``, ``rig export`` from the command line (issue 4 items 3-5)."""
+"""``rig run``, ``rig report``, ``rig export`` from the command line."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 The oracle below is the Pascal ``Controller`` procedure and the main loop of ``Program Control``
 (Appendix D.1) transcribed line by line, with the same ``states[1..20, 1..2]`` array (1-based, a
 dict here) and the same order of statements. Appendix D keeps ONE omega_bar (``states[1,2]``)
-shared by both axes, where DESIGN.md section 6 (and eq. (4.15)) keeps one per axis; the two agree
+shared by both axes, where docs/design.md §6 (and eq. (4.15)) keeps one per axis; the two agree
 while at most one axis is in contact, which is the arm experiment's case (``F2 := 0``), so the
 comparison feeds F = (F1, 0).
 """

@@ -37,7 +37,7 @@ def test_sat_and_heaviside():
 
 
 def test_gate_L_is_appendix_d_form():
-    """L = 1 iff x_r_dot + mu x_r >= 0 (the Appendix D form, DESIGN.md section 6)."""
+    """L = 1 iff x_r_dot + mu x_r >= 0 (the Appendix D form, docs/design.md §6)."""
     mu = 9.65
     assert gate_L(-0.1, 0.97, mu) == 1  # 0.97 - 0.965 > 0
     assert gate_L(-0.1, 0.96, mu) == 0  # the text's x_r + mu x_r_dot form would give 1 here

@@ -1,4 +1,4 @@
-"""Metrics of a run (DESIGN.md §7) on synthetic columns with known answers."""
+"""Metrics of a run (docs/design.md §7) on synthetic columns with known answers."""
 
 from __future__ import annotations
 

@@ -1,11 +1,11 @@
-"""The thesis experiment end to end (issue 4 acceptance), lockstep so the numbers are exact.
+"""The thesis experiment end to end, lockstep so the numbers are exact.
 
 * 1 kHz lockstep, 25 s, the Appendix D experiment against the DEFAULT virtual rig (seed 1, wall
   1e4 N/m) with Appendix D's NOMINAL constants (no calibration file): after the first impact the
   contact force averages F_d = -3 N within +-0.1 N with a standard deviation of at most 0.3 N,
   the free-motion tracking error stays below 1 mm and k_hat finds the wall.
 * 250 Hz lockstep (the thesis's rate), same rig and constants: close to its stability edge but
-  stable for the whole 25 s (DESIGN.md section 9: the force swings about +-1.5 N around roughly
+  stable for the whole 25 s (docs/design.md §9: the force swings about +-1.5 N around roughly
   -2.5 N).
 * The same experiment over Zenoh, over udp_multicast and in-process (``sim``) gives the same
   samples, and a lockstep run repeats bit for bit for a seed.

@@ -1,4 +1,4 @@
-"""Safety across processes (issue 4 acceptance): every way out leaves the rig at 0 V.
+"""Safety across processes: every way out leaves the rig at 0 V.
 
 The virtual rig is a separate ``virtual-hw`` process (udp_multicast, its own group/port); the
 loop is ``rig run`` (loop in its own process); the rig side is checked with the ``read_da``

@@ -1,4 +1,4 @@
-"""Telemetry over Zenoh: decimated state, JSON per the contract, off the loop (issue 4 item 6)."""
+"""Telemetry over Zenoh: decimated state, JSON per the contract, off the loop."""
 
 from __future__ import annotations
 
