@@ -157,17 +157,8 @@ def calibrate_cmd(
     tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
     procs = _procedures(say, signals, set_, tacho)
     base_cal = _load_base(say, base)
-    conn = RigConnection(
-        backend=backend,
-        connect=connect,
-        transport=transport,
-        can_interface=can_interface,
-        can_channel=can_channel,
-        can_port=can_port,
-        endpoint=endpoint,
-        mode=mode,
-        seed=seed,
-        virtual_config=str(virtual_config) if virtual_config else None,
+    conn = RigConnection.from_options(
+        locals(),
         rig_id=rig_id or (base_cal.rig_id if base_cal else "virtual"),
         rig_priority=rt_priority + 10 if rt_priority > 0 else 0,
     )

@@ -20,7 +20,7 @@ import contextlib
 import datetime as dt
 import signal
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +62,16 @@ class RigConnection:
     rig_priority: int = 40
     #: the rig is a virtual one (answers the maintenance frames): wait for its ping on opening
     virtual: bool = False
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any], **overrides: Any) -> RigConnection:
+        """From a command's rig-reaching options (``rig.connection.options``: the command's
+        locals) plus ``overrides``; other keys are ignored, a virtual config path becomes str."""
+        names = {f.name for f in fields(cls)}
+        kw = {k: v for k, v in options.items() if k in names}
+        if kw.get("virtual_config") is not None:
+            kw["virtual_config"] = str(kw["virtual_config"])
+        return cls(**{**kw, **overrides})
 
     @property
     def starts_virtual_rig(self) -> bool:

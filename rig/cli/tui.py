@@ -55,18 +55,7 @@ def tui_cmd(
     from calibration.session import RigConnection
     from rig.tui.app import RigTui
 
-    conn = RigConnection(
-        backend=backend,
-        connect=connect,
-        transport=transport,
-        can_interface=can_interface,
-        can_channel=can_channel,
-        can_port=can_port,
-        endpoint=endpoint,
-        mode=mode,
-        seed=seed,
-        virtual_config=str(virtual_config) if virtual_config else None,
-    )
+    conn = RigConnection.from_options(locals())
     app = RigTui(
         conn,
         calibration=calibration,
