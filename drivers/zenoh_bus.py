@@ -224,6 +224,27 @@ def make_config(
     return cfg
 
 
+def close_session(
+    session: Any, entities: Sequence[Any], timeout_s: float, name: str = "zenoh-close"
+) -> bool:
+    """Undeclare ``entities`` (last declared first), then close ``session``, in a helper thread
+    joined for at most ``timeout_s`` [s] (zenoh-python can hang closing a session that still has
+    live callback entities). Returns False if it did not finish in time."""
+
+    def _close() -> None:
+        for ent in reversed(list(entities)):
+            with contextlib.suppress(Exception):
+                ent.undeclare()
+        if session is not None:
+            with contextlib.suppress(Exception):
+                session.close()
+
+    t = threading.Thread(target=_close, name=name, daemon=True)
+    t.start()
+    t.join(timeout_s)
+    return not t.is_alive()
+
+
 class ZenohBus(can.BusABC):
     """CAN frames over Zenoh (see the module docstring).
 
@@ -449,18 +470,7 @@ class ZenohBus(can.BusABC):
         entities, self._entities = self._entities, []
         session, self._session = self._session, None
 
-        def _close() -> None:
-            for ent in reversed(entities):
-                with contextlib.suppress(Exception):
-                    ent.undeclare()
-            if session is not None:
-                with contextlib.suppress(Exception):
-                    session.close()
-
-        t = threading.Thread(target=_close, name="zenoh-bus-close", daemon=True)
-        t.start()
-        t.join(self._close_timeout)
-        if t.is_alive():
+        if not close_session(session, entities, self._close_timeout, name="zenoh-bus-close"):
             log.warning("zenoh session close did not finish in %.1f s", self._close_timeout)
 
     @staticmethod

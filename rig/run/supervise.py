@@ -487,23 +487,7 @@ class RunSupervisor:
                 os.unlink(self._spec_path)
 
 
-def execute_run(
-    config: ExperimentConfig,
-    out_dir: Path,
-    *,
-    console: Any = None,
-    status: bool = True,
-    loop_process: bool | None = None,
-    on_started: Callable[[dict[str, Any]], None] | None = None,
-) -> RunOutcome:
-    """Run the experiment end to end (:class:`RunSupervisor`); its report is
-    :func:`rig.results.report.report_run`."""
-    sup = RunSupervisor(
-        config,
-        out_dir,
-        console=console,
-        status=status,
-        loop_process=loop_process,
-        on_started=on_started,
-    )
-    return sup.run()
+def execute_run(config: ExperimentConfig, out_dir: Path, **options: Any) -> RunOutcome:
+    """Run the experiment end to end: ``RunSupervisor(config, out_dir, **options).run()`` (console,
+    status, loop_process, on_started); its report is :func:`rig.results.report.report_run`."""
+    return RunSupervisor(config, out_dir, **options).run()

@@ -65,17 +65,10 @@ def _open_session(endpoint: str, mode: str, timeout_s: float = 5.0) -> Any:
 
 
 def _close(entities: list[Any], session: Any, timeout_s: float = 3.0) -> None:
-    def _run() -> None:
-        for ent in entities:
-            with contextlib.suppress(Exception):
-                ent.undeclare()
-        if session is not None:
-            with contextlib.suppress(Exception):
-                session.close()
+    """Close the publisher's session without hanging (declaration order: last first)."""
+    from drivers.zenoh_bus import close_session  # zenoh: imported only when telemetry is on
 
-    th = threading.Thread(target=_run, name="telemetry-close", daemon=True)
-    th.start()
-    th.join(timeout_s)
+    close_session(session, list(reversed(entities)), timeout_s, name="telemetry-close")
 
 
 class TelemetryPublisher:
