@@ -31,8 +31,8 @@ COMMON = ["--no-telemetry", "--quiet", "--no-figures", "--rate", "250"]
 ROBUST = ["--set", "max_missed=500"]
 
 
-def _vh(processes, tmp_path, watchdog_ms: float) -> VirtualHw:
-    vh = VirtualHw(tmp_path / "vh.log", mode="realtime", watchdog_ms=watchdog_ms)
+def _vh(processes, tmp_path, watchdog_ms: float, mode: str = "realtime") -> VirtualHw:
+    vh = VirtualHw(tmp_path / "vh.log", mode=mode, watchdog_ms=watchdog_ms)
     processes.add(vh)
     vh.wait_ready()
     return vh
@@ -93,7 +93,9 @@ def test_signal_leaves_the_rig_at_zero_volts(processes, tmp_path, sig):
     ids=["controller-exception", "nan-tau", "nan-measurement"],
 )
 def test_fault_inside_the_loop_leaves_the_rig_at_zero_volts(processes, tmp_path, sets, reason):
-    vh = _vh(processes, tmp_path, 60000)
+    # lockstep: the fault, not this machine's timing, decides where the run stops (in real time
+    # a stalled start on a loaded machine can trip a limit before the fault is injected)
+    vh = _vh(processes, tmp_path, 60000, mode="lockstep")
     out = tmp_path / "run"
     args = ["--connect", *vh.run_args, "--duration", "30", *COMMON, *ROBUST, *MOVING, *sets]
     run = _run(processes, [*args, "--out", str(out)])
