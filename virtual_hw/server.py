@@ -75,7 +75,10 @@ from drivers import protocol as p
 from virtual_hw.rig import VirtualRig
 from virtual_hw.watchdog import WatchdogState
 
-__all__ = ["RigServer"]
+__all__ = ["CARRIER_BACKOFF_AFTER", "RigServer"]
+
+#: receive failures in a row after which the carrier is read with a 1 ms pause (a dead socket)
+CARRIER_BACKOFF_AFTER = 1000
 
 log = logging.getLogger("virtual_hw")
 
@@ -130,6 +133,7 @@ class RigServer:
         self._event_s: float | None = None  # arrival time [rig s] of the frame being handled
         #: a frame this late [s] means this process was stalled: read the backlog at once
         self.stall_s = 2.0 * idle_s
+        self._carrier_errors_in_row = 0
 
     # -- control -------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -180,9 +184,9 @@ class RigServer:
                 try:
                     msg = self.bus.recv(timeout)
                 except (can.CanError, OSError, ValueError) as exc:
-                    self._error("carrier", f"bus receive failed: {exc}")
-                    time.sleep(0.01)
+                    self._carrier_error(exc)
                     continue
+                self._carrier_errors_in_row = 0
                 idle = msg is None
                 if msg is None:
                     continue
@@ -191,6 +195,16 @@ class RigServer:
                 self.handle(msg)
         finally:
             self.shutdown_outputs()
+
+    def _carrier_error(self, exc: Exception) -> None:
+        """A datagram the carrier could not decode (garbage on the port) is counted and the next
+        frame is read at once: bad input never stalls the rig. Only a carrier that fails
+        ``CARRIER_BACKOFF_AFTER`` times in a row (a dead socket) is read with a 1 ms pause, so it
+        does not spin."""
+        self._error("carrier", f"bus receive failed: {exc}")
+        self._carrier_errors_in_row += 1
+        if self._carrier_errors_in_row >= CARRIER_BACKOFF_AFTER:
+            time.sleep(0.001)
 
     def _read_backlog(self, limit: int = 256) -> None:
         """After a stall: take every frame already waiting (they are handled in order)."""

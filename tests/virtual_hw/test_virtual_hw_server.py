@@ -202,3 +202,34 @@ def test_realtime_mode_follows_the_wall_clock(setup):
     assert meta is not None and not meta.lockstep
     # the plant integrated on its own clock meanwhile (step_us = 0: lockstep would say 0)
     assert meta.hw_time_us * 1e-6 >= t_sent - 2e-3 >= 0.25
+
+
+def test_garbage_on_the_carrier_never_stalls_the_rig(monkeypatch):
+    """Datagrams the carrier cannot decode are counted and the next frame is read at once."""
+    import virtual_hw.server as server_mod
+    from virtual_hw.rig import VirtualRig
+    from virtual_hw.server import RigServer
+
+    sleeps: list[float] = []
+    monkeypatch.setattr(server_mod.time, "sleep", lambda s: sleeps.append(s))
+
+    class GarbageBus:
+        channel_info = "garbage"
+
+        def __init__(self, n: int) -> None:
+            self.n = n
+
+        def recv(self, timeout=None):
+            if self.n == 0:
+                server.stop()
+                return None
+            self.n -= 1
+            raise ValueError("unpack(b) received extra data")  # what msgpack raises on garbage
+
+        def send(self, msg, timeout=None):
+            pass
+
+    server = RigServer(VirtualRig(seed=1), GarbageBus(500), mode="lockstep")
+    server.serve_forever()
+    assert server.errors["carrier"] == 500
+    assert sleeps == []
