@@ -2,6 +2,8 @@
 
 - :class:`ConfigError` (ValueError): an experiment, scenario or study value was refused; the
   message names the key, the value and why.
+- :class:`RunDirectoryError` (FileExistsError): a run would write into a directory that already
+  holds something (nothing recorded is overwritten unless asked).
 - :class:`SingularConfigurationError` (RuntimeError): the arm is at or near a kinematic
   singularity, where the law (2.5) needs J^-1.
 
@@ -11,7 +13,7 @@ A run's stop (end, a limit, a lost link, a signal) is not an error: it is
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "SingularConfigurationError"]
+__all__ = ["ConfigError", "RunDirectoryError", "SingularConfigurationError"]
 
 
 class ConfigError(ValueError):
@@ -24,3 +26,7 @@ class SingularConfigurationError(RuntimeError):
     Raised when |det J| = l1 l2 |sin q2| falls below :attr:`NominalArm.singular_det`; the law (2.5)
     needs J^-1 and is never evaluated by dividing by such a determinant.
     """
+
+
+class RunDirectoryError(FileExistsError):
+    """A run was asked to write into a directory that is not empty (no ``--overwrite``)."""

@@ -3,6 +3,7 @@ its processes are :mod:`rig.run.supervise`, its metrics and figures :mod:`rig.re
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Annotated
@@ -10,10 +11,11 @@ from typing import Annotated
 import typer
 
 from rig.connection import options as reach
+from rig.errors import RunDirectoryError
 from rig.results.bench import run_bench
 from rig.results.report import run_and_report
 from rig.run.experiment import resolve_config
-from rig.run.supervise import default_out_dir
+from rig.run.supervise import claim_out_dir, default_out_dir
 
 # --------------------------------------------------------------------------------------------
 # configuration
@@ -65,8 +67,12 @@ def run(
     ] = None,
     virtual_config: reach.VirtualConfigOpt = None,
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="Run directory (default runs/<timestamp>).")
+        Path | None,
+        typer.Option("--out", "-o", help="Run directory (default: a new runs/<timestamp>[-N])."),
     ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Write into an --out that already holds files.")
+    ] = False,
     telemetry_endpoint: Annotated[
         str | None,
         typer.Option("--telemetry-endpoint", help="Zenoh telemetry endpoint (tcp/127.0.0.1:7447)."),
@@ -118,7 +124,11 @@ def run(
     except ConfigError as err:
         console.print(f"[red]config error:[/] {err}")
         raise typer.Exit(2) from None
-    out_dir = out if out is not None else default_out_dir()
+    try:
+        out_dir = default_out_dir() if out is None else claim_out_dir(out, overwrite=overwrite)
+    except RunDirectoryError as err:
+        console.print(f"[red]run refused:[/] {err}")
+        raise typer.Exit(2) from None
     try:
         metrics = run_and_report(
             cfg,
@@ -130,6 +140,8 @@ def run(
         )
     except Exception as exc:  # set-up failures (calibration, ring, ...): say it, non-zero exit
         console.print(f"[red]run failed:[/] {type(exc).__name__}: {exc}")
+        with contextlib.suppress(OSError):
+            out_dir.rmdir()  # only if the run wrote nothing into it
         raise typer.Exit(1) from None
     lines = summary_lines(metrics)
     verdict = [ln for ln in lines if ln.startswith("real time NOT held")]

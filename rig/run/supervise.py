@@ -55,6 +55,7 @@ from rig.connection.virtual_rig import (
     start_virtual_rig,
     virtual_hw_command,
 )
+from rig.errors import RunDirectoryError
 from rig.run.experiment import ExperimentConfig
 from rig.run.loop import run_loop
 from rig.run.record import RecordLayout, record_layout
@@ -149,8 +150,34 @@ def _file_sha256(path: str | None) -> str | None:
         return None
 
 
-def default_out_dir() -> Path:
-    return Path("runs") / dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+def default_out_dir(base: Path = Path("runs")) -> Path:
+    """A new, empty run directory ``base/<YYYYmmdd-HHMMSS>[-N]``, created here (atomically:
+    two runs started in the same second get different directories)."""
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base.mkdir(parents=True, exist_ok=True)
+    for n in range(1000):
+        path = base / (stamp if n == 0 else f"{stamp}-{n}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+    raise RunDirectoryError(f"no free run directory name under {base} for {stamp}")
+
+
+def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
+    """``out_dir`` made ready for a run: created if missing; an existing directory that is not
+    empty is refused (:class:`rig.errors.RunDirectoryError`) unless ``overwrite``."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunDirectoryError(f"--out {out_dir} exists and is not a directory")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
+        raise RunDirectoryError(
+            f"--out {out_dir} already holds a run (or other files); nothing is overwritten: "
+            "choose another directory, or give --overwrite"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return out_dir
 
 
 @dataclass
@@ -256,9 +283,10 @@ class RunSupervisor:
             else:
                 self.say(f"[dim]log writer and telemetry (this process) on CPU {rest}[/]")
         self.config = config
+        # a bad calibration file is refused before anything is written into the run directory
+        _, self.cal_hash = load_signal_map(config)
         self.config_toml = dump_toml(config)
         (self.out_dir / "config.toml").write_text(self.config_toml)
-        _, self.cal_hash = load_signal_map(config)  # a bad calibration file: refused here
         if self.cal_hash is None:
             self.say("[dim]no calibration file: Appendix D's nominal scaling constants[/]")
         else:

@@ -22,7 +22,6 @@ outlives both. Nothing in the UI thread waits for the rig or for a process.
 from __future__ import annotations
 
 import contextlib
-import datetime as dt
 import json
 import threading
 from dataclasses import replace
@@ -35,6 +34,7 @@ from textual.binding import Binding
 from calibration.procedures import CalibrationReport, Context, SignalResult
 from calibration.session import RigConnection
 from drivers.host.ports import free_tcp_port
+from rig.run.supervise import default_out_dir
 from rig.tui.link import LiveSnapshot, RigWorker, VirtualRigHandle
 from rig.tui.runs import RunController, RunHistory, TelemetryListener
 from rig.tui.screens import CalibrateScreen, ConnectScreen, RunScreen, RunsScreen
@@ -312,7 +312,6 @@ class RigTui(App):
             self.notify("a run is already in progress")
             return
         args = self.run_args(**form)
-        out = self.runs_dir / dt.datetime.now().strftime("%Y%m%d-%H%M%S")
         self.history.clear()
         self.run_message = "starting rig run ..."
         resume = None
@@ -325,8 +324,8 @@ class RigTui(App):
                 worker.stop()  # the link steps aside while the run drives the rig
                 worker.finished.wait(5.0)
             self._resume_after_run = resume if self.reconnect_after_run else None
-            self.runs_dir.mkdir(parents=True, exist_ok=True)
             try:
+                out = default_out_dir(self.runs_dir)  # a new directory, also within one second
                 self.runner.start(args, out)
                 self.run_message = " ".join(self.runner.cmd[2:])
             except Exception as exc:

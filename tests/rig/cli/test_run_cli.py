@@ -155,3 +155,24 @@ def test_run_log_has_the_config_calibration_hash_and_events(finished_run):
     ):
         assert f"controller.{leaf}" in log.columns
     json.dumps(log.info)
+
+
+def test_nothing_recorded_is_overwritten(tmp_path):
+    """An --out that already holds files is refused (exit 2, untouched) unless --overwrite;
+    default run directories are new, also for two runs started in the same second."""
+    from typer.testing import CliRunner
+
+    from rig.cli import app
+    from rig.run.supervise import claim_out_dir, default_out_dir
+
+    out = tmp_path / "old-run"
+    out.mkdir()
+    (out / "run.mcap").write_bytes(b"recorded")
+    res = CliRunner().invoke(app, ["run", "--backend", "sim", "--out", str(out)])
+    assert res.exit_code == 2
+    assert "nothing is overwritten" in res.output and "--overwrite" in res.output
+    assert sorted(p.name for p in out.iterdir()) == ["run.mcap"]
+    assert (out / "run.mcap").read_bytes() == b"recorded"
+    assert claim_out_dir(out, overwrite=True) == out
+    a, b = default_out_dir(tmp_path / "runs"), default_out_dir(tmp_path / "runs")
+    assert a != b and a.is_dir() and b.is_dir() and not any(a.iterdir())
