@@ -427,6 +427,12 @@ def load_rig_config(
                 data = tomllib.load(fh)
         except FileNotFoundError:
             raise VirtualRigConfigError(f"config file {path} does not exist") from None
+        except IsADirectoryError:
+            raise VirtualRigConfigError(f"config file {path} is a directory") from None
+        except OSError as err:
+            raise VirtualRigConfigError(f"config file {path} cannot be read: {err}") from None
+        except UnicodeDecodeError:
+            raise VirtualRigConfigError(f"config file {path} is not a text (TOML) file") from None
         except tomllib.TOMLDecodeError as err:
             raise VirtualRigConfigError(f"config file {path} is not valid TOML: {err}") from None
     for key, value in (overrides or {}).items():

@@ -43,6 +43,12 @@ def default_scenario_path() -> Path:
     return Path(str(resources.files("rig") / "scenarios" / DEFAULT_SCENARIO))
 
 
+def positive_finite(section: str, name: str, v: float | None) -> None:
+    """Refuse a limit, timeout or interval that is not a finite number > 0, naming the key."""
+    if v is not None and not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{section}.{name} = {v!r} must be a finite number > 0")
+
+
 class RunSection(BaseModel):
     """Sampling rate, duration and timing mode of the run."""
 
@@ -154,6 +160,14 @@ class BackendSection(BaseModel):
         description="read timeout per cycle [s]; default: 0.7 period (realtime), 2 s (lockstep)",
     )
 
+    @model_validator(mode="after")
+    def _check(self) -> BackendSection:
+        positive_finite("backend", "startup_timeout_s", self.startup_timeout_s)
+        positive_finite("backend", "sample_timeout_s", self.sample_timeout_s)
+        if self.can_port is not None and not 1 <= self.can_port <= 65535:
+            raise ValueError(f"backend.can_port = {self.can_port} must be a port 1..65535")
+        return self
+
 
 class VirtualRigSection(BaseModel):
     """The virtual rig ``rig run`` starts (``python -m virtual_hw``) when not ``connect``."""
@@ -196,6 +210,21 @@ class VirtualRigSection(BaseModel):
             raise ValueError(f"virtual_rig.priority = {v} must be in 1..99 (SCHED_FIFO)")
         return v
 
+    @model_validator(mode="after")
+    def _check(self) -> VirtualRigSection:
+        positive_finite("virtual_rig", "watchdog_ms", self.watchdog_ms)
+        positive_finite("virtual_rig", "stop_timeout_s", self.stop_timeout_s)
+        if self.config is not None:
+            # imported here: `rig --help` and `rig virtual-hw` stay free of the emulator
+            from virtual_hw.config import load_rig_config
+            from virtual_hw.errors import VirtualRigConfigError
+
+            try:  # the rig's own rules, before any process starts
+                load_rig_config(self.config)
+            except VirtualRigConfigError as err:
+                raise ValueError(f"virtual_rig.config = {self.config!r}: {err}") from None
+        return self
+
 
 class SafetySection(BaseModel):
     """Safety supervisor limits (rig.run.safety). Defaults fit the Chapter 5 arm.
@@ -220,6 +249,12 @@ class SafetySection(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> SafetySection:
+        for name in ("q1_min", "q1_max", "q2_min", "q2_max"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise ValueError(f"safety.{name} = {v!r} must be a finite angle [rad]")
+        for name in ("q_dot_max", "force_max_N"):
+            positive_finite("safety", name, getattr(self, name))
         if self.max_missed < 1:
             raise ValueError(f"safety.max_missed = {self.max_missed} must be >= 1")
         if not self.q1_min < self.q1_max:
@@ -269,6 +304,13 @@ class LoggingSection(BaseModel):
     def _flush(cls, v: float) -> float:
         if not 0 < v <= 1.0:
             raise ValueError(f"logging.flush_interval_s = {v} must satisfy 0 < v <= 1 s")
+        return v
+
+    @field_validator("ring_capacity")
+    @classmethod
+    def _ring(cls, v: int) -> int:
+        if not 64 <= v <= 1 << 24:
+            raise ValueError(f"logging.ring_capacity = {v} must satisfy 64 <= records <= 2**24")
         return v
 
 

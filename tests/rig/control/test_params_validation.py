@@ -93,3 +93,49 @@ def test_cli_simulate_ch4_rho_60_exits_nonzero(tmp_path):
     text = " ".join(result.output.split())
     assert "rho < 2*lambda" in text or "rho < 2 lambda" in text
     assert not (tmp_path / "metrics.json").exists()
+
+
+@pytest.mark.parametrize(
+    "setting, key",
+    [
+        ("safety.force_max_N=inf", "safety.force_max_N"),
+        ("safety.q1_max=inf", "safety.q1_max"),
+        ("safety.q2_min=-inf", "safety.q2_min"),
+        ("safety.q_dot_max=0", "safety.q_dot_max"),
+        ("logging.ring_capacity=0", "logging.ring_capacity"),
+        ("backend.sample_timeout_s=-1", "backend.sample_timeout_s"),
+        ("backend.sample_timeout_s=nan", "backend.sample_timeout_s"),
+        ("backend.startup_timeout_s=-1", "backend.startup_timeout_s"),
+        ("backend.can_port=70000", "backend.can_port"),
+        ("virtual_rig.watchdog_ms=0", "virtual_rig.watchdog_ms"),
+    ],
+)
+def test_run_config_refuses_non_finite_or_non_positive_limits(setting, key):
+    from rig.run.experiment import resolve_config
+
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        resolve_config(None, [setting])
+
+
+def test_bad_input_files_are_refused_without_a_traceback(tmp_path):
+    from typer.testing import CliRunner
+
+    from rig.cli import app
+
+    binary = tmp_path / "x.toml"
+    binary.write_bytes(b"\x00\xff\xfe garbage")
+    bad_rig = tmp_path / "rig.toml"
+    bad_rig.write_text("[wall]\nstiffness = -5\n")
+    cases = [
+        (["--config", str(binary)], "not a text"),
+        (["--config", str(tmp_path)], "is a directory"),
+        (["--virtual-config", str(bad_rig)], "virtual_rig.config"),
+        (["--virtual-config", str(tmp_path / "missing.toml")], "does not exist"),
+    ]
+    for args, words in cases:
+        res = CliRunner().invoke(app, ["run", *args, "--out", str(tmp_path / "never")])
+        text = " ".join(res.output.split())  # the console wraps long lines
+        assert res.exit_code == 2, res.output
+        assert words in text, res.output
+        assert "Traceback" not in text
+        assert not (tmp_path / "never").exists()
