@@ -239,6 +239,11 @@ class SafetySection(BaseModel):
 
     model_config = _CFG
     max_missed: int = Field(20, description="stop after this many missed samples in a row")
+    dead_rig_s: float = Field(
+        2.0,
+        description="stop when no sample has arrived for this long [s] of wall time (a dead rig "
+        "in lockstep, where each sample may wait seconds, is found this fast)",
+    )
     q1_min: float = Field(0.0, description="joint 1 lower limit [rad]")
     q1_max: float = Field(3.0, description="joint 1 upper limit [rad]")
     q2_min: float = Field(0.15, description="joint 2 lower limit [rad] (singular at 0)")
@@ -253,7 +258,7 @@ class SafetySection(BaseModel):
             v = getattr(self, name)
             if not math.isfinite(v):
                 raise ValueError(f"safety.{name} = {v!r} must be a finite angle [rad]")
-        for name in ("q_dot_max", "force_max_N"):
+        for name in ("q_dot_max", "force_max_N", "dead_rig_s"):
             positive_finite("safety", name, getattr(self, name))
         if self.max_missed < 1:
             raise ValueError(f"safety.max_missed = {self.max_missed} must be >= 1")

@@ -237,6 +237,7 @@ class ControlLoop:
             self.backend.write_da(np.zeros(2))
         if s.status.bench_mode:
             raise SafetyStop("hw_fault", "the rig is in bench (maintenance) mode; not running")
+        self.supervisor.heard_from_rig()
 
     # ---- the loop ----------------------------------------------------------------------------
     def run(self) -> StopRecord:

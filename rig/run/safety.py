@@ -7,7 +7,8 @@ is logged as a ``stop`` event and printed. The loop raises :class:`SafetyStop` f
 * ``end``          the run reached its duration;
 * ``signal``       SIGINT or SIGTERM (handlers installed by :meth:`install_signal_handlers`, or
                    taken by a :class:`SignalWaiter` thread in the loop process);
-* ``missed``       ``max_missed`` samples in a row did not arrive (default 20, as libfranka);
+* ``missed``       ``max_missed`` samples in a row did not arrive (default 20, as libfranka),
+                   or none for ``dead_rig_s`` of wall time (default 2 s; a dead lockstep rig);
 * ``hw_fault``     the rig reports a fault flag (watchdog tripped, sensor or amplifier fault);
 * ``limit``        a joint angle, joint rate or force beyond its limit (:class:`SafetySection`);
 * ``singular``     the nominal model met a singular configuration (q2 near 0 or pi);
@@ -26,6 +27,7 @@ import contextlib
 import math
 import signal
 import sys
+import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -147,6 +149,7 @@ class SafetySupervisor:
         self._emit = emit
         self._out = out or (lambda s: print(s, file=sys.stderr, flush=True))
         self.consecutive_missed = 0
+        self._last_sample_ns: int | None = None  # perf_counter_ns of the last sample
         self.stop_request: tuple[str, str] | None = None
         self._old_handlers: dict[int, Any] = {}
         self.stopped: StopRecord | None = None
@@ -185,7 +188,8 @@ class SafetySupervisor:
 
     # ---- per-cycle checks --------------------------------------------------------------------
     def on_missed(self, cycle: int) -> None:
-        """A sample did not arrive in time."""
+        """A sample did not arrive in time: stop after ``max_missed`` in a row, or when none has
+        arrived for ``dead_rig_s`` of wall time (whichever comes first)."""
         self.consecutive_missed += 1
         n = self.limits.max_missed
         if self.consecutive_missed >= n:
@@ -195,10 +199,26 @@ class SafetySupervisor:
                 consecutive=self.consecutive_missed,
                 cycle=cycle,
             )
+        last = self._last_sample_ns
+        if last is not None:
+            silent_s = (time.perf_counter_ns() - last) * 1e-9
+            if silent_s >= self.limits.dead_rig_s:
+                raise SafetyStop(
+                    "missed",
+                    f"no sample from the rig for {silent_s:.1f} s (limit "
+                    f"{self.limits.dead_rig_s:g} s): link or rig lost",
+                    consecutive=self.consecutive_missed,
+                    cycle=cycle,
+                )
+
+    def heard_from_rig(self) -> None:
+        """The rig answered now (a sample, or the start-up exchange): restarts ``dead_rig_s``."""
+        self._last_sample_ns = time.perf_counter_ns()
 
     def on_sample(self, status: Any) -> None:
         """A sample arrived: reset the miss counter, check the rig's fault flags."""
         self.consecutive_missed = 0
+        self.heard_from_rig()
         if not self.limits.stop_on_hw_fault or status is None:
             return
         faults = [

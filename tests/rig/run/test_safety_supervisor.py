@@ -154,3 +154,23 @@ def test_safe_stop_never_raises_on_a_dead_link():
     rec = sup.safe_stop(Dead(), "missed", "gone")
     assert not rec.outputs_zeroed
     assert "watchdog" in lines[0]
+
+
+def test_a_silent_rig_is_found_within_dead_rig_s_of_wall_time():
+    """A lockstep sample may wait seconds: a rig that stops answering is found by wall time
+    (dead_rig_s), long before max_missed such waits."""
+    import time
+
+    class SilentAfter(RigFake):
+        def read_sample(self, timeout_s: float):
+            if self.rig.time_s >= 0.4:
+                time.sleep(timeout_s)  # a dead rig: the read waits its whole timeout
+                return None
+            return super().read_sample(timeout_s)
+
+    be = SilentAfter()
+    stop, be, ev = _run(_cfg("max_missed=1000", "sample_timeout_s=0.2", "dead_rig_s=0.5"), be)
+    _assert_safe(stop, be, ev, "missed")
+    assert "no sample from the rig for" in stop.message
+    # each wait is >= 0.2 s, so 0.5 s of silence is reached by the third: not 1000 of them
+    assert 1 <= stop.data["consecutive"] <= 3
