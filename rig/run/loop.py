@@ -163,6 +163,8 @@ class ControlLoop:
         self.seq_gap = 0
         self.log_dropped = 0
         self.stale = 0
+        self.rejected = 0  # samples rejected as implausible (also counted in missed)
+        self._back_after = 0  # missed in a row before the sample just accepted
         self._hw0: float | None = None
         self._prev_hw: float | None = None
         self._prev_seq: int | None = None
@@ -267,6 +269,7 @@ class ControlLoop:
             skipped=self.skipped,
             seq_gap=self.seq_gap,
             log_dropped=self.log_dropped,
+            rejected=self.rejected,
         )
         if started_ns is not None:  # wall time of the cycles (real-time factor in lockstep)
             data["wall_s"] = (time.perf_counter_ns() - started_ns) * 1e-9
@@ -290,10 +293,15 @@ class ControlLoop:
                 if t >= end_t:
                     return f"end of run at t = {t:.4f} s"
                 cycle = self.update(s, t, dt)
-                self.write(cycle[-1])
-                done = time.perf_counter_ns()
-                self._record(s, t, dt, cycle, (wake, req, s.rx_time_ns, done), lateness_us)
-                self.cycles += 1
+                if isinstance(cycle, str):  # implausible: treated as a missed sample
+                    self._reject(cycle, lateness_us)
+                else:
+                    self.write(cycle[-1])
+                    done = time.perf_counter_ns()
+                    self._record(s, t, dt, cycle, (wake, req, s.rx_time_ns, done), lateness_us)
+                    self.cycles += 1
+                    if self._missing_since is not None:
+                        self._samples_back()
             if self.realtime:
                 self._next_tick()
 
@@ -325,11 +333,7 @@ class ControlLoop:
                 self._missing_since = self.cycles
                 self._event("fault", "missed sample", first_cycle=self.cycles)
             return None
-        if self._missing_since is not None:
-            n = sup.consecutive_missed
-            self._event("info", f"samples back after {n} missed", consecutive=n, quiet=True)
-            self._missing_since = None
-        sup.on_sample(s.status)
+        sup.check_status(s.status)
         self.last_status = s.status
         return s
 
@@ -358,13 +362,19 @@ class ControlLoop:
         (eqs. (4.10)-(4.18)), u_to_tau (eq. (2.5)), DA_convert with the safety gate.
 
         Returns (measurement (F1, q1, q1_dot, q2, q2_dot), state (x1, x2, x1_dot, x2_dot),
-        reference rows r1, r2, u (u1, u2), tau, DA volts)."""
+        reference rows r1, r2, u (u1, u2), tau, DA volts), or why the sample was rejected as
+        physically implausible (then nothing is computed or sent for it)."""
         sup, inject = self.supervisor, self.inject
         m = self.signals.ad_to_physical(s.volts)
         F1, q1, q1d, q2, q2d = m.F1, m.q1, m.q1_dot, m.q2, m.q2_dot
         if inject.active:
             F1 = inject.value("measurement", t, F1)
         sup.check_measurement(F1, q1, q1d, q2, q2d)
+        why = sup.plausible_step(q1, q2, t)
+        if why is not None:
+            return why
+        self._back_after = sup.consecutive_missed
+        sup.sample_accepted()
         x = self.arm.task_state(q1, q2, q1d, q2d)
         sup.check_finite("task-space state x, x_dot", x)
         xl, xdl = [x[0], x[1]], [x[2], x[3]]
@@ -435,6 +445,20 @@ class ControlLoop:
         rec[g["timing"]] = (lateness_us, nan, nan, nan, nan, *self._counters(consecutive))
         self._put(rec)
         sup.on_missed(self.cycles)
+
+    def _samples_back(self) -> None:
+        n = self._back_after
+        self._event("info", f"samples back after {n} missed", consecutive=n, quiet=True)
+        self._missing_since = None
+
+    def _reject(self, why: str, lateness_us: float) -> None:
+        """An implausible sample: logged (the first of each run of them), counted as missed."""
+        self.rejected += 1
+        self.missed += 1
+        if self._missing_since is None:
+            self._missing_since = self.cycles
+            self._event("fault", "implausible sample rejected", detail=why, first_cycle=self.cycles)
+        self._record_missed(lateness_us)
 
     def _counters(self, consecutive: int) -> tuple:
         """The cumulative counters of TIMING (after its five per-cycle times)."""

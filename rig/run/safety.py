@@ -54,6 +54,11 @@ STOP_KINDS = (
 )
 
 
+#: position steps within this [rad] of what q_dot_max allows are plausible: 5 AD codes of a
+#: potentiometer (20 V / 4096 x (pi/2)/7.5 rad/V = 1.0 mrad per code) for quantisation and noise
+PLAUSIBLE_MARGIN_RAD = 5e-3
+
+
 class SafetyStop(Exception):  # noqa: N818 - a stop, not an error
     """Raised inside the loop to end the run; ``kind`` is one of :data:`STOP_KINDS`."""
 
@@ -150,6 +155,7 @@ class SafetySupervisor:
         self._out = out or (lambda s: print(s, file=sys.stderr, flush=True))
         self.consecutive_missed = 0
         self._last_sample_ns: int | None = None  # perf_counter_ns of the last sample
+        self._last_q: tuple[float, float, float] | None = None  # (t, q1, q2) last accepted
         self.stop_request: tuple[str, str] | None = None
         self._old_handlers: dict[int, Any] = {}
         self.stopped: StopRecord | None = None
@@ -211,14 +217,40 @@ class SafetySupervisor:
                     cycle=cycle,
                 )
 
+    def plausible_step(self, q1: float, q2: float, t: float) -> str | None:
+        """None if the joint angles q [rad] at hardware time t [s] are reachable from the last
+        accepted ones at ``q_dot_max`` (plus a few AD codes of quantisation and noise,
+        ``PLAUSIBLE_MARGIN_RAD``), else why not. A corrupt or garbled sample is rejected this
+        way instead of driving the arm (a 1 rad step in 4 ms is 30x the rate limit)."""
+        last = self._last_q
+        if last is not None:
+            tq, p1, p2 = last
+            reach = self.limits.q_dot_max * max(0.0, t - tq) + PLAUSIBLE_MARGIN_RAD
+            for name, q, p in (("q1", q1, p1), ("q2", q2, p2)):
+                if abs(q - p) > reach:
+                    return (
+                        f"{name} jumped {q - p:+.4f} rad in {t - tq:.4f} s (more than "
+                        f"q_dot_max = {self.limits.q_dot_max:g} rad/s allows): sample rejected"
+                    )
+        self._last_q = (t, q1, q2)
+        return None
+
     def heard_from_rig(self) -> None:
         """The rig answered now (a sample, or the start-up exchange): restarts ``dead_rig_s``."""
         self._last_sample_ns = time.perf_counter_ns()
 
     def on_sample(self, status: Any) -> None:
-        """A sample arrived: reset the miss counter, check the rig's fault flags."""
+        """A sample arrived and is used: reset the miss counter, check the rig's fault flags."""
+        self.sample_accepted()
+        self.check_status(status)
+
+    def sample_accepted(self) -> None:
+        """A sample passed every check: the missed-in-a-row count and ``dead_rig_s`` restart."""
         self.consecutive_missed = 0
         self.heard_from_rig()
+
+    def check_status(self, status: Any) -> None:
+        """Stop (``hw_fault``) on the rig's fault flags (watchdog, sensor, amplifier)."""
         if not self.limits.stop_on_hw_fault or status is None:
             return
         faults = [

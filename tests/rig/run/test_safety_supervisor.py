@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import signal
@@ -110,8 +111,8 @@ def test_force_limit():
 
 def test_singular_configuration():
     be = RigFake()
-    be.override_volts = {3: 0.0}  # q2 = 0: the arm stretched
-    be.override_after_s = 0.2
+    be.override_volts = {3: 0.0}  # q2 = 0: the arm stretched, from the first sample on (a jump
+    be.override_after_s = 0.0  # to it mid-run would be rejected as implausible, not used)
     stop, be, ev = _run(_cfg("q2_min=-1.0"), be)
     _assert_safe(stop, be, ev, "singular")
 
@@ -174,3 +175,24 @@ def test_a_silent_rig_is_found_within_dead_rig_s_of_wall_time():
     assert "no sample from the rig for" in stop.message
     # each wait is >= 0.2 s, so 0.5 s of silence is reached by the third: not 1000 of them
     assert 1 <= stop.data["consecutive"] <= 3
+
+
+def test_an_implausible_position_step_is_rejected_not_used():
+    """A garbled sample (q1 jumping by 1 rad in one 4 ms period) is treated as missed: nothing is
+    computed or sent for it, the run goes on, and the first of them is logged."""
+
+    class OneGarbledSample(RigFake):
+        def read_sample(self, timeout_s: float):
+            s = super().read_sample(timeout_s)
+            if s is not None and abs(self.rig.time_s - 0.5) < 1e-9:
+                volts = s.volts.copy()
+                volts[1] += 1.0 / ((math.pi / 2) / 7.5)  # q1 pot: +1 rad
+                s = dataclasses.replace(s, volts=volts)
+            return s
+
+    be = OneGarbledSample()
+    stop, be, ev = _run(_cfg(duration=1.0), be)
+    assert stop.kind == "end", stop.message
+    assert stop.data["rejected"] == 1 and stop.data["missed"] == 1
+    assert any(k == "fault" and "implausible" in m for k, m, _ in ev)
+    assert all(np.all(np.abs(v) <= 9.99) for v in be.writes)
