@@ -45,6 +45,11 @@ from drivers.signals import DEFAULT_SCALES, SIGNALS, UNITS
 FORMAT_VERSION = 1
 
 
+#: a calibrated gain lies within this factor of Appendix D's nominal one (either way): a file
+#: with 1e300 N/V, or a unit slip of 1000, is refused rather than driving the arm
+GAIN_RANGE = 100.0
+
+
 class SignalCalibration(BaseModel):
     """Calibration of one signal (gain in ``unit``, offset in the physical unit)."""
 
@@ -98,6 +103,12 @@ class Signals(BaseModel):
         want = UNITS[info.field_name]
         if v.unit != want:
             raise ValueError(f"unit = {v.unit!r} must be {want!r} (unit of the gain)")
+        nominal = DEFAULT_SCALES[info.field_name].gain
+        if not nominal / GAIN_RANGE <= v.gain <= nominal * GAIN_RANGE:
+            raise ValueError(
+                f"gain = {v.gain!r} {want} is more than {GAIN_RANGE:g}x from Appendix D's "
+                f"{nominal:.6g} {want}: not a calibration of this rig's signal"
+            )
         return v
 
 

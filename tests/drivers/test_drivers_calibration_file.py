@@ -127,3 +127,22 @@ def test_units_documented():
         "tau1": "V/Nm",
         "tau2": "V/Nm",
     }
+
+
+def test_a_gain_far_from_appendix_d_is_refused(tmp_path):
+    from drivers.calibration_file import (
+        CalibrationError,
+        default_calibration,
+        dumps_calibration,
+        load_calibration,
+    )
+
+    text = dumps_calibration(default_calibration())
+    assert "gain = 9.0" in text
+    path = tmp_path / "cal.toml"
+    path.write_text(text.replace("gain = 9.0", "gain = 1e300", 1))
+    with pytest.raises(CalibrationError, match=r"F1.*Appendix D"):
+        load_calibration(path)
+    load_calibration_ok = tmp_path / "ok.toml"
+    load_calibration_ok.write_text(text.replace("gain = 9.0", "gain = 9.72", 1))  # +8 %: fine
+    assert load_calibration(load_calibration_ok).signals.F1.gain == 9.72
