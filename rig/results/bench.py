@@ -14,14 +14,14 @@ from pathlib import Path
 from typing import Any
 
 from drivers.host.ports import free_tcp_port
-from rig.connection.processes import ManagedProcess
+from drivers.host.processes import ManagedProcess
 from rig.results.report import run_and_report
 from rig.run.experiment import ExperimentConfig, resolve_config
 
 _BARE_LOOP = """
 import json, sys, time
 import numpy as np
-from rig.run import rt
+from drivers.host import realtime as rt
 from rig.run.pacing import DeadlineClock
 rate, dur, spin = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
 report = rt.apply()

@@ -273,7 +273,7 @@ class SafetySection(BaseModel):
 
 
 class TimingSection(BaseModel):
-    """Scheduler and real-time settings of the loop process (rig.run.loop, rig.run.rt)."""
+    """Scheduler and real-time settings of the loop process (drivers.host.realtime)."""
 
     model_config = _CFG
     spin_us: float = Field(200.0, description="busy-wait the last spin_us before a deadline")

@@ -55,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.host import realtime as rt
 from drivers.host.processes import exit_with_parent
 from drivers.signals import SignalMap
 from rig.config import validate
@@ -373,8 +374,7 @@ class ControlLoop:
         why = sup.plausible_step(q1, q2, t)
         if why is not None:
             return why
-        self._back_after = sup.consecutive_missed
-        sup.sample_accepted()
+        self._back_after = sup.sample_accepted()
         x = self.arm.task_state(q1, q2, q1d, q2d)
         sup.check_finite("task-space state x, x_dot", x)
         xl, xdl = [x[0], x[1]], [x[2], x[3]]
@@ -498,9 +498,9 @@ def run_loop(
 
     Signals: ``signal_waiter`` (the loop process: a sigwait thread, see
     :class:`rig.run.safety.SignalWaiter`), else with ``install_signals`` Python handlers (in-process
-    use; restored at the end)."""
-    from rig.run import rt
-
+    use; restored at the end). Real time (:mod:`drivers.host.realtime`) raises only the loop's
+    own thread: run in-process it shares the process with the log writer and the telemetry,
+    which must stay SCHED_OTHER."""
     supervisor = SafetySupervisor(config.safety, emit=emit)
     if signal_waiter is not None:
         signal_waiter.attach(supervisor)

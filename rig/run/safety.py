@@ -239,15 +239,12 @@ class SafetySupervisor:
         """The rig answered now (a sample, or the start-up exchange): restarts ``dead_rig_s``."""
         self._last_sample_ns = time.perf_counter_ns()
 
-    def on_sample(self, status: Any) -> None:
-        """A sample arrived and is used: reset the miss counter, check the rig's fault flags."""
-        self.sample_accepted()
-        self.check_status(status)
-
-    def sample_accepted(self) -> None:
-        """A sample passed every check: the missed-in-a-row count and ``dead_rig_s`` restart."""
-        self.consecutive_missed = 0
+    def sample_accepted(self) -> int:
+        """A sample passed every check: the missed-in-a-row count and ``dead_rig_s`` restart.
+        Returns how many were missed in a row before it."""
+        missed, self.consecutive_missed = self.consecutive_missed, 0
         self.heard_from_rig()
+        return missed
 
     def check_status(self, status: Any) -> None:
         """Stop (``hw_fault``) on the rig's fault flags (watchdog, sensor, amplifier)."""

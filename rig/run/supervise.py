@@ -45,9 +45,9 @@ from typing import Any
 
 import numpy as np
 
+from drivers.host.processes import ManagedProcess
 from rig.config import dump_toml
 from rig.connection.backends import load_signal_map
-from rig.connection.processes import ManagedProcess
 from rig.connection.virtual_rig import (
     keep_off_cpus,
     plan_carrier,
