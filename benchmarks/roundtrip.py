@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.host.ports import free_tcp_port
+from drivers.host.ports import free_tcp_endpoint
 from drivers.host.processes import stop_process
 
 #: zenoh tx queue of both ends (virtual-hw uses the same, virtual_hw.cli.ZENOH_TX_JSON5)
@@ -53,7 +53,7 @@ def carrier(transport: str, name: str) -> dict:
 
         cfg = free_udp_multicast_config()
         return {"transport": transport, "bus": cfg, "channel": cfg["channel"], "port": cfg["port"]}
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = free_tcp_endpoint()
     return {
         "transport": transport,
         "bus": {"interface": "zenoh", "channel": name, "connect": ep, "config_json5": ZENOH_TX},

@@ -86,7 +86,7 @@ import sys  # noqa: E402
 import threading  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from drivers.host.ports import free_tcp_port  # noqa: E402
+from drivers.host.ports import free_tcp_endpoint  # noqa: E402
 from drivers.host.processes import stop_process  # noqa: E402
 
 FREE_SPACE = ["--set", "trajectory.kind=expression", "--set", "x1=-0.07", "--set", "x2=-0.21"]
@@ -102,7 +102,7 @@ class VirtualHw:
         cmd = [sys.executable, "-m", "virtual_hw", "--mode", mode, "--seed", str(seed),
                "--watchdog-ms", str(watchdog_ms)]  # fmt: skip
         if transport == "zenoh":
-            self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+            self.endpoint = free_tcp_endpoint()
             cmd += ["--transport", "zenoh", "--endpoint", self.endpoint, "--rig-id", "virtual"]
             self.run_args = ["--transport", "zenoh", "--endpoint", self.endpoint]
             self.backend_opts = {"interface": "zenoh", "channel": "virtual",

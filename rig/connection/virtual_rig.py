@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from drivers.host.ports import free_tcp_port
+from drivers.host.ports import free_tcp_endpoint
 from drivers.host.processes import ManagedProcess
 
 if TYPE_CHECKING:
@@ -30,7 +30,7 @@ def free_carrier(c: Carrier) -> dict[str, Any]:
     tests on this host); Zenoh: a free loopback TCP port that the rig listens on.
     """
     if c.transport == "zenoh":
-        return {} if c.endpoint else {"endpoint": f"tcp/127.0.0.1:{free_tcp_port()}"}
+        return {} if c.endpoint else {"endpoint": free_tcp_endpoint()}
     if c.can_interface == "udp_multicast" and (not c.can_channel or not c.can_port):
         from drivers.backends.can_backend import free_udp_multicast_config
 

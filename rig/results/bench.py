@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from drivers.host.ports import free_tcp_port
+from drivers.host.ports import free_tcp_endpoint
 from drivers.host.processes import ManagedProcess
 from rig.results.report import run_and_report
 from rig.run.experiment import ExperimentConfig, resolve_config
@@ -97,7 +97,7 @@ def _pingpong(transport: str, n: int = 2000) -> dict[str, Any]:
     import can
 
     if transport == "zenoh":
-        c = {"transport": "zenoh", "endpoint": f"tcp/127.0.0.1:{free_tcp_port()}"}
+        c = {"transport": "zenoh", "endpoint": free_tcp_endpoint()}
     else:
         from drivers.backends.can_backend import free_udp_multicast_config
 

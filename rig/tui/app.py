@@ -33,7 +33,7 @@ from textual.binding import Binding
 
 from calibration.procedures import CalibrationReport, Context, SignalResult
 from calibration.session import RigConnection
-from drivers.host.ports import free_tcp_port
+from drivers.host.ports import free_tcp_endpoint
 from rig.run.supervise import default_out_dir
 from rig.tui.link import LiveSnapshot, RigWorker, VirtualRigHandle
 from rig.tui.runs import RunController, RunHistory, TelemetryListener
@@ -116,7 +116,7 @@ class RigTui(App):
         self.last_calibration: Path | None = calibration
         self.cal_out = Path(cal_out)
         self.runs_dir = Path(runs_dir)
-        self.telemetry_endpoint = telemetry_endpoint or f"tcp/127.0.0.1:{free_tcp_port()}"
+        self.telemetry_endpoint = telemetry_endpoint or free_tcp_endpoint()
         self.auto_connect = auto_connect
         self.procedure_overrides = quick_overrides() if quick else {}
         self.experiment = experiment

@@ -30,7 +30,7 @@ from drivers import protocol as p
 from drivers.backends import load_backend
 from drivers.backends.can_backend import free_udp_multicast_config
 from drivers.card import code_to_volts, volts_to_code
-from drivers.host.ports import free_tcp_port
+from drivers.host.ports import free_tcp_endpoint
 from drivers.host.processes import stop_process
 from drivers.signals import SignalMap
 
@@ -130,7 +130,7 @@ def make_carrier(transport: str, rig_id: str) -> Carrier:
         args = ["--transport", "can", "--can-interface", "udp_multicast"]
         args += ["--can-channel", cfg["channel"], "--can-port", str(cfg["port"])]
         return Carrier(transport, args, cfg)
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = free_tcp_endpoint()
     args = ["--transport", "zenoh", "--endpoint", ep, "--rig-id", rig_id]
     kw = {"interface": "zenoh", "channel": rig_id, "connect": ep, "config_json5": ZENOH_TX_JSON5}
     return Carrier(transport, args, kw)

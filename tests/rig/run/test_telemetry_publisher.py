@@ -7,8 +7,8 @@ import time
 
 import numpy as np
 import pytest
-from loop_fakes import free_tcp_port
 
+from drivers.host.ports import free_tcp_endpoint
 from rig.run import telemetry as tm
 from rig.run.experiment import ExperimentConfig
 from rig.run.record import record_layout
@@ -62,7 +62,7 @@ def test_decimation_to_publish_rate(monkeypatch):
 @pytest.mark.slow
 def test_publisher_and_subscriber_over_zenoh():
     layout = record_layout(ExperimentConfig())
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = free_tcp_endpoint()
     pub = tm.TelemetryPublisher(layout, rig_id="bench1", endpoint=endpoint, publish_hz=100.0)
     assert pub.start()
     got, close = _collect(endpoint)
@@ -103,7 +103,7 @@ def test_a_run_publishes_telemetry_to_a_remote_listener(tmp_path):
     from rig.results.report import run_and_report
     from rig.run.experiment import resolve_config
 
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = free_tcp_endpoint()
     got, close = _collect(endpoint, mode="listen")  # a UI on "another machine", listening
     try:
         cfg = resolve_config(
