@@ -94,6 +94,11 @@ def run(
 
     By default: 25 s at 250 Hz in real time against a virtual rig that this command starts as
     its own process over CAN (python-can udp_multicast) and stops afterwards.
+
+    Exit status: 0 the run ended normally; 1 a safety stop (signal, fault, limit, lost link)
+    or a run that failed to start; 2 refused (bad configuration, --out not empty); 3 the
+    recording failed (disk full, a write error): the run was stopped through the loop's safe
+    stop (DA 0 V) and run.mcap holds the run up to the last write that succeeded.
     """
     from rich.console import Console
 
@@ -147,6 +152,20 @@ def run(
     verdict = [ln for ln in lines if ln.startswith("real time NOT held")]
     typer.echo("\n".join(ln for ln in lines if ln not in verdict))
     typer.echo(f"run directory: {out_dir}")
+    if metrics.get("metrics_json_error"):
+        console.print(f"[red]metrics.json not written:[/] {metrics['metrics_json_error']}")
+    failed = metrics.get("recording_failed")
+    if failed:  # the last word: what is on disk
+        until = metrics.get("recorded_until_s")
+        console.print(
+            f"[red]{failed}[/]: {out_dir / 'run.mcap'} holds {metrics.get('rows_recorded')} "
+            f"of {metrics.get('cycles')} cycles"
+            + ("" if until is None else f", up to t = {until:.3f} s")
+            + " (readable as it is; figures: `rig report` once there is space)",
+            highlight=False,
+            soft_wrap=True,
+        )
+        raise typer.Exit(3)
     for ln in verdict:  # the last word: what failed was the machine's timing, not the physics
         console.print(f"[red]{ln}[/]", highlight=False, soft_wrap=True)
     raise typer.Exit(0 if metrics.get("stop_reason") == "end" else 1)

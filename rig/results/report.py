@@ -8,6 +8,7 @@ the mode; without it the thesis defaults are used.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -86,27 +87,43 @@ def run_metrics(
 
 
 def write_metrics(metrics: Mapping[str, Any], out_dir: Path) -> Path:
+    """Write ``out_dir/metrics.json``; returns its path."""
     p = Path(out_dir) / "metrics.json"
     p.write_text(json.dumps(metrics, indent=2, sort_keys=True, default=str) + "\n")
     return p
 
 
 def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
-    """The metrics of a finished run (written to ``metrics.json``) and its figures."""
+    """The metrics of a finished run (written to ``metrics.json``) and its figures.
+
+    The metrics are those of every cycle the loop ran. A run whose recording failed gets
+    ``recording_failed`` (the reason), ``rows_recorded`` and ``recorded_until_s`` (what
+    ``run.mcap`` holds, [s]) and ``log_complete = false``; its figures are not drawn (the disk
+    is full; ``rig report`` draws them later), and if ``metrics.json`` cannot be written either,
+    ``metrics_json_error`` says why (the metrics are still returned)."""
     config, out_dir = outcome.config, outcome.out_dir
     cols = columns_from_rows(outcome.layout, outcome.table)
-    metrics = run_metrics(
-        cols,
-        config,
-        outcome.events,
-        timing=outcome.timing,
-        extra={
-            "calibration_hash": outcome.calibration_hash,
-            "log_complete": True,
-            "out_dir": str(out_dir),
-        },
-    )
-    write_metrics(metrics, out_dir)
+    failed = outcome.recording_failure
+    extra: dict[str, Any] = {
+        "calibration_hash": outcome.calibration_hash,
+        "log_complete": failed is None,
+        "out_dir": str(out_dir),
+    }
+    if failed is not None:
+        extra.update(
+            recording_failed=failed,
+            rows_recorded=outcome.rows_recorded,
+            recorded_until_s=outcome.recorded_until_t,
+        )
+    metrics = run_metrics(cols, config, outcome.events, timing=outcome.timing, extra=extra)
+    try:
+        write_metrics(metrics, out_dir)
+    except OSError as exc:
+        metrics["metrics_json_error"] = f"{exc.strerror or exc}"
+        with contextlib.suppress(OSError):  # a torn metrics.json is worse than none
+            (Path(out_dir) / "metrics.json").unlink()
+    if failed is not None:
+        return metrics
     if figures and len(outcome.table):
         from rig.results.figures import make_figures  # matplotlib: only when drawing
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import errno
 import hashlib
 import json
 import os
@@ -183,8 +184,11 @@ def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
 @dataclass
 class RunOutcome:
     """What a finished run hands to its report (:mod:`rig.results.report`): the resolved
-    configuration, the run directory, the record layout and every record written, the events
-    (start, faults, stop), the calibration hash and the timing mode the loop ran in."""
+    configuration, the run directory, the record layout and every record the loop produced
+    (also those the log could not take), the events (start, faults, stop), the calibration hash
+    and the timing mode the loop ran in; if the recording failed, why
+    (``"recording failed: No space left on device"``), how many rows ``run.mcap`` holds and up
+    to which run time [s]."""
 
     config: ExperimentConfig
     out_dir: Path
@@ -193,6 +197,40 @@ class RunOutcome:
     events: list[dict[str, Any]]
     calibration_hash: str | None
     timing: str
+    recording_failure: str | None = None
+    rows_recorded: int | None = None
+    recorded_until_t: float | None = None
+
+
+class _StopLine:
+    """How ``rig run`` asks a loop running in its own process (``--in-process``) to stop: given
+    to :func:`rig.run.loop.run_loop` as its ``signal_waiter``, whose ``attach`` hands over the
+    loop's :class:`rig.run.safety.SafetySupervisor`; a :meth:`request` then becomes that
+    supervisor's stop request (the loop's safe stop at its next cycle, DA 0 V, reason logged).
+    ``attach`` installs the in-process SIGINT/SIGTERM handlers, as ``run_loop`` does without a
+    ``signal_waiter``."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._supervisor: Any = None
+        self._pending: tuple[str, str] | None = None
+
+    def attach(self, supervisor: Any) -> None:
+        supervisor.install_signal_handlers()
+        with self._lock:
+            self._supervisor = supervisor
+            pending, self._pending = self._pending, None
+        if pending is not None:
+            supervisor.request_stop(*pending)
+
+    def request(self, kind: str, message: str) -> None:
+        """Stop the loop with reason ``kind`` and ``message`` (from any thread)."""
+        with self._lock:
+            supervisor = self._supervisor
+            if supervisor is None:
+                self._pending = (kind, message)
+                return
+        supervisor.request_stop(kind, message)
 
 
 class RunSupervisor:
@@ -235,6 +273,8 @@ class RunSupervisor:
         self._shown: dict[str, int] = {}
         self._rig_dead_said = False
         self._ev_queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+        self._stop_line = _StopLine()
+        self._recording_failure: str | None = None
 
     def say(self, text: str) -> None:
         if self.console is not None:
@@ -246,6 +286,11 @@ class RunSupervisor:
         self.plan()
         self.open_log()
         try:
+            if self.writer.failure is not None:  # nothing has moved yet: do not start
+                raise OSError(
+                    self.writer.failure_errno or errno.EIO,
+                    f"{self.writer.failure} before the run started ({self.out_dir / 'run.mcap'})",
+                )
             self.start_rig()
             if self.loop_process:
                 self.run_loop_process()
@@ -258,8 +303,18 @@ class RunSupervisor:
         for e in self.events:
             if e.get("kind") == "start" and (e.get("data") or {}).get("timing"):
                 timing = e["data"]["timing"]
+        w = self.writer
         return RunOutcome(
-            self.config, self.out_dir, self.layout, table, self.events, self.cal_hash, timing
+            self.config,
+            self.out_dir,
+            self.layout,
+            table,
+            self.events,
+            self.cal_hash,
+            timing,
+            recording_failure=w.failure,
+            rows_recorded=w.rows_recorded,
+            recorded_until_t=w.recorded_until_t,
         )
 
     def plan(self) -> None:
@@ -298,7 +353,10 @@ class RunSupervisor:
         self.layout = record_layout(config)
         self.ring = RecordRing.create(self.layout.width, capacity=config.logging.ring_capacity)
         self.writer = RunLogWriter(
-            self.out_dir / "run.mcap", self.layout, flush_interval_s=config.logging.flush_interval_s
+            self.out_dir / "run.mcap",
+            self.layout,
+            flush_interval_s=config.logging.flush_interval_s,
+            on_failure=self._recording_failed,
         )
         info = {
             "timing": config.run.mode,
@@ -334,10 +392,31 @@ class RunSupervisor:
             self.telemetry.offer(batch)
         self.latest["row"] = batch[-1]
 
+    def _recording_failed(self, message: str) -> None:
+        """The log could not be written (disk full, an I/O error; the writer's thread): the run
+        stops through the loop's own safe stop, as for any other safety stop -- SIGTERM to the
+        loop process, or the stop request of the loop running here."""
+        self._recording_failure = message
+        self.say(
+            f"[red]{message}[/] (writing {self.out_dir / 'run.mcap'}): stopping the run "
+            "(the loop's safe stop, DA outputs to 0 V)"
+        )
+        if self.loop_process:
+            proc = self.loop_proc
+            if proc is not None and proc.poll() is None:
+                proc.signal(signal.SIGTERM)
+        else:
+            self._stop_line.request("recording_failed", message)
+
     def record_event(self, ev: dict[str, Any]) -> None:
         """Log an event of the loop (MCAP, telemetry) and say what matters on the console."""
-        self.events.append(ev)
         kind, msg, data = ev.get("kind"), ev.get("message"), ev.get("data") or {}
+        if kind == "stop" and self._recording_failure and data.get("reason") == "signal":
+            # the SIGTERM that stopped the loop process was ours: say why it was sent
+            data = {**data, "reason": "recording_failed", "loop_message": msg}
+            msg = self._recording_failure
+            ev = {**ev, "message": msg, "data": data}
+        self.events.append(ev)
         self.writer.event(kind or "info", msg or "", ev.get("t"), ev.get("cycle"), **data)
         if kind == "fault" and self.telemetry is not None:
             self.telemetry.note_fault()
@@ -482,7 +561,13 @@ class RunSupervisor:
             th = threading.Thread(target=status_loop, name="rig-status", daemon=True)
             th.start()
             try:
-                run_loop(self.config, self.ring, emit, layout=self.layout)
+                run_loop(
+                    self.config,
+                    self.ring,
+                    emit,
+                    layout=self.layout,
+                    signal_waiter=self._stop_line,  # type: ignore[arg-type]
+                )
             finally:
                 done.set()
                 th.join(5)
