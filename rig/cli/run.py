@@ -1,5 +1,6 @@
-"""``rig run``, ``rig report``, ``rig export``, ``rig bench``: the commands; the run itself and
-its processes are :mod:`rig.run.supervise`, its metrics and figures :mod:`rig.results.report`."""
+"""``rig run``, ``rig report``, ``rig recover``, ``rig export``, ``rig bench``: the commands; the
+run itself and its processes are :mod:`rig.run.supervise`, its metrics and figures
+:mod:`rig.results.report`, the recovery of a killed run's log :mod:`rig.results.recover`."""
 
 from __future__ import annotations
 
@@ -161,7 +162,8 @@ def run(
             f"[red]{failed}[/]: {out_dir / 'run.mcap'} holds {metrics.get('rows_recorded')} "
             f"of {metrics.get('cycles')} cycles"
             + ("" if until is None else f", up to t = {until:.3f} s")
-            + " (readable as it is; figures: `rig report` once there is space)",
+            + f" (readable as it is; `rig recover {out_dir}` adds its summary; "
+            "figures: `rig report` once there is space)",
             highlight=False,
             soft_wrap=True,
         )
@@ -186,6 +188,50 @@ def report(
     m = make_report(path, figures=not no_figures)
     typer.echo("\n".join(summary_lines(m)))
     typer.echo(f"wrote {path / 'metrics.json'}" + ("" if no_figures else " and figures"))
+
+
+def recover(
+    run_dir: Annotated[Path, typer.Argument(help="Run directory (or its run.mcap).")],
+) -> None:
+    """Make a killed run's run.mcap complete again (summary and footer) and write metrics.json.
+
+    Reads every record up to the first that does not read (a torn tail), writes them with the
+    mcap library into a new run.mcap and keeps the original as run.mcap.orig; a run.mcap that
+    is already complete is left as it is. Exit status 0, 2 without a run.mcap, 1 when the new
+    file cannot be written (the original is then untouched).
+    """
+    from rig.results.recover import recover_run
+
+    path = run_dir if run_dir.is_dir() else run_dir.parent
+    if not (path / "run.mcap").exists():
+        typer.echo(f"no run.mcap in {path}", err=True)
+        raise typer.Exit(2)
+    try:
+        r = recover_run(path)
+    except OSError as exc:
+        typer.echo(f"recover failed: {exc}; {path / 'run.mcap'} is untouched", err=True)
+        raise typer.Exit(1) from None
+    last = "-" if r.last_t is None else f"{r.last_t:.3f} s"
+    if r.was_complete:
+        typer.echo(f"{r.path} is complete (it has its summary): nothing to recover")
+    else:
+        torn = f", a torn tail of {r.bytes_dropped} bytes left out" if r.bytes_dropped else ""
+        typer.echo(
+            f"recovered {r.path}: {r.rows} cycle rows, {r.events} "
+            f"event{'' if r.events == 1 else 's'}, last t = {last}"
+            f"{torn}; it now has its summary and footer"
+        )
+        typer.echo(f"original kept as {r.original}")
+    if r.stop_reason:
+        typer.echo(f"stop reason: {r.stop_reason}: {r.stop_message}")
+    else:
+        typer.echo(f"stop reason: none logged: the run was killed (the log ends at t = {last})")
+    if r.reserve_removed:
+        typer.echo(f"removed {path / 'run.mcap.reserve'} (space the killed writer held: zeros)")
+    if r.metrics:
+        typer.echo(f"wrote {path / 'metrics.json'} (`rig report {path}` for the figures)")
+    else:
+        typer.echo(f"{path / 'metrics.json'} left as it is")
 
 
 def export(
@@ -258,8 +304,9 @@ def bench(
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``run``, ``report``, ``export`` and ``bench`` to the ``rig`` application."""
+    """Add ``run``, ``report``, ``recover``, ``export`` and ``bench`` to the ``rig`` application."""
     app.command("run")(run)
     app.command("report")(report)
+    app.command("recover")(recover)
     app.command("export")(export)
     app.command("bench")(bench)

@@ -138,8 +138,11 @@ def run_and_report(
     return report_run(execute_run(config, Path(out_dir), **supervise), figures=figures)
 
 
-def make_report(run_dir: Path | str, *, figures: bool = True) -> dict[str, Any]:
-    """Read ``RUN/run.mcap``, write ``metrics.json`` and the figures; returns the metrics."""
+def make_report(
+    run_dir: Path | str, *, figures: bool = True, extra: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """Read ``RUN/run.mcap``, write ``metrics.json`` (with ``extra`` on top) and the figures;
+    returns the metrics."""
     from rig.results.figures import make_figures
     from rig.run.runlog import read_run
 
@@ -157,7 +160,11 @@ def make_report(run_dir: Path | str, *, figures: bool = True) -> dict[str, Any]:
         config,
         run.events,
         timing=timing,
-        extra={"calibration_hash": run.calibration_hash, "log_complete": run.complete},
+        extra={
+            "calibration_hash": run.calibration_hash,
+            "log_complete": run.complete,
+            **(extra or {}),
+        },
     )
     write_metrics(m, run_dir)
     if figures and len(run):
