@@ -275,6 +275,7 @@ class RunSupervisor:
         self._ev_queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         self._stop_line = _StopLine()
         self._recording_failure: str | None = None
+        self._loop_started = False
 
     def say(self, text: str) -> None:
         if self.console is not None:
@@ -397,10 +398,11 @@ class RunSupervisor:
         stops through the loop's own safe stop, as for any other safety stop -- SIGTERM to the
         loop process, or the stop request of the loop running here."""
         self._recording_failure = message
-        self.say(
-            f"[red]{message}[/] (writing {self.out_dir / 'run.mcap'}): stopping the run "
-            "(the loop's safe stop, DA outputs to 0 V)"
-        )
+        where = f"[red]{message}[/] (writing {self.out_dir / 'run.mcap'})"
+        if not self._loop_started:  # run() refuses to start
+            self.say(where)
+            return
+        self.say(f"{where}: stopping the run (the loop's safe stop, DA outputs to 0 V)")
         if self.loop_process:
             proc = self.loop_proc
             if proc is not None and proc.poll() is None:
@@ -499,6 +501,7 @@ class RunSupervisor:
     def run_loop_process(self) -> None:
         """The loop in its own process; this one drains the ring and watches the children."""
         self._start_loop_process()
+        self._loop_started = True
         self._pids()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(ValueError):
@@ -547,6 +550,7 @@ class RunSupervisor:
                                 "data": data})  # fmt: skip
 
         self._pids()
+        self._loop_started = True  # a stop request now waits for the loop's supervisor
         self.pump.start()
         done = threading.Event()
 
