@@ -198,11 +198,6 @@ class LogFile:
         """Bytes given by the writer and not yet on disk."""
         return len(self._pending)
 
-    @property
-    def committed(self) -> int:
-        """Bytes of the log on disk (without the provisional end)."""
-        return self._pos
-
     def commit(self, final: bool = False) -> bool:
         """Put what is pending on disk (ended by the provisional end, or as it is if
         ``final``); True if it is there. Never raises :class:`OSError` (see the class)."""

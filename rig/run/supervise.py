@@ -21,6 +21,11 @@ core (``--in-process`` runs the loop in this process with the writer in a thread
 bench measures both). Every child is started in its own session (a terminal Ctrl-C reaches
 ``rig run`` only, which forwards it once), dies with its parent (PR_SET_PDEATHSIG), and is
 stopped with a timeout in a ``finally`` (SIGTERM, then SIGKILL).
+
+A log that cannot be written (disk full, an I/O error: :attr:`rig.run.runlog.RunLogWriter.failure`)
+stops the run through the loop's own safe stop, as any other safety stop does: SIGTERM to the
+loop process (its stop event is then logged with reason ``recording_failed``), or the stop
+request of the loop run here; the outcome says what ``run.mcap`` holds.
 """
 
 from __future__ import annotations
@@ -203,7 +208,7 @@ class RunOutcome:
 
 
 class _StopLine:
-    """How ``rig run`` asks a loop running in its own process (``--in-process``) to stop: given
+    """How ``rig run`` asks the loop it runs in its own process (``--in-process``) to stop: given
     to :func:`rig.run.loop.run_loop` as its ``signal_waiter``, whose ``attach`` hands over the
     loop's :class:`rig.run.safety.SafetySupervisor`; a :meth:`request` then becomes that
     supervisor's stop request (the loop's safe stop at its next cycle, DA 0 V, reason logged).
