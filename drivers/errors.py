@@ -6,8 +6,10 @@
      +-- ProtocolError         a frame not in the protocol, or one that cannot be sent (ValueError)
      +-- CalibrationError      a calibration file refused, naming the file and field (ValueError)
      +-- NonFiniteOutputError  a NaN/inf torque for a DA channel: never sent (ValueError)
+     +-- AuthKeyError          a message-authentication key file refused (ValueError)
      +-- BackendError          a backend could not be opened or an operation failed (RuntimeError)
           +-- MaintenanceError the rig refused a maintenance request or did not answer
+          +-- LeaseError       another session holds the rig's lease
 
 Bad data on the wire is counted, not raised: these are for the caller's mistakes and for links
 that cannot be used.
@@ -16,9 +18,11 @@ that cannot be used.
 from __future__ import annotations
 
 __all__ = [
+    "AuthKeyError",
     "BackendError",
     "CalibrationError",
     "DriverError",
+    "LeaseError",
     "MaintenanceError",
     "NonFiniteOutputError",
     "ProtocolError",
@@ -41,9 +45,17 @@ class NonFiniteOutputError(DriverError, ValueError):
     """A torque to be sent to a DA channel is NaN or infinite: it is never sent."""
 
 
+class AuthKeyError(DriverError, ValueError):
+    """A message-authentication key file was refused; the message names the file and why."""
+
+
 class BackendError(DriverError, RuntimeError):
     """A backend could not be opened or an operation failed (bad data is counted, not raised)."""
 
 
 class MaintenanceError(BackendError):
     """The rig refused a maintenance request (status not OK) or did not answer."""
+
+
+class LeaseError(BackendError):
+    """The rig is leased to another session (another loop or tool commands it)."""

@@ -8,24 +8,30 @@ and its edge values.
 
 Frames (bit positions are LSB-first in the little-endian 64-bit payload)::
 
-    0x100 SAMPLE_REQUEST  DLC 5  loop->rig  counter 0|4, step_us 8|24 [us], resync 32|1
+    0x100 SAMPLE_REQUEST  DLC 8  loop->rig  counter 0|4, resync 4|1, step_us 8|24 [us],
+                                            session 32|16, mac 48|16
     0x110 AD_SAMPLE       DLC 8  rig->loop  counter 0|4, ch0 4|12, ch1 16|12, ch2 28|12, ch3 40|12,
                                             ch4 52|12   (DT2801 codes, D.1 AD_convert channel order)
-    0x111 SAMPLE_META     DLC 8  rig->loop  counter 0|4, status 8|8 (StatusFlag), hw_time_us 16|32,
-                                            rx_errors 48|16 (saturating)
-    0x120 DA_COMMAND      DLC 4  loop->rig  counter 0|4, da0 4|12, da1 16|12, zero 28|1, arm 29|1
-    0x700 RIG_HEARTBEAT   DLC 2  rig        counter 0|4, state 8|8 (HeartbeatState)
-    0x701 LOOP_HEARTBEAT  DLC 2  loop       counter 0|4, state 8|8
-    0x600 MAINT_REQUEST   DLC 8  tool->rig  op 0|8 (MaintOp), index 8|8, tag 16|8,
+    0x111 SAMPLE_META     DLC 8  rig->loop  counter 0|4, status 4|8 (StatusFlag), hw_time_us 12|32,
+                                            e2e_crc 44|8, rx_errors 52|6, refused 58|6 (mod 64)
+    0x120 DA_COMMAND      DLC 8  loop->rig  counter 0|4, da0 4|12, da1 16|12, zero 28|1, arm 29|1,
+                                            session 32|16, mac 48|16
+    0x700 RIG_HEARTBEAT   DLC 4  rig        counter 0|4, state 8|8 (HeartbeatState), lease 16|16
+    0x701 LOOP_HEARTBEAT  DLC 6  loop       counter 0|4, state 8|8, session 16|16, mac 32|16
+    0x600 MAINT_REQUEST   DLC 8  tool->rig  op 0|8 (MaintOp), index 8|4, tag 12|4, session 16|16,
                                             value 32|32 float32
     0x601 MAINT_REPLY     DLC 8  rig->tool  op 0|8, index 8|8, tag 16|8, status 24|8 (MaintStatus),
                                             value 32|32 float32
 
 Counters are 4 bit (0..15, wrap 15 -> 0). The loop increments the SAMPLE_REQUEST counter once per
 cycle; the rig echoes it in AD_SAMPLE and SAMPLE_META; DA_COMMAND carries the counter of the sample
-it answers. :func:`decode` raises :class:`ProtocolError` on an unknown id, an extended, remote,
-error or FD frame, a wrong DLC, a spare bit set, an unknown enum value or a non-finite float:
-a receiver counts that and ignores the frame.
+it answers.
+
+Authority (docs/design.md §4): ``session`` is the lease a loop claims at RESYNC; ``mac`` the
+optional truncated MAC of :mod:`drivers.secoc` (0 when off); ``e2e_crc`` the CRC-8 of the sample
+pair (:func:`sample_crc`). :func:`decode` raises :class:`ProtocolError` on an unknown id, an
+extended, remote, error or FD frame, a wrong DLC, a spare bit set, an unknown enum value or a
+non-finite float: a receiver counts that and ignores the frame.
 """
 
 from __future__ import annotations
@@ -54,14 +60,14 @@ LOOP_HEARTBEAT_ID = 0x701
 
 #: data length code of every frame id
 DLC: dict[int, int] = {
-    SAMPLE_REQUEST_ID: 5,
+    SAMPLE_REQUEST_ID: 8,
     AD_SAMPLE_ID: 8,
     SAMPLE_META_ID: 8,
-    DA_COMMAND_ID: 4,
+    DA_COMMAND_ID: 8,
     MAINT_REQUEST_ID: 8,
     MAINT_REPLY_ID: 8,
-    RIG_HEARTBEAT_ID: 2,
-    LOOP_HEARTBEAT_ID: 2,
+    RIG_HEARTBEAT_ID: 4,
+    LOOP_HEARTBEAT_ID: 6,
 }
 #: frame name (as in rig.dbc) of every frame id
 FRAME_NAMES: dict[int, str] = {
@@ -79,11 +85,15 @@ COUNTER_MODULO = 16
 CODE_MAX = 4095
 STEP_US_MAX = (1 << 24) - 1
 HW_TIME_MODULO = 1 << 32
-RX_ERRORS_MAX = 0xFFFF
+#: SAMPLE_META's rx_errors and refused are counts modulo this
+META_COUNT_MODULO = 64
+SESSION_MAX = 0xFFFF
+#: byte offset of the 16-bit mac in the frames that carry one (it covers the bytes before it)
+MAC_OFFSET: dict[int, int] = {SAMPLE_REQUEST_ID: 6, DA_COMMAND_ID: 6, LOOP_HEARTBEAT_ID: 4}
 
 
 class StatusFlag(IntFlag):
-    """SAMPLE_META status byte (bits 8..15 of the frame)."""
+    """SAMPLE_META status bits (bits 4..11 of the frame)."""
 
     WATCHDOG_TRIPPED = 0x01  # no DA command within the watchdog timeout: outputs are 0 V
     SENSOR_FAULT = 0x02  # a sensor channel is stuck / disconnected (reads a rail)
@@ -94,9 +104,9 @@ class StatusFlag(IntFlag):
 
 
 class RequestFlag(IntFlag):
-    """SAMPLE_REQUEST flag bits (bit 32 onwards)."""
+    """SAMPLE_REQUEST flag bits (bit 4 onwards)."""
 
-    RESYNC = 0x01  # loop (re)started: the rig forgets its counter history
+    RESYNC = 0x01  # loop (re)started: the rig forgets its counter history, lease to ``session``
 
 
 class DaFlag(IntFlag):
@@ -162,9 +172,12 @@ class MaintStatus(IntEnum):
     BAD_VALUE = 3
     UNSUPPORTED = 4
     FAILED = 5
+    NOT_LEASED = 6  # refused for authority: the sender does not hold the rig's lease
 
 
 _MAINT_OPS = frozenset(int(o) for o in MaintOp)
+#: the MAINT ops anyone may send (they change nothing); every other op needs the lease
+READ_ONLY_OPS = frozenset((int(MaintOp.PING), int(MaintOp.READ_DA), int(MaintOp.READ_TRUE)))
 _MAINT_STATUSES = frozenset(int(s) for s in MaintStatus)
 _HB_STATES = frozenset(int(s) for s in HeartbeatState)
 _STATUS_MASK = int(
@@ -187,6 +200,8 @@ class SampleRequest:
     counter: int
     step_us: int
     flags: int = 0  # RequestFlag
+    session: int = 0  # lease session id (1..65535)
+    mac: int = 0  # truncated MAC (drivers.secoc), 0 when off
 
 
 @dataclass(frozen=True, slots=True)
@@ -199,12 +214,15 @@ class AdSampleFrame:
 
 @dataclass(frozen=True, slots=True)
 class SampleMeta:
-    """0x111 rig->loop: status flags, hardware time of the sample [us, mod 2^32], rx error count."""
+    """0x111 rig->loop: status flags, hardware time of the sample [us, mod 2^32], counts (mod 64)
+    of malformed and of refused frames, and the pair's E2E CRC-8 (:func:`sample_crc`)."""
 
     counter: int
     status: int  # StatusFlag
     hw_time_us: int
-    rx_errors: int = 0
+    rx_errors: int = 0  # mod 64
+    refused: int = 0  # mod 64
+    crc: int = 0
 
     @property
     def watchdog_tripped(self) -> bool:
@@ -238,15 +256,20 @@ class DaCommand:
     counter: int
     codes: tuple[int, int]
     flags: int = 0  # DaFlag
+    session: int = 0
+    mac: int = 0
 
 
 @dataclass(frozen=True, slots=True)
 class Heartbeat:
-    """0x700 (``source="rig"``) / 0x701 (``source="loop"``) periodic heartbeat."""
+    """0x700 (``source="rig"``) / 0x701 (``source="loop"``) periodic heartbeat; ``session`` is the
+    rig's lease holder (0 = none) or the loop's own session; ``mac`` (loop only) 0 when off."""
 
     counter: int
     state: int  # HeartbeatState
     source: str = "rig"
+    session: int = 0
+    mac: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -254,9 +277,10 @@ class MaintenanceRequest:
     """0x600 tool->rig: bench action, fault injection, readback (see :class:`MaintOp`)."""
 
     op: int  # MaintOp
-    index: int = 0
+    index: int = 0  # 0..15
     value: float = 0.0
-    tag: int = 0  # echoed in the reply (0..255)
+    tag: int = 0  # echoed in the reply (0..15)
+    session: int = 0  # lease session, or the truncated MAC with authentication on
 
 
 @dataclass(frozen=True, slots=True)
@@ -324,16 +348,24 @@ def encode_payload(msg: Frame) -> tuple[int, bytes]:
             | _u("da0", c[0], CODE_MAX) << 4
             | _u("da1", c[1], CODE_MAX) << 16
             | _u("DaCommand.flags", int(msg.flags), _DA_MASK) << 28
+            | _u("session", msg.session, SESSION_MAX) << 32
+            | _u("mac", msg.mac, 0xFFFF) << 48
         )
         if msg.flags & ~_DA_MASK:
             raise _bad("DaCommand.flags", msg.flags, f"only bits {_DA_MASK:#x}")
-        return DA_COMMAND_ID, x.to_bytes(4, "little")
+        return DA_COMMAND_ID, x.to_bytes(8, "little")
     if t is SampleRequest:
         f = _u("SampleRequest.flags", int(msg.flags), 0xFF)
         if f & ~_REQ_MASK:
             raise _bad("SampleRequest.flags", f, f"only bits {_REQ_MASK:#x}")
-        x = _u("counter", msg.counter, 15) | _u("step_us", msg.step_us, STEP_US_MAX) << 8 | f << 32
-        return SAMPLE_REQUEST_ID, x.to_bytes(5, "little")
+        x = (
+            _u("counter", msg.counter, 15)
+            | f << 4
+            | _u("step_us", msg.step_us, STEP_US_MAX) << 8
+            | _u("session", msg.session, SESSION_MAX) << 32
+            | _u("mac", msg.mac, 0xFFFF) << 48
+        )
+        return SAMPLE_REQUEST_ID, x.to_bytes(8, "little")
     if t is AdSampleFrame:
         c = msg.codes
         if len(c) != 5:
@@ -348,9 +380,11 @@ def encode_payload(msg: Frame) -> tuple[int, bytes]:
             raise _bad("SampleMeta.status", s, f"only bits {_STATUS_MASK:#x}")
         x = (
             _u("counter", msg.counter, 15)
-            | s << 8
-            | _u("hw_time_us", msg.hw_time_us, HW_TIME_MODULO - 1) << 16
-            | _u("rx_errors", msg.rx_errors, RX_ERRORS_MAX) << 48
+            | s << 4
+            | _u("hw_time_us", msg.hw_time_us, HW_TIME_MODULO - 1) << 12
+            | _u("crc", msg.crc, 0xFF) << 44
+            | _u("rx_errors", msg.rx_errors, META_COUNT_MODULO - 1) << 52
+            | _u("refused", msg.refused, META_COUNT_MODULO - 1) << 58
         )
         return SAMPLE_META_ID, x.to_bytes(8, "little")
     if t is Heartbeat:
@@ -363,12 +397,20 @@ def encode_payload(msg: Frame) -> tuple[int, bytes]:
         st = _u("Heartbeat.state", int(msg.state), 255)
         if st not in _HB_STATES:
             raise _bad("Heartbeat.state", st, "a HeartbeatState")
-        return fid, bytes((_u("counter", msg.counter, 15), st))
+        head = bytes((_u("counter", msg.counter, 15), st))
+        session = _u("session", msg.session, SESSION_MAX).to_bytes(2, "little")
+        if fid == RIG_HEARTBEAT_ID:
+            if msg.mac:
+                raise _bad("Heartbeat.mac", msg.mac, "0 (a rig heartbeat has no mac)")
+            return fid, head + session
+        return fid, head + session + _u("mac", msg.mac, 0xFFFF).to_bytes(2, "little")
     if t is MaintenanceRequest:
         op = _u("MaintenanceRequest.op", int(msg.op), 255)
         if op not in _MAINT_OPS:
             raise _bad("MaintenanceRequest.op", op, "a MaintOp")
-        head = bytes((op, _u("index", int(msg.index), 255), _u("tag", msg.tag, 255), 0))
+        head = bytes((op, _u("index", int(msg.index), 15) | _u("tag", msg.tag, 15) << 4)) + _u(
+            "session", msg.session, SESSION_MAX
+        ).to_bytes(2, "little")
         return MAINT_REQUEST_ID, head + _f32("value", msg.value)
     if t is MaintenanceReply:
         op = _u("MaintenanceReply.op", int(msg.op), 255)
@@ -390,9 +432,10 @@ def encode(msg: Frame) -> can.Message:
 
 # --- decode ------------------------------------------------------------------------------------
 def _d_sample_request(x: int) -> SampleRequest:
-    if x & 0xF0 or (x >> 32) & ~_REQ_MASK:
+    flags = (x >> 4) & 0xF
+    if flags & ~_REQ_MASK:
         raise ProtocolError("SAMPLE_REQUEST: spare bits set")
-    return SampleRequest(x & 0xF, (x >> 8) & 0xFFFFFF, x >> 32)
+    return SampleRequest(x & 0xF, (x >> 8) & 0xFFFFFF, flags, (x >> 32) & 0xFFFF, x >> 48)
 
 
 def _d_ad_sample(x: int) -> AdSampleFrame:
@@ -409,24 +452,33 @@ def _d_ad_sample(x: int) -> AdSampleFrame:
 
 
 def _d_sample_meta(x: int) -> SampleMeta:
-    status = (x >> 8) & 0xFF
-    if x & 0xF0 or status & ~_STATUS_MASK:
+    status = (x >> 4) & 0xFF
+    if status & ~_STATUS_MASK:
         raise ProtocolError("SAMPLE_META: spare bits set")
-    return SampleMeta(x & 0xF, status, (x >> 16) & 0xFFFFFFFF, x >> 48)
+    return SampleMeta(
+        x & 0xF,
+        status,
+        (x >> 12) & 0xFFFFFFFF,
+        (x >> 52) & 0x3F,
+        x >> 58,
+        (x >> 44) & 0xFF,
+    )
 
 
 def _d_da_command(x: int) -> DaCommand:
-    flags = x >> 28
+    flags = (x >> 28) & 0xF
     if flags & ~_DA_MASK:
         raise ProtocolError("DA_COMMAND: spare bits set")
-    return DaCommand(x & 0xF, ((x >> 4) & 0xFFF, (x >> 16) & 0xFFF), flags)
+    return DaCommand(
+        x & 0xF, ((x >> 4) & 0xFFF, (x >> 16) & 0xFFF), flags, (x >> 32) & 0xFFFF, x >> 48
+    )
 
 
 def _d_heartbeat(x: int, source: str) -> Heartbeat:
-    state = x >> 8
+    state = (x >> 8) & 0xFF
     if x & 0xF0 or state not in _HB_STATES:
         raise ProtocolError(f"HEARTBEAT: spare bits set or unknown state {state}")
-    return Heartbeat(x & 0xF, state, source)
+    return Heartbeat(x & 0xF, state, source, (x >> 16) & 0xFFFF, x >> 32)
 
 
 def _value(data: bytes | bytearray, name: str) -> float:
@@ -457,13 +509,14 @@ def decode_payload(arbitration_id: int, data: bytes | bytearray) -> Frame:
         return _d_heartbeat(int.from_bytes(data, "little"), "rig")
     if arbitration_id == LOOP_HEARTBEAT_ID:
         return _d_heartbeat(int.from_bytes(data, "little"), "loop")
-    op, index, tag, b3 = data[0], data[1], data[2], data[3]
+    op = data[0]
     if op not in _MAINT_OPS:
         raise ProtocolError(f"{FRAME_NAMES[arbitration_id]}: unknown op {op}")
     if arbitration_id == MAINT_REQUEST_ID:
-        if b3:
-            raise ProtocolError("MAINT_REQUEST: spare byte set")
-        return MaintenanceRequest(op, index, _value(data, "MAINT_REQUEST"), tag)
+        b1 = data[1]
+        session = data[2] | data[3] << 8
+        return MaintenanceRequest(op, b1 & 0xF, _value(data, "MAINT_REQUEST"), b1 >> 4, session)
+    index, tag, b3 = data[1], data[2], data[3]
     if b3 not in _MAINT_STATUSES:
         raise ProtocolError(f"MAINT_REPLY: unknown status {b3}")
     return MaintenanceReply(op, index, b3, _value(data, "MAINT_REPLY"), tag)
@@ -481,6 +534,45 @@ def decode(msg: can.Message) -> Frame:
             f"DLC {msg.dlc} does not match {0 if data is None else len(data)} bytes"
         )
     return decode_payload(msg.arbitration_id, data)
+
+
+# --- end-to-end check of a sample pair ---------------------------------------------------------
+def _crc8_table(poly: int = 0x1D) -> bytes:
+    table = bytearray(256)
+    for b in range(256):
+        c = b
+        for _ in range(8):
+            c = ((c << 1) ^ poly) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        table[b] = c
+    return bytes(table)
+
+
+_CRC8 = _crc8_table()
+_AD_ID_BYTES = AD_SAMPLE_ID.to_bytes(2, "little")
+_CRC_CLEAR = ~(0xFF << 44) & 0xFFFFFFFFFFFFFFFF
+
+
+def crc8_sae_j1850(data: bytes | bytearray) -> int:
+    """CRC-8 SAE J1850 as in AUTOSAR ``Crc_CalculateCRC8`` (poly 0x1D, init 0xFF, final xor
+    0xFF; check value of b"123456789" = 0x4B)."""
+    t = _CRC8
+    crc = 0xFF
+    for b in data:
+        crc = t[crc ^ b]
+    return crc ^ 0xFF
+
+
+def sample_crc(ad_data: bytes | bytearray, meta_data: bytes | bytearray) -> int:
+    """The E2E CRC-8 of a sample pair: over the AD_SAMPLE id (2 bytes LE), the AD_SAMPLE payload
+    and the SAMPLE_META payload with its ``e2e_crc`` field zeroed (rig.dbc)."""
+    meta = (int.from_bytes(meta_data, "little") & _CRC_CLEAR).to_bytes(8, "little")
+    return crc8_sae_j1850(_AD_ID_BYTES + bytes(ad_data) + meta)
+
+
+def seal_sample_meta(ad_data: bytes | bytearray, meta_data: bytes | bytearray) -> bytes:
+    """``meta_data`` with its ``e2e_crc`` field set to :func:`sample_crc` of the pair."""
+    x = int.from_bytes(meta_data, "little") & _CRC_CLEAR
+    return (x | sample_crc(ad_data, meta_data) << 44).to_bytes(8, "little")
 
 
 def counter_delta(new: int, old: int) -> int:

@@ -49,7 +49,7 @@ class ScriptedRig:
         status = p.StatusFlag.LOCKSTEP if self.lockstep else 0
         frames: list[p.Frame] = [
             p.AdSampleFrame(req.counter, codes_for(req.counter, self.seq)),
-            p.SampleMeta(req.counter, int(status), self.time_us, min(self.rx_errors, 0xFFFF)),
+            p.SampleMeta(req.counter, int(status), self.time_us, self.rx_errors % 64),
         ]
         self.seq += 1
         return frames
@@ -64,8 +64,8 @@ class ScriptedRig:
             self.requests.append(frame)
             normal = self.reply(frame)
             out = self.script(frame, normal) if self.script else None
-            for f in normal if out is None else out:
-                self.bus.send(p.encode(f) if not isinstance(f, can.Message) else f)
+            for m in encode_sealed(normal if out is None else out):
+                self.bus.send(m)
         elif isinstance(frame, p.DaCommand):
             self.da_codes = frame.codes
             self.da_flags.append(frame.flags)
@@ -101,6 +101,22 @@ class ScriptedRig:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5)
+
+
+def encode_sealed(frames: list[p.Frame | can.Message]) -> list[can.Message]:
+    """Encode ``frames`` (Messages pass as they are); a SampleMeta gets the E2E CRC of the pair
+    with the AdSampleFrame of its counter in the list (as a rig sends it), in any order."""
+    ads = {f.counter: p.encode_payload(f)[1] for f in frames if isinstance(f, p.AdSampleFrame)}
+    out: list[can.Message] = []
+    for f in frames:
+        if isinstance(f, can.Message):
+            out.append(f)
+            continue
+        m = p.encode(f)
+        if isinstance(f, p.SampleMeta) and f.counter in ads and f.crc == 0:
+            m.data = bytearray(p.seal_sample_meta(ads[f.counter], m.data))
+        out.append(m)
+    return out
 
 
 def p_code_volts(code: int) -> float:

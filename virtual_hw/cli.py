@@ -107,6 +107,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="rig name (zenoh key chunk rig/<id>/..., logs); overrides the config (default rig1)",
     )
     ap.add_argument(
+        "--auth-key",
+        default=None,
+        metavar="FILE",
+        help="message authentication key file (hex, mode 600), the same as the loop's: command "
+        "frames must carry its MAC (drivers.secoc); default: lease session ids only",
+    )
+    ap.add_argument(
+        "--lease-timeout-s",
+        type=float,
+        default=None,
+        help="the lease holder loses the rig after this much silence [s] (overrides the "
+        "config's lease.timeout_s; default 0.5); the outputs then go to 0 V",
+    )
+    ap.add_argument(
         "--rt-priority",
         type=int,
         default=0,
@@ -212,9 +226,13 @@ def open_bus(args: argparse.Namespace, rig_id: str):
         k, v = _parse_option(opt)
         given[k] = v
     cfg = can.util.load_config(path=args.can_config, config=given, context=args.can_context)
-    from drivers.backends.can_backend import host_only  # like `can`: imported when serving
+    # like `can`: imported when serving
+    from drivers.backends.can_backend import group_only, host_only
 
-    return can.Bus(ignore_config=True, **host_only(cfg))
+    bus = can.Bus(ignore_config=True, **host_only(cfg))
+    if cfg.get("interface") == "udp_multicast":
+        group_only(bus)  # unicast datagrams to the port are not frames of the bus
+    return bus
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -235,15 +253,25 @@ def main(argv: list[str] | None = None) -> int:
         overrides["watchdog.timeout_ms"] = args.watchdog_ms
     if args.rig_id is not None:
         overrides["rig_id"] = args.rig_id
+    if args.lease_timeout_s is not None:
+        overrides["lease.timeout_s"] = args.lease_timeout_s
     try:
         config = load_rig_config(args.config, overrides)
     except VirtualRigConfigError as err:
         log.error("configuration refused: %s", err)
         return 2
 
+    from drivers.errors import AuthKeyError
+    from drivers.secoc import FrameAuthenticator, load_key
+    from virtual_hw.lease import Lease
     from virtual_hw.rig import VirtualRig
     from virtual_hw.server import RigServer
 
+    try:
+        auth = FrameAuthenticator(load_key(args.auth_key)) if args.auth_key else None
+    except AuthKeyError as err:
+        log.error("%s", err)
+        return 2
     rig = VirtualRig(config, seed=args.seed)
     try:
         bus = open_bus(args, config.rig_id)
@@ -254,7 +282,13 @@ def main(argv: list[str] | None = None) -> int:
         where = f"zenoh {args.endpoint} (key rig/{config.rig_id}/can/*)"
     else:
         where = f"{args.can_interface} channel {args.can_channel} port {args.can_port}"
-    server = RigServer(rig, bus, mode=args.mode, where=where)
+    lease = Lease(config.lease.timeout_s, auth)
+    server = RigServer(rig, bus, mode=args.mode, where=where, lease=lease)
+    log.info(
+        "command authority: lease timeout %.2f s, message authentication %s",
+        lease.timeout_s,
+        "on (key file)" if auth else "off",
+    )
     cpus = [int(c) for c in args.cpus.split(",") if c.strip()] if args.cpus else None
     log.info("real-time settings: %s", realtime_setup(args.rt_priority, cpus))
 

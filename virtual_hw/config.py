@@ -366,8 +366,23 @@ class WatchdogConfig(_Model):
         return v
 
 
+class LeaseConfig(_Model):
+    """Command authority (``virtual_hw.lease``): the lease holder loses the rig after timeout_s
+    [s, wall time] without a frame from it (its heartbeat included); the outputs go to 0 V."""
+
+    timeout_s: float = 0.5
+
+    @field_validator("timeout_s")
+    @classmethod
+    def _t(cls, v: float) -> float:
+        if not (math.isfinite(v) and 0.05 <= v <= 60):
+            raise ValueError(f"timeout_s = {v} must satisfy 0.05 <= timeout <= 60 s")
+        return v
+
+
 class VirtualRigConfig(_Model):
-    """The whole virtual rig (docs/design.md §5): plant, motors, wall, sensors, faults, watchdog.
+    """The whole virtual rig (docs/design.md §5): plant, motors, wall, sensors, faults, watchdog,
+    lease.
 
     rig_id names the rig (heartbeats, logs, Zenoh liveliness token)."""
 
@@ -378,6 +393,7 @@ class VirtualRigConfig(_Model):
     sensors: SensorsConfig = Field(default_factory=SensorsConfig)
     faults: FaultsConfig = Field(default_factory=FaultsConfig)
     watchdog: WatchdogConfig = Field(default_factory=WatchdogConfig)
+    lease: LeaseConfig = Field(default_factory=LeaseConfig)
 
 
 def _format(err: ValidationError, data: dict[str, Any]) -> str:

@@ -128,6 +128,8 @@ class VirtualRig:
         self.lockstep = False
         #: bad frames received (counted by the server / backend); reported in the status
         self.rx_errors = 0
+        #: frames refused for authority (``virtual_hw.lease``); reported in the status
+        self.refused = 0
 
     # -- configuration of faults at start ------------------------------------------------------
     def _apply_initial_faults(self) -> None:
@@ -271,8 +273,9 @@ class VirtualRig:
             amplifier_fault=f.amplifier,
             bench_mode=self.bench_mode,
             lockstep=self.lockstep,
-            rx_errors=min(self.rx_errors, 0xFFFF),
+            rx_errors=self.rx_errors,
             fault_injected=f.any(s),
+            refused=self.refused,
         )
 
     @property

@@ -36,6 +36,16 @@ Modes (docs/design.md §3):
   then samples: for a seed, the samples are bit-identical from run to run. The watchdog runs on
   that simulated clock (a loop that stops asking also stops the arm).
 
+Authority (``virtual_hw.lease``, ``drivers/rig.dbc``): only the lease holder, the session that
+claimed the free rig with its RESYNC SAMPLE_REQUEST, is obeyed: its SAMPLE_REQUESTs are served,
+its DA_COMMANDs applied, its state-changing MAINT ops carried out (the read-only ones answer
+anyone; a refused one is answered ``not_leased``). Every other command frame, or one whose MAC
+fails when message authentication is on, is refused, counted in ``refused`` (SAMPLE_META, apart
+from ``rx_errors``) and logged (the first, then summaries). When the holder goes silent for the
+lease timeout (wall time, its LOOP_HEARTBEAT included), or says STOPPING, the lease ends and the
+outputs go to 0 V at once, in lockstep as in real time: outside a lease the rig never drives the
+motors, and a new lease starts from 0 V. RIG_HEARTBEAT carries the holder's session (0 = none).
+
 Sequence rules (counted in ``rx_errors``, reported in every SAMPLE_META, never fatal):
 
 * SAMPLE_REQUEST: the counter must be the previous one + 1 (mod 16). A repeated counter is
@@ -72,6 +82,7 @@ from typing import Literal
 import can
 
 from drivers import protocol as p
+from virtual_hw.lease import Lease
 from virtual_hw.rig import VirtualRig
 from virtual_hw.watchdog import WatchdogState
 
@@ -102,6 +113,7 @@ class RigServer:
         max_catch_up_s: float = 1.0,
         where: str | None = None,
         pause_s: float = 0.02,
+        lease: Lease | None = None,
     ) -> None:
         if mode not in ("realtime", "lockstep"):
             raise ValueError(f"mode = {mode!r} must be 'realtime' or 'lockstep'")
@@ -134,6 +146,9 @@ class RigServer:
         #: a frame this late [s] means this process was stalled: read the backlog at once
         self.stall_s = 2.0 * idle_s
         self._carrier_errors_in_row = 0
+        self.lease = lease if lease is not None else Lease(rig.config.lease.timeout_s)
+        self._logged_refused = 0
+        self._last_refused_log = 0.0
 
     # -- control -------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -171,6 +186,8 @@ class RigServer:
                         self._catch_up(now)
                 if self._delayed:
                     self._flush_delayed(now)
+                if self.lease.holder and self.lease.expired():
+                    self._end_lease("lost: no frame from it for the lease timeout")
                 if now >= next_hb:
                     self._heartbeat()
                     next_hb = now + self.heartbeat_s
@@ -289,32 +306,80 @@ class RigServer:
         if self.mode == "realtime":
             self._event_s = self._arrival_s(msg)
             try:
-                self._dispatch(frame)
+                self._dispatch(frame, msg.data)
             finally:
                 self._event_s = None
         else:
-            self._dispatch(frame)
+            self._dispatch(frame, msg.data)
 
-    def _dispatch(self, frame: p.Frame) -> None:
+    def _dispatch(self, frame: p.Frame, data: bytes | bytearray) -> None:
         t = type(frame)
         if t is p.SampleRequest:
-            self._on_request(frame)
+            self._on_request(frame, data)
         elif t is p.DaCommand:
-            self._on_da(frame)
+            if self.lease.admit_command(frame, data):
+                self._on_da(frame)
+            else:
+                self._refused("DA_COMMAND", frame.session)
         elif t is p.MaintenanceRequest:
-            self._on_maintenance(frame)
+            self._on_maintenance(frame, data)
         elif t is p.Heartbeat and frame.source == "loop":
-            self.counts["loop_heartbeats"] += 1
-            if not self._loop_seen:
-                self._loop_seen = True
-                log.info("loop heartbeat seen (state %s)", _hb_name(frame.state))
-            if frame.state == p.HeartbeatState.STOPPING:
-                log.info("loop says STOPPING")
-                self._loop_seen = False
+            self._on_loop_heartbeat(frame, data)
         else:
             self.counts["echoes"] += 1  # rig->loop frames (own frames looped back, other rigs)
 
-    def _on_request(self, req: p.SampleRequest) -> None:
+    def _on_loop_heartbeat(self, hb: p.Heartbeat, data: bytes | bytearray) -> None:
+        self.counts["loop_heartbeats"] += 1
+        refused = self.lease.refused
+        if not self.lease.admit_heartbeat(hb, data):
+            if self.lease.refused != refused:
+                self._refused("LOOP_HEARTBEAT", hb.session)
+            return
+        if not self._loop_seen:
+            self._loop_seen = True
+            log.info("loop heartbeat seen (state %s)", _hb_name(hb.state))
+        if hb.state == p.HeartbeatState.STOPPING:
+            log.info("loop says STOPPING")
+            self._loop_seen = False
+            self._end_lease("handed back (the loop says STOPPING)")
+
+    def _end_lease(self, why: str) -> None:
+        """The lease ends: outputs 0 V now (outside a lease the rig never drives the motors)."""
+        old = self.lease.release()
+        self.rig.zero_outputs()
+        self._last_request = None
+        self._answered = None
+        self.counts["leases_ended"] += 1
+        log.warning("lease of session %04x %s: outputs 0 V", old, why)
+
+    def _refused(self, what: str, session: int) -> None:
+        """Count a frame refused for authority (in SAMPLE_META ``refused``), log the first and
+        then a summary at most once a second."""
+        self.rig.refused = self.lease.refused
+        total = self.lease.refused
+        now = time.monotonic()
+        if total == 1 or (now - self._last_refused_log >= 1.0 and total > self._logged_refused):
+            holder = f"{self.lease.holder:04x}" if self.lease.holder else "none"
+            kinds = ", ".join(f"{k} {v}" for k, v in sorted(self.lease.refusals.items()))
+            log.warning(
+                "refused %s from session %04x (lease holder: %s): %d refused so far (%s)",
+                what,
+                session,
+                holder,
+                total,
+                kinds,
+            )
+            self._logged_refused, self._last_refused_log = total, now
+
+    def _on_request(self, req: p.SampleRequest, data: bytes | bytearray) -> None:
+        lease = self.lease
+        holder = lease.holder
+        if not lease.admit_request(req, data):
+            self._refused("SAMPLE_REQUEST", req.session)
+            return
+        if lease.holder != holder:
+            self.rig.zero_outputs()  # a new lease starts from 0 V
+            log.info("lease granted to session %04x", lease.holder)
         if req.flags & _RESYNC:
             if self._last_request is not None:
                 log.info("loop resynchronised (counter %d)", req.counter)
@@ -354,9 +419,11 @@ class RigServer:
                 req.counter,
                 status.flags,
                 round(t * 1e6) % p.HW_TIME_MODULO,
-                min(status.rx_errors, p.RX_ERRORS_MAX),
+                status.rx_errors % p.META_COUNT_MODULO,
+                status.refused % p.META_COUNT_MODULO,
             )
         )
+        meta.data = bytearray(p.seal_sample_meta(ad.data, meta.data))
         if faults.corrupt_share:
             pick = int(rig.frame_rng.integers(0, 2))
             target = ad if pick == 0 else meta
@@ -401,7 +468,12 @@ class RigServer:
         else:
             self.counts["refused"] += 1
 
-    def _on_maintenance(self, req: p.MaintenanceRequest) -> None:
+    def _on_maintenance(self, req: p.MaintenanceRequest, data: bytes | bytearray) -> None:
+        if not self.lease.admit_maintenance(req, data):
+            self._refused(f"MAINT_REQUEST op {req.op}", req.session)
+            status = int(p.MaintStatus.NOT_LEASED)
+            self._send(p.MaintenanceReply(req.op, req.index, status, 0.0, req.tag))
+            return
         if self.mode == "realtime":
             self._catch_up(self._event_time())
         status, value = self.rig.maintenance(req.op, req.index, req.value)
@@ -438,7 +510,8 @@ class RigServer:
 
     def _heartbeat(self) -> None:
         self._hb_counter = p.next_counter(self._hb_counter)
-        self._send(p.Heartbeat(self._hb_counter, self.heartbeat_state(), "rig"))
+        state = self.heartbeat_state()
+        self._send(p.Heartbeat(self._hb_counter, state, "rig", self.lease.holder))
 
     def heartbeat_state(self) -> p.HeartbeatState:
         rig = self.rig

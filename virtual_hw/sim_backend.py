@@ -109,6 +109,10 @@ class SimBackend(IoBackend):
         self._rig.lockstep = True
         gains = tuple(getattr(getattr(self._rig, "sensors", None), "ad_gains", (1,) * 5))
         self._session = LoopSession(gains)
+        # the can backend's lease claim and timing probe, a step-0 sample: so that a lockstep run
+        # over sim and one over a bus draw the same samples
+        self.request_sample(0.0)
+        self.read_sample(0.0)
 
     def _require(self) -> LoopSession:
         if self._session is None:
@@ -133,14 +137,17 @@ class SimBackend(IoBackend):
         rig.advance(req.step_us * 1e-6)
         codes, t, status = rig.sample()
         hw_us = round(t * 1e6) % p.HW_TIME_MODULO
-        meta = p.SampleMeta(req.counter, status.flags, hw_us, min(status.rx_errors, 0xFFFF))
-        replies = [p.AdSampleFrame(req.counter, tuple(int(c) for c in codes)), meta]
+        n = p.META_COUNT_MODULO
+        meta = p.encode(
+            p.SampleMeta(req.counter, status.flags, hw_us, status.rx_errors % n, status.refused % n)
+        )
+        ad = p.encode(p.AdSampleFrame(req.counter, tuple(int(c) for c in codes)))
+        meta.data = bytearray(p.seal_sample_meta(ad.data, meta.data))
         due = 0
         if self._faulty():
             faults = rig.faults
             due = time.perf_counter_ns() + round(faults.delay_ms * 1e6)
-        for frame in replies:
-            msg = p.encode(frame)
+        for msg in (ad, meta):
             if self._faulty():
                 if rig.faults.drop(rig.frame_rng):
                     self.counts["dropped_replies"] += 1
@@ -165,7 +172,7 @@ class SimBackend(IoBackend):
             except p.ProtocolError:
                 self.counts["rx_errors"] += 1
                 continue
-            sample = session.feed(frame)  # only AD_SAMPLE / SAMPLE_META are ever queued
+            sample = session.feed(frame, data=msg.data)  # only AD_SAMPLE / SAMPLE_META queued
             if sample is not None:
                 return sample
         session.timed_out()

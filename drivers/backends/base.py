@@ -34,7 +34,8 @@ _FAULT_INJECTED = int(StatusFlag.FAULT_INJECTED)
 @dataclass(frozen=True, slots=True)
 class RigStatus:
     """Status and fault flags of the rig at a sample (SAMPLE_META); ``rx_errors`` is the number of
-    bad frames the rig has received (saturating at 65535)."""
+    malformed frames the rig has received, ``refused`` the number it refused for authority (not
+    from this loop's lease session, or a bad MAC), both counted since the loop's first sample."""
 
     watchdog_tripped: bool = False
     sensor_fault: bool = False
@@ -43,6 +44,7 @@ class RigStatus:
     lockstep: bool = False
     rx_errors: int = 0
     fault_injected: bool = False
+    refused: int = 0
 
     @property
     def flags(self) -> int:
@@ -57,7 +59,7 @@ class RigStatus:
         )
 
     @classmethod
-    def from_flags(cls, status: int, rx_errors: int = 0) -> RigStatus:
+    def from_flags(cls, status: int, rx_errors: int = 0, refused: int = 0) -> RigStatus:
         """Build from the SAMPLE_META status byte (plain int masks: this runs every cycle)."""
         return cls(
             (status & _WATCHDOG_TRIPPED) != 0,
@@ -67,6 +69,7 @@ class RigStatus:
             (status & _LOCKSTEP) != 0,
             rx_errors,
             (status & _FAULT_INJECTED) != 0,
+            refused,
         )
 
     @property

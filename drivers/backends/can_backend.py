@@ -26,6 +26,14 @@ probe is repeated (the same frame: counter 0 with RESYNC, which a rig always ser
 growing to 0.5 s, until a rig answers or ``open_timeout_s`` ends: over udp_multicast a rig that
 has not bound its socket yet never sees a datagram, so a single probe loses the start-up race.
 
+Authority: the backend's :class:`LoopSession` has a random lease session id; the timing probe
+(always sent by :meth:`CanBackend.open`) is its RESYNC, which claims the rig, and from then on a
+heartbeat thread sends LOOP_HEARTBEAT every ``heartbeat_s`` (0.1 s) so that the rig's lease stays
+alive in wall time while the loop lives, however slowly a lockstep loop computes; :meth:`close`
+hands the lease back (a STOPPING heartbeat). A rig whose RIG_HEARTBEAT shows another session's
+lease is reported as :class:`LeaseError`. ``auth_key_file`` turns on message authentication
+(:mod:`drivers.secoc`) with the same key file as the rig's.
+
 Bad input never kills the backend: undecodable or foreign frames, carrier errors, stale, repeated
 or jumping counters are counted in :meth:`CanBackend.stats` and ignored.
 """
@@ -34,7 +42,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import socket
+import threading
 import time
 from typing import Any, ClassVar, Literal
 
@@ -49,6 +59,8 @@ from drivers.backends.session import (
     maintenance_requests,
     maintenance_result,
 )
+from drivers.errors import LeaseError
+from drivers.secoc import FrameAuthenticator, load_key
 
 log = logging.getLogger(__name__)
 
@@ -82,11 +94,67 @@ def free_udp_multicast_config(group_prefix: str = "239.74.163") -> dict[str, Any
 UDP_MULTICAST_HOP_LIMIT = 0
 
 
+#: the named option that opens udp_multicast to the LAN segment (hop limit 1)
+UDP_MULTICAST_LAN_OPTION = "lan"
+
+
 def host_only(cfg: dict[str, Any]) -> dict[str, Any]:
-    """``cfg`` (python-can bus keywords) with udp_multicast's hop limit defaulted to 0."""
-    if cfg.get("interface") == "udp_multicast" and "hop_limit" not in cfg:
-        return {**cfg, "hop_limit": UDP_MULTICAST_HOP_LIMIT}
-    return cfg
+    """``cfg`` (python-can bus keywords) with udp_multicast's hop limit defaulted to 0; the named
+    option ``lan=True`` opens it to the LAN segment (hop limit 1), an explicit ``hop_limit``
+    wins."""
+    if cfg.get("interface") != "udp_multicast":
+        return cfg
+    out = dict(cfg)
+    lan = out.pop(UDP_MULTICAST_LAN_OPTION, False)
+    if lan not in (True, False):
+        raise ValueError(f"udp_multicast option lan = {lan!r} must be true or false")
+    out.setdefault("hop_limit", 1 if lan else UDP_MULTICAST_HOP_LIMIT)
+    return out
+
+
+# classic BPF (linux/filter.h): accept a datagram only if its IPv4 destination is a multicast
+# address (224.0.0.0/4), i.e. drop unicast datagrams sent to the bus's port
+_SKF_NET_OFF = -0x100000
+_MULTICAST_ONLY_BPF = (
+    (0x20, 0, 0, (_SKF_NET_OFF + 16) & 0xFFFFFFFF),  # ld [net + 16]: the destination address
+    (0x54, 0, 0, 0xF0000000),  # and #0xf0000000
+    (0x15, 0, 1, 0xE0000000),  # jeq #0xe0000000, accept, drop
+    (0x06, 0, 0, 0xFFFFFFFF),  # accept: ret #-1
+    (0x06, 0, 0, 0),  # drop: ret #0
+)
+_SO_ATTACH_FILTER = 26
+_IP_MULTICAST_ALL = 49
+
+
+def group_only(bus: can.BusABC) -> bool:
+    """Make an udp_multicast bus hear only its own group: unicast datagrams to its port are
+    dropped by a socket filter, and other groups on the same port are not delivered
+    (IP_MULTICAST_ALL off). Linux, IPv4; returns False (and logs) where that is not possible.
+    python-can binds ``("", port)``, so without this a plain datagram to 127.0.0.1:<port> is
+    served like a frame of the bus."""
+    import ctypes
+    import struct
+
+    fd = bus.fileno()
+    try:
+        sock = socket.socket(fileno=os.dup(fd))
+    except OSError as exc:
+        log.warning("udp_multicast: cannot filter unicast datagrams (%s)", exc)
+        return False
+    try:
+        if sock.family != socket.AF_INET:
+            return False
+        prog = b"".join(struct.pack("HBBI", *ins) for ins in _MULTICAST_ONLY_BPF)
+        buf = ctypes.create_string_buffer(prog)
+        fprog = struct.pack("HL", len(_MULTICAST_ONLY_BPF), ctypes.addressof(buf))
+        sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
+        sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
+        return True
+    except OSError as exc:
+        log.warning("udp_multicast: cannot filter unicast datagrams (%s)", exc)
+        return False
+    finally:
+        sock.close()  # the duplicate only; the bus keeps its socket (and the filter)
 
 
 def open_bus(
@@ -109,9 +177,12 @@ def open_bus(
             "no CAN interface given (interface=..., a config file, or CAN_INTERFACE)"
         )
     try:
-        return can.Bus(ignore_config=True, **host_only(cfg))
+        bus = can.Bus(ignore_config=True, **host_only(cfg))
     except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
         raise BackendError(f"cannot open CAN bus {cfg}: {exc}") from exc
+    if cfg.get("interface") == "udp_multicast":
+        group_only(bus)
+    return bus
 
 
 class CanBackend(IoBackend):
@@ -125,7 +196,8 @@ class CanBackend(IoBackend):
     :param ad_gains: the rig's AD gains per channel (codes -> volts), default all 1 (D.1).
     :param open_timeout_s: how long :meth:`open` waits for the rig (zenoh peer, timing probe).
     :param maintenance_timeout_s: how long a maintenance request waits for its reply.
-    :param heartbeat_s: LOOP_HEARTBEAT period, sent from :meth:`request_sample` (0 = never).
+    :param heartbeat_s: LOOP_HEARTBEAT period [s] of the heartbeat thread (0 = none).
+    :param auth_key_file: message authentication key file (hex), shared with the rig.
     """
 
     name: ClassVar[str] = "can"
@@ -145,6 +217,7 @@ class CanBackend(IoBackend):
         open_timeout_s: float = 5.0,
         maintenance_timeout_s: float = 1.0,
         heartbeat_s: float = 0.1,
+        auth_key_file: str | None = None,
         **bus_kwargs: Any,
     ) -> None:
         # aliases the rig loop's config uses: mode=<timing> (zenoh's own mode is peer/router/
@@ -170,18 +243,20 @@ class CanBackend(IoBackend):
         self._requested_timing = timing
         self.timing = "lockstep" if timing == "lockstep" else "realtime"
         self._ad_gains = tuple(ad_gains)
-        self._session = LoopSession(self._ad_gains)
+        auth = FrameAuthenticator(load_key(auth_key_file)) if auth_key_file else None
+        self._session = LoopSession(self._ad_gains, auth=auth)
         self.open_timeout_s = float(open_timeout_s)
         self.maintenance_timeout_s = float(maintenance_timeout_s)
         self.heartbeat_s = float(heartbeat_s)
         self._ready: AdSample | None = None
         self._replies: dict[int, p.MaintenanceReply] = {}
         self._tag = 0
-        self._last_hb = 0.0
-        self._hb_counter = 0
+        self._hb_thread: threading.Thread | None = None
+        self._hb_stop = threading.Event()
         self._opened = False
         self._closed = False
         self.last_rig_heartbeat: tuple[float, int] | None = None  # (monotonic s, state)
+        self.rig_lease = 0  # session holding the rig's lease, from its last heartbeat
         self.counts: dict[str, int] = {
             "rx_frames": 0,
             "rx_errors": 0,  # undecodable frames (unknown id, DLC, garbage)
@@ -214,31 +289,68 @@ class CanBackend(IoBackend):
                 raise BackendError(
                     f"no rig on {self._bus.channel_info} within {self.open_timeout_s} s"
                 )
+            s = self._probe()
             if self._requested_timing == "auto":
-                s = self._probe()
                 self.timing = "lockstep" if s.status.lockstep else "realtime"
+            if self.heartbeat_s > 0:
+                self._hb_thread = threading.Thread(
+                    target=self._heartbeats, name="loop-heartbeat", daemon=True
+                )
+                self._hb_thread.start()
         except BaseException:
             self.close()
             raise
 
+    @property
+    def session(self) -> int:
+        """This loop's lease session id."""
+        return self._session.session
+
+    def _foreign_lease(self) -> int:
+        """The session of another loop/tool that the rig's last heartbeat says holds it (0 if
+        none or this one)."""
+        lease = self.rig_lease
+        return lease if lease not in (0, self._session.session) else 0
+
     def _probe(self) -> AdSample:
-        """The timing probe: one SAMPLE_REQUEST (step 0, RESYNC), re-sent until answered."""
-        probe = self._session.request(0.0)
+        """The timing probe and lease claim: one SAMPLE_REQUEST (step 0, RESYNC), re-sent until
+        answered; :class:`LeaseError` if the rig stays leased to another session."""
+        probe = self._session.encode(self._session.request(0.0))
         self._ready = None
-        deadline = time.perf_counter() + self.open_timeout_s
+        start = time.perf_counter()
+        deadline = start + self.open_timeout_s
         wait = 0.1
         while True:
-            self._send(probe)
+            self._send_msg(probe)
             remaining = deadline - time.perf_counter()
             s = self.read_sample(max(0.0, min(wait, remaining)))
             if s is not None:
                 return s
-            if time.perf_counter() >= deadline:
+            other = self._foreign_lease()
+            now = time.perf_counter()
+            if other and (now - start >= 1.0 or now >= deadline):
+                raise LeaseError(
+                    f"the rig on {self.bus.channel_info} is leased to session {other:04x}: "
+                    "another loop or tool commands it (stop that one first)"
+                )
+            if now >= deadline:
                 raise BackendError(
                     f"no sample from the rig on {self.bus.channel_info} within "
-                    f"{self.open_timeout_s} s (timing probe)"
+                    f"{self.open_timeout_s} s (timing probe; is message authentication set up "
+                    "alike on both sides?)"
                 )
             wait = min(2 * wait, 0.5)
+
+    def _heartbeats(self) -> None:
+        """Heartbeat thread: LOOP_HEARTBEAT every ``heartbeat_s`` until :meth:`close`."""
+        session = self._session
+        while not self._hb_stop.wait(self.heartbeat_s):
+            bus = self._bus
+            if bus is None:
+                return
+            # a failed send is counted in tx_errors; the loop sees a dead link by its samples
+            with contextlib.suppress(BackendError):
+                self._send_msg(session.encode(session.heartbeat()), bus)
 
     def close(self) -> None:
         if self._closed:
@@ -247,9 +359,13 @@ class CanBackend(IoBackend):
         bus, self._bus = self._bus, None
         if bus is None:
             return
+        self._hb_stop.set()
+        if self._hb_thread is not None:
+            self._hb_thread.join(timeout=1.0)
+        session = self._session
         with contextlib.suppress(Exception):
-            self._send(self._session.zero_command(), bus)
-            self._send(p.Heartbeat(self._hb_counter, p.HeartbeatState.STOPPING, "loop"), bus)
+            self._send(session.zero_command(), bus)
+            self._send(session.heartbeat(p.HeartbeatState.STOPPING), bus)
         if self._own_bus:
             try:
                 bus.shutdown()
@@ -258,8 +374,10 @@ class CanBackend(IoBackend):
 
     # --- sending --------------------------------------------------------------------------------
     def _send(self, frame: p.Frame, bus: can.BusABC | None = None) -> None:
+        self._send_msg(self._session.encode(frame), bus)
+
+    def _send_msg(self, msg: can.Message, bus: can.BusABC | None = None) -> None:
         b = bus if bus is not None else self.bus
-        msg = p.encode(frame)
         try:
             b.send(msg, timeout=0.1)
         except (can.CanError, OSError) as exc:
@@ -270,12 +388,6 @@ class CanBackend(IoBackend):
     def request_sample(self, step_s: float) -> None:
         self._ready = None
         self._send(self._session.request(step_s))
-        if self.heartbeat_s > 0:
-            now = time.monotonic()
-            if now - self._last_hb >= self.heartbeat_s:
-                self._last_hb = now
-                self._hb_counter = (self._hb_counter + 1) & 0xF
-                self._send(p.Heartbeat(self._hb_counter, p.HeartbeatState.RUNNING, "loop"))
 
     def write_da(self, volts: np.ndarray) -> None:
         self._send(self._session.da_command(volts))
@@ -302,7 +414,7 @@ class CanBackend(IoBackend):
             return
         t = type(frame)
         if t is p.AdSampleFrame or t is p.SampleMeta:
-            sample = self._session.feed(frame, rx_ns)
+            sample = self._session.feed(frame, rx_ns, msg.data)
             if sample is not None:
                 self._ready = sample
         elif t is p.MaintenanceReply:
@@ -311,6 +423,7 @@ class CanBackend(IoBackend):
         elif t is p.Heartbeat and frame.source == "rig":
             self.counts["rig_heartbeats"] += 1
             self.last_rig_heartbeat = (time.monotonic(), frame.state)
+            self.rig_lease = frame.session
         else:  # SampleRequest, DaCommand, loop heartbeat, MaintenanceRequest: loop->rig direction
             self.counts["echoes"] += 1
 
@@ -333,10 +446,10 @@ class CanBackend(IoBackend):
         labelled = maintenance_requests(op, **kwargs)
         replies = []
         for _, req in labelled:
-            self._tag = self._tag % 255 + 1
+            self._tag = self._tag % 15 + 1
             tag = self._tag
             self._replies.pop(tag, None)
-            self._send(p.MaintenanceRequest(req.op, req.index, req.value, tag))
+            self._send(p.MaintenanceRequest(req.op, req.index, req.value, tag, self.session))
             deadline = time.perf_counter() + self.maintenance_timeout_s
             while True:
                 rep = self._replies.pop(tag, None)

@@ -10,7 +10,16 @@ do not answer the pending request are dropped and counted:
   after a timeout;
 - ``jumps``: a counter that was never asked for (ahead of the pending one);
 - ``unsolicited``: a sample frame while no request is pending;
-- ``incomplete``: a request superseded while only one of its two frames had arrived.
+- ``incomplete``: a request superseded while only one of its two frames had arrived;
+- ``e2e_failed``: a pair whose CRC-8 (SAMPLE_META ``e2e_crc``, :func:`drivers.protocol.sample_crc`)
+  does not match: a corrupted sample, never delivered (the cycle sees a missed sample).
+
+Authority (``rig.dbc``): the session has a random lease ``session`` id (1..65535) sent in every
+command frame, and with a :class:`drivers.secoc.FrameAuthenticator` :meth:`LoopSession.encode` signs
+SAMPLE_REQUEST, DA_COMMAND, LOOP_HEARTBEAT and MAINT_REQUEST frames with the freshness value of
+each (the request number, the number of the request a command answers, the heartbeat number).
+The rig's counts of malformed and of refused frames come modulo 64 in SAMPLE_META; the session
+sums their forward differences from its first sample into ``RigStatus.rx_errors`` / ``refused``.
 
 :func:`maintenance_requests` / :func:`maintenance_result` translate ``maintenance(op, **kwargs)``
 calls into MAINT_REQUEST frames and their replies back into a dict.
@@ -19,22 +28,33 @@ calls into MAINT_REQUEST frames and their replies back into a dict.
 from __future__ import annotations
 
 import math
+import secrets
 import time
 from collections.abc import Sequence
 from typing import Any
 
+import can
 import numpy as np
 
 from drivers.backends.base import AdSample, RigStatus, check_da_volts
 from drivers.card import AD_GAINS, CODE_ZERO, volts_to_code
-from drivers.errors import MaintenanceError
+from drivers.errors import LeaseError, MaintenanceError
 from drivers.protocol import (
+    DA_COMMAND_ID,
     HW_TIME_MODULO,
+    LOOP_HEARTBEAT_ID,
+    MAINT_REQUEST_ID,
+    META_COUNT_MODULO,
+    READ_ONLY_OPS,
+    SAMPLE_REQUEST_ID,
     STEP_US_MAX,
     AdSampleFrame,
     DaCommand,
     DaFlag,
     FaultKind,
+    Frame,
+    Heartbeat,
+    HeartbeatState,
     MaintenanceReply,
     MaintenanceRequest,
     MaintOp,
@@ -43,7 +63,10 @@ from drivers.protocol import (
     RequestFlag,
     SampleMeta,
     SampleRequest,
+    encode_payload,
+    sample_crc,
 )
+from drivers.secoc import FrameAuthenticator
 
 COUNTERS = (
     "samples",
@@ -54,19 +77,35 @@ COUNTERS = (
     "unsolicited",
     "incomplete",
     "hw_time_backwards",
+    "e2e_failed",
 )
+
+
+def new_session_id() -> int:
+    """A random lease session id, 1..65535 (0 means none on the wire)."""
+    return 1 + secrets.randbelow(0xFFFF)
 
 
 class LoopSession:
     """Protocol state of one loop talking to one rig (see the module docstring).
 
     ``ad_gains`` are the AD programmable gains the rig uses per channel (D.1 reads every channel
-    at gain 1), used to turn codes into volts.
+    at gain 1), used to turn codes into volts; ``session`` the lease id (default: random);
+    ``auth`` signs the command frames (message authentication on).
     """
 
-    def __init__(self, ad_gains: Sequence[int] = (1, 1, 1, 1, 1)) -> None:
+    def __init__(
+        self,
+        ad_gains: Sequence[int] = (1, 1, 1, 1, 1),
+        session: int | None = None,
+        auth: FrameAuthenticator | None = None,
+    ) -> None:
         if len(ad_gains) != 5 or any(g not in AD_GAINS for g in ad_gains):
             raise ValueError(f"ad_gains = {tuple(ad_gains)} must be five of {AD_GAINS}")
+        self.session = new_session_id() if session is None else int(session)
+        if not 1 <= self.session <= 0xFFFF:
+            raise ValueError(f"session = {session!r} must be 1..65535")
+        self.auth = auth
         # volts = code * 20/4096/g - 10/g
         self._scale = np.array([20.0 / 4096.0 / g for g in ad_gains])
         self._offset = np.array([10.0 / g for g in ad_gains])
@@ -80,6 +119,13 @@ class LoopSession:
         self._hw_wraps = 0
         self._sent_request = False
         self._sent_command = False
+        self._ad_data: bytes | None = None
+        self._meta_data: bytes | None = None
+        self._done_seq = -1  # request number of the last delivered sample
+        self.heartbeats = 0  # LOOP_HEARTBEATs made (their freshness value)
+        self._counts_raw: tuple[int, int] | None = None  # last (rx_errors, refused) mod 64
+        self.rig_rx_errors = 0
+        self.rig_refused = 0
 
     # --- requests -------------------------------------------------------------------------------
     def request(self, step_s: float) -> SampleRequest:
@@ -97,15 +143,47 @@ class LoopSession:
         self._ad = self._meta = None
         flags = 0 if self._sent_request else int(RequestFlag.RESYNC)
         self._sent_request = True
-        return SampleRequest(counter, step_us, flags)
+        return SampleRequest(counter, step_us, flags, self.session)
+
+    def heartbeat(self, state: int = HeartbeatState.RUNNING) -> Heartbeat:
+        """The next LOOP_HEARTBEAT of this session."""
+        self.heartbeats += 1
+        return Heartbeat(self.heartbeats & 0xF, int(state), "loop", self.session)
+
+    def encode(self, frame: Frame) -> can.Message:
+        """``frame`` as a python-can Message, signed when message authentication is on."""
+        fid, data = encode_payload(frame)
+        auth = self.auth
+        if auth is not None:
+            if fid == SAMPLE_REQUEST_ID:
+                data = auth.sign(fid, data, self.seq)
+            elif fid == DA_COMMAND_ID:
+                data = auth.sign(fid, data, self._da_seq(frame.counter))
+            elif fid == LOOP_HEARTBEAT_ID:
+                data = auth.sign(fid, data, self.heartbeats)
+            elif fid == MAINT_REQUEST_ID and frame.op not in READ_ONLY_OPS:
+                data = auth.sign_maintenance(data, self.session, max(self.seq, 0))
+        return can.Message(arbitration_id=fid, data=data, is_extended_id=False, dlc=len(data))
+
+    def _da_seq(self, counter: int) -> int:
+        """Request number of the sample a command with ``counter`` answers."""
+        base = self._done_seq if self._done_seq >= 0 else max(self.seq, 0)
+        return base - ((base - counter) & 0xF)
 
     def timed_out(self) -> None:
         """Count a read that ended without a sample (the request stays pending until the next)."""
         self.counts["timeouts"] += 1
 
     # --- replies --------------------------------------------------------------------------------
-    def feed(self, frame: AdSampleFrame | SampleMeta, rx_ns: int | None = None) -> AdSample | None:
-        """Take an AD_SAMPLE or SAMPLE_META; returns the sample once both halves are in."""
+    def feed(
+        self,
+        frame: AdSampleFrame | SampleMeta,
+        rx_ns: int | None = None,
+        data: bytes | bytearray | None = None,
+    ) -> AdSample | None:
+        """Take an AD_SAMPLE or SAMPLE_META (``data``: its payload as received, for the E2E
+        check; re-encoded from ``frame`` if not given); returns the sample once both halves are
+        in and the pair passed its CRC-8."""
         c = frame.counter
         if self.pending is None or c != self.pending:
             if c == self.last_done:
@@ -122,12 +200,25 @@ class LoopSession:
                 self.counts["repeated"] += 1
                 return None
             self._ad = frame
+            self._ad_data = data
         else:
             if self._meta is not None:
                 self.counts["repeated"] += 1
                 return None
             self._meta = frame
+            self._meta_data = data
         if self._ad is None or self._meta is None:
+            return None
+        ad_data = self._ad_data
+        if ad_data is None:
+            ad_data = encode_payload(self._ad)[1]
+        meta_data = self._meta_data
+        if meta_data is None:
+            meta_data = encode_payload(self._meta)[1]
+        if sample_crc(ad_data, meta_data) != self._meta.crc:
+            # a corrupted pair: dropped like a lost one (the request stays pending)
+            self.counts["e2e_failed"] += 1
+            self._ad = self._meta = None
             return None
         return self._complete(rx_ns)
 
@@ -141,16 +232,23 @@ class LoopSession:
             else:
                 self.counts["hw_time_backwards"] += 1
         self._hw_last = raw
+        raw_counts = (meta.rx_errors, meta.refused)
+        last = self._counts_raw
+        if last is not None:
+            self.rig_rx_errors += (raw_counts[0] - last[0]) % META_COUNT_MODULO
+            self.rig_refused += (raw_counts[1] - last[1]) % META_COUNT_MODULO
+        self._counts_raw = raw_counts
         codes = np.array(ad.codes, dtype=np.int64)
         sample = AdSample(
             seq=self.seq,
             hw_time_s=(self._hw_wraps * HW_TIME_MODULO + raw) * 1e-6,
             codes=codes,
             volts=codes * self._scale - self._offset,
-            status=RigStatus.from_flags(meta.status, meta.rx_errors),
+            status=RigStatus.from_flags(meta.status, self.rig_rx_errors, self.rig_refused),
             rx_time_ns=time.perf_counter_ns() if rx_ns is None else rx_ns,
         )
         self.last_done = ad.counter
+        self._done_seq = self.seq
         self.pending = None
         self._ad = self._meta = None
         self.counts["samples"] += 1
@@ -169,11 +267,11 @@ class LoopSession:
         codes = (volts_to_code(float(v[0])), volts_to_code(float(v[1])))
         flags = 0 if self._sent_command else int(DaFlag.ARM)
         self._sent_command = True
-        return DaCommand(self._da_counter(), codes, flags)
+        return DaCommand(self._da_counter(), codes, flags, self.session)
 
     def zero_command(self) -> DaCommand:
         """DA_COMMAND with the ZERO flag (outputs 0 V now)."""
-        return DaCommand(self._da_counter(), (CODE_ZERO, CODE_ZERO), int(DaFlag.ZERO))
+        return DaCommand(self._da_counter(), (CODE_ZERO, CODE_ZERO), int(DaFlag.ZERO), self.session)
 
 
 # --- maintenance ----------------------------------------------------------------------------------
@@ -281,6 +379,11 @@ def maintenance_result(
     :class:`MaintenanceError` if the rig refused one of the requests."""
     result: dict[str, Any] = {"op": op, "ok": True, "status": "ok"}
     for label, rep in zip(labels, replies, strict=True):
+        if rep.status == MaintStatus.NOT_LEASED:
+            raise LeaseError(
+                f"rig refused maintenance {op!r}: this session does not hold the rig's lease "
+                "(another loop or tool commands it, or its lease expired)"
+            )
         if rep.status != MaintStatus.OK:
             name = MaintStatus(rep.status).name.lower()
             raise MaintenanceError(

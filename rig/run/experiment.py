@@ -251,6 +251,12 @@ class SafetySection(BaseModel):
     q_dot_max: float = Field(8.0, description="|joint rate| limit [rad/s]")
     force_max_N: float = Field(40.0, description="|F1| limit [N]")
     stop_on_hw_fault: bool = Field(True, description="stop on a rig fault flag")
+    foreign_frames_max: int = Field(
+        20,
+        description="stop when the rig has refused this many command frames from another "
+        "sender during the run (SAMPLE_META refused: not this loop's lease, or a bad MAC); "
+        "the first one is logged as an event",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> SafetySection:
@@ -262,6 +268,8 @@ class SafetySection(BaseModel):
             positive_finite("safety", name, getattr(self, name))
         if self.max_missed < 1:
             raise ValueError(f"safety.max_missed = {self.max_missed} must be >= 1")
+        if self.foreign_frames_max < 1:
+            raise ValueError(f"safety.foreign_frames_max = {self.foreign_frames_max} must be >= 1")
         if not self.q1_min < self.q1_max:
             raise ValueError(f"safety.q1_min = {self.q1_min} must be < q1_max = {self.q1_max}")
         if not self.q2_min < self.q2_max:

@@ -165,6 +165,7 @@ class ControlLoop:
         self.log_dropped = 0
         self.stale = 0
         self.rejected = 0  # samples rejected as implausible (also counted in missed)
+        self.refused = 0  # frames the rig refused for authority since the run began
         self._back_after = 0  # missed in a row before the sample just accepted
         self._hw0: float | None = None
         self._prev_hw: float | None = None
@@ -335,8 +336,24 @@ class ControlLoop:
                 self._event("fault", "missed sample", first_cycle=self.cycles)
             return None
         sup.check_status(s.status)
+        refused = s.status.refused
+        if refused != self.refused:
+            self._foreign(refused)
         self.last_status = s.status
         return s
+
+    def _foreign(self, refused: int) -> None:
+        """The rig refused command frames that were not this loop's: log the first, stop at
+        ``safety.foreign_frames_max`` (docs/design.md §4, command authority)."""
+        if self.refused == 0:
+            self._event(
+                "fault",
+                f"the rig refused {refused} command frame(s) from another sender (not this "
+                "loop's lease session): foreign commands on the bus",
+                refused=refused,
+            )
+        self.refused = refused
+        self.supervisor.check_foreign(refused)
 
     def _sample_time(self, s: Any) -> tuple[float, float]:
         """(t, dt) [s] from the hardware's timestamps: t since the first sample, dt since the
@@ -421,7 +438,7 @@ class ControlLoop:
             rec[i] = internals[name]
         rec[g["command"]] = (*u, *tau, *da.tolist())  # COMMAND
         st = s.status
-        rec[g["hw"]] = (s.seq, float(s.hw_time_s), dt, st.flags, st.rx_errors)  # HW
+        rec[g["hw"]] = (s.seq, float(s.hw_time_s), dt, st.flags, st.rx_errors, st.refused)
         timing = (
             lateness_us,
             (rx - req) * 1e-3,  # rtt: request -> sample

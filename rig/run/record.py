@@ -5,8 +5,8 @@ Groups (``record_layout``): ``cycle``/``t``/``valid``; ``reference`` (x_r, x_r_d
 per axis, Appendix D ``ref_sig1/2``); ``ad_volts`` and ``measurement`` (F1, q1, q1_dot, q2,
 q2_dot: AD channel order, ``AD_convert``); ``state`` (x, x_dot in the compliance frame,
 ``JointToTask``); ``controller`` (the controller's internals); ``command`` (u, tau, DA volts);
-``hw`` (the hardware's sequence number, time, dt, status, rx_errors); ``timing``. To log a new
-signal: add its name to its group here and its value where the cycle packs that group
+``hw`` (the hardware's sequence number, time, dt, status, rx_errors, refused); ``timing``. To log
+a new signal: add its name to its group here and its value where the cycle packs that group
 (:meth:`rig.run.loop.ControlLoop._record`).
 """
 
@@ -124,7 +124,7 @@ STATE = ("x1", "x2", "x1_dot", "x2_dot")
 COMMAND = ("u1", "u2", "tau1", "tau2", "da1", "da2")
 
 
-HW = ("seq", "hw_time_s", "dt", "status", "rx_errors")
+HW = ("seq", "hw_time_s", "dt", "status", "rx_errors", "refused")
 
 
 TIMING = (

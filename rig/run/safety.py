@@ -51,6 +51,7 @@ STOP_KINDS = (
     "non_finite",
     "exception",
     "parent_lost",
+    "foreign",
 )
 
 
@@ -257,6 +258,19 @@ class SafetySupervisor:
         ]
         if faults:
             raise SafetyStop("hw_fault", f"rig reports {', '.join(faults)}", flags=faults)
+
+    def check_foreign(self, refused: int) -> None:
+        """Stop (``foreign``) once the rig has refused ``foreign_frames_max`` command frames that
+        were not this loop's (not its lease session, or a bad MAC) since the run began: another
+        sender keeps commanding this rig."""
+        n = self.limits.foreign_frames_max
+        if refused >= n:
+            raise SafetyStop(
+                "foreign",
+                f"the rig refused {refused} command frames from another sender (limit {n}): "
+                "something else on the bus is commanding this rig",
+                refused=refused,
+            )
 
     def check_measurement(self, F1: float, q1: float, q1_dot: float, q2: float, q2_dot: float):
         """Finite values within the joint-angle, joint-rate and force limits."""

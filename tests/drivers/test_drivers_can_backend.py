@@ -39,6 +39,12 @@ def rig(channel):
 def backend(channel, rig):
     b = CanBackend(interface="virtual", channel=channel, timing="realtime", heartbeat_s=0)
     b.open()
+    # open() claimed the rig with its probe: a RESYNC request of step 0 with the session id
+    probe = rig.requests[0]
+    assert probe.flags == p.RequestFlag.RESYNC and probe.step_us == 0
+    assert probe.session == b.session != 0
+    rig.requests.clear()
+    rig.seq, rig.time_us = 0, 0
     try:
         yield b
     finally:
@@ -52,18 +58,19 @@ def _cycle(b: CanBackend, step=0.004, timeout=1.0):
 
 def test_cycle_reads_codes_and_volts(backend, rig):
     s = _cycle(backend)
-    assert s is not None and s.seq == 0
-    assert s.codes.tolist() == list(codes_for(0, 0))
+    assert s is not None and s.seq == 1
+    assert s.codes.tolist() == list(codes_for(1, 0))
     assert s.volts == pytest.approx([code_to_volts(c) for c in s.codes])
     assert s.hw_time_s == pytest.approx(0.004)
     assert not s.status.watchdog_tripped and not s.status.lockstep
     backend.write_da(np.array([1.0, -2.5]))
     s2 = _cycle(backend)
-    assert s2.seq == 1 and s2.hw_time_s == pytest.approx(0.008)
+    assert s2.seq == 2 and s2.hw_time_s == pytest.approx(0.008)
     assert rig.da_codes == (volts_to_code(1.0), volts_to_code(-2.5))
     assert rig.da_flags[0] == p.DaFlag.ARM  # first command of a session arms the watchdog
-    assert rig.requests[0].flags == p.RequestFlag.RESYNC and rig.requests[1].flags == 0
+    assert rig.requests[0].flags == 0 and rig.requests[1].flags == 0
     assert rig.requests[0].step_us == 4000
+    assert {r.session for r in rig.requests} == {backend.session}
 
 
 def test_counter_wraps_and_seq_unwraps(backend, rig):
@@ -72,9 +79,9 @@ def test_counter_wraps_and_seq_unwraps(backend, rig):
         s = _cycle(backend, 0.001)
         seqs.append(s.seq)
         backend.write_da([0.0, 0.0])
-    assert seqs == list(range(40))
-    assert [r.counter for r in rig.requests[:18]] == [*range(16), 0, 1]
-    assert backend.stats()["samples"] == 40
+    assert seqs == list(range(1, 41))
+    assert [r.counter for r in rig.requests[:18]] == [*range(1, 16), 0, 1, 2]
+    assert backend.stats()["samples"] == 41  # the probe's and the 40
 
 
 def test_timeout_then_late_reply_is_stale(backend, rig):
@@ -95,16 +102,16 @@ def test_timeout_then_late_reply_is_stale(backend, rig):
 
     rig.script = late_then_normal
     s = _cycle(backend)
-    assert s is not None and s.seq == 1  # seq jumps: the missed sample shows
+    assert s is not None and s.seq == 2  # seq jumps: the missed sample shows
     assert backend.stats()["stale"] == 2
 
 
 def test_repeated_and_reordered_frames(backend, rig):
     rig.script = lambda req, frames: [frames[1], frames[0], frames[0], frames[1]]
     s = _cycle(backend)
-    assert s is not None and s.codes.tolist() == list(codes_for(0, 0))
-    s = _cycle(backend)  # the duplicates of sample 0 arrive before sample 1 is complete
-    assert s is not None and s.seq == 1
+    assert s is not None and s.codes.tolist() == list(codes_for(1, 0))
+    s = _cycle(backend)  # the duplicates of sample 1 arrive before sample 2 is complete
+    assert s is not None and s.seq == 2
     assert backend.stats()["repeated"] >= 2
 
 
@@ -325,3 +332,49 @@ def test_udp_multicast_stays_on_the_host_unless_told():
         assert ttl == 0
     finally:
         bus.shutdown()
+
+
+def test_udp_multicast_lan_is_a_named_option():
+    from drivers.backends.can_backend import host_only
+
+    assert host_only({"interface": "udp_multicast", "lan": True})["hop_limit"] == 1
+    assert "lan" not in host_only({"interface": "udp_multicast", "lan": False})
+    with pytest.raises(ValueError, match="lan"):
+        host_only({"interface": "udp_multicast", "lan": "yes"})
+
+
+def test_unicast_datagrams_to_the_port_are_not_frames():
+    """python-can binds ("", port): a plain datagram to 127.0.0.1:<port> reached every bus of
+    the port; the group filter drops it, and multicast from the group still arrives."""
+    import socket
+
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    from drivers.backends.can_backend import free_udp_multicast_config, group_only, open_bus
+
+    frame = can.Message(arbitration_id=p.MAINT_REQUEST_ID, data=bytes(8), is_extended_id=False)
+    u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    # the control: python-can's own bus takes the unicast datagram
+    other = free_udp_multicast_config()
+    plain = can.Bus(interface="udp_multicast", channel=other["channel"], port=other["port"])
+    try:
+        u.sendto(pack_message(frame), ("127.0.0.1", other["port"]))
+        assert plain.recv(2.0) is not None
+    finally:
+        plain.shutdown()
+    cfg = free_udp_multicast_config()
+    rx = open_bus(**cfg)
+    try:
+        u.sendto(pack_message(frame), ("127.0.0.1", cfg["port"]))
+        assert rx.recv(0.5) is None  # ours drops it
+        tx = open_bus(**cfg)
+        try:
+            tx.send(frame)  # and still hears the group
+            got = rx.recv(2.0)
+            assert got is not None and got.arbitration_id == p.MAINT_REQUEST_ID
+        finally:
+            tx.shutdown()
+        assert group_only(rx)  # idempotent
+    finally:
+        u.close()
+        rx.shutdown()

@@ -30,7 +30,13 @@ def _status_bits(status: int) -> dict[str, int]:
 def _expected_signals(frame: p.Frame) -> dict[str, float | int]:
     """The raw (unscaled) signal values the DBC must give for a frame."""
     if isinstance(frame, p.SampleRequest):
-        return {"counter": frame.counter, "step_us": frame.step_us, "resync": frame.flags & 1}
+        return {
+            "counter": frame.counter,
+            "step_us": frame.step_us,
+            "resync": frame.flags & 1,
+            "session": frame.session,
+            "mac": frame.mac,
+        }
     if isinstance(frame, p.AdSampleFrame):
         return {"counter": frame.counter, **{f"ch{i}": c for i, c in enumerate(frame.codes)}}
     if isinstance(frame, p.SampleMeta):
@@ -38,7 +44,9 @@ def _expected_signals(frame: p.Frame) -> dict[str, float | int]:
             "counter": frame.counter,
             **_status_bits(frame.status),
             "hw_time_us": frame.hw_time_us,
+            "e2e_crc": frame.crc,
             "rx_errors": frame.rx_errors,
+            "refused": frame.refused,
         }
     if isinstance(frame, p.DaCommand):
         return {
@@ -47,11 +55,26 @@ def _expected_signals(frame: p.Frame) -> dict[str, float | int]:
             "da1": frame.codes[1],
             "zero": frame.flags & 1,
             "arm": (frame.flags >> 1) & 1,
+            "session": frame.session,
+            "mac": frame.mac,
         }
     if isinstance(frame, p.Heartbeat):
-        return {"counter": frame.counter, "state": frame.state}
+        if frame.source == "rig":
+            return {"counter": frame.counter, "state": frame.state, "lease": frame.session}
+        return {
+            "counter": frame.counter,
+            "state": frame.state,
+            "session": frame.session,
+            "mac": frame.mac,
+        }
     if isinstance(frame, p.MaintenanceRequest):
-        return {"op": frame.op, "index": frame.index, "tag": frame.tag, "value": frame.value}
+        return {
+            "op": frame.op,
+            "index": frame.index,
+            "tag": frame.tag,
+            "session": frame.session,
+            "value": frame.value,
+        }
     assert isinstance(frame, p.MaintenanceReply)
     return {
         "op": frame.op,
@@ -66,29 +89,43 @@ def _f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", x))[0]
 
 
+u16 = st.integers(0, 0xFFFF)
+
+
+def _heartbeat(counter: int, state: int, source: str, session: int, mac: int) -> p.Heartbeat:
+    return p.Heartbeat(counter, state, source, session, mac if source == "loop" else 0)
+
+
 frames = st.one_of(
-    st.builds(p.SampleRequest, counters, st.integers(0, 2**24 - 1), st.sampled_from([0, 1])),
+    st.builds(
+        p.SampleRequest, counters, st.integers(0, 2**24 - 1), st.sampled_from([0, 1]), u16, u16
+    ),
     st.builds(p.AdSampleFrame, counters, st.tuples(codes12, codes12, codes12, codes12, codes12)),
     st.builds(
         p.SampleMeta,
         counters,
         st.integers(0, 0x3F),
         st.integers(0, 2**32 - 1),
-        st.integers(0, 65535),
+        st.integers(0, 63),
+        st.integers(0, 63),
+        st.integers(0, 255),
     ),
-    st.builds(p.DaCommand, counters, st.tuples(codes12, codes12), st.integers(0, 3)),
+    st.builds(p.DaCommand, counters, st.tuples(codes12, codes12), st.integers(0, 3), u16, u16),
     st.builds(
-        p.Heartbeat,
+        _heartbeat,
         counters,
         st.sampled_from(list(p.HeartbeatState)),
         st.sampled_from(["rig", "loop"]),
+        u16,
+        u16,
     ),
     st.builds(
         p.MaintenanceRequest,
         st.sampled_from(list(p.MaintOp)),
-        st.integers(0, 255),
+        st.integers(0, 15),
         f32.map(_f32),
-        st.integers(0, 255),
+        st.integers(0, 15),
+        u16,
     ),
     st.builds(
         p.MaintenanceReply,
@@ -145,11 +182,13 @@ def test_edge_values():
         assert p.decode(p.encode(f)) == f
         d = p.DaCommand(0, (c, 4095 - c), p.DaFlag.ZERO | p.DaFlag.ARM)
         assert p.decode(p.encode(d)) == d
-    m = p.SampleMeta(15, 0x3F, 2**32 - 1, 65535)
+    m = p.SampleMeta(15, 0x3F, 2**32 - 1, 63, 63, 255)
     assert p.decode(p.encode(m)) == m
     assert p.decode(p.encode(m)).watchdog_tripped and p.decode(p.encode(m)).lockstep
-    r = p.SampleRequest(15, 2**24 - 1, 1)
+    r = p.SampleRequest(15, 2**24 - 1, 1, 0xFFFF, 0xFFFF)
     assert p.decode(p.encode(r)) == r
+    q = p.MaintenanceRequest(p.MaintOp.PING, 15, 1.0, 15, 0xFFFF)
+    assert p.decode(p.encode(q)) == q
 
 
 def test_counter_wraparound():
@@ -175,6 +214,14 @@ def test_counter_wraparound():
         p.SampleRequest(0, 2**24),
         p.SampleMeta(0, 0x40, 0),
         p.SampleMeta(0, 0, 2**32),
+        p.SampleMeta(0, 0, 0, 64),
+        p.SampleMeta(0, 0, 0, 0, 64),
+        p.SampleMeta(0, 0, 0, 0, 0, 256),
+        p.SampleRequest(0, 0, 0, 0x10000),
+        p.DaCommand(0, (0, 0), 0, 0, 0x10000),
+        p.Heartbeat(0, 1, "rig", 1, 5),  # a rig heartbeat has no mac
+        p.MaintenanceRequest(1, 16),
+        p.MaintenanceRequest(1, 0, 0.0, 16),
         p.Heartbeat(0, 99),
         p.Heartbeat(0, 1, "tool"),
         p.MaintenanceRequest(99),
@@ -202,16 +249,17 @@ def _msg(fid, data, **kw):
     [
         _msg(0x123, bytes(8)),  # unknown id
         _msg(p.AD_SAMPLE_ID, bytes(7)),  # short
-        _msg(p.DA_COMMAND_ID, bytes(8)),  # long
+        _msg(p.DA_COMMAND_ID, bytes(4)),  # the short frame of protocol 1
         can.Message(arbitration_id=p.AD_SAMPLE_ID, data=bytes(8), is_extended_id=True),
         _msg(p.AD_SAMPLE_ID, None, is_remote_frame=True, dlc=8),
-        _msg(p.SAMPLE_META_ID, bytes([0xF0, 0, 0, 0, 0, 0, 0, 0])),  # spare nibble
-        _msg(p.SAMPLE_META_ID, bytes([0, 0xC0, 0, 0, 0, 0, 0, 0])),  # spare status bits
-        _msg(p.DA_COMMAND_ID, bytes([0, 0, 0, 0x40])),  # spare flag bit
-        _msg(p.SAMPLE_REQUEST_ID, bytes([0, 0, 0, 0, 2])),  # spare flag bit
-        _msg(p.RIG_HEARTBEAT_ID, bytes([0, 99])),  # unknown state
+        _msg(p.SAMPLE_META_ID, bytes([0, 0x04, 0, 0, 0, 0, 0, 0])),  # spare status bit 10
+        _msg(p.SAMPLE_META_ID, bytes([0, 0x08, 0, 0, 0, 0, 0, 0])),  # spare status bit 11
+        _msg(p.DA_COMMAND_ID, bytes([0, 0, 0, 0x40, 0, 0, 0, 0])),  # spare flag bit
+        _msg(p.SAMPLE_REQUEST_ID, bytes([0x20, 0, 0, 0, 0, 0, 0, 0])),  # spare flag bit
+        _msg(p.SAMPLE_REQUEST_ID, bytes(5)),  # the short frame of protocol 1
+        _msg(p.RIG_HEARTBEAT_ID, bytes([0, 99, 0, 0])),  # unknown state
+        _msg(p.LOOP_HEARTBEAT_ID, bytes([0x10, 1, 0, 0, 0, 0])),  # spare nibble
         _msg(p.MAINT_REQUEST_ID, bytes([0, 0, 0, 0]) + struct.pack("<f", 1.0)),  # op 0
-        _msg(p.MAINT_REQUEST_ID, bytes([1, 0, 0, 7]) + struct.pack("<f", 1.0)),  # spare byte
         _msg(p.MAINT_REQUEST_ID, bytes([1, 0, 0, 0]) + struct.pack("<f", math.inf)),
         _msg(p.MAINT_REPLY_ID, bytes([1, 0, 0, 0]) + struct.pack("<f", math.nan)),
         _msg(p.MAINT_REPLY_ID, bytes([1, 0, 0, 77]) + struct.pack("<f", 0.0)),  # bad status
@@ -239,6 +287,28 @@ def test_random_frames_only_raise_protocol_error():
     assert accepted > 0
 
 
+def test_crc8_is_sae_j1850():
+    assert p.crc8_sae_j1850(b"123456789") == 0x4B  # the AUTOSAR check value
+    assert p.crc8_sae_j1850(b"") == 0x00
+
+
+def test_sample_crc_covers_both_frames_of_the_pair():
+    ad = p.encode_payload(p.AdSampleFrame(3, (1, 2, 3, 4, 5)))[1]
+    meta = p.encode_payload(p.SampleMeta(3, 0x10, 123456, 2, 1))[1]
+    sealed = p.seal_sample_meta(ad, meta)
+    m = p.decode_payload(p.SAMPLE_META_ID, sealed)
+    assert m.crc == p.sample_crc(ad, sealed) == p.sample_crc(ad, meta)
+    got = DB.decode_message(p.SAMPLE_META_ID, sealed, decode_choices=False, scaling=False)
+    assert got["e2e_crc"] == m.crc
+    for i in range(64):  # any single bit flip in either payload is caught
+        bad_ad = (int.from_bytes(ad, "little") ^ (1 << i)).to_bytes(8, "little")
+        assert p.sample_crc(bad_ad, sealed) != m.crc
+        if 44 <= i < 52:
+            continue  # the crc field itself
+        bad_meta = (int.from_bytes(sealed, "little") ^ (1 << i)).to_bytes(8, "little")
+        assert p.sample_crc(ad, bad_meta) != m.crc
+
+
 def test_all_4096_codes_exhaustively_against_the_dbc():
     ad = DB.get_message_by_frame_id(p.AD_SAMPLE_ID)
     da = DB.get_message_by_frame_id(p.DA_COMMAND_ID)
@@ -262,5 +332,7 @@ def test_all_4096_codes_exhaustively_against_the_dbc():
             "da1": 4095 - code,
             "zero": 0,
             "arm": 0,
+            "session": 0,
+            "mac": 0,
         }
         assert p.decode_payload(p.DA_COMMAND_ID, data) == d

@@ -526,9 +526,7 @@ def test_lockstep_same_seed_bit_identical(lockstep_rig, tmp_path):
             runs.append(_lockstep_run(be))
     assert runs[0] == runs[1]
     # and the same as the in-process virtual rig (the sim backend) with that seed
-    with load_backend("sim", seed=42) as sim:
-        sim.request_sample(0.0)  # the can backend's timing probe: a step-0 sample
-        assert sim.read_sample(1.0) is not None
+    with load_backend("sim", seed=42) as sim:  # it opens with a step-0 sample as can does
         assert _lockstep_run(sim) == runs[0]
     codes = np.array([r[0] for r in runs[0]])
     assert np.ptp(codes[:, 1]) > 10  # the arm moved: not a trivially constant record
@@ -574,20 +572,21 @@ def test_random_frames_are_counted_and_survived(lockstep_rig):
         try:
             for i, m in enumerate(frames):
                 bus.send(m)
-                if i % 100 == 99:  # never more than 100 frames queued: no socket buffer overrun
-                    _barrier(bus, tag=i % 250 + 1)
+                if i % 50 == 49:  # never more than 50 frames queued: no socket buffer overrun
+                    _barrier(bus, tag=i % 15 + 1)
+                    # SAMPLE_META counts modulo 64: a sample per 50 frames keeps the total
+                    s = None
+                    for _ in range(5):
+                        be.request_sample(0.0)
+                        s = be.read_sample(2.0)
+                        if s is not None:
+                            break
+                    assert s is not None, "the rig stopped answering"
         finally:
             bus.shutdown()
-        be.request_sample(0.0)  # RESYNC-free request: the rig may have seen random requests
-        s = None
-        for _ in range(5):
-            s = be.read_sample(2.0)
-            if s is not None:
-                break
-            be.request_sample(0.0)
-        assert s is not None, "the rig stopped answering"
         _fresh(be)
-        after = _cycle(be, None).status.rx_errors
+        last = _cycle(be, None).status
+        after = last.rx_errors
     counted = after - before
     assert rejected > 9000
     assert counted >= rejected, (counted, rejected)  # paced by _barrier: nothing is lost

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import threading
 import time
@@ -39,7 +40,17 @@ def frames(bus: can.BusABC, timeout: float = 0.05) -> list:
     return out
 
 
+#: the lease session of the loop these tests play (the authority rules: test_virtual_hw_lease.py)
+SESSION = 0x1234
+
+
 def send(server: RigServer, frame) -> None:
+    """Hand ``frame`` to the server as if from the loop of :data:`SESSION`."""
+    if (
+        isinstance(frame, p.SampleRequest | p.DaCommand | p.MaintenanceRequest)
+        and not frame.session
+    ):
+        frame = dataclasses.replace(frame, session=SESSION)
     server.handle(p.encode(frame))
 
 
@@ -81,6 +92,8 @@ def test_da_must_answer_the_last_sample_once(setup):
 def test_bad_frames_are_counted_and_ignored(setup):
     server, loop = setup
     rig = server.rig
+    send(server, p.SampleRequest(0, 1000, p.RequestFlag.RESYNC))  # this loop holds the lease
+    assert len(frames(loop)) == 2
     bad = [
         can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False),  # unknown id
         can.Message(arbitration_id=p.DA_COMMAND_ID, data=b"\x00" * 3, is_extended_id=False),
@@ -105,13 +118,15 @@ def test_bad_frames_are_counted_and_ignored(setup):
 
 def test_maintenance_round_trip(setup):
     server, loop = setup
+    send(server, p.SampleRequest(0, 0, p.RequestFlag.RESYNC))  # claim the lease (step 0)
+    assert len(frames(loop)) == 2
     send(server, p.MaintenanceRequest(p.MaintOp.HOLD_JOINT, 1, 0.8, tag=1))
     send(server, p.MaintenanceRequest(p.MaintOp.READ_TRUE, p.ReadTrueIndex.Q2, 0.0, tag=2))
     send(server, p.MaintenanceRequest(p.MaintOp.PING, 0, 0.0, tag=3))
     r1, r2, r3 = frames(loop)
     assert r1.ok and r2.ok and r3.ok
     assert r2.value == pytest.approx(0.8) and (r1.tag, r2.tag, r3.tag) == (1, 2, 3)
-    send(server, p.SampleRequest(0, 1000, p.RequestFlag.RESYNC))
+    send(server, p.SampleRequest(1, 1000))
     _, meta = frames(loop)
     assert meta.bench_mode
 
@@ -133,10 +148,9 @@ def test_frame_faults_drop_corrupt_delay(setup):
     ref.inject_fault("corrupt", 1.0)
     ref.advance(1e-3)
     codes, t, status = ref.sample()
-    clean = [
-        p.encode(p.AdSampleFrame(1, tuple(int(c) for c in codes))).data,
-        p.encode(p.SampleMeta(1, status.flags, round(t * 1e6), 0)).data,
-    ]
+    clean_ad = p.encode(p.AdSampleFrame(1, tuple(int(c) for c in codes))).data
+    clean_meta = p.encode(p.SampleMeta(1, status.flags, round(t * 1e6), 0)).data
+    clean = [clean_ad, p.seal_sample_meta(clean_ad, clean_meta)]
     send(server, p.SampleRequest(1, 1000))
     msgs = []
     while (m := loop.recv(0.05)) is not None:
@@ -189,7 +203,7 @@ def test_realtime_mode_follows_the_wall_clock(setup):
         while server.now_s() < 0.3:
             time.sleep(0.01)
         t_sent = server.now_s()
-        loop.send(p.encode(p.SampleRequest(0, 0, p.RequestFlag.RESYNC)))
+        loop.send(p.encode(p.SampleRequest(0, 0, p.RequestFlag.RESYNC, SESSION)))
         deadline = time.monotonic() + 5.0
         meta = None
         while meta is None and time.monotonic() < deadline:

@@ -30,7 +30,7 @@ def test_load_by_name_and_lockstep():
     assert isinstance(b, SimBackend) and b.timing == "lockstep"
     with b:
         samples = _run(b, 20)
-    assert [s.seq for s in samples] == list(range(20))
+    assert [s.seq for s in samples] == list(range(1, 21))  # seq 0: the step-0 sample of open()
     assert [s.hw_time_s for s in samples] == pytest.approx([0.001 * (k + 1) for k in range(20)])
     assert all(s.status.lockstep for s in samples)
     m = SignalMap().ad_to_physical(samples[-1].volts)
@@ -69,7 +69,7 @@ def test_frame_drop_fault_is_a_miss():
         assert b.read_sample(0.05) is None
         b.maintenance("clear_faults")
         s = _run(b, 1)[0]
-        assert s is not None and s.seq == 4
+        assert s is not None and s.seq == 5  # 0 (open), 1-3, the missed 4, 5
         st = b.stats()
         assert st["timeouts"] == 1 and st["dropped_replies"] >= 2
 

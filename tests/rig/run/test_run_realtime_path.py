@@ -104,6 +104,10 @@ def realtime():
         loop_bus.shutdown()
 
 
+#: the lease session id of the loop these tests play
+SESSION = 0x0C0C
+
+
 def _replies(bus: can.BusABC) -> list:
     out = []
     while (m := bus.recv(0.05)) is not None:
@@ -112,7 +116,7 @@ def _replies(bus: can.BusABC) -> list:
 
 
 def _request(counter: int, age_s: float = 0.0, flags: int = 0) -> can.Message:
-    msg = p.encode(p.SampleRequest(counter, 0, flags))
+    msg = p.encode(p.SampleRequest(counter, 0, flags, SESSION))
     msg.timestamp = time.time() - age_s
     return msg
 
@@ -156,8 +160,8 @@ def test_a_lockstep_request_is_never_skipped():
     loop = can.Bus(interface="virtual", channel=channel)
     try:
         server = RigServer(VirtualRig(seed=1), rig_bus, mode="lockstep")
-        server._backlog.append(p.encode(p.SampleRequest(1, 1000, 0)))
-        server.handle(p.encode(p.SampleRequest(0, 1000, p.RequestFlag.RESYNC)))
+        server._backlog.append(p.encode(p.SampleRequest(1, 1000, 0, SESSION)))
+        server.handle(p.encode(p.SampleRequest(0, 1000, p.RequestFlag.RESYNC, SESSION)))
         assert len(_replies(loop)) == 2 and server.counts["superseded"] == 0
     finally:
         rig_bus.shutdown()
