@@ -50,6 +50,8 @@ class RigConnection:
     can_channel: str | None = None
     can_port: int | None = None
     endpoint: str | None = None
+    #: message authentication key file shared with the rig (``drivers.secoc``; None = off)
+    auth_key_file: str | None = None
     mode: str = "lockstep"
     seed: int = 1
     virtual_config: str | None = None
@@ -121,6 +123,7 @@ class RigConnection:
             rig_id=self.rig_id,
             config=self.virtual_config,
             rt_priority=self.fifo_priority,
+            auth_key=self.auth_key_file,
         )
 
     def describe(self) -> str:

@@ -239,12 +239,17 @@ class RigServer:
         self.rig.zero_outputs()
         with contextlib.suppress(Exception):
             self._send(p.Heartbeat(self._hb_counter, p.HeartbeatState.STOPPING, "rig"))
+        refusals = ", ".join(f"{k} {v}" for k, v in sorted(self.lease.refusals.items()))
         log.info(
-            "virtual rig %s stopping: outputs 0 V (t = %.3f s, %d samples, rx_errors %d)",
+            "virtual rig %s stopping: outputs 0 V (t = %.3f s, %d samples, %d DA commands "
+            "applied, rx_errors %d, refused %d%s)",
             self.rig.config.rig_id,
             self.rig.time_s,
             self.counts["samples"],
+            self.counts["da_commands"] + self.counts["zero_commands"],
             self.rig.rx_errors,
+            self.lease.refused,
+            f": {refusals}" if refusals else "",
         )
 
     # -- clock ---------------------------------------------------------------------------------
@@ -341,16 +346,16 @@ class RigServer:
         if hb.state == p.HeartbeatState.STOPPING:
             log.info("loop says STOPPING")
             self._loop_seen = False
-            self._end_lease("handed back (the loop says STOPPING)")
+            self._end_lease("handed back (the loop says STOPPING)", logging.INFO)
 
-    def _end_lease(self, why: str) -> None:
+    def _end_lease(self, why: str, level: int = logging.WARNING) -> None:
         """The lease ends: outputs 0 V now (outside a lease the rig never drives the motors)."""
         old = self.lease.release()
         self.rig.zero_outputs()
         self._last_request = None
         self._answered = None
         self.counts["leases_ended"] += 1
-        log.warning("lease of session %04x %s: outputs 0 V", old, why)
+        log.log(level, "lease of session %04x %s: outputs 0 V", old, why)
 
     def _refused(self, what: str, session: int) -> None:
         """Count a frame refused for authority (in SAMPLE_META ``refused``), log the first and

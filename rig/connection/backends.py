@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from drivers.backends import BackendError, load_backend
 from drivers.calibration_file import load_calibration
+from drivers.errors import LeaseError
 from drivers.signals import SignalMap
 
 if TYPE_CHECKING:
@@ -31,6 +32,7 @@ class Carrier(Protocol):
     can_port: int | None
     endpoint: str | None
     connect: bool
+    auth_key_file: str | None
 
 
 def can_options(c: Carrier, *, rig_id: str, mode: str) -> dict[str, Any]:
@@ -50,6 +52,8 @@ def can_options(c: Carrier, *, rig_id: str, mode: str) -> dict[str, Any]:
         if c.can_port:
             opts["port"] = c.can_port
     opts["mode"] = "auto" if c.connect else mode
+    if c.auth_key_file:
+        opts["auth_key_file"] = c.auth_key_file
     return opts
 
 
@@ -84,6 +88,10 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
         try:
             be.open()
             return be
+        except LeaseError:
+            with contextlib.suppress(Exception):
+                be.close()
+            raise  # another loop holds the rig: waiting would not help
         except BackendError:
             with contextlib.suppress(Exception):
                 be.close()

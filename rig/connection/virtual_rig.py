@@ -123,6 +123,7 @@ def virtual_hw_args(
     rt_priority: int = 0,
     cpus: list[int] | None = None,
     extra: list[str] | None = None,
+    auth_key: str | Path | None = None,
 ) -> list[str]:
     """``python -m virtual_hw ...`` for a virtual rig started as our child (``rig run``,
     ``rig calibrate``, the TUI), its carrier planned already.
@@ -147,6 +148,8 @@ def virtual_hw_args(
         cmd += ["--rt-priority", str(rt_priority)]
     if cpus:
         cmd += ["--cpus", ",".join(str(c) for c in cpus)]
+    if auth_key:
+        cmd += ["--auth-key", str(auth_key)]
     return cmd + list(extra or [])
 
 
@@ -168,6 +171,7 @@ def virtual_hw_command(config: ExperimentConfig) -> list[str]:
         rt_priority=vr.priority if vr.sched_fifo and config.run.mode == "realtime" else 0,
         cpus=vr.cpus,
         extra=vr.extra_args,
+        auth_key=b.auth_key_file,
     )
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -138,11 +139,63 @@ def _pingpong(transport: str, n: int = 2000) -> dict[str, Any]:
             "what": f"{transport} echo process, 5-byte frame"}  # fmt: skip
 
 
+def protocol_costs(n: int = 5000) -> dict[str, float]:
+    """In-process cost per control cycle [us] of the protocol work on both ends (the loop's
+    SAMPLE_REQUEST + DA_COMMAND, the rig's AD_SAMPLE + SAMPLE_META, each encoded, decoded and
+    checked: lease, sequence, E2E CRC-8), without and with message authentication (the
+    truncated HMAC-SHA256 of ``drivers.secoc``), and the CRC-8 alone (seal + check)."""
+    import os
+
+    from drivers import protocol as p
+    from drivers.backends.session import LoopSession
+    from drivers.secoc import FrameAuthenticator
+    from virtual_hw.lease import Lease
+
+    ad = p.encode_payload(p.AdSampleFrame(0, (100, 2000, 2048, 1500, 2050)))[1]
+
+    def cycles(auth: FrameAuthenticator | None) -> float:
+        loop = LoopSession(session=0x2A2A, auth=auth)
+        lease = Lease(60.0, auth)
+        t0 = time.perf_counter()
+        for i in range(n):
+            req = loop.encode(loop.request(0.001))
+            fr = p.decode(req)
+            lease.admit_request(fr, req.data)
+            meta = p.encode_payload(p.SampleMeta(fr.counter, 0, i * 1000 % p.HW_TIME_MODULO))[1]
+            meta = p.seal_sample_meta(ad, meta)
+            a_frame = p.decode_payload(p.AD_SAMPLE_ID, ad)
+            a_frame = p.AdSampleFrame(fr.counter, a_frame.codes)
+            ad_i = p.encode_payload(a_frame)[1]
+            meta = p.seal_sample_meta(ad_i, meta)
+            loop.feed(a_frame, data=ad_i)
+            loop.feed(p.decode_payload(p.SAMPLE_META_ID, meta), data=meta)
+            cmd = loop.encode(loop.da_command((0.5, -0.5)))
+            lease.admit_command(p.decode(cmd), cmd.data)
+        return (time.perf_counter() - t0) / n * 1e6
+
+    plain = cycles(None)
+    secoc = cycles(FrameAuthenticator(os.urandom(16)))
+    meta0 = p.encode_payload(p.SampleMeta(3, 0, 12345))[1]
+    t0 = time.perf_counter()
+    for _ in range(n):
+        sealed = p.seal_sample_meta(ad, meta0)
+        p.sample_crc(ad, sealed)
+    crc = (time.perf_counter() - t0) / n * 1e6
+    return {"cycle_plain_us": plain, "cycle_secoc_us": secoc, "secoc_us": secoc - plain,
+            "e2e_crc_us": crc}  # fmt: skip
+
+
 def _bench_point(
-    transport: str, rate: float, duration_s: float, out_dir: Path, logger: str = "process"
+    transport: str,
+    rate: float,
+    duration_s: float,
+    out_dir: Path,
+    logger: str = "process",
+    auth_key: Path | None = None,
 ) -> dict[str, Any]:
     """One loop-timing point: the real ``rig run`` path (loop process, logger, virtual rig
-    process in real time), holding a point in free space."""
+    process in real time), holding a point in free space; with ``auth_key``, message
+    authentication on (loop and rig)."""
     sets = [
         "telemetry.enabled=false",
         "trajectory.kind=hold",
@@ -151,6 +204,8 @@ def _bench_point(
         "max_missed=1000000",
         f"timing.logger={logger}",
     ]
+    if auth_key is not None:
+        sets.append(f"backend.auth_key_file={str(auth_key)!r}")
     opts: dict[str, Any] = {"rate": rate, "duration": duration_s, "mode": "realtime"}
     if transport == "sim":
         opts["backend"] = "sim"
@@ -158,7 +213,7 @@ def _bench_point(
     elif transport == "zenoh":
         opts["transport"] = "zenoh"
     cfg = resolve_config(None, sets, **opts)
-    name = f"{transport}-{rate:g}Hz-{logger}"
+    name = f"{transport}-{rate:g}Hz-{logger}" + ("-secoc" if auth_key else "")
     m = run_and_report(cfg, out_dir / name, status=False, figures=False)
     from rig.run.runlog import read_run
 
@@ -171,7 +226,7 @@ def _bench_point(
     ticks = m.get("cycles", 0) + (m.get("missed_samples") or 0) + (m.get("deadline_misses") or 0)
     return {
         "transport": transport,
-        "logger": logger,
+        "logger": logger + ("+mac" if auth_key else ""),
         "rate_hz": rate,
         "achieved_hz": m.get("cycles", 0) / duration_s if duration_s else None,
         "lateness_p50_us": m.get("lateness_p50_us"),
@@ -204,16 +259,23 @@ def run_bench(
     max_rate: float = 16000.0,
     console: Any = None,
     thread_logger_at: tuple[float, ...] = (1000.0,),
+    secoc_at: tuple[float, ...] = (1000.0,),
     out_dir: Path | None = None,
 ) -> dict[str, Any]:
     """Loop timing per transport and rate (doubling past the list until it fails), with the
-    bare sleep loop and each transport's bare ping-pong measured in the same run."""
+    bare sleep loop and each transport's bare ping-pong measured in the same run; at
+    ``secoc_at`` also with message authentication on; and the protocol's own cost per cycle."""
     say = (lambda s: console.print(s, highlight=False)) if console is not None else (lambda s: None)
     work = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="rig-bench-"))
     spin = ExperimentConfig().timing.spin_us
     points: list[dict[str, Any]] = []
     bare: dict[float, dict[str, Any]] = {}
     ping: dict[str, dict[str, Any]] = {}
+    say("protocol cost per cycle (encode, decode, lease, E2E CRC; with and without MAC) ...")
+    costs = protocol_costs()
+    key = work / "bench.key"
+    key.write_text(os.urandom(16).hex() + "\n")
+    key.chmod(0o600)
     for tr in transports:
         say(f"[bold]{tr}[/]: bare ping-pong ...")
         ping[tr] = _pingpong(tr)
@@ -239,6 +301,9 @@ def run_bench(
             if tr == "udp_multicast" and rate in thread_logger_at:
                 say(f"{tr} loop at {rate:g} Hz, logger thread in the loop process ...")
                 points.append(_bench_point(tr, rate, duration_s, work, logger="thread"))
+            if tr != "sim" and rate in secoc_at:
+                say(f"{tr} loop at {rate:g} Hz, message authentication on ...")
+                points.append(_bench_point(tr, rate, duration_s, work, auth_key=key))
             if rate > max(rates) and _failed(pt):
                 break
     for p in points:
@@ -250,16 +315,18 @@ def run_bench(
         p["pingpong_p50_us"] = pp["p50"]
         p["ratio_rtt_p50"] = (p["rtt_p50_us"] or 0) / pp["p50"] if pp["p50"] else None
         p["failed"] = _failed(p)
-    table = format_bench(points, bare, ping)
+    table = format_bench(points, bare, ping, costs)
     if out_dir is None:
         import shutil
 
         shutil.rmtree(work, ignore_errors=True)
-    return {"points": points, "bare_sleep": bare, "pingpong": ping, "table": table,
-            "work_dir": str(out_dir) if out_dir else None}  # fmt: skip
+    return {"points": points, "bare_sleep": bare, "pingpong": ping, "protocol": costs,
+            "table": table, "work_dir": str(out_dir) if out_dir else None}  # fmt: skip
 
 
-def format_bench(points: list[dict[str, Any]], bare: dict, ping: dict) -> str:
+def format_bench(
+    points: list[dict[str, Any]], bare: dict, ping: dict, costs: dict | None = None
+) -> str:
     def f(v: Any, fmt: str = ".0f") -> str:
         return "-" if v is None else format(v, fmt)
 
@@ -289,5 +356,11 @@ def format_bench(points: list[dict[str, Any]], bare: dict, ping: dict) -> str:
     for tr, pp in ping.items():
         lines.append(
             f"  ping-pong {tr:<14}: p50 {pp['p50']:.0f} us, p99 {pp['p99']:.0f} us ({pp['what']})"
+        )
+    if costs:
+        lines.append(
+            f"  protocol per cycle, both ends in-process: {costs['cycle_plain_us']:.1f} us; "
+            f"with message authentication {costs['cycle_secoc_us']:.1f} us "
+            f"(+{costs['secoc_us']:.1f} us); E2E CRC-8 seal + check {costs['e2e_crc_us']:.1f} us"
         )
     return "\n".join(lines)

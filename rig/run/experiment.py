@@ -29,6 +29,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from drivers.errors import AuthKeyError
+from drivers.secoc import load_key
 from rig.config import apply_overrides, read_toml, validate
 from rig.control import trajectory as tr
 from rig.control.params import ControllerParams
@@ -153,6 +155,12 @@ class BackendSection(BaseModel):
         None, description="zenoh endpoint of the rig, e.g. tcp/127.0.0.1:7448 (default: auto)"
     )
     calibration: str | None = Field(None, description="calibration TOML (its hash is logged)")
+    auth_key_file: str | None = Field(
+        None,
+        description="message authentication key file (hex, mode 600) shared with the rig: "
+        "command frames carry a truncated MAC (drivers.secoc); a virtual rig started here gets "
+        "it too. Default: lease session ids only",
+    )
     options: dict[str, Any] = Field(default_factory=dict, description="extra backend options")
     startup_timeout_s: float = Field(20.0, description="wait this long for the first sample [s]")
     sample_timeout_s: float | None = Field(
@@ -166,6 +174,11 @@ class BackendSection(BaseModel):
         positive_finite("backend", "sample_timeout_s", self.sample_timeout_s)
         if self.can_port is not None and not 1 <= self.can_port <= 65535:
             raise ValueError(f"backend.can_port = {self.can_port} must be a port 1..65535")
+        if self.auth_key_file is not None:
+            try:
+                load_key(self.auth_key_file)
+            except AuthKeyError as exc:
+                raise ValueError(f"backend.auth_key_file: {exc}") from None
         return self
 
 
