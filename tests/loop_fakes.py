@@ -141,11 +141,13 @@ class VirtualHw:
                 time.sleep(0.3)
 
     def client(self):
-        """A maintenance-only client (never requests samples: the loop's session stays intact)."""
+        """A monitor (claim=False: never takes the lease, so the loop's stays intact); it may
+        only read (ping, read_da, read_true)."""
         from drivers.backends import load_backend
 
         b = load_backend("can", **self.backend_opts, mode="realtime", heartbeat_s=0.0,
-                         open_timeout_s=10.0, maintenance_timeout_s=2.0)  # fmt: skip
+                         open_timeout_s=10.0, maintenance_timeout_s=2.0,
+                         claim=False)  # fmt: skip
         b.open()
         return b
 

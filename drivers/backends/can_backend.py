@@ -198,6 +198,9 @@ class CanBackend(IoBackend):
     :param maintenance_timeout_s: how long a maintenance request waits for its reply.
     :param heartbeat_s: LOOP_HEARTBEAT period [s] of the heartbeat thread (0 = none).
     :param auth_key_file: message authentication key file (hex), shared with the rig.
+    :param claim: take the rig's lease on :meth:`open` (the timing probe). ``False``: a
+        monitor that only reads (ping, read_da, read_true) and never commands, so it can watch a
+        rig another loop holds; it sends nothing on :meth:`close`.
     """
 
     name: ClassVar[str] = "can"
@@ -218,6 +221,7 @@ class CanBackend(IoBackend):
         maintenance_timeout_s: float = 1.0,
         heartbeat_s: float = 0.1,
         auth_key_file: str | None = None,
+        claim: bool = True,
         **bus_kwargs: Any,
     ) -> None:
         # aliases the rig loop's config uses: mode=<timing> (zenoh's own mode is peer/router/
@@ -251,6 +255,8 @@ class CanBackend(IoBackend):
         self._ready: AdSample | None = None
         self._replies: dict[int, p.MaintenanceReply] = {}
         self._tag = 0
+        self.claim = bool(claim)
+        self._claimed = False
         self._hb_thread: threading.Thread | None = None
         self._hb_stop = threading.Event()
         self._opened = False
@@ -289,7 +295,10 @@ class CanBackend(IoBackend):
                 raise BackendError(
                     f"no rig on {self._bus.channel_info} within {self.open_timeout_s} s"
                 )
+            if not self.claim:
+                return
             s = self._probe()
+            self._claimed = True
             if self._requested_timing == "auto":
                 self.timing = "lockstep" if s.status.lockstep else "realtime"
             if self.heartbeat_s > 0:
@@ -363,9 +372,10 @@ class CanBackend(IoBackend):
         if self._hb_thread is not None:
             self._hb_thread.join(timeout=1.0)
         session = self._session
-        with contextlib.suppress(Exception):
-            self._send(session.zero_command(), bus)
-            self._send(session.heartbeat(p.HeartbeatState.STOPPING), bus)
+        if self._claimed:
+            with contextlib.suppress(Exception):
+                self._send(session.zero_command(), bus)
+                self._send(session.heartbeat(p.HeartbeatState.STOPPING), bus)
         if self._own_bus:
             try:
                 bus.shutdown()
@@ -386,14 +396,19 @@ class CanBackend(IoBackend):
         self.counts["tx_frames"] += 1
 
     def request_sample(self, step_s: float) -> None:
+        if not self.claim:
+            raise BackendError("a monitor backend (claim=False) does not command the rig")
         self._ready = None
         self._send(self._session.request(step_s))
 
     def write_da(self, volts: np.ndarray) -> None:
+        if not self.claim:
+            raise BackendError("a monitor backend (claim=False) does not command the rig")
         self._send(self._session.da_command(volts))
 
     def zero_outputs(self) -> None:
-        self._send(self._session.zero_command())
+        if self.claim:  # a monitor holds no lease: the rig would refuse (and count) it
+            self._send(self._session.zero_command())
 
     # --- receiving ------------------------------------------------------------------------------
     def _pump(self, timeout_s: float) -> None:
