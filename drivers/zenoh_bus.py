@@ -30,6 +30,46 @@ Session settings (zenoh >= 1.0 configuration keys):
   zenoh's tx thread with 2 batches (with ``DROP``: lost it when that thread was not scheduled
   within 1 ms), ~3 us with 16.
 
+Across machines (zenoh's own TLS, logins and access control; README "Zenoh across machines").
+The defaults above keep every node on loopback; a rig reached over a network listens on a
+``tls/<addr>:<port>`` endpoint and the loop connects to it::
+
+    rig  = can.Bus(interface="zenoh", channel="rig1", node="rig1-rig",
+                   listen="tls/0.0.0.0:7447", tls_root_ca="ca.pem",
+                   tls_cert="rig.pem", tls_key="rig.key",
+                   acl_node="loop1", acl_cert_common_names="loop1.lab")
+    loop = can.Bus(interface="zenoh", channel="rig1", node="loop1",
+                   connect="tls/rig.lab:7447", tls_root_ca="ca.pem",
+                   tls_cert="loop1.pem", tls_key="loop1.key")
+
+- ``tls_root_ca``, ``tls_cert``, ``tls_key`` (PEM files; the key unencrypted) fill
+  ``transport/link/tls`` (``root_ca_certificate``, ``listen_``/``connect_certificate`` and
+  ``_private_key``); ``tls_mtls`` (``enable_mtls``) is on whenever a certificate is given, so
+  each side must show a certificate of the CA; ``tls_verify_name`` (``verify_name_on_connect``,
+  zenoh's default on) checks that the rig's certificate names the host in ``connect``.
+- ``user``/``password`` (``transport/auth/usrpwd``) log this node in; ``auth_dictionary`` (a
+  file of ``user:password`` lines) is what a node accepts. Without TLS the frames themselves
+  still travel in clear.
+- ``acl_node`` + ``acl_cert_common_names`` and/or ``acl_usernames`` enable zenoh's
+  ``access_control`` (:func:`access_control_for`): default deny, and only the subject with that
+  certificate common name (needs mTLS) or login may ``put`` on ``rig/<channel>/can/<acl_node>``,
+  declare its liveliness token and subscriptions, and be sent this node's frames. Any other
+  peer's frames are dropped by zenoh before they reach the subscriber, even on the trusted
+  node's key; it is told of no subscription and sent nothing. ``access_control`` takes a whole
+  hand-written section instead (mapping, JSON5 text or file).
+- ``zenoh_config`` (or ``config_file``) is a zenoh JSON5 configuration file applied first;
+  ``settings`` (key path -> value) over it; then the keywords above, then the session settings.
+- With TLS configured a node opens no plain ``tcp/127.0.0.1:0`` listener unless ``listen``
+  names one. Options that cannot work raise ``ValueError`` before zenoh starts: a ``tls/``
+  endpoint without the needed certificate, key or CA; certificates but no ``tls/`` endpoint;
+  a missing or non-PEM file; an ACL on common names without mTLS or on user names without
+  ``auth_dictionary``; a user without a password.
+
+Zenoh enforces the ACL on the node that has it, on each link: a node without an ACL that others
+can connect to forwards for its clients. So the loop connects and listens on nothing (the
+default with TLS), or has an ACL of its own (``acl_node=<the rig's node>``, the rig's common
+name).
+
 Delivery is CAN-like: lossless and in order. The publisher uses ``CongestionControl.BLOCK`` (a
 full zenoh tx queue delays ``send`` instead of dropping the frame; zenoh's ``DROP`` lost frames
 whenever its tx thread was not scheduled within 1 ms on a loaded machine), ``express=True`` (no
@@ -55,7 +95,10 @@ a refusal is logged once).
 
 Liveliness: each bus declares the token ``rig/<channel>/alive/<node>`` and watches
 ``rig/<channel>/alive/*`` (with history), so :attr:`ZenohBus.peers` lists the live peers and
-:attr:`ZenohBus.peers_lost` counts peers that went away.
+:attr:`ZenohBus.peers_lost` counts peers that went away. Below that, :attr:`ZenohBus.linked_peers`
+lists the zenoh ids this session has an open link with (a peer that passed TLS and login checks,
+whatever the ACL then lets through), and :attr:`ZenohBus.has_subscribers` says whether zenoh
+knows a subscriber on another node for this bus's frames (never, while an ACL keeps it out).
 
 Shutdown never hangs: :meth:`ZenohBus.shutdown` undeclares the subscribers, the token and the
 publisher before ``session.close()`` (known zenoh-python hangs when a session is closed with live
@@ -73,7 +116,7 @@ import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import can
@@ -180,6 +223,209 @@ def _chunk(name: str, value: str) -> str:
     return value
 
 
+#: zenoh 1.x TLS settings (``transport/link/tls/...``): the node's own certificate and key are
+#: used both for listening (server side) and for connecting (client side, mTLS)
+_TLS = "transport/link/tls"
+_TLS_FILES = {  # zenoh key -> (what the file holds, the keyword that sets it)
+    "root_ca_certificate": ("certificate", "tls_root_ca"),
+    "listen_certificate": ("certificate", "tls_cert"),
+    "connect_certificate": ("certificate", "tls_cert"),
+    "listen_private_key": ("private key", "tls_key"),
+    "connect_private_key": ("private key", "tls_key"),
+}
+_SECURE_PROTOCOLS = ("tls/", "quic/")
+
+#: what :func:`access_control_for` lets the one trusted peer and this node exchange on the rig's
+#: ``can/*`` and ``alive/*`` keys, besides frames and liveliness tokens: subscriptions and the
+#: liveliness history query and its replies
+_ACL_INTEREST = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "reply")
+
+
+def _strings(name: str, value: str | Sequence[str] | None) -> list[str]:
+    """``"a,b"`` or ``["a", "b"]`` -> ``["a", "b"]``; ``ValueError`` on an empty entry."""
+    out = _endpoints(value) or []
+    for v in out:
+        if not v or v != v.strip():
+            raise ValueError(f"{name} = {value!r}: empty or padded entry {v!r}")
+    return out
+
+
+def _path(option: str, value: str) -> str:
+    """``value`` (``~`` expanded) as an absolute path; ``ValueError`` if it is not a file."""
+    path = os.path.abspath(os.path.expanduser(str(value)))
+    if not os.path.isfile(path):
+        raise ValueError(f"{option} = {value!r}: no such file")
+    return path
+
+
+def _check_pem(option: str, path: str, kind: str) -> None:
+    """``ValueError`` unless ``path`` is a readable PEM file holding a ``kind`` (certificate or
+    unencrypted private key, the forms zenoh's TLS link loads)."""
+    try:
+        with open(path, encoding="ascii", errors="replace") as f:
+            text = f.read(1 << 20)
+    except OSError as exc:
+        raise ValueError(f"{option} = {path!r}: cannot read it ({exc.strerror or exc})") from exc
+    if kind == "certificate":
+        ok = "-----BEGIN CERTIFICATE-----" in text
+    else:
+        if "ENCRYPTED PRIVATE KEY" in text or "Proc-Type: 4,ENCRYPTED" in text:
+            raise ValueError(f"{option} = {path!r}: an encrypted key (zenoh needs it unencrypted)")
+        ok = re.search(r"-----BEGIN (RSA |EC )?PRIVATE KEY-----", text) is not None
+    if not ok:
+        raise ValueError(f"{option} = {path!r} is not a PEM {kind} file")
+
+
+def _get(cfg: Any, key: str) -> Any:
+    return json.loads(cfg.get_json(key))
+
+
+def _insert(cfg: Any, key: str, value: Any, what: str | None = None, secret: bool = False) -> None:
+    """``cfg[key] = value`` (JSON-able); ``ValueError`` naming ``what`` (and the value unless
+    ``secret``) if zenoh refuses it."""
+    try:
+        cfg.insert_json5(key, value if isinstance(value, _Json5) else json.dumps(value))
+    except Exception as exc:  # zenoh.ZError: unknown key, wrong type, bad value
+        shown = "(hidden)" if secret else repr(value)
+        raise ValueError(f"{what or key} = {shown}: zenoh refused it ({exc})") from exc
+
+
+class _Json5(str):
+    """A JSON5 text given as is to ``insert_json5``."""
+
+
+def _mode_endpoints(value: Any, mode: str) -> list[str]:
+    """``listen/endpoints`` or ``connect/endpoints``: a list, or a per-mode map of lists."""
+    if isinstance(value, dict):
+        value = value.get(mode) or []
+    return [str(v) for v in value or []]
+
+
+def access_control_for(
+    channel: str,
+    node: str,
+    *,
+    cert_common_names: str | Sequence[str] | None = None,
+    usernames: str | Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """The ``access_control`` section that lets one authenticated peer, and nobody else, put
+    frames on this node's rig: ``put`` arrives from it only on ``rig/<channel>/can/<node>``.
+
+    The peer is the subject whose TLS certificate common name is one of ``cert_common_names``
+    and/or (both given: and) whose user/password login is one of ``usernames``. Everything else
+    is denied (``default_permission: "deny"``), for every other peer on every key: its frames,
+    liveliness tokens and subscriptions are dropped, and it is sent nothing. The trusted peer
+    may also declare its liveliness token ``rig/<channel>/alive/<node>``, subscribe to
+    ``rig/<channel>/can/*`` and ``rig/<channel>/alive/*``, and is sent this node's frames and
+    liveliness.
+    """
+    channel = _chunk("channel", channel)
+    node = _chunk("acl_node", node)
+    cns = _strings("acl_cert_common_names", cert_common_names)
+    users = _strings("acl_usernames", usernames)
+    if not cns and not users:
+        raise ValueError(
+            f"acl_node = {node!r} needs the peer's identity: acl_cert_common_names (mTLS) "
+            "and/or acl_usernames (user/password login); without one anybody would pass"
+        )
+    can_keys, alive_keys = f"rig/{channel}/can/*", f"rig/{channel}/alive/*"
+
+    def rule(rule_id: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> dict:
+        return {
+            "id": rule_id,
+            "permission": "allow",
+            "flows": [flow],
+            "messages": list(messages),
+            "key_exprs": list(keys),
+        }
+
+    rules = [
+        rule("frames_in", "ingress", ["put"], [f"rig/{channel}/can/{node}"]),
+        rule("token_in", "ingress", ["liveliness_token"], [f"rig/{channel}/alive/{node}"]),
+        rule("interest_in", "ingress", _ACL_INTEREST, [can_keys, alive_keys]),
+        rule("frames_out", "egress", ["put"], [can_keys]),
+        rule("token_out", "egress", ["liveliness_token"], [alive_keys]),
+        rule("interest_out", "egress", _ACL_INTEREST, [can_keys, alive_keys]),
+    ]
+    subject: dict[str, Any] = {"id": node}
+    if cns:
+        subject["cert_common_names"] = cns
+    if users:
+        subject["usernames"] = users
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": [subject],
+        "policies": [{"rules": [r["id"] for r in rules], "subjects": [node]}],
+    }
+
+
+def _access_control_json5(value: Mapping[str, Any] | str) -> Any:
+    """``access_control`` given as a mapping, a JSON5 text or the path of a JSON5 file."""
+    if isinstance(value, Mapping):
+        return dict(value)
+    text = str(value).strip()
+    if not text.startswith("{"):
+        path = _path("access_control", text)
+        try:
+            with open(path, encoding="utf-8") as f:
+                text = f.read()
+        except OSError as exc:
+            raise ValueError(f"access_control = {value!r}: cannot read it ({exc})") from exc
+    return _Json5(text)
+
+
+def _check_security(cfg: Any) -> None:
+    """Refuse a session config whose TLS, login or ACL settings cannot do what they promise."""
+    mode = _get(cfg, "mode") or "peer"
+    listen = _mode_endpoints(_get(cfg, "listen/endpoints"), mode)
+    connect = _mode_endpoints(_get(cfg, "connect/endpoints"), mode)
+    tls_listen = [e for e in listen if e.startswith(_SECURE_PROTOCOLS)]
+    tls_connect = [e for e in connect if e.startswith(_SECURE_PROTOCOLS)]
+    tls = {k: _get(cfg, f"{_TLS}/{k}") for k in (*_TLS_FILES, "enable_mtls")}
+    for key, (kind, keyword) in _TLS_FILES.items():
+        if tls[key]:
+            _check_pem(f"{keyword} ({_TLS}/{key})", str(tls[key]), kind)
+    if any(tls[k] for k in _TLS_FILES) and not (tls_listen or tls_connect):
+        raise ValueError(
+            "TLS certificates are configured but no endpoint is tls/... (or quic/...): every "
+            f"link would be plain TCP (listen {listen}, connect {connect})"
+        )
+    if tls_listen and not (tls["listen_certificate"] and tls["listen_private_key"]):
+        raise ValueError(f"listening on {tls_listen} needs tls_cert and tls_key (own cert, key)")
+    if tls_connect and not tls["root_ca_certificate"]:
+        raise ValueError(f"connecting to {tls_connect} needs tls_root_ca (the CA of the peers)")
+    if tls["enable_mtls"]:
+        if tls_listen and not tls["root_ca_certificate"]:
+            raise ValueError("mTLS needs tls_root_ca to verify the certificates of the peers")
+        if tls_connect and not (tls["connect_certificate"] and tls["connect_private_key"]):
+            raise ValueError(f"mTLS to {tls_connect} needs tls_cert and tls_key (own cert, key)")
+    usrpwd = _get(cfg, "transport/auth/usrpwd")
+    if bool(usrpwd.get("user")) != bool(usrpwd.get("password")):
+        raise ValueError("user/password login needs both user and password")
+    if usrpwd.get("dictionary_file"):
+        _path("auth_dictionary", usrpwd["dictionary_file"])
+    acl = _get(cfg, "access_control")
+    if not acl.get("enabled"):
+        return
+    subjects = acl.get("subjects") or []
+    if any(s.get("cert_common_names") for s in subjects):
+        if not (tls_listen or tls_connect):
+            raise ValueError(
+                "access_control names cert_common_names but no link is tls/...: no peer has one"
+            )
+        if tls_listen and not tls["enable_mtls"]:
+            raise ValueError(
+                "access_control names cert_common_names: a peer that connects to this node "
+                "shows its certificate only with mTLS (tls_mtls=True, tls_root_ca)"
+            )
+    if any(s.get("usernames") for s in subjects) and not usrpwd.get("dictionary_file"):
+        raise ValueError(
+            "access_control names usernames: this node checks logins only with auth_dictionary"
+        )
+
+
 def make_config(
     *,
     connect: Sequence[str] | None = None,
@@ -191,15 +437,49 @@ def make_config(
     tx_queue: int = 16,
     config_file: str | None = None,
     config_json5: str | None = None,
-):
+    settings: Mapping[str, Any] | None = None,
+    tls_root_ca: str | None = None,
+    tls_cert: str | None = None,
+    tls_key: str | None = None,
+    tls_mtls: bool | None = None,
+    tls_verify_name: bool | None = None,
+    user: str | None = None,
+    password: str | None = None,
+    auth_dictionary: str | None = None,
+    access_control: Mapping[str, Any] | str | None = None,
+) -> Any:
     """A ``zenoh.Config`` with explicit endpoints, scouting and lease (see the module docstring).
 
-    ``config_file`` / ``config_json5`` are applied first; the explicit arguments override them.
+    Applied in this order, a later one winning: ``config_file`` or ``config_json5`` (a whole
+    zenoh JSON5 configuration), ``settings`` (zenoh key path -> JSON value, e.g.
+    ``{"transport/link/tx/lease": 1000}``), the TLS/login/ACL keywords, then the session
+    keywords. ``connect=None`` keeps the file's ``connect`` endpoints; ``listen=None`` keeps the
+    file's ``listen`` endpoints, else is ``tcp/127.0.0.1:0`` (none in ``client`` mode or when TLS
+    is configured: no plain-TCP way in). Security keywords (``ValueError`` when they cannot work,
+    e.g. a ``tls/`` endpoint without a certificate, a missing or non-PEM file):
+
+    - ``tls_root_ca``: PEM file of the CA that signed the peers' certificates;
+    - ``tls_cert``, ``tls_key``: this node's PEM certificate and unencrypted private key, for
+      both listening and connecting;
+    - ``tls_mtls``: mutual TLS, each side checks the other's certificate (default: on when
+      ``tls_cert`` is given);
+    - ``tls_verify_name``: check that the certificate of a peer we connect to names the host of
+      the endpoint (default zenoh's: on);
+    - ``user``, ``password``: this node's user/password login; ``auth_dictionary``: file of
+      ``user:password`` lines that this node accepts;
+    - ``access_control``: zenoh's ``access_control`` section as a mapping, JSON5 text or JSON5
+      file (e.g. from :func:`access_control_for`).
     """
     import zenoh
 
+    if config_file and config_json5:
+        raise ValueError("give config_file or config_json5, not both")
     if config_file:
-        cfg = zenoh.Config.from_file(str(config_file))
+        path = _path("config_file", config_file)
+        try:
+            cfg = zenoh.Config.from_file(path)
+        except Exception as exc:  # zenoh.ZError: JSON5 syntax, unknown key, bad value
+            raise ValueError(f"zenoh config file {config_file!r} refused: {exc}") from exc
     elif config_json5:
         cfg = zenoh.Config.from_json5(config_json5)
     else:
@@ -212,15 +492,46 @@ def make_config(
         raise ValueError(f"keep_alive = {keep_alive!r} must satisfy 1 <= keep_alive <= 100")
     if not (1 <= int(tx_queue) <= 16):
         raise ValueError(f"tx_queue = {tx_queue!r} must satisfy 1 <= tx_queue <= 16 (batches)")
-    cfg.insert_json5("mode", json.dumps(mode))
-    cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
-    if listen is None:
-        listen = [] if mode == "client" else ["tcp/127.0.0.1:0"]
-    cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
-    cfg.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms)))
-    cfg.insert_json5("transport/link/tx/keep_alive", json.dumps(int(keep_alive)))
-    cfg.insert_json5("transport/link/tx/queue/size/real_time", json.dumps(int(tx_queue)))
+    for key, value in (settings or {}).items():
+        _insert(cfg, str(key), value)
+    if tls_root_ca is not None:
+        _insert(cfg, f"{_TLS}/root_ca_certificate", _path("tls_root_ca", tls_root_ca))
+    if (tls_cert is None) != (tls_key is None):
+        raise ValueError("tls_cert and tls_key go together (this node's certificate and key)")
+    if tls_cert is not None and tls_key is not None:
+        cert, key = _path("tls_cert", tls_cert), _path("tls_key", tls_key)
+        for side in ("listen", "connect"):
+            _insert(cfg, f"{_TLS}/{side}_certificate", cert)
+            _insert(cfg, f"{_TLS}/{side}_private_key", key)
+    if tls_mtls is None and tls_cert is not None:
+        tls_mtls = True
+    if tls_mtls is not None:
+        _insert(cfg, f"{_TLS}/enable_mtls", bool(tls_mtls))
+    if tls_verify_name is not None:
+        _insert(cfg, f"{_TLS}/verify_name_on_connect", bool(tls_verify_name))
+    if user is not None:
+        _insert(cfg, "transport/auth/usrpwd/user", str(user))
+    if password is not None:
+        _insert(cfg, "transport/auth/usrpwd/password", str(password), "password", secret=True)
+    if auth_dictionary is not None:
+        path = _path("auth_dictionary", auth_dictionary)
+        _insert(cfg, "transport/auth/usrpwd/dictionary_file", path)
+    if access_control is not None:
+        _insert(cfg, "access_control", _access_control_json5(access_control), "access_control")
+    _insert(cfg, "mode", mode)
+    if connect is not None:
+        _insert(cfg, "connect/endpoints", list(connect))
+    default_listen = _get(zenoh.Config(), "listen/endpoints")
+    if listen is None and _get(cfg, "listen/endpoints") == default_listen:
+        tls_on = any(_get(cfg, f"{_TLS}/{k}") for k in _TLS_FILES)
+        listen = [] if mode == "client" or tls_on else ["tcp/127.0.0.1:0"]
+    if listen is not None:
+        _insert(cfg, "listen/endpoints", list(listen))
+    _insert(cfg, "scouting/multicast/enabled", bool(multicast_scouting))
+    _insert(cfg, "transport/link/tx/lease", int(lease_ms))
+    _insert(cfg, "transport/link/tx/keep_alive", int(keep_alive))
+    _insert(cfg, "transport/link/tx/queue/size/real_time", int(tx_queue))
+    _check_security(cfg)
     return cfg
 
 
@@ -257,7 +568,26 @@ class ZenohBus(can.BusABC):
     :param lease_ms: transport lease [ms]; a silent peer is dropped after it (default 1000).
     :param keep_alive: keep-alive messages per lease (default 4).
     :param tx_queue: zenoh tx queue of the REAL_TIME priority, in batches (1..16, default 16).
-    :param config_file: a zenoh JSON5 config file applied before the explicit settings.
+    :param config_file: a zenoh JSON5 config file applied before the explicit settings
+        (``zenoh_config`` is the same: ``load_backend("can", ...)`` keeps ``config_file`` for the
+        python-can config file).
+    :param settings: zenoh config key path -> JSON value, applied over the file.
+    :param tls_root_ca: PEM file of the CA that signed the peers' certificates (``tls/`` links).
+    :param tls_cert: this node's PEM certificate (its common name is its ACL identity).
+    :param tls_key: this node's unencrypted PEM private key.
+    :param tls_mtls: mutual TLS (default on when ``tls_cert`` is given).
+    :param tls_verify_name: check that the server certificate names the endpoint's host (zenoh's
+        default: on).
+    :param user: this node's user name for zenoh's user/password login.
+    :param password: its password.
+    :param auth_dictionary: file of ``user:password`` lines this node accepts as logins.
+    :param access_control: zenoh's ``access_control`` section (mapping, JSON5 text or file).
+    :param acl_node: let only this peer node publish frames here (``rig/<channel>/can/<acl_node>``)
+        and talk to this node at all: the peer whose certificate common name is in
+        ``acl_cert_common_names`` and/or whose login is in ``acl_usernames``
+        (:func:`access_control_for`).
+    :param acl_cert_common_names: ``"a,b"`` or a list: the trusted peer's certificate CN(s).
+    :param acl_usernames: ``"a,b"`` or a list: the trusted peer's login name(s).
     :param receive_own_messages: also receive the frames this bus sends.
     :param close_timeout: seconds :meth:`shutdown` waits for zenoh to close (default 2).
     :param follow_reader_priority: give zenoh's delivery threads the scheduling policy/priority of
@@ -277,6 +607,20 @@ class ZenohBus(can.BusABC):
         tx_queue: int | str = 16,
         config_file: str | None = None,
         config_json5: str | None = None,
+        zenoh_config: str | None = None,
+        settings: Mapping[str, Any] | None = None,
+        tls_root_ca: str | None = None,
+        tls_cert: str | None = None,
+        tls_key: str | None = None,
+        tls_mtls: bool | str | None = None,
+        tls_verify_name: bool | str | None = None,
+        user: str | None = None,
+        password: str | None = None,
+        auth_dictionary: str | None = None,
+        access_control: Mapping[str, Any] | str | None = None,
+        acl_node: str | None = None,
+        acl_cert_common_names: str | Sequence[str] | None = None,
+        acl_usernames: str | Sequence[str] | None = None,
         receive_own_messages: bool | str = False,
         close_timeout: float | str = 2.0,
         follow_reader_priority: bool | str = True,
@@ -305,6 +649,19 @@ class ZenohBus(can.BusABC):
         )
         self._sched_warned = False
         threads_before = _task_ids() if self._follow else set()
+        if config_file and zenoh_config:
+            raise ValueError("give config_file or zenoh_config (the same thing), not both")
+        if acl_node is not None:
+            if access_control is not None:
+                raise ValueError("give access_control or acl_node (which builds one), not both")
+            access_control = access_control_for(
+                self.rig_id,
+                str(acl_node),
+                cert_common_names=acl_cert_common_names,
+                usernames=acl_usernames,
+            )
+        elif acl_cert_common_names or acl_usernames:
+            raise ValueError("acl_cert_common_names/acl_usernames need acl_node (the peer's node)")
         cfg = make_config(
             connect=_endpoints(connect),
             listen=_endpoints(listen),
@@ -313,15 +670,26 @@ class ZenohBus(can.BusABC):
             lease_ms=int(lease_ms),
             keep_alive=int(keep_alive),
             tx_queue=int(tx_queue),
-            config_file=config_file,
+            config_file=config_file or zenoh_config,
             config_json5=config_json5,
+            settings=settings,
+            tls_root_ca=tls_root_ca,
+            tls_cert=tls_cert,
+            tls_key=tls_key,
+            tls_mtls=None if tls_mtls is None else _as_bool(tls_mtls),
+            tls_verify_name=None if tls_verify_name is None else _as_bool(tls_verify_name),
+            user=user,
+            password=password,
+            auth_dictionary=auth_dictionary,
+            access_control=access_control,
         )
         try:
             self._session = zenoh.open(cfg)
         except Exception as exc:  # zenoh.ZError: bad endpoint, port in use, ...
             raise can.CanInitializationError(f"zenoh session failed to open: {exc}") from exc
         try:
-            self.node = _chunk("node", node or str(self._session.info.zid()))
+            self.zid = str(self._session.info.zid())
+            self.node = _chunk("node", node or self.zid)
             base = f"rig/{self.rig_id}"
             self.frame_key = f"{base}/can/{self.node}"
             self.alive_key = f"{base}/alive/{self.node}"
@@ -341,6 +709,7 @@ class ZenohBus(can.BusABC):
                 express=True,
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 priority=zenoh.Priority.REAL_TIME,
+                allowed_destination=origin,  # REMOTE: own frames are not routed back to us
             )
             self._entities.append(self._pub)
         except BaseException:
@@ -390,6 +759,31 @@ class ZenohBus(can.BusABC):
         """Nodes whose liveliness token is alive on this rig id (not including this node)."""
         with self._lock:
             return frozenset(self._peers)
+
+    @property
+    def linked_peers(self) -> frozenset[str]:
+        """Zenoh ids of the sessions this one has an open link (transport) with: a peer that
+        passed TLS and login checks shows here even if access control lets nothing through."""
+        session = self._session
+        if session is None:
+            return frozenset()
+        try:
+            return frozenset(
+                str(z) for z in (*session.info.peers_zid(), *session.info.routers_zid())
+            )
+        except Exception:  # closing
+            return frozenset()
+
+    @property
+    def has_subscribers(self) -> bool:
+        """True when zenoh knows a subscriber on another node for this bus's frames, so a
+        :meth:`send` now is delivered somewhere; False while no peer listens, or while a peer's
+        access control keeps this node out (it declares nothing to us). With
+        ``receive_own_messages=True`` this bus's own subscriber counts too."""
+        try:
+            return bool(self._pub.matching_status.matching)
+        except Exception:  # shut down
+            return False
 
     def wait_for_peer(self, timeout: float = 5.0, node: str | None = None) -> bool:
         """Block until a peer (or the named ``node``) is alive; ``False`` after ``timeout`` [s]."""
