@@ -73,6 +73,7 @@ from __future__ import annotations
 
 import contextlib
 import heapq
+import json
 import logging
 import math
 import time
@@ -251,6 +252,15 @@ class RigServer:
             self.lease.refused,
             f": {refusals}" if refusals else "",
         )
+        summary = {
+            **{k: int(v) for k, v in self.counts.items()},
+            "rx_errors": self.rig.rx_errors,
+            "refused": self.lease.refused,
+            "refusals": {k: int(v) for k, v in self.lease.refusals.items()},
+            "errors": {k: int(v) for k, v in self.errors.items()},
+            "lease_grants": self.lease.grants,
+        }
+        log.info("final counts %s", json.dumps(summary, sort_keys=True))
 
     # -- clock ---------------------------------------------------------------------------------
     def _catch_up(self, t: float) -> None:
@@ -490,6 +500,7 @@ class RigServer:
             )
         else:
             self.counts["maintenance"] += 1
+            self.counts[f"maint_op_{req.op}"] += 1
         if not math.isfinite(value) or abs(value) > 3.4e38:
             status, value = int(p.MaintStatus.FAILED), 0.0
         self._send(p.MaintenanceReply(req.op, req.index, status, value, req.tag))

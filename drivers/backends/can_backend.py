@@ -420,7 +420,9 @@ class CanBackend(IoBackend):
             return
         if msg is None:
             return
-        rx_ns = time.perf_counter_ns()
+        self._dispatch(msg, time.perf_counter_ns())
+
+    def _dispatch(self, msg: can.Message, rx_ns: int) -> None:
         self.counts["rx_frames"] += 1
         try:
             frame = p.decode(msg)
@@ -442,6 +444,20 @@ class CanBackend(IoBackend):
         else:  # SampleRequest, DaCommand, loop heartbeat, MaintenanceRequest: loop->rig direction
             self.counts["echoes"] += 1
 
+    def _drain(self, limit: int = 100_000) -> None:
+        """Handle every frame already waiting: a backlog (a tool that did not read while the bus
+        was busy) would otherwise fill the socket buffer and drop the reply it waits for."""
+        bus = self.bus
+        for _ in range(limit):
+            try:
+                msg = bus.recv(0.0)
+            except (can.CanError, OSError, ValueError):
+                self.counts["carrier_errors"] += 1
+                continue
+            if msg is None:
+                return
+            self._dispatch(msg, time.perf_counter_ns())
+
     def read_sample(self, timeout_s: float) -> AdSample | None:
         deadline = time.perf_counter() + max(0.0, timeout_s)
         while self._ready is None:
@@ -460,6 +476,7 @@ class CanBackend(IoBackend):
         unanswered within ``maintenance_timeout_s``."""
         labelled = maintenance_requests(op, **kwargs)
         replies = []
+        self._drain()
         for _, req in labelled:
             self._tag = self._tag % 15 + 1
             tag = self._tag
