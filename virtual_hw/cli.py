@@ -7,11 +7,16 @@ Examples::
                --can-port 43117 --mode realtime --seed 1
     virtual-hw --transport zenoh --endpoint tcp/127.0.0.1:7447 --rig-id rig1 --mode lockstep
     virtual-hw --config badly_calibrated.toml --watchdog-ms 100
+    virtual-hw --transport zenoh --endpoint tls/0.0.0.0:7447 --rig-id rig1 \\
+               --zenoh-tls-ca ca.pem --zenoh-tls-cert rig.pem --zenoh-tls-key rig.key \\
+               --zenoh-allow-loop loop1 --zenoh-allow-cn loop1.lab
 
 The loop then talks to it with ``load_backend("can", interface="udp_multicast",
 channel="239.74.163.7", port=43117)`` or ``load_backend("can", interface="zenoh", channel="rig1",
-connect="tcp/127.0.0.1:7447")``. Logs go to stderr. SIGTERM or SIGINT: outputs to 0 V, exit 0.
-Exit status 2 on a bad configuration or a bus that cannot be opened.
+connect="tcp/127.0.0.1:7447")`` (with TLS: ``connect="tls/<rig host>:7447", node="loop1",
+tls_root_ca=..., tls_cert=..., tls_key=...``, see README "Zenoh across machines"). Logs go to
+stderr. SIGTERM or SIGINT: outputs to 0 V, exit 0. Exit status 2 on a bad configuration or a bus
+that cannot be opened (a --zenoh-* option that cannot work included).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from typing import Any
 
 from drivers.host.signals import SignalThread
 
-__all__ = ["build_parser", "main", "open_bus"]
+__all__ = ["build_parser", "main", "open_bus", "zenoh_security"]
 
 log = logging.getLogger("virtual_hw")
 
@@ -81,6 +86,58 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="ENDPOINT",
         help="zenoh endpoint to connect to as well (repeatable; default none)",
+    )
+    zs = ap.add_argument_group(
+        "zenoh security",
+        "TLS/mTLS, logins and access control for a rig reached from other machines "
+        "(--endpoint tls/<addr>:<port>); see README 'Zenoh across machines'",
+    )
+    zs.add_argument(
+        "--zenoh-config",
+        default=None,
+        metavar="FILE",
+        help="zenoh JSON5 configuration applied first (any zenoh key: transport/link/tls, "
+        "transport/auth, access_control, ...); the rig's own settings and these flags win",
+    )
+    zs.add_argument("--zenoh-tls-ca", default=None, metavar="FILE", help="PEM CA certificate")
+    zs.add_argument(
+        "--zenoh-tls-cert", default=None, metavar="FILE", help="the rig's PEM certificate"
+    )
+    zs.add_argument(
+        "--zenoh-tls-key", default=None, metavar="FILE", help="the rig's PEM private key"
+    )
+    zs.add_argument(
+        "--zenoh-mtls",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="mutual TLS: peers must show a certificate of the CA (default: on with a cert)",
+    )
+    zs.add_argument(
+        "--zenoh-auth-dictionary",
+        default=None,
+        metavar="FILE",
+        help="user/password logins the rig accepts, one user:password per line",
+    )
+    zs.add_argument(
+        "--zenoh-allow-loop",
+        default=None,
+        metavar="NODE",
+        help="access control: only the loop node NODE may put frames on rig/<id>/can/NODE, and "
+        "nobody else may talk to the rig; NODE is identified by --zenoh-allow-cn/-user",
+    )
+    zs.add_argument(
+        "--zenoh-allow-cn",
+        action="append",
+        default=[],
+        metavar="CN",
+        help="certificate common name of the allowed loop (repeatable; needs mTLS)",
+    )
+    zs.add_argument(
+        "--zenoh-allow-user",
+        action="append",
+        default=[],
+        metavar="USER",
+        help="login of the allowed loop (repeatable; needs --zenoh-auth-dictionary)",
     )
     ap.add_argument(
         "--mode",
@@ -197,10 +254,33 @@ ZENOH_TX_JSON5 = (
     "{transport: {link: {tx: {queue: {size: {real_time: 8}, "
     "congestion_control: {drop: {wait_before_drop: 20000}}}}}}}"
 )
+#: the same as zenoh config key paths (``ZenohBus(settings=...)``), applied over --zenoh-config
+ZENOH_TX_SETTINGS: dict[str, Any] = {
+    "transport/link/tx/queue/size/real_time": 8,
+    "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 20000,
+}
+
+
+def zenoh_security(args: argparse.Namespace) -> dict[str, Any]:
+    """``ZenohBus`` keywords from the ``--zenoh-*`` security flags (only those given)."""
+    names = {
+        "zenoh_config": args.zenoh_config,
+        "tls_root_ca": args.zenoh_tls_ca,
+        "tls_cert": args.zenoh_tls_cert,
+        "tls_key": args.zenoh_tls_key,
+        "tls_mtls": args.zenoh_mtls,
+        "auth_dictionary": args.zenoh_auth_dictionary,
+        "acl_node": args.zenoh_allow_loop,
+        "acl_cert_common_names": list(args.zenoh_allow_cn) or None,
+        "acl_usernames": list(args.zenoh_allow_user) or None,
+    }
+    return {k: v for k, v in names.items() if v is not None}
 
 
 def open_bus(args: argparse.Namespace, rig_id: str):
-    """The python-can bus the rig serves on (``interface="zenoh"`` for the Zenoh transport)."""
+    """The python-can bus the rig serves on (``interface="zenoh"`` for the Zenoh transport, with
+    the ``--zenoh-*`` TLS, login and access-control settings; ``ValueError`` when they cannot
+    work)."""
     import can
 
     if args.transport == "zenoh":
@@ -210,7 +290,8 @@ def open_bus(args: argparse.Namespace, rig_id: str):
             "listen": args.endpoint,
             "node": f"{rig_id}-rig",
             "close_timeout": 0.8,
-            "config_json5": ZENOH_TX_JSON5,
+            "settings": ZENOH_TX_SETTINGS,
+            **zenoh_security(args),
         }
         if args.connect:
             kwargs["connect"] = list(args.connect)
