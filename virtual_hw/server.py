@@ -147,6 +147,8 @@ class RigServer:
         #: a frame this late [s] means this process was stalled: read the backlog at once
         self.stall_s = 2.0 * idle_s
         self._carrier_errors_in_row = 0
+        #: the last sample pair sent (counter, AD_SAMPLE data, SAMPLE_META data), for a repeat
+        self._last_reply: tuple[int, bytes, bytes] | None = None
         self.lease = lease if lease is not None else Lease(rig.config.lease.timeout_s)
         self._logged_refused = 0
         self._last_refused_log = 0.0
@@ -405,6 +407,13 @@ class RigServer:
         elif self._last_request is not None:
             d = p.counter_delta(req.counter, self._last_request)
             if d == 0:
+                cached = self._last_reply
+                if self.mode == "lockstep" and cached is not None and cached[0] == req.counter:
+                    # the loop asks again for a sample it did not get: the same sample again,
+                    # without advancing (lockstep stays exact however many frames are lost)
+                    self.counts["retransmitted"] += 1
+                    self._reply(bytearray(cached[1]), bytearray(cached[2]))
+                    return
                 self._error("request_repeated", f"repeated SAMPLE_REQUEST counter {req.counter}")
                 return
             if d != 1:
@@ -424,12 +433,8 @@ class RigServer:
         self.counts["samples"] += 1
         self._answered = req.counter
         self._da_done = False
-        faults = rig.faults
-        if faults.drop(rig.frame_rng):
-            self.counts["dropped_samples"] += 1
-            return
-        ad = p.encode(p.AdSampleFrame(req.counter, tuple(int(c) for c in codes)))
-        meta = p.encode(
+        ad = p.encode_payload(p.AdSampleFrame(req.counter, tuple(int(c) for c in codes)))[1]
+        meta = p.encode_payload(
             p.SampleMeta(
                 req.counter,
                 status.flags,
@@ -437,8 +442,22 @@ class RigServer:
                 status.rx_errors % p.META_COUNT_MODULO,
                 status.refused % p.META_COUNT_MODULO,
             )
+        )[1]
+        meta = p.seal_sample_meta(ad, meta)
+        self._last_reply = (req.counter, ad, meta)
+        self._reply(bytearray(ad), bytearray(meta))
+
+    def _reply(self, ad_data: bytearray, meta_data: bytearray) -> None:
+        """Send a sample pair (AD_SAMPLE, SAMPLE_META), through the frame faults."""
+        rig = self.rig
+        faults = rig.faults
+        if faults.drop(rig.frame_rng):
+            self.counts["dropped_samples"] += 1
+            return
+        ad = can.Message(arbitration_id=p.AD_SAMPLE_ID, data=ad_data, is_extended_id=False, dlc=8)
+        meta = can.Message(
+            arbitration_id=p.SAMPLE_META_ID, data=meta_data, is_extended_id=False, dlc=8
         )
-        meta.data = bytearray(p.seal_sample_meta(ad.data, meta.data))
         if faults.corrupt_share:
             pick = int(rig.frame_rng.integers(0, 2))
             target = ad if pick == 0 else meta

@@ -198,6 +198,8 @@ class CanBackend(IoBackend):
     :param maintenance_timeout_s: how long a maintenance request waits for its reply.
     :param heartbeat_s: LOOP_HEARTBEAT period [s] of the heartbeat thread (0 = none).
     :param auth_key_file: message authentication key file (hex), shared with the rig.
+    :param retransmit_s: lockstep: ask again for a sample not answered within this [s] (the
+        rig repeats it without advancing); 0 = never.
     :param claim: take the rig's lease on :meth:`open` (the timing probe). ``False``: a
         monitor that only reads (ping, read_da, read_true) and never commands, so it can watch a
         rig another loop holds; it sends nothing on :meth:`close`.
@@ -222,6 +224,7 @@ class CanBackend(IoBackend):
         heartbeat_s: float = 0.1,
         auth_key_file: str | None = None,
         claim: bool = True,
+        retransmit_s: float = 0.05,
         **bus_kwargs: Any,
     ) -> None:
         # aliases the rig loop's config uses: mode=<timing> (zenoh's own mode is peer/router/
@@ -256,6 +259,8 @@ class CanBackend(IoBackend):
         self._replies: dict[int, p.MaintenanceReply] = {}
         self._tag = 0
         self.claim = bool(claim)
+        self.retransmit_s = float(retransmit_s)
+        self._last_request: can.Message | None = None
         self._claimed = False
         self._hb_thread: threading.Thread | None = None
         self._hb_stop = threading.Event()
@@ -272,6 +277,7 @@ class CanBackend(IoBackend):
             "maint_replies": 0,
             "tx_frames": 0,
             "tx_errors": 0,
+            "retransmits": 0,  # lockstep requests sent again (a reply was lost)
         }
 
     # --- lifecycle ------------------------------------------------------------------------------
@@ -399,7 +405,9 @@ class CanBackend(IoBackend):
         if not self.claim:
             raise BackendError("a monitor backend (claim=False) does not command the rig")
         self._ready = None
-        self._send(self._session.request(step_s))
+        msg = self._session.encode(self._session.request(step_s))
+        self._last_request = msg
+        self._send_msg(msg)
 
     def write_da(self, volts: np.ndarray) -> None:
         if not self.claim:
@@ -459,13 +467,25 @@ class CanBackend(IoBackend):
             self._dispatch(msg, time.perf_counter_ns())
 
     def read_sample(self, timeout_s: float) -> AdSample | None:
-        deadline = time.perf_counter() + max(0.0, timeout_s)
+        """The sample asked for, or None after ``timeout_s``. Lockstep: a reply lost on the way
+        (a dropped frame) is asked for again every ``retransmit_s`` with the same request, which
+        the rig answers with the same sample without advancing: a lost frame costs
+        ``retransmit_s``, not the whole timeout, and the run stays exact."""
+        now = time.perf_counter()
+        deadline = now + max(0.0, timeout_s)
+        retry = self.retransmit_s if self.timing == "lockstep" else 0.0
+        resend_at = now + retry if retry > 0 else deadline
         while self._ready is None:
-            remaining = deadline - time.perf_counter()
+            now = time.perf_counter()
+            remaining = deadline - now
             if remaining <= 0:
                 self._session.timed_out()
                 return None
-            self._pump(remaining)
+            if now >= resend_at and self._last_request is not None:
+                self._send_msg(self._last_request)
+                self.counts["retransmits"] += 1
+                resend_at = now + retry
+            self._pump(min(remaining, max(0.0, resend_at - now)))
         sample, self._ready = self._ready, None
         return sample
 

@@ -65,12 +65,17 @@ def test_lockstep_request_reply_and_counters(setup):
     assert type(ad) is p.AdSampleFrame and type(meta) is p.SampleMeta
     assert ad.counter == meta.counter == 0
     assert meta.lockstep and meta.hw_time_us == 1000 and meta.rx_errors == 0
-    send(server, p.SampleRequest(0, 1000))  # repeated: refused, no advance
-    assert frames(loop) == []
-    assert server.rig.rx_errors == 1 and server.rig.time_s == pytest.approx(1e-3)
+    # repeated (the loop lost the reply and asks again): the same sample, no advance, no error
+    send(server, p.SampleRequest(0, 1000))
+    assert frames(loop) == [ad, meta]
+    assert server.rig.rx_errors == 0 and server.rig.time_s == pytest.approx(1e-3)
+    assert server.counts["retransmitted"] == 1
     send(server, p.SampleRequest(3, 1000))  # jump: counted, but served
     (ad, meta) = frames(loop)
-    assert meta.counter == 3 and meta.rx_errors == 2 and meta.hw_time_us == 2000
+    assert meta.counter == 3 and meta.rx_errors == 1 and meta.hw_time_us == 2000
+    server.mode = "realtime"  # in real time a repeat is an error (the sample would be stale)
+    send(server, p.SampleRequest(3, 1000))
+    assert frames(loop) == [] and server.rig.rx_errors == 2
 
 
 def test_da_must_answer_the_last_sample_once(setup):
