@@ -299,7 +299,10 @@ class FaultsConfig(_Model):
     bit flipped) by the server; delay_ms [ms]: extra delay of every sample reply; stuck_channel:
     AD channel whose code freezes; disconnected_channel: AD channel that reads the rail
     disconnect_rail_v [V]; amplifier_fault: both amplifiers output 0; noise_burst_rms_v [V] and
-    noise_burst_s [s]: amplitude and duration of a noise burst on every AD channel.
+    noise_burst_s [s]: amplitude and duration of a noise burst on every AD channel (noise_burst:
+    one starts with the others); start_s [s]: the rig time at which these faults begin (0: from
+    the start; later: a cable that fails mid-run, for the fault tests: maintenance ops that
+    inject faults are only obeyed from the lease holder).
     """
 
     drop_share: float = 0.0
@@ -311,6 +314,15 @@ class FaultsConfig(_Model):
     amplifier_fault: bool = False
     noise_burst_rms_v: float = 0.5
     noise_burst_s: float = 0.5
+    noise_burst: bool = False
+    start_s: float = 0.0
+
+    @field_validator("start_s")
+    @classmethod
+    def _start(cls, v: float) -> float:
+        if not (math.isfinite(v) and 0 <= v <= 86_400):
+            raise ValueError(f"start_s = {v} must satisfy 0 <= start_s <= 86400 s")
+        return v
 
     @field_validator("drop_share", "corrupt_share")
     @classmethod

@@ -118,8 +118,12 @@ class VirtualRig:
         self.card.disconnect_rail_v = cfg.faults.disconnect_rail_v
         self.watchdog = Watchdog(cfg.watchdog.timeout_ms * 1e-3, h, cfg.watchdog.enabled)
         self.faults = FaultState()
-        self._apply_initial_faults()
         self.step_count = 0
+        #: rig time [s] at which the configured faults begin (None: begun)
+        self._faults_at: float | None = cfg.faults.start_s
+        if cfg.faults.start_s == 0.0:
+            self._faults_at = None
+            self._apply_initial_faults()
         self._target_ns = 0
         self.press_load = 0.0  # bench load on the gauge [N], F1 sign convention
         self.commanded_volts = (0.0, 0.0)  # last accepted DA command [V]
@@ -146,6 +150,8 @@ class VirtualRig:
             self.inject_fault("disconnect", fc.disconnected_channel)
         if fc.amplifier_fault:
             self.inject_fault("amplifier", 1)
+        if fc.noise_burst:
+            self.inject_fault("noise_burst", fc.noise_burst_rms_v)
 
     # -- time ----------------------------------------------------------------------------------
     @property
@@ -259,6 +265,9 @@ class VirtualRig:
 
     def sample(self) -> tuple[np.ndarray, float, RigStatus]:
         """AD codes (5,) of F1, q1, q1_dot, q2, q2_dot now, the rig time [s], and the status."""
+        if self._faults_at is not None and self.time_s >= self._faults_at:
+            self._faults_at = None
+            self._apply_initial_faults()
         f = self.faults
         burst = f.noise_burst_rms_v if f.burst_active(self.step_count) else 0.0
         volts = self.sensors.volts(self.physical(), burst)

@@ -263,3 +263,18 @@ def test_advance_accumulates_fractional_steps():
         rig.advance(0.00004)  # 0.4 step each
     assert rig.step_count == 400
     assert rig.time_s == pytest.approx(0.04)
+
+
+def test_configured_faults_can_begin_mid_run():
+
+    cfg = validate_rig_config(
+        {"faults": {"start_s": 0.1, "amplifier_fault": True, "noise_burst": True}}
+    )
+    rig = VirtualRig(cfg, seed=1)
+    rig.advance(0.05)
+    _, _, st = rig.sample()
+    assert not st.amplifier_fault and not st.fault_injected
+    rig.advance(0.06)
+    _, _, st = rig.sample()
+    assert st.amplifier_fault and st.fault_injected
+    assert rig.faults.burst_active(rig.step_count)
