@@ -80,11 +80,15 @@ class RigFake(IoBackend):
 import contextlib  # noqa: E402
 import json  # noqa: E402
 import os  # noqa: E402
+import shutil  # noqa: E402
 import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import threading  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+from mcap.reader import make_reader  # noqa: E402
 
 from drivers.host.ports import free_tcp_endpoint  # noqa: E402
 from drivers.host.processes import stop_process  # noqa: E402
@@ -231,3 +235,42 @@ def read_json(path: Path) -> dict:
 def kill_pid(pid: int, sig: int = signal.SIGKILL) -> None:
     with contextlib.suppress(ProcessLookupError):
         os.kill(pid, sig)
+
+
+def small_disk(processes, mountpoint: Path, size: str) -> subprocess.Popen:
+    """A holder process whose private mount namespace has a tmpfs of ``size`` at
+    ``mountpoint``; skips the test if the system refuses the mount."""
+    if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("nsenter"):
+        pytest.skip("needs root, unshare and nsenter to mount a small tmpfs")
+    mountpoint.mkdir(parents=True, exist_ok=True)
+    holder = processes.start(
+        ["unshare", "-m", "--propagation", "private", "sh", "-c",
+         f"mount -t tmpfs -o size={size} none '{mountpoint}' && echo mounted && exec sleep 600"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    line = holder.stdout.readline().strip()
+    if line != "mounted":
+        holder.wait(10)
+        pytest.skip(f"tmpfs mount refused in a private namespace: {holder.stderr.read().strip()}")
+    return holder
+
+
+def inside_namespace(holder: subprocess.Popen, path: Path) -> Path:
+    """``path`` as the processes in the holder's mount namespace see it."""
+    return Path(f"/proc/{holder.pid}/root") / str(path).lstrip("/")
+
+
+def stock_messages(path: Path) -> list[tuple[str, dict]]:
+    """Every message through the stock mcap reader (raises if it cannot read the file)."""
+    with open(path, "rb") as fh:
+        return [(ch.topic, json.loads(m.data)) for _, ch, m in make_reader(fh).iter_messages()]
+
+
+def rig_run_in_namespace(processes, holder, args: list[str]) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200")
+    # entering a mount namespace moves to its root: keep this working directory (python -m)
+    cmd = ["nsenter", "-t", str(holder.pid), "-m", f"--wd={os.getcwd()}", "--",
+           sys.executable, "-m", "rig.cli", "run", *args]  # fmt: skip
+    return processes.start(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, timeout_s=20
+    )

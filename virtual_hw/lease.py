@@ -71,6 +71,10 @@ class Lease:
         t = self.clock() if now is None else now
         return self.holder != 0 and t - self._seen > self.timeout_s
 
+    def silence_s(self, now: float | None = None) -> float:
+        """Wall time [s] since the holder's last accepted frame."""
+        return (self.clock() if now is None else now) - self._seen
+
     def release(self) -> int:
         """Drop the lease (expired or handed back); returns the session that held it."""
         old, self.holder = self.holder, 0

@@ -190,7 +190,10 @@ class RigServer:
                 if self._delayed:
                     self._flush_delayed(now)
                 if self.lease.holder and self.lease.expired():
-                    self._end_lease("lost: no frame from it for the lease timeout")
+                    self._end_lease(
+                        f"lost: no frame from it for {self.lease.silence_s():.3f} s (timeout "
+                        f"{self.lease.timeout_s:g} s)"
+                    )
                 if now >= next_hb:
                     self._heartbeat()
                     next_hb = now + self.heartbeat_s

@@ -45,6 +45,11 @@ def default_scenario_path() -> Path:
     return Path(str(resources.files("rig") / "scenarios" / DEFAULT_SCENARIO))
 
 
+#: lockstep read timeout [s]: the rig integrates one period per request in milliseconds, and a
+#: lost reply is asked for again every 50 ms (drivers.backends.can_backend retransmit_s)
+LOCKSTEP_SAMPLE_TIMEOUT_S = 1.0
+
+
 def positive_finite(section: str, name: str, v: float | None) -> None:
     """Refuse a limit, timeout or interval that is not a finite number > 0, naming the key."""
     if v is not None and not (math.isfinite(v) and v > 0):
@@ -165,7 +170,7 @@ class BackendSection(BaseModel):
     startup_timeout_s: float = Field(20.0, description="wait this long for the first sample [s]")
     sample_timeout_s: float | None = Field(
         None,
-        description="read timeout per cycle [s]; default: 0.7 period (realtime), 2 s (lockstep)",
+        description="read timeout per cycle [s]; default: 0.7 period (realtime), 1 s (lockstep)",
     )
 
     @model_validator(mode="after")
@@ -253,7 +258,7 @@ class SafetySection(BaseModel):
     model_config = _CFG
     max_missed: int = Field(20, description="stop after this many missed samples in a row")
     dead_rig_s: float = Field(
-        2.0,
+        1.5,
         description="stop when no sample has arrived for this long [s] of wall time (a dead rig "
         "in lockstep, where each sample may wait seconds, is found this fast)",
     )
@@ -375,10 +380,11 @@ class ExperimentConfig(BaseModel):
     inject: InjectSection = Field(default_factory=InjectSection)
 
     def sample_timeout_s(self) -> float:
-        """Per-cycle read timeout: 0.7 period in real time, 2 s in lockstep (rig integrates)."""
+        """Per-cycle read timeout: 0.7 period in real time, :data:`LOCKSTEP_SAMPLE_TIMEOUT_S` in
+        lockstep (the rig integrates; a lost reply is asked for again every 50 ms)."""
         if self.backend.sample_timeout_s is not None:
             return self.backend.sample_timeout_s
-        return 0.7 * self.run.period_s if self.run.mode == "realtime" else 2.0
+        return 0.7 * self.run.period_s if self.run.mode == "realtime" else LOCKSTEP_SAMPLE_TIMEOUT_S
 
 
 def load_experiment(

@@ -62,7 +62,7 @@ from rig.config import validate
 from rig.connection.backends import load_signal_map, open_backend
 from rig.control.controller import AdaptiveSlidingModeController
 from rig.control.model import ArmParameters, ComplianceFrame, NominalArm
-from rig.run.experiment import ExperimentConfig
+from rig.run.experiment import LOCKSTEP_SAMPLE_TIMEOUT_S, ExperimentConfig
 from rig.run.pacing import DeadlineClock
 from rig.run.record import RecordLayout, controller_internal_names, record_groups, record_layout
 from rig.run.ring import RecordRing
@@ -145,7 +145,7 @@ class ControlLoop:
         )
         self.timeout_s = config.sample_timeout_s()
         if not self.realtime and config.backend.sample_timeout_s is None:
-            self.timeout_s = 2.0
+            self.timeout_s = LOCKSTEP_SAMPLE_TIMEOUT_S
         elif self.realtime and config.backend.sample_timeout_s is None:
             self.timeout_s = 0.7 * self.period_s
         self.clock = DeadlineClock(self.period_s, config.timing.spin_us)
@@ -326,7 +326,10 @@ class ControlLoop:
     def read(self) -> Any:
         """AD_convert: request the sample of this tick and wait for it (None if it is missed)."""
         self.backend.request_sample(self.period_s)
-        s = self.backend.read_sample(self.timeout_s)
+        timeout = self.timeout_s
+        if not self.realtime:  # a lockstep read never outlasts dead_rig_s of silence
+            timeout = min(timeout, max(1e-3, self.supervisor.silence_left_s()))
+        s = self.backend.read_sample(timeout)
         self.ticks += 1
         sup = self.supervisor
         if s is None:

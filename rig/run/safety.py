@@ -8,7 +8,7 @@ is logged as a ``stop`` event and printed. The loop raises :class:`SafetyStop` f
 * ``signal``       SIGINT or SIGTERM (handlers installed by :meth:`install_signal_handlers`, or
                    taken by a :class:`SignalWaiter` thread in the loop process);
 * ``missed``       ``max_missed`` samples in a row did not arrive (default 20, as libfranka),
-                   or none for ``dead_rig_s`` of wall time (default 2 s; a dead lockstep rig);
+                   or none for ``dead_rig_s`` of wall time (default 1.5 s; a dead lockstep rig);
 * ``hw_fault``     the rig reports a fault flag (watchdog tripped, sensor or amplifier fault);
 * ``limit``        a joint angle, joint rate or force beyond its limit (:class:`SafetySection`);
 * ``singular``     the nominal model met a singular configuration (q2 near 0 or pi);
@@ -235,6 +235,13 @@ class SafetySupervisor:
                     )
         self._last_q = (t, q1, q2)
         return None
+
+    def silence_left_s(self) -> float:
+        """Wall time [s] left before ``dead_rig_s`` of silence from the rig stops the run."""
+        last = self._last_sample_ns
+        if last is None:
+            return self.limits.dead_rig_s
+        return self.limits.dead_rig_s - (time.perf_counter_ns() - last) * 1e-9
 
     def heard_from_rig(self) -> None:
         """The rig answered now (a sample, or the start-up exchange): restarts ``dead_rig_s``."""

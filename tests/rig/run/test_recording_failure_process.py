@@ -12,16 +12,17 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
-import os
-import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
-from loop_fakes import VirtualHw
-from mcap.reader import make_reader
+from loop_fakes import (
+    VirtualHw,
+    inside_namespace,
+    rig_run_in_namespace,
+    small_disk,
+    stock_messages,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -34,45 +35,6 @@ MOVING = [
 COMMON = ["--no-telemetry", "--quiet", "--rate", "250", "--duration", "120"]
 
 
-def _small_disk(processes, mountpoint: Path, size: str) -> subprocess.Popen:
-    """A holder process whose private mount namespace has a tmpfs of ``size`` at
-    ``mountpoint``; skips the test if the system refuses the mount."""
-    if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("nsenter"):
-        pytest.skip("needs root, unshare and nsenter to mount a small tmpfs")
-    mountpoint.mkdir(parents=True, exist_ok=True)
-    holder = processes.start(
-        ["unshare", "-m", "--propagation", "private", "sh", "-c",
-         f"mount -t tmpfs -o size={size} none '{mountpoint}' && echo mounted && exec sleep 600"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    line = holder.stdout.readline().strip()
-    if line != "mounted":
-        holder.wait(10)
-        pytest.skip(f"tmpfs mount refused in a private namespace: {holder.stderr.read().strip()}")
-    return holder
-
-
-def _inside(holder: subprocess.Popen, path: Path) -> Path:
-    """``path`` as the processes in the holder's mount namespace see it."""
-    return Path(f"/proc/{holder.pid}/root") / str(path).lstrip("/")
-
-
-def _stock_messages(path: Path) -> list[tuple[str, dict]]:
-    """Every message through the stock mcap reader (raises if it cannot read the file)."""
-    with open(path, "rb") as fh:
-        return [(ch.topic, json.loads(m.data)) for _, ch, m in make_reader(fh).iter_messages()]
-
-
-def _rig_run(processes, holder, args: list[str]) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200")
-    # entering a mount namespace moves to its root: keep this working directory (python -m)
-    cmd = ["nsenter", "-t", str(holder.pid), "-m", f"--wd={os.getcwd()}", "--",
-           sys.executable, "-m", "rig.cli", "run", *args]  # fmt: skip
-    return processes.start(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, timeout_s=20
-    )
-
-
 def _check_stopped_on_recording_failure(out: Path, text: str, code: int) -> list:
     """What every disk-full run must leave: exit 3, the reason on the console and in the
     log's last chunk, a file the stock reader reads, metrics."""
@@ -80,7 +42,7 @@ def _check_stopped_on_recording_failure(out: Path, text: str, code: int) -> list
     reason = "recording failed: No space left on device"
     assert reason in text
     assert f"stopped (recording_failed): {reason} (DA outputs 0 V)" in text
-    messages = _stock_messages(out / "run.mcap")
+    messages = stock_messages(out / "run.mcap")
     cycles = [m for topic, m in messages if topic == "/rig/cycle"]
     stops = [m for topic, m in messages if topic == "/rig/events" and m["kind"] == "stop"]
     assert len(cycles) > 100
@@ -99,15 +61,17 @@ def _check_stopped_on_recording_failure(out: Path, text: str, code: int) -> list
 @pytest.mark.parametrize("in_process", [False, True], ids=["loop-process", "in-process"])
 def test_run_fills_a_300k_disk_and_stops_safely(processes, tmp_path, in_process):
     mnt = tmp_path / "small"
-    holder = _small_disk(processes, mnt, "300k")
+    holder = small_disk(processes, mnt, "300k")
     vh = VirtualHw(tmp_path / "vh.log", watchdog_ms=60000)
     processes.add(vh)
     vh.wait_ready()
     out = mnt / "run"
     args = ["--connect", *vh.run_args, *COMMON, *MOVING, "--out", str(out)]
-    run = _rig_run(processes, holder, [*args, "--in-process"] if in_process else args)
+    run = rig_run_in_namespace(processes, holder, [*args, "--in-process"] if in_process else args)
     text, _ = run.communicate(timeout=90)
-    cycles = _check_stopped_on_recording_failure(_inside(holder, out), text, run.returncode)
+    cycles = _check_stopped_on_recording_failure(
+        inside_namespace(holder, out), text, run.returncode
+    )
     assert cycles[-1]["t"] < 60  # it did not run on to its end
     assert vh.read_da() == [0.0, 0.0]
 
@@ -117,20 +81,20 @@ def test_disk_taken_by_another_writer_mid_run_stops_safely(processes, tmp_path):
     write fails, is undone and retried in the reserve, and the loop's safe stop zeroes the
     outputs (the rig's watchdog is 60 s: it is not what zeroed them)."""
     mnt = tmp_path / "small"
-    holder = _small_disk(processes, mnt, "4m")
+    holder = small_disk(processes, mnt, "4m")
     vh = VirtualHw(tmp_path / "vh.log", watchdog_ms=60000)
     processes.add(vh)
     vh.wait_ready()
     out = mnt / "run"
-    run = _rig_run(processes, holder, ["--connect", *vh.run_args, *COMMON, *MOVING,
+    run = rig_run_in_namespace(processes, holder, ["--connect", *vh.run_args, *COMMON, *MOVING,
                                        "--out", str(out)])  # fmt: skip
-    mcap = _inside(holder, out / "run.mcap")
+    mcap = inside_namespace(holder, out / "run.mcap")
     deadline = time.monotonic() + 60
     while max(abs(v) for v in vh.read_da()) < 0.005 or not mcap.exists():
         assert run.poll() is None, run.communicate(timeout=10)[0]
         assert time.monotonic() < deadline, "the loop never drove the rig"
         time.sleep(0.1)
-    filler = _inside(holder, mnt / "filler")
+    filler = inside_namespace(holder, mnt / "filler")
     with open(filler, "wb", buffering=0) as fh:  # the rest of the disk, to the last byte
         block = b"\xff" * 4096
         with contextlib.suppress(OSError):
@@ -143,5 +107,5 @@ def test_disk_taken_by_another_writer_mid_run_stops_safely(processes, tmp_path):
                 assert exc.errno == errno.ENOSPC
                 break
     text, _ = run.communicate(timeout=60)
-    _check_stopped_on_recording_failure(_inside(holder, out), text, run.returncode)
+    _check_stopped_on_recording_failure(inside_namespace(holder, out), text, run.returncode)
     assert vh.read_da() == [0.0, 0.0]
