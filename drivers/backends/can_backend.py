@@ -157,6 +157,14 @@ def group_only(bus: can.BusABC) -> bool:
         sock.close()  # the duplicate only; the bus keeps its socket (and the filter)
 
 
+_SECRET_KEYS = ("password", "auth_dictionary", "tls_key")
+
+
+def _shown(cfg: dict[str, Any]) -> dict[str, Any]:
+    """``cfg`` for an error message: secrets (a Zenoh password, ...) replaced by ``***``."""
+    return {k: ("***" if k in _SECRET_KEYS and v else v) for k, v in cfg.items()}
+
+
 def open_bus(
     interface: str | None = None,
     channel: Any = None,
@@ -179,7 +187,7 @@ def open_bus(
     try:
         bus = can.Bus(ignore_config=True, **host_only(cfg))
     except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
-        raise BackendError(f"cannot open CAN bus {cfg}: {exc}") from exc
+        raise BackendError(f"cannot open CAN bus {_shown(cfg)}: {exc}") from exc
     if cfg.get("interface") == "udp_multicast":
         group_only(bus)
     return bus

@@ -81,6 +81,11 @@ def run_metrics(
     m["faults"] = [f if n == 1 else f"{f} (x{n})" for f, n in counts.items()]
     m["backend"] = config.backend.name
     m["transport"] = config.backend.transport if config.backend.name == "can" else None
+    # what the rig said of its inputs (SAMPLE_META, counted from the loop's first sample)
+    for col, key in (("hw.rx_errors", "rig_rx_errors"), ("hw.refused", "rig_refused_frames")):
+        v = cols.get(col)
+        v = v[np.isfinite(v)] if v is not None else None
+        m[key] = int(v.max()) if v is not None and v.size else None
     if extra:
         m.update(extra)
     return m

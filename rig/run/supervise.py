@@ -541,7 +541,8 @@ class RunSupervisor:
             {
                 "kind": "stop",
                 "message": f"loop process died ({how}) without a safe stop; "
-                "the rig's watchdog zeroes the outputs",
+                "the rig zeroes the outputs (its watchdog in real time, the lease timeout in "
+                "lockstep)",
                 "t": float(row[self.layout.index["t"]]) if row is not None else None,
                 "data": {"reason": "loop_died", "outputs_zeroed": False},
             }

@@ -75,7 +75,9 @@ def test_capture_decodes_with_cantools(tmp_path, processes):
             db.decode_message(msg.arbitration_id, bytes(msg.data))  # ... and decodes
             p.decode(msg)  # ... and the hand codec agrees it is well formed
             names[m.name] += 1
-    assert names["SAMPLE_REQUEST"] == names["AD_SAMPLE"] == names["SAMPLE_META"] == 21
+    said = logger.stdout.read() if logger.stdout else ""
+    why = f"frames captured: {dict(names)}; can.logger said:\n{said[-2000:]}"
+    assert names["SAMPLE_REQUEST"] == names["AD_SAMPLE"] == names["SAMPLE_META"] == 21, why
     assert names["DA_COMMAND"] == 21  # 20 commands + the zero command of close()
     assert names["MAINT_REQUEST"] == names["MAINT_REPLY"] == 2
     assert names["LOOP_HEARTBEAT"] >= 1 and names["RIG_HEARTBEAT"] >= 1
