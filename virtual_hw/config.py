@@ -117,12 +117,23 @@ class MotorsConfig(_Model):
     The loop sends V = -9.99 sat(tau ratio / 9.99); the amplifier and motor turn it back into
     tau = -(1 + gain_error) V / ratio, saturated at +-torque_limit [N m], through an optional
     first-order lag lag_s [s] (0 = none). v_tau_ratio [V/(N m)]: Appendix D's 10/20 and 10/5.
+    command_delay_s [s, rig time]: a DA command takes effect this long after the sample it
+    answers (0 = when it arrives), so that lockstep runs can study the delay sources of Section
+    5.3 (the loop's computation and the card's conversion); a zero command is never delayed.
     """
 
     v_tau_ratio: tuple[float, float] = (10 / 20, 10 / 5)
     gain_error: tuple[float, float] = (0.0, 0.0)
     torque_limit: tuple[float, float] = (20.0, 5.0)
     lag_s: float = 0.0
+    command_delay_s: float = 0.0
+
+    @field_validator("command_delay_s")
+    @classmethod
+    def _delay(cls, v: float) -> float:
+        if not (math.isfinite(v) and 0 <= v <= 0.1):
+            raise ValueError(f"command_delay_s = {v} must satisfy 0 <= delay <= 0.1 s")
+        return v
 
     @field_validator("v_tau_ratio", "torque_limit")
     @classmethod

@@ -19,6 +19,7 @@ faults), each used in a fixed order. Units: SI (s, rad, rad/s, N, N m, V).
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -126,6 +127,10 @@ class VirtualRig:
             self._apply_initial_faults()
         self._target_ns = 0
         self.press_load = 0.0  # bench load on the gauge [N], F1 sign convention
+        #: DA commands waiting for their time (motors.command_delay_s): (plant step, volts)
+        self._pending_da: deque[tuple[int, tuple[float, float]]] = deque()
+        self._delay_steps = round(cfg.motors.command_delay_s / h)
+        self._sample_step = 0
         self.commanded_volts = (0.0, 0.0)  # last accepted DA command [V]
         self.da_out = (0.0, 0.0)  # DA outputs in force [V] (0 when the watchdog tripped)
         #: set by whoever drives the rig in lockstep (server, sim backend); reported in the status
@@ -174,18 +179,33 @@ class VirtualRig:
 
     def _run(self, n: int) -> None:
         wd = self.watchdog
+        pending = self._pending_da
         while n > 0:
+            while pending and pending[0][0] <= self.step_count:
+                self._hold(pending.popleft()[1])
             k = wd.steps_to_trip(self.step_count)
             if k == 0:
                 self._trip()
                 continue
             m = n if k is None else min(n, k)
+            if pending:
+                m = min(m, pending[0][0] - self.step_count)
             self._integrate(m)
             n -= m
+        while pending and pending[0][0] <= self.step_count:
+            self._hold(pending.popleft()[1])
         if wd.steps_to_trip(self.step_count) == 0:
             self._trip()
 
+    def _hold(self, volts: tuple[float, float]) -> None:
+        """A delayed DA command takes effect now (unless the watchdog tripped meanwhile)."""
+        if self.watchdog.tripped:
+            return
+        self.da_out = volts
+        self.amps.set_volts(*volts)
+
     def _trip(self) -> None:
+        self._pending_da.clear()
         self.watchdog.trip(self.step_count)
         self.da_out = (0.0, 0.0)
         self.amps.set_volts(0.0, 0.0)
@@ -247,12 +267,19 @@ class VirtualRig:
         if not self.watchdog.command(self.step_count, arm=arm):
             return False
         self.commanded_volts = volts
+        if zero:
+            self._pending_da.clear()
+        elif self._delay_steps:
+            # takes effect command_delay_s after the sample it answers (motors.command_delay_s)
+            self._pending_da.append((self._sample_step + self._delay_steps, volts))
+            return True
         self.da_out = volts
         self.amps.set_volts(*volts)
         return True
 
     def zero_outputs(self) -> None:
         """Both DA outputs to 0 V now, whatever the watchdog says (shutdown, emergency)."""
+        self._pending_da.clear()
         self.commanded_volts = (0.0, 0.0)
         self.da_out = (0.0, 0.0)
         self.amps.set_volts(0.0, 0.0)
@@ -265,6 +292,7 @@ class VirtualRig:
 
     def sample(self) -> tuple[np.ndarray, float, RigStatus]:
         """AD codes (5,) of F1, q1, q1_dot, q2, q2_dot now, the rig time [s], and the status."""
+        self._sample_step = self.step_count
         if self._faults_at is not None and self.time_s >= self._faults_at:
             self._faults_at = None
             self._apply_initial_faults()

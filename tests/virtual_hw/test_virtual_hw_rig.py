@@ -278,3 +278,17 @@ def test_configured_faults_can_begin_mid_run():
     _, _, st = rig.sample()
     assert st.amplifier_fault and st.fault_injected
     assert rig.faults.burst_active(rig.step_count)
+
+
+def test_command_delay_applies_the_da_after_the_sample_in_rig_time():
+    rig = VirtualRig(validate_rig_config({"motors": {"command_delay_s": 0.0025}}), seed=1)
+    rig.advance(0.01)
+    rig.sample()
+    assert rig.apply_da((2.0, -1.0))
+    rig.advance(0.002)  # 2 ms after the sample: the old outputs still hold
+    assert rig.da_out == (0.0, 0.0)
+    rig.advance(0.001)  # 3 ms: the command took effect at 2.5 ms
+    assert rig.da_out == pytest.approx((2.0, -1.0), abs=5e-3)
+    rig.sample()
+    rig.apply_da((0.0, 0.0), zero=True)  # a zero command is never delayed
+    assert rig.da_out == (0.0, 0.0)
