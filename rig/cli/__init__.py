@@ -17,6 +17,7 @@ COMMAND_MODULES: list[str] = [
     "rig.cli.tui",
     "rig.cli.run",
     "rig.cli.virtual_hw",
+    "rig.cli.sweep",
 ]
 
 app = typer.Typer(

@@ -1,0 +1,110 @@
+"""``rig sweep``: parameter and robustness studies on the virtual rig, on Dask
+(:mod:`rig.studies`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def sweep(
+    study: Annotated[
+        Path | None, typer.Argument(help="Study TOML (rig/studies/*.toml); not with --resume.")
+    ] = None,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="The study's [quick] grid (a short check).")
+    ] = False,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Study directory (default: studies/<name>-<time>)."),
+    ] = None,
+    resume: Annotated[
+        Path | None,
+        typer.Option("--resume", help="Go on with the study in DIR: finished points are kept."),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler",
+            help="A running Dask scheduler, tcp://HOST:PORT (default: a local cluster).",
+        ),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", help="Local cluster workers (default: one per CPU)."),
+    ] = None,
+    keep_logs: Annotated[
+        bool, typer.Option("--keep-logs", help="Keep each point's run.mcap.")
+    ] = False,
+) -> None:
+    """Run a study: every point of its grid is a lockstep run of the experiment against the
+    virtual rig, in parallel on Dask; writes points.parquet, each point's run directory and the
+    figures (a map per metric; wall stiffness x rate: where the force loop holds)."""
+    import time
+
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from rig.errors import ConfigError
+    from rig.studies.study import load_study
+    from rig.studies.sweep import run_sweep
+
+    console = Console(stderr=True)
+    try:
+        if resume is None:
+            if study is None:
+                raise ConfigError("give a study file, or --resume DIR")
+            s = load_study(study, quick=quick)  # refused here, before any point runs
+            out_dir = out or Path("studies") / f"{s.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        else:
+            out_dir = resume
+        console.print(f"study directory: {out_dir}", highlight=False)
+        with Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[failed]} failed, {task.fields[left]} left"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=console,
+        ) as progress:
+            task = progress.add_task("points", total=None, failed=0, left="?")
+
+            def on_progress(done: int, failed: int, left: int, total: int) -> None:
+                progress.update(task, completed=done, total=total, failed=failed, left=left)
+
+            result = run_sweep(
+                study, out_dir, quick=quick, resume=resume is not None, scheduler=scheduler,
+                workers=workers, keep_logs=keep_logs, on_progress=on_progress,
+            )  # fmt: skip
+    except ConfigError as exc:
+        console.print(f"[red]study refused:[/] {exc}", highlight=False, markup=True)
+        raise typer.Exit(2) from None
+    except KeyboardInterrupt:
+        console.print(f"interrupted: what is done is kept; go on with --resume {out_dir}")
+        raise typer.Exit(130) from None
+    rows = result["rows"]
+    console.print(
+        f"{len(rows)} points ({result['ran']} run now, {result['failed']} failed): "
+        f"{out_dir / 'points.parquet'}, figures in {out_dir / 'figures'}",
+        highlight=False,
+    )
+    table = Path(out_dir) / "figures" / "stability.txt"
+    if table.is_file():
+        typer.echo("force held within tolerance (wall stiffness x rate):")
+        typer.echo(table.read_text().rstrip())
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``sweep`` to the ``rig`` application."""
+    app.command("sweep")(sweep)

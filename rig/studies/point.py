@@ -1,0 +1,85 @@
+"""One point of a study: a lockstep run against the in-process virtual rig, through the same
+loop, safety supervisor, recorder and metrics as ``rig run`` (``rig.results.report``).
+
+:func:`run_point` runs on a Dask worker: its argument and its result are plain data. A point
+that fails or stops is a row with its reason, never an exception.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+#: what every point runs with: lockstep over the in-process rig, no real-time scheduling (many
+#: points share the machine), no telemetry
+POINT_SETS = (
+    "run.mode=lockstep",
+    "backend.name=sim",
+    "telemetry.enabled=false",
+    "timing.sched_fifo=false",
+    "timing.mlockall=false",
+    "timing.logger=thread",
+)
+
+#: metrics.json keys that measure the host (wall time, scheduling), not the controller
+HOST_METRICS = frozenset({
+    "compute_p50_us", "compute_p99_us", "lateness_max_us", "lateness_p50_us", "lateness_p99_us",
+    "loop_wall_s", "realtime_factor", "realtime_held", "sample_age_p99_us", "out_dir",
+    "achieved_rate_hz", "deadline_misses", "overruns", "realtime_note",
+})  # fmt: skip
+
+
+def _scalar(v: Any) -> Any:
+    """A metrics value as a parquet-friendly scalar (lists become JSON text)."""
+    if isinstance(v, bool | int | str) or v is None:
+        return v
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    import json
+
+    return json.dumps(v, default=str)
+
+
+def run_point(spec: dict[str, Any]) -> dict[str, Any]:
+    """Run one point; ``spec``: id, params, base (path or None), sets, rig (virtual rig config
+    data or None), dir (the point's run directory), keep_logs. Returns its row: ``point_id``,
+    ``param.<key>`` per axis, ``seed``, every metric of metrics.json, ``stop_reason``,
+    ``wall_s`` [s]."""
+    from rig.results.report import run_and_report
+    from rig.run.experiment import resolve_config
+
+    t0 = time.monotonic()
+    row: dict[str, Any] = {"point_id": spec["id"]}
+    row.update({f"param.{k}": _scalar(v) for k, v in spec["params"].items()})
+    run_dir = Path(spec["dir"])
+    try:
+        if run_dir.exists():
+            shutil.rmtree(run_dir)  # a point that did not finish before (resume): run it again
+        run_dir.mkdir(parents=True)
+        sets = [*spec["sets"], *POINT_SETS]
+        if spec.get("rig"):
+            rig_toml = run_dir.parent / f"{spec['id']}.rig.toml"
+            rig_toml.write_text(tomli_w.dumps(spec["rig"]))
+            sets.append(f"virtual_rig.config={str(rig_toml)!r}")
+        base = Path(spec["base"]) if spec.get("base") else None
+        cfg = resolve_config(base, sets)
+        row["seed"] = cfg.run.seed
+        m = run_and_report(cfg, run_dir, status=False, figures=False, loop_process=False)
+        for k, v in m.items():
+            if k not in ("out_dir",):
+                row[k] = _scalar(v)
+    except Exception as exc:  # a point that cannot run is a row, not a crash of the study
+        row["stop_reason"] = "error"
+        row["stop_message"] = f"{type(exc).__name__}: {exc}"
+    finally:
+        if not spec.get("keep_logs"):
+            mcap = run_dir / "run.mcap"
+            if mcap.exists():
+                mcap.unlink()
+    row["wall_s"] = time.monotonic() - t0
+    return row

@@ -1,0 +1,161 @@
+"""rig sweep: study files, a study on a local Dask cluster against a plain rig run, the same study
+on a separate scheduler and two workers, and a killed study resumed."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from drivers.host.ports import free_tcp_port
+from rig.errors import ConfigError
+from rig.studies.point import HOST_METRICS
+from rig.studies.study import load_study
+from rig.studies.sweep import read_rows, run_sweep
+
+pytestmark = pytest.mark.slow
+
+#: a small study: the 1e4 N/m, 1 kHz point and one more; 2 s runs of the thesis experiment
+SMALL = """
+[study]
+name = "small"
+set = ["run.duration_s=2"]
+
+[[axis]]
+key = "wall.stiffness"
+values = [1e4, 1e5]
+
+[[axis]]
+key = "rate_hz"
+values = [1000]
+"""
+
+
+def _study(tmp_path: Path, text: str = SMALL, name: str = "study.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _physics(row: dict) -> dict:
+    """A row without what measures the host (wall time, scheduling) or names the directory."""
+    drop = HOST_METRICS | {"wall_s", "point_id"}
+    return {k: v for k, v in row.items() if k not in drop}
+
+
+def test_bad_studies_are_refused_naming_the_key(tmp_path):
+    cases = {
+        "unknown key": ("[[axis]]\nkey = 'wall.stifness'\nvalues = [1e4]\n", "wall.stifness"),
+        "empty axis": ("[[axis]]\nkey = 'rho'\nvalues = []\n", "values is empty"),
+        "rho >= 2 lambda": ("[[axis]]\nkey = 'rho'\nvalues = [10.0, 60.0]\n", "2*lambda"),
+        "refused rig value": ("[[axis]]\nkey = 'wall.stiffness'\nvalues = [1e9]\n", "stiffness"),
+        "no axis": ("", "no [[axis]]"),
+    }
+    for what, (axes, needle) in cases.items():
+        path = _study(tmp_path, f"[study]\nname = 'bad'\n{axes}")
+        with pytest.raises(ConfigError, match=re.escape(needle)):
+            load_study(path)
+        out = tmp_path / f"out-{what.replace(' ', '_')}"
+        r = subprocess.run(
+            [sys.executable, "-m", "rig.cli", "sweep", str(path), "--out", str(out)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert r.returncode == 2, (what, r.stdout, r.stderr)
+        assert "study refused" in r.stderr and "Traceback" not in r.stderr
+        assert not out.exists(), what  # nothing ran
+
+
+def test_local_study_matches_a_plain_rig_run(tmp_path):
+    out = tmp_path / "local"
+    res = run_sweep(_study(tmp_path), out, workers=2)
+    assert res["ran"] == 2 and res["failed"] == 0
+    df = pd.read_parquet(out / "points.parquet")
+    assert len(df) == 2 and set(df["param.wall.stiffness"]) == {1e4, 1e5}
+    assert (df["stop_reason"] != "").all() and "wall_s" in df and "seed" in df
+    assert df["cycles"].dtype.kind == "i"
+    assert (out / "figures" / "force_rms_error_N.png").is_file()
+    (row,) = [r for r in res["rows"] if r["param.wall.stiffness"] == 1e4]
+    # the same settings through plain `rig run` (its own virtual rig process, udp_multicast)
+    plain = tmp_path / "plain"
+    r = subprocess.run(
+        [sys.executable, "-m", "rig.cli", "run", "--mode", "lockstep", "--rate", "1000",
+         "--duration", "2", "--seed", "1", "--out", str(plain), "--set", "telemetry.enabled=false"],
+        capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    m = json.loads((plain / "metrics.json").read_text())
+    for k, v in _physics(row).items():
+        if k.startswith("param.") or k in ("seed", "backend", "transport"):
+            continue
+        assert m.get(k) == v or json.dumps(m.get(k)) == v, (k, m.get(k), v)
+
+
+def _dask(processes, *args: str) -> subprocess.Popen:
+    return processes.start(
+        [sys.executable, "-m", "distributed.cli." + args[0], *args[1:]],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout_s=10.0,
+    )  # fmt: skip
+
+
+def test_the_same_study_on_a_scheduler_and_two_worker_processes(tmp_path, processes):
+    port = free_tcp_port()
+    address = f"tcp://127.0.0.1:{port}"
+    _dask(processes, "dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
+          "--dashboard-address", "127.0.0.1:0")  # fmt: skip
+    for _ in range(2):
+        _dask(processes, "dask_worker", address, "--nthreads", "1", "--nworkers", "1",
+              "--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0")  # fmt: skip
+    from dask.distributed import Client
+
+    deadline = time.monotonic() + 60
+    with Client(address, timeout="60s") as c:
+        while len(c.scheduler_info()["workers"]) < 2:
+            assert time.monotonic() < deadline, "two workers did not join"
+            time.sleep(0.2)
+    study = _study(tmp_path)
+    remote = run_sweep(study, tmp_path / "remote", scheduler=address, figures=False)
+    local = run_sweep(study, tmp_path / "local", workers=1, figures=False)
+    assert [_physics(r) for r in remote["rows"]] == [_physics(r) for r in local["rows"]]
+
+
+def test_a_killed_study_resumes_without_losing_or_repeating_a_point(tmp_path, processes):
+    study = _study(tmp_path, SMALL.replace("values = [1000]", "values = [250, 500, 1000]"))
+    out = tmp_path / "study"
+    cmd = [sys.executable, "-m", "rig.cli", "sweep", str(study), "--out", str(out),
+           "--workers", "1"]  # fmt: skip
+    proc = processes.start(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                           start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 180
+        while len(list((out / "rows").glob("*.json"))) < 2:
+            assert proc.poll() is None and time.monotonic() < deadline, "no rows came"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)  # the rig sweep process itself
+        proc.wait(10)
+    finally:
+        # its local cluster's worker processes are in its session: not left behind
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    before = {f.name: f.read_bytes() for f in (out / "rows").glob("*.json")}
+    assert 2 <= len(before) < 6
+    r = subprocess.run(
+        [sys.executable, "-m", "rig.cli", "sweep", "--resume", str(out), "--workers", "1"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    rows = read_rows(out)
+    ids = [row["point_id"] for row in rows]
+    assert len(ids) == len(set(ids)) == 6
+    for name, data in before.items():  # the finished rows are untouched
+        assert (out / "rows" / name).read_bytes() == data
+    df = pd.read_parquet(out / "points.parquet")
+    assert sorted(df["point_id"]) == sorted(ids)
