@@ -14,7 +14,7 @@ def sweep(
         Path | None, typer.Argument(help="Study TOML (rig/studies/*.toml); not with --resume.")
     ] = None,
     quick: Annotated[
-        bool, typer.Option("--quick", help="The study's [quick] grid (a short check).")
+        bool, typer.Option("--quick", help="The study's \\[quick] grid (a short check).")
     ] = False,
     out: Annotated[
         Path | None,

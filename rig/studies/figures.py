@@ -22,6 +22,8 @@ METRICS = (
     "force_adapted_mean_error_N",
     "force_rms_error_N",
     "force_overshoot_pct",
+    "force_overshoot_first_pct",
+    "force_overshoot_later_pct",
     "tracking_rms_m",
     "k_hat_final",
 )
@@ -51,6 +53,18 @@ def _stopped(rs: list[dict[str, Any]]) -> bool:
     return any(r.get("stop_reason") != "end" for r in rs)
 
 
+def verdict(rs: list[dict[str, Any]], tolerance_N: float) -> str:
+    """A stability cell in one word: ``held`` (every run ended with the force within
+    ``tolerance_N``), ``off`` (every run ended, but the force was not held), or the stop reason
+    of a run that stopped (``limit``: a safety limit, e.g. |F1| > 40 N at first contact)."""
+    if not rs:
+        return "-"
+    stops = sorted({str(r.get("stop_reason")) for r in rs if r.get("stop_reason") != "end"})
+    if stops:
+        return "/".join(stops)
+    return "held" if holds(rs, tolerance_N) else "off"
+
+
 def holds(rs: list[dict[str, Any]], tolerance_N: float) -> bool:
     """Every run of a cell ended normally with the force held within ``tolerance_N``."""
     if not rs or _stopped(rs):
@@ -60,7 +74,7 @@ def holds(rs: list[dict[str, Any]], tolerance_N: float) -> bool:
 
 
 def stability_table(study: Study, rows: list[dict[str, Any]]) -> str | None:
-    """Wall stiffness x rate: 'held' / 'lost' per cell, as text (None for other studies)."""
+    """Wall stiffness x rate: :func:`verdict` per cell, as text (None for other studies)."""
     keys = _stiffness_rate_keys(study)
     if keys is None:
         return None
@@ -71,7 +85,7 @@ def stability_table(study: Study, rows: list[dict[str, Any]]) -> str | None:
         cells = []
         for r in rates:
             rs = groups.get((k, r), [])
-            cells.append(f"{'held' if holds(rs, study.tolerance_N) else 'lost' if rs else '-':>9}")
+            cells.append(f"{verdict(rs, study.tolerance_N):>9}")
         lines.append(f"{_label(k):>10} | " + " ".join(cells))
     return "\n".join(lines)
 
@@ -104,6 +118,9 @@ def study_figures(study: Study, rows: list[dict[str, Any]], out: Path) -> list[P
                 for j, x in enumerate(xs):
                     rs = groups.get((y, x), [])
                     grid[i, j] = _mean(rs, metric)
+                    if math.isfinite(grid[i, j]):
+                        ax.text(j, i + 0.25, f"{grid[i, j]:.3g}", ha="center", va="center",
+                                color="w", fontsize=8)  # fmt: skip
                     if rs and _stopped(rs):
                         ax.plot(j, i, "kx", ms=10, mew=2)
             im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
@@ -138,9 +155,10 @@ def study_figures(study: Study, rows: list[dict[str, Any]], out: Path) -> list[P
                           for r in rates] for k in ks])  # fmt: skip
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         ax.imshow(grid, origin="lower", aspect="auto", cmap="RdYlGn", vmin=0, vmax=1)
-        for i, _k in enumerate(ks):
-            for j, _r in enumerate(rates):
-                ax.text(j, i, "held" if grid[i, j] else "lost", ha="center", va="center")
+        for i in range(len(ks)):
+            for j in range(len(rates)):
+                rs = groups.get((ks[i], rates[j]), [])
+                ax.text(j, i, verdict(rs, study.tolerance_N), ha="center", va="center")
         ax.set_xticks(range(len(rates)), [f"{_label(r)} Hz" for r in rates])
         ax.set_yticks(range(len(ks)), [_label(k) for k in ks])
         ax.set_xlabel("loop rate")

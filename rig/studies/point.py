@@ -45,11 +45,22 @@ def _scalar(v: Any) -> Any:
     return json.dumps(v, default=str)
 
 
+def _contact_overshoots(per_impact: Any) -> dict[str, float | None]:
+    """Section 5.3's question split in two: the force overshoot at the first contact
+    (``force_overshoot_first_pct``, set by the initial stiffness estimate theta_hat(0) as much as
+    by delays) and the largest at any later contact (``force_overshoot_later_pct``) [% of F_d]."""
+    vals = [float(v) for v in per_impact] if isinstance(per_impact, list) else []
+    return {
+        "force_overshoot_first_pct": vals[0] if vals else None,
+        "force_overshoot_later_pct": max(vals[1:]) if len(vals) > 1 else None,
+    }
+
+
 def run_point(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one point; ``spec``: id, params, base (path or None), sets, rig (virtual rig config
     data or None), dir (the point's run directory), keep_logs. Returns its row: ``point_id``,
     ``param.<key>`` per axis, ``seed``, every metric of metrics.json, ``stop_reason``,
-    ``wall_s`` [s]."""
+    the overshoots at first and later contacts (:func:`_contact_overshoots`), ``wall_s`` [s]."""
     from rig.results.report import run_and_report
     from rig.run.experiment import resolve_config
 
@@ -73,6 +84,7 @@ def run_point(spec: dict[str, Any]) -> dict[str, Any]:
         for k, v in m.items():
             if k not in ("out_dir",):
                 row[k] = _scalar(v)
+        row.update(_contact_overshoots(m.get("force_overshoot_pct_per_impact")))
     except Exception as exc:  # a point that cannot run is a row, not a crash of the study
         row["stop_reason"] = "error"
         row["stop_message"] = f"{type(exc).__name__}: {exc}"
