@@ -2,14 +2,20 @@
 
 Each module in :data:`COMMAND_MODULES` exposes ``register(app: typer.Typer) -> None`` and keeps its
 heavy imports (Pinocchio, Zenoh, textual, matplotlib) inside the command functions, so that
-``rig --help`` stays fast.
+``rig --help`` stays fast. The application follows the conventions ``virtual-hw`` shares
+(:mod:`drivers.host.cli`): plain help with units as written and named metavars, ``--version``,
+shell completion (``rig --install-completion``), usage errors of three lines with exit status 2,
+no wrapping when the output is not a terminal, progress bars with an ETA on stderr.
 """
 
 from __future__ import annotations
 
 import importlib
+from typing import Annotated
 
 import typer
+
+from drivers.host.cli import typer_app, version_text
 
 COMMAND_MODULES: list[str] = [
     "rig.cli.simulate",
@@ -20,18 +26,35 @@ COMMAND_MODULES: list[str] = [
     "rig.cli.sweep",
 ]
 
-app = typer.Typer(
-    name="rig",
-    help="Compliant-motion HIL rig: Lanzon's adaptive sliding-mode force/trajectory controller.",
+app = typer_app(
+    "rig",
+    help="Compliant-motion HIL rig: Lanzon's adaptive sliding-mode force/trajectory controller."
+    "\n\nEvery command explains its options with --help (or -h); units are SI, in square "
+    "brackets.",
     no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
 )
 
 
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(version_text("rig"))
+        raise typer.Exit(0)
+
+
 @app.callback()
-def _root() -> None:
-    """Compliant-motion HIL rig: Lanzon's adaptive sliding-mode force/trajectory controller."""
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            is_eager=True,
+            expose_value=False,
+            callback=_version,
+            help="Show the version and exit.",
+        ),
+    ] = False,
+) -> None:
+    """Compliant-motion HIL rig (the help text is the application's ``help``)."""
 
 
 for _module in COMMAND_MODULES:
@@ -40,7 +63,7 @@ for _module in COMMAND_MODULES:
 
 def main() -> None:
     """Console-script entry point."""
-    app()
+    app(prog_name="rig")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,8 @@
 """The command-line options that say how to reach a rig, declared once for every command that
 reaches one (``rig run``, ``rig calibrate``, ``rig tui``). Each is a Typer ``Annotated`` type;
-the command gives the default in its signature.
+the command gives the default in its signature. ``virtual-hw`` spells the options it shares with
+these the same way, with the same meaning (``--transport``, ``--can-*``, ``--endpoint``,
+``--seed``, ``--virtual-config``; :mod:`drivers.host.cli` holds the default seed both use).
 """
 
 from __future__ import annotations
@@ -23,28 +25,60 @@ __all__ = [
 ]
 
 BackendOpt = Annotated[
-    str | None, typer.Option("--backend", help="I/O backend: can | sim | an installed NAME.")
+    str | None,
+    typer.Option("--backend", metavar="NAME", help="I/O backend: can | sim | an installed NAME."),
 ]
 ConnectOpt = Annotated[
-    bool, typer.Option("--connect", help="Use a rig that is already running (else start one).")
+    bool,
+    typer.Option(
+        "--connect",
+        help="Use a rig that is already running, at --can-channel/--can-port or --endpoint "
+        "(else start a virtual rig).",
+    ),
 ]
 TransportOpt = Annotated[
-    str | None, typer.Option("--transport", help="Carrier of the can backend: can | zenoh.")
+    str | None,
+    typer.Option(
+        "--transport", metavar="[can|zenoh]", help="Carrier of the can backend: can | zenoh."
+    ),
 ]
 CanInterfaceOpt = Annotated[
-    str | None, typer.Option("--can-interface", help="python-can interface (udp_multicast, ...).")
+    str | None,
+    typer.Option(
+        "--can-interface", metavar="NAME", help="python-can interface (udp_multicast, ...)."
+    ),
 ]
 CanChannelOpt = Annotated[
-    str | None, typer.Option("--can-channel", help="python-can channel (default: a free one).")
+    str | None,
+    typer.Option(
+        "--can-channel", metavar="CHANNEL", help="python-can channel (default: a free one)."
+    ),
 ]
 CanPortOpt = Annotated[
-    int | None, typer.Option("--can-port", help="udp_multicast port (default: a free one).")
+    int | None,
+    typer.Option("--can-port", metavar="PORT", help="udp_multicast port (default: a free one)."),
 ]
 EndpointOpt = Annotated[
-    str | None, typer.Option("--endpoint", help="Zenoh endpoint of the rig (tcp/HOST:PORT).")
+    str | None,
+    typer.Option(
+        "--endpoint",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint of the rig, tcp/HOST:PORT (virtual-hw --endpoint; default: a free "
+        "loopback port).",
+    ),
 ]
-SeedOpt = Annotated[int | None, typer.Option("--seed", help="Seed of a virtual rig started here.")]
+SeedOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--seed", metavar="N", help="Seed of a virtual rig started here (virtual-hw --seed)."
+    ),
+]
 VirtualConfigOpt = Annotated[
     Path | None,
-    typer.Option("--virtual-config", help="virtual-hw --config TOML for the virtual rig."),
+    typer.Option(
+        "--virtual-config",
+        metavar="FILE",
+        help="The virtual rig's TOML for a virtual rig started here (virtual-hw "
+        "--virtual-config; virtual_hw/rig_default.toml lists every key).",
+    ),
 ]

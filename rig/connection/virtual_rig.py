@@ -126,7 +126,8 @@ def virtual_hw_args(
     auth_key: str | Path | None = None,
 ) -> list[str]:
     """``python -m virtual_hw ...`` for a virtual rig started as our child (``rig run``,
-    ``rig calibrate``, the TUI), its carrier planned already.
+    ``rig calibrate``, the TUI), its carrier planned already. ``config`` is the virtual rig's
+    TOML (``virtual-hw --virtual-config``, ``[virtual_rig] config``).
 
     ``rt_priority`` > 0 becomes ``--rt-priority``: the rig switches itself to SCHED_FIFO once it
     is on the bus, never from exec on (:mod:`drivers.host.realtime` says why)."""
@@ -143,7 +144,7 @@ def virtual_hw_args(
     if rig_id is not None:
         cmd += ["--rig-id", rig_id]
     if config:
-        cmd += ["--config", str(config)]
+        cmd += ["--virtual-config", str(config)]
     if rt_priority > 0:
         cmd += ["--rt-priority", str(rt_priority)]
     if cpus:

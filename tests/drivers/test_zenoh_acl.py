@@ -267,11 +267,9 @@ def rig_id() -> str:
 
 def cli_rig(rig_id: str, endpoint: str, *flags: str) -> ZenohBus:
     """The rig's bus exactly as ``virtual-hw --transport zenoh ...`` opens it."""
-    from virtual_hw.cli import build_parser, open_bus
+    from virtual_hw.cli import open_bus, parse_args
 
-    args = build_parser().parse_args(
-        ["--transport", "zenoh", "--endpoint", endpoint, "--rig-id", rig_id, *flags]
-    )
+    args = parse_args(["--transport", "zenoh", "--endpoint", endpoint, "--rig-id", rig_id, *flags])
     bus = open_bus(args, rig_id)
     assert isinstance(bus, ZenohBus)
     return bus
@@ -701,9 +699,9 @@ def test_zenoh_config_file_is_the_base(tmp_path, pki):
         f" connect_certificate: '{rig['tls_cert']}', connect_private_key: '{rig['tls_key']}',"
         " enable_mtls: true}}, auth: {usrpwd: {user: 'rig', password: 'pw'}}},\n}\n"
     )
-    from virtual_hw.cli import ZENOH_TX_SETTINGS, build_parser, zenoh_security
+    from virtual_hw.cli import ZENOH_TX_SETTINGS, parse_args, zenoh_security
 
-    args = build_parser().parse_args(
+    args = parse_args(
         [
             "--zenoh-config",
             str(f),

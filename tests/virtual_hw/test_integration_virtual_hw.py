@@ -191,7 +191,7 @@ def _config_file(tmp_path_factory, text: str) -> str:
 def realtime_rig(request, tmp_path_factory) -> Iterator[RigProcess]:
     carrier = make_carrier(request.param, f"rt{os.getpid()}")
     cfg = _config_file(tmp_path_factory, FRICTIONLESS)
-    with virtual_hw(carrier, "--mode", "realtime", "--seed", "3", "--config", cfg) as rp:
+    with virtual_hw(carrier, "--mode", "realtime", "--seed", "3", "--virtual-config", cfg) as rp:
         yield rp
 
 
@@ -199,7 +199,7 @@ def realtime_rig(request, tmp_path_factory) -> Iterator[RigProcess]:
 def lockstep_rig(request, tmp_path_factory) -> Iterator[RigProcess]:
     carrier = make_carrier(request.param, f"ls{os.getpid()}")
     cfg = _config_file(tmp_path_factory, FRICTIONLESS)
-    with virtual_hw(carrier, "--mode", "lockstep", "--seed", "3", "--config", cfg) as rp:
+    with virtual_hw(carrier, "--mode", "lockstep", "--seed", "3", "--virtual-config", cfg) as rp:
         yield rp
 
 
@@ -610,7 +610,7 @@ def test_bad_config_is_refused_naming_the_key(tmp_path):
     cfg = tmp_path / "bad.toml"
     cfg.write_text("[wall]\nstiffness = 1e9\n")
     r = subprocess.run(
-        [sys.executable, "-m", "virtual_hw", "--config", str(cfg)],
+        [sys.executable, "-m", "virtual_hw", "--virtual-config", str(cfg)],
         capture_output=True,
         text=True,
         timeout=60,

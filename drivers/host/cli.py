@@ -1,0 +1,267 @@
+"""The conventions every command line of the project shares (``rig`` and ``virtual-hw``).
+
+- One library: Typer, plain help text (``rich_markup_mode=None``), so a unit in square brackets
+  ("Run length [s]") is shown as written and not taken for Rich markup; every option that takes
+  a value names it with a metavar (``HZ``, ``S``, ``FILE``, ``ENDPOINT``...), never ``<str>``.
+- ``--version``, ``-h``/``--help`` and shell completion (``--install-completion``,
+  ``--show-completion``) on both commands.
+- A bad value is a usage error: three lines (usage, a hint, the error) and exit status 2.
+- When the output is not a terminal (a pipe, a file, a CI log) nothing is wrapped: help
+  paragraphs and stderr messages keep whole lines, so ``grep`` finds a sentence. On a terminal,
+  help wraps at its width (at most :data:`HELP_WIDTH` columns).
+- Long work shows a progress bar with an ETA on stderr (:class:`ProgressBar`); when stderr is
+  not a terminal it prints a plain line per stage and every :data:`PLAIN_INTERVAL_S` seconds.
+
+The defaults both command lines must agree on live here too (:data:`DEFAULT_SEED`).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from importlib import metadata
+from types import TracebackType
+from typing import IO, Any
+
+__all__ = [
+    "DEFAULT_SEED",
+    "HELP_WIDTH",
+    "PLAIN_INTERVAL_S",
+    "ProgressBar",
+    "context_settings",
+    "format_duration",
+    "is_terminal",
+    "stderr_console",
+    "typer_app",
+    "version_text",
+]
+
+#: seed of a virtual rig when none is given, in ``virtual-hw`` and in ``rig`` (``[run] seed``)
+DEFAULT_SEED = 1
+#: help text on a terminal wraps at its width, at most this many columns
+HELP_WIDTH = 120
+#: not wrapped at all when not on a terminal (click needs a number)
+UNWRAPPED = 100_000
+#: a plain (not a terminal) progress display prints at least this often [s]
+PLAIN_INTERVAL_S = 10.0
+DISTRIBUTION = "compliant-rig"
+
+
+def is_terminal(stream: IO[str] | None) -> bool:
+    """True when ``stream`` is an interactive terminal (a pipe or file is not)."""
+    try:
+        return stream is not None and stream.isatty()
+    except (AttributeError, ValueError):  # closed or replaced streams
+        return False
+
+
+def version_text(prog: str) -> str:
+    """``"<prog> <version>"``, the version of the installed distribution (``pyproject.toml``)."""
+    try:
+        v = metadata.version(DISTRIBUTION)
+    except metadata.PackageNotFoundError:  # run from a source tree that is not installed
+        v = "unknown (not installed)"
+    return f"{prog} {v} ({DISTRIBUTION})"
+
+
+def context_settings(**extra: Any) -> dict[str, Any]:
+    """Click context settings of every command: ``-h`` as well as ``--help``; help wrapped at the
+    terminal's width (at most :data:`HELP_WIDTH`), or not at all when stdout is not a terminal."""
+    settings: dict[str, Any] = {"help_option_names": ["-h", "--help"]}
+    if is_terminal(sys.stdout):
+        settings["max_content_width"] = HELP_WIDTH
+    else:
+        settings["max_content_width"] = UNWRAPPED
+        settings["terminal_width"] = UNWRAPPED
+    settings.update(extra)
+    return settings
+
+
+def typer_app(name: str, help: str, **kwargs: Any) -> Any:
+    """A :class:`typer.Typer` with the project's conventions (module docstring): plain help,
+    completion, no pretty tracebacks, :func:`context_settings`."""
+    import typer
+
+    options: dict[str, Any] = {
+        "name": name,
+        "help": help,
+        "rich_markup_mode": None,
+        "add_completion": True,
+        "pretty_exceptions_enable": False,
+        "context_settings": context_settings(),
+    }
+    options.update(kwargs)
+    return typer.Typer(**options)
+
+
+def stderr_console(**kwargs: Any) -> Any:
+    """A Rich console on stderr that does not wrap lines when stderr is not a terminal (a piped
+    message stays one line; on a terminal Rich wraps at its width as usual)."""
+    from rich.console import Console
+
+    kwargs.setdefault("soft_wrap", not is_terminal(sys.stderr))
+    return Console(stderr=True, **kwargs)
+
+
+def format_duration(seconds: float | None) -> str:
+    """``H:MM:SS`` of a duration [s] (``-:--:--`` when unknown), as Rich's time columns show it."""
+    if seconds is None or seconds != seconds or seconds < 0:
+        return "-:--:--"
+    s = round(seconds)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class ProgressBar:
+    """Progress of long work on stderr, with the time elapsed and an ETA.
+
+    On a terminal: a Rich progress bar (description, bar, percentage or ``done/total``, elapsed,
+    ETA). Otherwise (``console.is_terminal`` false: a pipe, a log file) one plain line when the
+    description changes and at least every ``plain_interval_s`` seconds, then one at the end,
+    e.g. ``ch4: figure fig4_2.png 57 % (elapsed 0:00:04, ETA 0:00:03)``; the ETA assumes the
+    rest goes at the average rate so far. ``enabled=False`` shows nothing.
+
+    ``total`` is in any unit of work (seconds of rig time, points, a fraction 1.0); ``count``
+    shows ``done/total`` instead of a percentage (whole things: points of a study, runs).
+    ``detail`` is extra text after the numbers (e.g. ``3 failed, 10 left``).
+    """
+
+    def __init__(
+        self,
+        description: str,
+        total: float | None = None,
+        *,
+        console: Any = None,
+        count: bool = False,
+        transient: bool = False,
+        enabled: bool = True,
+        plain_interval_s: float = PLAIN_INTERVAL_S,
+    ) -> None:
+        self.console = console if console is not None else stderr_console()
+        self.description = description
+        self.total = total
+        self.completed = 0.0
+        self.detail = ""
+        self.count = count
+        self.enabled = enabled
+        self.transient = transient
+        self.plain_interval_s = plain_interval_s
+        self.live = enabled and bool(self.console.is_terminal)
+        self._progress: Any = None
+        self._task: Any = None
+        self._t0 = time.monotonic()
+        self._last_line_t = -float("inf")
+        self._last_line_desc: str | None = None
+
+    def __enter__(self) -> ProgressBar:
+        self._t0 = time.monotonic()
+        if self.live:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TaskProgressColumn,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._progress = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn() if self.count else TaskProgressColumn(),
+                TextColumn("{task.fields[detail]}"),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                console=self.console,
+                transient=self.transient,
+            )
+            self._progress.start()
+            self._task = self._progress.add_task(self.description, total=self.total, detail="")
+        elif self.enabled:
+            self._plain(force=True)
+        return self
+
+    def update(
+        self,
+        completed: float | None = None,
+        *,
+        advance: float | None = None,
+        total: float | None = None,
+        description: str | None = None,
+        detail: str | None = None,
+    ) -> None:
+        """Set (``completed``) or add to (``advance``) the work done; change the total, the
+        description or the detail text."""
+        if total is not None:
+            self.total = total
+        if completed is not None:
+            self.completed = float(completed)
+        if advance is not None:
+            self.completed += float(advance)
+        if description is not None:
+            self.description = description
+        if detail is not None:
+            self.detail = detail
+        if self._progress is not None:
+            self._progress.update(
+                self._task,
+                completed=self.completed,
+                total=self.total,
+                description=self.description,
+                detail=self.detail,
+            )
+        elif self.enabled:
+            self._plain()
+
+    def print(self, text: str) -> None:
+        """A line of text above the bar (or among the plain lines)."""
+        self.console.print(text, highlight=False)
+
+    def eta_s(self) -> float | None:
+        """Seconds left at the average rate so far (None before any work is done)."""
+        if not self.total or self.completed <= 0:
+            return None
+        elapsed = time.monotonic() - self._t0
+        return elapsed * max(0.0, self.total - self.completed) / self.completed
+
+    def line(self) -> str:
+        """The plain progress line (see the class docstring)."""
+        if self.total:
+            if self.count:
+                done = f"{self.completed:.0f}/{self.total:.0f}"
+            else:
+                done = f"{100.0 * min(1.0, self.completed / self.total):.0f} %"
+        else:
+            done = f"{self.completed:g}" if self.count else ""
+        parts = [p for p in (done, self.detail) if p]
+        elapsed = format_duration(time.monotonic() - self._t0)
+        return (
+            f"{self.description}: {', '.join(parts)} "
+            f"(elapsed {elapsed}, ETA {format_duration(self.eta_s())})"
+        )
+
+    def _plain(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if (
+            force
+            or self.description != self._last_line_desc
+            or now - self._last_line_t >= self.plain_interval_s
+        ):
+            self._last_line_t = now
+            self._last_line_desc = self.description
+            self.console.print(self.line(), highlight=False, markup=False)
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+        elif self.enabled and exc_type is None:
+            elapsed = format_duration(time.monotonic() - self._t0)
+            self.console.print(
+                f"{self.description}: done (elapsed {elapsed})", highlight=False, markup=False
+            )
