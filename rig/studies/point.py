@@ -45,6 +45,10 @@ def _scalar(v: Any) -> Any:
     return json.dumps(v, default=str)
 
 
+#: the columns a point adds to metrics.json, derived from it (:func:`_contact_overshoots`)
+DERIVED_METRICS = ("force_overshoot_first_pct", "force_overshoot_later_pct")
+
+
 def _contact_overshoots(per_impact: Any) -> dict[str, float | None]:
     """Section 5.3's question split in two: the force overshoot at the first contact
     (``force_overshoot_first_pct``, set by the initial stiffness estimate theta_hat(0) as much as

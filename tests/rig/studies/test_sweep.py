@@ -18,7 +18,7 @@ import pytest
 
 from drivers.host.ports import free_tcp_port
 from rig.errors import ConfigError
-from rig.studies.point import HOST_METRICS
+from rig.studies.point import DERIVED_METRICS, HOST_METRICS
 from rig.studies.study import load_study
 from rig.studies.sweep import read_rows, run_sweep
 
@@ -93,8 +93,11 @@ def test_local_study_matches_a_plain_rig_run(tmp_path):
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     m = json.loads((plain / "metrics.json").read_text())
+    impacts = m["force_overshoot_pct_per_impact"]
+    assert row["force_overshoot_first_pct"] == impacts[0]
+    assert row["force_overshoot_later_pct"] == (max(impacts[1:]) if len(impacts) > 1 else None)
     for k, v in _physics(row).items():
-        if k.startswith("param.") or k in ("seed", "backend", "transport"):
+        if k.startswith("param.") or k in ("seed", "backend", "transport", *DERIVED_METRICS):
             continue
         assert m.get(k) == v or json.dumps(m.get(k)) == v, (k, m.get(k), v)
 
