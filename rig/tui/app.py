@@ -22,6 +22,7 @@ outlives both. Nothing in the UI thread waits for the rig or for a process.
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import threading
 from dataclasses import replace
@@ -72,19 +73,23 @@ class RigTui(App):
         "runs": RunsScreen,
     }
     DEFAULT_MODE = "connect"
+    ENABLE_COMMAND_PALETTE = False  # a screen of textual's own: one fewer place without help
+    _SCREENS = Binding.Group("Screens", compact=True)
+    _FKEYS = Binding.Group("Screens", compact=False)
     BINDINGS: ClassVar[list[Binding]] = [
-        Binding("1", "switch_mode('connect')", "Conn", show=True),
-        Binding("2", "switch_mode('calibrate')", "Cal", show=True),
-        Binding("3", "switch_mode('run')", "Run", show=True),
-        Binding("4", "switch_mode('runs')", "Runs", show=True),
-        Binding("escape", "blur", "Keys", show=False),
-        Binding("f1", "switch_mode('connect')", "Connect", show=False),
-        Binding("f2", "switch_mode('calibrate')", "Calibrate", show=False),
-        Binding("f3", "switch_mode('run')", "Run", show=False),
-        Binding("f4", "switch_mode('runs')", "Runs", show=False),
-        Binding("e", "estop", "E-STOP", show=True),
+        # E-STOP from anywhere, even a screen of textual's own; every screen of ours also has
+        # e/escape and shows the key in its footer (rig.tui.screens.common.ESTOP_BINDINGS)
         Binding("ctrl+e", "estop", "E-STOP", show=False, priority=True),
-        Binding("q", "quit", "Quit", show=True),
+        Binding("1", "switch_mode('connect')", "Connect", group=_SCREENS),
+        Binding("2", "switch_mode('calibrate')", "Calibrate", group=_SCREENS),
+        Binding("3", "switch_mode('run')", "Run", group=_SCREENS),
+        Binding("4", "switch_mode('runs')", "Runs", group=_SCREENS),
+        Binding("f1", "switch_mode('connect')", "Connect", show=False, group=_FKEYS),
+        Binding("f2", "switch_mode('calibrate')", "Calibrate", show=False, group=_FKEYS),
+        Binding("f3", "switch_mode('run')", "Run", show=False, group=_FKEYS),
+        Binding("f4", "switch_mode('runs')", "Runs", show=False, group=_FKEYS),
+        Binding("question_mark", "help", "Help", key_display="?"),
+        Binding("q", "quit", "Quit"),
     ]
 
     def __init__(
@@ -142,6 +147,7 @@ class RigTui(App):
 
     # -- lifecycle ------------------------------------------------------------------------------
     def on_mount(self) -> None:
+        gc.freeze()  # see _open_worker
         self.run_worker(self._start_telemetry, thread=True, group="telemetry", exit_on_error=False)
         self.set_interval(0.5, self._watch_run)
         if self.auto_connect:
@@ -220,6 +226,10 @@ class RigTui(App):
         self.current = conn
         self.run_worker(worker.run, thread=True, group="link", exit_on_error=False)
         worker.opened.wait(conn.startup_timeout_s + 5)
+        # The start-up objects (textual, the backend's imports) live as long as the app: frozen,
+        # a full collection no longer walks them, so its pause, which holds the link's thread as
+        # well (one GIL), stays short (rig.tui.link: a 101 ms gen-2 collection before this).
+        gc.freeze()
         snap = worker.snapshot()
         self.link_state = "" if snap.connected else f"connection failed: {snap.error}"
         if snap.connected and worker.found:
@@ -339,22 +349,49 @@ class RigTui(App):
             self.runner.stop()
             self.notify("stopping the run (SIGINT)")
 
-    def action_blur(self) -> None:
-        """Leave a text field, so that the single-key bindings work again."""
-        self.screen.set_focus(None)
-
     def action_estop(self) -> None:
-        """E-stop: the run's loop is terminated (it zeroes the outputs), the link zeroes its own
-        outputs and cancels a calibration in progress."""
-        hit = False
-        if self.runner.running:
-            self.runner.estop()
-            hit = True
+        """E-STOP (ctrl+e anywhere; e or escape without a text field focused): a run's loop is
+        terminated (its safe stop zeroes the outputs), the link zeroes its own outputs and
+        cancels a calibration in progress. A run whose loop has already ended keeps writing its
+        report (:meth:`rig.tui.runs.RunController.estop`)."""
+        said = []
+        what = self.runner.estop()
+        if what == "loop":
+            said.append("run stopped (SIGTERM to its loop)")
+        elif what == "run":
+            said.append("run start abandoned")
+        elif what == "ended":
+            said.append("the run had already ended (outputs 0 V); its report is being written")
         if self.worker is not None and not self.worker.finished.is_set():
             self.worker.estop()
-            hit = True
-        self.notify("E-STOP: outputs to 0 V" if hit else "E-STOP (nothing was driving the rig)",
-                    severity="error")  # fmt: skip
+            said.append("link outputs zeroed")
+        hit = what in ("loop", "run") or "link outputs zeroed" in said
+        head = "E-STOP: outputs to 0 V" if hit else "E-STOP"
+        self.notify(
+            f"{head}; {'; '.join(said) if said else 'nothing was driving the rig'}",
+            severity="error" if hit else "warning",
+        )
+
+    def action_help(self) -> None:
+        """``?``: the help screen with every key."""
+        from rig.tui.screens.common import HelpScreen, key_rows
+
+        if isinstance(self.screen, HelpScreen):
+            self.screen.dismiss(None)
+            return
+        sections = [("Every screen", key_rows(self.BINDINGS, self))]
+        for i, (name, cls) in enumerate(self.MODES.items(), 1):
+            sections.append((f"{i} {name.capitalize()} screen", key_rows(cls.BINDINGS, self)))
+        self.push_screen(HelpScreen(sections))
+
+    def get_key_display(self, binding: Binding) -> str:
+        """How a key is shown in the footer; the E-STOP entry names the keys that work now
+        (``esc/e`` without a text field focused, ``^e`` while one has focus)."""
+        if binding.id == "estop" and binding.key_display is None:
+            from rig.tui.screens.common import text_field_focused
+
+            return "^e" if text_field_focused(self.screen) else "esc/e"
+        return super().get_key_display(binding)
 
     def pump_telemetry(self) -> int:
         msgs = self.telemetry.drain()

@@ -2,11 +2,23 @@
 
 :class:`RigWorker` runs in a textual thread worker. It opens a
 :class:`calibration.session.RigLink`, then loops: run a queued job (a calibration procedure,
-given the :class:`calibration.procedures.Sampler`), or else monitor - one sample every 20 ms,
-DA held at 0 V, the watchdog fed - and publish a :class:`LiveSnapshot` (raw volts, physical
-values through the current calibration, DA volts, status flags, liveliness, counters) that the UI
-polls on a timer. Nothing the UI thread does ever waits for the rig. :meth:`RigWorker.estop`
-is honoured at the next exchange: outputs to 0 V and the running job cancelled.
+given the :class:`calibration.procedures.Sampler`), or else monitor - one sample every 10 ms -
+and publish a :class:`LiveSnapshot` (raw volts, physical values through the current
+calibration, DA volts, status flags, liveliness, counters) that the UI polls on a timer.
+Nothing the UI thread does ever waits for the rig. :meth:`RigWorker.estop` is honoured at the
+next exchange: outputs to 0 V and the running job cancelled.
+
+Idle, the link does not command the rig: it requests samples and sends no DA command, so the
+rig's watchdog (docs/design.md §5: no DA command for longer than its timeout, 50 ms, trips it)
+has nothing to time out and the outputs stay at the 0 V a lease starts from (the link zeroes
+them on connecting if it finds them otherwise). Feeding the watchdog with 0 V commands from
+this thread, as it once did, tripped it whenever a command came late: the thread shares the
+UI process's GIL, and one full garbage collection of that process holds every thread for
+~100 ms (measured: a gen-2 collection of 101 ms, a 104 ms gap between commands, one trip). A
+job commands the rig for as long as it runs and ends with a ZERO command; the watchdog then
+times out on that 0 V command, as intended, and the link re-arms it without counting a fault.
+:attr:`LiveSnapshot.watchdog_rearms` counts the trips re-armed *while a job commanded the rig*
+(:meth:`calibration.procedures.Sampler.check_status`), the ones worth reporting.
 
 :class:`VirtualRigHandle` keeps a virtual rig process alive independently of the link, so the
 link can step aside while ``rig run`` drives the same rig and reconnect afterwards.
@@ -36,6 +48,7 @@ from calibration.session import (
     realtime_thread,
 )
 
+#: the idle monitor's sample period [s] (lockstep: rig time advanced per sample)
 MONITOR_STEP_S = 0.01
 
 
@@ -60,7 +73,10 @@ class LiveSnapshot:
     job: str | None = None
     error: str | None = None
     timing: str = ""
+    #: watchdog trips re-armed while a job commanded the rig (0 V then; see the module docstring)
     watchdog_rearms: int = 0
+    #: the link's own re-arms after its last command (a job's end, an E-STOP): expected
+    idle_rearms: int = 0
 
 
 class VirtualRigHandle:
@@ -163,6 +179,8 @@ class RigWorker:
         if self.link is not None and self.link.backend is not None:
             with contextlib.suppress(Exception):
                 self.link.backend.zero_outputs()
+                if self.sampler is not None:
+                    self.sampler.written = np.zeros(2)
 
     def _set(self, **kw: Any) -> None:
         with self._lock:
@@ -206,6 +224,37 @@ class RigWorker:
             when = time.strftime("%H:%M:%S")
             self.found = f"on connecting ({when}): " + ", ".join(parts)
 
+    def _idle_cycle(self, be: Any) -> None:
+        """One idle exchange: request a sample and read it; no DA command (the module docstring
+        says why). A tripped watchdog is re-armed (it timed out on our last command, 0 V)."""
+        sampler = self.sampler
+        assert sampler is not None
+        be.request_sample(MONITOR_STEP_S)
+        s = be.read_sample(sampler.timeout_s)
+        if s is None:
+            sampler.misses += 1
+            if sampler.misses >= sampler.max_misses:
+                raise ProcedureError(f"{sampler.misses} samples missed in a row: is the rig there?")
+            return
+        sampler.misses = 0
+        sampler.last = s
+        self._on_sample(s, sampler.written)
+        if s.status.watchdog_tripped:
+            with contextlib.suppress(NotImplementedError):
+                be.maintenance("rearm_watchdog")
+            with self._lock:
+                self._snap.idle_rearms += 1
+
+    def _end_commanding(self, be: Any) -> None:
+        """A job ended (or was cancelled): outputs to 0 V with a ZERO command, which the rig
+        obeys whatever its watchdog says; from now on the link sends no DA command."""
+        sampler = self.sampler
+        assert sampler is not None
+        sampler.set_da((0.0, 0.0))
+        with contextlib.suppress(Exception):
+            be.zero_outputs()
+            sampler.written = np.zeros(2)
+
     def run(self) -> None:
         """The worker thread's body."""
         try:
@@ -216,7 +265,11 @@ class RigWorker:
             if be.timing == "realtime":
                 self.rt_report = realtime_thread(30)  # this thread only, never the UI's
             self.sampler = Sampler(be, period_s=1e-3, listener=self._on_sample)
-            self.sampler.start()
+            with contextlib.suppress(NotImplementedError):
+                be.maintenance("rearm_watchdog")  # tripped before we came: outputs are 0 V
+            if self.found_da != (0.0, 0.0):
+                be.zero_outputs()  # outputs found driven (or unknown): 0 V now
+            self._idle_cycle(be)
             self._set(connected=True, error=None, timing=be.timing)
             self.opened.set()
             last_house = 0.0
@@ -237,17 +290,11 @@ class RigWorker:
                         self._set(error=f"{title}: {type(exc).__name__}: {exc}")
                     finally:
                         self.cancel_job = None
-                        self.sampler.set_da((0.0, 0.0))
-                        self._set(job=None)
+                        self._end_commanding(be)
+                        self._set(job=None, watchdog_rearms=self.sampler.watchdog_rearms)
                     continue
-                self.sampler.set_da((0.0, 0.0))
-                self.sampler.cycle(MONITOR_STEP_S)
-                if be.timing == "lockstep":
-                    time.sleep(MONITOR_STEP_S)  # rig time at about the wall-clock rate
-                last = self.sampler.last
-                if last is not None and last.status.watchdog_tripped:
-                    self.sampler.rearm()  # idle at 0 V: a late command on a busy host
-                    self._set(watchdog_rearms=self.sampler.watchdog_rearms)
+                self._idle_cycle(be)
+                time.sleep(MONITOR_STEP_S)  # lockstep: rig time at about the wall-clock rate
                 now = time.monotonic()
                 if now - last_house > 0.5:
                     last_house = now

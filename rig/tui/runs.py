@@ -5,8 +5,10 @@ The control loop never runs in the TUI process (docs/design.md §3): :class:`Run
 *connects* to the endpoint the TUI listens on (:class:`TelemetryListener`, loopback by default),
 so the TUI's plots are fed by Zenoh messages and the loop's timing is never touched by the UI.
 E-stop (:meth:`RunController.estop`): SIGTERM to the loop process itself (its pid from the run
-directory's ``pids.json``) and to ``rig run``; the loop's safety supervisor puts the DA outputs
-at 0 V on that signal and logs why it stopped. :func:`list_runs` reads past run directories
+directory's ``pids.json``); the loop's safety supervisor puts the DA outputs at 0 V on that
+signal and logs why it stopped, and ``rig run`` writes the report as after any stop. A run whose
+loop has already ended is left to finish its report; one whose loop has not started yet is
+abandoned (SIGTERM to ``rig run``). :func:`list_runs` reads past run directories
 (``metrics.json``, figures).
 """
 
@@ -183,24 +185,59 @@ class RunController:
         except (OSError, ValueError):
             return {}
 
-    def _signal(self, sig: int, loop_too: bool) -> None:
-        if loop_too:
-            loop = self.pids().get("loop")
-            if loop and self.proc is not None and loop != self.proc.pid:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.kill(int(loop), sig)
+    def loop_pid(self) -> int | None:
+        """The pid of the run's loop process (from ``pids.json``), None before it started or
+        when the loop runs inside ``rig run`` (``--in-process``)."""
+        loop = self.pids().get("loop")
+        if not loop or self.proc is None or int(loop) == self.proc.pid:
+            return None
+        return int(loop)
+
+    def loop_alive(self) -> bool | None:
+        """Whether the loop process still runs: None while it is not known (not started yet, or
+        in ``rig run``'s own process); False once it has exited (a zombie that ``rig run`` has not
+        reaped yet counts as exited, as does a pid that now belongs to another parent)."""
+        pid = self.loop_pid()
+        if pid is None:
+            return None
+        return _child_running(pid, self.proc.pid if self.proc is not None else None)
+
+    def _signal_run(self, sig: int) -> None:
         if self.proc is not None and self.proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 self.proc.send_signal(sig)
 
     def stop(self) -> None:
         """A normal stop: SIGINT (Ctrl-C) to ``rig run``, which forwards it to the loop."""
-        self._signal(signal.SIGINT, loop_too=False)
+        self._signal_run(signal.SIGINT)
 
-    def estop(self) -> None:
-        """E-stop: SIGTERM the loop and ``rig run`` at once (the loop zeroes the outputs)."""
+    def estop(self) -> str:
+        """E-stop. What is signalled depends on how far the run got; returns which:
+
+        - ``"loop"``: the loop process runs: SIGTERM to it (its safety supervisor puts the DA
+          outputs at 0 V and logs the stop); ``rig run`` then records the stop and writes the
+          run's report as after any stop;
+        - ``"ended"``: the loop has already ended (its own stop zeroed the outputs) and ``rig
+          run`` is writing the report: nothing is signalled, so the report of a run that ended by
+          itself is never lost;
+        - ``"run"``: the loop has not started yet: SIGTERM to ``rig run`` (the start is abandoned;
+          nothing drove the rig yet);
+        - ``"none"``: no run in progress.
+        """
+        if not self.running:
+            return "none"
+        alive = self.loop_alive()
+        if alive is False:
+            return "ended"
         self.estopped = True
-        self._signal(signal.SIGTERM, loop_too=True)
+        if alive:
+            pid = self.loop_pid()
+            assert pid is not None
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGTERM)
+            return "loop"
+        self._signal_run(signal.SIGTERM)
+        return "run"
 
     def wait(self, timeout_s: float) -> int | None:
         if self.proc is None:
@@ -211,14 +248,32 @@ class RunController:
             return None
 
     def kill(self, timeout_s: float = 5.0) -> None:
-        """Make sure the child is gone (TERM, wait, KILL)."""
+        """Make sure the child is gone (the loop and ``rig run`` TERM, wait, KILL)."""
         if self.proc is None or self.proc.poll() is not None:
             return
-        self._signal(signal.SIGTERM, loop_too=True)
+        if self.loop_alive():
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(int(self.loop_pid() or 0), signal.SIGTERM)
+        self._signal_run(signal.SIGTERM)
         if self.wait(timeout_s) is None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, signal.SIGKILL)
             self.wait(timeout_s)
+
+
+def _child_running(pid: int, parent: int | None) -> bool:
+    """True if process ``pid`` exists, is not a zombie and (``parent`` given) is ``parent``'s
+    child (a reused pid is not the loop). Linux: read from ``/proc/<pid>/stat``."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    # pid (comm) state ppid ...; comm may hold spaces and parentheses: split after the last ")"
+    fields = stat[stat.rfind(")") + 2 :].split()
+    state, ppid = fields[0], int(fields[1])
+    if state in ("Z", "X"):
+        return False
+    return parent is None or ppid == parent
 
 
 @dataclass

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
-from textual.widgets import Footer, Header, Input, OptionList, Static
+from textual.widgets import Header, Input, OptionList, Static
 from textual.widgets.option_list import Option
 
 from calibration.errors import CalibrationAbortedError
@@ -26,10 +26,7 @@ from calibration.procedures import (
     default_procedures,
 )
 from rig.tui.plot import Plot, Series
-from rig.tui.screens.common import SIGNAL_TITLES, RigScreen
-
-if TYPE_CHECKING:
-    pass
+from rig.tui.screens.common import SIGNAL_TITLES, RigFooter, RigScreen
 
 
 class CalibrateScreen(RigScreen):
@@ -38,20 +35,30 @@ class CalibrateScreen(RigScreen):
     AUTO_FOCUS = "#signals"
 
     BINDINGS: ClassVar[list[Binding]] = [
-        Binding("enter", "go", "Go/Capture", priority=True),
-        Binding("a", "accept", "Accept"),
-        Binding("r", "redo", "Redo"),
-        Binding("x", "cancel", "Cancel"),
-        Binding("A", "all", "All"),
-        Binding("b", "toggle_bench", "Bench"),
-        Binding("s", "save", "Save"),
-    ]
+        Binding("enter", "go", "Calibrate", tooltip="calibrate the signal",
+                priority=True),
+        Binding("enter", "capture", "Done", tooltip="step done: measure (manual)",
+                priority=True),
+        Binding("a", "accept", "Accept", tooltip="accept the fit"),
+        Binding("r", "redo", "Redo", tooltip="redo the procedure"),
+        Binding("x", "cancel", "Cancel", tooltip="cancel (discard the result)"),
+        Binding("A", "all", "All", tooltip="every procedure in order"),
+        Binding("b", "toggle_bench", "Bench", tooltip="bench assist on/off"),
+        Binding("s", "save", "Save", tooltip="save the calibration file"),
+    ]  # fmt: skip
+    #: the actions each wizard state offers (others are hidden from the footer and do nothing)
+    STATE_ACTIONS: ClassVar[dict[str, set[str]]] = {
+        "idle": {"go", "all", "toggle_bench", "save"},
+        "running": {"cancel"},
+        "prepare": {"capture", "cancel"},
+        "review": {"accept", "redo", "cancel"},
+    }
     DEFAULT_CSS = """
     CalibrateScreen #signals { width: 18; height: 1fr; }
     CalibrateScreen #wizard { width: 1fr; }
-    CalibrateScreen #title { height: 1; }
+    CalibrateScreen #title { height: 1; text-wrap: nowrap; text-overflow: ellipsis; }
     CalibrateScreen #prompt { height: 3; }
-    CalibrateScreen #live { height: 1; }
+    CalibrateScreen #live { height: 1; text-wrap: nowrap; text-overflow: ellipsis; }
     CalibrateScreen #fit { height: 1fr; min-height: 5; }
     CalibrateScreen #result { height: 5; }
     """
@@ -76,13 +83,25 @@ class CalibrateScreen(RigScreen):
                 yield Static("", id="title")
                 yield Static("", id="prompt")
                 yield Static("", id="live")
-                yield Plot("fit", id="fit")
+                yield Plot("fit", id="fit", x_label="[V]")
                 yield Static("", id="result")
-        yield Footer(compact=True, show_command_palette=False)
+        yield RigFooter()
 
     def on_mount(self) -> None:
         self.set_interval(0.2, self.refresh_live)
         self._update_texts()
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        """The wizard's keys that apply in its state (:data:`STATE_ACTIONS`); Save is shown
+        greyed out until a result has been accepted."""
+        own = set().union(*self.STATE_ACTIONS.values())
+        if action not in own:
+            return super().check_action(action, parameters)
+        if action not in self.STATE_ACTIONS.get(self.state, set()):
+            return False
+        if action == "save" and not self.rig.results:
+            return None
+        return True
 
     def _label(self, s: str) -> str:
         app = self.rig
@@ -150,11 +169,12 @@ class CalibrateScreen(RigScreen):
         self._waiting = waiting
 
     def _update_texts(self) -> None:
+        self.refresh_bindings()  # the footer shows the keys of the wizard's state
         app = self.rig
         title = self.query_one("#title", Static)
         prompt = self.query_one("#prompt", Static)
         sig = self.active or self.selected_signal()
-        mode = "scripted bench (virtual rig)" if app.bench_assist else "manual (a person)"
+        mode = "bench (virtual rig)" if app.bench_assist else "manual (a person)"
         title.update(
             Text.assemble(
                 (f"{SIGNAL_TITLES[sig]}", "bold"),
@@ -260,16 +280,17 @@ class CalibrateScreen(RigScreen):
 
     # -- actions -------------------------------------------------------------------------------
     def action_go(self) -> None:
-        if isinstance(self.focused, Input):
+        """Enter while idle: calibrate the highlighted signal."""
+        if isinstance(self.focused, Input) or self.state != "idle":
             return
+        self.start(self.selected_signal())
+
+    def action_capture(self) -> None:
+        """Enter at a manual step: the person has set the rig up; measure."""
         if self.state == "prepare" and self.operator is not None:
             self.state = "running"
             self.operator.answer(None)
             self._update_texts()
-            return
-        if self.state != "idle":
-            return
-        self.start(self.selected_signal())
 
     def action_all(self) -> None:
         """Every procedure in order (AD zero, pots, tachos, gauge, motors)."""

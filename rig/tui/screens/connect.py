@@ -2,23 +2,20 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
-from textual.widgets import DataTable, Footer, Header, Input, Select, Static
+from textual.widgets import DataTable, Header, Input, Select, Static
 
 from calibration.procedures import (
     AD_CHANNELS,
     GAIN_UNIT,
     PHYS_UNIT,
 )
-from rig.tui.screens.common import RigScreen, fmt
-
-if TYPE_CHECKING:
-    pass
+from rig.tui.screens.common import FIELD_CSS, RigFooter, RigScreen, field, fmt
 
 
 class ConnectScreen(RigScreen):
@@ -29,65 +26,78 @@ class ConnectScreen(RigScreen):
     BINDINGS: ClassVar[list[Binding]] = [
         Binding("c", "connect", "Connect"),
         Binding("d", "disconnect", "Disconnect"),
-        Binding("tab", "app.focus_next", "Edit", show=False),
     ]
-    DEFAULT_CSS = """
-    ConnectScreen #form { height: 2; }
-    ConnectScreen #form Horizontal { height: 1; }
-    ConnectScreen Select { width: 1fr; }
-    ConnectScreen Input { width: 1fr; }
-    ConnectScreen #status { height: 3; }
-    ConnectScreen #channels { height: 10; }
-    ConnectScreen #flags { height: 4; }
+    DEFAULT_CSS = (
+        FIELD_CSS
+        + """
+    ConnectScreen #form { height: 4; }
+    ConnectScreen #form > Horizontal { height: 1; }
+    ConnectScreen #f_mode { width: 22; }
+    ConnectScreen #f_seed { width: 14; }
+    ConnectScreen #f_port { width: 16; }
+    ConnectScreen #status { height: 3; text-wrap: nowrap; text-overflow: ellipsis; }
+    ConnectScreen #channels { height: 8; }
+    ConnectScreen #flags { height: 4; text-wrap: nowrap; text-overflow: ellipsis; }
     """
+    )
 
     def compose(self) -> ComposeResult:
         app = self.rig
         c = app.conn_defaults
+
+        def select(options: list[tuple[str, str]], value: str, id_: str) -> Select:
+            return Select(options, value=value, allow_blank=False, compact=True, id=id_)
+
+        def text(value: str, hint: str, id_: str) -> Input:
+            return Input(value, placeholder=hint, compact=True, id=id_)
+
         yield Header(show_clock=False)
         with Vertical(id="form"):
             with Horizontal():
-                yield Select(
-                    [("can", "can"), ("sim", "sim")],
-                    value=c.backend if c.backend in ("can", "sim") else "can",
-                    allow_blank=False,
-                    compact=True,
-                    id="backend",
+                yield field(
+                    "backend",
+                    select(
+                        [("can (rig protocol)", "can"), ("sim (in-process)", "sim")],
+                        c.backend if c.backend in ("can", "sim") else "can",
+                        "backend",
+                    ),
                 )
-                yield Select(
-                    [("udp_multicast", "udp_multicast"), ("zenoh", "zenoh")],
-                    value="zenoh" if c.transport == "zenoh" else "udp_multicast",
-                    allow_blank=False,
-                    compact=True,
-                    id="transport",
-                )
-                yield Select(
-                    [("start virtual rig", "start"), ("connect to rig", "connect")],
-                    value="connect" if c.connect else "start",
-                    allow_blank=False,
-                    compact=True,
-                    id="who",
-                )
-                yield Select(
-                    [("realtime", "realtime"), ("lockstep", "lockstep")],
-                    value=c.mode,
-                    allow_blank=False,
-                    compact=True,
-                    id="mode",
+                yield field(
+                    "carrier",
+                    select(
+                        [("udp_multicast", "udp_multicast"), ("zenoh", "zenoh")],
+                        "zenoh" if c.transport == "zenoh" else "udp_multicast",
+                        "transport",
+                    ),
                 )
             with Horizontal():
-                yield Input(c.can_channel or "", placeholder="channel", compact=True, id="channel")
-                yield Input(str(c.can_port or ""), placeholder="port", compact=True, id="port")
-                yield Input(c.endpoint or "", placeholder="zenoh endpoint", compact=True, id="ep")
-                yield Input(str(c.seed), placeholder="seed", compact=True, id="seed")
-                yield Input(
-                    c.virtual_config or "", placeholder="virtual rig TOML", compact=True, id="vcfg"
+                yield field(
+                    "rig",
+                    select(
+                        [("start a virtual rig", "start"), ("connect to a rig", "connect")],
+                        "connect" if c.connect else "start",
+                        "who",
+                    ),
+                )
+                yield field(
+                    "timing",
+                    select([("realtime", "realtime"), ("lockstep", "lockstep")], c.mode, "mode"),
+                )
+                yield field("seed", text(str(c.seed), "int", "seed"))
+            with Horizontal():
+                yield field("CAN channel", text(c.can_channel or "", "auto", "channel"))
+                yield field("port", text(str(c.can_port or ""), "auto", "port"), id="f_port")
+                yield field("zenoh endpoint", text(c.endpoint or "", "auto", "ep"))
+            with Horizontal():
+                yield field(
+                    "virtual rig config [TOML]",
+                    text(c.virtual_config or "", "virtual_hw/rig_default.toml", "vcfg"),
                 )
         yield Static("not connected - press c to connect", id="status")
         table = DataTable(id="channels", cursor_type="none", zebra_stripes=True)
         yield table
         yield Static("", id="flags")
-        yield Footer(compact=True, show_command_palette=False)
+        yield RigFooter()
 
     def on_mount(self) -> None:
         t = self.query_one("#channels", DataTable)
@@ -143,7 +153,7 @@ class ConnectScreen(RigScreen):
             t.update_cell(name, "scale", f"{mark}{g:.5g} {GAIN_UNIT[name]}, {o:+.4g}")
         if snap is None or not snap.connected:
             err = snap.error if snap is not None else None
-            text = Text("not connected", style="bold yellow")
+            text = Text("not connected - c connects", style="bold yellow")
             if app.link_state:
                 text = Text(app.link_state, style="bold cyan")
             if err:
@@ -198,14 +208,15 @@ class ConnectScreen(RigScreen):
         ft.append("alive" if alive else "NO SAMPLES", style="green" if alive else "bold red")
         ft.append(f" | last sample {fmt(None if age is None else age * 1e3, '.0f')} ms")
         ft.append(f" | {snap.rate_hz:.0f} samples/s | seq {snap.seq} | t {snap.hw_time_s:.2f} s")
+        ft.append("\n")
         if st is not None:
-            ft.append(f" | rig rx errors {st.rx_errors}")
+            ft.append(f"rig rx errors {st.rx_errors} | ")
         if snap.peers is not None:
-            ft.append(f" | zenoh peers: {', '.join(snap.peers) or 'none'}")
+            ft.append(f"zenoh peers: {', '.join(snap.peers) or 'none'} | ")
         elif snap.heartbeat_age_s is not None:
-            ft.append(f" | heartbeat {snap.heartbeat_age_s * 1e3:.0f} ms ago")
+            ft.append(f"heartbeat {snap.heartbeat_age_s * 1e3:.0f} ms ago | ")
         if snap.rig_da is not None:
-            ft.append(f"\nrig DA outputs {snap.rig_da[0]:+.3f} V {snap.rig_da[1]:+.3f} V")
+            ft.append(f"rig DA outputs {snap.rig_da[0]:+.3f} V {snap.rig_da[1]:+.3f} V")
         flags.update(ft)
 
     def _found_text(self) -> Text:

@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
-from textual.widgets import Footer, Header, Input, Select, Static
+from textual.widgets import Header, Input, Select, Static
 
 from rig.tui.plot import Plot, Series
-from rig.tui.screens.common import RigScreen, fmt
-
-if TYPE_CHECKING:
-    pass
+from rig.tui.screens.common import FIELD_CSS, RigFooter, RigScreen, field, fmt
 
 
 class RunScreen(RigScreen):
@@ -26,43 +23,57 @@ class RunScreen(RigScreen):
         Binding("g", "start", "Start"),
         Binding("s", "stop", "Stop"),
     ]
-    DEFAULT_CSS = """
-    RunScreen #runform { height: 1; }
-    RunScreen #runform Input { width: 1fr; }
-    RunScreen #runform Select { width: 14; }
-    RunScreen #runstatus { height: 2; }
+    DEFAULT_CSS = (
+        FIELD_CSS
+        + """
+    RunScreen #runform { height: 2; }
+    RunScreen #runform > Horizontal { height: 1; }
+    RunScreen #f_rate, RunScreen #f_dur { width: 19; }
+    RunScreen #f_mode { width: 20; }
+    RunScreen #runstatus { height: 3; text-wrap: nowrap; text-overflow: ellipsis; }
     RunScreen #plots { height: 1fr; }
     RunScreen #plots Vertical { width: 1fr; }
     RunScreen Plot { height: 1fr; min-height: 4; }
     """
+    )
 
     def compose(self) -> ComposeResult:
         app = self.rig
+
+        def text(value: str, hint: str, id_: str) -> Input:
+            return Input(value, placeholder=hint, compact=True, id=id_)
+
         yield Header(show_clock=False)
-        with Horizontal(id="runform"):
-            yield Input(app.experiment or "", placeholder="experiment TOML", compact=True, id="exp")
-            yield Input(f"{app.run_rate:g}", placeholder="Hz", compact=True, id="rate")
-            yield Input(f"{app.run_duration:g}", placeholder="s", compact=True, id="dur")
-            yield Select(
-                [("realtime", "realtime"), ("lockstep", "lockstep")],
-                value=app.run_mode,
-                allow_blank=False,
-                compact=True,
-                id="rmode",
-            )
-            yield Input("", placeholder="calibration TOML", compact=True, id="cal")
-            yield Input("", placeholder="--set k=v ...", compact=True, id="sets")
+        with Vertical(id="runform"):
+            with Horizontal():
+                yield field("experiment [TOML]", text(app.experiment or "", "Appendix D", "exp"))
+                yield field("rate [Hz]", text(f"{app.run_rate:g}", "250", "rate"), id="f_rate")
+                yield field("length [s]", text(f"{app.run_duration:g}", "25", "dur"), id="f_dur")
+            with Horizontal():
+                yield field(
+                    "mode",
+                    Select(
+                        [("realtime", "realtime"), ("lockstep", "lockstep")],
+                        value=app.run_mode,
+                        allow_blank=False,
+                        compact=True,
+                        id="rmode",
+                    ),
+                    id="f_mode",
+                )
+                yield field("calibration [TOML]", text("", "nominal", "cal"))
+                yield field("--set", text("", "key=value ...", "sets"))
         yield Static("", id="runstatus")
         with Horizontal(id="plots"):
             with Vertical():
-                yield Plot("x1 [m]", id="p_x1")
-                yield Plot("F1 [N]", id="p_F")
-                yield Plot("k_hat [N/m]", id="p_k")
+                yield Plot("x1 [m]", id="p_x1", x_label="t [s]")
+                yield Plot("F1 [N]", id="p_F", x_label="t [s]")
+                yield Plot("k_hat [N/m]", id="p_k", x_label="t [s]")
             with Vertical():
-                yield Plot("x2 [m]", id="p_x2")
-                yield Plot("tau [N m]", id="p_tau")
-                yield Plot("path x1-x2", id="p_path")
-        yield Footer(compact=True, show_command_palette=False)
+                yield Plot("x2 [m]", id="p_x2", x_label="t [s]")
+                yield Plot("tau [N m]", id="p_tau", x_label="t [s]")
+                yield Plot("path x1 [m] vs", id="p_path", x_label="x2 [m]")
+        yield RigFooter()
 
     def on_mount(self) -> None:
         self.set_interval(0.2, self.refresh_plots)
@@ -97,39 +108,46 @@ class RunScreen(RigScreen):
     def action_stop(self) -> None:
         self.rig.stop_run()
 
+    def status_text(self) -> Text:
+        """The status line, three rows that never wrap: the run's state with its stop reason,
+        the live numbers (SI units), the last line ``rig run`` printed."""
+        app = self.rig
+        runner = app.runner
+        last = app.history.last
+        state = last.get("state", "-") if last else "-"
+        reason = str(last.get("reason") or "") if last else ""
+        why = f" ({reason})" if reason else ""
+        if runner.running and state == "stopped":
+            head = Text(f"STOPPED{why}, writing the report", style="bold yellow")
+        elif runner.running:
+            head = Text("RUNNING" + (" - E-STOP sent" if runner.estopped else ""), "bold green")
+        elif runner.proc is not None:
+            rc = runner.returncode
+            by_estop = runner.estopped and (not reason or "signal" in reason)
+            ended = f"ENDED (exit {rc})" + (f": {reason}" if reason else "")
+            head = Text(
+                f"E-STOPPED{why}" if by_estop else ended,
+                style="bold red" if by_estop or rc else "bold",
+            )
+        else:
+            head = Text("idle - g starts a run", style="dim")
+        if runner.out_dir is not None:
+            head.append(f"  {runner.out_dir}", style="dim")
+        nums = Text(
+            f"t {fmt(last.get('t'), '.2f')} s | {fmt(last.get('rate_hz'), '.0f')} Hz | misses "
+            f"{last.get('misses', '-')} | faults {last.get('faults', '-')} | F1 "
+            f"{fmt(last.get('F1'), '+.2f')} N | k_hat {fmt(last.get('k_hat'), '.3g')} N/m"
+        )
+        tail = runner.lines[-1] if runner.lines else (app.run_message or "")
+        return Text("\n").join([head, nums, Text(tail.strip(), style="dim")])
+
     def refresh_plots(self) -> None:
         app = self.rig
         app.pump_telemetry()
         h = app.history
         t = list(h.t)
-        last = h.last
         st = self.query_one("#runstatus", Static)
-        runner = app.runner
-        state = last.get("state", "-") if last else "-"
-        if runner.running and state == "stopped":
-            head = Text("STOPPED, writing the run directory ", style="bold yellow")
-        elif runner.running:
-            head = Text("RUNNING ", style="bold green")
-        elif runner.proc is not None:
-            rc = runner.returncode
-            reason = str(last.get("reason") or "") if last else ""
-            by_estop = runner.estopped and (not reason or "signal" in reason)
-            head = Text(
-                "E-STOPPED " if by_estop else f"ENDED (exit {rc}) ",
-                style="bold red" if by_estop or rc else "bold",
-            )
-        else:
-            head = Text("idle (g: start) ", style="dim")
-        head.append(
-            f"t {fmt(last.get('t'), '.2f')} s | {fmt(last.get('rate_hz'), '.0f')} Hz | misses "
-            f"{last.get('misses', '-')} | faults {last.get('faults', '-')} | F1 "
-            f"{fmt(last.get('F1'), '+.2f')} N | k_hat {fmt(last.get('k_hat'), '.3g')} | {state}"
-        )
-        if last.get("reason"):
-            head.append(f" ({last['reason']})")
-        tail = runner.lines[-1] if runner.lines else (app.run_message or "")
-        head.append("\n" + tail[:200], style="dim")
-        st.update(head)
+        st.update(self.status_text())
         if not t:
             return
         s = h.series

@@ -4,17 +4,14 @@ from __future__ import annotations
 
 import datetime as dt
 from pathlib import Path
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
-from textual.widgets import DataTable, Footer, Header, Static
+from textual.widgets import DataTable, Header, Static
 
-from rig.tui.screens.common import RigScreen, fmt
-
-if TYPE_CHECKING:
-    pass
+from rig.tui.screens.common import RigFooter, RigScreen, fmt
 
 
 class RunsScreen(RigScreen):
@@ -32,7 +29,7 @@ class RunsScreen(RigScreen):
         yield Header(show_clock=False)
         yield DataTable(id="runs", cursor_type="row", zebra_stripes=True)
         yield Static("", id="detail")
-        yield Footer(compact=True, show_command_palette=False)
+        yield RigFooter()
 
     def on_mount(self) -> None:
         t = self.query_one("#runs", DataTable)
