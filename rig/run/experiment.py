@@ -17,6 +17,7 @@ Sections (each a pydantic model, ``extra="forbid"``; units SI):
 ``[timing]``     spin, real-time settings (SCHED_FIFO, affinity, mlockall, gc.freeze), logger
 ``[logging]``    flush interval, ring capacity
 ``[telemetry]``  Zenoh publisher of decimated state (enabled, endpoint, publish_hz)
+``[foxglove]``   live view: the run's channels on a Foxglove WebSocket server (enabled, host, port)
 ``[inject]``     test-only fault injection (exception in the controller, NaN)
 """
 
@@ -355,6 +356,23 @@ class TelemetrySection(BaseModel):
     publish_hz: float = Field(50.0, description="publish rate [Hz] (>= 30)")
 
 
+class FoxgloveSection(BaseModel):
+    """The live view (:mod:`rig.run.live_view`): the run's channels served to Foxglove over its
+    WebSocket protocol by the process that writes the log (``rig run --foxglove``)."""
+
+    model_config = _CFG
+    enabled: bool = Field(False, description="serve the run live to Foxglove")
+    host: str = Field("127.0.0.1", description="address to listen on (loopback by default)")
+    port: int = Field(8765, description="TCP port (0: any free port)")
+
+    @field_validator("port")
+    @classmethod
+    def _port(cls, v: int) -> int:
+        if not 0 <= v <= 65535:
+            raise ValueError(f"foxglove.port = {v} must be in 0..65535")
+        return v
+
+
 class InjectSection(BaseModel):
     """Test-only fault injection (safety tests): off unless set."""
 
@@ -377,6 +395,7 @@ class ExperimentConfig(BaseModel):
     timing: TimingSection = Field(default_factory=TimingSection)
     logging: LoggingSection = Field(default_factory=LoggingSection)
     telemetry: TelemetrySection = Field(default_factory=TelemetrySection)
+    foxglove: FoxgloveSection = Field(default_factory=FoxgloveSection)
     inject: InjectSection = Field(default_factory=InjectSection)
 
     def sample_timeout_s(self) -> float:
@@ -437,6 +456,9 @@ def resolve_config(
     put("telemetry", "telemetry_endpoint", cli.get("telemetry_endpoint"))
     if cli.get("telemetry") is not None:
         put("telemetry", "enabled", bool(cli["telemetry"]))
+    if cli.get("foxglove"):
+        put("foxglove", "enabled", True)
+    put("foxglove", "port", cli.get("foxglove_port"))
     if cli.get("virtual_config") is not None:
         put("virtual_rig", "config", str(cli["virtual_config"]))
     data = _merge(data, opts)

@@ -11,11 +11,17 @@ Data flow (docs/design.md §3, §7):
   process, which is how the logger stays off the loop's core and GIL -- drains the ring and
   writes :class:`RunLogWriter`: an MCAP file with JSON-schema channels so Foxglove can plot it:
 
-  ``/rig/cycle``   one message per tick, nested groups (``reference``, ``ad_volts``,
-                   ``measurement``, ``state``, ``controller``, ``command``, ``timing``);
-  ``/rig/events``  start, faults, warnings, the stop reason;
-  ``/rig/config``  the resolved configuration (TOML text) and the calibration hash (also
-                   stored as an MCAP metadata record ``run``).
+  ``/rig/cycle``   ``rig.Cycle``, one message per tick, nested groups (``reference``,
+                   ``ad_volts``, ``measurement``, ``state``, ``controller``, ``command``,
+                   ``hw``, ``timing``), every field a number or integer with its unit
+                   (:meth:`rig.run.record.RecordLayout.json_schema`);
+  ``/rig/events``  ``foxglove.Log``: start, faults, warnings, the stop reason, with the rig's
+                   fields (``kind``, ``t``, ``cycle``, ``data``);
+  ``/rig/config``  ``rig.Config``: the resolved configuration (TOML text), the calibration
+                   hash and the run info (also stored as an MCAP metadata record ``run``);
+  and, given a :class:`rig.run.foxglove_schemas.StandardTopics`, the standard topics
+  ``/rig/joint_states``, ``/rig/contact_force``, ``/rig/tf`` and ``/rig/scene`` (Foxglove's
+  well-known schemas), so Foxglove's default panels show a run without set-up.
 
   The writer closes the current chunk and flushes the file at least every
   ``flush_interval_s`` (default 0.5 s), so a SIGKILL of the writing process loses at most
@@ -51,6 +57,13 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
+from rig.run.foxglove_schemas import (
+    CONFIG_SCHEMA,
+    EVENT_SCHEMA,
+    LOG_ONLY_KEYS,
+    StandardTopics,
+    event_message,
+)
 from rig.run.record import RecordLayout
 from rig.run.ring import RecordRing
 
@@ -274,30 +287,6 @@ class LogFile:
 # writer
 # --------------------------------------------------------------------------------------------
 
-EVENT_SCHEMA = {
-    "title": "rig.Event",
-    "type": "object",
-    "properties": {
-        "t": {"type": ["number", "null"], "description": "run time [s]"},
-        "cycle": {"type": ["integer", "null"]},
-        "kind": {"type": "string", "description": "start | fault | warning | info | stop"},
-        "message": {"type": "string"},
-        "data": {"type": "object"},
-    },
-}
-
-CONFIG_SCHEMA = {
-    "title": "rig.Config",
-    "type": "object",
-    "properties": {
-        "config_toml": {"type": "string"},
-        "calibration_hash": {"type": ["string", "null"]},
-        "calibration_path": {"type": ["string", "null"]},
-        "layout": {"type": "array", "items": {"type": "string"}},
-        "info": {"type": "object"},
-    },
-}
-
 
 def _json_default(obj: Any) -> Any:
     if isinstance(obj, np.generic):
@@ -337,6 +326,13 @@ class RunLogWriter:
     thread that wrote). From then on rows are not recorded (counted in
     :attr:`rows_not_recorded`); events and the summary still are, as far as the disk takes
     them. :attr:`rows_recorded` and :attr:`recorded_until_t` [s] say what is on disk.
+
+    ``standard`` (a :class:`rig.run.foxglove_schemas.StandardTopics` of the same layout) adds
+    the standard topics, made from each batch of rows (its ``t0_ns`` is set to the writer's).
+    ``tee`` (optional) is called with ``(topic, log_time_ns, data)`` of every message written,
+    under the writer's lock, from the writing thread: how the live view
+    (:mod:`rig.run.live_view`) serves the same messages without encoding them again. It must
+    not block; an exception it raises is counted in :attr:`tee_errors`, never raised.
     """
 
     def __init__(
@@ -349,6 +345,8 @@ class RunLogWriter:
         reserve: bool = True,
         opener: Opener = open_new,
         on_failure: Callable[[str], None] | None = None,
+        standard: StandardTopics | None = None,
+        tee: Callable[[str, int, bytes], None] | None = None,
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
@@ -382,25 +380,51 @@ class RunLogWriter:
         self._told = False
         self._t_index = layout.index.get("t")
         self._cycle_index = layout.index.get("cycle")
+        self.standard = standard
+        if standard is not None:
+            standard.t0_ns = self.t0_ns
+        self.tee = tee
+        self.tee_errors = 0
         with self._lock:
             self._writer.start(profile=PROFILE, library="rig.run.runlog")
             ids = {}
-            for topic, title, schema in (
-                (CYCLE_TOPIC, "rig.Cycle", layout.json_schema()),
-                (EVENT_TOPIC, "rig.Event", EVENT_SCHEMA),
-                (CONFIG_TOPIC, "rig.Config", CONFIG_SCHEMA),
-            ):
+            for topic, schema in self.channels():
                 sid = self._writer.register_schema(
-                    name=title, encoding="jsonschema", data=json.dumps(schema).encode()
+                    name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
                 )
                 ids[topic] = self._writer.register_channel(
                     topic=topic, message_encoding="json", schema_id=sid
                 )
+        self._ids = ids
         self._cycle_ch = ids[CYCLE_TOPIC]
         self._event_ch = ids[EVENT_TOPIC]
         self._config_ch = ids[CONFIG_TOPIC]
         self._seq = 0
+        self._seqs: dict[int, int] = {}
         self.flush()
+
+    def channels(self) -> list[tuple[str, dict[str, Any]]]:
+        """(topic, JSON schema) of every channel this writer writes, in registration order
+        (the schema's ``title`` is its name): also what the live view advertises."""
+        out = [
+            (CYCLE_TOPIC, self.layout.json_schema()),
+            (EVENT_TOPIC, EVENT_SCHEMA),
+            (CONFIG_TOPIC, CONFIG_SCHEMA),
+        ]
+        if self.standard is not None:
+            out += self.standard.channels()
+        return out
+
+    def _add(self, topic: str, log_time: int, data: bytes, publish_time: int, seq: int = 0) -> None:
+        """(Under the lock.) One message into the MCAP writer, and to the tee."""
+        self._writer.add_message(
+            self._ids[topic], log_time=log_time, data=data, publish_time=publish_time, sequence=seq
+        )
+        if self.tee is not None:
+            try:
+                self.tee(topic, log_time, data)
+            except Exception:  # the live view never disturbs the recording
+                self.tee_errors += 1
 
     # -- failure -----------------------------------------------------------------------------------
     @property
@@ -447,11 +471,11 @@ class RunLogWriter:
             if self._file.dead:
                 return
             now = time.time_ns()
-            self._writer.add_message(
-                self._config_ch,
-                log_time=self._log_time(0.0),
-                data=json.dumps(msg, default=_json_default).encode(),
-                publish_time=now,
+            self._add(
+                CONFIG_TOPIC,
+                self._log_time(0.0),
+                json.dumps(msg, default=_json_default).encode(),
+                now,
             )
             meta = {
                 "config_toml": config_toml,
@@ -480,13 +504,7 @@ class RunLogWriter:
                 if t is not None and math.isfinite(t):
                     self._last_t = t
                 self._seq += 1
-                self._writer.add_message(
-                    self._cycle_ch,
-                    log_time=self._log_time(t),
-                    data=data,
-                    publish_time=now,
-                    sequence=self._seq,
-                )
+                self._add(CYCLE_TOPIC, self._log_time(t), data, now, self._seq)
                 self.cycles_written += 1
                 if self._file.pending >= COMMIT_BYTES:  # whole records: a valid file again
                     self._file.commit()
@@ -494,6 +512,14 @@ class RunLogWriter:
                     if self.failure is not None:
                         self.rows_not_recorded += len(rows) - i - 1
                         break
+            if self.standard is not None and self.failure is None:
+                seqs = self._seqs
+                for topic, log_time, data in self.standard.messages(rows):
+                    seqs[self._ids[topic]] = seq = seqs.get(self._ids[topic], 0) + 1
+                    self._add(topic, log_time, data, now, seq)
+                if self._file.pending >= COMMIT_BYTES:
+                    self._file.commit()
+                    self._check()
         self._tell()
         self.maybe_flush()
 
@@ -505,16 +531,19 @@ class RunLogWriter:
         cycle: int | None = None,
         **data: Any,
     ) -> None:
-        """Log an event (``start``, ``fault``, ``warning``, ``info``, ``stop``)."""
-        msg = {"t": t, "cycle": cycle, "kind": kind, "message": message, "data": _clean(data)}
+        """Log an event (``start``, ``fault``, ``warning``, ``info``, ``stop``) as a
+        ``foxglove.Log`` message with the rig's fields
+        (:func:`rig.run.foxglove_schemas.event_message`)."""
         with self._lock:
             if self._file.dead or self._closed:
                 return
-            self._writer.add_message(
-                self._event_ch,
-                log_time=self._log_time(t),
-                data=json.dumps(_clean(msg), default=_json_default).encode(),
-                publish_time=time.time_ns(),
+            log_time = self._log_time(t)
+            msg = event_message(kind, message, t, cycle, _clean(data), log_time)
+            self._add(
+                EVENT_TOPIC,
+                log_time,
+                json.dumps(_clean(msg), default=_json_default).encode(),
+                time.time_ns(),
             )
         self.flush()
 
@@ -708,7 +737,10 @@ def read_run(path: Path | str) -> RunData:
                 cycles.append(json.loads(rec.data))
                 last_pub = rec.publish_time
             elif topic == EVENT_TOPIC:
-                events.append(json.loads(rec.data))
+                ev = json.loads(rec.data)
+                for key in LOG_ONLY_KEYS:  # the foxglove.Log form; the rig's event is the rest
+                    ev.pop(key, None)
+                events.append(ev)
             elif topic == CONFIG_TOPIC and config_toml is None:
                 msg = json.loads(rec.data)
                 config_toml = msg.get("config_toml")

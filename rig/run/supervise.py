@@ -63,6 +63,8 @@ from rig.connection.virtual_rig import (
 )
 from rig.errors import RunDirectoryError
 from rig.run.experiment import ExperimentConfig
+from rig.run.foxglove_schemas import StandardTopics
+from rig.run.live_view import LiveView
 from rig.run.loop import run_loop
 from rig.run.record import RecordLayout, record_layout
 from rig.run.ring import RecordRing
@@ -270,6 +272,7 @@ class RunSupervisor:
         self.latest: dict[str, Any] = {}
         self.cal_hash: str | None = None
         self.telemetry: TelemetryPublisher | None = None
+        self.live_view: LiveView | None = None
         self.rig_proc: ManagedProcess | None = None
         self.loop_proc: ManagedProcess | None = None
         self._own_cpus: set[int] | None = None
@@ -358,12 +361,24 @@ class RunSupervisor:
         config = self.config
         self.layout = record_layout(config)
         self.ring = RecordRing.create(self.layout.width, capacity=config.logging.ring_capacity)
+        fox = config.foxglove
+        if fox.enabled:  # on the log writer's side: never in the loop's process (live_view)
+            self.live_view = LiveView(
+                host=fox.host, port=fox.port, warn=lambda s: self.say(f"[yellow]{s}[/]")
+            )
         self.writer = RunLogWriter(
             self.out_dir / "run.mcap",
             self.layout,
             flush_interval_s=config.logging.flush_interval_s,
             on_failure=self._recording_failed,
+            standard=StandardTopics(self.layout, F_d=config.controller.F_d),
+            tee=self.live_view.tee if self.live_view is not None else None,
         )
+        if self.live_view is not None:
+            if self.live_view.start(self.writer.channels()):
+                self.say(f"live view for Foxglove: {self.live_view.url}")
+            else:
+                self.live_view = None
         info = {
             "timing": config.run.mode,
             "backend": config.backend.name,
@@ -604,6 +619,8 @@ class RunSupervisor:
             self.telemetry.finish((stops[-1].get("data") or {}).get("reason") if stops else None)
             self.telemetry.close()
         self.writer.close()
+        if self.live_view is not None:
+            self.live_view.close()
         self.ring.close()
         if self._spec_path:
             with contextlib.suppress(OSError):
