@@ -81,6 +81,19 @@ def run(
     telemetry: Annotated[
         bool | None, typer.Option("--telemetry/--no-telemetry", help="Publish telemetry.")
     ] = None,
+    foxglove: Annotated[
+        bool,
+        typer.Option(
+            "--foxglove",
+            help="Serve the run live to Foxglove (WebSocket, ws://127.0.0.1:8765; foxglove.*).",
+        ),
+    ] = False,
+    foxglove_port: Annotated[
+        int | None,
+        typer.Option(
+            "--foxglove-port", metavar="PORT", help="Port of the live view (default 8765; 0: any)."
+        ),
+    ] = None,
     in_process: Annotated[
         bool,
         typer.Option(
@@ -126,6 +139,8 @@ def run(
             telemetry_endpoint=telemetry_endpoint,
             telemetry=telemetry,
             virtual_config=virtual_config,
+            foxglove=foxglove,
+            foxglove_port=foxglove_port,
         )
     except ConfigError as err:
         console.print(f"[red]config error:[/] {err}")

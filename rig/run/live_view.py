@@ -1,11 +1,12 @@
 """Live view: the run's channels served to Foxglove while it runs (``rig run --foxglove``).
 
-The Foxglove SDK's WebSocket server (``foxglove-sdk``, module ``foxglove``; protocol
-``foxglove.websocket.v1``) advertises every channel of the run log -- ``/rig/cycle``,
-``/rig/events``, ``/rig/config`` and the standard topics of
-:mod:`rig.run.foxglove_schemas`, with the same JSON schemas -- and forwards each message the log
-writer writes (:class:`rig.run.runlog.RunLogWriter`'s ``tee``), byte for byte, to the clients
-that subscribed to its channel. Open Foxglove, "Open connection", ``ws://127.0.0.1:8765``.
+The Foxglove SDK's WebSocket server (``foxglove-sdk``, module ``foxglove``; the Foxglove
+WebSocket protocol of github.com/foxglove/ws-protocol, spec v1, which current SDKs negotiate as
+subprotocol ``foxglove.sdk.v1`` -- formerly ``foxglove.websocket.v1``) advertises every
+channel of the run log -- ``/rig/cycle``, ``/rig/events``, ``/rig/config`` and the standard
+topics of :mod:`rig.run.foxglove_schemas`, with the same JSON schemas -- and forwards each
+message the log writer writes (:class:`rig.run.runlog.RunLogWriter`'s ``tee``), byte for byte,
+to the clients that subscribed to its channel. Open Foxglove, "Open connection", ``ws://127.0.0.1:8765``.
 
 Where it runs: in the process that writes the log, never in the loop's. For ``rig run`` (the
 loop in its own process, the default) that is the ``rig run`` process, on the CPUs the loop
@@ -147,3 +148,92 @@ class _Listener:
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
         return None
+
+
+#: binary opcode of a server's message data (ws-protocol v1)
+MESSAGE_DATA = 0x01
+#: subprotocol names of ws-protocol v1: the SDK's (0.30 accepts only this) and the former one
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+
+
+class LiveViewClient:
+    """A small Foxglove WebSocket client (ws-protocol v1, offered as subprotocols
+    :data:`SUBPROTOCOLS`, over the ``websockets`` package's sync client): connect, read the
+    server's ``advertise``, subscribe, receive ``messageData`` (opcode 1: uint32 subscription
+    id, uint64 log time [ns], payload; little-endian). What ``rig bench`` uses to load the
+    live view while it measures.
+
+    ``connect`` retries until ``timeout_s`` (the server may not be up yet).
+    """
+
+    def __init__(self, url: str, timeout_s: float = 10.0) -> None:
+        import time
+
+        from websockets.sync.client import connect
+
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.ws = connect(
+                    url,
+                    subprotocols=list(SUBPROTOCOLS),  # type: ignore[arg-type]
+                    open_timeout=max(0.5, deadline - time.monotonic()),
+                    compression=None,
+                    proxy=None,
+                    max_size=None,
+                )
+                break
+            except OSError:
+                if time.monotonic() >= deadline:
+                    raise
+                time.sleep(0.05)
+        self.channels: dict[int, dict[str, Any]] = {}
+        self.subscriptions: dict[int, str] = {}
+        self.counts: dict[str, int] = {}
+
+    def wait_for_channels(self, topics: set[str], timeout_s: float = 10.0) -> None:
+        """Read the server's messages until every topic of ``topics`` is advertised."""
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while not topics <= {c["topic"] for c in self.channels.values()}:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"not advertised within {timeout_s} s: {sorted(topics)}")
+            self._handle(self.ws.recv(left))
+
+    def _handle(self, frame: str | bytes) -> tuple[str, int, bytes] | None:
+        if isinstance(frame, str):
+            msg = json.loads(frame)
+            if msg.get("op") == "advertise":
+                for ch in msg.get("channels", []):
+                    self.channels[int(ch["id"])] = ch
+            elif msg.get("op") == "unadvertise":
+                for cid in msg.get("channelIds", []):
+                    self.channels.pop(int(cid), None)
+            return None
+        if frame and frame[0] == MESSAGE_DATA and len(frame) >= 13:
+            sub = int.from_bytes(frame[1:5], "little")
+            topic = self.subscriptions.get(sub, "?")
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            return topic, int.from_bytes(frame[5:13], "little"), bytes(frame[13:])
+        return None
+
+    def subscribe(self, topics: set[str] | None = None) -> None:
+        """Subscribe to ``topics`` (default: every advertised channel)."""
+        subs = []
+        for cid, ch in self.channels.items():
+            if topics is None or ch["topic"] in topics:
+                sid = len(self.subscriptions) + 1
+                self.subscriptions[sid] = ch["topic"]
+                subs.append({"id": sid, "channelId": cid})
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+    def receive(self, timeout_s: float) -> tuple[str, int, bytes] | None:
+        """The next message (topic, log time [ns], payload), None on a control message;
+        raises :class:`TimeoutError` after ``timeout_s`` without any frame."""
+        return self._handle(self.ws.recv(timeout_s))
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.ws.close()
