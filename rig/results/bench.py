@@ -10,12 +10,14 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
-from drivers.host.ports import free_tcp_endpoint
+from drivers.host.ports import free_tcp_endpoint, free_tcp_port
 from drivers.host.processes import ManagedProcess
+from rig.connection.virtual_rig import plan_cpus
 from rig.results.report import run_and_report
 from rig.run.experiment import ExperimentConfig, resolve_config
 
@@ -192,10 +194,12 @@ def _bench_point(
     out_dir: Path,
     logger: str = "process",
     auth_key: Path | None = None,
+    live_view: bool = False,
 ) -> dict[str, Any]:
     """One loop-timing point: the real ``rig run`` path (loop process, logger, virtual rig
     process in real time), holding a point in free space; with ``auth_key``, message
-    authentication on (loop and rig)."""
+    authentication on (loop and rig); with ``live_view``, the Foxglove live view on
+    (:mod:`rig.run.live_view`) and a client subscribed to every channel for the whole run."""
     sets = [
         "telemetry.enabled=false",
         "trajectory.kind=hold",
@@ -214,7 +218,26 @@ def _bench_point(
         opts["transport"] = "zenoh"
     cfg = resolve_config(None, sets, **opts)
     name = f"{transport}-{rate:g}Hz-{logger}" + ("-secoc" if auth_key else "")
-    m = run_and_report(cfg, out_dir / name, status=False, figures=False)
+    received: dict[str, Any] = {}
+    if live_view:
+        port = free_tcp_port()
+        sets += ["foxglove.enabled=true", f"foxglove.port={port}"]
+        cfg = resolve_config(None, sets, **opts)
+        name += "-foxglove"
+        done = threading.Event()
+        rt_cpus = plan_cpus(cfg).timing.cpus  # the loop's CPU (this pid's plan, as rig run's)
+        client = threading.Thread(
+            target=_live_client,
+            args=(f"ws://127.0.0.1:{port}", done, received, rt_cpus),
+            daemon=True,
+        )
+        client.start()
+    try:
+        m = run_and_report(cfg, out_dir / name, status=False, figures=False)
+    finally:
+        if live_view:
+            done.set()
+            client.join(10)
     from rig.run.runlog import read_run
 
     cols = read_run(out_dir / name).columns
@@ -226,7 +249,7 @@ def _bench_point(
     ticks = m.get("cycles", 0) + (m.get("missed_samples") or 0) + (m.get("deadline_misses") or 0)
     return {
         "transport": transport,
-        "logger": logger + ("+mac" if auth_key else ""),
+        "logger": logger + ("+mac" if auth_key else "") + ("+fox" if live_view else ""),
         "rate_hz": rate,
         "achieved_hz": m.get("cycles", 0) / duration_s if duration_s else None,
         "lateness_p50_us": m.get("lateness_p50_us"),
@@ -240,7 +263,42 @@ def _bench_point(
         "rtt_p50_us": float(np.percentile(rtt, 50)) if rtt.size else None,
         "rtt_p99_us": float(np.percentile(rtt, 99)) if rtt.size else None,
         "stop_reason": m.get("stop_reason"),
+        **({"live_messages": sum(received.get("counts", {}).values())} if live_view else {}),
+        **({"live_error": received["error"]} if "error" in received else {}),
     }
+
+
+def _live_client(url: str, done: threading.Event, out: dict[str, Any], rt_cpus: list[int]) -> None:
+    """A Foxglove client of the live view for a bench point (a thread, moved off the loop's
+    CPUs ``rt_cpus`` as rig run moves itself, so it loads the machine as a viewer beside the
+    rig would): connects (retrying until the run has started its server), subscribes to every
+    channel, receives until the server closes or ``done``; ``out["counts"]`` the messages per
+    topic, ``out["error"]`` what went wrong."""
+    from rig.connection.virtual_rig import keep_off_cpus
+    from rig.run.live_view import LiveViewClient
+
+    if rt_cpus:
+        keep_off_cpus(rt_cpus)  # this thread only (Linux affinity is per thread)
+
+    try:
+        client = LiveViewClient(url, timeout_s=60.0)
+    except Exception as exc:
+        out["error"] = f"{type(exc).__name__}: {exc}"
+        return
+    try:
+        client.wait_for_channels({"/rig/cycle"}, timeout_s=30.0)
+        client.subscribe()
+        while not done.is_set():
+            try:
+                client.receive(0.5)
+            except TimeoutError:
+                continue
+    except Exception as exc:  # the server closed at the end of the run
+        if not done.is_set() and "counts" not in out and not client.counts:
+            out["error"] = f"{type(exc).__name__}: {exc}"
+    finally:
+        out["counts"] = dict(client.counts)
+        client.close()
 
 
 def _failed(p: dict[str, Any]) -> bool:
@@ -261,10 +319,12 @@ def run_bench(
     thread_logger_at: tuple[float, ...] = (1000.0,),
     secoc_at: tuple[float, ...] = (1000.0,),
     out_dir: Path | None = None,
+    live_view_at: tuple[float, ...] = (1000.0,),
 ) -> dict[str, Any]:
     """Loop timing per transport and rate (doubling past the list until it fails), with the
     bare sleep loop and each transport's bare ping-pong measured in the same run; at
-    ``secoc_at`` also with message authentication on; and the protocol's own cost per cycle."""
+    ``secoc_at`` also with message authentication on; at ``live_view_at`` also with the
+    Foxglove live view serving a subscribed client; and the protocol's own cost per cycle."""
     say = (lambda s: console.print(s, highlight=False)) if console is not None else (lambda s: None)
     work = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="rig-bench-"))
     spin = ExperimentConfig().timing.spin_us
@@ -304,6 +364,9 @@ def run_bench(
             if tr != "sim" and rate in secoc_at:
                 say(f"{tr} loop at {rate:g} Hz, message authentication on ...")
                 points.append(_bench_point(tr, rate, duration_s, work, auth_key=key))
+            if rate in live_view_at:
+                say(f"{tr} loop at {rate:g} Hz, Foxglove live view on, a client subscribed ...")
+                points.append(_bench_point(tr, rate, duration_s, work, live_view=True))
             if rate > max(rates) and _failed(pt):
                 break
     for p in points:
@@ -362,5 +425,21 @@ def format_bench(
             f"  protocol per cycle, both ends in-process: {costs['cycle_plain_us']:.1f} us; "
             f"with message authentication {costs['cycle_secoc_us']:.1f} us "
             f"(+{costs['secoc_us']:.1f} us); E2E CRC-8 seal + check {costs['e2e_crc_us']:.1f} us"
+        )
+    fox = [p for p in points if p["logger"].endswith("+fox")]
+    if fox:
+        lines.append("")
+        lines.append("Foxglove live view (rig run --foxglove, a client on every channel):")
+    plain = {(q["transport"], q["rate_hz"]): q for q in points if q["logger"] == "process"}
+    for p in fox:
+        b = plain.get((p["transport"], p["rate_hz"]))
+        if b is None:
+            continue
+        lines.append(
+            f"  {p['transport']} {p['rate_hz']:g} Hz: compute p99 {f(b['compute_p99_us'])} -> "
+            f"{f(p['compute_p99_us'])} us, lateness p99 {f(b['lateness_p99_us'])} -> "
+            f"{f(p['lateness_p99_us'])} us, misses {100 * b['miss_rate']:.2f} -> "
+            f"{100 * p['miss_rate']:.2f} %; {p.get('live_messages', 0)} messages received"
+            + (f" ({p['live_error']})" if p.get("live_error") else "")
         )
     return "\n".join(lines)
