@@ -4,6 +4,9 @@
   message names the key, the value and why.
 - :class:`RunDirectoryError` (FileExistsError): a run would write into a directory that already
   holds something (nothing recorded is overwritten unless asked).
+- :class:`RunLogError` (ValueError): a run log a command was given cannot be read as one (no
+  such file, not an MCAP file, unreadable, no rig run in it), or an output it was asked to write
+  cannot be written there; the message names the file.
 - :class:`SingularConfigurationError` (RuntimeError): the arm is at or near a kinematic
   singularity, where the law (2.5) needs J^-1.
 
@@ -13,7 +16,7 @@ A run's stop (end, a limit, a lost link, a signal) is not an error: it is
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "RunDirectoryError", "SingularConfigurationError"]
+__all__ = ["ConfigError", "RunDirectoryError", "RunLogError", "SingularConfigurationError"]
 
 
 class ConfigError(ValueError):
@@ -30,3 +33,9 @@ class SingularConfigurationError(RuntimeError):
 
 class RunDirectoryError(FileExistsError):
     """A run was asked to write into a directory that is not empty (no ``--overwrite``)."""
+
+
+class RunLogError(ValueError):
+    """A run log (``run.mcap`` or a named MCAP file) that cannot be read as one, or an output
+    path (``rig export -o``, ``rig report --out``) that cannot be written; the message names the
+    file and why, and is meant to be shown as it is (no traceback)."""

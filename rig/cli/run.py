@@ -189,43 +189,66 @@ def run(
 
 
 def report(
-    run_dir: Annotated[Path, typer.Argument(help="Run directory (or its run.mcap).")],
+    run_dir: Annotated[
+        Path, typer.Argument(help="Run directory (its run.mcap) or an MCAP log file.")
+    ],
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Metrics only.")] = False,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", "-o", help="Directory for metrics.json and figures (default: see above)."
+        ),
+    ] = None,
 ) -> None:
-    """Re-make metrics.json and the figures of a run from its run.mcap (also a killed run)."""
+    """Re-make metrics.json and the figures of a run from its run.mcap (also a killed run).
+
+    Reads exactly the log named: RUN/run.mcap for a run directory, else the file itself, whose
+    report goes into NAME.report/ beside it. Exit status 0; 2 when the path is not a run log
+    (none there, not an MCAP file) or the output cannot go where asked; 1 when writing fails.
+    """
+    from rig.errors import RunLogError
     from rig.results.metrics import summary_lines
     from rig.results.report import make_report
 
-    path = run_dir if run_dir.is_dir() else run_dir.parent
-    if not (path / "run.mcap").exists():
-        typer.echo(f"no run.mcap in {path}", err=True)
-        raise typer.Exit(2)
-    m = make_report(path, figures=not no_figures)
+    try:
+        m = make_report(run_dir, figures=not no_figures, out_dir=out)
+    except RunLogError as err:
+        typer.echo(f"rig report: {err}", err=True)
+        raise typer.Exit(2) from None
+    except OSError as exc:
+        typer.echo(f"rig report: cannot write the report: {exc.strerror or exc}", err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"read {m['run_log']}")
     typer.echo("\n".join(summary_lines(m)))
-    typer.echo(f"wrote {path / 'metrics.json'}" + ("" if no_figures else " and figures"))
+    typer.echo(
+        f"wrote {Path(m['out_dir']) / 'metrics.json'}" + ("" if no_figures else " and figures")
+    )
 
 
 def recover(
-    run_dir: Annotated[Path, typer.Argument(help="Run directory (or its run.mcap).")],
+    run_dir: Annotated[
+        Path, typer.Argument(help="Run directory (its run.mcap) or an MCAP log file.")
+    ],
 ) -> None:
     """Make a killed run's run.mcap complete again (summary and footer) and write metrics.json.
 
     Reads every record up to the first that does not read (a torn tail), writes them with the
     mcap library into a new run.mcap and keeps the original as run.mcap.orig; a run.mcap that
-    is already complete is left as it is. Exit status 0, 2 without a run.mcap, 1 when the new
-    file cannot be written (the original is then untouched).
+    is already complete is left as it is. Exit status 0, 2 without a run log (none there, not
+    an MCAP file), 1 when the new file cannot be written (the original is then untouched).
     """
+    from rig.errors import RunLogError
     from rig.results.recover import recover_run
 
-    path = run_dir if run_dir.is_dir() else run_dir.parent
-    if not (path / "run.mcap").exists():
-        typer.echo(f"no run.mcap in {path}", err=True)
-        raise typer.Exit(2)
     try:
-        r = recover_run(path)
+        r = recover_run(run_dir)
+    except RunLogError as err:
+        typer.echo(f"rig recover: {err}", err=True)
+        raise typer.Exit(2) from None
     except OSError as exc:
-        typer.echo(f"recover failed: {exc}; {path / 'run.mcap'} is untouched", err=True)
+        typer.echo(f"recover failed: {exc}; {run_dir} is untouched", err=True)
         raise typer.Exit(1) from None
+    path = r.path.parent
     last = "-" if r.last_t is None else f"{r.last_t:.3f} s"
     if r.was_complete:
         typer.echo(f"{r.path} is complete (it has its summary): nothing to recover")
@@ -242,7 +265,7 @@ def recover(
     else:
         typer.echo(f"stop reason: none logged: the run was killed (the log ends at t = {last})")
     if r.reserve_removed:
-        typer.echo(f"removed {path / 'run.mcap.reserve'} (space the killed writer held: zeros)")
+        typer.echo(f"removed {r.path}.reserve (space the killed writer held: zeros)")
     if r.metrics:
         typer.echo(f"wrote {path / 'metrics.json'} (`rig report {path}` for the figures)")
     else:
@@ -250,30 +273,39 @@ def recover(
 
 
 def export(
-    run_dir: Annotated[Path, typer.Argument(help="Run directory (or its run.mcap).")],
+    run_dir: Annotated[
+        Path, typer.Argument(help="Run directory (its run.mcap) or an MCAP log file.")
+    ],
     fmt: Annotated[
         str, typer.Option("--format", "-f", help="csv | parquet | control-dat.")
     ] = "csv",
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file.")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Output file, or a directory (default: beside the log)."),
+    ] = None,
 ) -> None:
-    """Export a run log as CSV, Parquet or the thesis's control.dat column order."""
-    from rig.results.export import FORMATS, SUFFIX
-    from rig.results.export import export as do_export
-    from rig.run.runlog import read_run
+    """Export a run log as CSV, Parquet or the thesis's control.dat column order.
 
-    if fmt not in FORMATS:
-        typer.echo(f"--format {fmt!r} must be one of {', '.join(FORMATS)}", err=True)
-        raise typer.Exit(2)
-    path = run_dir if run_dir.is_dir() else run_dir.parent
-    if not (path / "run.mcap").exists():
-        typer.echo(f"no run.mcap in {path}", err=True)
-        raise typer.Exit(2)
-    run_data = read_run(path / "run.mcap")
-    target = out or (path / ("control.dat" if fmt == "control-dat" else f"run{SUFFIX[fmt]}"))
-    meta = {"calibration_hash": run_data.calibration_hash, "log_complete": run_data.complete}
-    do_export(run_data.columns, fmt, target, metadata=meta)
+    Reads exactly the log named: RUN/run.mcap for a run directory, else the file itself.
+    Exit status 0; 2 when the path is not a run log (none there, not an MCAP file) or the
+    output cannot go where asked (no such directory); 1 when writing fails (disk full).
+    """
+    from rig.errors import RunLogError
+    from rig.results.export import export_run
+
+    try:
+        log, target, run_data = export_run(run_dir, fmt, out)
+    except (RunLogError, ValueError) as err:
+        typer.echo(f"rig export: {err}", err=True)
+        raise typer.Exit(2) from None
+    except OSError as exc:
+        typer.echo(
+            f"rig export: cannot write {out or 'the export'}: {exc.strerror or exc}", err=True
+        )
+        raise typer.Exit(1) from None
     typer.echo(
-        f"wrote {target} ({len(run_data)} rows{'' if run_data.complete else ', log truncated'})"
+        f"wrote {target} ({len(run_data)} rows from {log}"
+        f"{'' if run_data.complete else ', log truncated'})"
     )
 
 

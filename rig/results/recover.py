@@ -79,20 +79,20 @@ def _read(path: Path) -> tuple[list[Any], bool, int]:
 
 
 def recover_run(run_dir: Path | str, *, metrics: bool = True) -> Recovered:
-    """Rewrite ``RUN/run.mcap`` as a complete MCAP (original kept, see the module docstring)
-    and write ``metrics.json`` from it (``Recovered.metrics``). A log that is already complete
-    is left as it is, and so is its ``metrics.json`` if it has one (``rig run`` wrote it from
-    every cycle the loop ran). Raises :class:`FileNotFoundError` without a ``run.mcap``; an
-    :class:`OSError` while writing leaves the original untouched."""
+    """Rewrite ``RUN/run.mcap`` (or the MCAP file ``run_dir`` names) as a complete MCAP
+    (original kept, see the module docstring) and write ``metrics.json`` from it
+    (``Recovered.metrics``; for a log not named ``run.mcap`` into
+    :func:`rig.results.report.report_dir`). A log that is already complete is left as it is,
+    and so is its ``metrics.json`` if it has one (``rig run`` wrote it from every cycle the
+    loop ran). A path that is not a run log (none there, not an MCAP file) is
+    :class:`rig.errors.RunLogError`; an :class:`OSError` while writing leaves the original
+    untouched."""
     from mcap.records import Channel, Header, Message, Metadata, Schema
     from mcap.writer import CompressionType, Writer
 
-    run_dir = Path(run_dir)
-    if run_dir.is_file():
-        run_dir = run_dir.parent
-    path = run_dir / "run.mcap"
-    if not path.exists():
-        raise FileNotFoundError(f"no run.mcap in {run_dir}")
+    from rig.results.runfile import read_run_log
+
+    path, _ = read_run_log(run_dir)  # the log named (a run directory's run.mcap, or the file)
     records, complete, read = _read(path)
     size = path.stat().st_size
 
@@ -102,7 +102,7 @@ def recover_run(run_dir: Path | str, *, metrics: bool = True) -> Recovered:
     stop: dict[str, Any] | None = None
     original: Path | None = None
     if not complete:
-        tmp = run_dir / "run.mcap.recovering"
+        tmp = path.with_name(path.name + ".recovering")
         header = next((r for r in records if isinstance(r, Header)), None)
         library = "rig recover" + (f" (was {header.library})" if header else "")
         try:
@@ -159,7 +159,7 @@ def recover_run(run_dir: Path | str, *, metrics: bool = True) -> Recovered:
                     ev = json.loads(rec.data)
                     if ev.get("kind") == "stop":
                         stop = ev
-    reserve = run_dir / ("run.mcap" + RESERVE_SUFFIX)
+    reserve = path.with_name(path.name + RESERVE_SUFFIX)
     removed = False
     if reserve.exists():
         with contextlib.suppress(OSError):
@@ -178,13 +178,13 @@ def recover_run(run_dir: Path | str, *, metrics: bool = True) -> Recovered:
         was_complete=complete,
         reserve_removed=removed,
     )
-    if metrics and not (complete and (run_dir / "metrics.json").exists()):
-        from rig.results.report import make_report
+    from rig.results.report import make_report, report_dir
 
+    if metrics and not (complete and (report_dir(path) / "metrics.json").exists()):
         extra: dict[str, Any] = {}
         if original is not None:  # what was lost at the kill is lost: the run's log is not whole
             extra = {"log_complete": False, "recovered_from": original.name}
-        result.metrics = make_report(run_dir, figures=False, extra=extra)
+        result.metrics = make_report(path, figures=False, extra=extra)
     return result
 
 

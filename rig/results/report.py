@@ -1,4 +1,5 @@
-"""``rig report RUN``: metrics and figures of a run, re-made from its ``run.mcap``.
+"""``rig report RUN``: metrics and figures of a run, re-made from its ``run.mcap`` (or from the
+MCAP file named: exactly that file is read, :mod:`rig.results.runfile`).
 
 Works on a finished run and on a killed one (the log is read up to its last flushed chunk;
 a run without a stop event is reported with ``stop_reason = "killed (log ends at t = ...)"``).
@@ -105,7 +106,8 @@ def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
     ``recording_failed`` (the reason), ``rows_recorded`` and ``recorded_until_s`` (what
     ``run.mcap`` holds, [s]) and ``log_complete = false``; its figures are not drawn (the disk
     is full; ``rig report`` draws them later), and if ``metrics.json`` cannot be written either,
-    ``metrics_json_error`` says why (the metrics are still returned)."""
+    ``metrics_json_error`` says why (the metrics are still returned). ``started`` is false for
+    a run whose loop never started (no "start" event: ``rig run`` then removes its directory)."""
     config, out_dir = outcome.config, outcome.out_dir
     cols = columns_from_rows(outcome.layout, outcome.table)
     failed = outcome.recording_failure
@@ -113,6 +115,9 @@ def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
         "calibration_hash": outcome.calibration_hash,
         "log_complete": failed is None,
         "out_dir": str(out_dir),
+        # the loop said "start" once it had its first sample and armed the rig: a run without
+        # it failed to start (no backend, no rig answering) and ran no cycle
+        "started": any(e.get("kind") == "start" for e in outcome.events),
     }
     if failed is not None:
         extra.update(
@@ -143,18 +148,33 @@ def run_and_report(
     return report_run(execute_run(config, Path(out_dir), **supervise), figures=figures)
 
 
-def make_report(
-    run_dir: Path | str, *, figures: bool = True, extra: Mapping[str, Any] | None = None
-) -> dict[str, Any]:
-    """Read ``RUN/run.mcap``, write ``metrics.json`` (with ``extra`` on top) and the figures;
-    returns the metrics."""
-    from rig.results.figures import make_figures
-    from rig.run.runlog import read_run
+def report_dir(log: Path) -> Path:
+    """Where the report of the run log ``log`` goes by default: its run directory for a
+    ``run.mcap``; for another log ``NAME.mcap``, the directory ``NAME.report`` beside it (so the
+    report of ``mix/realtime_run.mcap`` never overwrites the ``metrics.json`` of the run in
+    ``mix/``)."""
+    from rig.results.runfile import RUN_LOG
 
-    run_dir = Path(run_dir)
-    if run_dir.is_file():
-        run_dir = run_dir.parent
-    run = read_run(run_dir / "run.mcap")
+    return log.parent if log.name == RUN_LOG else log.parent / f"{log.stem}.report"
+
+
+def make_report(
+    run_dir: Path | str,
+    *,
+    figures: bool = True,
+    extra: Mapping[str, Any] | None = None,
+    out_dir: Path | str | None = None,
+) -> dict[str, Any]:
+    """Read the run log ``run_dir`` names (a run directory's ``run.mcap``, or the MCAP file
+    itself: :func:`rig.results.runfile.read_run_log`), write ``metrics.json`` (with ``extra`` on
+    top) and the figures into ``out_dir`` (default :func:`report_dir`); returns the metrics
+    (``run_log``: the file read; ``out_dir``: where they went). A path that is not a run log,
+    or an ``out_dir`` that cannot be made, is :class:`rig.errors.RunLogError`."""
+    from rig.results.figures import make_figures
+    from rig.results.runfile import RUN_LOG, output_dir, read_run_log
+
+    log, run = read_run_log(run_dir)
+    out = output_dir(report_dir(log) if out_dir is None else out_dir)
     config = config_from_toml(run.config_toml)
     timing = (run.info or {}).get("timing")
     for e in run.events:  # the timing the backend actually chose (``--connect``: the rig's)
@@ -168,13 +188,23 @@ def make_report(
         extra={
             "calibration_hash": run.calibration_hash,
             "log_complete": run.complete,
+            "run_log": str(log),
+            "out_dir": str(out),
             **(extra or {}),
         },
     )
-    write_metrics(m, run_dir)
+    write_metrics(m, out)
     if figures and len(run):
-        make_figures(run.columns, run_dir, F_d=config.controller.F_d, title=run_dir.name)
+        title = log.parent.name if log.name == RUN_LOG else log.stem
+        make_figures(run.columns, out, F_d=config.controller.F_d, title=title)
     return m
 
 
-__all__ = ["config_from_toml", "make_report", "run_metrics", "summary_lines", "write_metrics"]
+__all__ = [
+    "config_from_toml",
+    "make_report",
+    "report_dir",
+    "run_metrics",
+    "summary_lines",
+    "write_metrics",
+]

@@ -1,0 +1,154 @@
+"""``rig export`` / ``rig report`` / ``rig recover`` read exactly the log they are given, and
+refuse a bad path by name, without a traceback (issue 13, "Exports and reports are exact").
+
+Two real runs (sim backend, lockstep) share one directory as in the issue: ``run.mcap`` (250
+cycles) and ``realtime_run.mcap`` beside it (75 cycles, another run's log copied in).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from rig.cli import app
+
+
+def _run(out, duration: float) -> None:
+    r = CliRunner().invoke(
+        app,
+        ["run", "--backend", "sim", "--mode", "lockstep", "--duration", str(duration),
+         "--no-telemetry", "--quiet", "--no-figures", "--out", str(out)],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+
+
+@pytest.fixture(scope="module")
+def mix(tmp_path_factory):
+    """``mix/`` holds a 1 s run (run.mcap, 250 cycles) and a 0.3 s run's log as
+    ``realtime_run.mcap`` (75 cycles)."""
+    base = tmp_path_factory.mktemp("mix")
+    _run(base / "mix", 1.0)
+    _run(base / "short", 0.3)
+    shutil.copy(base / "short" / "run.mcap", base / "mix" / "realtime_run.mcap")
+    return base / "mix"
+
+
+def _invoke(*args: str):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_export_reads_the_named_file_not_the_run_mcap_beside_it(mix, tmp_path):
+    r = _invoke("export", mix / "realtime_run.mcap", "-o", tmp_path / "rt.csv")
+    assert r.exit_code == 0, r.output
+    lines = (tmp_path / "rt.csv").read_text().splitlines()
+    assert len(lines) == 1 + 75  # header + the named log's 75 cycles, not run.mcap's 250
+    assert "75 rows" in r.output and "realtime_run.mcap" in r.output
+    r = _invoke("export", mix, "-o", tmp_path / "run.csv")  # the directory: its run.mcap
+    assert r.exit_code == 0, r.output
+    assert len((tmp_path / "run.csv").read_text().splitlines()) == 1 + 250
+
+
+def test_export_of_a_named_file_defaults_beside_it_under_its_own_name(mix):
+    r = _invoke("export", mix / "realtime_run.mcap", "-f", "parquet")
+    assert r.exit_code == 0, r.output
+    import pyarrow.parquet as pq
+
+    assert pq.read_table(mix / "realtime_run.parquet").num_rows == 75
+    assert not (mix / "run.parquet").exists()
+
+
+def test_export_into_an_existing_directory_uses_the_default_name(mix, tmp_path):
+    r = _invoke("export", mix, "-f", "control-dat", "-o", tmp_path)
+    assert r.exit_code == 0, r.output
+    assert len((tmp_path / "control.dat").read_text().splitlines()) == 250
+
+
+def test_report_reads_the_named_file_and_leaves_the_runs_metrics_alone(mix):
+    before = (mix / "metrics.json").read_text()
+    r = _invoke("report", mix / "realtime_run.mcap", "--no-figures")
+    assert r.exit_code == 0, r.output
+    m = json.loads((mix / "realtime_run.report" / "metrics.json").read_text())
+    assert m["cycles"] == 75 and m["run_log"].endswith("realtime_run.mcap")
+    assert (mix / "metrics.json").read_text() == before  # run.mcap's metrics untouched
+    assert "read " in r.output and "realtime_run.mcap" in r.output
+
+
+def _mcap_of_another_program(path):
+    from mcap.writer import Writer
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="not the rig")
+        sid = w.register_schema("x.Y", "jsonschema", b'{"type": "object"}')
+        ch = w.register_channel("/other/topic", "json", sid)
+        w.add_message(ch, log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+
+
+def _bad_inputs(tmp_path, mix):
+    """(path, what the message must say) of paths that are not a rig run log."""
+    (tmp_path / "bad.mcap").write_bytes(bytes(range(256)) * 12)
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    (tmp_path / "magic_only.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 5)
+    (tmp_path / "a_dir").mkdir()
+    (tmp_path / "as_dir.mcap").mkdir()
+    _mcap_of_another_program(tmp_path / "other.mcap")
+    return [
+        (tmp_path / "bad.mcap", "is not an MCAP file"),
+        (tmp_path / "empty.mcap", "is empty"),
+        (tmp_path / "magic_only.mcap", "holds no rig run"),
+        (tmp_path / "other.mcap", "holds no rig run"),
+        (tmp_path / "missing.mcap", "no such file or directory"),
+        (tmp_path / "a_dir", "no run.mcap in"),
+        (tmp_path / "as_dir.mcap", "no run.mcap in"),
+    ]
+
+
+@pytest.mark.parametrize("command", ["export", "report", "recover"])
+def test_a_path_that_is_not_a_run_log_is_refused_by_name_without_a_traceback(
+    command, mix, tmp_path
+):
+    for path, says in _bad_inputs(tmp_path, mix):
+        r = _invoke(command, path)
+        assert r.exit_code == 2, (path, r.output)
+        assert isinstance(r.exception, SystemExit), (path, r.exception)  # not a crash
+        assert says in r.output and path.name in r.output, (path, r.output)
+        assert "Traceback" not in r.output
+    assert not (tmp_path / "bad.report").exists()  # nothing written for a refused log
+
+
+def test_bad_output_paths_are_refused_before_anything_is_written(mix, tmp_path):
+    r = _invoke("export", mix, "-f", "csv", "-o", "/missing/dir/a.csv")
+    assert r.exit_code == 2 and isinstance(r.exception, SystemExit), r.output
+    assert "/missing/dir does not exist" in r.output
+    log = mix / "run.mcap"
+    size = log.stat().st_size
+    r = _invoke("export", log, "-f", "csv", "-o", log)  # never over the log itself
+    assert r.exit_code == 2 and "the log being exported" in r.output
+    assert log.stat().st_size == size
+    (tmp_path / "file").write_text("x")
+    r = _invoke("report", mix, "--no-figures", "--out", tmp_path / "file" / "sub")
+    assert r.exit_code == 2 and isinstance(r.exception, SystemExit), r.output
+    r = _invoke("export", mix, "-f", "xlsx")
+    assert r.exit_code == 2 and "csv, parquet, control-dat" in r.output
+
+
+def test_the_real_command_says_one_line_on_stderr(tmp_path):
+    """The installed entry point (not the test runner): a garbage file and a missing output
+    directory each give one line naming the path, exit status 2, no traceback."""
+    (tmp_path / "bad.mcap").write_bytes(b"garbage, not a log" * 100)
+    for args in (
+        ["export", str(tmp_path / "bad.mcap")],
+        ["report", str(tmp_path / "bad.mcap")],
+    ):
+        p = subprocess.run(
+            [sys.executable, "-m", "rig.cli", *args], capture_output=True, text=True, timeout=60
+        )
+        assert p.returncode == 2, p.stderr
+        assert "Traceback" not in p.stderr and p.stderr.count("\n") == 1, p.stderr
+        assert "bad.mcap is not an MCAP file" in p.stderr
