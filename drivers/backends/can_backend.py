@@ -190,7 +190,20 @@ def open_bus(
         raise BackendError(f"cannot open CAN bus {_shown(cfg)}: {exc}") from exc
     if cfg.get("interface") == "udp_multicast":
         group_only(bus)
+    if str(getattr(bus, "channel_info", "") or "unknown") == "unknown":
+        # python-can leaves it "unknown" for some interfaces (udp_multicast): name the bus in
+        # messages ("no sample from the rig on ...") by what was opened, without secrets
+        bus.channel_info = bus_description(cfg)
     return bus
+
+
+def bus_description(cfg: dict[str, Any]) -> str:
+    """A python-can bus named for a message: ``"udp_multicast channel 239.74.163.7 port 43113"``
+    (interface, channel, and the udp_multicast port when given)."""
+    text = f"{cfg.get('interface') or 'CAN'} channel {cfg.get('channel') or '(default)'}"
+    if cfg.get("port"):
+        text += f" port {cfg['port']}"
+    return text
 
 
 class CanBackend(IoBackend):

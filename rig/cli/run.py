@@ -7,7 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -16,7 +16,13 @@ from rig.errors import RunDirectoryError
 from rig.results.bench import run_bench
 from rig.results.report import run_and_report
 from rig.run.experiment import resolve_config
-from rig.run.supervise import claim_out_dir, default_out_dir
+from rig.run.supervise import (
+    check_startable,
+    claim_out_dir,
+    default_out_dir,
+    dir_listing,
+    discard_failed_start,
+)
 
 # --------------------------------------------------------------------------------------------
 # configuration
@@ -36,6 +42,36 @@ from rig.run.supervise import claim_out_dir, default_out_dir
 # --------------------------------------------------------------------------------------------
 # commands
 # --------------------------------------------------------------------------------------------
+
+
+def _loop_started(out_dir: Path) -> bool:
+    """Whether the run in ``out_dir`` got as far as its loop's "start" event (its log says so)."""
+    from rig.run.runlog import read_run
+
+    try:
+        return any(e.get("kind") == "start" for e in read_run(out_dir / "run.mcap").events)
+    except Exception:  # no log, or none that reads: it did not start
+        return False
+
+
+def _discard_failed_start(console: Any, out_dir: Path, before: dict[str, int]) -> None:
+    """A run that failed to start leaves no run directory: what it wrote is removed
+    (:func:`rig.run.supervise.discard_failed_start`), after the virtual rig's last words (its
+    log goes too) are shown."""
+    from rich.markup import escape
+
+    log = out_dir / "virtual_hw.log"
+    with contextlib.suppress(OSError):
+        tail = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()][-3:]
+        for ln in tail:
+            console.print(f"[dim]virtual rig: {escape(ln)}[/]", highlight=False, soft_wrap=True)
+    removed = discard_failed_start(out_dir, before)
+    if "." in removed:
+        console.print(f"nothing kept: {out_dir} removed (the run did not start)", highlight=False)
+    elif removed:
+        console.print(
+            f"removed what the run wrote into {out_dir}: {', '.join(removed)}", highlight=False
+        )
 
 
 def run(
@@ -146,6 +182,12 @@ def run(
         console.print(f"[red]config error:[/] {err}")
         raise typer.Exit(2) from None
     try:
+        check_startable(cfg)  # no such backend, a calibration file that does not load
+    except ConfigError as err:
+        console.print(f"[red]config error:[/] {err}", highlight=False, soft_wrap=True)
+        raise typer.Exit(2) from None
+    before = {} if out is None else dir_listing(out)
+    try:
         out_dir = default_out_dir() if out is None else claim_out_dir(out, overwrite=overwrite)
     except RunDirectoryError as err:
         console.print(f"[red]run refused:[/] {err}")
@@ -161,9 +203,17 @@ def run(
         )
     except Exception as exc:  # set-up failures (calibration, ring, ...): say it, non-zero exit
         console.print(f"[red]run failed:[/] {type(exc).__name__}: {exc}")
-        with contextlib.suppress(OSError):
-            out_dir.rmdir()  # only if the run wrote nothing into it
+        if not _loop_started(out_dir):
+            _discard_failed_start(console, out_dir, before)
         raise typer.Exit(1) from None
+    if not metrics.get("started", True):  # the loop never ran a cycle: nothing worth keeping
+        console.print(
+            f"[red]run failed to start:[/] {metrics.get('stop_message')}",
+            highlight=False,
+            soft_wrap=True,
+        )
+        _discard_failed_start(console, out_dir, before)
+        raise typer.Exit(1)
     lines = summary_lines(metrics)
     verdict = [ln for ln in lines if ln.startswith("real time NOT held")]
     typer.echo("\n".join(ln for ln in lines if ln not in verdict))

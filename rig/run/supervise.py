@@ -188,6 +188,62 @@ def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
     return out_dir
 
 
+def check_startable(config: ExperimentConfig) -> None:
+    """Refuse, before the run directory is made, what would stop the run before its loop
+    starts: a backend that is not installed (entry point group ``rig.io_backends``) and a
+    calibration file that does not load (missing, unreadable, refused). Raises
+    :class:`rig.errors.ConfigError` naming the key, so a run that cannot start leaves nothing
+    behind (``rig run`` exit status 2)."""
+    from drivers.backends import available_backends
+    from drivers.errors import CalibrationError
+    from rig.errors import ConfigError
+
+    names = available_backends()
+    if config.backend.name not in names:
+        raise ConfigError(
+            f"backend.name = {config.backend.name!r} is not an installed I/O backend "
+            f"(entry point group 'rig.io_backends'); installed: {', '.join(names) or 'none'}"
+        )
+    try:
+        load_signal_map(config)
+    except (CalibrationError, OSError, ValueError) as exc:
+        raise ConfigError(f"backend.calibration: {exc}") from None
+
+
+def dir_listing(out_dir: Path) -> dict[str, int]:
+    """The entries of ``out_dir`` with their modification times [ns] ({} if it does not exist):
+    what was there before a run, for :func:`discard_failed_start`."""
+    try:
+        return {p.name: p.lstat().st_mtime_ns for p in Path(out_dir).iterdir()}
+    except OSError:
+        return {}
+
+
+def discard_failed_start(out_dir: Path, before: dict[str, int]) -> list[str]:
+    """Remove what a run that failed to start (its loop never ran a cycle) wrote into
+    ``out_dir``: every entry that is not in ``before`` (:func:`dir_listing` taken before the
+    run) or was modified since; then the directory itself if nothing else is left in it. What
+    was there before is kept. Returns the names removed (the directory last, as ``"."``)."""
+    import shutil
+
+    out_dir = Path(out_dir)
+    removed: list[str] = []
+    for name, mtime in sorted(dir_listing(out_dir).items()):
+        if before.get(name) == mtime:
+            continue
+        p = out_dir / name
+        with contextlib.suppress(OSError):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            removed.append(name)
+    with contextlib.suppress(OSError):
+        out_dir.rmdir()  # only if empty
+        removed.append(".")
+    return removed
+
+
 @dataclass
 class RunOutcome:
     """What a finished run hands to its report (:mod:`rig.results.report`): the resolved

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import re
 import threading
 import time
 from collections import deque
@@ -61,7 +62,31 @@ def _open_session(endpoint: str, mode: str, timeout_s: float = 5.0) -> Any:
     th.join(timeout_s)
     if "session" in box:
         return box["session"]
-    raise RuntimeError(f"cannot open zenoh session on {endpoint}: {box.get('error', 'timeout')}")
+    error = box.get("error")
+    if error is None:
+        raise RuntimeError(f"cannot open a zenoh session on {endpoint} within {timeout_s:g} s")
+    text = zenoh_error_text(error)
+    raise RuntimeError(text if endpoint in text else f"cannot open {endpoint}: {text}")
+
+
+#: " at /root/.cargo/.../tcp.rs:61." -- where in zenoh's Rust source an error was made
+_RUST_SOURCE = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+
+
+def zenoh_error_text(error: BaseException | str) -> str:
+    """A zenoh error for one console line: the Rust source locations zenoh appends (`` at
+    /root/.cargo/.../unicast.rs:338.``) and its nesting brackets removed, whitespace folded;
+    a taken port is said as such. E.g. ``Can not create a new TCP
+    listener bound to tcp/127.0.0.1:7447: [127.0.0.1:7447: Address already in use (os error
+    98) at /root/.cargo/...tcp.rs:61.] at .../unicast.rs:338.`` becomes ``tcp/127.0.0.1:7447 is
+    in use by another program (Address already in use, os error 98)``."""
+    text = _RUST_SOURCE.sub("", str(error))
+    text = " ".join(text.replace("[", " ").replace("]", " ").split()).rstrip(". ")
+    m = re.search(r"bound to (\S+?):? .*Address already in use(?: \((os error \d+)\))?", text)
+    if m:
+        code = f", {m.group(2)}" if m.group(2) else ""
+        return f"{m.group(1)} is in use by another program (Address already in use{code})"
+    return text
 
 
 def _close(entities: list[Any], session: Any, timeout_s: float = 3.0) -> None:
@@ -132,7 +157,10 @@ class TelemetryPublisher:
             self._session = _open_session(self.endpoint, self.mode)
             self._pub = self._session.declare_publisher(self.key)
         except Exception as exc:
-            self._warn(f"telemetry off: {exc}")
+            self._warn(
+                f"telemetry off: {zenoh_error_text(exc)}; the run goes on without it "
+                "(--telemetry-endpoint to choose another, --no-telemetry)"
+            )
             self.close()
             return False
         self._send(self._message(None, "starting", None))
