@@ -45,7 +45,8 @@ SIGNAL_TITLES = {
 ESTOP_BINDINGS: list[Binding] = [
     Binding("ctrl+e", "app.estop", "E-STOP", priority=True, id="estop"),
     Binding("e", "app.estop", "E-STOP", show=False),
-    Binding("escape", "escape", "Leave field"),
+    Binding("escape", "leave_field", "Leave field"),
+    Binding("escape", "app.estop", "E-STOP", show=False),
 ]
 
 
@@ -66,22 +67,19 @@ def text_field_focused(screen: Screen) -> bool:
 
 
 class EstopKeys:
-    """What ``escape`` does on a screen (mixed into every screen of the app, whose BINDINGS
-    begin with :data:`ESTOP_BINDINGS`)."""
+    """``escape`` on a screen (mixed into every screen of the app, whose BINDINGS begin with
+    :data:`ESTOP_BINDINGS`): it leaves a focused text field, and is an E-STOP key otherwise."""
 
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
-        """``escape`` is listed in the footer as "Leave field" only while a text field has
-        focus (without one it is an E-STOP key, shown with the E-STOP entry)."""
-        if action == "escape":
+        """"Leave field" applies (and is in the footer) only while a text field has focus;
+        otherwise escape falls through to its E-STOP binding."""
+        if action == "leave_field":
             return text_field_focused(self)  # type: ignore[arg-type]
         return True
 
-    def action_escape(self) -> None:
-        """``escape``: leave the text field that has focus, or else E-STOP."""
-        if text_field_focused(self):  # type: ignore[arg-type]
-            self.set_focus(None)  # type: ignore[attr-defined]
-        else:
-            self.app.action_estop()  # type: ignore[attr-defined]
+    def action_leave_field(self) -> None:
+        """Leave the focused text field, so the single-key bindings work again."""
+        self.set_focus(None)  # type: ignore[attr-defined]
 
 
 class RigFooter(Footer):
@@ -129,7 +127,9 @@ class RigScreen(EstopKeys, Screen):
 
 def field(label: str, widget: Widget, *, id: str | None = None) -> Horizontal:
     """A form field: ``label`` (with its unit, e.g. "rate [Hz]") left of ``widget`` on one row."""
-    box = Horizontal(Label(label, classes="field-label"), widget, classes="field", id=id)
+    box = Horizontal(
+        Label(label, markup=False, classes="field-label"), widget, classes="field", id=id
+    )
     return box
 
 
@@ -149,7 +149,7 @@ def key_rows(bindings: Iterable[Binding], app: Any) -> list[tuple[str, str]]:
     rows: dict[Any, tuple[list[str], list[str]]] = {}
     for b in bindings:
         desc = b.tooltip or b.description
-        if not isinstance(b, Binding) or not desc or b.action in ("estop", "app.estop", "escape"):
+        if not isinstance(b, Binding) or not desc or b.action in ("estop", "app.estop", "leave_field"):
             continue
         keys, descs = rows.setdefault(b.group or b.action, ([], []))
         shown = b.key_display or app.get_key_display(b)

@@ -4,9 +4,9 @@
   and see live values;
 - step through one calibration in the wizard (scripted bench actions, then manual prompts),
   accept it, save the driver layer's calibration file;
-- start a run (``rig run`` in its own process, telemetry over Zenoh into the UI), e-stop it and
-  check on the rig's side that its DA outputs are at 0 V - zeroed by the loop, not by the
-  watchdog;
+- start a run (``rig run`` in its own process, telemetry over Zenoh into the UI), e-stop it
+  with ctrl+e while a text field has focus, and check on the rig's side that its DA outputs,
+  driven during the run, are at 0 V - zeroed by the loop, not by the watchdog;
 - switch screens (keys 1-4).
 
 Every process the app starts (virtual rig, rig run) is stopped by ``RigTui.shutdown`` in a
@@ -188,12 +188,28 @@ def test_manual_wizard_waits_for_the_operator_and_can_redo(tmp_path):
     asyncio.run(main())
 
 
+def rig_da(conn: RigConnection) -> list[float]:
+    """The DA volts the rig applies now, read by a monitor (claim=False: it never takes the
+    lease, so the run's stays intact; read_da answers anyone)."""
+    from drivers.backends import load_backend
+
+    opts = {**conn.backend_options(), "mode": "realtime", "heartbeat_s": 0.0}
+    b = load_backend("can", **opts, open_timeout_s=10.0, maintenance_timeout_s=2.0, claim=False)
+    b.open()
+    try:
+        return list(b.maintenance("read_da")["volts"])
+    finally:
+        b.close()
+
+
 @pytest.mark.slow
-def test_run_and_estop_against_a_virtual_rig_process(tmp_path):
+def test_run_and_estop_with_a_field_focused_against_a_virtual_rig_process(tmp_path):
     """Connect to a virtual-hw process (udp_multicast), start a run from the Run screen, see
-    telemetry arrive, e-stop it; the rig's DA outputs are 0 V afterwards and the run's log says
-    it stopped on the signal with its outputs zeroed. The rig runs in lockstep, so its watchdog
-    (which counts rig time) cannot be what zeroed them: only the loop's zero command can."""
+    telemetry arrive and the rig driven (its DA outputs, read from the rig, are not 0 V). With
+    the --set field focused, ``e`` is typed into it and the run goes on; ctrl+e E-STOPs it. The
+    rig's DA outputs, read from the rig again, are 0 V, and the run's log says it stopped on the
+    signal with its outputs zeroed. The rig runs in lockstep, so its watchdog (which counts rig
+    time) cannot be what zeroed them."""
 
     async def main() -> None:
         app = make_app(
@@ -226,12 +242,19 @@ def test_run_and_estop_against_a_virtual_rig_process(tmp_path):
                 plot = app.screen.query_one("#p_x1")
                 assert plot.series and len(plot.series[0].x) > 10
                 assert "RUNNING" in screen_text(app)
+                conn = app.vrig.connection
+                driven = await asyncio.to_thread(rig_da, conn)
+                assert any(abs(v) > 0.01 for v in driven), driven
                 before = app.worker
-                assert app.runner.running, log()
+                sets = app.screen.query_one("#sets")
+                sets.focus()
                 await pilot.press("e")
-                assert app.runner.estopped
+                assert sets.value == "e" and app.runner.running and not app.runner.estopped
+                await pilot.press("ctrl+e")
+                assert app.runner.estopped and app.focused is sets
                 assert await wait_for(pilot, lambda: not app.runner.running, timeout=20)
                 assert await wait_for(pilot, lambda: "E-STOPPED" in screen_text(app), timeout=5)
+                assert await asyncio.to_thread(rig_da, conn) == [0.0, 0.0]
                 # the link reconnects and reads the rig as found, before writing anything
                 assert await wait_for(
                     pilot,
