@@ -51,41 +51,54 @@ def _split_signals(values: list[str] | None) -> list[str] | None:
 SignalsOpt = Annotated[
     list[str] | None,
     typer.Option(
-        "--signals", "-s", help=f"Signals to calibrate (comma list or repeat): {SIGNAL_HELP}."
+        "--signals",
+        "-s",
+        metavar="SIGNAL,...",
+        help=f"Signals to calibrate (comma list or repeat): {SIGNAL_HELP}.",
     ),
 ]
-OutOpt = Annotated[Path, typer.Option("--out", "-o", help="Calibration file to write (TOML).")]
+OutOpt = Annotated[
+    Path, typer.Option("--out", "-o", metavar="FILE", help="Calibration file to write (TOML).")
+]
 BaseOpt = Annotated[
     Path | None,
     typer.Option(
-        "--base", help="Start from this calibration file (signals not calibrated are kept)."
+        "--base",
+        metavar="FILE",
+        help="Start from this calibration file (signals not calibrated are kept).",
     ),
 ]
 ModeOpt = Annotated[
     str,
     typer.Option(
-        "--mode", help="Timing of a virtual rig started here: lockstep (fast) | realtime."
+        "--mode",
+        metavar="[lockstep|realtime]",
+        help="Timing of a virtual rig started here: lockstep (fast) or realtime.",
     ),
 ]
 RigIdOpt = Annotated[
-    str | None, typer.Option("--rig-id", help="Rig id written into the file (and zenoh key).")
+    str | None,
+    typer.Option("--rig-id", metavar="ID", help="Rig id written into the file (and zenoh key)."),
 ]
 OperatorOpt = Annotated[
     str | None,
     typer.Option(
         "--operator",
-        help="scripted (bench actions on a virtual rig) | console (a person answers prompts). "
+        metavar="[scripted|console]",
+        help="scripted (bench actions on a virtual rig) or console (a person answers prompts). "
         "Default: scripted unless --connect.",
     ),
 ]
 OperatorNameOpt = Annotated[
-    str | None, typer.Option("--operator-name", help="Name recorded in the file.")
+    str | None,
+    typer.Option("--operator-name", metavar="NAME", help="Name recorded in the file."),
 ]
 TachoMethodOpt = Annotated[
     str | None,
     typer.Option(
         "--tacho-method",
-        help="rate (known spin rates) | pot (rate from the differentiated, calibrated pot; "
+        metavar="[rate|pot]",
+        help="rate (known spin rates) or pot (rate from the differentiated, calibrated pot; "
         "what a person can do by hand). Default: rate for scripted, pot for console.",
     ),
 ]
@@ -93,20 +106,26 @@ SetOpt = Annotated[
     list[str] | None,
     typer.Option(
         "--set",
-        help="Procedure parameter SIGNAL.param=value, e.g. F1.repeats=20, tau1.contacts=10, "
+        metavar="SIGNAL.KEY=VALUE",
+        help="Procedure parameter (repeatable), e.g. F1.repeats=20, tau1.contacts=10, "
         "q1.angles=[0.5,1.0,1.5].",
     ),
 ]
-RateOpt = Annotated[float, typer.Option("--rate", help="Sample rate of the measurements [Hz].")]
+RateOpt = Annotated[
+    float, typer.Option("--rate", metavar="HZ", help="Sample rate of the measurements [Hz].")
+]
 RtPriorityOpt = Annotated[
     int,
     typer.Option(
         "--rt-priority",
+        metavar="N",
         help="SCHED_FIFO priority of the sampling thread and of a virtual rig started here, "
         "in real time, when permitted (0 = off).",
     ),
 ]
-QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="Only the summary.")]
+QuietOpt = Annotated[
+    bool, typer.Option("--quiet", "-q", help="Only the summary (no progress bar either).")
+]
 
 
 def calibrate_cmd(
@@ -137,13 +156,13 @@ def calibrate_cmd(
     Runs the procedures (AD channel offsets, q1 q2, q1_dot q2_dot, F1, tau1 tau2), fits each by
     least squares, checks its tolerance, and writes the calibration file of the driver layer
     (with a report of every point as FILE.report.json). `rig run --calibration FILE` uses it.
+    A progress bar with its ETA goes to stderr (plain lines when stderr is not a terminal).
     """
-    from rich.console import Console
-
     from calibration.procedures import Context
     from calibration.session import RigConnection
+    from drivers.host.cli import stderr_console
 
-    console = Console(stderr=True, highlight=False, soft_wrap=True)
+    console = stderr_console(highlight=False, soft_wrap=True)
     say = console.print
     if backend not in ("can", "sim") and not connect:
         connect = True  # a third-party backend is a real rig
@@ -163,7 +182,9 @@ def calibrate_cmd(
         rig_priority=rt_priority + 10 if rt_priority > 0 else 0,
     )
     ctx = Context.from_calibration(base_cal) if base_cal is not None else Context()
-    report = _run(say, conn, procs, ctx, op_kind, rate=rate, rt_priority=rt_priority, quiet=quiet)
+    report = _run(
+        console, conn, procs, ctx, op_kind, rate=rate, rt_priority=rt_priority, quiet=quiet
+    )
     operator_name = operator_name or ("scripted operator" if op_kind == "scripted" else _user())
     _write(say, report, Path(out), rig_id=conn.rig_id, operator=operator_name, base=base_cal)
 
@@ -194,18 +215,43 @@ def _load_base(say, base: Path | None):
         raise typer.Exit(2) from None
 
 
-def _run(say, conn, procs, ctx, op_kind: str, *, rate: float, rt_priority: int, quiet: bool):
-    """Open the rig, run the procedures with the operator, return the report; an abort (the
-    operator, SIGINT/SIGTERM) exits 4, a measurement or rig failure 3."""
+def step_work_s(step, period_s: float) -> float:
+    """The rig time a step takes [s] (its settling plus its samples): the unit of work of the
+    progress bar, so its ETA follows the slow steps (presses, motor ramps)."""
+    return step.settle_s + max(1, step.samples) * period_s
+
+
+def _run(console, conn, procs, ctx, op_kind: str, *, rate: float, rt_priority: int, quiet: bool):
+    """Open the rig, run the procedures with the operator and a progress bar, return the report;
+    an abort (the operator, SIGINT/SIGTERM) exits 4, a measurement or rig failure 3."""
     from calibration.errors import CalibrationAbortedError, ProcedureError
     from calibration.procedures import Sampler, calibrate
     from calibration.prompts import ConsoleOperator, ScriptedOperator
     from calibration.session import RigLink, StopSignals, realtime_thread
+    from drivers.host.cli import ProgressBar
 
+    period = 1.0 / rate
+    # the work of every step planned now (a procedure's steps do not depend on the values the
+    # ones before it calibrate, only their scaling does); a redo adds its steps again
+    total = sum(step_work_s(st, period) for p in procs for st in p.steps(ctx))
+    # a person answering prompts on this console gets no bar over the prompts
+    bar = ProgressBar(
+        "calibrate", total, console=console, enabled=not quiet and op_kind != "console"
+    )
+    say = bar.print
     log = None if quiet else (lambda s: say(s))
     stop = StopSignals()
+
+    def on_step(proc, k: int, steps: list) -> None:
+        bar.update(
+            advance=step_work_s(steps[k], period),
+            description=f"calibrate {proc.signal} ({k + 1}/{len(steps)} steps)",
+        )
+        if bar.completed > bar.total:
+            bar.update(total=bar.completed)
+
     try:
-        with stop, RigLink(conn) as link:
+        with stop, bar, RigLink(conn) as link:
             say(f"rig: {link.conn.describe()}; operator: {op_kind}")
             be = link.backend
             if be.timing == "realtime" and rt_priority > 0:
@@ -224,7 +270,7 @@ def _run(say, conn, procs, ctx, op_kind: str, *, rate: float, rt_priority: int, 
                     for n in r.notes:
                         say(f"    {n}")
 
-            return calibrate(procs, sampler, op, ctx, on_result=on_result)
+            return calibrate(procs, sampler, op, ctx, on_result=on_result, on_step=on_step)
     except CalibrationAbortedError as exc:
         by = f" ({stop.name})" if stop.name else ""
         say(f"[yellow]aborted{by}:[/] {exc}; nothing written")

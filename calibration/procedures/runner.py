@@ -9,7 +9,7 @@ from typing import Any
 from calibration.errors import CalibrationAbortedError, WatchdogTrippedError
 from calibration.procedures.base import Context, Procedure, SignalResult
 from calibration.procedures.sampler import Sampler
-from calibration.procedures.steps import AveragedReading, Point
+from calibration.procedures.steps import AveragedReading, Point, Step
 from calibration.procedures.zero import ZeroProcedure
 
 
@@ -19,10 +19,12 @@ def run_procedure(
     operator: Any,
     ctx: Context,
     on_point: Callable[[Point, int, int], None] | None = None,
+    on_step: Callable[[Procedure, int, list[Step]], None] | None = None,
 ) -> SignalResult | None:
     """Run ``proc``: for each step the operator makes it true (a person follows the prompt, a
     scripted operator performs the bench actions), the sampler measures, the point is captured
-    (``on_point(point, k, n_steps)``). Returns the fit (None for ``zero``). DA at 0 V after."""
+    (``on_point(point, k, n_steps)``); ``on_step(proc, k, steps)`` after each step, measured or
+    lost (progress). Returns the fit (None for ``zero``). DA at 0 V after."""
     points: list[Point] = []
     steps = proc.steps(ctx)
     try:
@@ -38,12 +40,16 @@ def run_procedure(
                 p = Point(step, 0.0, 0.0, 0.0, (("contact_lost", 1.0), ("watchdog", 1.0)))
                 points.append(p)
                 operator.notify(f"{proc.signal}: contact {k} lost: {exc}")
+                if on_step is not None:
+                    on_step(proc, k, steps)
                 continue
             known = step.reference if value is None else float(value)
             p = proc.point(step, m, ctx, known)
             points.append(p)
             if on_point is not None and step.record:
                 on_point(p, k, len(steps))
+            if on_step is not None:
+                on_step(proc, k, steps)
     finally:
         sampler.set_da((0.0, 0.0))
     if isinstance(proc, ZeroProcedure):
@@ -81,6 +87,7 @@ def calibrate(
     ctx: Context | None = None,
     on_result: Callable[[SignalResult], None] | None = None,
     on_point: Callable[[Point, int, int], None] | None = None,
+    on_step: Callable[[Procedure, int, list[Step]], None] | None = None,
 ) -> CalibrationReport:
     """Run every procedure in order; each accepted result updates ``ctx`` for the ones after.
 
@@ -98,7 +105,7 @@ def calibrate(
             )
         while True:
             operator.notify(f"--- {proc.title} ---")
-            res = run_procedure(proc, sampler, operator, ctx, on_point)
+            res = run_procedure(proc, sampler, operator, ctx, on_point, on_step)
             if res is None:
                 break
             decision = operator.review(res)

@@ -23,11 +23,16 @@ from importlib import metadata
 from types import TracebackType
 from typing import IO, Any
 
+import typer
+from typer.core import TyperCommand
+
 __all__ = [
     "DEFAULT_SEED",
     "HELP_WIDTH",
     "PLAIN_INTERVAL_S",
+    "PlainCommand",
     "ProgressBar",
+    "RigTyper",
     "context_settings",
     "format_duration",
     "is_terminal",
@@ -42,8 +47,10 @@ DEFAULT_SEED = 1
 HELP_WIDTH = 120
 #: not wrapped at all when not on a terminal (click needs a number)
 UNWRAPPED = 100_000
-#: a plain (not a terminal) progress display prints at least this often [s]
+#: a plain (not a terminal) progress display prints at least this often [s] while work goes on
 PLAIN_INTERVAL_S = 10.0
+#: ... and a new stage (description) at most this often [s]
+PLAIN_MIN_GAP_S = 2.0
 DISTRIBUTION = "compliant-rig"
 
 
@@ -77,11 +84,41 @@ def context_settings(**extra: Any) -> dict[str, Any]:
     return settings
 
 
-def typer_app(name: str, help: str, **kwargs: Any) -> Any:
-    """A :class:`typer.Typer` with the project's conventions (module docstring): plain help,
-    completion, no pretty tracebacks, :func:`context_settings`."""
-    import typer
+class PlainCommand(TyperCommand):
+    """A Typer command whose help names each argument by its metavar alone, as its options are
+    (Typer 0.29 writes ``SCENARIO <str>`` even when the metavar says what the value is)."""
 
+    def format_options(self, ctx: Any, formatter: Any) -> None:
+        """The Arguments and Options sections of the help."""
+        args: list[tuple[str, str]] = []
+        opts: list[tuple[str, str]] = []
+        for param in self.get_params(ctx):
+            record = param.get_help_record(ctx)
+            if record is None:
+                continue
+            if param.param_type_name == "argument":
+                args.append((param.metavar or (param.name or "").upper(), record[1]))
+            elif param.param_type_name == "option":
+                opts.append(record)
+        if args:
+            with formatter.section("Arguments"):
+                formatter.write_dl(args)
+        if opts:
+            with formatter.section("Options"):
+                formatter.write_dl(opts)
+
+
+class RigTyper(typer.Typer):
+    """:class:`typer.Typer` whose commands are :class:`PlainCommand` unless told otherwise."""
+
+    def command(self, *args: Any, cls: Any = None, **kwargs: Any) -> Any:
+        """As :meth:`typer.Typer.command`, with ``cls`` defaulting to :class:`PlainCommand`."""
+        return super().command(*args, cls=cls or PlainCommand, **kwargs)
+
+
+def typer_app(name: str, help: str, **kwargs: Any) -> RigTyper:
+    """A Typer application with the project's conventions (module docstring): plain help,
+    completion, no pretty tracebacks, :func:`context_settings`, :class:`PlainCommand`."""
     options: dict[str, Any] = {
         "name": name,
         "help": help,
@@ -91,7 +128,7 @@ def typer_app(name: str, help: str, **kwargs: Any) -> Any:
         "context_settings": context_settings(),
     }
     options.update(kwargs)
-    return typer.Typer(**options)
+    return RigTyper(**options)
 
 
 def stderr_console(**kwargs: Any) -> Any:
@@ -115,10 +152,11 @@ class ProgressBar:
     """Progress of long work on stderr, with the time elapsed and an ETA.
 
     On a terminal: a Rich progress bar (description, bar, percentage or ``done/total``, elapsed,
-    ETA). Otherwise (``console.is_terminal`` false: a pipe, a log file) one plain line when the
-    description changes and at least every ``plain_interval_s`` seconds, then one at the end,
-    e.g. ``ch4: figure fig4_2.png 57 % (elapsed 0:00:04, ETA 0:00:03)``; the ETA assumes the
-    rest goes at the average rate so far. ``enabled=False`` shows nothing.
+    ETA). Otherwise (``console.is_terminal`` false: a pipe, a log file) plain lines, e.g.
+    ``ch4: figure fig4_2.png (2/6): 42 % (elapsed 0:00:04, ETA 0:00:05)``: the first update, a
+    new description (stage) once :data:`PLAIN_MIN_GAP_S` have passed since the last line, and
+    every ``plain_interval_s`` seconds; then ``NAME: finished in H:MM:SS``. The plain ETA
+    assumes the rest goes at the average rate so far. ``enabled=False`` shows nothing.
 
     ``total`` is in any unit of work (seconds of rig time, points, a fraction 1.0); ``count``
     shows ``done/total`` instead of a percentage (whole things: points of a study, runs).
@@ -137,6 +175,7 @@ class ProgressBar:
         plain_interval_s: float = PLAIN_INTERVAL_S,
     ) -> None:
         self.console = console if console is not None else stderr_console()
+        self.name = description
         self.description = description
         self.total = total
         self.completed = 0.0
@@ -178,8 +217,6 @@ class ProgressBar:
             )
             self._progress.start()
             self._task = self._progress.add_task(self.description, total=self.total, detail="")
-        elif self.enabled:
-            self._plain(force=True)
         return self
 
     def update(
@@ -216,7 +253,7 @@ class ProgressBar:
 
     def print(self, text: str) -> None:
         """A line of text above the bar (or among the plain lines)."""
-        self.console.print(text, highlight=False)
+        self.console.print(text, highlight=False, soft_wrap=not self.live)
 
     def eta_s(self) -> float | None:
         """Seconds left at the average rate so far (None before any work is done)."""
@@ -241,16 +278,14 @@ class ProgressBar:
             f"(elapsed {elapsed}, ETA {format_duration(self.eta_s())})"
         )
 
-    def _plain(self, force: bool = False) -> None:
+    def _plain(self) -> None:
         now = time.monotonic()
-        if (
-            force
-            or self.description != self._last_line_desc
-            or now - self._last_line_t >= self.plain_interval_s
-        ):
+        since = now - self._last_line_t
+        new_stage = self.description != self._last_line_desc
+        if since >= self.plain_interval_s or (new_stage and since >= PLAIN_MIN_GAP_S):
             self._last_line_t = now
             self._last_line_desc = self.description
-            self.console.print(self.line(), highlight=False, markup=False)
+            self.console.print(self.line(), highlight=False, markup=False, soft_wrap=True)
 
     def __exit__(
         self,
@@ -263,5 +298,5 @@ class ProgressBar:
         elif self.enabled and exc_type is None:
             elapsed = format_duration(time.monotonic() - self._t0)
             self.console.print(
-                f"{self.description}: done (elapsed {elapsed})", highlight=False, markup=False
+                f"{self.name}: finished in {elapsed}", highlight=False, markup=False, soft_wrap=True
             )

@@ -76,11 +76,22 @@ def _discard_failed_start(console: Any, out_dir: Path, before: dict[str, int]) -
 
 def run(
     config: Annotated[
-        Path | None, typer.Option("--config", "-c", help="Experiment TOML over the defaults.")
+        Path | None,
+        typer.Option(
+            "--config",
+            "-c",
+            metavar="FILE",
+            help="Experiment TOML over the defaults (rig/scenarios/thesis_experiment.toml).",
+        ),
     ] = None,
     set_: Annotated[
         list[str] | None,
-        typer.Option("--set", help="Override one key: key=value (e.g. lambda=20, rate_hz=1000)."),
+        typer.Option(
+            "--set",
+            metavar="KEY=VALUE",
+            help="Override one key of the experiment (repeatable), e.g. lambda=20, "
+            "run.rate_hz=1000.",
+        ),
     ] = None,
     backend: reach.BackendOpt = None,
     connect: reach.ConnectOpt = False,
@@ -90,32 +101,51 @@ def run(
     can_port: reach.CanPortOpt = None,
     endpoint: reach.EndpointOpt = None,
     rate: Annotated[
-        float | None, typer.Option("--rate", help="Loop rate [Hz] (default 250).")
+        float | None, typer.Option("--rate", metavar="HZ", help="Loop rate [Hz] (default 250).")
     ] = None,
     mode: Annotated[
-        str | None, typer.Option("--mode", help="realtime | lockstep (default realtime).")
+        str | None,
+        typer.Option(
+            "--mode",
+            metavar="[realtime|lockstep]",
+            help="Timing: realtime (deadlines) or lockstep (the rig advances one period per "
+            "cycle); default realtime.",
+        ),
     ] = None,
     duration: Annotated[
-        float | None, typer.Option("--duration", help="Run length [s] (default 25).")
+        float | None, typer.Option("--duration", metavar="S", help="Run length [s] (default 25).")
     ] = None,
     seed: reach.SeedOpt = None,
     calibration: Annotated[
-        Path | None, typer.Option("--calibration", help="Calibration TOML (hash is logged).")
+        Path | None,
+        typer.Option(
+            "--calibration", metavar="FILE", help="Calibration TOML (its hash is logged)."
+        ),
     ] = None,
     virtual_config: reach.VirtualConfigOpt = None,
     out: Annotated[
         Path | None,
-        typer.Option("--out", "-o", help="Run directory (default: a new runs/<timestamp>[-N])."),
+        typer.Option(
+            "--out",
+            "-o",
+            metavar="DIR",
+            help="Run directory (default: a new runs/<timestamp>[-N]).",
+        ),
     ] = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Write into an --out that already holds files.")
     ] = False,
     telemetry_endpoint: Annotated[
         str | None,
-        typer.Option("--telemetry-endpoint", help="Zenoh telemetry endpoint (tcp/127.0.0.1:7447)."),
+        typer.Option(
+            "--telemetry-endpoint",
+            metavar="ENDPOINT",
+            help="Zenoh endpoint of the telemetry publisher (default tcp/127.0.0.1:7447).",
+        ),
     ] = None,
     telemetry: Annotated[
-        bool | None, typer.Option("--telemetry/--no-telemetry", help="Publish telemetry.")
+        bool | None,
+        typer.Option("--telemetry/--no-telemetry", help="Publish telemetry (default: on)."),
     ] = None,
     foxglove: Annotated[
         bool,
@@ -150,12 +180,11 @@ def run(
     recording failed (disk full, a write error): the run was stopped through the loop's safe
     stop (DA 0 V) and run.mcap holds the run up to the last write that succeeded.
     """
-    from rich.console import Console
-
+    from drivers.host.cli import stderr_console
     from rig.config import ConfigError
     from rig.results.metrics import summary_lines
 
-    console = Console(stderr=True)
+    console = stderr_console()
     try:
         cfg = resolve_config(
             config,
@@ -246,7 +275,10 @@ def report(
     out: Annotated[
         Path | None,
         typer.Option(
-            "--out", "-o", help="Directory for metrics.json and figures (default: see above)."
+            "--out",
+            "-o",
+            metavar="DIR",
+            help="Directory for metrics.json and figures (default: see above).",
         ),
     ] = None,
 ) -> None:
@@ -327,11 +359,22 @@ def export(
         Path, typer.Argument(help="Run directory (its run.mcap) or an MCAP log file.")
     ],
     fmt: Annotated[
-        str, typer.Option("--format", "-f", help="csv | parquet | control-dat.")
+        str,
+        typer.Option(
+            "--format",
+            "-f",
+            metavar="[csv|parquet|control-dat]",
+            help="Output format (control-dat: the thesis's control.dat column order).",
+        ),
     ] = "csv",
     out: Annotated[
         Path | None,
-        typer.Option("--out", "-o", help="Output file, or a directory (default: beside the log)."),
+        typer.Option(
+            "--out",
+            "-o",
+            metavar="PATH",
+            help="Output file, or a directory (default: beside the log).",
+        ),
     ] = None,
 ) -> None:
     """Export a run log as CSV, Parquet or the thesis's control.dat column order.
@@ -366,15 +409,30 @@ def export(
 
 def bench(
     rates: Annotated[
-        str, typer.Option("--rates", help="Comma-separated rates [Hz]; then x2 until it fails.")
+        str,
+        typer.Option(
+            "--rates",
+            metavar="HZ,HZ,...",
+            help="Loop rates [Hz], comma-separated; then x2 until a point fails.",
+        ),
     ] = "250,500,1000",
     transports: Annotated[
-        str, typer.Option("--transports", help="Comma-separated: sim,udp_multicast,zenoh.")
+        str,
+        typer.Option(
+            "--transports",
+            metavar="NAME,...",
+            help="Transports, comma-separated: sim, udp_multicast, zenoh.",
+        ),
     ] = "sim,udp_multicast,zenoh",
-    duration: Annotated[float, typer.Option("--duration", help="Seconds per point.")] = 3.0,
-    max_rate: Annotated[float, typer.Option("--max-rate", help="Stop doubling here [Hz].")] = 16000,
+    duration: Annotated[
+        float, typer.Option("--duration", metavar="S", help="Length of each point [s].")
+    ] = 3.0,
+    max_rate: Annotated[
+        float, typer.Option("--max-rate", metavar="HZ", help="Stop doubling here [Hz].")
+    ] = 16000,
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="Write the table as JSON.")
+        Path | None,
+        typer.Option("--out", "-o", metavar="FILE", help="Write the results as JSON."),
     ] = None,
 ) -> None:
     """Measure loop timing per rate and transport against same-run baselines (never asserts).
@@ -383,18 +441,32 @@ def bench(
     ``sim``: the in-process rig, paced on deadlines) holding a point in free space. Baselines:
     the bare deadline/sleep loop with the same real-time settings, and each transport's bare
     ping-pong with an echo process. Rates past the given ones double until a point fails
-    (not 'end', > 5 % missed ticks, or < 95 % of the rate).
+    (not 'end', > 5 % missed ticks, or < 95 % of the rate). A progress bar (measurements done of
+    those planned, with its ETA) goes to stderr.
     """
-    from rich.console import Console
+    from drivers.host.cli import ProgressBar, stderr_console
 
-    console = Console(stderr=True)
-    result = run_bench(
-        [float(r) for r in rates.split(",") if r.strip()],
-        [t.strip() for t in transports.split(",") if t.strip()],
-        duration_s=duration,
-        max_rate=max_rate,
-        console=console,
-    )
+    try:
+        rate_list = [float(r) for r in rates.split(",") if r.strip()]
+    except ValueError:
+        raise typer.BadParameter(
+            f"{rates!r} is not a list of rates [Hz], e.g. 250,1000", param_hint="'--rates'"
+        ) from None
+    if not rate_list:
+        raise typer.BadParameter("give at least one rate", param_hint="'--rates'")
+    with ProgressBar("bench", console=stderr_console(), count=True) as bar:
+
+        def progress(done: int, total: int, what: str) -> None:
+            bar.update(done, total=total, description=f"bench: {what}")
+
+        result = run_bench(
+            rate_list,
+            [t.strip() for t in transports.split(",") if t.strip()],
+            duration_s=duration,
+            max_rate=max_rate,
+            console=bar.console,
+            progress=progress,
+        )
     typer.echo(result["table"])
     if out is not None:
         out.write_text(json.dumps(result, indent=2, default=str) + "\n")

@@ -19,26 +19,43 @@ def _default_config_path(module) -> Path:
 
 
 def simulate(
-    scenario: Annotated[str, typer.Argument(help=f"One of: {', '.join(SCENARIOS)}.")],
+    scenario: Annotated[
+        str, typer.Argument(metavar="SCENARIO", help=f"One of: {', '.join(SCENARIOS)}.")
+    ],
     config: Annotated[
-        Path | None, typer.Option("--config", "-c", help="TOML file replacing the defaults.")
+        Path | None,
+        typer.Option(
+            "--config",
+            "-c",
+            metavar="FILE",
+            help="TOML file replacing the defaults (rig/scenarios/SCENARIO.toml).",
+        ),
     ] = None,
     set_: Annotated[
         list[str] | None,
-        typer.Option("--set", help="Override one parameter: key=value (e.g. lambda=20)."),
+        typer.Option(
+            "--set",
+            metavar="KEY=VALUE",
+            help="Override one parameter (repeatable), e.g. lambda=20.",
+        ),
     ] = None,
     stage: Annotated[
-        int | None, typer.Option("--stage", help="ch3 only: Section 3.1, 3.2 or 3.3 (1|2|3).")
+        int | None,
+        typer.Option("--stage", metavar="[1|2|3]", help="ch3 only: Section 3.1, 3.2 or 3.3."),
     ] = None,
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="Output directory (default out/SCENARIO).")
+        Path | None,
+        typer.Option("--out", "-o", metavar="DIR", help="Output directory (default out/SCENARIO)."),
     ] = None,
 ) -> None:
-    """Reproduce a result of the thesis: appB (Appendix B), ch3 (Chapter 3), ch4 (Section 4.3)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    """Reproduce a result of the thesis: appB (Appendix B), ch3 (Chapter 3), ch4 (Section 4.3).
 
-    console = Console(stderr=True)
+    Writes metrics.json, the resolved config.toml and the figures to --out and prints a summary;
+    a progress bar with its ETA (the simulation, then each figure) goes to stderr.
+    """
+    from drivers.host.cli import ProgressBar, stderr_console
+
+    console = stderr_console()
     if scenario not in SCENARIOS:
         console.print(
             f"[red]unknown scenario '{scenario}'[/]; choose one of {', '.join(SCENARIOS)}"
@@ -62,18 +79,10 @@ def simulate(
     )
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.toml").write_text(dump_toml(cfg))
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.percentage:>3.0f}%"),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-    ) as progress:
-        task = progress.add_task(scenario, total=1.0)
+    with ProgressBar(scenario, total=1.0, console=console, transient=True) as bar:
 
         def report(fraction: float, description: str = scenario) -> None:
-            progress.update(task, completed=fraction, description=description)
+            bar.update(fraction, description=description)
 
         metrics = module.run(cfg, out_dir, report)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")

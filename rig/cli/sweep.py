@@ -11,29 +11,42 @@ import typer
 
 def sweep(
     study: Annotated[
-        Path | None, typer.Argument(help="Study TOML (rig/studies/*.toml); not with --resume.")
+        Path | None,
+        typer.Argument(metavar="STUDY", help="Study TOML (rig/studies/*.toml); not with --resume."),
     ] = None,
     quick: Annotated[
-        bool, typer.Option("--quick", help="The study's \\[quick] grid (a short check).")
+        bool, typer.Option("--quick", help="The study's [quick] grid (a short check).")
     ] = False,
     out: Annotated[
         Path | None,
-        typer.Option("--out", "-o", help="Study directory (default: studies/<name>-<time>)."),
+        typer.Option(
+            "--out",
+            "-o",
+            metavar="DIR",
+            help="Study directory (default: studies/<name>-<time>).",
+        ),
     ] = None,
     resume: Annotated[
         Path | None,
-        typer.Option("--resume", help="Go on with the study in DIR: finished points are kept."),
+        typer.Option(
+            "--resume",
+            metavar="DIR",
+            help="Go on with the study in DIR: finished points are kept.",
+        ),
     ] = None,
     scheduler: Annotated[
         str | None,
         typer.Option(
             "--scheduler",
+            metavar="ADDRESS",
             help="A running Dask scheduler, tcp://HOST:PORT (default: a local cluster).",
         ),
     ] = None,
     workers: Annotated[
         int | None,
-        typer.Option("--workers", help="Local cluster workers (default: one per CPU)."),
+        typer.Option(
+            "--workers", metavar="N", help="Local cluster workers (default: one per CPU)."
+        ),
     ] = None,
     keep_logs: Annotated[
         bool, typer.Option("--keep-logs", help="Keep each point's run.mcap.")
@@ -41,24 +54,20 @@ def sweep(
 ) -> None:
     """Run a study: every point of its grid is a lockstep run of the experiment against the
     virtual rig, in parallel on Dask; writes points.parquet, each point's run directory and the
-    figures (a map per metric; wall stiffness x rate: where the force loop holds)."""
+    figures (a map per metric; wall stiffness x rate: where the force loop holds).
+
+    A progress bar (points done of the grid, failed, left, ETA) goes to stderr, plain lines when
+    stderr is not a terminal. Exit status 0; 2 a study refused (before any point runs); 130
+    interrupted (what is done is kept: --resume DIR goes on).
+    """
     import time
 
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
+    from drivers.host.cli import ProgressBar, stderr_console
     from rig.errors import ConfigError
     from rig.studies.study import load_study
     from rig.studies.sweep import run_sweep
 
-    console = Console(stderr=True)
+    console = stderr_console()
     try:
         if resume is None:
             if study is None:
@@ -68,20 +77,10 @@ def sweep(
         else:
             out_dir = resume
         console.print(f"study directory: {out_dir}", highlight=False)
-        with Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[failed]} failed, {task.fields[left]} left"),
-            TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            console=console,
-        ) as progress:
-            task = progress.add_task("points", total=None, failed=0, left="?")
+        with ProgressBar("points", console=console, count=True) as bar:
 
             def on_progress(done: int, failed: int, left: int, total: int) -> None:
-                progress.update(task, completed=done, total=total, failed=failed, left=left)
+                bar.update(done, total=total, detail=f"{failed} failed, {left} left")
 
             result = run_sweep(
                 study, out_dir, quick=quick, resume=resume is not None, scheduler=scheduler,

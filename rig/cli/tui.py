@@ -19,21 +19,30 @@ def tui_cmd(
     can_port: reach.CanPortOpt = None,
     endpoint: reach.EndpointOpt = None,
     mode: Annotated[
-        str, typer.Option("--mode", help="Timing of a virtual rig started here.")
+        str,
+        typer.Option(
+            "--mode",
+            metavar="[realtime|lockstep]",
+            help="Timing of a virtual rig started here.",
+        ),
     ] = "realtime",
     seed: reach.SeedOpt = 1,
     virtual_config: reach.VirtualConfigOpt = None,
     calibration: Annotated[
-        Path | None, typer.Option("--calibration", help="Calibration file to start from.")
+        Path | None,
+        typer.Option("--calibration", metavar="FILE", help="Calibration file to start from."),
     ] = None,
     cal_out: Annotated[
-        Path, typer.Option("--cal-out", help="Where Calibrate > Save writes.")
+        Path, typer.Option("--cal-out", metavar="FILE", help="Where Calibrate > Save writes.")
     ] = Path("calibration.toml"),
-    runs_dir: Annotated[Path, typer.Option("--runs-dir", help="Run directories.")] = Path("runs"),
+    runs_dir: Annotated[
+        Path, typer.Option("--runs-dir", metavar="DIR", help="Where run directories go.")
+    ] = Path("runs"),
     telemetry_endpoint: Annotated[
         str | None,
         typer.Option(
             "--telemetry-endpoint",
+            metavar="ENDPOINT",
             help="Zenoh endpoint this UI listens on for run telemetry (default: a free "
             "loopback port; runs started here connect to it).",
         ),
@@ -44,8 +53,12 @@ def tui_cmd(
     quick: Annotated[
         bool, typer.Option("--quick", help="Fewer gauge presses and motor contacts (demos).")
     ] = False,
-    rate: Annotated[float, typer.Option("--rate", help="Default run rate [Hz].")] = 250.0,
-    duration: Annotated[float, typer.Option("--duration", help="Default run length [s].")] = 25.0,
+    rate: Annotated[
+        float, typer.Option("--rate", metavar="HZ", help="Default run rate [Hz].")
+    ] = 250.0,
+    duration: Annotated[
+        float, typer.Option("--duration", metavar="S", help="Default run length [s].")
+    ] = 25.0,
 ) -> None:
     """Terminal UI: connect to a rig, calibrate it, run the experiment and watch it live.
 

@@ -12,6 +12,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -309,6 +310,40 @@ def _failed(p: dict[str, Any]) -> bool:
     )
 
 
+def _rate_list(rates: list[float], max_rate: float) -> list[float]:
+    """The rates a transport is measured at: the given ones, then doubling up to ``max_rate``."""
+    out = sorted(set(rates))
+    r = out[-1]
+    while r * 2 <= max_rate:
+        r *= 2
+        out.append(r)
+    return out
+
+
+def _plan(
+    rates: list[float],
+    transports: list[str],
+    max_rate: float,
+    thread_logger_at: tuple[float, ...],
+    secoc_at: tuple[float, ...],
+    live_view_at: tuple[float, ...] = (),
+) -> dict[str, int]:
+    """How many measurements ``run_bench`` makes at most, per transport (its ping-pong, the bare
+    sleep loops it is the first to need, its loop points and their variants: logger thread,
+    authentication, live view) and ``""`` (the protocol costs): the progress bar's total."""
+    plan: dict[str, int] = {"": 1}
+    bare: set[float] = set()
+    for tr in transports:
+        rl = _rate_list(rates, max_rate)
+        n = 1 + len(rl) + len(set(rl) - bare)
+        bare |= set(rl)
+        n += sum(1 for r in rl if tr == "udp_multicast" and r in thread_logger_at)
+        n += sum(1 for r in rl if tr != "sim" and r in secoc_at)
+        n += sum(1 for r in rl if r in live_view_at)
+        plan[tr] = n
+    return plan
+
+
 def run_bench(
     rates: list[float],
     transports: list[str],
@@ -320,35 +355,52 @@ def run_bench(
     secoc_at: tuple[float, ...] = (1000.0,),
     out_dir: Path | None = None,
     live_view_at: tuple[float, ...] = (1000.0,),
+    progress: Callable[[int, int, str], None] | None = None,
 ) -> dict[str, Any]:
     """Loop timing per transport and rate (doubling past the list until it fails), with the
     bare sleep loop and each transport's bare ping-pong measured in the same run; at
     ``secoc_at`` also with message authentication on; at ``live_view_at`` also with the
-    Foxglove live view serving a subscribed client; and the protocol's own cost per cycle."""
+    Foxglove live view serving a subscribed client; and the protocol's own cost per cycle.
+
+    ``progress(done, total, description)`` is called before each measurement (``description``
+    says what runs now) and once at the end; ``total`` counts the measurements planned (every
+    doubled rate up to ``max_rate``) and shrinks when a transport stops doubling early."""
     say = (lambda s: console.print(s, highlight=False)) if console is not None else (lambda s: None)
+    plan = _plan(rates, transports, max_rate, thread_logger_at, secoc_at, live_view_at)
+    done, total = 0, sum(plan.values())
+
+    def step(what: str) -> None:
+        nonlocal done, total
+        total = max(total, done + 1)  # a bare loop first needed by a later transport
+        if progress is not None:
+            progress(done, total, what)
+        done += 1
+
     work = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="rig-bench-"))
     spin = ExperimentConfig().timing.spin_us
     points: list[dict[str, Any]] = []
     bare: dict[float, dict[str, Any]] = {}
     ping: dict[str, dict[str, Any]] = {}
     say("protocol cost per cycle (encode, decode, lease, E2E CRC; with and without MAC) ...")
+    step("protocol cost per cycle")
     costs = protocol_costs()
     key = work / "bench.key"
     key.write_text(os.urandom(16).hex() + "\n")
     key.chmod(0o600)
     for tr in transports:
         say(f"[bold]{tr}[/]: bare ping-pong ...")
+        step(f"{tr}: bare ping-pong")
         ping[tr] = _pingpong(tr)
-        rate_list = sorted(set(rates))
-        r = rate_list[-1]
-        while r * 2 <= max_rate:
-            r *= 2
-            rate_list.append(r)
-        for rate in rate_list:
+        left = plan[tr] - 1  # this transport's measurements still to come
+        for rate in _rate_list(rates, max_rate):
             if rate not in bare:
                 say(f"bare sleep loop at {rate:g} Hz ...")
+                step(f"bare sleep loop at {rate:g} Hz")
+                left -= 1
                 bare[rate] = _bare_sleep_loop(rate, duration_s, spin)
             say(f"{tr} loop at {rate:g} Hz ...")
+            step(f"{tr} loop at {rate:g} Hz")
+            left -= 1
             try:
                 pt = _bench_point(tr, rate, duration_s, work)
             except Exception as exc:  # a point that cannot run at all is a failed point
@@ -360,14 +412,21 @@ def run_bench(
             points.append(pt)
             if tr == "udp_multicast" and rate in thread_logger_at:
                 say(f"{tr} loop at {rate:g} Hz, logger thread in the loop process ...")
+                step(f"{tr} loop at {rate:g} Hz, logger thread")
+                left -= 1
                 points.append(_bench_point(tr, rate, duration_s, work, logger="thread"))
             if tr != "sim" and rate in secoc_at:
                 say(f"{tr} loop at {rate:g} Hz, message authentication on ...")
+                step(f"{tr} loop at {rate:g} Hz, authentication on")
+                left -= 1
                 points.append(_bench_point(tr, rate, duration_s, work, auth_key=key))
             if rate in live_view_at:
                 say(f"{tr} loop at {rate:g} Hz, Foxglove live view on, a client subscribed ...")
+                step(f"{tr} loop at {rate:g} Hz, Foxglove live view")
+                left -= 1
                 points.append(_bench_point(tr, rate, duration_s, work, live_view=True))
             if rate > max(rates) and _failed(pt):
+                total -= left  # the doubling stops here: what was planned past it is not run
                 break
     for p in points:
         b = bare[p["rate_hz"]]
@@ -378,6 +437,8 @@ def run_bench(
         p["pingpong_p50_us"] = pp["p50"]
         p["ratio_rtt_p50"] = (p["rtt_p50_us"] or 0) / pp["p50"] if pp["p50"] else None
         p["failed"] = _failed(p)
+    if progress is not None:
+        progress(total, total, "done")
     table = format_bench(points, bare, ping, costs)
     if out_dir is None:
         import shutil

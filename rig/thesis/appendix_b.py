@@ -162,6 +162,11 @@ def _foh(A: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return Ad, B0, B1
 
 
+#: the grid's share of ``run``, for the progress bar (``rig simulate appB`` on a 2-core machine:
+#: 1.9 s for the grid, 0.9 s for Figs. B.1/B.2)
+GRID_SHARE = 0.65
+
+
 def evaluate_grid(cfg: Config, progress: Callable[[float, str], None] | None = None) -> dict:
     """Cost and overshoot of every grid point; arrays shaped (n_zeta, n_wn)."""
     t = matlab_range(cfg.t_start, cfg.t_step, cfg.t_end)
@@ -214,7 +219,7 @@ def evaluate_grid(cfg: Config, progress: Callable[[float, str], None] | None = N
             np.sum((-xd - F_d / k) ** 2 * t[None, :], axis=1) * cfg.cost_factor
         )
         if progress is not None:
-            progress(min(1.0, (start + m) / n_pts) * 0.9, "appB grid")
+            progress(min(1.0, (start + m) / n_pts) * GRID_SHARE, "appB: grid")
     feasible = overshoot < cfg.feasibility_factor * x_final
     shape = Z.shape
     return {
@@ -300,6 +305,8 @@ def run(
         "grid_points": int(grid["feasible"].size),
     }
     if best is not None:
+        if progress is not None:
+            progress(GRID_SHARE, "appB: figures B.1, B.2")
         zeta, wn, cost = best
         iz = int(np.argmin(np.abs(grid["zetas"] - zeta)))
         iw = int(np.argmin(np.abs(grid["wns"] - wn)))
@@ -312,7 +319,7 @@ def run(
         )
     metrics["elapsed_s"] = round(time.perf_counter() - t0, 3)
     if progress is not None:
-        progress(1.0, "appB done")
+        progress(1.0, "appB: done")
     return metrics
 
 

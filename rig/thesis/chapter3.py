@@ -42,6 +42,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from rig.control.controller import AdaptiveSlidingModeController
 from rig.control.params import ControllerParams
 from rig.control.trajectory import chapter3_test_reference
+from rig.thesis import draw_figures
 from rig.thesis.task_plant import NewPlant, closed_loop_metrics, simulate
 
 DEFAULT_CONFIG = "ch3.toml"
@@ -158,6 +159,11 @@ def stage_controller(cfg: Config) -> tuple[ControllerParams, bool]:
     return ControllerParams.model_validate(data), cfg.stage == 1
 
 
+#: the simulation's share of a run with figures, for the progress bar (``rig simulate ch3`` on
+#: a 2-core machine: stage 3 1.5 s simulating, 6 s drawing its four figures; stage 1 0.2 s, 1.5 s)
+SIMULATION_SHARE = 0.2
+
+
 def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -> dict:
     """Simulate the stage, write its figures to ``out_dir`` and return the metrics."""
     params, known_gain = stage_controller(config)
@@ -177,7 +183,9 @@ def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -
         duration,
         x0=config.plant.x0,
         x_dot0=config.plant.x_dot0,
-        progress=lambda f, d: progress(0.9 * f, f"ch3 stage {config.stage}: {d}"),
+        progress=lambda f, d: progress(
+            SIMULATION_SHARE * f, f"ch3 stage {config.stage}: simulating, {d}"
+        ),
         **config.solver.model_dump(),
     )
     m = closed_loop_metrics(res, params.F_d, config.plant.k, **config.metrics.model_dump())
@@ -190,16 +198,22 @@ def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -
         thesis=THESIS[config.stage],
     )
     if config.figures:
-        progress(0.92, "figures")
-        names = FIGURES[config.stage]
+        names = [f"{n}.png" if n else "" for n in FIGURES[config.stage]]
         windows = windows_from_references([ref], TRAJ_WINDOWS_CH3)
-        fig_trajectories(res, out_dir / f"{names[0]}.png", windows, f"Section 3.{config.stage}")
-        fig_internals(res, out_dir / f"{names[1]}.png", params.F_d)
-        fig_inputs(res, plant, out_dir / f"{names[2]}.png", params.F_d, IMPACT_ZOOM[config.stage])
+        section, F_d, zoom = f"Section 3.{config.stage}", params.F_d, IMPACT_ZOOM[config.stage]
+        figures = [
+            (names[0], lambda: fig_trajectories(res, out_dir / names[0], windows, section)),
+            (names[1], lambda: fig_internals(res, out_dir / names[1], F_d)),
+            (names[2], lambda: fig_inputs(res, plant, out_dir / names[2], F_d, zoom)),
+        ]
         if names[3]:
-            fig_adaptation(res, out_dir / f"{names[3]}.png", config.plant.k)
-        m["figures"] = [f"{n}.png" for n in names if n]
-    progress(1.0, "done")
+            figures.append(
+                (names[3], lambda: fig_adaptation(res, out_dir / names[3], config.plant.k))
+            )
+        m["figures"] = draw_figures(
+            figures, progress, start=SIMULATION_SHARE, label=f"ch3 stage {config.stage}"
+        )
+    progress(1.0, f"ch3 stage {config.stage}: done")
     return m
 
 

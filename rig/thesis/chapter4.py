@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from rig.control.controller import AdaptiveSlidingModeController
 from rig.control.params import ControllerParams
 from rig.control.trajectory import chapter3_test_reference, chapter4_axis2_reference
+from rig.thesis import draw_figures
 from rig.thesis.chapter3 import (
     MetricsConfig,
     PlantConfig,
@@ -117,6 +118,11 @@ def magnification_windows(res, settle_s: float) -> list[tuple[float, float]]:
     return out
 
 
+#: the simulation's share of a run with figures, for the progress bar (``rig simulate ch4`` on a
+#: 2-core machine: 2.1 s simulating and ~5 s drawing the six figures; 4.3 s and 18 s loaded)
+SIMULATION_SHARE = 0.25
+
+
 def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -> dict:
     """Simulate Section 4.3, write its figures to ``out_dir`` and return the metrics."""
     p = config.controller
@@ -136,7 +142,7 @@ def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -
         config.duration,
         x0=config.plant.x0,
         x_dot0=config.plant.x_dot0,
-        progress=lambda f, d: progress(0.9 * f, f"ch4: {d}"),
+        progress=lambda f, d: progress(SIMULATION_SHARE * f, f"ch4: simulating, {d}"),
         **config.solver.model_dump(),
     )
     m = closed_loop_metrics(res, p.F_d, config.plant.k, **config.metrics.model_dump())
@@ -149,18 +155,23 @@ def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -
         thesis=THESIS,
     )
     if config.figures:
-        progress(0.92, "figures")
         windows = windows_from_references(refs, TRAJ_WINDOWS)
-        fig_trajectories(res, out_dir / "fig4_1.png", windows, "Section 4.3")
-        fig_boundary_layers(res, out_dir / "fig4_2.png", config.plant.k)
-        fig_alpha_u_force(res, out_dir / "fig4_3.png", p.F_d, config.metrics.impact_settle_s)
-        fig_gates_portraits(res, out_dir / "fig4_4.png")
-        fig_portrait_zoom(res, out_dir / "fig4_5.png", windows)
-        fig_uncertainty(plant, out_dir / "fig4_6_8.png")
-        m["figures"] = [
-            "fig4_1.png", "fig4_2.png", "fig4_3.png", "fig4_4.png", "fig4_5.png", "fig4_6_8.png",
-        ]  # fmt: skip
-    progress(1.0, "done")
+        k, F_d, settle = config.plant.k, p.F_d, config.metrics.impact_settle_s
+        m["figures"] = draw_figures(
+            [
+                ("fig4_1.png", lambda: fig_trajectories(res, out_dir / "fig4_1.png", windows,
+                                                        "Section 4.3")),
+                ("fig4_2.png", lambda: fig_boundary_layers(res, out_dir / "fig4_2.png", k)),
+                ("fig4_3.png", lambda: fig_alpha_u_force(res, out_dir / "fig4_3.png", F_d, settle)),
+                ("fig4_4.png", lambda: fig_gates_portraits(res, out_dir / "fig4_4.png")),
+                ("fig4_5.png", lambda: fig_portrait_zoom(res, out_dir / "fig4_5.png", windows)),
+                ("fig4_6_8.png", lambda: fig_uncertainty(plant, out_dir / "fig4_6_8.png")),
+            ],
+            progress,
+            start=SIMULATION_SHARE,
+            label="ch4",
+        )  # fmt: skip
+    progress(1.0, "ch4: done")
     return m
 
 

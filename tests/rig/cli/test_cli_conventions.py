@@ -1,0 +1,141 @@
+"""``rig``'s command-line conventions (drivers.host.cli), checked as a user meets them: the command
+run as a process with its output piped. Help names values and shows units, a bad value is a
+short usage error, ``--version`` and shell completion work, piped messages are not wrapped, and
+the options ``rig`` shares with ``virtual-hw`` agree."""
+
+from __future__ import annotations
+
+import inspect
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import typer
+
+from drivers.host.cli import DEFAULT_SEED, version_text
+
+BIN = Path(sys.executable).parent
+RIG = str(BIN / "rig")
+COMMANDS = ["simulate", "calibrate", "tui", "run", "report", "recover", "export", "bench", "sweep"]
+#: the type labels Typer prints for a value without a metavar ("--rate <float>", "<path>")
+TYPE_LABEL = re.compile(r"<(bool|str|int|float|path|list\[[^>]*\]|[a-z]+\|[a-z|]+)>")
+
+
+def rig(*argv: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """``rig ARGV`` with stdout and stderr piped (not terminals)."""
+    return subprocess.run(
+        [RIG, *argv], capture_output=True, text=True, timeout=120, env=env, stdin=subprocess.DEVNULL
+    )
+
+
+def test_version():
+    r = rig("--version")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == version_text("rig")
+    assert re.fullmatch(r"rig \d+\.\d+\S* \(compliant-rig\)", r.stdout.strip())
+
+
+def test_shell_completion_is_installed_and_completes():
+    """``--install-completion``/``--show-completion`` are offered; the completion protocol the
+    installed script uses (bash) completes commands, options and a command's values."""
+    assert "--install-completion" in rig("--help").stdout
+    env = {**os.environ, "_RIG_COMPLETE": "complete_bash"}
+    r = rig(env={**env, "COMP_WORDS": "rig cal", "COMP_CWORD": "1"})
+    assert r.stdout.split() == ["calibrate"], r.stderr
+    r = rig(env={**env, "COMP_WORDS": "rig run --virtual-c", "COMP_CWORD": "2"})
+    assert r.stdout.split() == ["--virtual-config"], r.stderr
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_names_values_and_shows_units(command):
+    r = rig(command, "--help")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith(f"Usage: rig {command} [OPTIONS]")
+    assert not TYPE_LABEL.search(r.stdout), TYPE_LABEL.search(r.stdout)
+    assert "(default: None)" not in r.stdout
+
+
+def test_units_in_brackets_are_shown_and_piped_help_keeps_whole_lines():
+    out = rig("run", "--help").stdout
+    # Rich markup used to swallow "[s]" and "[Hz]"
+    assert "Run length [s] (default 25)." in out and "Loop rate [Hz] (default 250)." in out
+    # a paragraph of the docstring is one line in a pipe (it was cut mid-sentence at 80 columns)
+    assert (
+        "By default: 25 s at 250 Hz in real time against a virtual rig that this command starts "
+        "as its own process over CAN (python-can udp_multicast) and stops afterwards." in out
+    )
+    bench = rig("bench", "--help").stdout
+    assert "--duration S " in bench and "Length of each point [s]." in bench
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["run", "--rate", "x"], "'--rate'"),
+        (["run", "--seed", "1.5"], "'--seed'"),
+        (["calibrate", "--rate", "fast"], "'--rate'"),
+        (["simulate"], "'SCENARIO'"),
+        (["run", "--no-such-option"], "--no-such-option"),
+        (["bench", "--rates", "a,b"], "'--rates'"),
+    ],
+)
+def test_a_bad_value_is_a_three_line_usage_error(argv, named):
+    """Exit 2; usage, a hint and the error naming the option (not a Rich box or a dump)."""
+    r = rig(*argv)
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 3, r.stderr
+    assert lines[0].startswith(f"Usage: rig {argv[0]} ")
+    assert lines[-1].startswith("Error:") and named in lines[-1], r.stderr
+    assert "╭" not in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_piped_error_message_is_one_line(tmp_path):
+    """rig run's messages on stderr are not wrapped at 80 columns when stderr is a pipe."""
+    r = rig("run", "--set", "rho=60", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2
+    [line] = [ln for ln in r.stderr.splitlines() if "config error" in ln]
+    assert len(line) > 80 and "rho" in line and "2*lambda" in line, r.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_the_seed_of_a_virtual_rig_is_the_same_everywhere():
+    """rig run ([run] seed), rig calibrate, rig tui and virtual-hw start a virtual rig with the
+    same seed when none is given (virtual-hw's was 0, rig's 1)."""
+    from calibration.cli import calibrate_cmd
+    from rig.cli.tui import tui_cmd
+    from rig.run.experiment import ExperimentConfig
+    from virtual_hw.cli import parse_args
+
+    defaults = {
+        "rig run": ExperimentConfig().run.seed,
+        "rig calibrate": inspect.signature(calibrate_cmd).parameters["seed"].default,
+        "rig tui": inspect.signature(tui_cmd).parameters["seed"].default,
+        "virtual-hw": parse_args([]).seed,
+    }
+    assert set(defaults.values()) == {DEFAULT_SEED}, defaults
+    help_line = [ln for ln in subprocess.run(
+        [str(BIN / "virtual-hw"), "--help"], capture_output=True, text=True, timeout=60
+    ).stdout.splitlines() if ln.strip().startswith("--seed")]  # fmt: skip
+    assert help_line and f"[default: {DEFAULT_SEED}]" in help_line[0]
+
+
+def test_every_command_names_every_value_in_its_help():
+    """In-process over the whole application (a command added later is covered too): no
+    option or argument falls back to a type label."""
+    from rig.cli import app
+
+    root = typer.main.get_command(app)
+    ctx = typer.Context(root, info_name="rig")
+    assert set(COMMANDS) <= set(root.commands)  # type: ignore[attr-defined]
+    bare = {}
+    for name, command in root.commands.items():  # type: ignore[attr-defined]
+        found = TYPE_LABEL.findall(
+            command.get_help(typer.Context(command, info_name=name, parent=ctx))
+        )
+        if found:
+            bare[name] = found
+    assert not bare, bare
