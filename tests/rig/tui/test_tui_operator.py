@@ -1,0 +1,448 @@
+"""What an operator relies on in ``rig tui``, driven headless with textual's Pilot at 80 x 24:
+
+- the E-STOP keys (ctrl+e always; e and escape outside a text field, where e is a letter and
+  escape leaves the field), on every screen and the help screen;
+- the footer shows the E-STOP key with any focus, and nothing in it is cut off at 80 columns;
+- labelled form fields with units, a ``?`` help screen that lists every key;
+- the Run screen's status line keeps the stop reason on its first row;
+- plots with a labelled time axis and plain tick numbers (``0``, never ``-4e-10``);
+- an E-STOP pressed after a run ended by itself leaves the run's report alone (a real
+  ``rig run`` against the in-process sim rig);
+- idle on the Connect screen the link sends no DA command, so the rig's watchdog has nothing to
+  time out: a 150 ms stall of the UI process (what a full garbage collection does) trips
+  nothing (a real ``virtual-hw`` process in real time).
+
+Every process a test starts (virtual rig, rig run) is stopped by ``RigTui.shutdown`` in a
+``finally``, with timeouts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import ctypes
+import json
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+from textual.widgets import Input, Label
+from textual.widgets._footer import FooterKey
+
+from calibration.session import RigConnection
+from rig.tui.app import RigTui
+from rig.tui.plot import Series, render_plot
+from rig.tui.screens import CalibrateScreen, ConnectScreen, RunScreen, RunsScreen
+
+pytestmark = pytest.mark.timeout(180)
+
+SIZE = (80, 24)
+SCREENS = {"1": ConnectScreen, "2": CalibrateScreen, "3": RunScreen, "4": RunsScreen}
+
+
+@pytest.fixture(autouse=True)
+def _key_presses_without_idle_wait(monkeypatch):
+    """As in test_tui_app.py: Pilot's idle wait capped at 50 ms (the link's thread keeps this
+    process busy); the tests wait on explicit conditions instead."""
+    import textual.app
+
+    idle = getattr(textual.app, "wait_for_idle", None)
+    if idle is None:
+        return
+
+    async def capped(min_sleep: float = 0.02, max_sleep: float = 1.0) -> None:
+        await idle(min_sleep, min(max_sleep, 0.05))
+
+    monkeypatch.setattr(textual.app, "wait_for_idle", capped)
+
+
+async def wait_for(pilot, cond, timeout: float = 20.0, step: float = 0.05) -> bool:
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout
+    while loop.time() < end:
+        if cond():
+            return True
+        await pilot.pause(step)
+    return bool(cond())
+
+
+def screen_lines(app) -> list[str]:
+    """The screen as the terminal shows it, one string per row."""
+    return [s.text for s in app.screen._compositor.render_strips()]
+
+
+def make_app(tmp_path: Path, conn: RigConnection | None = None, **kw) -> RigTui:
+    return RigTui(
+        conn or RigConnection(backend="sim", mode="lockstep"),
+        cal_out=tmp_path / "cal.toml",
+        runs_dir=tmp_path / "runs",
+        log_dir=tmp_path,
+        **kw,
+    )
+
+
+def count_estops(app: RigTui) -> list[str]:
+    """Record every E-STOP the app carries out (the real action still runs)."""
+    calls: list[str] = []
+    real = app.action_estop
+
+    def estop() -> None:
+        calls.append(type(app.screen).__name__)
+        real()
+
+    app.action_estop = estop  # type: ignore[method-assign]
+    return calls
+
+
+def estop_key(app) -> FooterKey | None:
+    keys = [k for k in app.screen.query(FooterKey) if k.action == "app.estop"]
+    return keys[0] if keys else None
+
+
+# -- keys ----------------------------------------------------------------------------------------
+def test_estop_keys_on_every_screen_and_in_a_text_field(tmp_path):
+    """e and escape E-STOP on every screen when no text field has focus; in a field e is typed
+    and escape leaves the field; ctrl+e E-STOPs always, the field focused too."""
+
+    async def main() -> None:
+        app = make_app(tmp_path)
+        calls = count_estops(app)
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                for key, cls in SCREENS.items():
+                    await pilot.press(key)
+                    assert isinstance(app.screen, cls)
+                    app.screen.set_focus(None)
+                    for k in ("e", "escape", "ctrl+e"):
+                        n = len(calls)
+                        await pilot.press(k)
+                        assert len(calls) == n + 1, (cls.__name__, k)
+                # a text field: e is a letter, escape leaves the field, ctrl+e E-STOPs
+                for key in ("1", "3"):
+                    await pilot.press(key)
+                    field = app.screen.query(Input).first()
+                    field.focus()
+                    await pilot.pause(0.05)
+                    before, n = field.value, len(calls)
+                    await pilot.press("end", "e")
+                    assert field.value == before + "e" and len(calls) == n
+                    await pilot.press("ctrl+e")
+                    assert len(calls) == n + 1 and app.focused is field
+                    await pilot.press("escape")
+                    assert app.focused is None and len(calls) == n + 1
+                    await pilot.press("e")
+                    assert len(calls) == n + 2
+                # the help screen (a modal: the app's own keys are not active there)
+                await pilot.press("question_mark")
+                assert type(app.screen).__name__ == "HelpScreen"
+                n = len(calls)
+                await pilot.press("e", "escape", "ctrl+e")
+                assert calls[n:] == ["HelpScreen"] * 3
+                await pilot.press("question_mark")
+                assert isinstance(app.screen, RunScreen)
+        finally:
+            app.shutdown()
+
+    asyncio.run(main())
+
+
+def test_footer_shows_the_estop_key_with_any_focus_and_fits_80_columns(tmp_path):
+    """Every screen, with nothing focused and with each of its text fields focused: the footer
+    has the E-STOP key first, saying which keys work now, and every key in it lies inside the
+    80 columns (the Calibrate footer used to run past the E-STOP hint)."""
+
+    async def main() -> None:
+        app = make_app(tmp_path)
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                for key, cls in SCREENS.items():
+                    await pilot.press(key)
+                    assert isinstance(app.screen, cls)
+                    focus: list[Input | None] = [None, *app.screen.query(Input)]
+                    for widget in focus:
+                        app.screen.set_focus(widget)
+                        shown = "^e" if widget is not None else "esc/e"
+
+                        def footer_ready(shown=shown) -> bool:
+                            k = estop_key(app)
+                            return k is not None and k.key_display == shown and k.region.width
+
+                        where = f"{cls.__name__} focus {widget and widget.id}"
+                        assert await wait_for(pilot, footer_ready, 5), where
+                        k = estop_key(app)
+                        assert k.key_display == shown and k.description == "E-STOP", where
+                        keys = list(app.screen.query(FooterKey))
+                        assert keys[0] is k, where
+                        for fk in keys:
+                            assert fk.region.width > 0, (where, fk.key)
+                            assert fk.region.right <= SIZE[0], (where, fk.key, fk.region)
+                        bottom = screen_lines(app)[-1]
+                        assert bottom.startswith(f"{shown} E-STOP"), (where, bottom)
+                        if widget is not None:
+                            assert "esc Leave field" in bottom, (where, bottom)
+                    app.screen.set_focus(None)
+                # Calibrate: every key of the idle wizard is in the footer
+                await pilot.press("2")
+                words = ("E-STOP", "Calibrate", "All", "Bench", "Save", "Help", "Quit")
+                assert await wait_for(
+                    pilot, lambda: all(w in screen_lines(app)[-1] for w in words), 5
+                ), screen_lines(app)[-1]
+        finally:
+            app.shutdown()
+
+    asyncio.run(main())
+
+
+def test_form_fields_are_labelled_with_units(tmp_path):
+    """Every text field and choice on the Connect and Run screens has a label beside it; the
+    Run screen's rate and length carry their units."""
+
+    async def main() -> None:
+        app = make_app(tmp_path)
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                labels: dict[str, str] = {}
+                for key in ("1", "3"):
+                    await pilot.press(key)
+                    for w in [*app.screen.query(Input), *app.screen.query("Select")]:
+                        box = w.parent
+                        assert box is not None and box.has_class("field"), w.id
+                        label = box.query_one(Label)
+                        text = str(label.render()).strip()
+                        assert text, w.id
+                        assert label.region.width > 0 and label.region.right <= SIZE[0], w.id
+                        labels[w.id] = text
+                assert labels["rate"] == "rate [Hz]" and labels["dur"] == "length [s]"
+                assert "[TOML]" in labels["exp"] and "[TOML]" in labels["cal"]
+                assert labels["seed"] == "seed" and labels["port"] == "port"
+        finally:
+            app.shutdown()
+
+    asyncio.run(main())
+
+
+def test_help_screen_lists_every_key(tmp_path):
+    """``?`` opens a help screen naming every key of the app and of each screen."""
+
+    async def main() -> None:
+        app = make_app(tmp_path)
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                await pilot.press("question_mark")
+                help_ = app.screen
+                assert type(help_).__name__ == "HelpScreen"
+                await pilot.pause(0.1)
+                text = "\n".join(screen_lines(app))
+                bindings = [*app.BINDINGS]
+                for cls in SCREENS.values():
+                    bindings += cls.BINDINGS
+                for b in bindings:
+                    shown = b.key_display or app.get_key_display(b)
+                    if b.action in ("estop", "app.estop", "leave_field"):
+                        continue
+                    assert shown in text, (b.key, b.description)
+                    assert (b.tooltip or b.description).split()[0] in text, b
+                assert "^e" in text and "esc, e" in text and "E-STOP" in text
+                # the box fits 80 x 24 (nothing below the footer row, nothing past 80 columns)
+                for w in help_.query("#helpbox, #help_left, #help_right"):
+                    assert w.region.bottom <= SIZE[1] - 1 and w.region.right <= SIZE[0], w
+                await pilot.press("q")  # closes the help, does not quit
+                assert isinstance(app.screen, ConnectScreen)
+        finally:
+            app.shutdown()
+
+    asyncio.run(main())
+
+
+# -- layout at 80 x 24 -----------------------------------------------------------------------------
+def test_run_status_keeps_the_stop_reason_on_its_first_row(tmp_path):
+    """An e-stopped run's status at 80 columns: row 1 says E-STOPPED with the stop reason, row 2
+    the numbers, each on its own row (the reason used to wrap onto the second row)."""
+
+    async def main() -> None:
+        app = make_app(tmp_path)
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                await pilot.press("3")
+                done = subprocess.Popen(["sh", "-c", "exit 1"])
+                done.wait(10)
+                app.runner.proc = done
+                app.runner.estopped = True
+                app.runner.out_dir = tmp_path / "runs" / "20261219-120000"
+                app.runner.lines.append("stopped (signal): SIGTERM (DA outputs 0 V)")
+                app.history.add(
+                    {"t": 12.345, "rate_hz": 999.7, "misses": 12, "faults": 3, "F1": -2.987,
+                     "k_hat": 10234.5, "state": "stopped", "reason": "signal"}
+                )  # fmt: skip
+                await pilot.pause(0.5)
+                status = app.screen.query_one("#runstatus")
+                assert status.region.height == 3
+                rows = screen_lines(app)[status.region.y : status.region.bottom]
+                assert rows[0].startswith("E-STOPPED (signal)"), rows
+                assert rows[1].startswith("t 12.35 s | 1000 Hz | misses 12 | faults 3"), rows
+                assert "k_hat 1.02e+04 N/m" in rows[1], rows
+                assert rows[2].startswith("stopped (signal): SIGTERM"), rows
+        finally:
+            app.shutdown()
+
+    asyncio.run(main())
+
+
+# -- plots ---------------------------------------------------------------------------------------
+def test_plots_have_a_labelled_time_axis_and_plain_tick_numbers():
+    from rig.tui.plot import tick_label
+
+    t = [0.004 * i for i in range(6250)]  # 25 s at 250 Hz
+    lines = render_plot(
+        [Series("F1", t, [-3.0 + (1e-10 if x < 1 else -4e-10) for x in t])],
+        40,
+        7,
+        title="F1 [N]",
+        x_label="t [s]",
+    ).plain.splitlines()
+    assert len(lines) == 7
+    axis = lines[-1]
+    assert axis.startswith("  t [s]└0")
+    assert axis.replace("─", " ").replace("└", " ").split()[2:] == ["0", "10", "20"]
+    ticks = [ln[:7].strip() for ln in lines[1:-1] if ln[7] == "┤"]
+    assert "-3.0" in ticks and all("e" not in v for v in ticks), ticks
+    # a signal at zero with rounding noise: labelled 0 (it used to read -4e-10)
+    zero = render_plot([Series("tau", t, [4e-10 * (-1) ** i for i in range(len(t))])], 40, 7)
+    ticks = [ln[:7].strip() for ln in zero.plain.splitlines()[1:-1] if ln[7] == "┤"]
+    assert "0" in ticks and not any("e-" in v for v in ticks), ticks
+    assert tick_label(-4e-10, 0.5) == "0" and tick_label(0.05, 0.05) == "0.05"
+    assert tick_label(2.5e5, 5e4) == "2.5e5" and tick_label(10000, 2500) == "10000"
+
+
+def test_run_screen_plots_show_time_ticks(tmp_path):
+    """The Run screen's plots, fed telemetry, show t [s] with ticks at 80 x 24."""
+
+    async def main() -> None:
+        app = make_app(tmp_path)
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                await pilot.press("3")
+                for i in range(500):
+                    t = 0.01 * i
+                    app.history.add(
+                        {"t": t, "x": [0.01 * t, 0.0], "x_r": [0.01 * t, 0.0], "F1": 0.0,
+                         "F_d": -3.0, "tau": [0.1, -0.1], "k_hat": 1e3, "state": "running"}
+                    )  # fmt: skip
+                await pilot.pause(0.5)
+                plot = app.screen.query_one("#p_F")
+                rows = screen_lines(app)[plot.region.y : plot.region.bottom]
+                axis = rows[-1][plot.region.x : plot.region.right]
+                assert axis.lstrip().startswith("t [s]└0"), rows
+                assert {"0", "2", "4"} <= set(axis.replace("─", " ").replace("└", " ").split())
+        finally:
+            app.shutdown()
+
+    asyncio.run(main())
+
+
+# -- a run that ended by itself ------------------------------------------------------------------
+@pytest.mark.slow
+def test_estop_after_the_run_ended_keeps_its_report(tmp_path):
+    """A 1 s lockstep run on the sim rig ends by itself; while ``rig run`` makes its figures
+    (metrics.json written, the figures next; held there by SIGSTOP so that the moment is
+    certain), the operator presses E-STOP. The report is not killed: rig run exits 0 with the
+    figures, and the status says ENDED, not E-STOPPED (the E-STOP used to SIGTERM rig run:
+    "ENDED (exit -15)", no figures)."""
+
+    async def main() -> None:
+        app = make_app(tmp_path, run_rate=250.0, run_duration=1.0, run_mode="lockstep")
+        stopped_pid = None
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                await pilot.press("3", "g")
+                assert await wait_for(pilot, lambda: app.runner.running, 30), app.run_message
+                metrics = app.runner.out_dir / "metrics.json"
+                assert await wait_for(
+                    pilot, lambda: metrics.exists() or not app.runner.running, 90, 0.005
+                ), list(app.runner.lines)
+                assert app.runner.running, "rig run finished its report before the test saw it"
+                stopped_pid = app.runner.proc.pid
+                os.kill(stopped_pid, signal.SIGSTOP)  # rig run holds in its report step
+                await pilot.press("e")
+                await pilot.pause(0.3)
+                os.kill(stopped_pid, signal.SIGCONT)
+                stopped_pid = None
+                assert await wait_for(pilot, lambda: not app.runner.running, 120)
+                out = app.runner.out_dir
+                assert app.runner.returncode == 0, list(app.runner.lines)
+                assert json.loads(metrics.read_text())["stop_reason"] == "end"
+                assert list(out.rglob("*.png")), sorted(p.name for p in out.iterdir())
+                await pilot.pause(0.5)
+                status = app.screen.query_one("#runstatus")
+                first = screen_lines(app)[status.region.y]
+                assert first.startswith("ENDED (exit 0)"), first
+        finally:
+            if stopped_pid is not None:
+                os.kill(stopped_pid, signal.SIGCONT)
+            app.shutdown()
+
+    asyncio.run(main())
+
+
+# -- the idle link ---------------------------------------------------------------------------------
+def test_idle_link_never_arms_the_watchdog_sim(tmp_path):
+    """Idle on the Connect screen (sim rig, lockstep): samples flow, no DA command is sent, the
+    rig's watchdog stays IDLE (nothing to time out) and nothing is re-armed."""
+    from virtual_hw.watchdog import WatchdogState
+
+    async def main() -> None:
+        app = make_app(tmp_path)
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                await pilot.press("c")
+                assert await wait_for(pilot, lambda: (s := app.snapshot()) and s.seq > 20, 30)
+                rig = app.worker.link.backend.rig
+                seen = set()
+                for _ in range(20):
+                    seen.add(rig.watchdog.state)
+                    await pilot.pause(0.05)
+                assert seen == {WatchdogState.IDLE}
+                assert rig.watchdog.trips == 0 and rig.da_out == (0.0, 0.0)
+                snap = app.snapshot()
+                assert snap.watchdog_rearms == 0 and snap.idle_rearms == 0
+        finally:
+            app.shutdown()
+
+    asyncio.run(main())
+
+
+def _hold_the_gil(seconds: float) -> None:
+    """Stall this process as a full garbage collection does: every thread waits (usleep called
+    through ctypes.PyDLL, which keeps the GIL)."""
+    ctypes.PyDLL(None).usleep(int(seconds * 1e6))
+
+
+def test_idle_link_survives_ui_stalls_without_watchdog_trips(tmp_path):
+    """A real-time virtual rig process; idle on the Connect screen, the UI process stalls three
+    times for 150 ms (three times the rig's 50 ms watchdog). Nothing trips, nothing is re-armed,
+    the screen says no "re-armed" (the link used to feed the watchdog from this process, and
+    each stall tripped it)."""
+
+    async def main() -> None:
+        app = make_app(tmp_path, RigConnection(backend="can", mode="realtime"))
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                await pilot.press("c")
+                assert await wait_for(
+                    pilot, lambda: (s := app.snapshot()) and s.connected and s.seq > 20, 60
+                ), app.link_state
+                for _ in range(3):
+                    _hold_the_gil(0.15)
+                    await pilot.pause(0.3)
+                await pilot.pause(0.5)
+                snap = app.snapshot()
+                assert snap.connected and snap.watchdog_rearms == 0 and snap.idle_rearms == 0
+                text = "\n".join(screen_lines(app))
+                assert "watchdog ok" in text and "re-armed" not in text, text
+        finally:
+            app.shutdown()
+        log = (tmp_path / "virtual-hw.log").read_text()
+        assert "TRIPPED" not in log, log
+
+    asyncio.run(main())
