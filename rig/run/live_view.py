@@ -172,9 +172,10 @@ class LiveViewClient:
         from websockets.sync.client import connect
 
         deadline = time.monotonic() + timeout_s
+        self._stack = contextlib.ExitStack()
         while True:
             try:
-                self.ws = connect(
+                conn = connect(
                     url,
                     subprotocols=list(SUBPROTOCOLS),  # type: ignore[arg-type]
                     open_timeout=max(0.5, deadline - time.monotonic()),
@@ -182,6 +183,7 @@ class LiveViewClient:
                     proxy=None,
                     max_size=None,
                 )
+                self.ws = self._stack.enter_context(conn)  # type: ignore[arg-type]
                 break
             except OSError:
                 if time.monotonic() >= deadline:
@@ -235,5 +237,6 @@ class LiveViewClient:
         return self._handle(self.ws.recv(timeout_s))
 
     def close(self) -> None:
+        """Close the connection (idempotent)."""
         with contextlib.suppress(Exception):
-            self.ws.close()
+            self._stack.close()

@@ -20,8 +20,7 @@ import pytest
 from loop_fakes import RigRun, read_json
 
 from rig.run.foxglove_schemas import parse_json_schema
-
-pytestmark = pytest.mark.slow
+from rig.run.live_view import LiveView, LiveViewClient
 
 ARGS = [
     "--backend", "sim", "--set", "timing.pacing=realtime", "--rate", "250", "--duration", "2",
@@ -33,6 +32,7 @@ def _run(processes, out: Path, *extra: str) -> RigRun:
     return processes.add(RigRun([*ARGS, "--out", str(out), *extra]))
 
 
+@pytest.mark.slow
 def test_live_view_serves_cycles_over_the_foxglove_protocol(tmp_path: Path, processes):
     from websockets.sync.client import connect
 
@@ -83,3 +83,57 @@ def test_live_view_serves_cycles_over_the_foxglove_protocol(tmp_path: Path, proc
     ticks1 = m1["cycles"] + m1["deadline_misses"]
     assert m1["deadline_misses"] / ticks1 <= m0["deadline_misses"] / ticks0 + 0.2, (m0, m1)
     assert "live view off" not in live.text()
+
+
+SCHEMA = {"title": "t.Msg", "type": "object", "properties": {"v": {"type": "integer"}}}
+CHANNELS = [("/rig/cycle", SCHEMA), ("/rig/config", {**SCHEMA, "title": "rig.Config"})]
+
+
+def test_live_view_forwards_the_writers_bytes_and_resends_the_config():
+    """In process: what the writer tees reaches a subscribed client byte for byte with its log
+    time; the configuration, sent before anyone subscribed, is sent again to a subscriber."""
+    view = LiveView(host="127.0.0.1", port=0)
+    assert view.start(CHANNELS), "the live view did not start"
+    client = None
+    try:
+        view.tee("/rig/config", 5, b'{"v": 0}')  # before any client
+        client = LiveViewClient(view.url, timeout_s=10)
+        client.wait_for_channels({"/rig/cycle", "/rig/config"})
+        client.subscribe()
+        got: list[tuple[str, int, bytes]] = []
+        deadline = time.monotonic() + 10
+        k = 0
+        while len([g for g in got if g[0] == "/rig/cycle"]) < 5 and time.monotonic() < deadline:
+            k += 1
+            view.tee("/rig/cycle", 1000 + k, b'{"v": %d}' % k)
+            try:
+                msg = client.receive(0.2)
+            except TimeoutError:
+                continue
+            if msg is not None:
+                got.append(msg)
+        cycles = [g for g in got if g[0] == "/rig/cycle"]
+        assert len(cycles) >= 5
+        for _, log_time, data in cycles:
+            assert data == b'{"v": %d}' % (log_time - 1000)
+        assert ("/rig/config", 5, b'{"v": 0}') in got
+        assert view.forwarded >= k
+    finally:
+        if client is not None:
+            client.close()
+        view.close()
+    assert not view.running
+
+
+def test_a_taken_port_is_said_and_the_run_goes_on():
+    first = LiveView(port=0)
+    assert first.start(CHANNELS)
+    said: list[str] = []
+    try:
+        second = LiveView(port=first.port, warn=said.append)
+        assert not second.start(CHANNELS)
+        assert not second.running and second.url is None
+        assert said and said[0].startswith("live view off:"), said
+        second.tee("/rig/cycle", 1, b"{}")  # a view that did not start takes messages quietly
+    finally:
+        first.close()
