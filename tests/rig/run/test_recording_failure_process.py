@@ -35,9 +35,13 @@ MOVING = [
 COMMON = ["--no-telemetry", "--quiet", "--rate", "250", "--duration", "120"]
 
 
-def _check_stopped_on_recording_failure(out: Path, text: str, code: int) -> list:
+def _check_stopped_on_recording_failure(
+    out: Path, text: str, code: int, min_cycles: int = 100
+) -> list:
     """What every disk-full run must leave: exit 3, the reason on the console and in the
-    log's last chunk, a file the stock reader reads, metrics."""
+    log's last chunk, a file the stock reader reads, metrics. ``min_cycles``: the records a
+    disk of that size holds before it is full (a disk filled mid-run by another writer holds
+    as many as the loop made before: any number, on a slow machine few)."""
     assert code == 3, text
     reason = "recording failed: No space left on device"
     assert reason in text
@@ -45,14 +49,15 @@ def _check_stopped_on_recording_failure(out: Path, text: str, code: int) -> list
     messages = stock_messages(out / "run.mcap")
     cycles = [m for topic, m in messages if topic == "/rig/cycle"]
     stops = [m for topic, m in messages if topic == "/rig/events" and m["kind"] == "stop"]
-    assert len(cycles) > 100
+    assert len(cycles) > min_cycles
     assert stops and stops[-1]["message"] == reason, stops
     assert stops[-1]["data"]["reason"] == "recording_failed"
     assert stops[-1]["data"]["outputs_zeroed"] is True
     m = json.loads((out / "metrics.json").read_text())
     assert m["stop_reason"] == "recording_failed" and m["outputs_zeroed"] is True
     assert m["recording_failed"] == reason and m["log_complete"] is False
-    assert m["rows_recorded"] == len(cycles) <= m["cycles"]
+    # a record per tick: the cycles and the ticks without a sample (valid = 0)
+    assert m["rows_recorded"] == len(cycles) <= m["cycles"] + m["missed_samples"]
     assert m["recorded_until_s"] == pytest.approx(cycles[-1]["t"])
     assert not (out / "run.mcap.reserve").exists()
     return cycles
@@ -107,5 +112,7 @@ def test_disk_taken_by_another_writer_mid_run_stops_safely(processes, tmp_path):
                 assert exc.errno == errno.ENOSPC
                 break
     text, _ = run.communicate(timeout=60)
-    _check_stopped_on_recording_failure(inside_namespace(holder, out), text, run.returncode)
+    _check_stopped_on_recording_failure(
+        inside_namespace(holder, out), text, run.returncode, min_cycles=0
+    )
     assert vh.read_da() == [0.0, 0.0]
