@@ -1,2 +1,4 @@
 """Process plumbing every rig process shares (the loop, the virtual rig, calibration, the TUI):
-free loopback ports, real-time settings, stop signals taken by a sigwait thread, child processes."""
+free loopback ports, real-time settings, stop signals taken by a sigwait thread, child processes,
+and the command-line conventions of ``rig`` and ``virtual-hw`` (``cli``: Typer settings, version,
+progress bars, the defaults both command lines share)."""

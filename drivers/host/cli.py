@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import sys
 import time
-from importlib import metadata
 from types import TracebackType
 from typing import IO, Any
 
@@ -64,6 +63,8 @@ def is_terminal(stream: IO[str] | None) -> bool:
 
 def version_text(prog: str) -> str:
     """``"<prog> <version>"``, the version of the installed distribution (``pyproject.toml``)."""
+    from importlib import metadata  # here: 0.2 s that --help and completion need not pay
+
     try:
         v = metadata.version(DISTRIBUTION)
     except metadata.PackageNotFoundError:  # run from a source tree that is not installed

@@ -13,16 +13,9 @@ import typer
 
 from rig.connection import options as reach
 from rig.errors import RunDirectoryError
-from rig.results.bench import run_bench
-from rig.results.report import run_and_report
-from rig.run.experiment import resolve_config
-from rig.run.supervise import (
-    check_startable,
-    claim_out_dir,
-    default_out_dir,
-    dir_listing,
-    discard_failed_start,
-)
+
+# The run, its results and the bench (Pinocchio, pyarrow, the MCAP writer, ...) are imported by
+# the commands that use them: `rig --help` and each shell-completion request import this module.
 
 # --------------------------------------------------------------------------------------------
 # configuration
@@ -59,6 +52,8 @@ def _discard_failed_start(console: Any, out_dir: Path, before: dict[str, int]) -
     (:func:`rig.run.supervise.discard_failed_start`), after the virtual rig's last words (its
     log goes too) are shown."""
     from rich.markup import escape
+
+    from rig.run.supervise import discard_failed_start
 
     log = out_dir / "virtual_hw.log"
     with contextlib.suppress(OSError):
@@ -183,6 +178,9 @@ def run(
     from drivers.host.cli import stderr_console
     from rig.config import ConfigError
     from rig.results.metrics import summary_lines
+    from rig.results.report import run_and_report
+    from rig.run.experiment import resolve_config
+    from rig.run.supervise import check_startable, claim_out_dir, default_out_dir, dir_listing
 
     console = stderr_console()
     try:
@@ -272,15 +270,6 @@ def report(
         Path, typer.Argument(help="Run directory (its run.mcap) or an MCAP log file.")
     ],
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Metrics only.")] = False,
-    thesis: Annotated[
-        bool,
-        typer.Option(
-            "--thesis",
-            help="Also compare with the thesis's Figs. 5.5/5.6 (rig/thesis/features.toml): "
-            "print feature | thesis | run | difference, write thesis_compare.json and "
-            "thesis_fig5_5/5_6.png (rig.results.thesis_compare).",
-        ),
-    ] = False,
     out: Annotated[
         Path | None,
         typer.Option(
@@ -314,11 +303,6 @@ def report(
     typer.echo(
         f"wrote {Path(m['out_dir']) / 'metrics.json'}" + ("" if no_figures else " and figures")
     )
-    if thesis:
-        from rig.results.thesis_compare import thesis_report
-
-        r = thesis_report(m["run_log"], m["out_dir"], figures=not no_figures)
-        typer.echo(r["table"])
 
 
 def recover(
@@ -459,6 +443,7 @@ def bench(
     those planned, with its ETA) goes to stderr.
     """
     from drivers.host.cli import ProgressBar, stderr_console
+    from rig.results.bench import run_bench
 
     try:
         rate_list = [float(r) for r in rates.split(",") if r.strip()]

@@ -10,7 +10,6 @@ from typing import Annotated
 
 import typer
 
-from rig.config import ConfigError, apply_overrides, dump_toml, read_toml, validate
 from rig.thesis import SCENARIOS
 
 
@@ -54,6 +53,7 @@ def simulate(
     a progress bar with its ETA (the simulation, then each figure) goes to stderr.
     """
     from drivers.host.cli import ProgressBar, stderr_console
+    from rig.config import ConfigError, apply_overrides, dump_toml, read_toml, validate
 
     console = stderr_console()
     if scenario not in SCENARIOS:

@@ -192,7 +192,7 @@ class VirtualRigSection(BaseModel):
     """The virtual rig ``rig run`` starts (``python -m virtual_hw``) when not ``connect``."""
 
     model_config = _CFG
-    config: str | None = Field(None, description="virtual-hw --config TOML (plant, wall, ...)")
+    config: str | None = Field(None, description="its TOML (virtual-hw --virtual-config)")
     watchdog_ms: float = Field(50.0, description="virtual-hw --watchdog-ms")
     start_at_reference: bool = Field(
         True, description="reset the plant to the pose of x_r(0) before the run (reset_plant)"

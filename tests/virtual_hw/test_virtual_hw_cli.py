@@ -163,3 +163,26 @@ def test_shell_completion_completes_options_and_their_values():
     assert r.stdout.split() == ["--virtual-config"], r.stderr
     r = run(env={**env, "COMP_WORDS": "virtual-hw --mode ", "COMP_CWORD": "2"})
     assert r.stdout.split() == ["realtime", "lockstep"], r.stderr
+
+
+@pytest.mark.slow
+def test_rig_run_starts_virtual_hw_with_its_virtual_config(tmp_path):
+    """rig run --virtual-config FILE starts the virtual-hw process with that file (rig's command
+    line for it, --virtual-config now), in lockstep over udp_multicast, and stops it."""
+    from loop_fakes import RigRun, read_json
+
+    toml = Path(__file__).parents[2] / "virtual_hw" / "rig_off_nominal.toml"
+    out = tmp_path / "run"
+    run = RigRun(
+        ["--mode", "lockstep", "--duration", "0.2", "--virtual-config", str(toml),
+         "--no-telemetry", "--no-figures", "--quiet", "--out", str(out)]
+    )  # fmt: skip
+    try:
+        code = run.wait(180)
+    finally:
+        run.stop()
+    assert code == 0, run.text()
+    log = (out / "virtual_hw.log").read_text()
+    assert f"configuration: {toml}" in log, log
+    assert "mode lockstep" in log and "seed 1" in log and "stopped cleanly" in log, log
+    assert read_json(out / "metrics.json")["stop_reason"] == "end"
