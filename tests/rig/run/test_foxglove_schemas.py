@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -264,3 +266,52 @@ def test_shipped_layout_plots_fields_the_run_has(real_run: Path):
         "/rig/cycle.command.tau1",
     ):
         assert needed in paths, needed
+
+
+PARSER = Path(__file__).parent / "foxglove_parser" / "parse_schemas.js"
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
+def test_foxglove_parser_itself_agrees_with_the_port(real_run: Path, tmp_path: Path):
+    """Foxglove's own parseJsonSchema.ts (Lichtblick's, bundled unmodified, run by node) takes
+    every schema of a real run, and gives the same datatypes and errors as the port."""
+    with open(real_run, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    items = [
+        {
+            "topic": c.topic,
+            "name": summary.schemas[c.schema_id].name,
+            "schema": json.loads(summary.schemas[c.schema_id].data),
+        }
+        for c in summary.channels.values()
+    ]
+    bad = [
+        {"type": "object", "properties": {"t": {"type": ["number", "null"]}}},
+        {"type": "object", "properties": {"g": {"type": "object", "properties": {"a": {}}}}},
+        {"type": "object", "properties": {"m": {"type": "array", "items": {"type": "array"}}}},
+        {"type": "object", "properties": {"e": {"oneOf": [{"const": "a"}]}}},
+        {"type": "object", "properties": {"s": {"type": "string", "contentEncoding": "hex"}}},
+        {"type": ["object", "null"], "properties": {}},
+    ]
+    items += [{"topic": f"bad{i}", "name": "x", "schema": s} for i, s in enumerate(bad)]
+    src = tmp_path / "schemas.json"
+    src.write_text(json.dumps(items))
+    done = subprocess.run(
+        ["node", str(PARSER), str(src)], capture_output=True, text=True, timeout=60, check=True
+    )
+    theirs = json.loads(done.stdout)
+    for it in items:
+        try:
+            dts = parse_json_schema(it["schema"], it["name"])
+        except UnsupportedSchemaError as exc:
+            mine: dict = {"error": str(exc)}
+        else:
+            mine = {
+                "ok": {
+                    k: [[f.name, f.type, f.is_array, f.is_complex, f.is_constant] for f in v]
+                    for k, v in dts.items()
+                }
+            }
+        assert mine == theirs[it["topic"]], it["topic"]
+        if it["topic"].startswith("/rig/"):
+            assert "ok" in theirs[it["topic"]], theirs[it["topic"]]  # Foxglove reads it
