@@ -59,11 +59,17 @@ def tui_cmd(
     duration: Annotated[
         float, typer.Option("--duration", metavar="S", help="Default run length [s].")
     ] = 25.0,
+    foxglove: Annotated[
+        bool,
+        typer.Option(
+            "--foxglove", help="Runs started here serve a Foxglove live view (rig run --foxglove)."
+        ),
+    ] = False,
 ) -> None:
     """Terminal UI: connect to a rig, calibrate it, run the experiment and watch it live.
 
-    Keys: 1-4 switch screens (Connect, Calibrate, Run, Runs), e (or ctrl+e) E-STOP from any
-    screen, q quit; each screen lists its own keys in the footer.
+    Keys: 1-4 switch screens (Connect, Calibrate, Run, Runs); E-STOP: ctrl+e always, e or
+    escape when no text field has focus (in a field escape leaves it); ? every key; q quit.
     """
     from calibration.session import RigConnection
     from rig.tui.app import RigTui
@@ -80,6 +86,7 @@ def tui_cmd(
         run_rate=rate,
         run_duration=duration,
         log_dir=runs_dir,
+        foxglove=foxglove,
     )
     import atexit
     import signal

@@ -108,6 +108,7 @@ class RigTui(App):
         run_mode: str = "realtime",
         reconnect_after_run: bool = True,
         log_dir: Path | None = None,
+        foxglove: bool = False,
     ) -> None:
         super().__init__()
         self.conn_defaults = conn or RigConnection(mode="realtime")
@@ -130,6 +131,8 @@ class RigTui(App):
         self.run_mode = run_mode
         self.reconnect_after_run = reconnect_after_run
         self.log_dir = log_dir
+        #: runs started here also serve a Foxglove live view (``rig run --foxglove``)
+        self.foxglove = foxglove
         self.results: dict[str, SignalResult] = {}
         self.rejected: dict[str, SignalResult] = {}
         self.bench_assist = True
@@ -313,6 +316,8 @@ class RigTui(App):
             args += ["--calibration", calibration]
         args += ["--telemetry", "--telemetry-endpoint", self.telemetry_endpoint]
         args += ["--set", "telemetry.telemetry_mode=connect", "-q"]
+        if self.foxglove:
+            args += ["--foxglove"]
         for s in sets:
             args += ["--set", s]
         return args

@@ -136,6 +136,8 @@ class RunController:
         self.cmd: list[str] = []
         self.lines: deque[str] = deque(maxlen=400)
         self.estopped = False
+        #: what the E-STOP signalled (:meth:`estop`): "loop", "run" (before the loop started)
+        self.estop_kind: str | None = None
         self.started_at = 0.0
         self._reader: threading.Thread | None = None
 
@@ -154,6 +156,7 @@ class RunController:
         self.cmd = [sys.executable, "-m", "rig.cli", "run", *args, "-o", str(out_dir)]
         self.lines.clear()
         self.estopped = False
+        self.estop_kind = None
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
         env["COLUMNS"] = "100"
@@ -230,6 +233,7 @@ class RunController:
         if alive is False:
             return "ended"
         self.estopped = True
+        self.estop_kind = "loop" if alive else "run"
         if alive:
             pid = self.loop_pid()
             assert pid is not None

@@ -71,7 +71,7 @@ class EstopKeys:
     :data:`ESTOP_BINDINGS`): it leaves a focused text field, and is an E-STOP key otherwise."""
 
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
-        """"Leave field" applies (and is in the footer) only while a text field has focus;
+        """ "Leave field" applies (and is in the footer) only while a text field has focus;
         otherwise escape falls through to its E-STOP binding."""
         if action == "leave_field":
             return text_field_focused(self)  # type: ignore[arg-type]
@@ -149,7 +149,11 @@ def key_rows(bindings: Iterable[Binding], app: Any) -> list[tuple[str, str]]:
     rows: dict[Any, tuple[list[str], list[str]]] = {}
     for b in bindings:
         desc = b.tooltip or b.description
-        if not isinstance(b, Binding) or not desc or b.action in ("estop", "app.estop", "leave_field"):
+        if (
+            not isinstance(b, Binding)
+            or not desc
+            or b.action in ("estop", "app.estop", "leave_field")
+        ):
             continue
         keys, descs = rows.setdefault(b.group or b.action, ([], []))
         shown = b.key_display or app.get_key_display(b)

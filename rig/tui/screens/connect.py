@@ -82,8 +82,9 @@ class ConnectScreen(RigScreen):
                 yield field(
                     "timing",
                     select([("realtime", "realtime"), ("lockstep", "lockstep")], c.mode, "mode"),
+                    id="f_mode",
                 )
-                yield field("seed", text(str(c.seed), "int", "seed"))
+                yield field("seed", text(str(c.seed), "int", "seed"), id="f_seed")
             with Horizontal():
                 yield field("CAN channel", text(c.can_channel or "", "auto", "channel"))
                 yield field("port", text(str(c.can_port or ""), "auto", "port"), id="f_port")

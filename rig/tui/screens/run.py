@@ -124,6 +124,8 @@ class RunScreen(RigScreen):
         elif runner.proc is not None:
             rc = runner.returncode
             by_estop = runner.estopped and (not reason or "signal" in reason)
+            if by_estop and runner.estop_kind == "run" and not reason:
+                why = " (before its loop started)"
             ended = f"ENDED (exit {rc})" + (f": {reason}" if reason else "")
             head = Text(
                 f"E-STOPPED{why}" if by_estop else ended,

@@ -89,13 +89,15 @@ class RunsScreen(RigScreen):
             "k_hat_final", "k_hat_settle_s", "achieved_rate_hz", "deadline_misses",
             "lateness_p99_us", "compute_p99_us",
         )  # fmt: skip
+        # a key and its value never split across rows (a no-break space between them)
         txt.append(
-            "  ".join(f"{k} {fmt(m.get(k), '.4g')}" for k in keys if k in m) + "\n", style="dim"
+            "  ".join(f"{k}\u00a0{fmt(m.get(k), '.4g')}" for k in keys if k in m) + "\n",
+            style="dim",
         )
         if m.get("stop_message"):
             txt.append(f"stop: {m['stop_message']}\n")
         if info.calibration:
-            txt.append(f"calibration {info.calibration}\n")
+            txt.append(f"calibration {str(info.calibration)[:23]}...\n")
         figs = info.figures
         if figs:
             txt.append("figures: " + ", ".join(str(p.relative_to(info.path)) for p in figs[:8]))

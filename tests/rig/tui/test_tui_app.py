@@ -237,7 +237,7 @@ def test_run_and_estop_with_a_field_focused_against_a_virtual_rig_process(tmp_pa
                     return "\n".join(app.runner.lines) + f"\n{app.run_message}"
 
                 # telemetry arrives over Zenoh and feeds the plots
-                assert await wait_for(pilot, lambda: len(app.history.t) > 10, timeout=40), log()
+                assert await wait_for(pilot, lambda: len(app.history.t) > 10, timeout=90), log()
                 await pilot.pause(0.5)
                 plot = app.screen.query_one("#p_x1")
                 assert plot.series and len(plot.series[0].x) > 10
@@ -252,7 +252,9 @@ def test_run_and_estop_with_a_field_focused_against_a_virtual_rig_process(tmp_pa
                 assert sets.value == "e" and app.runner.running and not app.runner.estopped
                 await pilot.press("ctrl+e")
                 assert app.runner.estopped and app.focused is sets
-                assert await wait_for(pilot, lambda: not app.runner.running, timeout=20)
+                # rig run writes its report (metrics, figures) before it exits: on a loaded
+                # 2-core machine that took 20 s and more
+                assert await wait_for(pilot, lambda: not app.runner.running, timeout=150)
                 assert await wait_for(pilot, lambda: "E-STOPPED" in screen_text(app), timeout=5)
                 assert await asyncio.to_thread(rig_da, conn) == [0.0, 0.0]
                 # the link reconnects and reads the rig as found, before writing anything

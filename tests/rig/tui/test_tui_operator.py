@@ -446,3 +446,12 @@ def test_idle_link_survives_ui_stalls_without_watchdog_trips(tmp_path):
         assert "TRIPPED" not in log, log
 
     asyncio.run(main())
+
+
+def test_runs_started_here_pass_foxglove_through(tmp_path):
+    """``rig tui --foxglove``: the runs it starts serve the live view (``rig run --foxglove``)."""
+    form = {"experiment": None, "rate": 250.0, "duration": 1.0, "mode": "lockstep",
+            "calibration": None, "sets": []}  # fmt: skip
+    assert "--foxglove" not in make_app(tmp_path).run_args(**form)
+    args = make_app(tmp_path, foxglove=True).run_args(**form)
+    assert "--foxglove" in args and args[args.index("--duration") + 1] == "1"
