@@ -50,7 +50,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -682,14 +682,6 @@ class RunData:
         return stops[-1] if stops else None
 
 
-def _flatten(msg: dict[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
-    for k, v in msg.items():
-        if isinstance(v, dict):
-            yield from _flatten(v, f"{prefix}{k}.")
-        else:
-            yield f"{prefix}{k}", v
-
-
 def iter_records(path: Path | str) -> tuple[list[Any], bool]:
     """All readable MCAP records of a possibly truncated file, and whether it is complete: a
     Footer with a summary was seen (the writer closed the file; the provisional end of a
@@ -712,6 +704,44 @@ def iter_records(path: Path | str) -> tuple[list[Any], bool]:
     return records, complete
 
 
+def cycle_columns(messages: list[bytes], layout: list[str]) -> dict[str, np.ndarray]:
+    """The ``/rig/cycle`` messages (JSON documents of nested groups) as float64 columns named
+    ``"group.field"``, NaN where a value is null or absent: the layout's names first, in its
+    order, then any other field in the order the reader meets it. One pass of pyarrow's JSON
+    reader (C++) with the layout's fields declared float64 -- an integer field is its float
+    value, exact up to 2**53 -- about 10x faster than ``json.loads`` per message and a Python
+    flatten (5000 cycles of 78 fields: ~40 ms)."""
+    import pyarrow as pa
+    import pyarrow.json as pajson
+
+    if not messages:
+        return {name: np.empty(0) for name in layout}
+    groups: dict[str, list[str]] = {}
+    for name in layout:
+        group, _, leaf = name.rpartition(".")
+        groups.setdefault(group, []).append(leaf)
+    fields = []
+    for group, leaves in groups.items():
+        members = [pa.field(leaf, pa.float64()) for leaf in leaves]
+        fields += members if not group else [pa.field(group, pa.struct(members))]
+    opts = pajson.ParseOptions(explicit_schema=pa.schema(fields), unexpected_field_behavior="infer")
+    table = pajson.read_json(pa.py_buffer(b"\n".join(messages)), parse_options=opts)
+    while any(pa.types.is_struct(f.type) for f in table.schema):
+        table = table.flatten()
+    found = {name: table.column(name) for name in table.column_names}
+    names = [*layout, *(n for n in found if n not in set(layout))]
+    out: dict[str, np.ndarray] = {}
+    for name in names:
+        col = found.get(name)
+        if col is None:
+            out[name] = np.full(len(messages), np.nan)
+        else:
+            out[name] = np.asarray(
+                col.cast(pa.float64()).to_numpy(zero_copy_only=False), dtype=np.float64
+            )
+    return out
+
+
 def read_run(path: Path | str) -> RunData:
     """Read ``run.mcap`` (or a run directory) into columns; works on a SIGKILLed run too."""
     from mcap.records import Channel, Message, Metadata
@@ -721,7 +751,7 @@ def read_run(path: Path | str) -> RunData:
         path = path / "run.mcap"
     records, complete = iter_records(path)
     channels: dict[int, str] = {}
-    cycles: list[dict[str, Any]] = []
+    cycles: list[bytes] = []
     events: list[dict[str, Any]] = []
     config_toml = None
     cal_hash = None
@@ -734,7 +764,7 @@ def read_run(path: Path | str) -> RunData:
         elif isinstance(rec, Message):
             topic = channels.get(rec.channel_id)
             if topic == CYCLE_TOPIC:
-                cycles.append(json.loads(rec.data))
+                cycles.append(rec.data)
                 last_pub = rec.publish_time
             elif topic == EVENT_TOPIC:
                 ev = json.loads(rec.data)
@@ -752,22 +782,7 @@ def read_run(path: Path | str) -> RunData:
             cal_hash = rec.metadata.get("calibration_hash") or None
             layout = json.loads(rec.metadata.get("layout", "[]"))
             info = json.loads(rec.metadata.get("info", "{}"))
-    names: list[str] = list(layout)
-    seen = set(names)
-    flat_rows = []
-    for msg in cycles:
-        flat = dict(_flatten(msg))
-        for k in flat:
-            if k not in seen:
-                seen.add(k)
-                names.append(k)
-        flat_rows.append(flat)
-    columns = {
-        name: np.array(
-            [np.nan if (v := r.get(name)) is None else v for r in flat_rows], dtype=np.float64
-        )
-        for name in names
-    }
+    columns = cycle_columns(cycles, layout)
     return RunData(
         columns=columns,
         events=events,

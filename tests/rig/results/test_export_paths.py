@@ -152,3 +152,48 @@ def test_the_real_command_says_one_line_on_stderr(tmp_path):
         assert p.returncode == 2, p.stderr
         assert "Traceback" not in p.stderr and p.stderr.count("\n") == 1, p.stderr
         assert "bad.mcap is not an MCAP file" in p.stderr
+
+
+def _reference_columns(log) -> dict:
+    """The /rig/cycle messages of ``log`` as read by the stock mcap reader and ``json.loads``,
+    flattened to ``group.field`` (None for null)."""
+    from mcap.reader import make_reader
+
+    rows = []
+    with open(log, "rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages(topics=["/rig/cycle"]):
+            assert channel.topic == "/rig/cycle"
+            flat = {}
+            for key, value in json.loads(message.data).items():
+                if isinstance(value, dict):
+                    flat.update({f"{key}.{k}": v for k, v in value.items()})
+                else:
+                    flat[key] = value
+            rows.append(flat)
+    return {name: [r.get(name) for r in rows] for name in rows[0]}
+
+
+def test_the_csv_export_holds_the_logged_values_bit_for_bit(mix, tmp_path):
+    """What run.mcap says (the stock reader, json.loads) is what read_run returns and what the
+    CSV holds, read back as float64: every value, bit for bit, null where the log has null."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    from rig.run.runlog import read_run
+
+    ref = _reference_columns(mix / "run.mcap")
+    cols = read_run(mix).columns
+    assert set(ref) <= set(cols)
+    r = _invoke("export", mix, "-o", tmp_path / "r.csv")
+    assert r.exit_code == 0, r.output
+    types = {n: pa.float64() for n in cols}
+    back = pacsv.read_csv(
+        tmp_path / "r.csv", convert_options=pacsv.ConvertOptions(column_types=types)
+    )
+    for name, values in ref.items():
+        want = np.array([np.nan if v is None else float(v) for v in values])
+        for got in (cols[name], back.column(name).to_numpy(zero_copy_only=False)):
+            assert np.array_equal(np.isnan(got), np.isnan(want)), name
+            ok = ~np.isnan(want)
+            assert np.array_equal(got[ok].view(np.int64), want[ok].view(np.int64)), name
