@@ -245,7 +245,8 @@ def _run(console, conn, procs, ctx, op_kind: str, *, rate: float, rt_priority: i
     def on_step(proc, k: int, steps: list) -> None:
         bar.update(
             advance=step_work_s(steps[k], period),
-            description=f"calibrate {proc.signal} ({k + 1}/{len(steps)} steps)",
+            description=f"calibrate {proc.signal}",  # a stage: a plain line when it changes
+            detail=f"step {k + 1}/{len(steps)}",
         )
         if bar.completed > bar.total:
             bar.update(total=bar.completed)

@@ -124,7 +124,7 @@ def test_calibrate_shows_a_bar_with_eta_on_a_terminal(tmp_path):
     assert rc == 0, tty
     assert out.strip() == "cal.toml"  # stdout: only the file written
     assert "━" in tty and "ETA" in tty, tty
-    assert re.search(r"calibrate q1 \(\d+/7 steps\)", tty), tty
+    assert re.search(r"calibrate q1 .*step \d/7", tty), tty
     assert "100%" in tty, tty
     assert (tmp_path / "cal.toml").is_file()
 
@@ -133,7 +133,8 @@ def test_calibrate_progress_on_a_pipe(tmp_path):
     r = piped("calibrate", "--backend", "sim", "--signals", "q1", "--out", "cal.toml", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     progress = [ln for ln in r.stderr.splitlines() if PLAIN_LINE.match(ln)]
-    assert progress and progress[0].startswith("calibrate q1 (1/7 steps): "), r.stderr
+    assert progress and progress[0].startswith("calibrate q1: "), r.stderr
+    assert re.match(r"calibrate q1: \d+ %, step 1/7 ", progress[0]), r.stderr
     assert re.search(r"^calibrate: finished in \d+:\d\d:\d\d$", r.stderr, re.M), r.stderr
     assert "\x1b" not in r.stderr and "\r" not in r.stderr
     # quiet: the summary only, no progress
