@@ -247,6 +247,8 @@ def run(
     typer.echo(f"run directory: {out_dir}")
     if metrics.get("metrics_json_error"):
         console.print(f"[red]metrics.json not written:[/] {metrics['metrics_json_error']}")
+    if metrics.get("figures_error"):
+        console.print(f"[yellow]figures not drawn:[/] {metrics['figures_error']} (rig report RUN)")
     failed = metrics.get("recording_failed")
     if failed:  # the last word: what is on disk
         until = metrics.get("recorded_until_s")

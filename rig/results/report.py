@@ -106,8 +106,10 @@ def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
     ``recording_failed`` (the reason), ``rows_recorded`` and ``recorded_until_s`` (what
     ``run.mcap`` holds, [s]) and ``log_complete = false``; its figures are not drawn (the disk
     is full; ``rig report`` draws them later), and if ``metrics.json`` cannot be written either,
-    ``metrics_json_error`` says why (the metrics are still returned). ``started`` is false for
-    a run whose loop never started (no "start" event: ``rig run`` then removes its directory)."""
+    ``metrics_json_error`` says why (the metrics are still returned); figures that cannot be
+    written (a disk that fills after the log closed) leave ``figures_error``, not a failed
+    run. ``started`` is false for a run whose loop never started (no "start" event: ``rig run``
+    then removes its directory)."""
     config, out_dir = outcome.config, outcome.out_dir
     cols = columns_from_rows(outcome.layout, outcome.table)
     failed = outcome.recording_failure
@@ -137,7 +139,10 @@ def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
     if figures and len(outcome.table):
         from rig.results.figures import make_figures  # matplotlib: only when drawing
 
-        make_figures(cols, out_dir, F_d=config.controller.F_d, title=out_dir.name)
+        try:
+            make_figures(cols, out_dir, F_d=config.controller.F_d, title=out_dir.name)
+        except OSError as exc:  # the disk filled after the log: the run and its log stand
+            metrics["figures_error"] = f"{exc.strerror or exc}"
     return metrics
 
 
