@@ -89,11 +89,17 @@ class RunsScreen(RigScreen):
             "k_hat_final", "k_hat_settle_s", "achieved_rate_hz", "deadline_misses",
             "lateness_p99_us", "compute_p99_us",
         )  # fmt: skip
-        # a key and its value never split across rows (a no-break space between them)
-        txt.append(
-            "  ".join(f"{k}\u00a0{fmt(m.get(k), '.4g')}" for k in keys if k in m) + "\n",
-            style="dim",
-        )
+        # rows of "name value" pairs, a pair never split across rows
+        width = max(20, self.query_one("#detail", Static).size.width or 80)
+        row = ""
+        for k in (k for k in keys if k in m):
+            pair = f"{k} {fmt(m.get(k), '.4g')}"
+            if row and len(row) + 2 + len(pair) > width:
+                txt.append(row + "\n", style="dim")
+                row = ""
+            row = f"{row}  {pair}" if row else pair
+        if row:
+            txt.append(row + "\n", style="dim")
         if m.get("stop_message"):
             txt.append(f"stop: {m['stop_message']}\n")
         if info.calibration:

@@ -455,3 +455,37 @@ def test_runs_started_here_pass_foxglove_through(tmp_path):
     assert "--foxglove" not in make_app(tmp_path).run_args(**form)
     args = make_app(tmp_path, foxglove=True).run_args(**form)
     assert "--foxglove" in args and args[args.index("--duration") + 1] == "1"
+
+
+def test_runs_screen_keeps_each_metric_with_its_value(tmp_path):
+    """The Runs screen's detail at 80 columns: a metric's name and its value on one row (the
+    detail used to wrap between 'achieved_rate_hz' and '250')."""
+    run = tmp_path / "runs" / "20260101-000000"
+    run.mkdir(parents=True)
+    metrics = {
+        "stop_reason": "signal", "cycles": 2114, "force_mean_N": -2.793, "force_std_N": 0.3141,
+        "force_peak_N": -4.79, "force_overshoot_pct": 18.65, "k_hat_final": 1000.0,
+        "k_hat_settle_s": 0.0, "achieved_rate_hz": 246.7, "deadline_misses": 5,
+        "lateness_p99_us": 132.1, "compute_p99_us": 674.1, "stop_message": "SIGTERM received",
+        "calibration_hash": "sha256:" + "5" * 64,
+    }  # fmt: skip
+    (run / "metrics.json").write_text(json.dumps(metrics))
+
+    async def main() -> None:
+        app = make_app(tmp_path)
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                await pilot.press("4")
+                detail = app.screen.query_one("#detail")
+                assert await wait_for(pilot, lambda: "force_mean_N" in str(detail.render()), 5)
+                await pilot.pause(0.2)
+                rows = screen_lines(app)[detail.region.y : detail.region.bottom]
+                text = "\n".join(rows)
+                for k in ("force_overshoot_pct 18.65", "achieved_rate_hz 246.7",
+                          "compute_p99_us 674.1", "deadline_misses 5"):  # fmt: skip
+                    assert k in text, rows
+                assert all(len(r.rstrip()) <= SIZE[0] for r in rows)
+        finally:
+            app.shutdown()
+
+    asyncio.run(main())
