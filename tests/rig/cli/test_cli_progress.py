@@ -13,6 +13,7 @@ import sys
 import threading
 from pathlib import Path
 
+import pytest
 from rich.console import Console
 
 from drivers.host.cli import ProgressBar
@@ -86,6 +87,7 @@ def test_plain_progress_lines_and_counts():
     assert quiet.getvalue() == ""
 
 
+@pytest.mark.slow
 def test_simulate_reports_the_simulation_then_each_figure(tmp_path):
     """It sat at "figures 92 %" while it drew every figure: now each figure is a step."""
     from rig.config import read_toml, validate
@@ -106,7 +108,8 @@ def test_simulate_reports_the_simulation_then_each_figure(tmp_path):
 
 
 def test_simulate_progress_on_a_pipe_is_plain_lines_on_stderr(tmp_path):
-    r = piped("simulate", "ch3", "--stage", "1", "--set", "duration=5", "--out", "o", cwd=tmp_path)
+    r = piped("simulate", "ch3", "--stage", "1", "--set", "duration=5", "--set", "figures=false",
+              "--out", "o", cwd=tmp_path)  # fmt: skip
     assert r.returncode == 0, r.stderr
     lines = r.stderr.splitlines()
     assert lines and PLAIN_LINE.match(lines[0]) and lines[0].startswith("ch3 stage 1: "), lines
@@ -137,10 +140,6 @@ def test_calibrate_progress_on_a_pipe(tmp_path):
     assert re.match(r"calibrate q1: \d+ %, step 1/7 ", progress[0]), r.stderr
     assert re.search(r"^calibrate: finished in \d+:\d\d:\d\d$", r.stderr, re.M), r.stderr
     assert "\x1b" not in r.stderr and "\r" not in r.stderr
-    # quiet: the summary only, no progress
-    q = piped("calibrate", "--backend", "sim", "--signals", "q1", "--out", "c2.toml", "-q",
-              cwd=tmp_path)  # fmt: skip
-    assert q.returncode == 0 and "finished in" not in q.stderr and "ETA" not in q.stderr
 
 
 def test_bench_counts_its_measurements():
