@@ -118,14 +118,22 @@ def test_help_is_plain_whole_lines_with_units_and_named_values():
     ],
 )
 def test_a_bad_value_is_a_short_usage_error(argv, named):
-    """Exit 2 and three lines naming the option (argparse printed a 16-line usage dump)."""
-    r = run(*argv)
-    assert r.returncode == 2, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    """Exit 2 and three lines naming the option (argparse printed a 16-line usage dump). In
+    this process (the same application; a process costs ~1 s); the first case as a process."""
+    from typer.testing import CliRunner
+
+    from virtual_hw.cli import app
+
+    r = run(*argv) if argv == ["--seed", "x"] else None
+    res = CliRunner().invoke(app, argv, prog_name="virtual-hw")
+    assert res.exit_code == 2, res.stderr
+    if r is not None:
+        assert (r.returncode, r.stderr, r.stdout) == (2, res.stderr, "")
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) <= 3, r.stderr
     assert lines[0] == "Usage: virtual-hw [OPTIONS]"
-    assert lines[-1].startswith("Error:") and named in lines[-1], r.stderr
-    assert "Traceback" not in r.stderr and r.stdout == ""
+    assert lines[-1].startswith("Error:") and named in lines[-1], res.stderr
+    assert "Traceback" not in res.stderr and res.stdout == ""
 
 
 @pytest.mark.parametrize(

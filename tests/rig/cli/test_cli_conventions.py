@@ -49,15 +49,6 @@ def test_shell_completion_is_installed_and_completes():
     assert r.stdout.split() == ["--virtual-config"], r.stderr
 
 
-@pytest.mark.parametrize("command", COMMANDS)
-def test_help_names_values_and_shows_units(command):
-    r = rig(command, "--help")
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.startswith(f"Usage: rig {command} [OPTIONS]")
-    assert not TYPE_LABEL.search(r.stdout), TYPE_LABEL.search(r.stdout)
-    assert "(default: None)" not in r.stdout
-
-
 def test_units_in_brackets_are_shown_and_piped_help_keeps_whole_lines():
     out = rig("run", "--help").stdout
     # Rich markup used to swallow "[s]" and "[Hz]"
@@ -83,14 +74,22 @@ def test_units_in_brackets_are_shown_and_piped_help_keeps_whole_lines():
     ],
 )
 def test_a_bad_value_is_a_three_line_usage_error(argv, named):
-    """Exit 2; usage, a hint and the error naming the option (not a Rich box or a dump)."""
-    r = rig(*argv)
-    assert r.returncode == 2, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 3, r.stderr
+    """Exit 2; usage, a hint and the error naming the option (not a Rich box or a dump). In
+    this process (the same application); the first case also as a process with pipes."""
+    from typer.testing import CliRunner
+
+    from rig.cli import app
+
+    res = CliRunner().invoke(app, argv, prog_name="rig")
+    assert res.exit_code == 2, res.stderr
+    if argv == ["run", "--rate", "x"]:
+        r = rig(*argv)
+        assert (r.returncode, r.stderr, r.stdout) == (2, res.stderr, "")
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 3, res.stderr
     assert lines[0].startswith(f"Usage: rig {argv[0]} ")
-    assert lines[-1].startswith("Error:") and named in lines[-1], r.stderr
-    assert "╭" not in r.stderr and "Traceback" not in r.stderr
+    assert lines[-1].startswith("Error:") and named in lines[-1], res.stderr
+    assert "╭" not in res.stderr and "Traceback" not in res.stderr
 
 
 def test_a_piped_error_message_is_one_line(tmp_path):
@@ -124,8 +123,9 @@ def test_the_seed_of_a_virtual_rig_is_the_same_everywhere():
 
 
 def test_every_command_names_every_value_in_its_help():
-    """In-process over the whole application (a command added later is covered too): no
-    option or argument falls back to a type label."""
+    """In-process over the whole application (a command added later is covered too): every
+    help starts with its usage, no option or argument falls back to a type label (Typer's
+    "<float>", "<path>"), no "(default: None)"."""
     from rig.cli import app
 
     root = typer.main.get_command(app)
@@ -133,9 +133,10 @@ def test_every_command_names_every_value_in_its_help():
     assert set(COMMANDS) <= set(root.commands)  # type: ignore[attr-defined]
     bare = {}
     for name, command in root.commands.items():  # type: ignore[attr-defined]
-        found = TYPE_LABEL.findall(
-            command.get_help(typer.Context(command, info_name=name, parent=ctx))
-        )
+        text = command.get_help(typer.Context(command, info_name=name, parent=ctx))
+        assert text.startswith(f"Usage: rig {name} [OPTIONS]"), text
+        assert "(default: None)" not in text, name
+        found = TYPE_LABEL.findall(text)
         if found:
             bare[name] = found
     assert not bare, bare
