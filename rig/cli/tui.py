@@ -85,6 +85,7 @@ def tui_cmd(
         quick=quick,
         run_rate=rate,
         run_duration=duration,
+        run_mode=mode,  # the Run screen's timing starts as the rig's
         log_dir=runs_dir,
         foxglove=foxglove,
     )
