@@ -173,12 +173,15 @@ class WallConfig(_Model):
     """
 
     enabled: bool = True
-    stiffness: float = 1e4
-    damping: float = 10.0
+    # identified from the thesis's Figs. 5.5/5.6 (issue 11, rig.studies.identify, README "The
+    # default rig is the thesis's rig"); virtual_hw/rig_stiff_wall.toml keeps 1e4 N/m, 10 N s/m,
+    # 100 Hz, 0.1
+    stiffness: float = 1e3
+    damping: float = 11.5
     beta: float = -math.pi / 2
     co: tuple[float, float] = (-0.532, -0.210)
-    plate_frequency_hz: float = 100.0
-    plate_damping_ratio: float = 0.1
+    plate_frequency_hz: float = 20.0
+    plate_damping_ratio: float = 0.38
     unrepeatability: float = 0.10
     recontact_s: float = 0.1
 

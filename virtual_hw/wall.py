@@ -14,7 +14,8 @@ Contact (unilateral, Kelvin-Voigt): while x1 > 0 the wall pushes the tool back w
     F1 = min(0, -k x1 - d x1_dot),   F2 = 0   (no wall friction: Appendix D "F2 := 0"),
 
 in the compliance frame, so F1 is negative when the arm pushes on the wall: F_d = -3 N in
-Appendix D is a push of 3 N, and at the default k = 1e4 N/m that is 0.3 mm of penetration. The
+Appendix D is a push of 3 N, and at the default k = 1e3 N/m that is 3 mm of penetration (0.3 mm
+at the 1e4 N/m of ``rig_stiff_wall.toml``). The
 wall never pulls (F1 <= 0 always, also while the tool leaves at speed). The plant integrates the
 contact semi-implicitly (:meth:`virtual_hw.plant.ArmPlant.step`), so stiff walls (1e8 N/m) stay
 stable at the 10 kHz step.
@@ -26,8 +27,11 @@ reads the force in its mount, i.e. F1 through a second-order low-pass of unit DC
 
     y'' + 2 zeta_p w_p y' + w_p^2 y = w_p^2 F1,    w_p = 2 pi f_p,
 
-default f_p = 100 Hz, zeta_p = 0.1 (lightly damped perspex: it rings for ~15 ms after impact or
-release), discretised exactly (zero-order hold, matrix exponential) at the plant step. The plate's
+default f_p = 20 Hz, zeta_p = 0.38 (it swings past zero for ~0.1 s after release), discretised
+exactly (zero-order hold, matrix exponential) at the plant step. The default k, d, f_p and
+zeta_p are identified from the thesis's Figs. 5.5/5.6 (issue 11: ``rig.studies.identify``
+against ``rig/thesis/features.toml``); ``rig_stiff_wall.toml`` keeps the former 1e4 N/m,
+10 N s/m, 100 Hz, 0.1. The plate's
 motion is not fed back to the arm: the compound contact stiffness k already contains the mount.
 Unrepeatability (footnote 2, p. 69: a constant -3 N applied 20 times read within +-10 %): the gauge
 output is ``factor * y`` with a factor drawn uniformly in ``1 +- unrepeatability`` (seeded) at the

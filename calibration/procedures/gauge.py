@@ -40,7 +40,9 @@ class GaugeProcedure(Procedure):
     repeat_load: float = 3.0
     repeat_count: int = 20
     samples: int = 30
-    settle_s: float = 0.08
+    #: wait after each press [s]: about ten time constants 1/(zeta w) of the default rig's gauge
+    #: plate (20 Hz, zeta 0.38: 21 ms; it was 0.08 s for the former 100 Hz plate)
+    settle_s: float = 0.2
     release_s: float = 0.02
     zero_samples: int = 1000
     signal: str = "F1"

@@ -36,12 +36,15 @@ from calibration.procedures.steps import RELEASE, AveragedReading, Point, Step, 
 #: per motor: clamp angle of the other joint [rad], tau_lo, tau_hi [N m], damping [N m s/rad],
 #: ramp time [s]. Joint 2 clamped at 0.5 rad: link 1 reaches the wall with a lever of ~0.15 m;
 #: joint 1 clamped at 1.25 rad: link 2 reaches it with a lever of ~0.11 m. The damping gives the
-#: contact about critical damping for the default wall (1e4 N/m). Link 1 drives the whole arm onto
-#: the wall (about 14 Hz, lightly damped): its ramps are longer, so that what is left of the
-#: contact's oscillation averages out (0.3 s ramps read its ratio ~1 % low, 0.6 s within ~0.5 %).
+#: contact about critical damping for the default wall, 1e3 N/m since issue 11 (it was 6.0 and
+#: 1.0 N m s/rad for 1e4 N/m, now virtual_hw/rig_stiff_wall.toml: critical damping goes with
+#: sqrt(k), and on the 1e3 N/m wall those values read the ratios 5-8 % off and bowed); motor 2's
+#: 0.45 was chosen from 0.32 / 0.45 / 0.6 on the off-nominal rig, seed 1 (+1.9 % / +0.4 % /
+#: +1.8 % of ratio error against a 0.8 % 1-sigma). Link 1 drives the whole arm onto the wall: its
+#: ramps are longer, so that what is left of the contact's oscillation averages out.
 MOTOR_DEFAULTS: dict[int, tuple[float, float, float, float, float]] = {
-    1: (0.5, 0.5, 2.0, 6.0, 0.6),
-    2: (1.25, 0.25, 1.0, 1.0, 0.3),
+    1: (0.5, 0.5, 2.0, 2.0, 0.6),
+    2: (1.25, 0.25, 1.0, 0.45, 0.3),
 }
 
 

@@ -347,9 +347,12 @@ def run_values(run: Path | str) -> tuple[dict[str, float | None], dict[str, Any]
 
     data = read_run(Path(run))
     cfg: dict[str, Any] = tomllib.loads(data.config_toml) if data.config_toml else {}
-    F_d = float(cfg.get("F_d", -3.0))
-    mu = float(cfg.get("mu", 9.7))
-    m = compute_metrics(data.columns, F_d=F_d, mu=mu)
+    ctrl = cfg.get("controller", {})
+    run_cfg = cfg.get("run", {})
+    F_d = float(ctrl.get("F_d", -3.0))
+    mu = float(ctrl.get("mu", 9.7))
+    m = compute_metrics(data.columns, F_d=F_d, mu=mu, rate_hz=run_cfg.get("rate_hz"),
+                        mode=run_cfg.get("mode"))  # fmt: skip
     return run_features(data.columns, m, F_d=F_d), m, data
 
 

@@ -33,12 +33,13 @@ from drivers.card import code_to_volts, volts_to_code
 from drivers.host.ports import free_tcp_endpoint
 from drivers.host.processes import stop_process
 from drivers.signals import SignalMap
+from virtual_hw.config import VirtualRigConfig
 
 pytestmark = pytest.mark.slow
 
 TRANSPORTS = ("udp_multicast", "zenoh")
 DT = 1e-3  # control period [s]
-K_WALL = 1e4  # default wall stiffness [N/m]
+K_WALL = VirtualRigConfig().wall.stiffness  # default wall stiffness [N/m] (1e3, issue 11)
 FRICTIONLESS = """
 [plant]
 viscous = [0.0, 0.0]

@@ -10,7 +10,9 @@ from virtual_hw.errors import VirtualRigConfigError
 
 def test_defaults_are_the_thesis_rig():
     c = VirtualRigConfig()
-    assert c.wall.stiffness == 1e4
+    # identified from the thesis's Figs. 5.5/5.6 (issue 11; rig/thesis/features.toml)
+    assert (c.wall.stiffness, c.wall.damping) == (1e3, 11.5)
+    assert (c.wall.plate_frequency_hz, c.wall.plate_damping_ratio) == (20.0, 0.38)
     assert c.wall.unrepeatability == 0.10
     assert c.watchdog.timeout_ms == 50
     assert c.plant.step_s <= 1e-4
@@ -64,6 +66,18 @@ def test_shipped_default_toml_is_the_default_config():
 
     path = resources.files("virtual_hw") / "rig_default.toml"
     assert load_rig_config(str(path)) == VirtualRigConfig()
+
+
+def test_the_stiff_wall_rig_is_the_former_default_with_only_its_wall_changed():
+    from importlib import resources
+
+    stiff = load_rig_config(str(resources.files("virtual_hw") / "rig_stiff_wall.toml"))
+    w = stiff.wall
+    assert (w.stiffness, w.damping, w.plate_frequency_hz, w.plate_damping_ratio) == (
+        1e4, 10.0, 100.0, 0.1,
+    )  # fmt: skip
+    c = VirtualRigConfig()
+    assert stiff.model_copy(update={"wall": c.wall}) == c
 
 
 def test_default_sensors_are_nominal_and_off_nominal_toml_is_several_percent_off():

@@ -1,21 +1,21 @@
 """The thesis experiment end to end, lockstep so the numbers are exact.
 
-* 1 kHz lockstep, 25 s, the Appendix D experiment against the DEFAULT virtual rig (seed 1, wall
-  1e4 N/m) with Appendix D's NOMINAL constants (no calibration file): after the first impact the
-  contact force averages F_d = -3 N within +-0.1 N with a standard deviation of at most 0.3 N,
-  the free-motion tracking error stays below 1 mm and k_hat finds the wall.
-* 250 Hz lockstep (the thesis's rate), same rig and constants: close to its stability edge but
-  stable for the whole 25 s (docs/design.md §9: the force swings about +-1.5 N around roughly
-  -2.5 N).
+* 1 kHz lockstep, 25 s, the Appendix D experiment against the DEFAULT virtual rig (seed 1, the
+  wall identified from the thesis's figures, 1e3 N/m; issue 11) with Appendix D's NOMINAL
+  constants (no calibration file): after the first impact the contact force averages F_d = -3 N
+  within +-0.1 N with a standard deviation of at most 0.3 N, the free-motion tracking error
+  stays below 1 mm and k_hat finds the wall.
+* 250 Hz lockstep (the thesis's rate), same rig and constants: stable for the whole 25 s
+  (tests/system/test_thesis_twin.py holds it to the thesis's features for every seed).
 * The same experiment over Zenoh, over udp_multicast and in-process (``sim``) gives the same
   samples, and a lockstep run repeats bit for bit for a seed.
 
 Why no calibration: the default virtual rig's true sensor gains and offsets equal Appendix D's
 nominal constants (virtual_hw/config.py, ``SensorsConfig``): the thesis's constants were its
-rig's calibration. The loop is hypersensitive to that (at 1e4 N/m the 3 N target penetration is
-0.3 mm and 0.1 % of potentiometer gain error moves x1 by ~0.15 mm); a rig whose sensors are off
-nominal needs ``rig calibrate`` first (tests/calibration/test_calibration_acceptance.py,
-virtual_hw/rig_off_nominal.toml).
+rig's calibration. The loop is sensitive to that (at 1e3 N/m the 3 N target penetration is
+3 mm, at 1e4 N/m 0.3 mm, and 0.1 % of potentiometer gain error moves x1 by ~0.15 mm); a rig
+whose sensors are off nominal needs ``rig calibrate`` first
+(tests/calibration/test_calibration_acceptance.py, virtual_hw/rig_off_nominal.toml).
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from drivers.host.processes import stop_process
 from rig.results.report import run_and_report
 from rig.run.experiment import resolve_config
 from rig.run.runlog import read_run
+from virtual_hw.config import VirtualRigConfig
 
 pytestmark = pytest.mark.slow
 
@@ -132,7 +133,8 @@ def test_thesis_experiment_at_1khz_lockstep_meets_the_force_and_tracking_accepta
     assert m["force_adapted_std_N"] <= 0.3, m
     assert max(m["tracking_rms_m"]) < 1e-3
     assert max(m["tracking_max_smoothed_m"]) < 1e-3
-    assert 0.8e4 < m["k_hat_final"] < 1.2e4  # the adaptation found the wall (1e4 N/m)
+    k_wall = VirtualRigConfig().wall.stiffness  # the identified default rig: 1e3 N/m (issue 11)
+    assert 0.8 * k_wall < m["k_hat_final"] < 1.2 * k_wall  # the adaptation found the wall
     assert m["missed_samples"] == 0 and m["deadline_misses"] == 0
 
 
@@ -141,7 +143,8 @@ def test_thesis_experiment_at_250hz_lockstep_stays_stable_for_25s(thesis_runs):
     assert m["stop_reason"] == "end", m
     assert m["cycles"] == 6250
     assert len(m["impact_times_s"]) == 6
-    # near the stability edge: a mean force of the right sign and size, swinging by ~+-1.5 N
+    # a mean force of the right sign and size (the thesis's rate; on the stiff-wall rig,
+    # virtual_hw/rig_stiff_wall.toml, it swings by ~+-1.5 N near its stability edge)
     assert -3.5 <= m["force_adapted_mean_N"] <= -1.5, m
     assert m["force_adapted_std_N"] <= 2.5, m
     assert max(m["tracking_rms_m"]) < 1e-3
