@@ -272,6 +272,15 @@ def report(
         Path, typer.Argument(help="Run directory (its run.mcap) or an MCAP log file.")
     ],
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Metrics only.")] = False,
+    thesis: Annotated[
+        bool,
+        typer.Option(
+            "--thesis",
+            help="Also compare with the thesis's Figs. 5.5/5.6 (rig/thesis/features.toml): "
+            "print feature | thesis | run | difference, write thesis_compare.json and "
+            "thesis_fig5_5/5_6.png (rig.results.thesis_compare).",
+        ),
+    ] = False,
     out: Annotated[
         Path | None,
         typer.Option(
@@ -305,6 +314,11 @@ def report(
     typer.echo(
         f"wrote {Path(m['out_dir']) / 'metrics.json'}" + ("" if no_figures else " and figures")
     )
+    if thesis:
+        from rig.results.thesis_compare import thesis_report
+
+        r = thesis_report(m["run_log"], m["out_dir"], figures=not no_figures)
+        typer.echo(r["table"])
 
 
 def recover(
