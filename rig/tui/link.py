@@ -216,9 +216,9 @@ class RigWorker:
                 self.found_status = s.status
         parts = []
         if self.found_da is not None:
-            parts.append(f"rig DA outputs {self.found_da[0]:+.3f} V {self.found_da[1]:+.3f} V")
+            parts.append(f"DA {self.found_da[0]:+.3f} V {self.found_da[1]:+.3f} V")
         if self.found_status is not None:
-            wd = "TRIPPED (outputs 0 V; re-armed)" if self.found_status.watchdog_tripped else "ok"
+            wd = "tripped (0 V), re-armed" if self.found_status.watchdog_tripped else "ok"
             parts.append(f"watchdog {wd}")
         if parts:
             when = time.strftime("%H:%M:%S")
