@@ -84,11 +84,15 @@ def test_local_study_matches_a_plain_rig_run(tmp_path):
     assert df["cycles"].dtype.kind == "i"
     assert (out / "figures" / "force_rms_error_N.png").is_file()
     (row,) = [r for r in res["rows"] if r["param.wall.stiffness"] == 1e4]
-    # the same settings through plain `rig run` (its own virtual rig process, udp_multicast)
+    # the same settings through plain `rig run` (its own virtual rig process, udp_multicast):
+    # the default rig with the point's wall stiffness (the default rig's is 1e3 N/m, issue 11)
     plain = tmp_path / "plain"
+    rig_toml = tmp_path / "wall_1e4.toml"
+    rig_toml.write_text("[wall]\nstiffness = 1e4\n")
     r = subprocess.run(
         [sys.executable, "-m", "rig.cli", "run", "--mode", "lockstep", "--rate", "1000",
-         "--duration", "2", "--seed", "1", "--out", str(plain), "--set", "telemetry.enabled=false"],
+         "--duration", "2", "--seed", "1", "--out", str(plain), "--set", "telemetry.enabled=false",
+         "--virtual-config", str(rig_toml)],
         capture_output=True, text=True, timeout=180,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
