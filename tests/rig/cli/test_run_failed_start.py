@@ -119,6 +119,8 @@ def test_rig_run_goes_on_when_its_telemetry_port_is_taken(processes, tmp_path, t
     processes.add(run)
     assert run.wait(60) == 0, run.text()
     text = run.text()
-    flat = " ".join(text.split())  # the same words however the console wrapped them
-    assert f"telemetry off: tcp/127.0.0.1:{taken_port} is in use by another program" in flat
+    said = [ln for ln in run.lines if "telemetry off" in ln]
+    assert len(said) == 1, text  # one line on stderr (a pipe: not wrapped)
+    assert f"telemetry off: tcp/127.0.0.1:{taken_port} is in use by another program" in said[0]
+    assert said[0].rstrip().endswith("--no-telemetry)"), said
     assert ".rs:" not in text and ".cargo" not in text
