@@ -252,7 +252,7 @@ def comparison_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-#: the thesis's panels: (figure, letter, column, ylabel, (axis low, axis high) as printed)
+#: the thesis's panels: (letter, column, ylabel, (axis low, axis high) as printed; see the table)
 _PANELS = {
     "fig5_5": [
         ("a", "reference.x_r1", "x_r1 [m]", (-0.08, 0.08)),
@@ -260,7 +260,7 @@ _PANELS = {
         ("c", "state.x1", "x1 [m]", (-0.08, 0.01)),
         ("d", "state.x2", "x2 [m]", (-0.30, -0.12)),
         ("e", "measurement.q1", "q1 [rad]", (0.8, 1.5)),
-        ("f", "measurement.q2", "q2 [rad]", (0.7, 1.4)),
+        ("f", "measurement.q2", "q2 [rad]", (0.6, 1.4)),  # lowest label 0.7, axis below it
     ],
     "fig5_6": [
         ("a", "command.u1", "u1 [m/s^2]", (-10.0, 15.0)),
