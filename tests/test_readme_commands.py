@@ -435,7 +435,7 @@ def test_a_rig_already_running(ws, processes):
     ".venv/bin/rig run --backend sim --mode lockstep --rate 1000 --virtual-config "
     "virtual_hw/rig_off_nominal.toml --calibration cal.toml",
     ".venv/bin/rig run --calibration cal.toml --set F_d=-2.5 --out runs/today",
-    ".venv/bin/rig calibrate --set F1.repeats=100 --set tau1.contacts=30 --tacho-method pot",
+    ".venv/bin/rig calibrate --set F1.repeats=100 --set tau1.contacts=80 --tacho-method pot",
 )
 def test_calibrate_then_run(ws):
     """Calibrations with fewer signals (the procedures are the same), then the runs that use
@@ -471,7 +471,7 @@ def test_calibrate_then_run(ws):
     # the procedure-parameter example, on the gauge (the signal whose tolerance it is about:
     # 5 x 100 + 20 presses give +-0.25 %, within 0.35 %; F1.repeats=20 was refused)
     r = ws.run(
-        ".venv/bin/rig calibrate --set F1.repeats=100 --set tau1.contacts=30 --tacho-method pot",
+        ".venv/bin/rig calibrate --set F1.repeats=100 --set tau1.contacts=80 --tacho-method pot",
         *("--backend", "sim", "--signals", "F1", "--out", "params.toml"),
     )
     assert "521 points" in r.stdout and (ws.path / "params.toml").is_file(), r.stdout
