@@ -62,8 +62,10 @@ def fmt(v: Any, spec: str = "+.4f", none: str = "-") -> str:
 
 
 def text_field_focused(screen: Screen) -> bool:
-    """True when a text field (an :class:`~textual.widgets.Input`) of ``screen`` has focus."""
-    return isinstance(screen.focused, Input)
+    """True when the focused widget of ``screen`` takes typed letters (a text field, an open
+    choice list that searches as one types): there ``e`` is a letter, not an E-STOP."""
+    w = screen.focused
+    return isinstance(w, Input) or (w is not None and w.check_consume_key("e", "e"))
 
 
 class EstopKeys:

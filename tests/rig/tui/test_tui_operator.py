@@ -113,11 +113,13 @@ def test_estop_keys_on_every_screen_and_in_a_text_field(tmp_path):
                 for key, cls in SCREENS.items():
                     await pilot.press(key)
                     assert isinstance(app.screen, cls)
-                    app.screen.set_focus(None)
-                    for k in ("e", "escape", "ctrl+e"):
-                        n = len(calls)
-                        await pilot.press(k)
-                        assert len(calls) == n + 1, (cls.__name__, k)
+                    # the screen's own focus (Calibrate: signal list, Runs: table), then none
+                    for _ in range(2):
+                        for k in ("e", "escape", "ctrl+e"):
+                            n = len(calls)
+                            await pilot.press(k)
+                            assert len(calls) == n + 1, (cls.__name__, app.focused, k)
+                        app.screen.set_focus(None)
                 # a text field: e is a letter, escape leaves the field, ctrl+e E-STOPs
                 for key in ("1", "3"):
                     await pilot.press(key)
@@ -133,6 +135,22 @@ def test_estop_keys_on_every_screen_and_in_a_text_field(tmp_path):
                     assert app.focused is None and len(calls) == n + 1
                     await pilot.press("e")
                     assert len(calls) == n + 2
+                # an open choice list searches as one types: e is a letter there, ctrl+e E-STOPs
+                sel = app.screen.query_one("#rmode")
+                sel.focus()
+                await pilot.press("enter")
+                assert await wait_for(pilot, lambda: sel.expanded, 5)
+                n = len(calls)
+                await pilot.press("e")
+                assert len(calls) == n and sel.expanded
+                assert await wait_for(
+                    pilot, lambda: (k := estop_key(app)) and k.key_display == "^e"
+                )
+                await pilot.press("ctrl+e")
+                assert len(calls) == n + 1
+                await pilot.press("escape")  # closes the list
+                assert await wait_for(pilot, lambda: not sel.expanded, 5) and len(calls) == n + 1
+                app.screen.set_focus(None)
                 # the help screen (a modal: the app's own keys are not active there)
                 await pilot.press("question_mark")
                 assert type(app.screen).__name__ == "HelpScreen"
