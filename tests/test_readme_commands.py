@@ -32,6 +32,7 @@ import shlex
 import signal
 import subprocess
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -296,6 +297,15 @@ def run_ok(ws: Workspace, cmd: str, *extra: str, realtime: bool, **kw) -> dict:
 RUN_SHORT = ("--duration", "0.5", "--no-telemetry", "--no-figures", "--quiet")
 
 
+def parallel(*tasks):
+    """Run the independent commands ``tasks`` (callables) two at a time -- this is a 2-core
+    machine, and most of a command's time is its interpreter starting -- and return their
+    results in order; a failure is raised (after the others have finished)."""
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = [pool.submit(task) for task in tasks]
+        return [f.result() for f in futures]
+
+
 # --------------------------------------------------------------------------------------------
 # the coverage check
 # --------------------------------------------------------------------------------------------
@@ -311,6 +321,36 @@ def test_every_readme_command_is_run_here():
     )
     stale = [c for c in [*COVERED, *SKIPPED] if c not in commands]
     assert not stale, f"tests of commands the README no longer has: {stale}"
+
+
+#: where the repository's own files live: a README path that starts so must exist
+REPO_DIRS = (".ci/", "benchmarks/", "calibration/", "docs/", "drivers/", "rig/", "tests/",
+             "virtual_hw/")  # fmt: skip
+
+
+def readme_paths(text: str) -> list[str]:
+    """The repository paths README prose names in backticks (outside code blocks): those that
+    start with one of :data:`REPO_DIRS`, without placeholders (``<run>``, ``*``), with a
+    pytest node id's ``::test`` or a ``:function`` cut off; MCAP topics (``/rig/cycle``) and
+    Zenoh keys (``rig/telemetry/...``) are not files."""
+    prose = _FENCE.sub("", text)
+    out = []
+    for span in re.findall(r"`([^`\s]+)`", prose):
+        path = span.split(":")[0].rstrip(".,;")  # file.py::test, file.py:function
+        if not path.startswith(REPO_DIRS) or any(ch in path for ch in "<>*[]{}=$"):
+            continue
+        if path.startswith(("rig/telemetry", "rig/rig1/")):  # Zenoh keys
+            continue
+        out.append(path)
+    return sorted(set(out))
+
+
+def test_every_path_the_readme_names_exists():
+    """A README that cites a file (docs/design.md, a test, a study) cites one in the repo."""
+    paths = readme_paths(README.read_text(encoding="utf-8"))
+    assert "docs/design.md" in paths and len(paths) > 20, paths
+    missing = [p for p in paths if not (ROOT / p).exists()]
+    assert not missing, f"README names files the repository does not have: {missing}"
 
 
 def test_the_parser_joins_continuations_and_drops_comments():
@@ -348,19 +388,23 @@ def test_make_run(ws):
 )
 def test_simulate(ws):
     coarse = ("--set", "zeta_step=0.1", "--set", "wn_step=2.5")
-    r = ws.run(".venv/bin/rig simulate appB", *coarse, "--out", "out/appB")
-    assert (ws.path / "out/appB/metrics.json").is_file(), r.stdout
-    assert list((ws.path / "out/appB").glob("*.png")), r.stdout  # thesis-style figures
     short = ("--set", "duration=0.5", "--set", "figures=false")
-    ws.run(".venv/bin/rig simulate ch3 --stage 1", *short)
+    appb, _, _, _, rho = parallel(
+        lambda: ws.run(".venv/bin/rig simulate appB", *coarse, "--out", "out/appB"),
+        lambda: ws.run(".venv/bin/rig simulate ch3 --stage 1", *short),
+        lambda: ws.run(".venv/bin/rig simulate ch4", *short),
+        lambda: ws.run(
+            ".venv/bin/rig simulate appB --set lambda=20", *coarse, "--out", "out/appB-20"
+        ),
+        lambda: ws.run(".venv/bin/rig simulate ch4", "--set", "rho=60", ok=(2,)),  # README's
+    )
+    assert (ws.path / "out/appB/metrics.json").is_file(), appb.stdout
+    assert list((ws.path / "out/appB").glob("*.png")), appb.stdout  # thesis-style figures
     assert (ws.path / "out/ch3-stage1/metrics.json").is_file()
-    ws.run(".venv/bin/rig simulate ch4", *short)
     assert (ws.path / "out/ch4/metrics.json").is_file()
-    ws.run(".venv/bin/rig simulate appB --set lambda=20", *coarse, "--out", "out/appB-20")
     cfg = (ws.path / "out/appB-20/config.toml").read_text()
     assert "lambda = 20.0" in cfg, cfg
-    r = ws.run(".venv/bin/rig simulate ch4", "--set", "rho=60", ok=(2,))  # the README's example
-    assert "rho < 2 lambda" in r.stdout or "2*lambda" in r.stdout, r.stdout
+    assert "rho < 2 lambda" in rho.stdout or "2*lambda" in rho.stdout, rho.stdout
 
 
 @pytest.mark.slow
@@ -371,12 +415,19 @@ def test_simulate(ws):
     ".venv/bin/rig run --backend sim --mode lockstep",
 )
 def test_run(ws):
-    run_ok(ws, ".venv/bin/rig run", *RUN_SHORT, realtime=True)
-    m = run_ok(ws, ".venv/bin/rig run --rate 1000 --mode lockstep", *RUN_SHORT, realtime=False)
-    assert m["stop_reason"] == "end" and m["cycles"] == 500, m
-    run_ok(ws, ".venv/bin/rig run --transport zenoh", *RUN_SHORT, realtime=True)
-    m = run_ok(ws, ".venv/bin/rig run --backend sim --mode lockstep", *RUN_SHORT, realtime=False)
-    assert m["backend"] == "sim" and m["cycles"] == 125, m
+    rt, lockstep, _, sim = parallel(
+        lambda: run_ok(ws, ".venv/bin/rig run", *RUN_SHORT, realtime=True),
+        lambda: run_ok(
+            ws, ".venv/bin/rig run --rate 1000 --mode lockstep", *RUN_SHORT, realtime=False
+        ),
+        lambda: run_ok(ws, ".venv/bin/rig run --transport zenoh", *RUN_SHORT, realtime=True),
+        lambda: run_ok(
+            ws, ".venv/bin/rig run --backend sim --mode lockstep", *RUN_SHORT, realtime=False
+        ),
+    )
+    assert rt["mode"] == "realtime", rt
+    assert lockstep["stop_reason"] == "end" and lockstep["cycles"] == 500, lockstep
+    assert sim["backend"] == "sim" and sim["cycles"] == 125, sim
 
 
 @pytest.mark.slow
@@ -385,19 +436,23 @@ def test_run(ws):
     ".venv/bin/python benchmarks/mcap_writers.py",
 )
 def test_foxglove(ws, a_run):
-    """The live view on a free port (the README's 8765 may be taken), then the MCAP writers
+    """The live view on a free port (the README's 8765 may be taken), and the MCAP writers
     benchmark on a finished run."""
     port = str(free_tcp_port())
     before = ws.runs_now()
-    r = ws.run(
-        ".venv/bin/rig run --foxglove --mode lockstep --rate 1000", *RUN_SHORT,
-        "--foxglove-port", port,
-    )  # fmt: skip
-    assert f"live view for Foxglove: ws://127.0.0.1:{port}" in r.stdout, r.stdout
+    live, writers = parallel(
+        lambda: ws.run(
+            ".venv/bin/rig run --foxglove --mode lockstep --rate 1000",
+            *RUN_SHORT,
+            "--foxglove-port",
+            port,
+        ),
+        lambda: ws.run(".venv/bin/python benchmarks/mcap_writers.py", str(a_run / "run.mcap")),
+    )
+    assert f"live view for Foxglove: ws://127.0.0.1:{port}" in live.stdout, live.stdout
     (run_dir,) = ws.new_run_dirs(before)
-    assert assert_run(run_dir, r.stdout)["cycles"] == 500
-    r = ws.run(".venv/bin/python benchmarks/mcap_writers.py", str(a_run / "run.mcap"))
-    assert "foxglove" in r.stdout.lower() and "mcap" in r.stdout, r.stdout
+    assert assert_run(run_dir, live.stdout)["cycles"] == 500
+    assert "foxglove" in writers.stdout.lower() and "mcap" in writers.stdout, writers.stdout
 
 
 @pytest.mark.slow
@@ -440,41 +495,45 @@ def test_a_rig_already_running(ws, processes):
 def test_calibrate_then_run(ws):
     """Calibrations with fewer signals (the procedures are the same), then the runs that use
     the file; the procedure-parameter example passes its own tolerance check."""
-    cal = ws.path / "cal.toml"
-    ws.run(".venv/bin/rig calibrate --out cal.toml", "--signals", "q1", "--quiet")
-    assert "[q1]" in cal.read_text() or "q1" in cal.read_text()
-    ws.run(".venv/bin/rig calibrate --backend sim --signals q1,q2,F1", "--quiet")
+    _, _, params = parallel(
+        lambda: ws.run(
+            ".venv/bin/rig calibrate --out cal.toml", "--signals", "q1", "--out", "cal-q1.toml"
+        ),
+        lambda: ws.run(".venv/bin/rig calibrate --backend sim --signals q1,q2,F1", "--quiet"),
+        # the procedure-parameter example, on the gauge (the signal whose tolerance it is
+        # about: 5 x 100 + 20 presses give +-0.25 %, within 0.35 %; F1.repeats=20 was refused)
+        lambda: ws.run(
+            ".venv/bin/rig calibrate --set F1.repeats=100 --set tau1.contacts=80 --tacho-method "
+            "pot",
+            *("--backend", "sim", "--signals", "F1", "--out", "params.toml"),
+        ),
+    )
+    assert "q1" in (ws.path / "cal-q1.toml").read_text()
     assert (ws.path / "calibration.toml").is_file()
+    assert "521 points" in params.stdout and (ws.path / "params.toml").is_file(), params.stdout
     ws.run(
         ".venv/bin/rig calibrate --backend sim --virtual-config virtual_hw/rig_off_nominal.toml "
         "--out cal.toml",
-        "--signals",
-        "q1,q2",
-        "--quiet",
+        *("--signals", "q1,q2", "--quiet"),
     )
     assert (ws.path / "cal.toml.report.json").is_file()
-    m = run_ok(
-        ws,
-        ".venv/bin/rig run --backend sim --mode lockstep --rate 1000 --virtual-config "
-        "virtual_hw/rig_off_nominal.toml --calibration cal.toml",
-        *RUN_SHORT,
-        realtime=False,
+    m, _ = parallel(
+        lambda: run_ok(
+            ws,
+            ".venv/bin/rig run --backend sim --mode lockstep --rate 1000 --virtual-config "
+            "virtual_hw/rig_off_nominal.toml --calibration cal.toml",
+            *RUN_SHORT,
+            realtime=False,
+        ),
+        lambda: run_ok(
+            ws,
+            ".venv/bin/rig run --calibration cal.toml --set F_d=-2.5 --out runs/today",
+            *RUN_SHORT,
+            realtime=True,
+        ),
     )
     assert str(m.get("calibration_hash", "")).startswith("sha256:"), m
-    m = run_ok(
-        ws,
-        ".venv/bin/rig run --calibration cal.toml --set F_d=-2.5 --out runs/today",
-        *RUN_SHORT,
-        realtime=True,
-    )
     assert (ws.path / "runs/today/config.toml").read_text().count("F_d = -2.5") == 1
-    # the procedure-parameter example, on the gauge (the signal whose tolerance it is about:
-    # 5 x 100 + 20 presses give +-0.25 %, within 0.35 %; F1.repeats=20 was refused)
-    r = ws.run(
-        ".venv/bin/rig calibrate --set F1.repeats=100 --set tau1.contacts=80 --tacho-method pot",
-        *("--backend", "sim", "--signals", "F1", "--out", "params.toml"),
-    )
-    assert "521 points" in r.stdout and (ws.path / "params.toml").is_file(), r.stdout
 
 
 @pytest.fixture(scope="module")
@@ -505,23 +564,26 @@ def a_run(ws) -> Path:
 def test_report_recover_export_bench(ws, a_run):
     sub = {"runs/<run>": str(a_run)}
     (a_run / "metrics.json").unlink()
-    ws.run(".venv/bin/rig report runs/<run>", subs=sub)
-    assert json.loads((a_run / "metrics.json").read_text())["cycles"] == 250
-    assert (a_run / "fig5_5.png").is_file() and (a_run / "fig5_6.png").is_file()
     # recover: a killed run's log (cut mid-file, as a SIGKILL between flushes leaves it)
     killed = a_run.parent / "killed"
     killed.mkdir()
     data = (a_run / "run.mcap").read_bytes()
     (killed / "run.mcap").write_bytes(data[: len(data) * 2 // 3])
-    r = ws.run(".venv/bin/rig recover runs/<run>", subs={"runs/<run>": str(killed)})
-    assert "recovered" in r.stdout and (killed / "run.mcap.orig").is_file(), r.stdout
+    short = ("--rates", "250", "--transports", "sim", "--duration", "0.2", "--max-rate", "250")
+    _, recovered, _, bench = parallel(
+        lambda: ws.run(".venv/bin/rig report runs/<run>", subs=sub),
+        lambda: ws.run(".venv/bin/rig recover runs/<run>", subs={"runs/<run>": str(killed)}),
+        lambda: ws.run(".venv/bin/rig export runs/<run> --format csv", subs=sub),
+        lambda: ws.run(".venv/bin/rig bench", *short),
+    )
+    assert json.loads((a_run / "metrics.json").read_text())["cycles"] == 250
+    assert (a_run / "fig5_5.png").is_file() and (a_run / "fig5_6.png").is_file()
+    assert "recovered" in recovered.stdout, recovered.stdout
+    assert (killed / "run.mcap.orig").is_file()
     assert json.loads((killed / "metrics.json").read_text())["stop_reason"] == "killed"
-    ws.run(".venv/bin/rig export runs/<run> --format csv", subs=sub)
     rows = (a_run / "run.csv").read_text().splitlines()
     assert len(rows) == 1 + 250 and "measurement.F1" in rows[0]
-    short = ("--rates", "250", "--transports", "sim", "--duration", "0.2", "--max-rate", "250")
-    r = ws.run(".venv/bin/rig bench", *short)
-    assert "250" in r.stdout and "sim" in r.stdout, r.stdout
+    assert "250" in bench.stdout and "sim" in bench.stdout, bench.stdout
 
 
 @pytest.mark.slow
@@ -548,13 +610,15 @@ def test_virtual_hw_over_zenoh(ws, processes):
     ".venv/bin/python benchmarks/plant_speed.py",
 )
 def test_benchmarks(ws):
-    r = ws.run(
-        ".venv/bin/python benchmarks/roundtrip.py",
-        *("-n", "30", "--warmup", "5", "--transport", "udp_multicast", "--mode", "lockstep"),
+    roundtrip, plant = parallel(
+        lambda: ws.run(
+            ".venv/bin/python benchmarks/roundtrip.py",
+            *("-n", "30", "--warmup", "5", "--transport", "udp_multicast", "--mode", "lockstep"),
+        ),
+        lambda: ws.run(".venv/bin/python benchmarks/plant_speed.py", "--seconds", "0.05"),
     )
-    assert "p99" in r.stdout or "p50" in r.stdout, r.stdout
-    r = ws.run(".venv/bin/python benchmarks/plant_speed.py", "--seconds", "0.05")
-    assert "real-time" in r.stdout or "x" in r.stdout, r.stdout
+    assert "p99" in roundtrip.stdout or "p50" in roundtrip.stdout, roundtrip.stdout
+    assert "real-time" in plant.stdout or "x" in plant.stdout, plant.stdout
 
 
 @pytest.mark.slow
