@@ -86,6 +86,16 @@ def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
         return config
     # one of the CPUs, by process id: concurrent runs (test suites) spread over the CPUs
     cpus = list(t.cpus or vr.cpus or [available[os.getpid() % len(available)]])
+    if vr.share_cpu == "split":
+        rig_cpus = list(vr.cpus) or [c for c in available if c not in cpus]
+        if not rig_cpus:
+            return config
+        return config.model_copy(
+            update={
+                "timing": t.model_copy(update={"cpus": cpus}),
+                "virtual_rig": vr.model_copy(update={"cpus": rig_cpus}),
+            }
+        )
     return config.model_copy(
         update={
             "timing": t.model_copy(update={"cpus": cpus}),

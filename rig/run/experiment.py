@@ -212,14 +212,16 @@ class VirtualRigSection(BaseModel):
     cpus: list[int] = Field(
         default_factory=list, description="its CPU affinity (virtual-hw --cpus; empty: leave)"
     )
-    share_cpu: Literal["auto", "always", "never"] = Field(
+    share_cpu: Literal["auto", "always", "split", "never"] = Field(
         "auto",
         description="pin the loop and this rig to one CPU (picked by process id) in real "
         "time, the rig below the loop, and keep this process (logger, telemetry) off that "
         "CPU: a stall of the CPU (a vCPU frozen by the hypervisor) pauses the emulated "
         "hardware and the loop together instead of tripping the watchdog or missing samples, "
         "and the rig's and the loop's hand-offs stay on one CPU; auto: unless the carrier is "
-        "Zenoh (its delivery threads) or timing.cpus / virtual_rig.cpus is set",
+        "Zenoh (its delivery threads) or timing.cpus / virtual_rig.cpus is set; split: the "
+        "loop alone on one CPU, the rig and this process on the others (no cache or CPU "
+        "time shared with the emulated hardware); never: no affinity at all",
     )
 
     @field_validator("priority")

@@ -388,13 +388,16 @@ class RunSupervisor:
         config = plan_carrier(self.config)
         shared = plan_cpus(config)
         if shared is not config:
-            self.say(
-                f"[dim]loop and virtual rig share CPU {shared.timing.cpus} "
-                f"(virtual_rig.share_cpu = {config.virtual_rig.share_cpu})[/]"
+            t, vr = shared.timing, shared.virtual_rig
+            where = (
+                f"loop and virtual rig share CPU {t.cpus}"
+                if vr.cpus == t.cpus
+                else f"loop on CPU {t.cpus}, virtual rig on CPU {vr.cpus}"
             )
+            self.say(f"[dim]{where} (virtual_rig.share_cpu = {config.virtual_rig.share_cpu})[/]")
             config = shared
         t, vr = config.timing, config.virtual_rig
-        if self.loop_process and t.cpus and vr.cpus == t.cpus:
+        if self.loop_process and t.cpus and (vr.cpus == t.cpus or vr.share_cpu == "split"):
             with contextlib.suppress(AttributeError, OSError):
                 self._own_cpus = os.sched_getaffinity(0)
             rest = keep_off_cpus(t.cpus)

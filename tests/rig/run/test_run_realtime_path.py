@@ -85,6 +85,13 @@ def test_always_shares_the_given_cpu():
     assert cfg.timing.cpus == [0] and cfg.virtual_rig.cpus == [0]
 
 
+@pytest.mark.skipif(len(_cpus()) < 2, reason="needs two CPUs")
+def test_split_gives_the_loop_a_cpu_of_its_own():
+    cfg = plan_cpus(_config("virtual_rig.share_cpu=split"))
+    (loop_cpu,) = cfg.timing.cpus
+    assert cfg.virtual_rig.cpus == [c for c in _cpus() if c != loop_cpu]
+
+
 def test_no_real_time_options_for_a_lockstep_rig():
     cmd = virtual_hw_command(_config("run.mode=lockstep"))
     assert "--rt-priority" not in cmd and "--cpus" not in cmd
