@@ -294,7 +294,10 @@ def run_ok(ws: Workspace, cmd: str, *extra: str, realtime: bool, **kw) -> dict:
     return m
 
 
-RUN_SHORT = ("--duration", "0.5", "--no-telemetry", "--no-figures", "--quiet")
+#: a short run; the virtual rig may take long to answer on a loaded machine (its first start in
+#: a fresh checkout compiles its kernel), so the wait for its first sample is 60 s (default 20)
+RUN_SHORT = ("--duration", "0.5", "--no-telemetry", "--no-figures", "--quiet",
+             "--set", "backend.startup_timeout_s=60")  # fmt: skip
 
 
 def parallel(*tasks):
