@@ -82,9 +82,12 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
     """Load and open the configured backend, retrying a rig that is not up yet (a process just
     started, a rig still booting) until ``backend.startup_timeout_s``."""
 
-    deadline = time.monotonic() + config.backend.startup_timeout_s
+    start = time.monotonic()
+    deadline = start + config.backend.startup_timeout_s
+    attempts = 0
     while True:
         be = load_backend(config.backend.name, **backend_options(config))
+        attempts += 1
         try:
             be.open()
             return be
@@ -92,11 +95,18 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
             with contextlib.suppress(Exception):
                 be.close()
             raise  # another loop holds the rig: waiting would not help
-        except BackendError:
+        except BackendError as exc:
             with contextlib.suppress(Exception):
                 be.close()
-            if time.monotonic() >= deadline or (should_stop is not None and should_stop()):
+            if should_stop is not None and should_stop():
                 raise
+            if time.monotonic() >= deadline:
+                if attempts == 1:
+                    raise
+                raise BackendError(
+                    f"{exc}; {attempts} attempts over {time.monotonic() - start:.1f} s "
+                    f"(backend.startup_timeout_s = {config.backend.startup_timeout_s:g})"
+                ) from exc
             time.sleep(0.5)
 
 
