@@ -1,14 +1,14 @@
 """``rig export`` / ``rig report`` / ``rig recover`` read exactly the log they are given, and
 refuse a bad path by name, without a traceback (issue 13, "Exports and reports are exact").
 
-Two real runs (sim backend, lockstep) share one directory as in the issue: ``run.mcap`` (250
-cycles) and ``realtime_run.mcap`` beside it (75 cycles, another run's log copied in).
+Two real runs (sim backend, lockstep) share one directory as in the issue (the ``mix`` fixture,
+conftest.py): ``run.mcap`` (250 cycles) and ``realtime_run.mcap`` beside it (75 cycles, another
+run's log copied in). ``rig report``'s own cases: test_report_paths.py.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 
@@ -16,26 +16,6 @@ import pytest
 from typer.testing import CliRunner
 
 from rig.cli import app
-
-
-def _run(out, duration: float) -> None:
-    r = CliRunner().invoke(
-        app,
-        ["run", "--backend", "sim", "--mode", "lockstep", "--duration", str(duration),
-         "--no-telemetry", "--quiet", "--no-figures", "--out", str(out)],
-    )  # fmt: skip
-    assert r.exit_code == 0, r.output
-
-
-@pytest.fixture(scope="module")
-def mix(tmp_path_factory):
-    """``mix/`` holds a 1 s run (run.mcap, 250 cycles) and a 0.3 s run's log as
-    ``realtime_run.mcap`` (75 cycles)."""
-    base = tmp_path_factory.mktemp("mix")
-    _run(base / "mix", 1.0)
-    _run(base / "short", 0.3)
-    shutil.copy(base / "short" / "run.mcap", base / "mix" / "realtime_run.mcap")
-    return base / "mix"
 
 
 def _invoke(*args: str):
@@ -66,16 +46,6 @@ def test_export_into_an_existing_directory_uses_the_default_name(mix, tmp_path):
     r = _invoke("export", mix, "-f", "control-dat", "-o", tmp_path)
     assert r.exit_code == 0, r.output
     assert len((tmp_path / "control.dat").read_text().splitlines()) == 250
-
-
-def test_report_reads_the_named_file_and_leaves_the_runs_metrics_alone(mix):
-    before = (mix / "metrics.json").read_text()
-    r = _invoke("report", mix / "realtime_run.mcap", "--no-figures")
-    assert r.exit_code == 0, r.output
-    m = json.loads((mix / "realtime_run.report" / "metrics.json").read_text())
-    assert m["cycles"] == 75 and m["run_log"].endswith("realtime_run.mcap")
-    assert (mix / "metrics.json").read_text() == before  # run.mcap's metrics untouched
-    assert "read " in r.output and "realtime_run.mcap" in r.output
 
 
 def _mcap_of_another_program(path):
