@@ -112,3 +112,35 @@ def processes() -> Iterator[Processes]:
         yield procs
     finally:
         procs.stop_all()
+
+
+#: The test files whose rig runs are paced in real time (a SCHED_FIFO loop and virtual rig
+#: pinned to one CPU, :func:`rig.connection.virtual_rig.plan_cpus`), or that measure a stop
+#: within a time. Under pytest-xdist (``-n 2 --dist loadgroup``, pyproject.toml) they all run
+#: on one worker, one after another, so two real-time runs never share a CPU; the lockstep,
+#: in-process and pure tests run beside them on the other worker, below their priority.
+REALTIME_TEST_FILES = frozenset({
+    "tests/system/test_attacks.py",
+    "tests/system/test_fault_matrix.py",
+    "tests/rig/run/test_safety_process.py",
+    "tests/rig/run/test_recording_failure_process.py",
+    "tests/rig/run/test_run_realtime_path.py",
+    "tests/rig/run/test_foxglove_live.py",
+    "tests/rig/cli/test_run_cli.py",
+    "tests/rig/cli/test_recover_cli.py",
+    "tests/rig/tui/test_tui_app.py",
+    "tests/rig/tui/test_tui_operator.py",
+    "tests/drivers/test_drivers_host.py",
+    "tests/drivers/test_drivers_capture.py",
+    "tests/rig/results/test_integration_benchmark.py",
+    "tests/virtual_hw/test_virtual_hw_server.py",
+})  # fmt: skip
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Put the real-time test files in one xdist group (:data:`REALTIME_TEST_FILES`)."""
+    for item in items:
+        rel = os.path.relpath(str(item.path), _ROOT)
+        if rel in REALTIME_TEST_FILES:
+            item.add_marker(pytest.mark.xdist_group("realtime"))

@@ -263,7 +263,7 @@ def test_rig_fault(tmp_path, processes, fault):
     assert counts.get("zero_commands", 0) >= 1  # the loop's 0 V command reached the rig
     assert "outputs 0 V" in vlog.read_text()
     if fault in ("stuck q1 pot", "disconnect q2 pot", "amplifier"):
-        assert stop == "hw_fault", stop  # the rig flags it: the loop stops at once
+        assert stop == "hw_fault", (stop, m.get("stop_message"))  # the rig flags it at once
     ROWS.append({"fault": fault, "stop": stop, "zero": "loop's stop / end (ZERO received)",
                  "mcap": _mcap(out), "detected": m.get("stop_message", "")[:60]})  # fmt: skip
 
