@@ -134,6 +134,7 @@ REALTIME_TEST_FILES = frozenset({
     "tests/drivers/test_drivers_capture.py",
     "tests/rig/results/test_integration_benchmark.py",
     "tests/virtual_hw/test_virtual_hw_server.py",
+    "tests/test_readme_commands.py",
 })  # fmt: skip
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

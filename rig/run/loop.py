@@ -514,7 +514,7 @@ def run_loop(
     layout: RecordLayout | None = None,
     signal_waiter: SignalWaiter | None = None,
 ) -> StopRecord:
-    """Open the backend, apply the real-time settings, run the loop, always stop safely.
+    """Apply the real-time settings, open the backend, run the loop, always stop safely.
 
     Signals: ``signal_waiter`` (the loop process: a sigwait thread, see
     :class:`rig.run.safety.SignalWaiter`), else with ``install_signals`` Python handlers (in-process
@@ -529,6 +529,20 @@ def run_loop(
     be = backend
     report: dict[str, str] = {}
     try:
+        if apply_rt:
+            # before the backend opens: its timing probe claims the rig's lease, which then
+            # lives on the heartbeat thread's frames, and mlockall of a large process stalls
+            # every thread of it for as long as it takes (measured under load: past the rig's
+            # 0.5 s lease timeout, and a loop whose lease lapsed at start-up is refused)
+            t = config.timing
+            report = rt.apply(
+                sched_fifo=t.sched_fifo,
+                priority=t.priority,
+                cpus=t.cpus,
+                mlockall=t.mlockall,
+                gc_freeze=t.gc_freeze,
+            )
+            emit("info", "real-time settings: " + rt.summary(report), t=0.0, cycle=0, rt=report)
         try:
             signal_map, _cal_hash = load_signal_map(config)
             if be is None:
@@ -539,16 +553,6 @@ def run_loop(
         except BaseException as exc:
             kind, message, data = SafetySupervisor.classify(exc)
             return supervisor.safe_stop(be, kind, f"start-up failed: {message}", **data)
-        if apply_rt:
-            t = config.timing
-            report = rt.apply(
-                sched_fifo=t.sched_fifo,
-                priority=t.priority,
-                cpus=t.cpus,
-                mlockall=t.mlockall,
-                gc_freeze=t.gc_freeze,
-            )
-            emit("info", "real-time settings: " + rt.summary(report), t=0.0, cycle=0, rt=report)
         return loop.run()
     finally:
         if report:

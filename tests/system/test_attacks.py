@@ -111,7 +111,11 @@ def _attack_run(tmp_path, processes, *, transport, mode, sets=(), intruder=(), d
 
 
 def _check_outcome(metrics, counts, run, sent, rr) -> None:
-    assert sent["da"] > 0 and sent["maint"] > 0, sent
+    # the DA copier needs a DA of the loop's to copy: a run stopped on the threshold by the
+    # floods before the intruder (which joins a Zenoh rig once the loop has started) saw one
+    # leaves it nothing to send; the raised-threshold and authentication tests always see it
+    assert sent["maint"] > 0, sent
+    assert sent["da"] > 0 or metrics["stop_reason"] == "foreign", sent
     assert counts["refused"] > 0, counts
     assert counts["refusals"].get("not_holder", 0) > 0, counts
     assert_nothing_foreign_applied(counts, LOOP_OPS)
