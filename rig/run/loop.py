@@ -330,6 +330,11 @@ class ControlLoop:
         if not self.realtime:  # a lockstep read never outlasts dead_rig_s of silence
             timeout = min(timeout, max(1e-3, self.supervisor.silence_left_s()))
         s = self.backend.read_sample(timeout)
+        if s is not None and self._prev_hw is not None and float(s.hw_time_s) == self._prev_hw:
+            # the rig's clock did not move since the last sample (an emulated rig pauses its
+            # time over a stall of its own): nothing new of the plant, a missed sample (dt = 0
+            # would be a step of no time; a clock going back is still an error, _sample_time)
+            s = None
         self.ticks += 1
         sup = self.supervisor
         if s is None:

@@ -89,14 +89,20 @@ def test_local_study_matches_a_plain_rig_run(tmp_path):
     plain = tmp_path / "plain"
     rig_toml = tmp_path / "wall_1e4.toml"
     rig_toml.write_text("[wall]\nstiffness = 1e4\n")
-    r = subprocess.run(
-        [sys.executable, "-m", "rig.cli", "run", "--mode", "lockstep", "--rate", "1000",
-         "--duration", "2", "--seed", "1", "--out", str(plain), "--set", "telemetry.enabled=false",
-         "--virtual-config", str(rig_toml)],
-        capture_output=True, text=True, timeout=180,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    m = json.loads((plain / "metrics.json").read_text())
+    for attempt in range(2):
+        r = subprocess.run(
+            [sys.executable, "-m", "rig.cli", "run", "--mode", "lockstep", "--rate", "1000",
+             "--duration", "2", "--seed", "1", "--out", str(plain), "--overwrite",
+             "--set", "telemetry.enabled=false", "--virtual-config", str(rig_toml)],
+            capture_output=True, text=True, timeout=180,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        m = json.loads((plain / "metrics.json").read_text())
+        # a lockstep run over a process repeats its sample when a reply is lost; one whose
+        # rig did not answer within the lockstep timeout (a machine loaded past 1 s) says so
+        if not m["missed_samples"]:
+            break
+        assert attempt == 0, m
     impacts = m["force_overshoot_pct_per_impact"]
     assert row["force_overshoot_first_pct"] == impacts[0]
     assert row["force_overshoot_later_pct"] == (max(impacts[1:]) if len(impacts) > 1 else None)

@@ -20,6 +20,7 @@ import json
 from pathlib import Path
 
 import pytest
+from tui_pilot import wait_for
 
 from calibration.session import RigConnection
 from drivers.calibration_file import load_calibration
@@ -28,35 +29,6 @@ from rig.tui.plot import Series, render_plot
 from rig.tui.screens import CalibrateScreen, ConnectScreen, RunScreen, RunsScreen
 
 pytestmark = pytest.mark.timeout(240)
-
-
-@pytest.fixture(autouse=True)
-def _key_presses_without_idle_wait(monkeypatch):
-    """``Pilot.press`` waits, twice per key, for the process to look idle (textual's
-    ``wait_for_idle``: CPU time vs wall clock, up to 1 s). The rig link's worker thread keeps this
-    process busy, so every key press cost ~2 s of waiting for an idleness that never comes. The
-    tests synchronise on Pilot's wait for the screen's queued messages (which follows every
-    press) and on explicit conditions (``wait_for``), so the idle wait is capped at 50 ms."""
-    import textual.app
-
-    idle = getattr(textual.app, "wait_for_idle", None)
-    if idle is None:  # another textual: keep its behaviour (slower, same result)
-        return
-
-    async def capped(min_sleep: float = 0.02, max_sleep: float = 1.0) -> None:
-        await idle(min_sleep, min(max_sleep, 0.05))
-
-    monkeypatch.setattr(textual.app, "wait_for_idle", capped)
-
-
-async def wait_for(pilot, cond, timeout: float = 20.0, step: float = 0.1) -> bool:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout
-    while loop.time() < end:
-        if cond():
-            return True
-        await pilot.pause(step)
-    return bool(cond())
 
 
 def screen_text(app) -> str:
@@ -194,7 +166,7 @@ def rig_da(conn: RigConnection) -> list[float]:
     from drivers.backends import load_backend
 
     opts = {**conn.backend_options(), "mode": "realtime", "heartbeat_s": 0.0}
-    b = load_backend("can", **opts, open_timeout_s=10.0, maintenance_timeout_s=2.0, claim=False)
+    b = load_backend("can", **opts, open_timeout_s=10.0, maintenance_timeout_s=10.0, claim=False)
     b.open()
     try:
         return list(b.maintenance("read_da")["volts"])

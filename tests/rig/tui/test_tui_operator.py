@@ -29,6 +29,7 @@ from pathlib import Path
 import pytest
 from textual.widgets import Input, Label
 from textual.widgets._footer import FooterKey
+from tui_pilot import wait_for
 
 from calibration.session import RigConnection
 from rig.tui.app import RigTui
@@ -39,32 +40,6 @@ pytestmark = pytest.mark.timeout(180)
 
 SIZE = (80, 24)
 SCREENS = {"1": ConnectScreen, "2": CalibrateScreen, "3": RunScreen, "4": RunsScreen}
-
-
-@pytest.fixture(autouse=True)
-def _key_presses_without_idle_wait(monkeypatch):
-    """As in test_tui_app.py: Pilot's idle wait capped at 50 ms (the link's thread keeps this
-    process busy); the tests wait on explicit conditions instead."""
-    import textual.app
-
-    idle = getattr(textual.app, "wait_for_idle", None)
-    if idle is None:
-        return
-
-    async def capped(min_sleep: float = 0.02, max_sleep: float = 1.0) -> None:
-        await idle(min_sleep, min(max_sleep, 0.05))
-
-    monkeypatch.setattr(textual.app, "wait_for_idle", capped)
-
-
-async def wait_for(pilot, cond, timeout: float = 20.0, step: float = 0.05) -> bool:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout
-    while loop.time() < end:
-        if cond():
-            return True
-        await pilot.pause(step)
-    return bool(cond())
 
 
 def screen_lines(app) -> list[str]:
