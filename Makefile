@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test lint format setup clean bench
+.PHONY: run test test-system lint format setup clean bench
 
 setup: $(STAMP)
 
@@ -25,11 +25,18 @@ RUN_ARGS ?=
 run: $(STAMP)
 	$(VENV)/bin/rig run $(RUN_ARGS)
 
+# the tests without real-time runs on two workers, then the real-time ones alone (a busy second
+# CPU makes the hypervisor stall a 2-vCPU VM's real-time runs); tests/system: make test-system
 test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest
+	$(PY) -m pytest -n 2 -m "not realtime and not system"
+	$(PY) -m pytest -m "realtime and not system"
+
+# the attack suite and the fault matrix (issue: command authority): about 4 minutes here
+test-system: $(STAMP)
+	$(PY) -m pytest -m system -s
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

@@ -140,8 +140,14 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Put the real-time test files in one xdist group (:data:`REALTIME_TEST_FILES`)."""
+    """Mark the real-time test files ``realtime`` and put them in one xdist group
+    (:data:`REALTIME_TEST_FILES`); tests/system is also marked ``system``. ``make test`` runs the
+    others on two workers, then the real-time ones alone, one after another (a busy second vCPU
+    makes the hypervisor stall this VM's real-time runs); ``make test-system`` runs tests/system."""
     for item in items:
         rel = os.path.relpath(str(item.path), _ROOT)
         if rel in REALTIME_TEST_FILES:
+            item.add_marker(pytest.mark.realtime)
             item.add_marker(pytest.mark.xdist_group("realtime"))
+        if rel.startswith("tests/system/"):
+            item.add_marker(pytest.mark.system)

@@ -180,7 +180,7 @@ def test_sigkill_of_rig_run_log_reads_back(processes, tmp_path, in_process):
         time.sleep(0.1)
     log = read_run(out)
     # a complete log: rig run closed it, i.e. the run had stopped before the kill (say why)
-    assert not log.complete and len(log) > 0, (len(log), log.stop_event())
+    assert not log.complete and len(log) > 0, (len(log), log.stop_event)
     lost = kill_wall - log.last_cycle_logged_ns * 1e-9
     assert lost <= 1.0, f"{lost:.3f} s of log lost"
     assert log.config_toml and "rate_hz = 250.0" in log.config_toml
