@@ -149,6 +149,8 @@ class RigServer:
         self._carrier_errors_in_row = 0
         #: the last sample pair sent (counter, AD_SAMPLE data, SAMPLE_META data), for a repeat
         self._last_reply: tuple[int, bytes, bytes] | None = None
+        #: (session, counter) of the RESYNC request last served, until a request follows it
+        self._last_resync: tuple[int, int] | None = None
         self.lease = lease if lease is not None else Lease(rig.config.lease.timeout_s)
         self._logged_refused = 0
         self._last_refused_log = 0.0
@@ -369,6 +371,7 @@ class RigServer:
         self.rig.zero_outputs()
         self._last_request = None
         self._answered = None
+        self._last_resync = None
         self.counts["leases_ended"] += 1
         log.log(level, "lease of session %04x %s: outputs 0 V", old, why)
 
@@ -401,6 +404,19 @@ class RigServer:
             self.rig.zero_outputs()  # a new lease starts from 0 V
             log.info("lease granted to session %04x", lease.holder)
         if req.flags & _RESYNC:
+            cached = self._last_reply
+            if (
+                self.mode == "lockstep"
+                and cached is not None
+                and self._last_resync == (req.session, req.counter)
+                and cached[0] == req.counter
+            ):
+                # the loop asks again for its first sample (it did not get it in time): the
+                # same sample again, the plant is not advanced twice
+                self.counts["retransmitted"] += 1
+                self._reply(bytearray(cached[1]), bytearray(cached[2]))
+                return
+            self._last_resync = (req.session, req.counter)
             if self._last_request is not None:
                 log.info("loop resynchronised (counter %d)", req.counter)
             else:
@@ -423,6 +439,8 @@ class RigServer:
                 self._error("request_jump", f"SAMPLE_REQUEST counter jumped by {d}")
         else:
             log.info("first sample request from a loop (no resync flag)")
+        if not req.flags & _RESYNC:
+            self._last_resync = None
         self._last_request = req.counter
         rig = self.rig
         if self.mode == "lockstep":

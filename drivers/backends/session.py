@@ -117,7 +117,6 @@ class LoopSession:
         self._meta: SampleMeta | None = None
         self._hw_last: int | None = None
         self._hw_wraps = 0
-        self._sent_request = False
         self._sent_command = False
         self._ad_data: bytes | None = None
         self._meta_data: bytes | None = None
@@ -137,12 +136,18 @@ class LoopSession:
             raise ValueError(f"step_s = {step_s!r} must be <= {STEP_US_MAX * 1e-6:.3f} s")
         if self.pending is not None and (self._ad is not None or self._meta is not None):
             self.counts["incomplete"] += 1
-        self.seq += 1
+        if self.last_done is None:
+            # until the rig has answered, the RESYNC request again, the same frame (request
+            # number 0): a rig that is slow to answer it serves it once (lockstep: the plant
+            # advances once) and a lease is claimed however many were lost
+            self.seq = 0
+            flags = int(RequestFlag.RESYNC)
+        else:
+            self.seq += 1
+            flags = 0
         counter = self.seq & 0xF
         self.pending = counter
         self._ad = self._meta = None
-        flags = 0 if self._sent_request else int(RequestFlag.RESYNC)
-        self._sent_request = True
         return SampleRequest(counter, step_us, flags, self.session)
 
     def heartbeat(self, state: int = HeartbeatState.RUNNING) -> Heartbeat:

@@ -151,8 +151,8 @@ def test_loop_signal_waiter_requests_a_stop_then_raises_in_the_main_thread(proce
                 print("request", kind, what, flush=True)
 
         w.attach(Sup())
-        print("ready", flush=True)
-        try:
+        try:  # "ready" inside: the second signal may come as soon as it is printed
+            print("ready", flush=True)
             for _ in range(600):  # the loop's short waits (bus.recv(timeout))
                 time.sleep(0.05)
         except SafetyStop as exc:

@@ -146,8 +146,10 @@ def test_a_replayed_resync_is_refused(rig):
     me = LoopSession(session=0x1111, auth=auth)
     resync = me.encode(me.request(0.0))
     server.handle(resync)
-    server.handle(resync)  # the probe again (its reply was lost): served
-    assert len(drain(bus)) == 4
+    server.handle(resync)  # the probe again (its reply was lost): the same sample again
+    replies = drain(bus)
+    assert len(replies) == 4 and replies[:2] == replies[2:]
+    assert me.feed(replies[0]) is None and me.feed(replies[1]) is not None
     cycle(server, me, bus)
     refused = server.lease.refused
     server.handle(resync)  # a replay once the loop ran on

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 import threading
 import time
 
 import can
+import numpy as np
 import pytest
 
 from drivers import protocol as p
@@ -56,6 +58,26 @@ def send(server: RigServer, frame) -> None:
 
 def da(counter: int, volts=(-1.0, 0.5), flags: int = 0) -> p.DaCommand:
     return p.DaCommand(counter, (volts_to_code(volts[0]), volts_to_code(volts[1])), flags)
+
+
+def test_lockstep_resync_asked_again_is_served_once(setup):
+    """A loop that did not get its first sample in time sends the same RESYNC request again
+    (drivers.backends.session): the rig answers the same sample and advances the plant once."""
+    server, loop = setup
+    first = p.SampleRequest(0, 1000, p.RequestFlag.RESYNC)
+    send(server, first)
+    reply = frames(loop)
+    send(server, first)
+    assert frames(loop) == reply
+    assert server.rig.time_s == pytest.approx(1e-3) and server.counts["retransmitted"] == 1
+    send(server, da(0))
+    send(server, p.SampleRequest(1, 1000))
+    (_, meta) = frames(loop)
+    assert meta.hw_time_us == 2000
+    # once the loop has run on, its RESYNC again is a replay: refused, no sample, no advance
+    send(server, first)
+    assert frames(loop) == [] and server.lease.refusals == {"resync_replayed": 1}
+    assert server.rig.time_s == pytest.approx(2e-3)
 
 
 def test_lockstep_request_reply_and_counters(setup):
@@ -252,3 +274,48 @@ def test_garbage_on_the_carrier_never_stalls_the_rig(monkeypatch):
     server.serve_forever()
     assert server.errors["carrier"] == 500
     assert sleeps == []
+
+
+def _lockstep_run(first_request_delay_s: float) -> list:
+    """20 lockstep cycles of CanBackend against a served rig (seed 1); the rig busy for
+    ``first_request_delay_s`` when the loop's first request (the timing probe) comes."""
+    from drivers.backends.can_backend import CanBackend
+
+    channel = f"vhw-exact-{next(_ids)}"
+    rig_bus = can.Bus(interface="virtual", channel=channel)
+    server = RigServer(VirtualRig(seed=1), rig_bus, mode="lockstep")
+    handle, delayed = server.handle, []
+
+    def busy_at_first(msg: can.Message) -> None:
+        if not delayed and msg.arbitration_id == p.SAMPLE_REQUEST_ID:
+            delayed.append(msg)
+            time.sleep(first_request_delay_s)  # meanwhile the loop asks again
+        handle(msg)
+
+    server.handle = busy_at_first
+    t = threading.Thread(target=server.serve_forever)
+    t.start()
+    try:
+        backend = CanBackend(interface="virtual", channel=channel, timing="lockstep", heartbeat_s=0)
+        with backend:
+            out = []
+            for k in range(20):
+                backend.request_sample(0.001)
+                s = backend.read_sample(2.0)
+                out.append((s.hw_time_s, s.codes.tolist()))
+                backend.write_da(np.array([0.5 * math.sin(k), -0.2]))
+            stats = backend.stats()
+    finally:
+        server.stop()
+        t.join(5.0)
+        rig_bus.shutdown()
+    return out, stats, dict(server.counts)
+
+
+def test_lockstep_is_exact_when_the_rig_is_slow_to_answer_the_first_request():
+    """A rig that answers the loop's first request late gets it again (the probe is re-sent):
+    it serves it once, so the run is the run of a prompt rig, sample for sample."""
+    prompt, _, _ = _lockstep_run(0.0)
+    slow, _, counts = _lockstep_run(0.4)
+    assert counts.get("retransmitted", 0) >= 1  # the probe it was sent again
+    assert slow == prompt
