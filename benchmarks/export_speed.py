@@ -6,9 +6,9 @@ The old code is kept here, and only here, for the comparison: the writer stacked
 into one float array and wrote each row with ``",".join(repr(float(x)) ...)``; the reader
 (``read_run``'s columns) ran ``json.loads`` on each ``/rig/cycle`` message and flattened it in
 Python. The new ones are :func:`rig.results.export.write_csv` (``pyarrow.csv.write_csv`` of
-the typed Arrow table) and :func:`rig.run.runlog.cycle_columns` (one pass of
+the typed Arrow table) and :func:`rig.run.runlog_reader.cycle_columns` (one pass of
 ``pyarrow.json.read_json``). Both readers get the same messages (the MCAP records are read
-once, :func:`rig.run.runlog.iter_records`, timed apart) and must return the same columns bit
+once, :func:`rig.run.runlog_reader.iter_records`, timed apart) and must return the same columns bit
 for bit; both writers write the same columns. Each step is timed best of ``--repeat`` (after
 one warm-up call). The files must hold the same values: every column of the new file, read
 back as float64, equals the log bit for bit, and the old file's values equal the new file's.
@@ -78,7 +78,8 @@ def cycle_messages(path: Path) -> tuple[list[bytes], list[str]]:
 
     from mcap.records import Channel, Message
 
-    from rig.run.runlog import CONFIG_TOPIC, CYCLE_TOPIC, iter_records
+    from rig.run.runlog import CONFIG_TOPIC, CYCLE_TOPIC
+    from rig.run.runlog_reader import iter_records
 
     records, _ = iter_records(path)
     topics: dict[int, str] = {}
@@ -147,7 +148,7 @@ def main() -> None:
 
     from rig.results.export import write_csv, write_parquet
     from rig.results.runfile import run_log_path
-    from rig.run.runlog import cycle_columns, iter_records
+    from rig.run.runlog_reader import cycle_columns, iter_records
 
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)

@@ -23,7 +23,7 @@ from pathlib import Path
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from rig.run.runlog import LogFile
+from rig.run.logfile import LogFile
 
 CHUNK = 256 * 1024
 FLUSH_EVERY = 2000  # messages between flushes (~0.5 s of a 1 kHz run's messages)

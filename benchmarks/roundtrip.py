@@ -34,7 +34,7 @@ import numpy as np
 from drivers.host.ports import free_tcp_endpoint
 from drivers.host.processes import stop_process
 
-#: zenoh tx queue of both ends (virtual-hw uses the same, virtual_hw.cli.ZENOH_TX_JSON5)
+#: zenoh tx queue of both ends (virtual-hw uses the same, virtual_hw.process.ZENOH_TX_JSON5)
 ZENOH_TX = (
     "{transport: {link: {tx: {queue: {size: {real_time: 8}, "
     "congestion_control: {drop: {wait_before_drop: 20000}}}}}}}"

@@ -32,98 +32,24 @@ included).
 from __future__ import annotations
 
 import logging
-import os
-import sys
-from dataclasses import dataclass, fields
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import typer
 
-from drivers.host.cli import DEFAULT_SEED, typer_app, version_text
-from drivers.host.signals import SignalThread
+from drivers.host.cli import DEFAULT_SEED, typer_app, version_option
+from virtual_hw.options import LogLevel, Mode, Options, Transport
+from virtual_hw.process import serve
 
-__all__ = ["Options", "app", "main", "open_bus", "parse_args", "serve", "zenoh_security"]
+__all__ = ["app", "main", "parse_args"]
 
 log = logging.getLogger("virtual_hw")
 
 PROG = "virtual-hw"
-Transport = Literal["can", "zenoh"]
-Mode = Literal["realtime", "lockstep"]
-LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
-
-
-@dataclass(frozen=True)
-class Options:
-    """The ``virtual-hw`` options, parsed (field names are the options' without ``--``)."""
-
-    transport: Transport = "can"
-    can_interface: str = "udp_multicast"
-    can_channel: str | None = None
-    can_port: int | None = None
-    can_bitrate: int | None = None
-    can_config: str | None = None
-    can_context: str | None = None
-    can_option: tuple[str, ...] = ()
-    endpoint: str = "tcp/127.0.0.1:7447"
-    zenoh_connect: tuple[str, ...] = ()
-    zenoh_config: str | None = None
-    zenoh_tls_ca: str | None = None
-    zenoh_tls_cert: str | None = None
-    zenoh_tls_key: str | None = None
-    zenoh_mtls: bool | None = None
-    zenoh_auth_dictionary: str | None = None
-    zenoh_allow_loop: str | None = None
-    zenoh_allow_cn: tuple[str, ...] = ()
-    zenoh_allow_user: tuple[str, ...] = ()
-    mode: Mode = "realtime"
-    seed: int = DEFAULT_SEED
-    virtual_config: str | None = None
-    watchdog_ms: float | None = None
-    rig_id: str | None = None
-    auth_key: str | None = None
-    lease_timeout_s: float | None = None
-    rt_priority: int = 0
-    cpus: tuple[int, ...] | None = None
-    log_level: LogLevel = "INFO"
-
-    @classmethod
-    def from_params(cls, params: dict[str, Any]) -> Options:
-        """From the command's parameters (repeatable options as tuples, paths as text)."""
-        kw: dict[str, Any] = {}
-        for f in fields(cls):
-            v = params.get(f.name)
-            if f.name in ("can_option", "zenoh_connect", "zenoh_allow_cn", "zenoh_allow_user"):
-                v = tuple(v or ())
-            elif f.name == "cpus":
-                v = None if v is None else tuple(v)
-            elif v is not None and f.name in _PATHS:
-                v = str(v)
-            if v is None and f.name in _DEFAULTED:
-                continue
-            kw[f.name] = v
-        return cls(**kw)
-
-
-#: fields that are file names (given as text to the bus and the config loader)
-_PATHS = frozenset(
-    {"can_config", "zenoh_config", "zenoh_tls_ca", "zenoh_tls_cert", "zenoh_tls_key",
-     "zenoh_auth_dictionary", "virtual_config", "auth_key"}
-)  # fmt: skip
-#: fields with a non-None default: absent from the parameters means the default
-_DEFAULTED = frozenset(
-    {"transport", "can_interface", "endpoint", "mode", "seed", "rt_priority", "log_level"}
-)
-
-
+#: ``virtual-hw --version``
+Version = version_option(PROG)
 # --------------------------------------------------------------------------------------------
 # the command line
 # --------------------------------------------------------------------------------------------
-
-
-def _version(value: bool) -> None:
-    if value:
-        typer.echo(version_text(PROG))
-        raise typer.Exit(0)
 
 
 def _renamed(new: str, why: str):
@@ -409,16 +335,7 @@ def virtual_hw(
             ),
         ),
     ] = None,
-    version: Annotated[
-        bool,
-        typer.Option(
-            "--version",
-            is_eager=True,
-            expose_value=False,
-            callback=_version,
-            help="Show the version and exit.",
-        ),
-    ] = False,
+    version: Version = False,
 ) -> None:
     """The emulated rig of Lanzon (1997) Chapter 5 (2-link arm, motors, perspex wall with strain
     gauges, potentiometers, tachos, DT2801 card, watchdog) as a separate process speaking the rig
@@ -449,202 +366,3 @@ def main(argv: list[str] | None = None) -> int:
         code = stop.code
         return code if isinstance(code, int) else (0 if code is None else 1)
     return 0
-
-
-# --------------------------------------------------------------------------------------------
-# serving
-# --------------------------------------------------------------------------------------------
-
-
-def _exit_now(sig: Any) -> None:
-    """A second stop signal: exit at once (the emulated card's outputs are at 0 V by then, or
-    moments later, from the first)."""
-    log.warning("second %s: exiting now", sig.name)
-    logging.shutdown()
-    os._exit(0)
-
-
-def realtime_setup(priority: int, cpus: list[int] | None = None) -> str:
-    """The serving process's real-time settings (:mod:`drivers.host.realtime`), applied once the
-    imports are done and the bus is up; a one-line report, never raises.
-
-    With ``priority`` > 0: memory locked, then SCHED_FIFO at ``priority`` for every thread (a
-    carrier's receive threads deliver the frames the rig answers). Always: the start-up objects
-    frozen out of the collector's reach, so a collection while serving is short (the collector
-    itself stays on)."""
-    from drivers.host import realtime
-
-    report = realtime.apply(
-        sched_fifo=priority > 0,
-        priority=priority,
-        cpus=cpus,
-        mlockall=priority > 0,
-        gc_freeze=True,
-        gc_disable=False,
-        all_threads=True,
-    )
-    return realtime.summary(report)
-
-
-def _parse_option(text: str) -> tuple[str, Any]:
-    if "=" not in text:
-        raise ValueError(f"--can-option {text!r} must be KEY=VALUE")
-    key, _, raw = text.partition("=")
-    value: Any = raw
-    for conv in (int, float):
-        try:
-            value = conv(raw)
-            break
-        except ValueError:
-            continue
-    if raw.lower() in ("true", "false"):
-        value = raw.lower() == "true"
-    return key.strip(), value
-
-
-#: Zenoh tx queue settings of the rig's session: zenoh drops a CongestionControl.DROP message
-#: (ZenohBus publishes that way) when its tx queue is not drained within wait_before_drop (default
-#: 1 ms, 2 batches): on a loaded 2-core machine that lost ~1 sample reply in 200. A CAN bus delays
-#: frames rather than dropping them; 20 ms and 8 batches give the same here.
-ZENOH_TX_JSON5 = (
-    "{transport: {link: {tx: {queue: {size: {real_time: 8}, "
-    "congestion_control: {drop: {wait_before_drop: 20000}}}}}}}"
-)
-#: the same as zenoh config key paths (``ZenohBus(settings=...)``), applied over --zenoh-config
-ZENOH_TX_SETTINGS: dict[str, Any] = {
-    "transport/link/tx/queue/size/real_time": 8,
-    "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 20000,
-}
-
-
-def zenoh_security(args: Options) -> dict[str, Any]:
-    """``ZenohBus`` keywords from the ``--zenoh-*`` security flags (only those given)."""
-    names = {
-        "zenoh_config": args.zenoh_config,
-        "tls_root_ca": args.zenoh_tls_ca,
-        "tls_cert": args.zenoh_tls_cert,
-        "tls_key": args.zenoh_tls_key,
-        "tls_mtls": args.zenoh_mtls,
-        "auth_dictionary": args.zenoh_auth_dictionary,
-        "acl_node": args.zenoh_allow_loop,
-        "acl_cert_common_names": list(args.zenoh_allow_cn) or None,
-        "acl_usernames": list(args.zenoh_allow_user) or None,
-    }
-    return {k: v for k, v in names.items() if v is not None}
-
-
-def open_bus(args: Options, rig_id: str) -> Any:
-    """The python-can bus the rig serves on (``interface="zenoh"`` for the Zenoh transport, with
-    the ``--zenoh-*`` TLS, login and access-control settings; ``ValueError`` when they cannot
-    work)."""
-    import can
-
-    if args.transport == "zenoh":
-        kwargs: dict[str, Any] = {
-            "interface": "zenoh",
-            "channel": rig_id,
-            "listen": args.endpoint,
-            "node": f"{rig_id}-rig",
-            "close_timeout": 0.8,
-            "settings": ZENOH_TX_SETTINGS,
-            **zenoh_security(args),
-        }
-        if args.zenoh_connect:
-            kwargs["connect"] = list(args.zenoh_connect)
-        return can.Bus(**kwargs)
-    given: dict[str, Any] = {"interface": args.can_interface}
-    if args.can_channel is not None:
-        given["channel"] = args.can_channel
-    if args.can_bitrate is not None:
-        given["bitrate"] = args.can_bitrate
-    if args.can_port is not None:
-        given["port"] = args.can_port
-    for opt in args.can_option:
-        k, v = _parse_option(opt)
-        given[k] = v
-    cfg = can.util.load_config(path=args.can_config, config=given, context=args.can_context)
-    # like `can`: imported when serving
-    from drivers.backends.can_backend import group_only, host_only
-
-    bus = can.Bus(ignore_config=True, **host_only(cfg))
-    if cfg.get("interface") == "udp_multicast":
-        group_only(bus)  # unicast datagrams to the port are not frames of the bus
-    return bus
-
-
-def serve(args: Options) -> int:
-    """Serve the virtual rig on its bus until SIGTERM/SIGINT; returns the exit status (0 a clean
-    stop; 2 a refused configuration, key file or a bus that cannot be opened)."""
-    # before any thread exists (the bus starts its own): see drivers.host.signals
-    signals = SignalThread(on_repeat=_exit_now, name="virtual-hw-signals").start()
-    logging.basicConfig(
-        level=getattr(logging, args.log_level),
-        stream=sys.stderr,
-        format="%(asctime)s virtual-hw %(levelname)s %(message)s",
-    )
-    from virtual_hw.config import load_rig_config
-    from virtual_hw.errors import VirtualRigConfigError
-
-    overrides: dict[str, Any] = {}
-    if args.watchdog_ms is not None:
-        overrides["watchdog.timeout_ms"] = args.watchdog_ms
-    if args.rig_id is not None:
-        overrides["rig_id"] = args.rig_id
-    if args.lease_timeout_s is not None:
-        overrides["lease.timeout_s"] = args.lease_timeout_s
-    try:
-        config = load_rig_config(args.virtual_config, overrides)
-    except VirtualRigConfigError as err:
-        log.error("configuration refused: %s", err)
-        return 2
-    log.info("configuration: %s", args.virtual_config or "the defaults (rig_default.toml)")
-
-    from drivers.errors import AuthKeyError
-    from drivers.secoc import FrameAuthenticator, load_key
-    from virtual_hw.lease import Lease
-    from virtual_hw.rig import VirtualRig
-    from virtual_hw.server import RigServer
-
-    try:
-        auth = FrameAuthenticator(load_key(args.auth_key)) if args.auth_key else None
-    except AuthKeyError as err:
-        log.error("%s", err)
-        return 2
-    rig = VirtualRig(config, seed=args.seed)
-    try:
-        bus = open_bus(args, config.rig_id)
-    except Exception as exc:  # any bus error: say it and exit 2
-        log.error("cannot open the %s bus: %s", args.transport, exc)
-        return 2
-    if args.transport == "zenoh":
-        where = f"zenoh {args.endpoint} (key rig/{config.rig_id}/can/*)"
-    else:
-        where = f"{args.can_interface} channel {args.can_channel} port {args.can_port}"
-    lease = Lease(config.lease.timeout_s, auth)
-    server = RigServer(rig, bus, mode=args.mode, where=where, lease=lease)
-    log.info(
-        "command authority: lease timeout %.2f s, message authentication %s",
-        lease.timeout_s,
-        "on (key file)" if auth else "off",
-    )
-    cpus = list(args.cpus) if args.cpus else None
-    log.info("real-time settings: %s", realtime_setup(args.rt_priority, cpus))
-
-    def stop(sig: Any) -> None:
-        log.info("signal %s received", sig.name)
-        server.stop()
-
-    signals.set_target(stop)  # also for a signal that came before the server existed
-    try:
-        server.serve_forever()
-    finally:
-        try:
-            bus.shutdown()
-        except Exception:
-            log.exception("bus shutdown failed")
-    log.info("stopped cleanly")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -20,7 +20,7 @@ from __future__ import annotations
 import sys
 import time
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, Annotated, Any
 
 import typer
 from typer.core import TyperCommand
@@ -37,6 +37,7 @@ __all__ = [
     "is_terminal",
     "stderr_console",
     "typer_app",
+    "version_option",
     "version_text",
 ]
 
@@ -70,6 +71,28 @@ def version_text(prog: str) -> str:
     except metadata.PackageNotFoundError:  # run from a source tree that is not installed
         v = "unknown (not installed)"
     return f"{prog} {v} ({DISTRIBUTION})"
+
+
+def version_option(prog: str) -> Any:
+    """The ``--version`` option of command ``prog`` (eager: prints :func:`version_text` and
+    exits 0 before any other option is looked at); use as ``version: version_option(...) = False``
+    in the app callback's parameters."""
+
+    def show(value: bool) -> None:
+        if value:
+            typer.echo(version_text(prog))
+            raise typer.Exit(0)
+
+    return Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            is_eager=True,
+            expose_value=False,
+            callback=show,
+            help="Show the version and exit.",
+        ),
+    ]
 
 
 def context_settings(**extra: Any) -> dict[str, Any]:

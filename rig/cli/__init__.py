@@ -11,11 +11,8 @@ no wrapping when the output is not a terminal, progress bars with an ETA on stde
 from __future__ import annotations
 
 import importlib
-from typing import Annotated
 
-import typer
-
-from drivers.host.cli import typer_app, version_text
+from drivers.host.cli import typer_app, version_option
 
 COMMAND_MODULES: list[str] = [
     "rig.cli.simulate",
@@ -35,25 +32,12 @@ app = typer_app(
 )
 
 
-def _version(value: bool) -> None:
-    if value:
-        typer.echo(version_text("rig"))
-        raise typer.Exit(0)
+#: ``rig --version``
+Version = version_option("rig")
 
 
 @app.callback()
-def _root(
-    version: Annotated[
-        bool,
-        typer.Option(
-            "--version",
-            is_eager=True,
-            expose_value=False,
-            callback=_version,
-            help="Show the version and exit.",
-        ),
-    ] = False,
-) -> None:
+def _root(version: Version = False) -> None:
     """Compliant-motion HIL rig (the help text is the application's ``help``)."""
 
 

@@ -39,7 +39,7 @@ from rig.errors import RunDirectoryError
 
 def _loop_started(out_dir: Path) -> bool:
     """Whether the run in ``out_dir`` got as far as its loop's "start" event (its log says so)."""
-    from rig.run.runlog import read_run
+    from rig.run.runlog_reader import read_run
 
     try:
         return any(e.get("kind") == "start" for e in read_run(out_dir / "run.mcap").events)
@@ -49,11 +49,11 @@ def _loop_started(out_dir: Path) -> bool:
 
 def _discard_failed_start(console: Any, out_dir: Path, before: dict[str, int]) -> None:
     """A run that failed to start leaves no run directory: what it wrote is removed
-    (:func:`rig.run.supervise.discard_failed_start`), after the virtual rig's last words (its
+    (:func:`rig.run.run_dir.discard_failed_start`), after the virtual rig's last words (its
     log goes too) are shown."""
     from rich.markup import escape
 
-    from rig.run.supervise import discard_failed_start
+    from rig.run.run_dir import discard_failed_start
 
     log = out_dir / "virtual_hw.log"
     with contextlib.suppress(OSError):
@@ -98,25 +98,12 @@ def run(
     rate: Annotated[
         float | None, typer.Option("--rate", metavar="HZ", help="Loop rate [Hz] (default 250).")
     ] = None,
-    mode: Annotated[
-        str | None,
-        typer.Option(
-            "--mode",
-            metavar="[realtime|lockstep]",
-            help="Timing: realtime (deadlines) or lockstep (the rig advances one period per "
-            "cycle); default realtime.",
-        ),
-    ] = None,
+    mode: reach.ModeOpt = None,
     duration: Annotated[
         float | None, typer.Option("--duration", metavar="S", help="Run length [s] (default 25).")
     ] = None,
     seed: reach.SeedOpt = None,
-    calibration: Annotated[
-        Path | None,
-        typer.Option(
-            "--calibration", metavar="FILE", help="Calibration TOML (its hash is logged)."
-        ),
-    ] = None,
+    calibration: reach.CalibrationOpt = None,
     virtual_config: reach.VirtualConfigOpt = None,
     out: Annotated[
         Path | None,
@@ -180,7 +167,8 @@ def run(
     from rig.results.metrics import summary_lines
     from rig.results.report import run_and_report
     from rig.run.experiment import resolve_config
-    from rig.run.supervise import check_startable, claim_out_dir, default_out_dir, dir_listing
+    from rig.run.run_dir import claim_out_dir, default_out_dir, dir_listing
+    from rig.run.supervise import check_startable
 
     console = stderr_console()
     try:

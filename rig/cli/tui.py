@@ -18,20 +18,10 @@ def tui_cmd(
     can_channel: reach.CanChannelOpt = None,
     can_port: reach.CanPortOpt = None,
     endpoint: reach.EndpointOpt = None,
-    mode: Annotated[
-        str,
-        typer.Option(
-            "--mode",
-            metavar="[realtime|lockstep]",
-            help="Timing of a virtual rig started here.",
-        ),
-    ] = "realtime",
+    mode: reach.ModeOpt = "realtime",
     seed: reach.SeedOpt = 1,
     virtual_config: reach.VirtualConfigOpt = None,
-    calibration: Annotated[
-        Path | None,
-        typer.Option("--calibration", metavar="FILE", help="Calibration file to start from."),
-    ] = None,
+    calibration: reach.CalibrationOpt = None,
     cal_out: Annotated[
         Path, typer.Option("--cal-out", metavar="FILE", help="Where Calibrate > Save writes.")
     ] = Path("calibration.toml"),

@@ -82,3 +82,17 @@ VirtualConfigOpt = Annotated[
         "--virtual-config; virtual_hw/rig_default.toml lists every key).",
     ),
 ]
+ModeOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--mode",
+        metavar="[realtime|lockstep]",
+        help="Timing: realtime (deadlines) or lockstep (the rig advances one period per cycle).",
+    ),
+]
+CalibrationOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--calibration", metavar="FILE", help="Calibration TOML to start from (its hash is logged)."
+    ),
+]

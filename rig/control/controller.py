@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,6 +86,24 @@ AXIS_STATE_NAMES = (
     "omega_bar",
 )
 N_AXIS_STATES = len(AXIS_STATE_NAMES)
+#: per-axis entries of :meth:`AdaptiveSlidingModeController.internals` (name -> AxisState
+#: field; the name takes the axis number 1..n; k_phi_p{i} = phi_p/theta_hat is derived)
+_AXIS_INTERNALS = {
+    "alpha": "alpha",
+    "alpha_dot": "alpha_dot",
+    "alpha_ddot": "alpha_ddot",
+    "s": "s",
+    "minus_kp": "minus_kp",
+    "Phi_s": "Phi_s",
+    "phi_p": "phi_p",
+    "k_phi_p": "phi_p",
+    "omega_bar": "omega_bar",
+    "gate_L": "L_prev",
+    "gate_lpf": "gate_lpf",
+    "gate_adapt": "gate_adapt",
+    "gate_kp": "gate_kp",
+    "u": "u",
+}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -247,6 +265,32 @@ class AdaptiveSlidingModeController:
             out[f"gate_kp{i}"] = float(ax.gate_kp)
             out[f"u{i}"] = ax.u
         return out
+
+    def internals_reader(self, names: Sequence[str]) -> Callable[[], list[float]]:
+        """A function giving the :meth:`internals` called ``names``, in that order, as a list:
+        the same values without building the dict (the loop's record of every cycle)."""
+        getters = [self._internal_getter(n) for n in names]
+        return lambda: [g() for g in getters]
+
+    def _internal_getter(self, name: str) -> Callable[[], float]:
+        whole = {
+            "t": lambda: self._state.t,
+            "theta_hat": lambda: self._state.theta_hat,
+            "k_hat": lambda: 1.0 / self._state.theta_hat,
+            "theta_hat_dot": lambda: self._state.theta_hat_dot,
+        }
+        if name in whole:
+            return whole[name]
+        base = name.rstrip("0123456789")
+        if base == name or base not in _AXIS_INTERNALS:
+            raise KeyError(f"no controller internal {name!r}")
+        i = int(name[len(base) :]) - 1
+        if not 0 <= i < len(self._state.axes):
+            raise KeyError(f"no controller internal {name!r} (axes 1..{len(self._state.axes)})")
+        if base == "k_phi_p":
+            return lambda: self._state.axes[i].phi_p / self._state.theta_hat
+        attr = _AXIS_INTERNALS[base]
+        return lambda: float(getattr(self._state.axes[i], attr))
 
     # -- gate logic (shared by both uses) -------------------------------------------------
     def _gates(self, ax: AxisState, i: int, t: float, F: float, L: int) -> None:

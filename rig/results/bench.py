@@ -239,7 +239,7 @@ def _bench_point(
         if live_view:
             done.set()
             client.join(10)
-    from rig.run.runlog import read_run
+    from rig.run.runlog_reader import read_run
 
     cols = read_run(out_dir / name).columns
     import numpy as np

@@ -38,7 +38,7 @@ import numpy as np
 from rig.errors import RunLogError
 from rig.results.runfile import RUN_LOG, output_file, read_run_log
 from rig.run.record import describe_field
-from rig.run.runlog import RunData
+from rig.run.runlog_reader import RunData
 
 #: Appendix D.1 main loop, ``writeln(DataFile, ...)`` argument order.
 CONTROL_DAT_COLUMNS: tuple[tuple[str, str], ...] = (

@@ -6,7 +6,8 @@
 * ``controller.png``: k_hat = 1/theta_hat [N/m], the gates, alpha and s per axis;
 * ``timing.png``: wake-up lateness, compute time and sample age per cycle [us].
 
-Input: the flat columns of :func:`rig.run.runlog.read_run`. Missing columns leave a panel empty.
+Input: the flat columns of :func:`rig.run.runlog_reader.read_run`. Missing columns leave a panel
+empty.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Run metrics (docs/design.md §7 keys) from the per-cycle columns of a run log.
 
-Inputs are the flat columns of :func:`rig.run.runlog.read_run` (or of the in-memory record table):
+Inputs are the flat columns of :func:`rig.run.runlog_reader.read_run` (or of the in-memory record
+table):
 ``t``, ``valid``, ``reference.x_r{i}[_dot]``, ``state.x{i}``, ``measurement.F1``,
 ``controller.k_hat`` / ``controller.theta_hat``, ``timing.*``. SI units; timing in us.
 

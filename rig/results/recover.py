@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rig.run.runlog import CYCLE_TOPIC, EVENT_TOPIC, PROFILE, RESERVE_SUFFIX
+from rig.run.logfile import RESERVE_SUFFIX
+from rig.run.runlog import CYCLE_TOPIC, EVENT_TOPIC, PROFILE
 
 
 @dataclass

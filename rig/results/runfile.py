@@ -15,7 +15,8 @@ import os
 from pathlib import Path
 
 from rig.errors import RunLogError
-from rig.run.runlog import CONFIG_TOPIC, CYCLE_TOPIC, RunData, read_run
+from rig.run.runlog import CONFIG_TOPIC, CYCLE_TOPIC
+from rig.run.runlog_reader import RunData, read_run
 
 #: the 8 bytes every MCAP file begins with (MCAP spec, "Magic")
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -56,9 +57,9 @@ def run_log_path(path: Path | str) -> Path:
 
 
 def read_run_log(path: Path | str) -> tuple[Path, RunData]:
-    """:func:`run_log_path` and the run it holds (:func:`rig.run.runlog.read_run`, which reads
-    a killed run's log up to its last flush). An MCAP file with neither a ``/rig/config`` nor a
-    ``/rig/cycle`` channel, or one that cannot be read past its header, is not a rig run:
+    """:func:`run_log_path` and the run it holds (:func:`rig.run.runlog_reader.read_run`, which
+    reads a killed run's log up to its last flush). An MCAP file with neither a ``/rig/config``
+    nor a ``/rig/cycle`` channel, or one that cannot be read past its header, is not a rig run:
     :class:`rig.errors.RunLogError`."""
     log = run_log_path(path)
     try:

@@ -144,7 +144,7 @@ def run_features(
 ) -> dict[str, float | None]:
     """The table's features measured on a run (see the module docstring for each definition).
 
-    ``cols``: the flat columns of :func:`rig.run.runlog.read_run`; ``metrics``: its metrics
+    ``cols``: the flat columns of :func:`rig.run.runlog_reader.read_run`; ``metrics``: its metrics
     (:func:`rig.results.metrics.compute_metrics`). Units as the table's (N, m, rad, m/s^2, N m).
     """
     t_all = np.asarray(cols["t"], dtype=float)
@@ -341,9 +341,9 @@ def thesis_figures(
 def run_values(run: Path | str) -> tuple[dict[str, float | None], dict[str, Any], Any]:
     """Read a run (its directory or run.mcap): its features (:func:`run_features`), its metrics
     (:func:`rig.results.metrics.compute_metrics`, with the run's own F_d and mu) and the
-    :class:`rig.run.runlog.RunData` read."""
+    :class:`rig.run.runlog_reader.RunData` read."""
     from rig.results.metrics import compute_metrics
-    from rig.run.runlog import read_run
+    from rig.run.runlog_reader import read_run
 
     data = read_run(Path(run))
     cfg: dict[str, Any] = tomllib.loads(data.config_toml) if data.config_toml else {}

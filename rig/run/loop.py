@@ -61,35 +61,15 @@ from drivers.signals import SignalMap
 from rig.config import validate
 from rig.connection.backends import load_signal_map, open_backend
 from rig.control.controller import AdaptiveSlidingModeController
-from rig.control.model import ArmParameters, ComplianceFrame, NominalArm
+from rig.control.model import NominalArm, pose_for_task_point
 from rig.run.experiment import LOCKSTEP_SAMPLE_TIMEOUT_S, ExperimentConfig
+from rig.run.jsonable import finite_json, json_default
 from rig.run.pacing import DeadlineClock
 from rig.run.record import RecordLayout, controller_internal_names, record_groups, record_layout
 from rig.run.ring import RecordRing
-from rig.run.runlog import _clean, _json_default
 from rig.run.safety import SafetyStop, SafetySupervisor, SignalWaiter, StopRecord
 
 Emit = Callable[..., None]
-
-
-def pose_for_task_point(x: np.ndarray, arm: Any = None, frame: Any = None) -> np.ndarray:
-    """Joint angles (q1, q2) [rad] that put the tool at x (compliance frame) [m], elbow q2 > 0.
-
-    Inverse of Appendix D ``JointToTask``: xo = cRo^T (x - CO), then the planar 2R solution
-    cos q2 = (|xo|^2 - l1^2 - l2^2) / (2 l1 l2), q1 = atan2(xo2, xo1) - atan2(l2 sin q2,
-    l1 + l2 cos q2). Raises ValueError if x is out of reach.
-    """
-    arm = arm or ArmParameters()
-    frame = frame or ComplianceFrame()
-    R = np.asarray(frame.rotation)
-    xo = R.T @ (np.asarray(x, dtype=float) - np.asarray(frame.co))
-    d2 = float(xo @ xo)
-    c2 = (d2 - arm.l1**2 - arm.l2**2) / (2 * arm.l1 * arm.l2)
-    if not -1.0 <= c2 <= 1.0:
-        raise ValueError(f"task point x = {x!r} m is out of the arm's reach")
-    q2 = math.acos(c2)
-    q1 = math.atan2(xo[1], xo[0]) - math.atan2(arm.l2 * math.sin(q2), arm.l1 + arm.l2 * c2)
-    return np.array([q1, q2])
 
 
 class _Injector:
@@ -152,7 +132,11 @@ class ControlLoop:
         self.inject = _Injector(config)
         self._rec = np.full(self.layout.width, np.nan)
         idx = self.layout.index
-        self._i_ctrl = [(idx[f"controller.{n}"], n) for n in controller_internal_names(config)]
+        names = controller_internal_names(config)
+        ix = [idx[f"controller.{n}"] for n in names]
+        contiguous = ix == list(range(ix[0], ix[0] + len(ix)))
+        self._i_ctrl = slice(ix[0], ix[0] + len(ix)) if contiguous else np.array(ix)
+        self._read_internals = self.controller.internals_reader(names)
         self._group = record_groups(self.layout)
         self._first = True
         # counters
@@ -441,9 +425,7 @@ class ControlLoop:
         rec[g["ad_volts"]] = s.volts  # AD
         rec[g["measurement"]] = meas  # AD
         rec[g["state"]] = x  # STATE
-        internals = self.controller.internals()
-        for i, name in self._i_ctrl:
-            rec[i] = internals[name]
+        rec[self._i_ctrl] = self._read_internals()  # CONTROLLER
         rec[g["command"]] = (*u, *tau, *da.tolist())  # COMMAND
         st = s.status
         rec[g["hw"]] = (s.seq, float(s.hw_time_s), dt, st.flags, st.rx_errors, st.refused)
@@ -496,11 +478,6 @@ class ControlLoop:
             self.overruns,
             self.log_dropped,
         )
-
-
-# --------------------------------------------------------------------------------------------
-# backend construction
-# --------------------------------------------------------------------------------------------
 
 
 # --------------------------------------------------------------------------------------------
@@ -578,8 +555,8 @@ class _StdoutEmit:
 
     def __call__(self, kind: str, message: str, t: float | None = None, cycle=None, **data):
         line = json.dumps(
-            _clean({"kind": kind, "message": message, "t": t, "cycle": cycle, "data": data}),
-            default=_json_default,
+            finite_json({"kind": kind, "message": message, "t": t, "cycle": cycle, "data": data}),
+            default=json_default,
         )
         with contextlib.suppress(OSError):
             os.write(self.fd, (line + "\n").encode())

@@ -61,7 +61,6 @@ from rig.connection.virtual_rig import (
     start_virtual_rig,
     virtual_hw_command,
 )
-from rig.errors import RunDirectoryError
 from rig.run.experiment import ExperimentConfig
 from rig.run.foxglove_schemas import StandardTopics
 from rig.run.live_view import LiveView
@@ -69,83 +68,8 @@ from rig.run.loop import run_loop
 from rig.run.record import RecordLayout, record_layout
 from rig.run.ring import RecordRing
 from rig.run.runlog import LogPump, RunLogWriter
+from rig.run.status_line import StatusLine, row_view
 from rig.run.telemetry import TelemetryPublisher
-
-
-class _Status:
-    """The live status line (rich, from this process; never from the loop)."""
-
-    def __init__(self, console: Any, duration_s: float, enabled: bool) -> None:
-        self.console = console
-        self.duration_s = duration_s
-        self.enabled = enabled
-        self.live = None
-        self._last = 0.0
-        self._last_print = 0.0
-        self._rate: list[tuple[float, float]] = []
-
-    def __enter__(self) -> _Status:
-        if self.enabled and self.console is not None and self.console.is_terminal:
-            from rich.live import Live
-
-            self.live = Live("", console=self.console, refresh_per_second=4, transient=False)
-            self.live.__enter__()
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        if self.live is not None:
-            self.live.__exit__(None, None, None)
-
-    def update(self, row: dict[str, float | None]) -> None:
-        if not self.enabled or self.console is None:
-            return
-        now = time.monotonic()
-        if now - self._last < 0.25:
-            return
-        self._last = now
-        cyc = row.get("cycle") or 0.0
-        self._rate.append((now, cyc))
-        while len(self._rate) > 2 and now - self._rate[0][0] > 2.0:
-            self._rate.pop(0)
-        rate = None
-        if len(self._rate) >= 2 and self._rate[-1][0] > self._rate[0][0]:
-            (w0, c0), (w1, c1) = self._rate[0], self._rate[-1]
-            rate = (c1 - c0) / (w1 - w0)
-
-        def f(v: Any, fmt: str) -> str:
-            return "-" if v is None else format(v, fmt)
-
-        text = (
-            f"t {f(row.get('t'), '6.2f')}/{self.duration_s:g} s | "
-            f"{f(rate, '7.1f')} cycles/s | misses {int(row.get('missed') or 0)} | "
-            f"deadline misses {int(row.get('skipped') or 0)} | F1 {f(row.get('F1'), '6.2f')} N | "
-            f"k_hat {f(row.get('k_hat'), '.3g')} N/m"
-        )
-        if self.live is not None:
-            self.live.update(text)
-        elif now - self._last_print >= 5.0:
-            self._last_print = now
-            self.console.print(text, highlight=False)
-
-
-def _row_view(layout: Any, row: Any) -> dict[str, float | None]:
-    ix = layout.index
-
-    def g(name: str) -> float | None:
-        i = ix.get(name)
-        if i is None:
-            return None
-        v = float(row[i])
-        return v if v == v else None
-
-    return {
-        "t": g("t"),
-        "cycle": g("cycle"),
-        "F1": g("measurement.F1"),
-        "k_hat": g("controller.k_hat"),
-        "missed": g("timing.missed"),
-        "skipped": g("timing.skipped"),
-    }
 
 
 def _file_sha256(path: str | None) -> str | None:
@@ -156,36 +80,6 @@ def _file_sha256(path: str | None) -> str | None:
         return "sha256:" + hashlib.sha256(Path(path).read_bytes()).hexdigest()
     except OSError:
         return None
-
-
-def default_out_dir(base: Path = Path("runs")) -> Path:
-    """A new, empty run directory ``base/<YYYYmmdd-HHMMSS>[-N]``, created here (atomically:
-    two runs started in the same second get different directories)."""
-    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    base.mkdir(parents=True, exist_ok=True)
-    for n in range(1000):
-        path = base / (stamp if n == 0 else f"{stamp}-{n}")
-        try:
-            path.mkdir()
-        except FileExistsError:
-            continue
-        return path
-    raise RunDirectoryError(f"no free run directory name under {base} for {stamp}")
-
-
-def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
-    """``out_dir`` made ready for a run: created if missing; an existing directory that is not
-    empty is refused (:class:`rig.errors.RunDirectoryError`) unless ``overwrite``."""
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise RunDirectoryError(f"--out {out_dir} exists and is not a directory")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
-        raise RunDirectoryError(
-            f"--out {out_dir} already holds a run (or other files); nothing is overwritten: "
-            "choose another directory, or give --overwrite"
-        )
-    out_dir.mkdir(parents=True, exist_ok=True)
-    return out_dir
 
 
 def check_startable(config: ExperimentConfig) -> None:
@@ -208,40 +102,6 @@ def check_startable(config: ExperimentConfig) -> None:
         load_signal_map(config)
     except (CalibrationError, OSError, ValueError) as exc:
         raise ConfigError(f"backend.calibration: {exc}") from None
-
-
-def dir_listing(out_dir: Path) -> dict[str, int]:
-    """The entries of ``out_dir`` with their modification times [ns] ({} if it does not exist):
-    what was there before a run, for :func:`discard_failed_start`."""
-    try:
-        return {p.name: p.lstat().st_mtime_ns for p in Path(out_dir).iterdir()}
-    except OSError:
-        return {}
-
-
-def discard_failed_start(out_dir: Path, before: dict[str, int]) -> list[str]:
-    """Remove what a run that failed to start (its loop never ran a cycle) wrote into
-    ``out_dir``: every entry that is not in ``before`` (:func:`dir_listing` taken before the
-    run) or was modified since; then the directory itself if nothing else is left in it. What
-    was there before is kept. Returns the names removed (the directory last, as ``"."``)."""
-    import shutil
-
-    out_dir = Path(out_dir)
-    removed: list[str] = []
-    for name, mtime in sorted(dir_listing(out_dir).items()):
-        if before.get(name) == mtime:
-            continue
-        p = out_dir / name
-        with contextlib.suppress(OSError):
-            if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p)
-            else:
-                p.unlink()
-            removed.append(name)
-    with contextlib.suppress(OSError):
-        out_dir.rmdir()  # only if empty
-        removed.append(".")
-    return removed
 
 
 @dataclass
@@ -463,7 +323,7 @@ class RunSupervisor:
             )
             if not self.telemetry.start():
                 self.telemetry = None
-        self.status = _Status(self.console, config.run.duration_s, self.status_enabled)
+        self.status = StatusLine(self.console, config.run.duration_s, self.status_enabled)
         self.pump = LogPump(self.ring, self.writer, on_rows=self._on_rows)
 
     def _on_rows(self, batch: np.ndarray) -> None:
@@ -592,7 +452,7 @@ class RunSupervisor:
                 n = self.pump.pump_once()
                 eof = self._drain_events() or eof
                 if "row" in self.latest:
-                    self.status.update(_row_view(self.layout, self.latest["row"]))
+                    self.status.update(row_view(self.layout, self.latest["row"]))
                 self._watch_rig()
                 if n == 0:
                     time.sleep(0.01)
@@ -638,7 +498,7 @@ class RunSupervisor:
             while not done.is_set():
                 self._drain_events()
                 if "row" in self.latest:
-                    self.status.update(_row_view(self.layout, self.latest["row"]))
+                    self.status.update(row_view(self.layout, self.latest["row"]))
                 time.sleep(0.05)
 
         with self.status:

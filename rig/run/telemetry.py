@@ -13,7 +13,7 @@ Key: ``rig/telemetry/<rig_id>`` (subscribe to ``rig/telemetry/**``). Payload: UT
      "cycle": int, "rig_id": str}
 
 The session uses an explicit endpoint (default: listen on ``tcp/127.0.0.1:7447``, loopback),
-multicast scouting off (``drivers.zenoh_bus.make_config``). If the endpoint cannot be opened
+multicast scouting off (``drivers.zenoh_config.make_config``). If the endpoint cannot be opened
 (port in use, ...) telemetry is switched off with a warning; the run goes on.
 """
 
@@ -43,7 +43,7 @@ def _open_session(endpoint: str, mode: str, timeout_s: float = 5.0) -> Any:
     """Open a zenoh session in a helper thread (a bad endpoint must not hang the caller)."""
     import zenoh
 
-    from drivers.zenoh_bus import make_config
+    from drivers.zenoh_config import make_config
 
     if mode == "listen":
         cfg = make_config(listen=[endpoint])

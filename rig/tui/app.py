@@ -35,7 +35,7 @@ from textual.binding import Binding
 from calibration.procedures import CalibrationReport, Context, SignalResult
 from calibration.session import RigConnection
 from drivers.host.ports import free_tcp_endpoint
-from rig.run.supervise import default_out_dir
+from rig.run.run_dir import default_out_dir
 from rig.tui.link import LiveSnapshot, RigWorker, VirtualRigHandle
 from rig.tui.runs import RunController, RunHistory, TelemetryListener
 from rig.tui.screens import CalibrateScreen, ConnectScreen, RunScreen, RunsScreen

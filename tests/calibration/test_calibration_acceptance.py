@@ -147,7 +147,7 @@ def _true_force_error(run_dir: Path, gauge: tuple[float, float]) -> tuple[float,
     """Mean contact-force error of a run against a perfectly calibrated gauge, and the mean
     force after the first impact that gauge reads."""
     from rig.results.metrics import compute_metrics
-    from rig.run.runlog import read_run
+    from rig.run.runlog_reader import read_run
 
     data = read_run(run_dir)
     cols = dict(data.columns)

@@ -20,7 +20,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.backends.can_backend import CanBackend
-from drivers.zenoh_bus import ZenohBus, make_config, pack_frame, unpack_frame
+from drivers.zenoh_bus import ZenohBus, pack_frame, unpack_frame
+from drivers.zenoh_config import make_config
 
 
 def free_port() -> int:

@@ -35,7 +35,8 @@ import can
 import pytest
 
 from drivers.host.ports import free_tcp_port
-from drivers.zenoh_bus import ZenohBus, access_control_for, make_config
+from drivers.zenoh_bus import ZenohBus
+from drivers.zenoh_config import access_control_for, make_config
 
 #: generous waits [s]: a loaded 2-core machine can deschedule a process for seconds; every wait
 #: ends as soon as its event happens
@@ -267,7 +268,8 @@ def rig_id() -> str:
 
 def cli_rig(rig_id: str, endpoint: str, *flags: str) -> ZenohBus:
     """The rig's bus exactly as ``virtual-hw --transport zenoh ...`` opens it."""
-    from virtual_hw.cli import open_bus, parse_args
+    from virtual_hw.cli import parse_args
+    from virtual_hw.process import open_bus
 
     args = parse_args(["--transport", "zenoh", "--endpoint", endpoint, "--rig-id", rig_id, *flags])
     bus = open_bus(args, rig_id)
@@ -699,7 +701,8 @@ def test_zenoh_config_file_is_the_base(tmp_path, pki):
         f" connect_certificate: '{rig['tls_cert']}', connect_private_key: '{rig['tls_key']}',"
         " enable_mtls: true}}, auth: {usrpwd: {user: 'rig', password: 'pw'}}},\n}\n"
     )
-    from virtual_hw.cli import ZENOH_TX_SETTINGS, parse_args, zenoh_security
+    from virtual_hw.cli import parse_args
+    from virtual_hw.process import ZENOH_TX_SETTINGS, zenoh_security
 
     args = parse_args(
         [

@@ -24,7 +24,7 @@ from drivers import protocol as p
 from drivers.backends.can_backend import free_udp_multicast_config
 from drivers.card import volts_to_code
 from drivers.host.ports import free_tcp_endpoint
-from rig.run.runlog import read_run
+from rig.run.runlog_reader import read_run
 
 INTRUDER = str(Path(__file__).resolve().parents[1] / "intruder.py")
 ALL_MODES = "copy-da,maint,unicast,garbage"

@@ -78,7 +78,7 @@ def _stop_reason(out: Path) -> str:
     m = read_json(out / "metrics.json") if (out / "metrics.json").exists() else {}
     if m.get("stop_reason"):
         return m["stop_reason"]
-    from rig.run.runlog import read_run
+    from rig.run.runlog_reader import read_run
 
     ev = read_run(out).stop_event()
     assert ev is not None, "no stop reason recorded"

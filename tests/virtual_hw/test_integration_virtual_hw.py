@@ -117,8 +117,9 @@ class Carrier:
         return can.Bus(**kw)
 
 
-#: the loop side's zenoh tx queue (as virtual-hw sets its own, virtual_hw.cli.ZENOH_TX_JSON5): with
-#: zenoh's defaults (drop after 1 ms, 2 batches) a loaded 2-core machine loses ~1 frame in 200
+#: the loop side's zenoh tx queue (as virtual-hw sets its own, virtual_hw.process.ZENOH_TX_JSON5):
+#: with zenoh's defaults (drop after 1 ms, 2 batches) a loaded 2-core machine loses ~1 frame in
+#: 200
 ZENOH_TX_JSON5 = (
     "{transport: {link: {tx: {queue: {size: {real_time: 8}, "
     "congestion_control: {drop: {wait_before_drop: 20000}}}}}}}"

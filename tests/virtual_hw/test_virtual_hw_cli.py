@@ -13,7 +13,9 @@ from pathlib import Path
 import pytest
 
 from drivers.host.cli import DEFAULT_SEED, version_text
-from virtual_hw.cli import Options, _parse_option, parse_args
+from virtual_hw.cli import parse_args
+from virtual_hw.options import Options
+from virtual_hw.process import _parse_option
 
 BIN = Path(sys.executable).parent
 VHW = str(BIN / "virtual-hw")

@@ -133,7 +133,7 @@ def test_export_formats(finished_run, tmp_path):
 
 
 def test_run_log_has_the_config_calibration_hash_and_events(finished_run):
-    from rig.run.runlog import read_run
+    from rig.run.runlog_reader import read_run
 
     log = read_run(finished_run)
     assert log.complete
@@ -163,7 +163,7 @@ def test_nothing_recorded_is_overwritten(tmp_path):
     from typer.testing import CliRunner
 
     from rig.cli import app
-    from rig.run.supervise import claim_out_dir, default_out_dir
+    from rig.run.run_dir import claim_out_dir, default_out_dir
 
     out = tmp_path / "old-run"
     out.mkdir()

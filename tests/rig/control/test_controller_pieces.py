@@ -309,3 +309,22 @@ def test_internals_are_flat_and_named():
     ):  # fmt: skip
         assert key in d and isinstance(d[key], float)
     assert d["k_hat"] == pytest.approx(1e3)
+
+
+def test_internals_reader_gives_the_internals_without_the_dict():
+    """The loop's per-cycle record reads the internals through internals_reader: the same
+    values, in the order asked, across reset (a new state object) and contact."""
+    c = AdaptiveSlidingModeController(ControllerParams())
+    names = [k for k in c.internals() if k != "t"][::-1]
+    read = c.internals_reader(names)
+    c.reset(0.0, [0, 0], [0, 0], np.zeros((2, 3)))
+    for k in range(300):
+        F = (-2.0 if k > 100 else 0.0, 0.0)
+        c.step(k * 4e-3, 4e-3, [0.001 * k, 0], [0.1, 0], F, np.zeros((2, 3)))
+        d = c.internals()
+        assert read() == [d[n] for n in names]
+    assert c.internals()["gate_L1"] == 1.0
+    with pytest.raises(KeyError, match="alpha3"):
+        c.internals_reader(["alpha3"])
+    with pytest.raises(KeyError, match="nope1"):
+        c.internals_reader(["nope1"])

@@ -150,7 +150,7 @@ def test_the_csv_export_holds_the_logged_values_bit_for_bit(mix, tmp_path):
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    from rig.run.runlog import read_run
+    from rig.run.runlog_reader import read_run
 
     ref = _reference_columns(mix / "run.mcap")
     cols = read_run(mix).columns

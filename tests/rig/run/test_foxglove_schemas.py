@@ -1,5 +1,5 @@
 """run.mcap opens and plots in Foxglove: a real run's channels pass Foxglove's JSON-schema rules
-(rig.run.foxglove_schemas.parse_json_schema, a port of parseJsonSchema.ts), every rig.Cycle field
+(rig.results.foxglove_rules.parse_json_schema, a port of parseJsonSchema.ts), every rig.Cycle field
 is plottable with its unit, integers are integers, events are foxglove.Log, and the standard
 topics (joint states, contact force, frames, the path) carry the run's own values."""
 
@@ -15,6 +15,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from rig.results.foxglove_rules import (
+    UnsupportedSchemaError,
+    check_run_log,
+    parse_json_schema,
+    plottable_paths,
+)
 from rig.results.report import run_and_report
 from rig.run.experiment import load_experiment, resolve_config
 from rig.run.foxglove_schemas import (
@@ -22,13 +28,10 @@ from rig.run.foxglove_schemas import (
     JOINT_STATES_TOPIC,
     SCENE_TOPIC,
     TF_TOPIC,
-    UnsupportedSchemaError,
-    check_run_log,
-    parse_json_schema,
-    plottable_paths,
 )
 from rig.run.record import record_layout
-from rig.run.runlog import CYCLE_TOPIC, EVENT_TOPIC, read_run
+from rig.run.runlog import CYCLE_TOPIC, EVENT_TOPIC
+from rig.run.runlog_reader import read_run
 
 LAYOUT_FILE = Path(__file__).parents[3] / "docs" / "foxglove_layout.json"
 

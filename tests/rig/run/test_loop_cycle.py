@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from loop_fakes import RigFake
 
-from rig.control.model import NominalArm
+from rig.control.model import NominalArm, pose_for_task_point
 from rig.run.experiment import load_experiment
-from rig.run.loop import pose_for_task_point, run_loop
+from rig.run.loop import run_loop
 from rig.run.pacing import DeadlineClock
 from rig.run.record import columns_from_rows, record_layout
 from rig.run.ring import RecordRing

@@ -31,7 +31,7 @@ import pytest
 from drivers.host.processes import stop_process
 from rig.results.report import run_and_report
 from rig.run.experiment import resolve_config
-from rig.run.runlog import read_run
+from rig.run.runlog_reader import read_run
 from virtual_hw.config import VirtualRigConfig
 
 pytestmark = pytest.mark.slow

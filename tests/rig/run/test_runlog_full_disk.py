@@ -18,14 +18,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from rig.run.logfile import RESERVE_SUFFIX
 from rig.run.record import RecordLayout
-from rig.run.runlog import (
-    CYCLE_TOPIC,
-    EVENT_TOPIC,
-    RESERVE_SUFFIX,
-    RunLogWriter,
-    read_run,
-)
+from rig.run.runlog import CYCLE_TOPIC, EVENT_TOPIC, RunLogWriter
+from rig.run.runlog_reader import read_run
 
 LAYOUT = RecordLayout(("cycle", "t", "measurement.F1", "state.x1", "timing.lateness_us"))
 

@@ -14,14 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.run.runlog import (
-    CYCLE_TOPIC,
-    LogPump,
-    RecordLayout,
-    RecordRing,
-    RunLogWriter,
-    read_run,
-)
+from rig.run.runlog import CYCLE_TOPIC, LogPump, RecordLayout, RecordRing, RunLogWriter
+from rig.run.runlog_reader import read_run
 
 LAYOUT = RecordLayout(("cycle", "t", "measurement.F1", "state.x1", "timing.lateness_us"))
 

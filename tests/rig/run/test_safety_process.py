@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from loop_fakes import RigRun, VirtualHw, kill_pid, read_json
 
-from rig.run.runlog import read_run
+from rig.run.runlog_reader import read_run
 
 pytestmark = pytest.mark.slow
 

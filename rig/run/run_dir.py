@@ -1,0 +1,77 @@
+"""The run directory (``runs/<timestamp>[-N]`` or ``--out DIR``): made new for each run, never
+written into when it already holds one, and cleaned of what a run that failed to start wrote
+(docs/design.md §7: nothing recorded is lost, nothing half-made is left)."""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+from pathlib import Path
+
+from rig.errors import RunDirectoryError
+
+__all__ = ["claim_out_dir", "default_out_dir", "dir_listing", "discard_failed_start"]
+
+
+def default_out_dir(base: Path = Path("runs")) -> Path:
+    """A new, empty run directory ``base/<YYYYmmdd-HHMMSS>[-N]``, created here (atomically:
+    two runs started in the same second get different directories)."""
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base.mkdir(parents=True, exist_ok=True)
+    for n in range(1000):
+        path = base / (stamp if n == 0 else f"{stamp}-{n}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+    raise RunDirectoryError(f"no free run directory name under {base} for {stamp}")
+
+
+def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
+    """``out_dir`` made ready for a run: created if missing; an existing directory that is not
+    empty is refused (:class:`rig.errors.RunDirectoryError`) unless ``overwrite``."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunDirectoryError(f"--out {out_dir} exists and is not a directory")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
+        raise RunDirectoryError(
+            f"--out {out_dir} already holds a run (or other files); nothing is overwritten: "
+            "choose another directory, or give --overwrite"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return out_dir
+
+
+def dir_listing(out_dir: Path) -> dict[str, int]:
+    """The entries of ``out_dir`` with their modification times [ns] ({} if it does not exist):
+    what was there before a run, for :func:`discard_failed_start`."""
+    try:
+        return {p.name: p.lstat().st_mtime_ns for p in Path(out_dir).iterdir()}
+    except OSError:
+        return {}
+
+
+def discard_failed_start(out_dir: Path, before: dict[str, int]) -> list[str]:
+    """Remove what a run that failed to start (its loop never ran a cycle) wrote into
+    ``out_dir``: every entry that is not in ``before`` (:func:`dir_listing` taken before the
+    run) or was modified since; then the directory itself if nothing else is left in it. What
+    was there before is kept. Returns the names removed (the directory last, as ``"."``)."""
+    import shutil
+
+    out_dir = Path(out_dir)
+    removed: list[str] = []
+    for name, mtime in sorted(dir_listing(out_dir).items()):
+        if before.get(name) == mtime:
+            continue
+        p = out_dir / name
+        with contextlib.suppress(OSError):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            removed.append(name)
+    with contextlib.suppress(OSError):
+        out_dir.rmdir()  # only if empty
+        removed.append(".")
+    return removed
