@@ -123,6 +123,8 @@ class ControlLoop:
             getattr(backend, "timing", "realtime") != "lockstep"
             or config.timing.pacing == "realtime"
         )
+        #: the rig advances one period per request (lockstep), whatever the loop's pacing
+        self._lockstep_rig = getattr(backend, "timing", "realtime") == "lockstep"
         self.timeout_s = config.sample_timeout_s()
         if not self.realtime and config.backend.sample_timeout_s is None:
             self.timeout_s = LOCKSTEP_SAMPLE_TIMEOUT_S
@@ -178,20 +180,35 @@ class ControlLoop:
 
     # ---- start-up ----------------------------------------------------------------------------
     def wait_first_sample(self, timeout_s: float) -> Any:
-        """Poll the rig until a sample arrives (the rig may still be starting)."""
+        """Poll the rig until a sample arrives (the rig may still be starting). A lockstep rig
+        gets one request, waited for (:meth:`_await_sample`)."""
         deadline = time.monotonic() + timeout_s
         attempt = 0
         while time.monotonic() < deadline:
             self.supervisor.check_requests()
-            self.backend.request_sample(self.period_s)
+            if attempt == 0 or not self._lockstep_rig:
+                self.backend.request_sample(self.period_s)
             s = self.backend.read_sample(min(0.25, max(self.timeout_s, 0.05)))
             attempt += 1
             if s is not None:
                 return s
         raise SafetyStop(
             "missed",
-            f"no sample from the rig within {timeout_s:g} s of start-up ({attempt} requests)",
+            f"no sample from the rig within {timeout_s:g} s of start-up ({attempt} reads)",
         )
+
+    def _await_sample(self, timeout_s: float) -> Any:
+        """``read_sample(timeout_s)``; a lockstep rig's answer is waited for up to the start-up
+        timeout: a new request would advance its plant once more, and the run would no longer
+        be the run of a prompt rig (the backend asks again for a lost reply, which the rig
+        answers without advancing)."""
+        s = self.backend.read_sample(timeout_s)
+        if s is None and self._lockstep_rig:
+            deadline = time.monotonic() + self.config.backend.startup_timeout_s
+            while s is None and time.monotonic() < deadline:
+                self.supervisor.check_requests()
+                s = self.backend.read_sample(0.25)
+        return s
 
     def prepare(self) -> None:
         """Open the link, get a first sample, arm the rig (DA 0 V), optional start pose."""
@@ -219,7 +236,7 @@ class ControlLoop:
         # flush the pipeline: a few fresh samples so the first cycle sees the rearmed status
         for _ in range(3):
             self.backend.request_sample(self.period_s)
-            s2 = self.backend.read_sample(max(self.timeout_s, 0.2))
+            s2 = self._await_sample(max(self.timeout_s, 0.2))
             if s2 is not None:
                 s = s2
             self.backend.write_da(np.zeros(2))

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from loop_fakes import RigRun, read_json
 
-from rig.run.foxglove_schemas import parse_json_schema
+from rig.results.foxglove_rules import parse_json_schema
 from rig.run.live_view import LiveView, LiveViewClient
 
 ARGS = [

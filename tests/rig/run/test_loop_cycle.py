@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -171,3 +172,40 @@ def test_pose_for_task_point_inverts_joint_to_task():
         np.testing.assert_allclose(arm.joint_to_task(q, np.zeros(2))[0], x, atol=1e-12)
     with pytest.raises(ValueError, match="reach"):
         pose_for_task_point(np.array([0.5, -0.21]))
+
+
+class SlowToAnswerFake(RigFake):
+    """A lockstep rig whose answers to the start-up requests are late: the first ``late`` reads
+    time out (the answer is on its way; a CAN backend asks again for the same sample)."""
+
+    def __init__(self, late: int) -> None:
+        super().__init__()
+        self.late = late
+        self.requests = 0
+        self._pending = False
+
+    def request_sample(self, step_s: float) -> None:
+        self.requests += 1
+        self._pending = True
+        super().request_sample(step_s)
+
+    def read_sample(self, timeout_s: float):
+        if self.late > 0:
+            self.late -= 1
+            time.sleep(min(timeout_s, 0.01))
+            return None
+        self._pending = False
+        return super().read_sample(timeout_s)
+
+
+def test_a_lockstep_rig_slow_at_start_up_gives_the_run_of_a_prompt_one():
+    """At start-up (first sample, the flush after arming) a lockstep rig's late answer is waited
+    for, not asked for again with a new request that would advance its plant twice."""
+    cfg = _cfg(duration=0.2)
+    prompt_be, slow_be = SlowToAnswerFake(0), SlowToAnswerFake(30)
+    stop_p, prompt, _ = _run(cfg, prompt_be)
+    stop_s, slow, _ = _run(cfg, slow_be)
+    assert stop_p.kind == stop_s.kind == "end"
+    assert slow_be.requests == prompt_be.requests
+    for name in ("ad_volts.F1", "measurement.q1", "command.da1"):
+        assert np.array_equal(prompt[name], slow[name]), name
