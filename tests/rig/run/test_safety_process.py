@@ -150,16 +150,22 @@ def test_sigkill_of_the_loop_process_rig_watchdog_zeroes_outputs(processes, tmp_
 @pytest.mark.parametrize("in_process", [False, True], ids=["loop-process", "in-process"])
 def test_sigkill_of_rig_run_log_reads_back(processes, tmp_path, in_process):
     """SIGKILL of ``rig run`` (the log writer): the MCAP reads back to <= 1 s before the kill,
-    ``rig report`` and every ``rig export`` format work on it, and the rig ends at 0 V."""
+    ``rig report`` and every ``rig export`` format work on it, and the rig ends at 0 V.
+
+    Lockstep: the run must still be going when it is killed 2.5 s in, and a real-time run on a
+    loaded 2-core machine may have stopped safely by then (lost ticks, then a limit: seen in CI);
+    the kill of a real-time ``rig run`` is in the fault matrix (tests/system)."""
     from typer.testing import CliRunner
 
     from rig.cli import app
 
-    vh = _vh(processes, tmp_path, 250)
+    vh = _vh(processes, tmp_path, 250, mode="lockstep")
     out = tmp_path / "run"
     args = [
         "--connect",
         *vh.run_args,
+        "--mode",
+        "lockstep",
         "--duration",
         "120",
         *COMMON,
