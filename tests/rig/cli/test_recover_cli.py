@@ -55,9 +55,9 @@ def test_sigkill_of_rig_run_then_rig_recover(processes, tmp_path):
                           env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
     mcap = out / "run.mcap"
     deadline = time.monotonic() + 60
-    while not mcap.exists() or mcap.stat().st_size < 500_000:  # ~1000 rows flushed
+    while not mcap.exists() or mcap.stat().st_size < 800_000:  # ~1600 rows flushed (~500 B each)
         assert run.poll() is None, "rig run ended before the kill"
-        assert time.monotonic() < deadline, "not 500 kB of log in 60 s"
+        assert time.monotonic() < deadline, "not 800 kB of log in 60 s"
         time.sleep(0.2)
     run.send_signal(signal.SIGKILL)
     assert run.wait(10) == -signal.SIGKILL
