@@ -1,5 +1,9 @@
 """A disk that fills up during a real ``rig run``: the run stops through the loop's safe stop.
 
+The runs are lockstep (the rig process advances one period per request): what fills the disk
+does not depend on the clock, and a real-time run on a loaded 2-core machine could stop safely
+on a limit before its disk is full (lost ticks while the rig holds the last command: seen in CI).
+
 The run directory is on a small tmpfs mounted in a private mount namespace: a holder process
 (``unshare -m``, as root) mounts it and sleeps; ``rig run`` enters that namespace with
 ``nsenter -m``; the test reads what is left through ``/proc/<holder>/root``. The virtual rig is
@@ -26,13 +30,14 @@ from loop_fakes import (
 
 pytestmark = pytest.mark.slow
 
+#: a 2 cm circle in free motion from where a fresh virtual rig's tip rests, x = (-0.07, -0.21) m
 MOVING = [
     "--set", "trajectory.kind=expression",
-    "--set", "x1=-0.10 - 0.02*cos(2*pi*t/2)",
+    "--set", "x1=-0.09 + 0.02*cos(2*pi*t/2)",
     "--set", "x2=-0.21 + 0.02*sin(2*pi*t/2)",
     "--set", "max_missed=500",
 ]  # fmt: skip
-COMMON = ["--no-telemetry", "--quiet", "--rate", "250", "--duration", "120"]
+COMMON = ["--no-telemetry", "--quiet", "--rate", "250", "--duration", "120", "--mode", "lockstep"]
 
 
 def _check_stopped_on_recording_failure(
@@ -67,7 +72,7 @@ def _check_stopped_on_recording_failure(
 def test_run_fills_a_300k_disk_and_stops_safely(processes, tmp_path, in_process):
     mnt = tmp_path / "small"
     holder = small_disk(processes, mnt, "300k")
-    vh = VirtualHw(tmp_path / "vh.log", watchdog_ms=60000)
+    vh = VirtualHw(tmp_path / "vh.log", mode="lockstep", watchdog_ms=60000)
     processes.add(vh)
     vh.wait_ready()
     out = mnt / "run"
@@ -87,7 +92,7 @@ def test_disk_taken_by_another_writer_mid_run_stops_safely(processes, tmp_path):
     outputs (the rig's watchdog is 60 s: it is not what zeroed them)."""
     mnt = tmp_path / "small"
     holder = small_disk(processes, mnt, "4m")
-    vh = VirtualHw(tmp_path / "vh.log", watchdog_ms=60000)
+    vh = VirtualHw(tmp_path / "vh.log", mode="lockstep", watchdog_ms=60000)
     processes.add(vh)
     vh.wait_ready()
     out = mnt / "run"
