@@ -86,24 +86,15 @@ AXIS_STATE_NAMES = (
     "omega_bar",
 )
 N_AXIS_STATES = len(AXIS_STATE_NAMES)
-#: per-axis entries of :meth:`AdaptiveSlidingModeController.internals` (name -> AxisState
-#: field; the name takes the axis number 1..n; k_phi_p{i} = phi_p/theta_hat is derived)
-_AXIS_INTERNALS = {
-    "alpha": "alpha",
-    "alpha_dot": "alpha_dot",
-    "alpha_ddot": "alpha_ddot",
-    "s": "s",
-    "minus_kp": "minus_kp",
-    "Phi_s": "Phi_s",
-    "phi_p": "phi_p",
-    "k_phi_p": "phi_p",
-    "omega_bar": "omega_bar",
-    "gate_L": "L_prev",
-    "gate_lpf": "gate_lpf",
-    "gate_adapt": "gate_adapt",
-    "gate_kp": "gate_kp",
-    "u": "u",
-}
+#: shared entries of :meth:`AdaptiveSlidingModeController.internals` (ControllerState fields;
+#: k_hat = 1/theta_hat is derived)
+_WHOLE_INTERNALS = ("t", "theta_hat", "k_hat", "theta_hat_dot")
+#: per-axis entries of :meth:`AdaptiveSlidingModeController.internals` (AxisState fields, the
+#: name taking the axis number 1..n; gate_L is L_prev; k_phi_p = phi_p/theta_hat is derived)
+_AXIS_INTERNALS = (
+    "alpha", "alpha_dot", "alpha_ddot", "s", "minus_kp", "Phi_s", "phi_p", "k_phi_p",
+    "omega_bar", "gate_L", "gate_lpf", "gate_adapt", "gate_kp", "u",
+)  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------
@@ -240,31 +231,15 @@ class AdaptiveSlidingModeController:
         """The controller's own state object, not a copy: read it, do not modify it."""
         return self._state
 
+    def internal_names(self) -> list[str]:
+        """The names of :meth:`internals` in order: shared, then per axis (suffix 1..n)."""
+        n = len(self._state.axes)
+        return [*_WHOLE_INTERNALS, *(f"{b}{i}" for i in range(1, n + 1) for b in _AXIS_INTERNALS)]
+
     def internals(self) -> dict[str, float]:
         """Flat named internals for logs and telemetry (suffix = axis number 1..n)."""
-        st = self._state
-        out: dict[str, float] = {
-            "t": st.t,
-            "theta_hat": st.theta_hat,
-            "k_hat": 1.0 / st.theta_hat,
-            "theta_hat_dot": st.theta_hat_dot,
-        }
-        for i, ax in enumerate(st.axes, start=1):
-            out[f"alpha{i}"] = ax.alpha
-            out[f"alpha_dot{i}"] = ax.alpha_dot
-            out[f"alpha_ddot{i}"] = ax.alpha_ddot
-            out[f"s{i}"] = ax.s
-            out[f"minus_kp{i}"] = ax.minus_kp
-            out[f"Phi_s{i}"] = ax.Phi_s
-            out[f"phi_p{i}"] = ax.phi_p
-            out[f"k_phi_p{i}"] = ax.phi_p / st.theta_hat
-            out[f"omega_bar{i}"] = ax.omega_bar
-            out[f"gate_L{i}"] = float(ax.L_prev)
-            out[f"gate_lpf{i}"] = ax.gate_lpf
-            out[f"gate_adapt{i}"] = float(ax.gate_adapt)
-            out[f"gate_kp{i}"] = float(ax.gate_kp)
-            out[f"u{i}"] = ax.u
-        return out
+        names = self.internal_names()
+        return dict(zip(names, self.internals_reader(names)(), strict=True))
 
     def internals_reader(self, names: Sequence[str]) -> Callable[[], list[float]]:
         """A function giving the :meth:`internals` called ``names``, in that order, as a list:
@@ -273,14 +248,10 @@ class AdaptiveSlidingModeController:
         return lambda: [g() for g in getters]
 
     def _internal_getter(self, name: str) -> Callable[[], float]:
-        whole = {
-            "t": lambda: self._state.t,
-            "theta_hat": lambda: self._state.theta_hat,
-            "k_hat": lambda: 1.0 / self._state.theta_hat,
-            "theta_hat_dot": lambda: self._state.theta_hat_dot,
-        }
-        if name in whole:
-            return whole[name]
+        if name in _WHOLE_INTERNALS:
+            if name == "k_hat":
+                return lambda: 1.0 / self._state.theta_hat
+            return lambda: float(getattr(self._state, name))
         base = name.rstrip("0123456789")
         if base == name or base not in _AXIS_INTERNALS:
             raise KeyError(f"no controller internal {name!r}")
@@ -289,7 +260,7 @@ class AdaptiveSlidingModeController:
             raise KeyError(f"no controller internal {name!r} (axes 1..{len(self._state.axes)})")
         if base == "k_phi_p":
             return lambda: self._state.axes[i].phi_p / self._state.theta_hat
-        attr = _AXIS_INTERNALS[base]
+        attr = "L_prev" if base == "gate_L" else base
         return lambda: float(getattr(self._state.axes[i], attr))
 
     # -- gate logic (shared by both uses) -------------------------------------------------

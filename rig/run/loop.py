@@ -63,6 +63,7 @@ from rig.connection.backends import load_signal_map, open_backend
 from rig.control.controller import AdaptiveSlidingModeController
 from rig.control.model import NominalArm, pose_for_task_point
 from rig.run.experiment import LOCKSTEP_SAMPLE_TIMEOUT_S, ExperimentConfig
+from rig.run.inject import FaultInjector
 from rig.run.jsonable import finite_json, json_default
 from rig.run.pacing import DeadlineClock
 from rig.run.record import RecordLayout, controller_internal_names, record_groups, record_layout
@@ -70,27 +71,6 @@ from rig.run.ring import RecordRing
 from rig.run.safety import SafetyStop, SafetySupervisor, SignalWaiter, StopRecord
 
 Emit = Callable[..., None]
-
-
-class _Injector:
-    """Test-only fault injection (``[inject]``): an exception in the controller, a NaN."""
-
-    def __init__(self, config: ExperimentConfig) -> None:
-        inj = config.inject
-        self.exc_at = inj.controller_exception_at_s
-        self.nan_at = inj.nan_at_s
-        self.nan_in = inj.nan_in
-        self.active = self.exc_at is not None or self.nan_at is not None
-
-    def value(self, where: str, t: float, value: float) -> float:
-        """NaN in place of ``value`` at ``where`` (measurement | u | tau) from ``nan_at_s``."""
-        if self.nan_at is not None and self.nan_in == where and t >= self.nan_at:
-            return math.nan
-        return value
-
-    def raise_in_controller(self, t: float) -> None:
-        if self.exc_at is not None and t >= self.exc_at:
-            raise RuntimeError(f"injected exception inside the controller at t = {t:.4f} s")
 
 
 class ControlLoop:
@@ -131,7 +111,7 @@ class ControlLoop:
         elif self.realtime and config.backend.sample_timeout_s is None:
             self.timeout_s = 0.7 * self.period_s
         self.clock = DeadlineClock(self.period_s, config.timing.spin_us)
-        self.inject = _Injector(config)
+        self.inject = FaultInjector(config)
         self._rec = np.full(self.layout.width, np.nan)
         idx = self.layout.index
         names = controller_internal_names(config)

@@ -302,7 +302,8 @@ def describe_field(name: str) -> FieldDoc:
 
 def controller_internal_names(config: ExperimentConfig) -> list[str]:
     """Names of ``controller.internals()`` for this configuration (fixed per n_axes)."""
-    return [k for k in AdaptiveSlidingModeController(config.controller).internals() if k != "t"]
+    names = AdaptiveSlidingModeController(config.controller).internal_names()
+    return [k for k in names if k != "t"]
 
 
 def record_layout(config: ExperimentConfig) -> RecordLayout:
