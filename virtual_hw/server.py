@@ -147,10 +147,9 @@ class RigServer:
         #: a frame this late [s] means this process was stalled: read the backlog at once
         self.stall_s = 2.0 * idle_s
         self._carrier_errors_in_row = 0
-        #: the last sample pair sent (counter, AD_SAMPLE data, SAMPLE_META data), for a repeat
-        self._last_reply: tuple[int, bytes, bytes] | None = None
-        #: (session, counter) of the RESYNC request last served, until a request follows it
-        self._last_resync: tuple[int, int] | None = None
+        #: the last sample pair sent (session, counter, AD_SAMPLE data, SAMPLE_META data), for a
+        #: repeated request
+        self._last_reply: tuple[int, int, bytes, bytes] | None = None
         self.lease = lease if lease is not None else Lease(rig.config.lease.timeout_s)
         self._logged_refused = 0
         self._last_refused_log = 0.0
@@ -371,7 +370,7 @@ class RigServer:
         self.rig.zero_outputs()
         self._last_request = None
         self._answered = None
-        self._last_resync = None
+        self._last_reply = None
         self.counts["leases_ended"] += 1
         log.log(level, "lease of session %04x %s: outputs 0 V", old, why)
 
@@ -402,21 +401,21 @@ class RigServer:
             return
         if lease.holder != holder:
             self.rig.zero_outputs()  # a new lease starts from 0 V
+            self._last_reply = None
             log.info("lease granted to session %04x", lease.holder)
+        cached = self._last_reply
+        if (
+            self.mode == "lockstep"
+            and cached is not None
+            and cached[:2] == (req.session, req.counter)
+        ):
+            # the loop asks again for the sample it did not get (lost, or late: its first, RESYNC
+            # request included): the same sample again, without advancing (lockstep stays exact
+            # however many frames are lost or late)
+            self.counts["retransmitted"] += 1
+            self._reply(bytearray(cached[2]), bytearray(cached[3]))
+            return
         if req.flags & _RESYNC:
-            cached = self._last_reply
-            if (
-                self.mode == "lockstep"
-                and cached is not None
-                and self._last_resync == (req.session, req.counter)
-                and cached[0] == req.counter
-            ):
-                # the loop asks again for its first sample (it did not get it in time): the
-                # same sample again, the plant is not advanced twice
-                self.counts["retransmitted"] += 1
-                self._reply(bytearray(cached[1]), bytearray(cached[2]))
-                return
-            self._last_resync = (req.session, req.counter)
             if self._last_request is not None:
                 log.info("loop resynchronised (counter %d)", req.counter)
             else:
@@ -425,22 +424,13 @@ class RigServer:
             self._da_done = False
         elif self._last_request is not None:
             d = p.counter_delta(req.counter, self._last_request)
-            if d == 0:
-                cached = self._last_reply
-                if self.mode == "lockstep" and cached is not None and cached[0] == req.counter:
-                    # the loop asks again for a sample it did not get: the same sample again,
-                    # without advancing (lockstep stays exact however many frames are lost)
-                    self.counts["retransmitted"] += 1
-                    self._reply(bytearray(cached[1]), bytearray(cached[2]))
-                    return
+            if d == 0:  # in real time (a lockstep repeat is answered above): the sample is stale
                 self._error("request_repeated", f"repeated SAMPLE_REQUEST counter {req.counter}")
                 return
             if d != 1:
                 self._error("request_jump", f"SAMPLE_REQUEST counter jumped by {d}")
         else:
             log.info("first sample request from a loop (no resync flag)")
-        if not req.flags & _RESYNC:
-            self._last_resync = None
         self._last_request = req.counter
         rig = self.rig
         if self.mode == "lockstep":
@@ -465,7 +455,7 @@ class RigServer:
             )
         )[1]
         meta = p.seal_sample_meta(ad, meta)
-        self._last_reply = (req.counter, ad, meta)
+        self._last_reply = (req.session, req.counter, ad, meta)
         self._reply(bytearray(ad), bytearray(meta))
 
     def _reply(self, ad_data: bytearray, meta_data: bytearray) -> None:
