@@ -562,17 +562,25 @@ def crc8_sae_j1850(data: bytes | bytearray) -> int:
     return crc ^ 0xFF
 
 
-def sample_crc(ad_data: bytes | bytearray, meta_data: bytes | bytearray) -> int:
-    """The E2E CRC-8 of a sample pair: over the AD_SAMPLE id (2 bytes LE), the AD_SAMPLE payload
-    and the SAMPLE_META payload with its ``e2e_crc`` field zeroed (rig.dbc)."""
+def sample_crc(ad_data: bytes | bytearray, meta_data: bytes | bytearray, session: int) -> int:
+    """The E2E CRC-8 of a sample pair answering a request of lease ``session``: over the
+    AD_SAMPLE id (2 bytes LE) and that session (2 bytes LE; the data ID of AUTOSAR E2E), the
+    AD_SAMPLE payload and the SAMPLE_META payload with its ``e2e_crc`` field zeroed (rig.dbc).
+    The session binds the pair to the request it answers: a pair sent to another session (a
+    stale lease, another loop on the same bus) fails the check of this one, like a corrupted
+    pair, and is never taken for this loop's sample."""
     meta = (int.from_bytes(meta_data, "little") & _CRC_CLEAR).to_bytes(8, "little")
-    return crc8_sae_j1850(_AD_ID_BYTES + bytes(ad_data) + meta)
+    sid = (session & 0xFFFF).to_bytes(2, "little")
+    return crc8_sae_j1850(_AD_ID_BYTES + sid + bytes(ad_data) + meta)
 
 
-def seal_sample_meta(ad_data: bytes | bytearray, meta_data: bytes | bytearray) -> bytes:
-    """``meta_data`` with its ``e2e_crc`` field set to :func:`sample_crc` of the pair."""
+def seal_sample_meta(
+    ad_data: bytes | bytearray, meta_data: bytes | bytearray, session: int
+) -> bytes:
+    """``meta_data`` with its ``e2e_crc`` field set to :func:`sample_crc` of the pair (the reply
+    to a request of lease ``session``)."""
     x = int.from_bytes(meta_data, "little") & _CRC_CLEAR
-    return (x | sample_crc(ad_data, meta_data) << 44).to_bytes(8, "little")
+    return (x | sample_crc(ad_data, meta_data, session) << 44).to_bytes(8, "little")
 
 
 def counter_delta(new: int, old: int) -> int:

@@ -64,7 +64,7 @@ class ScriptedRig:
             self.requests.append(frame)
             normal = self.reply(frame)
             out = self.script(frame, normal) if self.script else None
-            for m in encode_sealed(normal if out is None else out):
+            for m in encode_sealed(normal if out is None else out, frame.session):
                 self.bus.send(m)
         elif isinstance(frame, p.DaCommand):
             self.da_codes = frame.codes
@@ -103,9 +103,10 @@ class ScriptedRig:
             self._thread.join(5)
 
 
-def encode_sealed(frames: list[p.Frame | can.Message]) -> list[can.Message]:
+def encode_sealed(frames: list[p.Frame | can.Message], session: int) -> list[can.Message]:
     """Encode ``frames`` (Messages pass as they are); a SampleMeta gets the E2E CRC of the pair
-    with the AdSampleFrame of its counter in the list (as a rig sends it), in any order."""
+    with the AdSampleFrame of its counter in the list (as a rig sends it, the reply to a request
+    of lease ``session``), in any order."""
     ads = {f.counter: p.encode_payload(f)[1] for f in frames if isinstance(f, p.AdSampleFrame)}
     out: list[can.Message] = []
     for f in frames:
@@ -114,7 +115,7 @@ def encode_sealed(frames: list[p.Frame | can.Message]) -> list[can.Message]:
             continue
         m = p.encode(f)
         if isinstance(f, p.SampleMeta) and f.counter in ads and f.crc == 0:
-            m.data = bytearray(p.seal_sample_meta(ads[f.counter], m.data))
+            m.data = bytearray(p.seal_sample_meta(ads[f.counter], m.data, session))
         out.append(m)
     return out
 

@@ -190,7 +190,7 @@ class RigServer:
                         self._catch_up(now)
                 if self._delayed:
                     self._flush_delayed(now)
-                if self.lease.holder and self.lease.expired():
+                if self.lease.holder and self.lease.expired() and self._still_silent():
                     self._end_lease(
                         f"lost: no frame from it for {self.lease.silence_s():.3f} s (timeout "
                         f"{self.lease.timeout_s:g} s)"
@@ -229,6 +229,15 @@ class RigServer:
         self._carrier_errors_in_row += 1
         if self._carrier_errors_in_row >= CARRIER_BACKOFF_AFTER:
             time.sleep(0.001)
+
+    def _still_silent(self) -> bool:
+        """Whether the lease holder is still silent once every frame waiting has been handled:
+        after a stall of this process the loop's frames sent meanwhile are still in the socket,
+        and the lease must not lapse for a silence that was this process's own."""
+        self._read_backlog()
+        while self._backlog:
+            self.handle(self._backlog.popleft())
+        return bool(self.lease.holder) and self.lease.expired()
 
     def _read_backlog(self, limit: int = 256) -> None:
         """After a stall: take every frame already waiting (they are handled in order)."""
@@ -454,7 +463,7 @@ class RigServer:
                 status.refused % p.META_COUNT_MODULO,
             )
         )[1]
-        meta = p.seal_sample_meta(ad, meta)
+        meta = p.seal_sample_meta(ad, meta, req.session)
         self._last_reply = (req.session, req.counter, ad, meta)
         self._reply(bytearray(ad), bytearray(meta))
 

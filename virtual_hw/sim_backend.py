@@ -142,7 +142,7 @@ class SimBackend(IoBackend):
             p.SampleMeta(req.counter, status.flags, hw_us, status.rx_errors % n, status.refused % n)
         )
         ad = p.encode(p.AdSampleFrame(req.counter, tuple(int(c) for c in codes)))
-        meta.data = bytearray(p.seal_sample_meta(ad.data, meta.data))
+        meta.data = bytearray(p.seal_sample_meta(ad.data, meta.data, req.session))
         due = 0
         if self._faulty():
             faults = rig.faults

@@ -224,6 +224,10 @@ class CanBackend(IoBackend):
     :param claim: take the rig's lease on :meth:`open` (the timing probe). ``False``: a
         monitor that only reads (ping, read_da, read_true) and never commands, so it can watch a
         rig another loop holds; it sends nothing on :meth:`close`.
+    :param session: the lease session id (1..65535; default: a new random one). A loop that
+        tries :meth:`open` again with a new backend gives it the first one's: a rig that was
+        slow to start may still answer the earlier attempts' probes, and those are then this
+        backend's own RESYNC (served once), not another session's lease.
     """
 
     name: ClassVar[str] = "can"
@@ -246,6 +250,7 @@ class CanBackend(IoBackend):
         auth_key_file: str | None = None,
         claim: bool = True,
         retransmit_s: float = 0.05,
+        session: int | None = None,
         **bus_kwargs: Any,
     ) -> None:
         # aliases the rig loop's config uses: mode=<timing> (zenoh's own mode is peer/router/
@@ -272,7 +277,7 @@ class CanBackend(IoBackend):
         self.timing = "lockstep" if timing == "lockstep" else "realtime"
         self._ad_gains = tuple(ad_gains)
         auth = FrameAuthenticator(load_key(auth_key_file)) if auth_key_file else None
-        self._session = LoopSession(self._ad_gains, auth=auth)
+        self._session = LoopSession(self._ad_gains, session=session, auth=auth)
         self.open_timeout_s = float(open_timeout_s)
         self.maintenance_timeout_s = float(maintenance_timeout_s)
         self.heartbeat_s = float(heartbeat_s)

@@ -220,7 +220,7 @@ class LoopSession:
         meta_data = self._meta_data
         if meta_data is None:
             meta_data = encode_payload(self._meta)[1]
-        if sample_crc(ad_data, meta_data) != self._meta.crc:
+        if sample_crc(ad_data, meta_data, self.session) != self._meta.crc:
             # a corrupted pair: dropped like a lost one (the request stays pending)
             self.counts["e2e_failed"] += 1
             self._ad = self._meta = None

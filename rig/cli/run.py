@@ -115,7 +115,12 @@ def run(
         ),
     ] = None,
     overwrite: Annotated[
-        bool, typer.Option("--overwrite", help="Write into an --out that already holds files.")
+        bool,
+        typer.Option(
+            "--overwrite",
+            help="Replace the run an --out already holds (its log, metrics, figures; other "
+            "files are kept).",
+        ),
     ] = False,
     telemetry_endpoint: Annotated[
         str | None,

@@ -80,14 +80,21 @@ def backend_options(config: ExperimentConfig) -> dict[str, Any]:
 
 def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | None = None) -> Any:
     """Load and open the configured backend, retrying a rig that is not up yet (a process just
-    started, a rig still booting) until ``backend.startup_timeout_s``."""
+    started, a rig still booting) until ``backend.startup_timeout_s``. Every attempt uses the
+    first one's lease session (a backend with a ``session``): a rig that starts late may answer
+    a probe of an earlier attempt, and that answer must be this loop's, not a lease the next
+    attempt has to wait out (and, lockstep, one more sample of the plant)."""
 
     start = time.monotonic()
     deadline = start + config.backend.startup_timeout_s
     attempts = 0
+    same_session: dict[str, int] = {}
     while True:
-        be = load_backend(config.backend.name, **backend_options(config))
+        be = load_backend(config.backend.name, **backend_options(config), **same_session)
         attempts += 1
+        session = getattr(be, "session", None)
+        if isinstance(session, int) and not same_session:
+            same_session["session"] = session
         try:
             be.open()
             return be

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from rig.errors import RunDirectoryError
 
-__all__ = ["claim_out_dir", "default_out_dir", "dir_listing", "discard_failed_start"]
+__all__ = ["RUN_FILES", "claim_out_dir", "default_out_dir", "dir_listing", "discard_failed_start"]
 
 
 def default_out_dir(base: Path = Path("runs")) -> Path:
@@ -28,17 +28,30 @@ def default_out_dir(base: Path = Path("runs")) -> Path:
     raise RunDirectoryError(f"no free run directory name under {base} for {stamp}")
 
 
+#: what a run writes into its directory (beside its figures, ``*.png``): what ``--overwrite``
+#: removes of the run before, so nothing of it mixes with the new one (its logs are appended to)
+RUN_FILES = ("run.mcap", "config.toml", "metrics.json", "pids.json", "loop.log", "virtual_hw.log")
+
+
 def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
     """``out_dir`` made ready for a run: created if missing; an existing directory that is not
-    empty is refused (:class:`rig.errors.RunDirectoryError`) unless ``overwrite``."""
+    empty is refused (:class:`rig.errors.RunDirectoryError`) unless ``overwrite``, which removes
+    the run it holds (:data:`RUN_FILES` and the figures) and keeps any other file."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise RunDirectoryError(f"--out {out_dir} exists and is not a directory")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
-        raise RunDirectoryError(
-            f"--out {out_dir} already holds a run (or other files); nothing is overwritten: "
-            "choose another directory, or give --overwrite"
-        )
+    if out_dir.is_dir() and any(out_dir.iterdir()):
+        if not overwrite:
+            raise RunDirectoryError(
+                f"--out {out_dir} already holds a run (or other files); nothing is overwritten: "
+                "choose another directory, or give --overwrite"
+            )
+        for p in out_dir.iterdir():
+            if (p.name in RUN_FILES or p.suffix == ".png") and p.is_file():
+                try:
+                    p.unlink()
+                except OSError as exc:
+                    raise RunDirectoryError(f"--overwrite: cannot remove {p}: {exc}") from exc
     out_dir.mkdir(parents=True, exist_ok=True)
     return out_dir
 

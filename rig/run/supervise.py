@@ -197,6 +197,7 @@ class RunSupervisor:
         self._shown: dict[str, int] = {}
         self._rig_dead_said = False
         self._ev_queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+        self._held_stop: list[dict[str, Any]] = []  # stop events waiting for the ring drain
         self._stop_line = _StopLine()
         self._recording_failure: str | None = None
         self._loop_started = False
@@ -424,16 +425,26 @@ class RunSupervisor:
         if self.loop_proc is not None and self.loop_proc.poll() is None:
             self.loop_proc.signal(signum)
 
-    def _drain_events(self) -> bool:
-        """Record the queued events; True once the loop process's output has ended."""
+    def _drain_events(self, hold_stop: bool = False) -> bool:
+        """Record the queued events; True once the loop process's output has ended. The stop
+        event goes into the log after every record the loop put in the ring before it (the ring
+        is drained first), so a log cut short never holds a stop whose records it lacks;
+        ``hold_stop``: the ring is drained by another thread now, keep the stop for the next
+        call without it."""
         eof = False
         while True:
+            if self._held_stop and not hold_stop:
+                self.pump.drain()
+                self.record_event(self._held_stop.pop(0))
+                continue
             try:
                 ev = self._ev_queue.get_nowait()
             except queue.Empty:
                 return eof
             if ev.get("kind") == "_eof":
                 eof = True
+            elif ev.get("kind") == "stop":
+                self._held_stop.append(ev)
             else:
                 self.record_event(ev)
 
@@ -496,7 +507,7 @@ class RunSupervisor:
 
         def status_loop() -> None:
             while not done.is_set():
-                self._drain_events()
+                self._drain_events(hold_stop=True)  # the pump thread drains the ring
                 if "row" in self.latest:
                     self.status.update(row_view(self.layout, self.latest["row"]))
                 time.sleep(0.05)
@@ -532,7 +543,8 @@ class RunSupervisor:
             code = self.rig_proc.stop(self.config.virtual_rig.stop_timeout_s)
             self.say(f"[dim]virtual rig stopped (exit code {code})[/]")
         with contextlib.suppress(Exception):
-            self.pump.drain()
+            self.pump.stop()  # the thread's or this drain: every record, then the stop event
+            self._drain_events()
         if self.telemetry is not None:
             stops = [e for e in self.events if e.get("kind") == "stop"]
             self.telemetry.finish((stops[-1].get("data") or {}).get("reason") if stops else None)

@@ -292,21 +292,27 @@ def test_crc8_is_sae_j1850():
     assert p.crc8_sae_j1850(b"") == 0x00
 
 
-def test_sample_crc_covers_both_frames_of_the_pair():
+def test_sample_crc_covers_both_frames_of_the_pair_and_the_session():
     ad = p.encode_payload(p.AdSampleFrame(3, (1, 2, 3, 4, 5)))[1]
     meta = p.encode_payload(p.SampleMeta(3, 0x10, 123456, 2, 1))[1]
-    sealed = p.seal_sample_meta(ad, meta)
+    session = 0x5A3C
+    sealed = p.seal_sample_meta(ad, meta, session)
     m = p.decode_payload(p.SAMPLE_META_ID, sealed)
-    assert m.crc == p.sample_crc(ad, sealed) == p.sample_crc(ad, meta)
+    assert m.crc == p.sample_crc(ad, sealed, session) == p.sample_crc(ad, meta, session)
+    # the AUTOSAR check over the documented bytes: AD id, session (LE), AD, META with crc 0
+    data = p.AD_SAMPLE_ID.to_bytes(2, "little") + session.to_bytes(2, "little") + ad + meta
+    assert m.crc == p.crc8_sae_j1850(data)
     got = DB.decode_message(p.SAMPLE_META_ID, sealed, decode_choices=False, scaling=False)
     assert got["e2e_crc"] == m.crc
     for i in range(64):  # any single bit flip in either payload is caught
         bad_ad = (int.from_bytes(ad, "little") ^ (1 << i)).to_bytes(8, "little")
-        assert p.sample_crc(bad_ad, sealed) != m.crc
+        assert p.sample_crc(bad_ad, sealed, session) != m.crc
         if 44 <= i < 52:
             continue  # the crc field itself
         bad_meta = (int.from_bytes(sealed, "little") ^ (1 << i)).to_bytes(8, "little")
-        assert p.sample_crc(ad, bad_meta) != m.crc
+        assert p.sample_crc(ad, bad_meta, session) != m.crc
+    for i in range(16):  # a pair sealed for another session fails this one's check
+        assert p.sample_crc(ad, sealed, session ^ (1 << i)) != m.crc
 
 
 def test_all_4096_codes_exhaustively_against_the_dbc():

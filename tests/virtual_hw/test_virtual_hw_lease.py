@@ -4,6 +4,8 @@ message authentication (drivers.secoc)."""
 from __future__ import annotations
 
 import itertools
+import threading
+import time
 
 import can
 import pytest
@@ -129,6 +131,34 @@ def test_a_silent_holder_loses_the_lease_and_the_outputs_go_to_zero(rig):
     other = LoopSession(session=0x4444, auth=auth)
     cycle(server, other, bus, volts=(0.5, 0.5))
     assert server.lease.holder == 0x4444
+
+
+def _serve_briefly(server: RigServer) -> None:
+    """serve_forever for a moment in a thread (the fake clock stands still meanwhile)."""
+    t = threading.Thread(target=server.serve_forever)
+    t.start()
+    time.sleep(0.2)
+    server.stop()
+    t.join(5.0)
+    assert not t.is_alive()
+
+
+def test_the_rig_own_stall_does_not_end_the_lease_of_a_holder_whose_frames_wait(rig):
+    """The rig process did not run for longer than the lease timeout while the holder went on
+    sending: its frames wait in the socket and are read before the silence is judged."""
+    server, bus, clock, auth = rig
+    me = LoopSession(session=0x1111, auth=auth)
+    cycle(server, me, bus, volts=(3.0, 1.0))
+    clock.t += 0.4
+    bus.send(me.encode(me.heartbeat()))  # sent while the rig was stalled ...
+    clock.t += 0.4  # ... which it sees only now, 0.8 s after the holder's last frame it handled
+    _serve_briefly(server)
+    assert server.lease.holder == 0x1111 and server.counts["leases_ended"] == 0
+    # nothing waiting: the same silence ends the lease (outputs 0 V, test above)
+    server._stop = False
+    clock.t += 0.8
+    _serve_briefly(server)
+    assert server.lease.holder == 0 and server.counts["leases_ended"] == 1
 
 
 def test_stopping_heartbeat_hands_the_lease_back(rig):

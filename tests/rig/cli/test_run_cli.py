@@ -173,6 +173,10 @@ def test_nothing_recorded_is_overwritten(tmp_path):
     assert "nothing is overwritten" in res.output and "--overwrite" in res.output
     assert sorted(p.name for p in out.iterdir()) == ["run.mcap"]
     assert (out / "run.mcap").read_bytes() == b"recorded"
+    # --overwrite replaces the old run (its log, logs, metrics, figures) and keeps other files
+    for name in ("loop.log", "virtual_hw.log", "metrics.json", "fig5_5.png", "notes.txt"):
+        (out / name).write_text("old run")
     assert claim_out_dir(out, overwrite=True) == out
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
     a, b = default_out_dir(tmp_path / "runs"), default_out_dir(tmp_path / "runs")
     assert a != b and a.is_dir() and b.is_dir() and not any(a.iterdir())

@@ -205,3 +205,36 @@ def test_encoded_rows_are_the_json_of_to_message():
     for row, data in zip(rows, layout.encode_rows(rows), strict=True):
         assert json.loads(data) == layout.to_message(row)
     assert json.loads(layout.encode_rows(rows)[1])["b"]["z"] == 1 / 3  # round trip, exactly
+
+
+@pytest.mark.parametrize("in_process", [True, False])
+def test_the_stop_event_is_logged_after_every_record(tmp_path: Path, monkeypatch, in_process):
+    """A writer that lags the loop (a loaded machine): the stop event still comes after the last
+    record in the file, so a log cut short never holds a stop whose records it lacks."""
+    from mcap.reader import make_reader
+    from typer.testing import CliRunner
+
+    from rig.cli import app
+
+    take = RecordRing.take
+
+    def slow_take(self, max_rows=None):  # at most 8 rows per pass, 2 ms per pass
+        time.sleep(0.002)
+        return take(self, 8)
+
+    monkeypatch.setattr(RecordRing, "take", slow_take)
+    out = tmp_path / "run"
+    args = ["run", "--backend", "sim", "--mode", "lockstep", "--duration", "0.6", "--no-telemetry",
+            "--quiet", "--no-figures", "--out", str(out)]  # fmt: skip
+    r = CliRunner().invoke(app, args + (["--in-process"] if in_process else []))
+    assert r.exit_code == 0, r.output
+    order = []
+    with open(out / "run.mcap", "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            if channel.topic == "/rig/events":
+                if json.loads(message.data).get("kind") == "stop":
+                    order.append("stop")
+            elif channel.topic == CYCLE_TOPIC:
+                order.append("row")
+    assert order.count("stop") == 1 and order.count("row") == 150
+    assert order[-1] == "stop", order[-5:]

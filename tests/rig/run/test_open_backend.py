@@ -1,0 +1,72 @@
+"""Opening the link to a rig that is slow to start (rig.connection.backends.open_backend): the
+attempts share one lease session, so a late answer to an earlier attempt's probe is this loop's."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+
+import can
+
+from drivers import protocol as p
+from drivers.backends.session import LoopSession
+from rig.connection.backends import open_backend
+from rig.run.experiment import load_experiment
+from virtual_hw.rig import VirtualRig
+from virtual_hw.server import RigServer
+
+_ids = itertools.count()
+
+
+def test_a_rig_that_starts_late_answers_the_same_session_and_draws_one_probe_sample():
+    channel = f"open-late-{next(_ids)}"
+    rig_bus = can.Bus(interface="virtual", channel=channel)  # joined: frames queue for the rig
+    server = RigServer(VirtualRig(seed=1), rig_bus, mode="lockstep")
+    cfg = load_experiment(
+        overrides=[
+            "mode=lockstep",
+            f'backend.options={{interface="virtual", channel="{channel}", '
+            "open_timeout_s=0.3, heartbeat_s=0}",
+            "backend.startup_timeout_s=10",
+        ]
+    )
+    # the rig's process serves only after the first attempt's timing probe has timed out
+    t = threading.Timer(0.5, server.serve_forever)
+    t.start()
+    be = None
+    try:
+        be = open_backend(cfg)
+        assert server.lease.holder == be.session  # no other session's lease to wait out
+        assert server.lease.grants == 1
+        assert server.counts["samples"] == 1  # the probe was drawn once, answered again
+        assert server.counts["retransmitted"] >= 1
+        be.request_sample(0.001)
+        s = be.read_sample(2.0)
+        assert s is not None and s.hw_time_s == 0.001
+    finally:
+        if be is not None:
+            be.close()
+        t.cancel()
+        server.stop()
+        t.join(5.0)
+        rig_bus.shutdown()
+
+
+def test_a_pair_sealed_for_another_session_is_not_taken():
+    """The E2E CRC covers the session of the request: a rig's answer to another session (a
+    stale lease, another loop on the bus) with the same counter is dropped as failed."""
+    me, other = LoopSession(session=0x1111), LoopSession(session=0x2222)
+    req = me.request(0.001)
+    other.request(0.001)  # the same counter
+    ad = p.encode_payload(p.AdSampleFrame(req.counter, (1, 2, 3, 4, 5)))[1]
+    meta = p.encode_payload(p.SampleMeta(req.counter, 0, 1000))[1]
+    for_other = p.seal_sample_meta(ad, meta, other.session)
+    me.feed(p.decode_payload(p.AD_SAMPLE_ID, ad), data=ad)
+    assert me.feed(p.decode_payload(p.SAMPLE_META_ID, for_other), data=for_other) is None
+    assert me.counts["e2e_failed"] == 1 and me.pending == req.counter
+    mine = p.seal_sample_meta(ad, meta, me.session)
+    me.feed(p.decode_payload(p.AD_SAMPLE_ID, ad), data=ad)
+    s = me.feed(p.decode_payload(p.SAMPLE_META_ID, mine), data=mine)
+    assert s is not None and s.codes.tolist() == [1, 2, 3, 4, 5]
+    assert time.perf_counter_ns() >= s.rx_time_ns
