@@ -85,6 +85,7 @@ import can
 from drivers import protocol as p
 from virtual_hw.lease import Lease
 from virtual_hw.rig import VirtualRig
+from virtual_hw.state_log import StateLog
 from virtual_hw.watchdog import WatchdogState
 
 __all__ = ["CARRIER_BACKOFF_AFTER", "RigServer"]
@@ -140,7 +141,7 @@ class RigServer:
         self.counts: Counter[str] = Counter()
         self._logged_errors = 0
         self._last_error_log = 0.0
-        self._state: tuple | None = None
+        self._state_log = StateLog()
         self._loop_seen = False
         self._backlog: deque[can.Message] = deque()
         self._event_s: float | None = None  # arrival time [rig s] of the frame being handled
@@ -198,7 +199,7 @@ class RigServer:
                 if now >= next_hb:
                     self._heartbeat()
                     next_hb = now + self.heartbeat_s
-                    self._log_state()
+                    self._state_log.update(self.rig)
                 if self._backlog:
                     self.handle(self._backlog.popleft())
                     continue
@@ -543,7 +544,7 @@ class RigServer:
         if not math.isfinite(value) or abs(value) > 3.4e38:
             status, value = int(p.MaintStatus.FAILED), 0.0
         self._send(p.MaintenanceReply(req.op, req.index, status, value, req.tag))
-        self._log_state()
+        self._state_log.update(self.rig)
 
     # -- sending -------------------------------------------------------------------------------
     def _send(self, frame: p.Frame) -> None:
@@ -599,48 +600,6 @@ class RigServer:
                 summary,
             )
             self._logged_errors, self._last_error_log = total, now
-
-    def _log_state(self) -> None:
-        rig = self.rig
-        f = rig.faults
-        state = (
-            rig.watchdog.state,
-            rig.bench_mode,
-            tuple(rig.plant.mode),
-            rig.press_load,
-            f.drop_share,
-            f.delay_ms,
-            f.corrupt_share,
-            tuple(sorted(f.stuck)),
-            tuple(sorted(f.disconnected)),
-            f.amplifier,
-            f.burst_active(rig.step_count),
-        )
-        old, self._state = self._state, state
-        if old is None or old == state:
-            return
-        if old[0] != state[0]:
-            tripped = state[0] == WatchdogState.TRIPPED
-            at = rig.watchdog.tripped_at_step if tripped else rig.step_count
-            log.info(
-                "watchdog %s -> %s at t = %.4f s%s",
-                old[0].name,
-                state[0].name,
-                (at if at is not None else rig.step_count) * rig.step_s,
-                " (outputs 0 V until re-armed)" if tripped else "",
-            )
-        if old[1:4] != state[1:4]:
-            log.info(
-                "bench: joints %s, gauge load %.3f N",
-                ["free", "held", "spun"][state[2][0]] + "/" + ["free", "held", "spun"][state[2][1]],
-                state[3],
-            )
-        if old[4:] != state[4:]:
-            log.info(
-                "faults: drop %.2f, delay %.1f ms, corrupt %.2f, stuck %s, disconnected %s, "
-                "amplifier %s, noise burst %s",
-                *state[4:],
-            )
 
 
 def _hb_name(state: int) -> str:
