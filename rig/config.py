@@ -92,8 +92,18 @@ def _deep_copy(data: dict[str, Any]) -> dict[str, Any]:
     return {k: _deep_copy(v) if isinstance(v, dict) else v for k, v in data.items()}
 
 
-def format_validation_error(err: ValidationError, data: dict[str, Any]) -> str:
-    """One line per refused value: ``key = value: reason``."""
+def _section_keys(model: type[BaseModel] | None, loc: tuple[Any, ...]) -> list[str]:
+    """The keys ``model`` knows in the section at ``loc`` ([] if that is not a model)."""
+    for part in loc:
+        model = _submodel(model, part) if model is not None and isinstance(part, str) else None
+    return list(_field_names(model)) if model is not None else []
+
+
+def format_validation_error(
+    err: ValidationError, data: dict[str, Any], model: type[BaseModel] | None = None
+) -> str:
+    """One line per refused value: ``key = value: reason`` (an unknown key: the section's known
+    keys, when ``model`` is given)."""
     lines = []
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"] if p != "__root__")
@@ -101,6 +111,9 @@ def format_validation_error(err: ValidationError, data: dict[str, Any]) -> str:
         for p in e["loc"]:
             value = value.get(p) if isinstance(value, dict) else None
         msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            known = _section_keys(model, tuple(e["loc"][:-1]))
+            msg = "unknown key" + (f" (known here: {', '.join(known)})" if known else "")
         where = f"{loc} = {value!r}: " if loc and value is not None else (f"{loc}: " if loc else "")
         lines.append(f"{where}{msg}")
     return "; ".join(lines)
@@ -111,7 +124,7 @@ def validate(model: type[M], data: dict[str, Any]) -> M:
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(format_validation_error(err, data)) from None
+        raise ConfigError(format_validation_error(err, data, model)) from None
 
 
 def read_toml(path: Path) -> dict[str, Any]:

@@ -591,18 +591,25 @@ def test_report_recover_export_bench(ws, a_run):
 
 @pytest.mark.slow
 @runs(
-    ".venv/bin/virtual-hw --transport zenoh --endpoint tcp/127.0.0.1:7447 --mode lockstep --seed 3"
+    ".venv/bin/virtual-hw --transport zenoh --endpoint tcp/127.0.0.1:7448 --mode lockstep --seed 3"
 )
 def test_virtual_hw_over_zenoh(ws, processes):
     port = str(free_tcp_port())
     rig, log = ws.start(
         processes,
-        ".venv/bin/virtual-hw --transport zenoh --endpoint tcp/127.0.0.1:7447 --mode lockstep "
+        ".venv/bin/virtual-hw --transport zenoh --endpoint tcp/127.0.0.1:7448 --mode lockstep "
         "--seed 3",
-        subs={"7447": port},
+        subs={"7448": port},
     )
     said = ws.wait_for(rig, log, "serving on")
     assert f"tcp/127.0.0.1:{port}" in said and "lockstep" in said and "seed 3" in said
+    # the run the text after the block describes drives it (both sides name the rig "virtual")
+    out = ws.path / "zenoh-connect-run"
+    run = ws.run(
+        f"rig run --connect --transport zenoh --endpoint tcp/127.0.0.1:{port} --mode lockstep",
+        "--duration", "0.5", "--no-telemetry", "--no-figures", "--quiet", "--out", str(out),
+    )  # fmt: skip
+    assert json.loads((out / "metrics.json").read_text())["stop_reason"] == "end", run.stdout
     assert processes.stop(rig) == 0
     assert "outputs 0 V" in log.read_text()
 

@@ -263,8 +263,8 @@ def virtual_hw(
         typer.Option(
             "--rig-id",
             metavar="ID",
-            help="Rig name: zenoh key chunk rig/<id>/..., logs (over the config's rig_id, rig1 "
-            "by default).",
+            help="Rig name: zenoh key chunk rig/<id>/..., logs (over the config's rig_id; virtual "
+            "by default, as rig run's run.rig_id).",
         ),
     ] = None,
     auth_key: Annotated[

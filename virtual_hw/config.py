@@ -412,7 +412,7 @@ class VirtualRigConfig(_Model):
 
     rig_id names the rig (heartbeats, logs, Zenoh liveliness token)."""
 
-    rig_id: str = "rig1"
+    rig_id: str = "virtual"  # rig run's run.rig_id default: a loop finds it by name
     plant: PlantConfig = Field(default_factory=PlantConfig)
     motors: MotorsConfig = Field(default_factory=MotorsConfig)
     wall: WallConfig = Field(default_factory=WallConfig)

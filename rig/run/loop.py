@@ -567,12 +567,15 @@ def main(argv: list[str] | None = None) -> int:
     signals = SignalWaiter()
     argv = sys.argv[1:] if argv is None else argv
     spec = json.loads(Path(argv[0]).read_text())
+    with contextlib.suppress(OSError):
+        os.unlink(argv[0])  # read: nothing of this run is left in /tmp however it ends
     exit_with_parent()
     config = validate(ExperimentConfig, spec["config"])
     out_fd = os.dup(1)
     os.dup2(2, 1)  # stray prints go to stderr; events own the original stdout
     emit = _StdoutEmit(out_fd)
     ring = RecordRing.attach(spec["ring_path"])
+    ring.unlink()  # both sides have it mapped: no file is left behind however they end
     layout = record_layout(config)
     if layout.width != ring.width:
         emit("stop", "record layout differs from the logger's", reason="exception")

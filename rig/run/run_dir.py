@@ -28,9 +28,20 @@ def default_out_dir(base: Path = Path("runs")) -> Path:
     raise RunDirectoryError(f"no free run directory name under {base} for {stamp}")
 
 
-#: what a run writes into its directory (beside its figures, ``*.png``): what ``--overwrite``
-#: removes of the run before, so nothing of it mixes with the new one (its logs are appended to)
-RUN_FILES = ("run.mcap", "config.toml", "metrics.json", "pids.json", "loop.log", "virtual_hw.log")
+#: what a run, and ``rig export`` of it, write into its directory (beside its figures,
+#: ``*.png``): what ``--overwrite`` removes of the run before, so nothing of it mixes with the new
+#: one (its logs are appended to, its exports would describe the old run)
+RUN_FILES = (
+    "run.mcap",
+    "config.toml",
+    "metrics.json",
+    "pids.json",
+    "loop.log",
+    "virtual_hw.log",
+    "run.csv",
+    "run.parquet",
+    "control.dat",
+)
 
 
 def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:

@@ -281,6 +281,8 @@ class RunSupervisor:
         config = self.config
         self.layout = record_layout(config)
         self.ring = RecordRing.create(self.layout.width, capacity=config.logging.ring_capacity)
+        if not self.loop_process:
+            self.ring.unlink()  # mapped here, the loop's too: no file to leave behind
         fox = config.foxglove
         if fox.enabled:  # on the log writer's side: never in the loop's process (live_view)
             self.live_view = LiveView(

@@ -51,6 +51,12 @@ def test_bad_config_value_is_refused_with_key_and_reason(tmp_path):
     assert "rho" in r.output and "2*lambda" in r.output
     r = CliRunner().invoke(app, ["run", "--set", "no_such_key=1", "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "unknown key" in r.output
+    # a typo in an experiment file: named as an unknown key, with the keys its section knows
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[controller]\nlamda = 20\n")
+    r = CliRunner().invoke(app, ["run", "-c", str(typo), "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "controller.lamda = 20: unknown key" in r.output, r.output
+    assert "known here:" in r.output and "lambda" in r.output
     assert not (tmp_path / "x").exists()
 
 
@@ -174,7 +180,8 @@ def test_nothing_recorded_is_overwritten(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["run.mcap"]
     assert (out / "run.mcap").read_bytes() == b"recorded"
     # --overwrite replaces the old run (its log, logs, metrics, figures) and keeps other files
-    for name in ("loop.log", "virtual_hw.log", "metrics.json", "fig5_5.png", "notes.txt"):
+    for name in ("loop.log", "virtual_hw.log", "metrics.json", "fig5_5.png", "run.csv",
+                 "control.dat", "notes.txt"):  # fmt: skip
         (out / name).write_text("old run")
     assert claim_out_dir(out, overwrite=True) == out
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
