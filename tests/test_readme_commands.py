@@ -618,17 +618,23 @@ def test_virtual_hw_over_zenoh(ws, processes):
 @runs(
     ".venv/bin/python benchmarks/roundtrip.py",
     ".venv/bin/python benchmarks/plant_speed.py",
+    ".venv/bin/python benchmarks/udp_multicast_send.py",
 )
 def test_benchmarks(ws):
-    roundtrip, plant = parallel(
+    roundtrip, plant, send = parallel(
         lambda: ws.run(
             ".venv/bin/python benchmarks/roundtrip.py",
             *("-n", "30", "--warmup", "5", "--transport", "udp_multicast", "--mode", "lockstep"),
         ),
         lambda: ws.run(".venv/bin/python benchmarks/plant_speed.py", "--seconds", "0.05"),
+        lambda: ws.run(
+            ".venv/bin/python benchmarks/udp_multicast_send.py", "-n", "50", "--receivers", "0,1"
+        ),
     )
     assert "p99" in roundtrip.stdout or "p50" in roundtrip.stdout, roundtrip.stdout
     assert "real-time" in plant.stdout or "x" in plant.stdout, plant.stdout
+    rows = [ln.split() for ln in send.stdout.splitlines() if ln.split()[:1] in (["0"], ["1"])]
+    assert [r[0] for r in rows] == ["0", "1"] and all(float(x) > 0 for r in rows for x in r[1:])
 
 
 @pytest.mark.slow
