@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -127,15 +128,24 @@ def _moving_run(out: Path, mode: str, extra: list[str], duration: float = 30.0) 
     (signal.SIGSTOP, "realtime"), (signal.SIGSTOP, "lockstep"),
 ])  # fmt: skip
 def test_loop_process_killed_or_stopped(tmp_path, processes, sig, mode):
-    vh = processes.add(VirtualHw(tmp_path / "virtual_hw.log", mode=mode))
-    vh.wait_ready()
-    out = tmp_path / "run"
-    rr = processes.add(RigRun(["--connect", *vh.run_args, *_moving_run(out, mode, [])]))
-    rr.wait_for("loop started", timeout=90)
-    time.sleep(1.0)
-    loop_pid = _pid(rr, r"loop process (\d+) ready")
-    t0 = time.monotonic()
-    os.kill(loop_pid, sig)
+    for attempt in range(2):
+        vh = processes.add(VirtualHw(tmp_path / f"virtual_hw{attempt}.log", mode=mode))
+        vh.wait_ready()
+        out = tmp_path / f"run{attempt}"
+        rr = processes.add(RigRun(["--connect", *vh.run_args, *_moving_run(out, mode, [])]))
+        rr.wait_for("loop started", timeout=90)
+        time.sleep(1.0)
+        loop_pid = _pid(rr, r"loop process (\d+) ready")
+        t0 = time.monotonic()
+        try:
+            os.kill(loop_pid, sig)
+            break
+        except ProcessLookupError:
+            # the run had already stopped safely on its own (a real-time run on a machine that
+            # did not keep time): the fault was not injected; once more, then it is a failure
+            assert attempt == 0, rr.text()
+            rr.wait(timeout=60)
+            processes.stop(vh)
     took = _zero_within(vh, t0)
     if sig == signal.SIGSTOP:
         time.sleep(1.0)
@@ -271,12 +281,21 @@ def test_rig_fault(tmp_path, processes, fault):
 # ---- disk full ---------------------------------------------------------------------------------
 def test_disk_full(tmp_path, processes):
     holder = small_disk(processes, tmp_path / "disk", "300k")
-    vh = processes.add(VirtualHw(tmp_path / "virtual_hw.log", mode="realtime"))
-    vh.wait_ready()
-    out = tmp_path / "disk" / "run"
-    args = ["--connect", *vh.run_args, *_moving_run(out, "realtime", [], duration=120.0)]
-    run = rig_run_in_namespace(processes, holder, args)
-    text, _ = run.communicate(timeout=120)
+    for attempt in range(2):
+        vh = processes.add(VirtualHw(tmp_path / f"virtual_hw{attempt}.log", mode="realtime"))
+        vh.wait_ready()
+        out = tmp_path / "disk" / f"run{attempt}"
+        args = ["--connect", *vh.run_args, *_moving_run(out, "realtime", [], duration=120.0)]
+        run = rig_run_in_namespace(processes, holder, args)
+        text, _ = run.communicate(timeout=120)
+        if run.returncode == 1 and "real time NOT held" in text and "recording failed" not in text:
+            # it stopped safely on its own before the disk filled (a real-time run on a machine
+            # that did not keep time): the fault was not reached; once more, on a fresh disk
+            assert attempt == 0, text
+            processes.stop(vh)
+            shutil.rmtree(inside_namespace(holder, out))
+            continue
+        break
     assert run.returncode == 3, text
     assert "recording failed" in text
     left = inside_namespace(holder, out)
