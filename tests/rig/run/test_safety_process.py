@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import signal
 import time
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,17 +46,44 @@ def _run(processes, args: list[str]) -> RigRun:
     return run
 
 
-def _moving(vh: VirtualHw, timeout: float = 30.0) -> list[float]:
+def _moving(vh: VirtualHw, run: RigRun, timeout: float = 30.0) -> bool:
     """Wait until the loop drives the rig (its DA outputs, read on the rig's side, are not ~0 V),
-    so that 0 V after the stop means something. Polled: no guess at how long start-up takes."""
+    so that 0 V after the stop means something. Polled: no guess at how long start-up takes.
+    False if the run ended first (it stopped safely on its own)."""
     deadline = time.monotonic() + timeout
     while True:
         da = vh.read_da()
         if max(abs(v) for v in da) > 0.005:
-            return da
-        assert time.monotonic() < deadline, f"outputs still ~0 V {timeout} s after start: {da}"
+            return True
+        if run.proc.poll() is not None:
+            return False
+        assert time.monotonic() < deadline, (
+            f"outputs still ~0 V {timeout} s after start: {da}\n{run.text()}\n"
+            f"{vh.log.read_text()[-3000:]}"
+        )
         time.sleep(0.1)
-    return da
+
+
+def _driving_run(processes, tmp_path, watchdog_ms: float) -> tuple[VirtualHw, RigRun, Path]:
+    """A real-time ``rig run --connect`` moving in free space, once it drives the rig. A run
+    that stopped safely on its own before that (a real-time run on a machine that did not keep
+    time) is said in a warning and started once more; the second time it is a failure."""
+    for attempt in range(2):
+        where = tmp_path / f"try{attempt}"
+        where.mkdir()
+        vh = _vh(processes, where, watchdog_ms)
+        out = where / "run"
+        args = ["--connect", *vh.run_args, "--duration", "120", *COMMON, *ROBUST, *MOVING]
+        run = _run(processes, [*args, "--out", str(out)])
+        run.wait_for("loop started")
+        if _moving(vh, run):
+            return vh, run, out
+        assert attempt == 0, f"the run ended before it drove the rig:\n{run.text()}"
+        text = run.text()
+        warnings.warn(f"the run ended before it drove the rig, once more:\n{text}", stacklevel=2)
+        processes.stop(run)
+        processes.stop(vh)
+    raise AssertionError("unreachable")
 
 
 def _stop_event(out) -> dict:
@@ -66,12 +95,7 @@ def _stop_event(out) -> dict:
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_signal_leaves_the_rig_at_zero_volts(processes, tmp_path, sig):
-    vh = _vh(processes, tmp_path, 60000)
-    out = tmp_path / "run"
-    args = ["--connect", *vh.run_args, "--duration", "120", *COMMON, *ROBUST, *MOVING]
-    run = _run(processes, [*args, "--out", str(out)])
-    run.wait_for("loop started")
-    _moving(vh)
+    vh, run, out = _driving_run(processes, tmp_path, 60000)
     run.signal(sig)
     code = run.wait(30)
     assert code == 1, run.text()
@@ -129,12 +153,7 @@ def test_killing_the_virtual_rig_stops_the_loop_within_the_missed_sample_limit(p
 
 
 def test_sigkill_of_the_loop_process_rig_watchdog_zeroes_outputs(processes, tmp_path):
-    vh = _vh(processes, tmp_path, 250)
-    out = tmp_path / "run"
-    args = ["--connect", *vh.run_args, "--duration", "120", *COMMON, *ROBUST, *MOVING]
-    run = _run(processes, [*args, "--out", str(out)])
-    run.wait_for("loop started")
-    _moving(vh)
+    vh, run, out = _driving_run(processes, tmp_path, 250)
     kill_pid(read_json(out / "pids.json")["loop"])
     code = run.wait(30)
     assert code == 1
