@@ -78,8 +78,8 @@ def _driving_run(processes, tmp_path, watchdog_ms: float) -> tuple[VirtualHw, Ri
         run.wait_for("loop started")
         if _moving(vh, run):
             return vh, run, out
-        assert attempt == 0, f"the run ended before it drove the rig:\n{run.text()}"
-        text = run.text()
+        text = f"{run.text()}\n{vh.log.read_text()[-3000:]}"
+        assert attempt == 0, f"the run ended before it drove the rig:\n{text}"
         warnings.warn(f"the run ended before it drove the rig, once more:\n{text}", stacklevel=2)
         processes.stop(run)
         processes.stop(vh)
