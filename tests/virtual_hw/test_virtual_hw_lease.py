@@ -133,13 +133,19 @@ def test_a_silent_holder_loses_the_lease_and_the_outputs_go_to_zero(rig):
     assert server.lease.holder == 0x4444
 
 
-def _serve_briefly(server: RigServer) -> None:
-    """serve_forever for a moment in a thread (the fake clock stands still meanwhile)."""
+def _serve_until(server: RigServer, done) -> None:
+    """serve_forever in a thread until ``done()`` holds (10 s at most; the fake clock stands
+    still meanwhile), then a few more passes of its loop, then stop."""
     t = threading.Thread(target=server.serve_forever)
     t.start()
-    time.sleep(0.2)
-    server.stop()
-    t.join(5.0)
+    try:
+        deadline = time.monotonic() + 10.0
+        while not done() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.05)
+    finally:
+        server.stop()
+        t.join(5.0)
     assert not t.is_alive()
 
 
@@ -152,12 +158,14 @@ def test_the_rig_own_stall_does_not_end_the_lease_of_a_holder_whose_frames_wait(
     clock.t += 0.4
     bus.send(me.encode(me.heartbeat()))  # sent while the rig was stalled ...
     clock.t += 0.4  # ... which it sees only now, 0.8 s after the holder's last frame it handled
-    _serve_briefly(server)
-    assert server.lease.holder == 0x1111 and server.counts["leases_ended"] == 0
+    heartbeats = server.counts["loop_heartbeats"]
+    _serve_until(server, lambda: server.counts["loop_heartbeats"] > heartbeats)
+    assert server.counts["loop_heartbeats"] == heartbeats + 1  # it was read and handled ...
+    assert server.lease.holder == 0x1111 and server.counts["leases_ended"] == 0  # ... in time
     # nothing waiting: the same silence ends the lease (outputs 0 V, test above)
     server._stop = False
     clock.t += 0.8
-    _serve_briefly(server)
+    _serve_until(server, lambda: server.counts["leases_ended"] > 0)
     assert server.lease.holder == 0 and server.counts["leases_ended"] == 1
 
 
