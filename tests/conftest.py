@@ -125,6 +125,7 @@ REALTIME_TEST_FILES = frozenset({
     "tests/rig/run/test_safety_process.py",
     "tests/rig/run/test_recording_failure_process.py",
     "tests/rig/run/test_run_realtime_path.py",
+    "tests/rig/run/test_run_leaves_nothing.py",
     "tests/rig/run/test_foxglove_live.py",
     "tests/rig/cli/test_run_cli.py",
     "tests/rig/cli/test_recover_cli.py",

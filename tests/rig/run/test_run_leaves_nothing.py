@@ -24,8 +24,9 @@ def _mapped_ring(pid: int) -> str | None:
 def test_sigkill_of_rig_run_leaves_no_ring_or_spec_file(processes, tmp_path):
     out = tmp_path / "run"
     run = processes.add(
-        RigRun(["--backend", "sim", "--mode", "lockstep", "--duration", "30", "--no-telemetry",
-                "--no-figures", "--quiet", "--out", str(out)])
+        # paced in real time: still running (30 s) when its files are looked at and it is killed
+        RigRun(["--backend", "sim", "--mode", "lockstep", "--set", "timing.pacing=realtime",
+                "--duration", "30", "--no-telemetry", "--no-figures", "--quiet", "--out", str(out)])
     )  # fmt: skip
     run.wait_for("loop started", timeout=60)
     pids = json.loads((out / "pids.json").read_text())
