@@ -85,7 +85,7 @@ import can
 from drivers import protocol as p
 from virtual_hw.lease import Lease
 from virtual_hw.rig import VirtualRig
-from virtual_hw.state_log import StateLog
+from virtual_hw.state_log import CountLog, StateLog
 from virtual_hw.watchdog import WatchdogState
 
 __all__ = ["CARRIER_BACKOFF_AFTER", "RigServer"]
@@ -128,7 +128,7 @@ class RigServer:
         self.idle_s = idle_s
         self.max_catch_up_s = max_catch_up_s
         self.pause_s = pause_s
-        self._last_pause_log = -math.inf
+        self._pause_log = CountLog()
         self._stop = False
         self._t0 = 0.0
         self._last_request: int | None = None
@@ -139,8 +139,7 @@ class RigServer:
         self._seq = 0
         self.errors: Counter[str] = Counter()
         self.counts: Counter[str] = Counter()
-        self._logged_errors = 0
-        self._last_error_log = 0.0
+        self._error_log = CountLog()
         self._state_log = StateLog()
         self._loop_seen = False
         self._backlog: deque[can.Message] = deque()
@@ -152,8 +151,7 @@ class RigServer:
         #: repeated request
         self._last_reply: tuple[int, int, bytes, bytes] | None = None
         self.lease = lease if lease is not None else Lease(rig.config.lease.timeout_s)
-        self._logged_refused = 0
-        self._last_refused_log = 0.0
+        self._refused_log = CountLog()
 
     # -- control -------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -298,9 +296,7 @@ class RigServer:
         self._t0 += gap_s
         self.counts["pauses"] += 1
         self.counts["paused_ms"] += round(gap_s * 1e3)
-        wall = time.monotonic()
-        if wall - self._last_pause_log >= 1.0:
-            self._last_pause_log = wall
+        if self._pause_log.due(self.counts["pauses"]) is not None:
             log.warning(
                 "rig process was not running for %.1f ms (host/vCPU stall or RT throttling): "
                 "emulated time paused (%d pauses, %d ms so far)",
@@ -389,8 +385,7 @@ class RigServer:
         then a summary at most once a second."""
         self.rig.refused = self.lease.refused
         total = self.lease.refused
-        now = time.monotonic()
-        if total == 1 or (now - self._last_refused_log >= 1.0 and total > self._logged_refused):
+        if self._refused_log.due(total) is not None:
             holder = f"{self.lease.holder:04x}" if self.lease.holder else "none"
             kinds = ", ".join(f"{k} {v}" for k, v in sorted(self.lease.refusals.items()))
             log.warning(
@@ -401,7 +396,6 @@ class RigServer:
                 total,
                 kinds,
             )
-            self._logged_refused, self._last_refused_log = total, now
 
     def _on_request(self, req: p.SampleRequest, data: bytes | bytearray) -> None:
         lease = self.lease
@@ -586,20 +580,14 @@ class RigServer:
         self.errors[kind] += 1
         self.rig.rx_errors += 1
         total = self.rig.rx_errors
-        now = time.monotonic()
+        since = self._error_log.due(total)
+        if since is None:
+            return
         if total == 1:
             log.warning("bad input (%s): %s; counted in rx_errors, ignored", kind, detail)
-            self._logged_errors, self._last_error_log = total, now
-        elif now - self._last_error_log >= 1.0 and total > self._logged_errors:
+        else:
             summary = ", ".join(f"{k} {v}" for k, v in sorted(self.errors.items()))
-            log.warning(
-                "rx_errors %d (+%d in %.1f s): %s",
-                total,
-                total - self._logged_errors,
-                now - self._last_error_log,
-                summary,
-            )
-            self._logged_errors, self._last_error_log = total, now
+            log.warning("rx_errors %d (+%d in %.1f s): %s", total, *since, summary)
 
 
 def _hb_name(state: int) -> str:

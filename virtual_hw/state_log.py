@@ -1,14 +1,18 @@
-"""What changed in the virtual rig's state, said once in its log: the watchdog's transitions, the
-bench (joints held or spun, the gauge load) and the injected faults."""
+"""What the virtual rig says in its log: the changes of its state, once each (the watchdog's
+transitions, the bench: joints held or spun, the gauge load; the injected faults), and counts
+that keep growing (bad input, refused frames, its own pauses): the first, then at most one line
+a second."""
 
 from __future__ import annotations
 
 import logging
+import math
+import time
 
 from virtual_hw.rig import VirtualRig
 from virtual_hw.watchdog import WatchdogState
 
-__all__ = ["StateLog"]
+__all__ = ["CountLog", "StateLog"]
 
 log = logging.getLogger("virtual_hw")  # the rig process's log, as the server's
 
@@ -62,3 +66,23 @@ class StateLog:
                 "amplifier %s, noise burst %s",
                 *state[4:],
             )
+
+
+class CountLog:
+    """When to log a count that keeps growing: its first, then at most once per ``period_s`` [s]
+    of wall time while it grew since the last line logged."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.period_s = float(period_s)
+        self._logged = 0  # the count at the last line logged
+        self._at = -math.inf  # wall time [s] of that line
+
+    def due(self, total: int) -> tuple[int, float] | None:
+        """None if no line is due for ``total``; else (the growth since the last line, the wall
+        time since it [s]), and that line counts as logged."""
+        now = time.monotonic()
+        if total == 1 or (now - self._at >= self.period_s and total > self._logged):
+            since = (total - self._logged, now - self._at)
+            self._logged, self._at = total, now
+            return since
+        return None

@@ -38,6 +38,7 @@ import numpy as np
 from rig.errors import RunLogError
 from rig.results.runfile import RUN_LOG, output_file, read_run_log
 from rig.run.record import describe_field
+from rig.run.run_dir import RUN_EXPORTS
 from rig.run.runlog_reader import RunData
 
 #: Appendix D.1 main loop, ``writeln(DataFile, ...)`` argument order.
@@ -179,7 +180,7 @@ def default_name(log: Path, fmt: str) -> str:
     directory's ``run.mcap``, ``NAME.csv`` / ``NAME.parquet`` / ``NAME.control.dat`` for another
     log ``NAME.mcap``."""
     if log.name == RUN_LOG:
-        return "control.dat" if fmt == "control-dat" else f"run{SUFFIX[fmt]}"
+        return RUN_EXPORTS[fmt]
     return f"{log.stem}.control.dat" if fmt == "control-dat" else f"{log.stem}{SUFFIX[fmt]}"
 
 

@@ -10,7 +10,14 @@ from pathlib import Path
 
 from rig.errors import RunDirectoryError
 
-__all__ = ["RUN_FILES", "claim_out_dir", "default_out_dir", "dir_listing", "discard_failed_start"]
+__all__ = [
+    "RUN_EXPORTS",
+    "RUN_FILES",
+    "claim_out_dir",
+    "default_out_dir",
+    "dir_listing",
+    "discard_failed_start",
+]
 
 
 def default_out_dir(base: Path = Path("runs")) -> Path:
@@ -28,6 +35,9 @@ def default_out_dir(base: Path = Path("runs")) -> Path:
     raise RunDirectoryError(f"no free run directory name under {base} for {stamp}")
 
 
+#: the file ``rig export`` writes into a run directory, by format (:mod:`rig.results.export`)
+RUN_EXPORTS = {"csv": "run.csv", "parquet": "run.parquet", "control-dat": "control.dat"}
+
 #: what a run, and ``rig export`` of it, write into its directory (beside its figures,
 #: ``*.png``): what ``--overwrite`` removes of the run before, so nothing of it mixes with the new
 #: one (its logs are appended to, its exports would describe the old run)
@@ -38,9 +48,7 @@ RUN_FILES = (
     "pids.json",
     "loop.log",
     "virtual_hw.log",
-    "run.csv",
-    "run.parquet",
-    "control.dat",
+    *RUN_EXPORTS.values(),
 )
 
 
