@@ -156,6 +156,15 @@ class IoBackend(ABC):
         """Counters (rx_errors, stale, timeouts, ...)."""
         return {}
 
+    def poll(self) -> None:
+        """Handle what the carrier already holds, without waiting (never blocks, never raises).
+
+        The loop calls it once a cycle after its command is out and its record handed off, so
+        that frames of no use to the next sample (a bus's echo of this loop's own command, a
+        heartbeat) are read then, not in the next cycle's wait for its sample. Default: nothing.
+        """
+        return None
+
     def __enter__(self) -> IoBackend:
         self.open()
         return self

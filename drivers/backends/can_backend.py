@@ -492,6 +492,11 @@ class CanBackend(IoBackend):
                 return
             self._dispatch(msg, time.perf_counter_ns())
 
+    def poll(self) -> None:
+        """Handle the frames already waiting (:meth:`IoBackend.poll`): on a bus that echoes
+        every frame to every node (udp_multicast), the echo of the DA_COMMAND just sent."""
+        self._drain(limit=16)
+
     def read_sample(self, timeout_s: float) -> AdSample | None:
         """The sample asked for, or None after ``timeout_s``. Lockstep: a reply lost on the way
         (a dropped frame) is asked for again every ``retransmit_s`` with the same request, which

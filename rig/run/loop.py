@@ -34,6 +34,9 @@ timeout), ``stale`` (frames the backend dropped as stale/repeated), ``seq_gap`` 
 by sequence number), ``skipped``, ``overruns``, and ``log_dropped`` (records the logger
 could not take).
 
+After the record, ``backend.poll()`` reads what the carrier already holds (a bus's echo of the
+command just sent), so that the next cycle's wait for its sample carries nothing else.
+
 Every record goes into a :class:`rig.run.ring.RecordRing`; the MCAP writer drains it off this
 thread (a thread here, or the parent process). Events (start, faults, stop) go to ``emit``.
 
@@ -71,6 +74,10 @@ from rig.run.ring import RecordRing
 from rig.run.safety import SafetyStop, SafetySupervisor, SignalWaiter, StopRecord
 
 Emit = Callable[..., None]
+
+
+def _no_poll() -> None:
+    """A backend without :meth:`drivers.backends.base.IoBackend.poll` (duck-typed plug-ins)."""
 
 
 class ControlLoop:
@@ -259,10 +266,11 @@ class ControlLoop:
         return sup.safe_stop(self.backend, kind, message, **data)
 
     def _loop(self) -> str:
-        """The cycles, each pace -> read -> update -> write -> record (Appendix D.1's main
+        """The cycles, each pace -> read -> update -> write -> record -> poll (Appendix D.1's main
         loop); returns the message of a normal end, raises :class:`SafetyStop` otherwise."""
         end_t = self.duration_s - 0.5 * self.period_s
         check_requests = self.supervisor.check_requests
+        poll = self.backend.poll if hasattr(self.backend, "poll") else _no_poll
         self.clock.start()
         while True:
             check_requests()
@@ -285,6 +293,7 @@ class ControlLoop:
                     self.cycles += 1
                     if self._missing_since is not None:
                         self._samples_back()
+                    poll()
             if self.realtime:
                 self._next_tick()
 
