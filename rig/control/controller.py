@@ -28,7 +28,9 @@ The equations above are written once, as the small functions of this module, and
 ways:
 
 1. :meth:`AdaptiveSlidingModeController.step` is one cycle of Appendix D.1's ``Controller``
-   procedure for each axis, at the measured dt, explicit Euler in Appendix D's order: the errors
+   procedure for each axis (compiled: :func:`rig.control.kernel.step`, which calls these
+   functions compiled from their own source, on the state array the class owns), at the
+   measured dt, explicit Euler in Appendix D's order: the errors
    use last cycle's alpha, alpha_dot and alpha_ddot; the integrators add ``value*dt`` before they
    are used; alpha_dot += alpha_ddot dt then alpha += alpha_dot dt (the new alpha_dot); k phi
    takes its quasi-static value ``phi = (eta + ... + (V_ii-1)|u_i|) * theta_hat`` (the limit of
@@ -52,24 +54,19 @@ Units: x, x_r [m], x_dot [m/s], u [m/s^2], F [N], t [s], theta_hat [m/N].
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from rig.control import kernel as kn
 from rig.control.equations import (
     NEVER,
-    Phi_dot,
-    alpha_ddot,
     fictitious_force_error,
     gate_L,
     gate_lpf,
-    heav,
-    k_phi_target,
     minus_kp,
-    omega_bar_dot,
     sat,
     sliding_variable,
 )
@@ -168,31 +165,78 @@ def _rows(x_r, n: int) -> list[list[float]]:
     return rows
 
 
+def _vector(v, n: int, name: str) -> tuple[float, ...]:
+    """``v`` (n,) as a tuple of floats, the kernel's argument type (checked: the kernel does no
+    bounds checks)."""
+    out = tuple(v.tolist()) if isinstance(v, np.ndarray) else tuple(map(float, v))
+    if len(out) != n:
+        raise ValueError(f"{name} has {len(out)} entries, the controller has {n} axes")
+    return out
+
+
+def _reference(x_r, n: int) -> tuple[tuple[float, float, float], ...]:
+    """``x_r`` (n, 3) as a tuple of (x_r, x_r_dot, x_r_ddot) float tuples (checked)."""
+    if isinstance(x_r, np.ndarray):
+        rows = x_r.tolist()
+    else:
+        rows = [r.tolist() if isinstance(r, np.ndarray) else r for r in x_r]
+    if n == 1 and rows and not isinstance(rows[0], list | tuple):
+        rows = [rows]
+    try:
+        out = tuple([(float(a), float(b), float(c)) for a, b, c in rows])
+    except (TypeError, ValueError):
+        out = ()
+    if len(out) != n:
+        raise ValueError(f"x_r must be {n} rows of (x_r, x_r_dot, x_r_ddot), got {x_r!r}")
+    return out
+
+
+#: AxisState fields that hold integers (gates, L); the state array holds them as 0.0 / 1.0
+_INT_FIELDS = ("L_prev", "gate_adapt_prev", "gate_adapt", "gate_kp_prev", "gate_kp")
+#: state-array index of each whole-controller internal
+_WHOLE_INDEX = {"t": kn.W_T, "theta_hat": kn.W_THETA_HAT, "theta_hat_dot": kn.W_THETA_HAT_DOT}
+#: per-axis state-array offsets of the continuous states z (AXIS_STATE_NAMES order)
+_Z_INDEX = tuple(kn.AXIS_FIELDS.index(name) for name in AXIS_STATE_NAMES)
+
+
 # ----------------------------------------------------------------------------------------------
 # The controller
 # ----------------------------------------------------------------------------------------------
 class AdaptiveSlidingModeController:
     """Equations (4.10)-(4.18) with the discrete logic of Appendix D.1 (see module docstring).
 
-    ``reset`` initialises as Appendix D's main program does; ``step`` is one control cycle;
-    ``derivatives``/``update_gates`` serve the continuous-time simulations.
+    ``reset`` initialises as Appendix D's main program does; ``step`` is one control cycle (the
+    compiled kernel :func:`rig.control.kernel.step`); ``derivatives``/``update_gates`` serve the
+    continuous-time simulations. The state is one float64 array (layout:
+    :mod:`rig.control.kernel`); :attr:`state` gives it as named :class:`ControllerState`.
     """
 
     def __init__(self, params: ControllerParams):
-        self.params = params
-        p = params
-        self.n = p.n_axes
+        self.params = p = params
+        self.n = n = p.n_axes
         self._lam = p.lam
         self._F_d = p.F_d
         self._U = list(p.U)
-        self._Wd = [p.W[i][i] for i in range(self.n)]
-        self._Vd = [p.V[i][i] for i in range(self.n)]
-        self._Voff = [[p.V[i][j] if j != i else 0.0 for j in range(self.n)] for i in range(self.n)]
-        self._Woff = [[p.W[i][j] if j != i else 0.0 for j in range(self.n)] for i in range(self.n)]
-        self._lo, self._hi = p.theta_bounds
-        self._adapt_mode = p.adaptation
-        self._state = ControllerState()
-        self.reset(0.0, [0.0] * self.n, [0.0] * self.n, [[0.0, 0.0, 0.0]] * self.n)
+        self._Wd = [p.W[i][i] for i in range(n)]
+        self._Vd = [p.V[i][i] for i in range(n)]
+        self._Voff = [[p.V[i][j] if j != i else 0.0 for j in range(n)] for i in range(n)]
+        self._Woff = [[p.W[i][j] if j != i else 0.0 for j in range(n)] for i in range(n)]
+        lo, hi = p.theta_bounds
+        P = np.zeros(kn.N_P)
+        P[kn.P_LAM], P[kn.P_F_D], P[kn.P_MU] = p.lam, p.F_d, p.mu
+        P[kn.P_T1], P[kn.P_T2], P[kn.P_ZETA], P[kn.P_OMEGA_N] = p.t1, p.t2, p.zeta, p.omega_n
+        P[kn.P_RHO], P[kn.P_GAMMA], P[kn.P_ETA] = p.rho, p.gamma, p.eta
+        P[kn.P_PROJECTION] = 1.0 if p.projection else 0.0
+        P[kn.P_THETA_LO], P[kn.P_THETA_HI] = lo, hi
+        P[kn.P_ADAPTATION] = kn.ADAPTATION[p.adaptation]
+        self._P = P
+        self._Ua = np.array(p.U, dtype=float)
+        self._Va = np.array(p.V, dtype=float).reshape(n, n)
+        self._Wa = np.array(p.W, dtype=float).reshape(n, n)
+        self._S = np.zeros(kn.N_WHOLE + kn.N_AXIS * n)
+        self._base = [kn.axis_base(i) for i in range(n)]
+        kn.ensure_compiled(n)
+        self.reset(0.0, [0.0] * n, [0.0] * n, [[0.0, 0.0, 0.0]] * n)
 
     # -- initialisation -------------------------------------------------------------------
     def reset(self, t: float, x, x_dot, x_r) -> np.ndarray:
@@ -207,9 +251,12 @@ class AdaptiveSlidingModeController:
         x = _floats(x)
         x_dot = _floats(x_dot)
         rows = _rows(x_r, self.n)
-        st = ControllerState(t=float(t), theta_hat=p.theta_hat0, theta_hat_dot=0.0)
         lam = self._lam
-        for i in range(self.n):
+        S = self._S
+        S[:] = 0.0
+        S[kn.W_T] = float(t)
+        S[kn.W_THETA_HAT] = p.theta_hat0
+        for i, k in enumerate(self._base):
             ax = AxisState(Phi_s=p.Phi_s0, phi_p=p.phi_p0)
             ax.F_error_at_gate = -p.F_d
             ax.x_error0 = x[i] - rows[i][0] + ax.alpha
@@ -217,188 +264,110 @@ class AdaptiveSlidingModeController:
             ax.u = (
                 (rows[i][2] - ax.alpha_ddot) - 2 * lam * ax.x_error_dot0 - lam * lam * ax.x_error0
             )
-            st.axes.append(ax)
-        self._state = st
-        return np.array([ax.u for ax in st.axes])
+            S[k : k + kn.N_AXIS] = [float(getattr(ax, f)) for f in kn.AXIS_FIELDS]
+        return np.array([S[k + kn.A_U] for k in self._base])
 
     @property
     def state(self) -> ControllerState:
-        """A snapshot (deep copy) of the controller state (use :meth:`internals` per cycle)."""
-        return copy.deepcopy(self._state)
+        """The controller state, named (a snapshot: use :meth:`internals` per cycle)."""
+        v = self._S.tolist()
+        axes = []
+        for k in self._base:
+            ax = AxisState(**dict(zip(kn.AXIS_FIELDS, v[k : k + kn.N_AXIS], strict=True)))
+            for f in _INT_FIELDS:
+                setattr(ax, f, int(getattr(ax, f)))
+            axes.append(ax)
+        return ControllerState(
+            t=v[kn.W_T],
+            theta_hat=v[kn.W_THETA_HAT],
+            theta_hat_dot=v[kn.W_THETA_HAT_DOT],
+            selected_axis=int(v[kn.W_SELECTED_AXIS]),
+            axes=axes,
+        )
 
     @property
     def live_state(self) -> ControllerState:
-        """The controller's own state object, not a copy: read it, do not modify it."""
-        return self._state
+        """The state now, named (as :attr:`state`; read it, changing it changes nothing)."""
+        return self.state
 
     def internal_names(self) -> list[str]:
         """The names of :meth:`internals` in order: shared, then per axis (suffix 1..n)."""
-        n = len(self._state.axes)
+        n = self.n
         return [*_WHOLE_INTERNALS, *(f"{b}{i}" for i in range(1, n + 1) for b in _AXIS_INTERNALS)]
 
     def internals(self) -> dict[str, float]:
         """Flat named internals for logs and telemetry (suffix = axis number 1..n)."""
         names = self.internal_names()
-        return dict(zip(names, self.internals_reader(names)(), strict=True))
+        return dict(zip(names, self.internals_reader(names)().tolist(), strict=True))
 
-    def internals_reader(self, names: Sequence[str]) -> Callable[[], list[float]]:
-        """A function giving the :meth:`internals` called ``names``, in that order, as a list:
-        the same values without building the dict (the loop's record of every cycle)."""
-        getters = [self._internal_getter(n) for n in names]
-        return lambda: [g() for g in getters]
+    def internals_reader(self, names: Sequence[str]) -> Callable[[], np.ndarray]:
+        """A function giving the :meth:`internals` called ``names``, in that order, as a float64
+        array: the same values without building the dict (the loop's record of every cycle)."""
+        idx, k_hat, k_phi = [], [], []
+        for j, name in enumerate(names):
+            kind, at = self._internal_index(name)
+            idx.append(at)
+            if kind == "k_hat":
+                k_hat.append(j)
+            elif kind == "k_phi_p":
+                k_phi.append(j)
+        S, take = self._S, np.array(idx, dtype=np.intp)
+        theta_at = kn.W_THETA_HAT
+        if not k_hat and not k_phi:
+            return lambda: S[take]
 
-    def _internal_getter(self, name: str) -> Callable[[], float]:
+        def read() -> np.ndarray:
+            out = S[take]
+            theta = S[theta_at]
+            for j in k_hat:
+                out[j] = 1.0 / theta
+            for j in k_phi:
+                out[j] = out[j] / theta
+            return out
+
+        return read
+
+    def _internal_index(self, name: str) -> tuple[str, int]:
+        """(kind, index into the state array) of the internal ``name``; k_hat = 1/theta_hat
+        (the index of theta_hat), k_phi_p = phi_p/theta_hat (the index of phi_p)."""
         if name in _WHOLE_INTERNALS:
             if name == "k_hat":
-                return lambda: 1.0 / self._state.theta_hat
-            return lambda: float(getattr(self._state, name))
+                return "k_hat", kn.W_THETA_HAT
+            return "value", _WHOLE_INDEX[name]
         base = name.rstrip("0123456789")
         if base == name or base not in _AXIS_INTERNALS:
             raise KeyError(f"no controller internal {name!r}")
         i = int(name[len(base) :]) - 1
-        if not 0 <= i < len(self._state.axes):
-            raise KeyError(f"no controller internal {name!r} (axes 1..{len(self._state.axes)})")
+        if not 0 <= i < self.n:
+            raise KeyError(f"no controller internal {name!r} (axes 1..{self.n})")
+        k = self._base[i]
         if base == "k_phi_p":
-            return lambda: self._state.axes[i].phi_p / self._state.theta_hat
+            return "k_phi_p", k + kn.A_PHI_P
         attr = "L_prev" if base == "gate_L" else base
-        return lambda: float(getattr(self._state.axes[i], attr))
-
-    # -- gate logic (shared by both uses) -------------------------------------------------
-    def _gates(self, ax: AxisState, i: int, t: float, F: float, L: int) -> None:
-        """Appendix D ``gating_sigs`` for axis i at time t (L already evaluated)."""
-        p = self.params
-        if L - ax.L_prev == 1:
-            ax.t_rise = t
-        elif L - ax.L_prev == -1:
-            ax.t_fall = t
-        ax.L_prev = L
-        ax.gate_adapt_prev = ax.gate_adapt
-        ax.gate_adapt = L * heav(-F + self._F_d / 100.0)
-        if ax.gate_adapt and not ax.gate_adapt_prev:
-            self._state.selected_axis = i  # S-R flip-flop of Fig. C.4: last axis entering contact
-        ax.gate_kp_prev = ax.gate_kp
-        if L == 1 and (t - ax.t_rise) >= p.t1:
-            ax.gate_kp = 1
-        if L == 0 and (t - ax.t_fall) >= p.t2:
-            ax.gate_kp = 0
-        ax.gate_lpf = gate_lpf(t, L, ax.t_rise, ax.t_fall, p.zeta, p.omega_n)
-
-    def _combine_theta_dot(self, terms: Sequence[float], theta_hat: float) -> float:
-        """theta_hat_dot from the per-axis terms (sum / select / off), with projection."""
-        mode = self._adapt_mode
-        if mode == "sum":
-            d = sum(terms)
-        elif mode == "select":
-            d = terms[self._state.selected_axis]
-        else:
-            return 0.0
-        if self.params.projection and (
-            (theta_hat <= self._lo and d < 0.0) or (theta_hat >= self._hi and d > 0.0)
-        ):
-            return 0.0
-        return d
-
-    def _coupling(self, i: int, u: Sequence[float], F: Sequence[float]) -> float:
-        """coupling_i = sum_{j != i} V_ij |u_j| + W_ij |F_j| (``coupling_calculation``)."""
-        c = 0.0
-        Vi = self._Voff[i]
-        Wi = self._Woff[i]
-        for j in range(self.n):
-            if j != i:
-                c += Vi[j] * abs(u[j]) + Wi[j] * abs(F[j])
-        return c
+        return "value", k + kn.AXIS_FIELDS.index(attr)
 
     # -- discrete use: one Appendix D cycle -----------------------------------------------
     def step(self, t: float, dt: float, x, x_dot, F, x_r) -> np.ndarray:
-        """One control cycle of Appendix D.1 at time t with step dt [s]; returns u (n,) [m/s^2].
+        """One control cycle of Appendix D.1 at time t with step dt [s]; returns u (n,) [m/s^2]
+        (:func:`rig.control.kernel.step`).
 
         x, x_dot, F: (n,) measured position [m], velocity [m/s], contact force [N] (F = (F1, 0)
         on the arm); x_r: (n, 3) reference position/velocity/acceleration.
         """
-        p = self.params
-        st = self._state
         n = self.n
-        lam = self._lam
-        lam2 = lam * lam
-        F_d = self._F_d
-        x = _floats(x)
-        x_dot = _floats(x_dot)
-        F = _floats(F)
-        rows = _rows(x_r, n)
-        theta = st.theta_hat
-        u_prev = [ax.u for ax in st.axes]
-        coupling = [self._coupling(i, u_prev, F) for i in range(n)]
-        st.t = t
-        # Phase 1 (per axis): errors, gates, s, -kp, adaptation.
-        errs = []
-        terms = [0.0] * n
-        for i in range(n):
-            ax = st.axes[i]
-            xr, xr_dot, xr_ddot = rows[i]
-            # X_error_X_desired (last cycle's alphas)
-            x_d = xr - ax.alpha
-            x_d_dot = xr_dot - ax.alpha_dot
-            x_d_ddot = xr_ddot - ax.alpha_ddot
-            e = x[i] - x_d
-            e_dot = x_dot[i] - x_d_dot
-            # gating_sigs
-            self._gates(ax, i, t, F[i], 1 if xr_dot + p.mu * xr >= 0.0 else 0)
-            # s_measurement
-            ax.int_x_error += e * dt
-            s = (e_dot - ax.x_error_dot0) + 2.0 * lam * (e - ax.x_error0) + lam2 * ax.int_x_error
-            # minus_kp_measurement (fictitious force -x/theta_hat)
-            Fe = -x[i] / theta - F_d
-            Fe_dot = -x_dot[i] / theta
-            if ax.gate_kp - ax.gate_kp_prev == 1:
-                ax.F_error_at_gate = Fe
-                ax.F_error_dot_at_gate = Fe_dot
-                ax.int_F_error = 0.0
-            ax.int_F_error += Fe * ax.gate_kp * dt
-            mkp = minus_kp(
-                Fe, Fe_dot, ax.F_error_at_gate, ax.F_error_dot_at_gate, ax.int_F_error,
-                ax.gate_kp, lam,
-            )  # fmt: skip
-            # adaptation (Omega_bar per axis, eq. (4.15))
-            if ax.gate_adapt != ax.gate_adapt_prev:
-                ax.omega_bar = 0.0
-            ax.omega_bar += omega_bar_dot(ax.omega_bar, ax.gate_adapt, lam, F_d, p.rho) * dt
-            terms[i] = -p.gamma * ax.omega_bar * (F[i] - F_d) * ax.gate_adapt
-            ax.s = s
-            ax.minus_kp = mkp
-            ax.theta_hat_dot_term = terms[i]
-            errs.append((x_d_ddot, e, e_dot, s, mkp))
-        theta_dot = self._combine_theta_dot(terms, theta)
-        # Phase 2 (per axis): control law, alphas, phi_p, phi_s.
-        for i in range(n):
-            ax = st.axes[i]
-            xr, xr_dot, xr_ddot = rows[i]
-            x_d_ddot, e, e_dot, s, mkp = errs[i]
-            Vii = self._Vd[i]
-            u_eq = x_d_ddot - 2.0 * lam * e_dot - lam2 * e
-            Phi = ax.Phi_s
-            u = u_eq - (lam * Phi / Vii) * sat(s / Phi)
-            # alphas_calculation (semi-implicit Euler exactly as Appendix D)
-            ax.alpha_ddot = alpha_ddot(
-                ax.alpha, ax.alpha_dot, ax.gate_lpf, theta, theta_dot, ax.omega_bar, xr, xr_dot,
-                xr_ddot, s, Phi, ax.phi_p, mkp, lam, F_d, Vii,
-            )  # fmt: skip
-            ax.alpha_dot += ax.alpha_ddot * dt
-            ax.alpha += ax.alpha_dot * dt
-            # phi_p_calculation: quasi-static k phi (Appendix D)
-            ax.phi_p = (
-                k_phi_target(F[i], u, coupling[i], p.eta, self._U[i], self._Wd[i], Vii) * theta
-            )
-            # phi_s_calculation
-            ax.Phi_s += (
-                Phi_dot(Phi, u_eq, F[i], coupling[i], p.eta, self._U[i], self._Wd[i], Vii, lam) * dt
-            )
-            ax.u = u
-        st.theta_hat_dot = theta_dot
-        theta += theta_dot * dt
-        if p.projection:
-            theta = min(max(theta, self._lo), self._hi)
-        st.theta_hat = theta
-        return np.array([ax.u for ax in st.axes])
+        return kn.step(
+            self._S,
+            self._P,
+            self._Ua,
+            self._Va,
+            self._Wa,
+            float(t),
+            float(dt),
+            _vector(x, n, "x"),
+            _vector(x_dot, n, "x_dot"),
+            _vector(F, n, "F"),
+            _reference(x_r, n),
+        )
 
     # -- continuous use: derivatives + gate updates ----------------------------------------
     @property
@@ -408,64 +377,65 @@ class AdaptiveSlidingModeController:
 
     def continuous_state(self) -> np.ndarray:
         """The continuous state z (layout: AXIS_STATE_NAMES per axis, then theta_hat)."""
-        z = []
-        for ax in self._state.axes:
-            z += [getattr(ax, name) for name in AXIS_STATE_NAMES]
-        z.append(self._state.theta_hat)
+        S = self._S
+        z = [float(S[k + j]) for k in self._base for j in _Z_INDEX]
+        z.append(float(S[kn.W_THETA_HAT]))
         return np.array(z)
 
     def set_continuous_state(self, z) -> None:
         """Load z (layout of :meth:`continuous_state`) into the state."""
         z = _floats(z)
-        k = 0
-        for ax in self._state.axes:
-            for name in AXIS_STATE_NAMES:
-                setattr(ax, name, z[k])
-                k += 1
-        self._state.theta_hat = z[k]
+        S = self._S
+        m = 0
+        for k in self._base:
+            for j in _Z_INDEX:
+                S[k + j] = z[m]
+                m += 1
+        S[kn.W_THETA_HAT] = z[m]
 
     def update_gates(self, t: float, x, x_dot, F, x_r, z=None) -> np.ndarray:
         """Run the gate logic at a segment boundary t and apply its jumps; returns the new z.
 
-        Same logic as a discrete cycle's ``gating_sigs`` plus the resets of
-        ``minus_kp_measurement`` (-kp integrator, at the rise of the -kp gate) and ``adaptation``
-        (Omega_bar, when the adaptation gate changes). ``F`` and ``x_r`` are those the gates see
-        (the caller evaluates them just past the switching instant, so that a crossing is seen
-        on its far side).
+        Same logic as a discrete cycle's ``gating_sigs`` (:func:`rig.control.kernel.gates`) plus
+        the resets of ``minus_kp_measurement`` (-kp integrator, at the rise of the -kp gate) and
+        ``adaptation`` (Omega_bar, when the adaptation gate changes). ``F`` and ``x_r`` are those
+        the gates see (the caller evaluates them just past the switching instant, so that a
+        crossing is seen on its far side).
         """
         if z is not None:
             self.set_continuous_state(z)
         p = self.params
-        st = self._state
-        st.t = t
+        S, P = self._S, self._P
+        S[kn.W_T] = t
         x = _floats(x)
         x_dot = _floats(x_dot)
         F = _floats(F)
         rows = _rows(x_r, self.n)
-        for i, ax in enumerate(st.axes):
+        for i, k in enumerate(self._base):
             xr, xr_dot, _ = rows[i]
-            self._gates(ax, i, t, F[i], gate_L(xr, xr_dot, p.mu))
-            if ax.gate_kp - ax.gate_kp_prev == 1:
-                ax.F_error_at_gate, ax.F_error_dot_at_gate = fictitious_force_error(
-                    x[i], x_dot[i], st.theta_hat, p.F_d
-                )
-                ax.int_F_error = 0.0
-            if ax.gate_adapt != ax.gate_adapt_prev:
-                ax.omega_bar = 0.0
+            kn.gates(S, P, i, float(t), float(F[i]), gate_L(xr, xr_dot, p.mu))
+            if S[k + kn.A_GATE_KP] - S[k + kn.A_GATE_KP_PREV] == 1:
+                Fe, Fe_dot = fictitious_force_error(x[i], x_dot[i], float(S[kn.W_THETA_HAT]), p.F_d)
+                S[k + kn.A_F_ERROR_AT_GATE] = Fe
+                S[k + kn.A_F_ERROR_DOT_AT_GATE] = Fe_dot
+                S[k + kn.A_INT_F_ERROR] = 0.0
+            if S[k + kn.A_GATE_ADAPT] != S[k + kn.A_GATE_ADAPT_PREV]:
+                S[k + kn.A_OMEGA_BAR] = 0.0
             # consume the edges: the next boundary must not see them again
-            ax.gate_kp_prev = ax.gate_kp
-            ax.gate_adapt_prev = ax.gate_adapt
+            S[k + kn.A_GATE_KP_PREV] = S[k + kn.A_GATE_KP]
+            S[k + kn.A_GATE_ADAPT_PREV] = S[k + kn.A_GATE_ADAPT]
         return self.continuous_state()
 
     def next_gate_time(self) -> float:
         """Earliest future instant at which the -kp gate delays (t1/t2) can switch it [s]."""
         p = self.params
+        v = self._S.tolist()
         nxt = math.inf
-        for ax in self._state.axes:
-            if ax.L_prev == 1 and ax.gate_kp == 0:
-                nxt = min(nxt, ax.t_rise + p.t1)
-            elif ax.L_prev == 0 and ax.gate_kp == 1:
-                nxt = min(nxt, ax.t_fall + p.t2)
+        for k in self._base:
+            if v[k + kn.A_L_PREV] == 1 and v[k + kn.A_GATE_KP] == 0:
+                nxt = min(nxt, v[k + kn.A_T_RISE] + p.t1)
+            elif v[k + kn.A_L_PREV] == 0 and v[k + kn.A_GATE_KP] == 1:
+                nxt = min(nxt, v[k + kn.A_T_FALL] + p.t2)
         return nxt
 
     def derivatives(self, t: float, z, x, x_dot, F, x_r) -> tuple[list[float], list[float]]:
@@ -476,7 +446,7 @@ class AdaptiveSlidingModeController:
         z_dot as plain lists (cheap inside an ODE right-hand side).
         """
         p = self.params
-        st = self._state
+        v = self._S.tolist()
         n = self.n
         lam = self._lam
         lam2 = lam * lam
@@ -486,15 +456,15 @@ class AdaptiveSlidingModeController:
         terms = [0.0] * n
         pre = []
         for i in range(n):
-            ax = st.axes[i]
             k = N_AXIS_STATES * i
             omega_bar = z[k + 6]
-            terms[i] = -p.gamma * omega_bar * (F[i] - F_d) * ax.gate_adapt
-        theta_dot = self._combine_theta_dot(terms, theta)
+            terms[i] = -p.gamma * omega_bar * (F[i] - F_d) * v[self._base[i] + kn.A_GATE_ADAPT]
+        theta_dot = kn.combine_theta_dot(self._S, self._P, np.array(terms), float(theta))
         u = [0.0] * n
         zd = [0.0] * (N_AXIS_STATES * n + 1)
         for i in range(n):
-            ax = st.axes[i]
+            b = self._base[i]
+            gate_adapt, gate_kp = v[b + kn.A_GATE_ADAPT], v[b + kn.A_GATE_KP]
             k = N_AXIS_STATES * i
             alpha, alpha_dot, Phi, phi, int_e, int_F, omega_bar = z[k : k + N_AXIS_STATES]
             xr, xr_dot, xr_ddot = x_r[i]
@@ -502,18 +472,22 @@ class AdaptiveSlidingModeController:
             xdi = x_dot[i]
             e = xi - xr + alpha
             e_dot = xdi - xr_dot + alpha_dot
-            s = (e_dot - ax.x_error_dot0) + 2.0 * lam * (e - ax.x_error0) + lam2 * int_e
+            s = (
+                (e_dot - v[b + kn.A_X_ERROR_DOT0])
+                + 2.0 * lam * (e - v[b + kn.A_X_ERROR0])
+                + (lam2 * int_e)
+            )
             Fe = -xi / theta - F_d
-            if ax.gate_kp:
+            if gate_kp:
                 mkp = (
-                    (-xdi / theta - ax.F_error_dot_at_gate)
-                    + 2.0 * lam * (Fe - ax.F_error_at_gate)
+                    (-xdi / theta - v[b + kn.A_F_ERROR_DOT_AT_GATE])
+                    + 2.0 * lam * (Fe - v[b + kn.A_F_ERROR_AT_GATE])
                     + lam2 * int_F
                 )
             else:
                 mkp = 0.0
-            L = ax.L_prev
-            g = gate_lpf(t, L, ax.t_rise, ax.t_fall, zeta, wn)
+            L = v[b + kn.A_L_PREV]
+            g = gate_lpf(t, L, v[b + kn.A_T_RISE], v[b + kn.A_T_FALL], zeta, wn)
             Vii = self._Vd[i]
             sat_s = (lam * Phi / Vii) * sat(s / Phi)
             if g != 0.0:
@@ -532,8 +506,8 @@ class AdaptiveSlidingModeController:
             zd[k] = alpha_dot
             zd[k + 1] = a_dd
             zd[k + 4] = e
-            zd[k + 5] = Fe * ax.gate_kp
-            zd[k + 6] = (lam2 * F_d - p.rho * omega_bar) * ax.gate_adapt
+            zd[k + 5] = Fe * gate_kp
+            zd[k + 6] = (lam2 * F_d - p.rho * omega_bar) * gate_adapt
             pre.append((u_eq, Phi, phi))
         for i in range(n):
             u_eq, Phi, phi = pre[i]
@@ -561,30 +535,36 @@ class AdaptiveSlidingModeController:
         Returns per-axis lists: u, s, minus_kp, k_phi_p, alpha, x_d, gate_lpf, and theta_dot.
         """
         p = self.params
-        st = self._state
+        v = self._S.tolist()
         u, zd = self.derivatives(t, z, x, x_dot, F, x_r)
         theta = z[-1]
         out: dict[str, list[float]] = {
             k: [] for k in ("u", "s", "minus_kp", "k_phi_p", "alpha", "x_d", "gate_lpf")
         }
         for i in range(self.n):
-            ax = st.axes[i]
+            b = self._base[i]
             k = N_AXIS_STATES * i
             alpha, alpha_dot, _Phi, phi, int_e, int_F, _ = z[k : k + N_AXIS_STATES]
             xr, xr_dot, _ = x_r[i]
             e = x[i] - xr + alpha
             e_dot = x_dot[i] - xr_dot + alpha_dot
-            s = sliding_variable(e, e_dot, ax.x_error0, ax.x_error_dot0, int_e, p.lam)
+            s = sliding_variable(
+                e, e_dot, v[b + kn.A_X_ERROR0], v[b + kn.A_X_ERROR_DOT0], int_e, p.lam
+            )
             Fe, Fe_dot = fictitious_force_error(x[i], x_dot[i], theta, p.F_d)
             mkp = minus_kp(
-                Fe, Fe_dot, ax.F_error_at_gate, ax.F_error_dot_at_gate, int_F, ax.gate_kp, p.lam
-            )
+                Fe, Fe_dot, v[b + kn.A_F_ERROR_AT_GATE], v[b + kn.A_F_ERROR_DOT_AT_GATE], int_F,
+                v[b + kn.A_GATE_KP], p.lam,
+            )  # fmt: skip
             out["u"].append(u[i])
             out["s"].append(s)
             out["minus_kp"].append(mkp)
             out["k_phi_p"].append(phi / theta)
             out["alpha"].append(alpha)
             out["x_d"].append(xr - alpha)
-            out["gate_lpf"].append(gate_lpf(t, ax.L_prev, ax.t_rise, ax.t_fall, p.zeta, p.omega_n))
+            out["gate_lpf"].append(
+                gate_lpf(t, v[b + kn.A_L_PREV], v[b + kn.A_T_RISE], v[b + kn.A_T_FALL],
+                         p.zeta, p.omega_n)
+            )  # fmt: skip
         out["theta_dot"] = [zd[-1]]
         return out

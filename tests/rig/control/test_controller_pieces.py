@@ -322,7 +322,7 @@ def test_internals_reader_gives_the_internals_without_the_dict():
         F = (-2.0 if k > 100 else 0.0, 0.0)
         c.step(k * 4e-3, 4e-3, [0.001 * k, 0], [0.1, 0], F, np.zeros((2, 3)))
         d = c.internals()
-        assert read() == [d[n] for n in names]
+        assert read().tolist() == [d[n] for n in names]
     assert c.internals()["gate_L1"] == 1.0
     with pytest.raises(KeyError, match="alpha3"):
         c.internals_reader(["alpha3"])
