@@ -308,7 +308,7 @@ Frame = (
     | MaintenanceReply
 )
 
-_F32 = struct.Struct("<f")
+_F32, _AD_CHANNELS = struct.Struct("<f"), ("ch0", "ch1", "ch2", "ch3", "ch4")
 
 
 # --- encode ------------------------------------------------------------------------------------
@@ -371,8 +371,8 @@ def encode_payload(msg: Frame) -> tuple[int, bytes]:
         if len(c) != 5:
             raise _bad("AdSampleFrame.codes", c, "five codes")
         x = _u("counter", msg.counter, 15)
-        for i in range(5):
-            x |= _u(f"ch{i}", c[i], CODE_MAX) << (4 + 12 * i)
+        for i, name in enumerate(_AD_CHANNELS):
+            x |= _u(name, c[i], CODE_MAX) << (4 + 12 * i)
         return AD_SAMPLE_ID, x.to_bytes(8, "little")
     if t is SampleMeta:
         s = _u("SampleMeta.status", int(msg.status), 0xFF)

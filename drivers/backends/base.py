@@ -103,8 +103,7 @@ def check_da_volts(volts: Any, n: int = 2) -> np.ndarray:
     v = np.asarray(volts, dtype=float)
     if v.shape != (n,):
         raise ValueError(f"DA volts shape {v.shape} must be ({n},)")
-    for ch in range(n):
-        x = float(v[ch])
+    for ch, x in enumerate(v.tolist()):
         if not math.isfinite(x):
             raise ValueError(f"DA{ch} = {x!r} V is not finite; refusing to send it")
         if abs(x) > DA_LIMIT_V:

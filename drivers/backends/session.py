@@ -107,8 +107,8 @@ class LoopSession:
             raise ValueError(f"session = {session!r} must be 1..65535")
         self.auth = auth
         # volts = code * 20/4096/g - 10/g
-        self._scale = np.array([20.0 / 4096.0 / g for g in ad_gains])
-        self._offset = np.array([10.0 / g for g in ad_gains])
+        self._scale_f = tuple(20.0 / 4096.0 / g for g in ad_gains)
+        self._offset_f = tuple(10.0 / g for g in ad_gains)
         self.counts: dict[str, int] = dict.fromkeys(COUNTERS, 0)
         self.seq = -1  # unwrapped number of the last request
         self.pending: int | None = None  # counter of the outstanding request
@@ -243,12 +243,15 @@ class LoopSession:
             self.rig_rx_errors += (raw_counts[0] - last[0]) % META_COUNT_MODULO
             self.rig_refused += (raw_counts[1] - last[1]) % META_COUNT_MODULO
         self._counts_raw = raw_counts
-        codes = np.array(ad.codes, dtype=np.int64)
+        c = ad.codes
+        scale, offset = self._scale_f, self._offset_f
         sample = AdSample(
             seq=self.seq,
             hw_time_s=(self._hw_wraps * HW_TIME_MODULO + raw) * 1e-6,
-            codes=codes,
-            volts=codes * self._scale - self._offset,
+            codes=np.array(c, dtype=np.int64),
+            # code * 20/4096/g - 10/g per channel, in plain floats (the same IEEE operations as
+            # the array expression): one array made instead of three
+            volts=np.array([c[i] * scale[i] - offset[i] for i in range(5)]),
             status=RigStatus.from_flags(meta.status, self.rig_rx_errors, self.rig_refused),
             rx_time_ns=time.perf_counter_ns() if rx_ns is None else rx_ns,
         )
@@ -268,8 +271,8 @@ class LoopSession:
     def da_command(self, volts: Any) -> DaCommand:
         """DA_COMMAND for volts (2,) [V]; ``ValueError`` on non-finite or |v| > 10 V. The first
         command of a session carries ARM (a fresh loop arms the rig's watchdog)."""
-        v = check_da_volts(volts)
-        codes = (volts_to_code(float(v[0])), volts_to_code(float(v[1])))
+        v0, v1 = check_da_volts(volts).tolist()
+        codes = (volts_to_code(v0), volts_to_code(v1))
         flags = 0 if self._sent_command else int(DaFlag.ARM)
         self._sent_command = True
         return DaCommand(self._da_counter(), codes, flags, self.session)

@@ -65,7 +65,7 @@ class _Circle:
 
     def __call__(self, t):
         w, a = self._w, self.amp
-        if np.ndim(t) == 0:
+        if type(t) is float or np.ndim(t) == 0:
             c, s = math.cos(w * t), math.sin(w * t)
         else:
             t = np.asarray(t, dtype=float)

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.backends.base import RigStatus
 from drivers.host.signals import STOP_SIGNALS, SignalThread
 from rig.run.experiment import SafetySection
 
@@ -258,6 +259,10 @@ class SafetySupervisor:
         """Stop (``hw_fault``) on the rig's fault flags (watchdog, sensor, amplifier)."""
         if not self.limits.stop_on_hw_fault or status is None:
             return
+        if type(status) is RigStatus and not (
+            status.watchdog_tripped or status.sensor_fault or status.amplifier_fault
+        ):
+            return  # the common case, without the general lookup below
         faults = [
             name
             for name in ("watchdog_tripped", "sensor_fault", "amplifier_fault")
@@ -281,7 +286,10 @@ class SafetySupervisor:
 
     def check_measurement(self, F1: float, q1: float, q1_dot: float, q2: float, q2_dot: float):
         """Finite values within the joint-angle, joint-rate and force limits."""
-        if not all(math.isfinite(v) for v in (F1, q1, q1_dot, q2, q2_dot)):
+        isfinite = math.isfinite
+        if not (
+            isfinite(F1) and isfinite(q1) and isfinite(q1_dot) and isfinite(q2) and isfinite(q2_dot)
+        ):
             _finite("measurement (F1, q1, q1_dot, q2, q2_dot)", [F1, q1, q1_dot, q2, q2_dot])
         lim = self.limits
         if not lim.q1_min <= q1 <= lim.q1_max:
