@@ -85,6 +85,8 @@ _BRS = 0x02
 _ESI = 0x04
 _ZENOH_THREAD = re.compile(r"(app|acc|net|rx|tx)-\d+")  # zenoh's runtime threads (tokio)
 _SCHED = hasattr(os, "sched_getscheduler") and os.path.isdir("/proc/self/task")
+#: [s] how often recv looks whether its caller's scheduling policy changed (follow_reader_priority)
+FOLLOW_CHECK_S = 0.1
 
 
 def _task_ids() -> set[int]:
@@ -266,6 +268,7 @@ class ZenohBus(can.BusABC):
             (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) if _SCHED else None
         )
         self._sched_warned = False
+        self._sched_checked = -1.0  # monotonic time of the last look at the reader's policy
         threads_before = _task_ids() if self._follow else set()
         if config_file and zenoh_config:
             raise ValueError("give config_file or zenoh_config (the same thing), not both")
@@ -423,7 +426,12 @@ class ZenohBus(can.BusABC):
             raise can.CanOperationError(f"zenoh put failed: {exc}") from exc
 
     def _follow_reader(self) -> None:
-        """Give the carrier's threads this thread's scheduling policy/priority if it changed."""
+        """Give the carrier's threads this thread's scheduling policy/priority if it changed
+        (looked at once every ``FOLLOW_CHECK_S``: two system calls per frame otherwise)."""
+        now = time.monotonic()
+        if now - self._sched_checked < FOLLOW_CHECK_S:
+            return
+        self._sched_checked = now
         try:
             policy = os.sched_getscheduler(0)
             sched = (policy, os.sched_getparam(0).sched_priority)

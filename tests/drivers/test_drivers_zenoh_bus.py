@@ -251,11 +251,13 @@ def test_recv_gives_the_zenoh_threads_the_readers_priority(pair):
             result["skip"] = True
             return
         try:
+            time.sleep(zenoh_bus.FOLLOW_CHECK_S)  # recv looks at the reader's policy this often
             b.send(can.Message(arbitration_id=0x110, data=b"", is_extended_id=False))
             result["frame"] = a.recv(5.0)
             result["fifo"] = _policies(a._own_threads | zenoh_bus._zenoh_runtime_threads())
         finally:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            time.sleep(zenoh_bus.FOLLOW_CHECK_S)
             a.recv(0.01)
             result["other"] = _policies(a._own_threads | zenoh_bus._zenoh_runtime_threads())
 
