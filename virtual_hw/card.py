@@ -13,6 +13,8 @@ the loop with TRUNC) become volts with ``code_to_volts`` (0..4095 -> -10..+10 V)
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from drivers.card import CODE_ZERO, code_to_volts, volts_to_code_nearest
@@ -25,20 +27,27 @@ class EmulatedCard:
 
     def __init__(self, ad_gains: tuple[int, ...] = (1, 1, 1, 1, 1)) -> None:
         self.ad_gains = tuple(ad_gains)
-        self.codes = np.full(len(ad_gains), CODE_ZERO, dtype=np.int64)
+        #: the last code of every channel (a stuck channel repeats it)
+        self.codes: list[int] = [CODE_ZERO] * len(ad_gains)
         self.stuck: set[int] = set()
         self.disconnected: set[int] = set()
         self.disconnect_rail_v = 10.0
 
-    def convert(self, volts: np.ndarray) -> np.ndarray:
+    def convert(self, volts: Sequence[float]) -> np.ndarray:
         """AD-convert the sensor volts (5,) -> codes (5,) int64 (a fresh array)."""
-        out = self.codes
-        for ch, g in enumerate(self.ad_gains):
-            if ch in self.stuck:
-                continue  # holds the previous code
-            v = self.disconnect_rail_v if ch in self.disconnected else float(volts[ch])
-            out[ch] = volts_to_code_nearest(v, g)
-        return out.copy()
+        if self.stuck or self.disconnected:
+            out = self.codes
+            for ch, g in enumerate(self.ad_gains):
+                if ch in self.stuck:
+                    continue  # holds the previous code
+                v = self.disconnect_rail_v if ch in self.disconnected else float(volts[ch])
+                out[ch] = volts_to_code_nearest(v, g)
+        else:  # no sensor fault: every channel converts (the common case, without the lookups)
+            gains = self.ad_gains
+            self.codes = out = [
+                volts_to_code_nearest(float(v), g) for v, g in zip(volts, gains, strict=True)
+            ]
+        return np.array(out, dtype=np.int64)
 
     def code_volts(self, ch: int, code: int) -> float:
         """Volts the card reports for ``code`` on AD channel ``ch`` (at that channel's gain)."""

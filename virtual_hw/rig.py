@@ -298,7 +298,9 @@ class VirtualRig:
             self._apply_initial_faults()
         f = self.faults
         burst = f.noise_burst_rms_v if f.burst_active(self.step_count) else 0.0
-        volts = self.sensors.volts(self.physical(), burst)
+        q0, q1 = self.plant.q.tolist()
+        v0, v1 = self.plant.v.tolist()
+        volts = self.sensors.volts((self.gauge.reading, q0, v0, q1, v1), burst)
         codes = self.card.convert(volts)
         return codes, self.time_s, self.status()
 

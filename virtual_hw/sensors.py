@@ -21,6 +21,7 @@ The card (``virtual_hw.card``) then applies its gain, clamps and quantises to 12
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -70,6 +71,10 @@ class SensorBank:
         self.noise_rms_v = np.array(noise)
         self.ad_gains = tuple(ad_gains)
         self._inv_gain = 1.0 / self.true_gain
+        # the same numbers as plain floats, for the per-sample arithmetic
+        self._per_channel = tuple(
+            zip(self.true_offset.tolist(), self._inv_gain.tolist(), noise, strict=True)
+        )
 
     def true_scaling(self) -> dict[str, tuple[float, float]]:
         """{signal: (gain, offset)} of the true sensors, calibration-file convention."""
@@ -77,11 +82,16 @@ class SensorBank:
             s: (float(self.true_gain[i]), float(self.true_offset[i])) for i, s in enumerate(SIGNALS)
         }
 
-    def volts(self, physical: np.ndarray, burst_rms_v: float = 0.0) -> np.ndarray:
-        """Sensor output volts (5,) for the physical values (5,) [N, rad, rad/s, rad, rad/s]."""
-        z = self._rng.standard_normal(5)
-        v = (np.asarray(physical, dtype=float) - self.true_offset) * self._inv_gain
-        v += z * self.noise_rms_v
+    def volts(self, physical: Sequence[float], burst_rms_v: float = 0.0) -> list[float]:
+        """Sensor output volts (5,) for the physical values (5,) [N, rad, rad/s, rad, rad/s]:
+        ``(x - offset) / gain + noise`` per channel, in plain floats (the noise draws come from
+        the generator as five at a time, a burst's five more after them)."""
+        z = self._rng.standard_normal(5).tolist()
+        v = [
+            (float(x) - o) * ig + zi * n
+            for x, (o, ig, n), zi in zip(physical, self._per_channel, z, strict=True)
+        ]
         if burst_rms_v > 0.0:
-            v += self._rng.standard_normal(5) * burst_rms_v
+            zb = self._rng.standard_normal(5).tolist()
+            v = [vi + zi * burst_rms_v for vi, zi in zip(v, zb, strict=True)]
         return v

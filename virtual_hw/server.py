@@ -448,7 +448,7 @@ class RigServer:
         self.counts["samples"] += 1
         self._answered = req.counter
         self._da_done = False
-        ad = p.encode_payload(p.AdSampleFrame(req.counter, tuple(int(c) for c in codes)))[1]
+        ad = p.encode_payload(p.AdSampleFrame(req.counter, tuple(codes.tolist())))[1]
         meta = p.encode_payload(
             p.SampleMeta(
                 req.counter,
