@@ -189,7 +189,9 @@ def serve(args: Options) -> int:
     else:
         where = f"{args.can_interface} channel {args.can_channel} port {args.can_port}"
     lease = Lease(config.lease.timeout_s, auth)
-    server = RigServer(rig, bus, mode=args.mode, where=where, lease=lease)
+    server = RigServer(
+        rig, bus, mode=args.mode, where=where, lease=lease, yield_after_reply=args.rt_priority > 0
+    )
     log.info(
         "command authority: lease timeout %.2f s, message authentication %s",
         lease.timeout_s,

@@ -76,6 +76,7 @@ import heapq
 import json
 import logging
 import math
+import os
 import time
 from collections import Counter, deque
 from typing import Literal
@@ -116,6 +117,7 @@ class RigServer:
         where: str | None = None,
         pause_s: float = 0.02,
         lease: Lease | None = None,
+        yield_after_reply: bool = False,
     ) -> None:
         if mode not in ("realtime", "lockstep"):
             raise ValueError(f"mode = {mode!r} must be 'realtime' or 'lockstep'")
@@ -152,6 +154,9 @@ class RigServer:
         self._last_reply: tuple[int, int, bytes, bytes] | None = None
         self.lease = lease if lease is not None else Lease(rig.config.lease.timeout_s)
         self._refused_log = CountLog()
+        #: give the CPU up once a sample pair is out (a SCHED_FIFO rig at the loop's priority on
+        #: the loop's CPU: the loop, woken by the pair, runs now, with both frames waiting)
+        self.yield_after_reply = yield_after_reply
 
     # -- control -------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -488,6 +493,8 @@ class RigServer:
             return
         self._send_msg(ad)
         self._send_msg(meta)
+        if self.yield_after_reply:
+            os.sched_yield()
 
     def _on_da(self, cmd: p.DaCommand) -> None:
         rig = self.rig

@@ -57,14 +57,17 @@ def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:
 def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
     """CPU affinity of the loop and of the virtual rig ``rig run`` starts (``share_cpu``).
 
-    The plan: the loop (SCHED_FIFO ``timing.priority``) and the emulated rig (SCHED_FIFO
-    ``virtual_rig.priority``, below the loop) on one CPU, this process (log writer, telemetry,
-    status line) on the others (:func:`keep_off_cpus`).
+    The plan: the loop (SCHED_FIFO ``timing.priority``) and the emulated rig (SCHED_FIFO at the
+    same priority, or ``virtual_rig.priority`` if set, never above) on one CPU, this process (log
+    writer, telemetry, status line) on the others (:func:`keep_off_cpus`).
 
-    - The rig below the loop on the same CPU can never preempt the loop's computation: it runs
-      while the loop waits for its sample (it is what the loop waits for) or for its next
-      deadline. The hand-offs (request -> sample -> command) stay on one CPU: no wake-up of an
-      idle vCPU, which costs hundreds of microseconds on a VM.
+    - The rig beside the loop on the same CPU can never preempt the loop's computation
+      (SCHED_FIFO does not preempt an equal priority): it runs while the loop waits for its
+      sample (it is what the loop waits for) or for its next deadline. It sends both frames of
+      a sample, then gives the CPU up (``sched_yield``): the loop, woken by the first frame, runs
+      then with both waiting (below the loop, the rig was preempted by the first frame's
+      wake-up: two more switches a cycle). The hand-offs (request -> sample -> command) stay
+      on one CPU: no wake-up of an idle vCPU, which costs hundreds of microseconds on a VM.
     - On a VM a vCPU is sometimes frozen by the hypervisor (measured on a 2-vCPU VM under load:
       3-8 ms in every 100 ms once the VM exceeds its quota, now and then 50-100 ms). With the
       loop and the emulated rig on different CPUs such a stall stops only one of them: the loop
@@ -179,7 +182,7 @@ def virtual_hw_command(config: ExperimentConfig) -> list[str]:
         endpoint=b.endpoint,
         rig_id=config.run.rig_id if b.transport == "zenoh" else None,
         config=vr.config,
-        rt_priority=vr.priority if vr.sched_fifo and config.run.mode == "realtime" else 0,
+        rt_priority=config.rig_priority() if vr.sched_fifo and config.run.mode == "realtime" else 0,
         cpus=vr.cpus,
         extra=vr.extra_args,
         auth_key=b.auth_key_file,
@@ -192,6 +195,6 @@ def start_virtual_rig(config: ExperimentConfig, log_path: Path | None) -> Manage
 
     The rig switches itself to SCHED_FIFO once it is on the bus (``virtual-hw --rt-priority``),
     not from exec on: its ~1 s of imports at real-time priority would starve the other
-    real-time tasks of its CPU and spend that CPU's real-time budget. Its priority is below the
+    real-time tasks of its CPU and spend that CPU's real-time budget. Its priority is at most the
     loop's (:func:`plan_cpus`: it never preempts the loop's computation)."""
     return ManagedProcess("virtual-hw", virtual_hw_command(config), log_path)

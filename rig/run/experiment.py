@@ -202,12 +202,14 @@ class VirtualRigSection(BaseModel):
     sched_fifo: bool = Field(
         True, description="run the virtual rig SCHED_FIFO in real time (when permitted)"
     )
-    priority: int = Field(
-        40,
-        description="its SCHED_FIFO priority, below the loop's timing.priority: on the CPU "
-        "they share the rig runs only while the loop waits (for its sample or its next "
-        "deadline), so it never preempts the loop's computation; applied by the rig once it "
-        "is on the bus (virtual-hw --rt-priority)",
+    priority: int | None = Field(
+        None,
+        description="its SCHED_FIFO priority, at most the loop's timing.priority (default: "
+        "the same): on the CPU they share the rig runs only while the loop waits (for its "
+        "sample or its next deadline; SCHED_FIFO never preempts an equal priority), so it never "
+        "preempts the loop's computation, and it gives the CPU back once a sample pair is out, "
+        "so the loop takes both frames at once; applied by the rig once it is on the bus "
+        "(virtual-hw --rt-priority)",
     )
     cpus: list[int] = Field(
         default_factory=list, description="its CPU affinity (virtual-hw --cpus; empty: leave)"
@@ -215,7 +217,7 @@ class VirtualRigSection(BaseModel):
     share_cpu: Literal["auto", "always", "split", "never"] = Field(
         "auto",
         description="pin the loop and this rig to one CPU (picked by process id) in real "
-        "time, the rig below the loop, and keep this process (logger, telemetry) off that "
+        "time, the rig not above the loop, and keep this process (logger, telemetry) off that "
         "CPU: a stall of the CPU (a vCPU frozen by the hypervisor) pauses the emulated "
         "hardware and the loop together instead of tripping the watchdog or missing samples, "
         "and the rig's and the loop's hand-offs stay on one CPU; auto: unless the carrier is "
@@ -226,8 +228,8 @@ class VirtualRigSection(BaseModel):
 
     @field_validator("priority")
     @classmethod
-    def _prio(cls, v: int) -> int:
-        if not 1 <= v <= 99:
+    def _prio(cls, v: int | None) -> int | None:
+        if v is not None and not 1 <= v <= 99:
             raise ValueError(f"virtual_rig.priority = {v} must be in 1..99 (SCHED_FIFO)")
         return v
 
@@ -399,6 +401,23 @@ class ExperimentConfig(BaseModel):
     telemetry: TelemetrySection = Field(default_factory=TelemetrySection)
     foxglove: FoxgloveSection = Field(default_factory=FoxgloveSection)
     inject: InjectSection = Field(default_factory=InjectSection)
+
+    @model_validator(mode="after")
+    def _rig_not_above_the_loop(self) -> ExperimentConfig:
+        vr = self.virtual_rig.priority
+        if vr is not None and vr > self.timing.priority:
+            raise ValueError(
+                f"virtual_rig.priority = {vr} is above timing.priority = {self.timing.priority}: "
+                "on the CPU they share the virtual rig would preempt the loop's computation "
+                "(leave it unset for the loop's priority, or set it lower)"
+            )
+        return self
+
+    def rig_priority(self) -> int:
+        """SCHED_FIFO priority of a virtual rig started for this run: ``virtual_rig.priority``,
+        by default the loop's ``timing.priority``."""
+        vr = self.virtual_rig.priority
+        return self.timing.priority if vr is None else vr
 
     def sample_timeout_s(self) -> float:
         """Per-cycle read timeout: 0.7 period in real time, :data:`LOCKSTEP_SAMPLE_TIMEOUT_S` in

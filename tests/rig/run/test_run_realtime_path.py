@@ -41,15 +41,23 @@ def _cpus() -> list[int]:
 
 @pytest.mark.skipif(len(_cpus()) < 2, reason="needs two CPUs")
 @pytest.mark.parametrize("rate", ["250", "1000"])
-def test_loop_and_virtual_rig_share_one_cpu_the_rig_below_the_loop(rate):
+def test_loop_and_virtual_rig_share_one_cpu_the_rig_not_above_the_loop(rate):
     cfg = plan_cpus(_config(f"rate_hz={rate}"))
     assert len(cfg.timing.cpus) == 1 and cfg.timing.cpus == cfg.virtual_rig.cpus
     assert cfg.timing.cpus[0] in _cpus()
     cmd = virtual_hw_command(cfg)
     assert cmd[cmd.index("--cpus") + 1] == str(cfg.timing.cpus[0])
-    assert cmd[cmd.index("--rt-priority") + 1] == str(cfg.virtual_rig.priority)
-    # below the loop: on their CPU the rig never preempts the loop's computation
-    assert cfg.virtual_rig.priority < cfg.timing.priority
+    assert cmd[cmd.index("--rt-priority") + 1] == str(cfg.rig_priority())
+    # at the loop's priority (SCHED_FIFO does not preempt an equal one): on their CPU the rig
+    # never preempts the loop's computation
+    assert cfg.rig_priority() == cfg.timing.priority
+
+
+def test_the_rig_priority_is_the_loops_unless_set_and_never_above_it():
+    assert _config("timing.priority=60").rig_priority() == 60
+    assert _config("virtual_rig.priority=45").rig_priority() == 45
+    with pytest.raises(ValueError, match=r"virtual_rig.priority = 55 is above timing.priority"):
+        _config("virtual_rig.priority=55")
 
 
 @pytest.mark.skipif(len(_cpus()) < 2, reason="needs two CPUs")
@@ -181,3 +189,26 @@ def test_a_pause_of_the_rig_process_pauses_the_emulated_clock(realtime):
     after = server._pause(0.1)
     assert after < before - 0.05  # the 0.1 s the process was away are not rig time
     assert server.counts["pauses"] == 1 and server.counts["paused_ms"] == 100
+
+
+def test_a_fifo_rig_gives_the_cpu_up_once_a_sample_pair_is_out(realtime, monkeypatch):
+    """At the loop's priority the rig is not preempted by the loop's wake-up: it sends both
+    frames of the pair, then yields, so the loop takes the pair at once."""
+    server, loop_bus = realtime
+    events: list[str] = []
+    send = server.bus.send
+
+    def sending(msg: can.Message, timeout: float | None = None) -> None:
+        events.append(hex(msg.arbitration_id))
+        send(msg, timeout)
+
+    monkeypatch.setattr(server.bus, "send", sending)
+    monkeypatch.setattr(os, "sched_yield", lambda: events.append("yield"))
+    server.yield_after_reply = True
+    server.handle(_request(0, flags=int(p.RequestFlag.RESYNC)))
+    assert events == [hex(p.AD_SAMPLE_ID), hex(p.SAMPLE_META_ID), "yield"]
+    assert [type(f) for f in _replies(loop_bus)] == [p.AdSampleFrame, p.SampleMeta]
+    events.clear()
+    server.yield_after_reply = False  # SCHED_OTHER (no --rt-priority): no yield
+    server.handle(_request(1))
+    assert events == [hex(p.AD_SAMPLE_ID), hex(p.SAMPLE_META_ID)]
