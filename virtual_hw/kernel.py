@@ -51,12 +51,11 @@ from __future__ import annotations
 
 import logging
 import math
-import types
 
 import numpy as np
 from numba import njit
-from numba.core import event
-from numba.core.dispatcher import Dispatcher
+
+from drivers.host.kernels import compile_once, interpreted_twins
 
 __all__ = [
     "advance",
@@ -438,53 +437,23 @@ def rig_steps(
 _compiled = False
 
 
-class _CompileNotice(event.Listener):
-    """Logs one line the first time numba really compiles (not when it loads from the cache)."""
-
-    def __init__(self) -> None:
-        self.told = False
-
-    def on_start(self, event: event.Event) -> None:
-        if not self.told:
-            self.told = True
-            log.warning("virtual_hw: compiling the plant kernel (numba, first run only) ...")
-
-    def on_end(self, event: event.Event) -> None:
-        pass
-
-
 def ensure_compiled() -> None:
     """Compile (or load from the on-disk cache) the kernels for the argument types the plant and
     the rig use; once per process. Logs one warning if it has to compile."""
     global _compiled
     if _compiled:
         return
-    notice = _CompileNotice()
-    with event.install_listener("numba:compile", notice):
+
+    def warm_up() -> None:
         x, p = np.zeros(N_X), np.zeros(N_P)
         a, g = np.zeros(N_A), np.zeros(N_G)
         plant_steps(0, x, p, 0.0, 0.0, FREE, FREE, 0.0, 0.0)
         rig_steps(0, x, p, a, g, 0.0, FREE, FREE, 0.0, 0.0)
+
+    compile_once(log, "virtual_hw: compiling the plant kernel (numba, first run only) ...", warm_up)
     _compiled = True
-
-
-# -- the same source, interpreted ----------------------------------------------------------------
-def _interpreted_twins() -> types.SimpleNamespace:
-    """The ``py_func`` of every kernel above, rebound to a copy of this module's globals in which
-    the kernels are these twins too: a twin runs interpreted all the way down (no compiled code,
-    no compilation), on the same arrays."""
-    scope = dict(globals())
-    twins = {}
-    for name, obj in scope.items():
-        if isinstance(obj, Dispatcher):
-            f = obj.py_func
-            twin = types.FunctionType(f.__code__, scope, f.__name__, f.__defaults__, f.__closure__)
-            twin.__doc__, twin.__qualname__ = f.__doc__, f.__qualname__
-            twins[name] = twin
-    scope.update(twins)
-    return types.SimpleNamespace(**twins)
 
 
 #: the kernels as pure Python (``interpreted.plant_steps``, ``interpreted.rig_steps``, ...):
 #: the same source as the compiled functions, run by the interpreter
-interpreted = _interpreted_twins()
+interpreted = interpreted_twins(globals())

@@ -29,9 +29,9 @@ import types
 
 import numpy as np
 from numba import njit
-from numba.core import event
 from numba.core.dispatcher import Dispatcher
 
+from drivers.host.kernels import compile_once, interpreted_twins
 from rig.control import equations as _eq
 
 __all__ = [
@@ -97,6 +97,11 @@ def _compiled_twin(name: str) -> Dispatcher:
     return compiled
 
 
+#: the equations the kernels call, each compiled from its own source (below)
+_EQUATIONS = (
+    "sat", "heav", "lpf_decay", "gate_lpf", "minus_kp", "omega_bar_dot", "alpha_ddot",
+    "k_phi_target", "Phi_dot",
+)  # fmt: skip
 sat = _compiled_twin("sat")
 heav = _compiled_twin("heav")
 lpf_decay = _compiled_twin("lpf_decay")
@@ -258,28 +263,13 @@ def step(S, P, U, V, W, t, dt, x, x_dot, F, x_r) -> np.ndarray:
 _compiled: set[int] = set()
 
 
-class _CompileNotice(event.Listener):
-    """Logs one line the first time numba really compiles (not when it loads from the cache)."""
-
-    def __init__(self) -> None:
-        self.told = False
-
-    def on_start(self, event: event.Event) -> None:
-        if not self.told:
-            self.told = True
-            log.warning("rig.control: compiling the controller kernel (numba, first run only) ...")
-
-    def on_end(self, event: event.Event) -> None:
-        pass
-
-
 def ensure_compiled(n: int) -> None:
     """Compile (or load from the on-disk cache) the kernels for ``n`` axes; once per process.
     Logs one warning if it has to compile."""
     if n in _compiled:
         return
-    notice = _CompileNotice()
-    with event.install_listener("numba:compile", notice):
+
+    def warm_up() -> None:
         S = np.zeros(N_WHOLE + N_AXIS * n)
         S[W_THETA_HAT] = 1.0
         S[N_WHOLE + A_PHI_S :: N_AXIS] = 1.0
@@ -288,29 +278,14 @@ def ensure_compiled(n: int) -> None:
         z = (0.0,) * n
         step(S, P, U, M, M, 0.0, 0.0, z, z, z, ((0.0, 0.0, 0.0),) * n)
         gates(S, P, 0, 0.0, 0.0, 0)
+
+    compile_once(
+        log, "rig.control: compiling the controller kernel (numba, first run only) ...", warm_up
+    )
     _compiled.add(n)
 
 
 # -- the same source, interpreted ----------------------------------------------------------------
-def _interpreted_twins() -> types.SimpleNamespace:
-    """The ``py_func`` of every kernel above, rebound to a copy of this module's globals in which
-    the kernels are these twins and the equations those of :mod:`rig.control.equations`: a twin
-    runs interpreted all the way down (no compiled code, no compilation)."""
-    scope = dict(globals())
-    twins = {}
-    for name, obj in scope.items():
-        if isinstance(obj, Dispatcher):
-            if hasattr(_eq, name):
-                twins[name] = getattr(_eq, name)
-                continue
-            f = obj.py_func
-            twin = types.FunctionType(f.__code__, scope, f.__name__, f.__defaults__, f.__closure__)
-            twin.__doc__, twin.__qualname__ = f.__doc__, f.__qualname__
-            twins[name] = twin
-    scope.update(twins)
-    return types.SimpleNamespace(**twins)
-
-
 #: the kernels as pure Python (``interpreted.step``, ``interpreted.gates``, ...): the same
 #: source as the compiled functions, run by the interpreter
-interpreted = _interpreted_twins()
+interpreted = interpreted_twins(globals(), {name: getattr(_eq, name) for name in _EQUATIONS})

@@ -4,15 +4,13 @@ source run interpreted (``kernel.interpreted``), and physical invariants of both
 from __future__ import annotations
 
 import math
-import os
-import subprocess
-import sys
 import types
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from compile_notice import stderr_cold_then_warm
 from numba.core.dispatcher import Dispatcher
 
 from virtual_hw import kernel as vk
@@ -408,19 +406,8 @@ def test_rig_uses_the_kernel_by_default():
 
 # -- compilation notice ------------------------------------------------------------------------
 def test_one_compile_notice_on_a_cold_cache_none_when_warm(tmp_path):
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
-    code = (
-        "import logging; logging.basicConfig(level=logging.WARNING);"
-        "from virtual_hw.plant import ArmPlant; ArmPlant().step(0.1, 0.0, 10)"
+    cold, warm = stderr_cold_then_warm(
+        "from virtual_hw.plant import ArmPlant; ArmPlant().step(0.1, 0.0, 10)", tmp_path
     )
-    root = Path(__file__).resolve().parents[2]
-    runs = [
-        subprocess.run(
-            [sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True
-        )
-        for _ in range(2)
-    ]
-    for r in runs:
-        assert r.returncode == 0, r.stderr
-    assert runs[0].stderr.count("compiling the plant kernel") == 1
-    assert "compiling" not in runs[1].stderr
+    assert cold.count("compiling the plant kernel") == 1
+    assert "compiling" not in warm

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from dataclasses import fields
-from pathlib import Path
 
 import numpy as np
 import pytest
+from compile_notice import stderr_cold_then_warm
 
 from rig.control import kernel as kn
 from rig.control.controller import AdaptiveSlidingModeController, AxisState
@@ -89,20 +86,10 @@ def test_step_checks_its_inputs():
 
 
 def test_one_compile_notice_on_a_cold_cache_none_when_warm(tmp_path):
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
-    code = (
-        "import logging; logging.basicConfig(level=logging.WARNING);"
+    cold, warm = stderr_cold_then_warm(
         "from rig.control.controller import AdaptiveSlidingModeController as C;"
-        "from rig.control.params import ControllerParams as P; C(P())"
+        "from rig.control.params import ControllerParams as P; C(P())",
+        tmp_path,
     )
-    root = Path(__file__).resolve().parents[3]
-    runs = [
-        subprocess.run(
-            [sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True
-        )
-        for _ in range(2)
-    ]
-    for r in runs:
-        assert r.returncode == 0, r.stderr
-    assert runs[0].stderr.count("compiling the controller kernel") == 1
-    assert "compiling" not in runs[1].stderr
+    assert cold.count("compiling the controller kernel") == 1
+    assert "compiling" not in warm
