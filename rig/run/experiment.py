@@ -205,11 +205,12 @@ class VirtualRigSection(BaseModel):
     priority: int | None = Field(
         None,
         description="its SCHED_FIFO priority, at most the loop's timing.priority (default: "
-        "the same): on the CPU they share the rig runs only while the loop waits (for its "
-        "sample or its next deadline; SCHED_FIFO never preempts an equal priority), so it never "
-        "preempts the loop's computation, and it gives the CPU back once a sample pair is out, "
-        "so the loop takes both frames at once; applied by the rig once it is on the bus "
-        "(virtual-hw --rt-priority)",
+        "the same when they share a CPU, see share_cpu, else 10 below): on the CPU they share "
+        "the rig runs only while the loop waits (for its sample or its next deadline; "
+        "SCHED_FIFO never preempts an equal priority), so it never preempts the loop's "
+        "computation, and it gives the CPU back once a sample pair is out, so the loop takes "
+        "both frames at once; applied by the rig once it is on the bus (virtual-hw "
+        "--rt-priority)",
     )
     cpus: list[int] = Field(
         default_factory=list, description="its CPU affinity (virtual-hw --cpus; empty: leave)"
@@ -414,10 +415,16 @@ class ExperimentConfig(BaseModel):
         return self
 
     def rig_priority(self) -> int:
-        """SCHED_FIFO priority of a virtual rig started for this run: ``virtual_rig.priority``,
-        by default the loop's ``timing.priority``."""
-        vr = self.virtual_rig.priority
-        return self.timing.priority if vr is None else vr
+        """SCHED_FIFO priority of a virtual rig started for this run: ``virtual_rig.priority``;
+        by default the loop's ``timing.priority`` when the two share one CPU (the plan of
+        ``virtual_rig.share_cpu``: the rig then gives the CPU up after each reply), else 10
+        below it (on CPUs of its own, or none: the loop's wake-up always comes first)."""
+        vr, t = self.virtual_rig.priority, self.timing
+        if vr is not None:
+            return vr
+        if t.cpus and list(t.cpus) == list(self.virtual_rig.cpus):
+            return t.priority
+        return max(1, t.priority - 10)
 
     def sample_timeout_s(self) -> float:
         """Per-cycle read timeout: 0.7 period in real time, :data:`LOCKSTEP_SAMPLE_TIMEOUT_S` in

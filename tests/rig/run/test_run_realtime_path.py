@@ -53,8 +53,10 @@ def test_loop_and_virtual_rig_share_one_cpu_the_rig_not_above_the_loop(rate):
     assert cfg.rig_priority() == cfg.timing.priority
 
 
-def test_the_rig_priority_is_the_loops_unless_set_and_never_above_it():
-    assert _config("timing.priority=60").rig_priority() == 60
+def test_the_rig_priority_is_the_loops_on_a_shared_cpu_unless_set_and_never_above_it():
+    shared = _config("timing.priority=60", "timing.cpus=[0]", "virtual_rig.cpus=[0]")
+    assert shared.rig_priority() == 60
+    assert _config("timing.priority=60").rig_priority() == 50  # CPUs not shared: below
     assert _config("virtual_rig.priority=45").rig_priority() == 45
     with pytest.raises(ValueError, match=r"virtual_rig.priority = 55 is above timing.priority"):
         _config("virtual_rig.priority=55")
