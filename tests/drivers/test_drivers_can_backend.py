@@ -378,3 +378,28 @@ def test_unicast_datagrams_to_the_port_are_not_frames():
     finally:
         u.close()
         rx.shutdown()
+
+
+def test_poll_reads_the_echo_of_the_command_before_the_next_request(channel, rig):
+    """On a bus that echoes a node's own frames (udp_multicast does), poll() after the DA write
+    takes the DA_COMMAND's echo, so the next cycle's read waits for its sample only."""
+    b = CanBackend(
+        interface="virtual",
+        channel=channel,
+        timing="realtime",
+        heartbeat_s=0,
+        receive_own_messages=True,
+    )
+    b.open()
+    try:
+        assert _cycle(b) is not None
+        b.poll()  # the echoes of the request and of anything before it
+        echoes = b.stats()["echoes"]
+        b.write_da(np.array([0.5, -0.5]))
+        b.poll()
+        assert b.stats()["echoes"] == echoes + 1  # the DA_COMMAND's echo, read now
+        b.poll()  # nothing left: poll never blocks
+        assert b.stats()["echoes"] == echoes + 1
+        assert _cycle(b) is not None
+    finally:
+        b.close()
