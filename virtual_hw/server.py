@@ -101,10 +101,15 @@ _LOOP_TO_RIG = (p.SampleRequest, p.DaCommand, p.MaintenanceRequest)
 _RESYNC = int(p.RequestFlag.RESYNC)
 _ZERO = int(p.DaFlag.ZERO)
 _ARM = int(p.DaFlag.ARM)
+_HB_NAMES = {int(s): s.name for s in p.HeartbeatState}
 
 
 class RigServer:
-    """Serve ``rig`` on ``bus`` until :meth:`stop` is called (see the module docstring)."""
+    """Serve ``rig`` on ``bus`` until :meth:`stop` is called (see the module docstring).
+
+    ``yield_after_reply``: give the CPU up once a sample pair is out (a SCHED_FIFO rig at the
+    loop's priority on the loop's CPU: the loop, woken by the pair, runs now with both frames
+    waiting, instead of being woken by each)."""
 
     def __init__(
         self,
@@ -154,9 +159,7 @@ class RigServer:
         self._last_reply: tuple[int, int, bytes, bytes] | None = None
         self.lease = lease if lease is not None else Lease(rig.config.lease.timeout_s)
         self._refused_log = CountLog()
-        #: give the CPU up once a sample pair is out (a SCHED_FIFO rig at the loop's priority on
-        #: the loop's CPU: the loop, woken by the pair, runs now, with both frames waiting)
-        self.yield_after_reply = yield_after_reply
+        self.yield_after_reply = yield_after_reply  # sched_yield once a pair is out (docstring)
 
     # -- control -------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -369,7 +372,7 @@ class RigServer:
             return
         if not self._loop_seen:
             self._loop_seen = True
-            log.info("loop heartbeat seen (state %s)", _hb_name(hb.state))
+            log.info("loop heartbeat seen (state %s)", _HB_NAMES.get(hb.state, hb.state))
         if hb.state == p.HeartbeatState.STOPPING:
             log.info("loop says STOPPING")
             self._loop_seen = False
@@ -595,10 +598,3 @@ class RigServer:
         else:
             summary = ", ".join(f"{k} {v}" for k, v in sorted(self.errors.items()))
             log.warning("rx_errors %d (+%d in %.1f s): %s", total, *since, summary)
-
-
-def _hb_name(state: int) -> str:
-    try:
-        return p.HeartbeatState(state).name
-    except ValueError:
-        return str(state)
