@@ -26,7 +26,18 @@ import numpy as np
 
 from drivers.backends.base import RigStatus
 from drivers.card import code_to_volts, volts_to_code
-from drivers.protocol import FaultKind, MaintOp, MaintStatus, ReadTrueIndex
+from drivers.protocol import (
+    HW_TIME_MODULO,
+    META_COUNT_MODULO,
+    AdSampleFrame,
+    FaultKind,
+    MaintOp,
+    MaintStatus,
+    ReadTrueIndex,
+    SampleMeta,
+    encode_payload,
+    seal_sample_meta,
+)
 from virtual_hw.card import EmulatedCard
 from virtual_hw.config import VirtualRigConfig
 from virtual_hw.faults import FaultState, check_channel, check_share, fault_kind
@@ -285,10 +296,11 @@ class VirtualRig:
         self.amps.set_volts(0.0, 0.0)
 
     # -- AD ------------------------------------------------------------------------------------
-    def physical(self) -> np.ndarray:
-        """The quantities the sensors see (5,): gauge force [N], q1, q1_dot, q2, q2_dot."""
-        q, v = self.plant.q, self.plant.v
-        return np.array([self.gauge.reading, q[0], v[0], q[1], v[1]])
+    def physical(self) -> tuple[float, float, float, float, float]:
+        """The quantities the sensors see: gauge force [N], q1, q1_dot, q2, q2_dot."""
+        q0, q1 = self.plant.q.tolist()
+        v0, v1 = self.plant.v.tolist()
+        return (self.gauge.reading, q0, v0, q1, v1)
 
     def sample(self) -> tuple[np.ndarray, float, RigStatus]:
         """AD codes (5,) of F1, q1, q1_dot, q2, q2_dot now, the rig time [s], and the status."""
@@ -298,11 +310,24 @@ class VirtualRig:
             self._apply_initial_faults()
         f = self.faults
         burst = f.noise_burst_rms_v if f.burst_active(self.step_count) else 0.0
-        q0, q1 = self.plant.q.tolist()
-        v0, v1 = self.plant.v.tolist()
-        volts = self.sensors.volts((self.gauge.reading, q0, v0, q1, v1), burst)
+        volts = self.sensors.volts(self.physical(), burst)
         codes = self.card.convert(volts)
         return codes, self.time_s, self.status()
+
+    def sample_reply(self, counter: int, session: int) -> tuple[bytes, bytes]:
+        """:meth:`sample` as the payloads of the reply to SAMPLE_REQUEST ``counter`` of lease
+        ``session``: AD_SAMPLE, and SAMPLE_META (hw_time_us = the rig clock, counts mod 64)
+        sealed with the pair's E2E CRC-8 (``drivers.protocol.seal_sample_meta``)."""
+        codes, t, status = self.sample()
+        n = META_COUNT_MODULO
+        ad = encode_payload(AdSampleFrame(counter, tuple(codes.tolist())))[1]
+        meta = encode_payload(
+            SampleMeta(
+                counter, status.flags, round(t * 1e6) % HW_TIME_MODULO, status.rx_errors % n,
+                status.refused % n,
+            )
+        )[1]  # fmt: skip
+        return ad, seal_sample_meta(ad, meta, session)
 
     def status(self) -> RigStatus:
         f, s = self.faults, self.step_count

@@ -452,21 +452,10 @@ class RigServer:
                 self.counts["superseded"] += 1  # a newer request waits: answer that one
                 return
             self._catch_up(self._event_time())
-        codes, t, status = rig.sample()
+        ad, meta = rig.sample_reply(req.counter, req.session)
         self.counts["samples"] += 1
         self._answered = req.counter
         self._da_done = False
-        ad = p.encode_payload(p.AdSampleFrame(req.counter, tuple(codes.tolist())))[1]
-        meta = p.encode_payload(
-            p.SampleMeta(
-                req.counter,
-                status.flags,
-                round(t * 1e6) % p.HW_TIME_MODULO,
-                status.rx_errors % p.META_COUNT_MODULO,
-                status.refused % p.META_COUNT_MODULO,
-            )
-        )[1]
-        meta = p.seal_sample_meta(ad, meta, req.session)
         self._last_reply = (req.session, req.counter, ad, meta)
         self._reply(bytearray(ad), bytearray(meta))
 

@@ -135,14 +135,9 @@ class SimBackend(IoBackend):
         req = self._to_rig(session.request(step_s))
         rig = self._rig
         rig.advance(req.step_us * 1e-6)
-        codes, t, status = rig.sample()
-        hw_us = round(t * 1e6) % p.HW_TIME_MODULO
-        n = p.META_COUNT_MODULO
-        meta = p.encode(
-            p.SampleMeta(req.counter, status.flags, hw_us, status.rx_errors % n, status.refused % n)
-        )
-        ad = p.encode(p.AdSampleFrame(req.counter, tuple(int(c) for c in codes)))
-        meta.data = bytearray(p.seal_sample_meta(ad.data, meta.data, req.session))
+        ad_data, meta_data = rig.sample_reply(req.counter, req.session)
+        ad = can.Message(arbitration_id=p.AD_SAMPLE_ID, data=ad_data, is_extended_id=False)
+        meta = can.Message(arbitration_id=p.SAMPLE_META_ID, data=meta_data, is_extended_id=False)
         due = 0
         if self._faulty():
             faults = rig.faults

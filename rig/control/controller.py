@@ -285,11 +285,6 @@ class AdaptiveSlidingModeController:
             axes=axes,
         )
 
-    @property
-    def live_state(self) -> ControllerState:
-        """The state now, named (as :attr:`state`; read it, changing it changes nothing)."""
-        return self.state
-
     def internal_names(self) -> list[str]:
         """The names of :meth:`internals` in order: shared, then per axis (suffix 1..n)."""
         n = self.n

@@ -270,7 +270,7 @@ class ControlLoop:
         loop); returns the message of a normal end, raises :class:`SafetyStop` otherwise."""
         end_t = self.duration_s - 0.5 * self.period_s
         check_requests = self.supervisor.check_requests
-        poll = self.backend.poll if hasattr(self.backend, "poll") else _no_poll
+        poll = getattr(self.backend, "poll", _no_poll)
         self.clock.start()
         while True:
             check_requests()

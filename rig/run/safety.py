@@ -259,9 +259,7 @@ class SafetySupervisor:
         """Stop (``hw_fault``) on the rig's fault flags (watchdog, sensor, amplifier)."""
         if not self.limits.stop_on_hw_fault or status is None:
             return
-        if type(status) is RigStatus and not (
-            status.watchdog_tripped or status.sensor_fault or status.amplifier_fault
-        ):
+        if type(status) is RigStatus and not status.any_fault:
             return  # the common case, without the general lookup below
         faults = [
             name

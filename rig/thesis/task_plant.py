@@ -267,7 +267,7 @@ def simulate(
     segments = 0
     last_report = -1.0
     while t < t_end - 1e-12:
-        st = ctrl.live_state
+        st = ctrl.state
         t_next = min([t_end, *(s for s in switch_L if s > t + 1e-12), ctrl.next_gate_time()])
         t_next = max(t_next, t + 1e-12)
         events = []
@@ -344,7 +344,7 @@ def simulate(
 
 def _record(ctrl, plant: NewPlant, refs_f, ts, ys, n) -> dict[str, np.ndarray]:
     """Controller/plant signals at the solver's steps of one segment."""
-    st = ctrl.live_state
+    st = ctrl.state
     N = len(ts)
     out = {
         k: np.empty((n, N))
