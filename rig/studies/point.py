@@ -26,11 +26,13 @@ POINT_SETS = (
     "timing.logger=thread",
 )
 
-#: metrics.json keys that measure the host (wall time, scheduling), not the controller
+#: metrics.json keys that measure the host (wall time, scheduling), not the controller;
+#: stale_samples too: a lockstep loop whose rig answered late asks again, and the late answer
+#: then arrives as a repeat (the same sample, so the run itself is unchanged)
 HOST_METRICS = frozenset({
     "compute_p50_us", "compute_p99_us", "lateness_max_us", "lateness_p50_us", "lateness_p99_us",
     "loop_wall_s", "realtime_factor", "realtime_held", "sample_age_p99_us", "out_dir",
-    "achieved_rate_hz", "deadline_misses", "overruns", "realtime_note",
+    "achieved_rate_hz", "deadline_misses", "overruns", "realtime_note", "stale_samples",
 })  # fmt: skip
 
 
