@@ -5,7 +5,7 @@ with a signal mask of their own, and always stopped with a timeout (SIGTERM, the
 Never at real-time priority from exec on: a child spends its ~1 s of imports there, which would
 starve the other real-time tasks of its CPU and spend that CPU's real-time budget. A child that
 needs SCHED_FIFO applies it itself once it is up (``virtual-hw --rt-priority``; the loop's
-:func:`rig.run.loop.run_loop`; the reasons are in :mod:`drivers.host.realtime`).
+:func:`rig.run.loop_process.run_loop`; the reasons are in :mod:`drivers.host.realtime`).
 """
 
 from __future__ import annotations

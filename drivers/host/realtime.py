@@ -1,6 +1,6 @@
 """Real-time settings of a rig process, each used when permitted and reported when not.
 
-The loop (:func:`rig.run.loop.run_loop`), the virtual rig
+The loop (:func:`rig.run.loop_process.run_loop`), the virtual rig
 (``virtual-hw --rt-priority``) and calibration's sampling thread all use these:
 
 * ``SCHED_FIFO`` at a priority (``os.sched_setscheduler``; needs CAP_SYS_NICE or an rtprio

@@ -165,32 +165,6 @@ def _rows(x_r, n: int) -> list[list[float]]:
     return rows
 
 
-def _vector(v, n: int, name: str) -> tuple[float, ...]:
-    """``v`` (n,) as a tuple of floats, the kernel's argument type (checked: the kernel does no
-    bounds checks)."""
-    out = tuple(v.tolist()) if isinstance(v, np.ndarray) else tuple(map(float, v))
-    if len(out) != n:
-        raise ValueError(f"{name} has {len(out)} entries, the controller has {n} axes")
-    return out
-
-
-def _reference(x_r, n: int) -> tuple[tuple[float, float, float], ...]:
-    """``x_r`` (n, 3) as a tuple of (x_r, x_r_dot, x_r_ddot) float tuples (checked)."""
-    if isinstance(x_r, np.ndarray):
-        rows = x_r.tolist()
-    else:
-        rows = [r.tolist() if isinstance(r, np.ndarray) else r for r in x_r]
-    if n == 1 and rows and not isinstance(rows[0], list | tuple):
-        rows = [rows]
-    try:
-        out = tuple([(float(a), float(b), float(c)) for a, b, c in rows])
-    except (TypeError, ValueError):
-        out = ()
-    if len(out) != n:
-        raise ValueError(f"x_r must be {n} rows of (x_r, x_r_dot, x_r_ddot), got {x_r!r}")
-    return out
-
-
 #: AxisState fields that hold integers (gates, L); the state array holds them as 0.0 / 1.0
 _INT_FIELDS = ("L_prev", "gate_adapt_prev", "gate_adapt", "gate_kp_prev", "gate_kp")
 #: state-array index of each whole-controller internal
@@ -358,11 +332,30 @@ class AdaptiveSlidingModeController:
             self._Wa,
             float(t),
             float(dt),
-            _vector(x, n, "x"),
-            _vector(x_dot, n, "x_dot"),
-            _vector(F, n, "F"),
-            _reference(x_r, n),
+            kn.as_vector(x, n, "x"),
+            kn.as_vector(x_dot, n, "x_dot"),
+            kn.as_vector(F, n, "F"),
+            kn.as_reference(x_r, n),
         )
+
+    def arm_cycle(
+        self, arm: np.ndarray, t: float, dt: float, q1: float, q2: float, q1_dot: float,
+        q2_dot: float, F1: float, r1: np.ndarray, r2: np.ndarray,
+    ) -> tuple[int, float, float, float, float, float, float, float, float]:  # fmt: skip
+        """Appendix D.1's pass for the 2-link arm, ``JointToTask`` -> :meth:`step` (F = (F1, 0))
+        -> ``u_to_tau`` (eq. (2.5)), as one compiled call (:func:`rig.control.kernel.arm_cycle`):
+        the numbers of NominalArm.task_state, :meth:`step` and NominalArm.torque in turn.
+
+        ``arm``: ``NominalArm.closed_form`` as a float64 array; q [rad], q_dot [rad/s], F1 [N];
+        ``r1``, ``r2``: (x_r, x_r_dot, x_r_ddot) (3,) per axis. Returns (outcome, x1, x2,
+        x1_dot, x2_dot, u1, u2, tau1, tau2); outcome ``kernel.ARM_CYCLE_*``, the first check
+        that failed (the caller names it)."""
+        if self.n != 2:
+            raise ValueError(f"arm_cycle is the 2-link arm's: this controller has {self.n} axes")
+        return kn.arm_cycle(
+            self._S, self._P, self._Ua, self._Va, self._Wa, kn.as_arm(arm), float(t), float(dt),
+            q1, q2, q1_dot, q2_dot, F1, kn.as_row3(r1), kn.as_row3(r2),
+        )  # fmt: skip
 
     # -- continuous use: derivatives + gate updates ----------------------------------------
     @property

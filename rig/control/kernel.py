@@ -25,6 +25,7 @@ Units: x, x_r [m], x_dot [m/s], u [m/s^2], F [N], t, dt [s], theta_hat [m/N].
 from __future__ import annotations
 
 import logging
+import math
 import types
 
 import numpy as np
@@ -33,12 +34,19 @@ from numba.core.dispatcher import Dispatcher
 
 from drivers.host.kernels import compile_once, interpreted_twins
 from rig.control import equations as _eq
+from rig.control import model as _model
 
 __all__ = [
+    "ARM_CYCLE_OK",
     "AXIS_FIELDS",
     "N_AXIS",
     "N_P",
     "N_WHOLE",
+    "arm_cycle",
+    "as_arm",
+    "as_reference",
+    "as_row3",
+    "as_vector",
     "axis_base",
     "combine_theta_dot",
     "ensure_compiled",
@@ -111,6 +119,13 @@ omega_bar_dot = _compiled_twin("omega_bar_dot")
 alpha_ddot = _compiled_twin("alpha_ddot")
 k_phi_target = _compiled_twin("k_phi_target")
 Phi_dot = _compiled_twin("Phi_dot")
+
+
+#: the closed forms of the nominal arm (rig.control.model), compiled from their own source
+task_state_closed_form = njit(cache=True)(_model.task_state_closed_form)
+#: (here too: the closed forms read it from this scope when they run interpreted)
+SINGULAR_DET_INDEX = _model.SINGULAR_DET_INDEX
+torque_closed_form = njit(cache=True)(_model.torque_closed_form)
 
 
 # -- the kernels ---------------------------------------------------------------------------------
@@ -259,6 +274,86 @@ def step(S, P, U, V, W, t, dt, x, x_dot, F, x_r) -> np.ndarray:
     return u
 
 
+#: :func:`arm_cycle`'s outcome: computed; x, x_dot not finite (the controller did not step);
+#: u not finite; |det J| below ``singular_det`` (tau undefined)
+ARM_CYCLE_OK, ARM_CYCLE_X_NOT_FINITE, ARM_CYCLE_U_NOT_FINITE, ARM_CYCLE_SINGULAR = range(4)
+
+
+@njit(cache=True)
+def arm_cycle(S, P, U, V, W, A, t, dt, q1, q2, q1_dot, q2_dot, F1, r1, r2):
+    """Appendix D.1's pass for the 2-link arm from ``JointToTask`` to ``u_to_tau`` in one call:
+    x, x_dot = JointToTask(q, q_dot); u = :func:`step` (F = (F1, 0), "because NO corner");
+    tau of eq. (2.5) with the same F. The arm ``A`` is :data:`rig.control.model.CLOSED_FORM_FIELDS`
+    (an array), ``r1``, ``r2`` the rows (x_r, x_r_dot, x_r_ddot) of the axes (arrays (3,)).
+
+    Returns (outcome, x1, x2, x1_dot, x2_dot, u1, u2, tau1, tau2): outcome
+    :data:`ARM_CYCLE_OK` or the first check that failed, after which nothing further is
+    computed (NaN); a state that is not finite leaves the controller's state as it was."""
+    nan = math.nan
+    x1, x2, x1_dot, x2_dot = task_state_closed_form(A, q1, q2, q1_dot, q2_dot)
+    if not (
+        math.isfinite(x1) and math.isfinite(x2) and math.isfinite(x1_dot) and math.isfinite(x2_dot)
+    ):
+        return ARM_CYCLE_X_NOT_FINITE, x1, x2, x1_dot, x2_dot, nan, nan, nan, nan
+    x_r = ((r1[0], r1[1], r1[2]), (r2[0], r2[1], r2[2]))
+    u = step(S, P, U, V, W, t, dt, (x1, x2), (x1_dot, x2_dot), (F1, 0.0), x_r)
+    u1, u2 = u[0], u[1]
+    if not (math.isfinite(u1) and math.isfinite(u2)):
+        return ARM_CYCLE_U_NOT_FINITE, x1, x2, x1_dot, x2_dot, u1, u2, nan, nan
+    tau1, tau2, det = torque_closed_form(A, q1, q2, q1_dot, q2_dot, u1, u2, F1, 0.0)
+    if not abs(det) >= A[SINGULAR_DET_INDEX]:
+        return ARM_CYCLE_SINGULAR, x1, x2, x1_dot, x2_dot, u1, u2, nan, nan
+    return ARM_CYCLE_OK, x1, x2, x1_dot, x2_dot, u1, u2, tau1, tau2
+
+
+# -- the kernels' arguments (the kernels do no bounds checks: the callers check with these) --
+def as_vector(v, n: int, name: str) -> tuple[float, ...]:
+    """``v`` (n,) as a tuple of floats, the kernel's argument type (checked: the kernel does no
+    bounds checks)."""
+    out = tuple(v.tolist()) if isinstance(v, np.ndarray) else tuple(map(float, v))
+    if len(out) != n:
+        raise ValueError(f"{name} has {len(out)} entries, the controller has {n} axes")
+    return out
+
+
+def as_reference(x_r, n: int) -> tuple[tuple[float, float, float], ...]:
+    """``x_r`` (n, 3) as a tuple of (x_r, x_r_dot, x_r_ddot) float tuples (checked)."""
+    if isinstance(x_r, np.ndarray):
+        rows = x_r.tolist()
+    else:
+        rows = [r.tolist() if isinstance(r, np.ndarray) else r for r in x_r]
+    if n == 1 and rows and not isinstance(rows[0], list | tuple):
+        rows = [rows]
+    try:
+        out = tuple([(float(a), float(b), float(c)) for a, b, c in rows])
+    except (TypeError, ValueError):
+        out = ()
+    if len(out) != n:
+        raise ValueError(f"x_r must be {n} rows of (x_r, x_r_dot, x_r_ddot), got {x_r!r}")
+    return out
+
+
+_F64, _ROW3, _ARM = np.dtype(np.float64), (3,), (len(_model.CLOSED_FORM_FIELDS),)
+
+
+def as_arm(arm) -> np.ndarray:
+    """``arm`` if it is ``NominalArm.closed_form`` as a float64 array (:func:`arm_cycle`)."""
+    if type(arm) is np.ndarray and arm.dtype is _F64 and arm.shape == _ARM:
+        return arm
+    raise ValueError(f"arm must be NominalArm.closed_form as a float64 array, got {arm!r}")
+
+
+def as_row3(r) -> np.ndarray:
+    """A reference row (x_r, x_r_dot, x_r_ddot) as a contiguous float64 array (3,), the
+    kernel's argument type (checked: the kernel does no bounds checks)."""
+    if type(r) is np.ndarray and r.dtype is _F64 and r.shape == _ROW3 and r.flags.c_contiguous:
+        return r
+    out = np.ascontiguousarray(r, dtype=np.float64)
+    if out.shape != _ROW3:
+        raise ValueError(f"a reference row is (x_r, x_r_dot, x_r_ddot), got {r!r}")
+    return out
+
+
 # -- compilation ---------------------------------------------------------------------------------
 _compiled: set[int] = set()
 
@@ -278,6 +373,12 @@ def ensure_compiled(n: int) -> None:
         z = (0.0,) * n
         step(S, P, U, M, M, 0.0, 0.0, z, z, z, ((0.0, 0.0, 0.0),) * n)
         gates(S, P, 0, 0.0, 0.0, 0)
+        if n == 2:
+            r = np.zeros(3)
+            A = np.ones(len(_model.CLOSED_FORM_FIELDS))
+            # (compiled whole; q1_dot = inf returns at the first check, before any arithmetic
+            # that these zero parameters would make a division by zero)
+            arm_cycle(S, P, U, M, M, A, 0.0, 1e-3, 0.5, 1.0, math.inf, 0.0, 0.0, r, r)
 
     compile_once(
         log, "rig.control: compiling the controller kernel (numba, first run only) ...", warm_up

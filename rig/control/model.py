@@ -39,10 +39,13 @@ import pinocchio as pin
 from rig.errors import SingularConfigurationError
 
 __all__ = [
+    "CLOSED_FORM_FIELDS",
     "ArmParameters",
     "ComplianceFrame",
     "NominalArm",
     "SingularConfigurationError",
+    "task_state_closed_form",
+    "torque_closed_form",
 ]
 
 
@@ -160,8 +163,11 @@ class NominalArm:
         self._c1 = a.m2 * a.l1 * a.lc2
         self._c2 = a.m2 * a.lc2**2 + a.I2
         (r00, r01), (r10, r11) = self._R.tolist()
-        self._r = (r00, r01, r10, r11)
-        self._cof = (float(self._co[0]), float(self._co[1]))
+        co1, co2 = float(self._co[0]), float(self._co[1])
+        self._closed_form = (
+            float(a.l1), float(a.l2), r00, r01, r10, r11, co1, co2,
+            float(self._c0), float(self._c1), float(self._c2), self.singular_det,
+        )  # fmt: skip
 
     # -- model ---------------------------------------------------------------------------------
     @staticmethod
@@ -232,83 +238,36 @@ class NominalArm:
         return float(J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0])
 
     # -- the per-cycle path: closed form on floats ---------------------------------------------
+    @property
+    def closed_form(self) -> tuple[float, ...]:
+        """The arm's numbers the closed forms use, in :data:`CLOSED_FORM_FIELDS` order (the
+        compiled cycle, :func:`rig.control.kernel.arm_cycle`, takes them as an array)."""
+        return self._closed_form
+
     def task_state(
         self, q1: float, q2: float, q1_dot: float, q2_dot: float
     ) -> tuple[float, float, float, float]:
-        """(x1, x2, x1_dot, x2_dot) of Appendix D ``JointToTask`` in closed form [m, m/s].
-
-        xo = (l1 c1 + l2 c12, l1 s1 + l2 s12), xo_dot = Jo q_dot, x = CO + cRo xo,
-        x_dot = cRo xo_dot. The same numbers as :meth:`joint_to_task` (Pinocchio) to rounding
-        (tests/rig/control/test_model_kinematics.py), on plain floats: this runs every cycle.
-        """
-        l1, l2 = self.arm.l1, self.arm.l2
-        q12 = q1 + q2
-        c1, s1 = math.cos(q1), math.sin(q1)
-        c12, s12 = math.cos(q12), math.sin(q12)
-        xo1 = l1 * c1 + l2 * c12
-        xo2 = l1 * s1 + l2 * s12
-        w12 = q1_dot + q2_dot
-        vo1 = -l1 * s1 * q1_dot - l2 * s12 * w12
-        vo2 = l1 * c1 * q1_dot + l2 * c12 * w12
-        r00, r01, r10, r11 = self._r
-        co1, co2 = self._cof
-        return (
-            co1 + r00 * xo1 + r01 * xo2,
-            co2 + r10 * xo1 + r11 * xo2,
-            r00 * vo1 + r01 * vo2,
-            r10 * vo1 + r11 * vo2,
-        )
+        """(x1, x2, x1_dot, x2_dot) of Appendix D ``JointToTask`` in closed form [m, m/s]
+        (:func:`task_state_closed_form`). The same numbers as :meth:`joint_to_task` (Pinocchio)
+        to rounding (tests/rig/control/test_model_kinematics.py), on plain floats: this runs
+        every cycle."""
+        return task_state_closed_form(self._closed_form, q1, q2, q1_dot, q2_dot)
 
     def torque(
         self, q1: float, q2: float, q1_dot: float, q2_dot: float, u1: float, u2: float,
         F1: float, F2: float = 0.0,
     ) -> tuple[float, float]:  # fmt: skip
-        """Eq. (2.5) in closed form: tau = H_hat J^-1 (u - J_dot q_dot) + h_hat - J^T F [N m].
-
-        The planar 2R arm (horizontal, no gravity: Appendix D ``hh``) with point masses or
-        rods: H11 = m1 lc1^2 + I1 + m2 (l1^2 + lc2^2 + 2 l1 lc2 c2) + I2,
-        H12 = m2 (lc2^2 + l1 lc2 c2) + I2, H22 = m2 lc2^2 + I2,
-        h = m2 l1 lc2 s2 (-(2 q1_dot q2_dot + q2_dot^2), q1_dot^2), J = cRo Jo,
-        J_dot q_dot = cRo (-(l1 c1 q1_dot^2 + l2 c12 w^2), -(l1 s1 q1_dot^2 + l2 s12 w^2)) with
-        w = q1_dot + q2_dot. The same numbers as :meth:`inverse_dynamics` (Pinocchio's CRBA and
-        RNEA) to rounding (tests/rig/control/test_model_dynamics.py), on plain floats: it runs
-        every cycle.
+        """Eq. (2.5) in closed form, tau (2,) [N m] (:func:`torque_closed_form`). The same
+        numbers as :meth:`inverse_dynamics` (Pinocchio's CRBA and RNEA) to rounding
+        (tests/rig/control/test_model_dynamics.py), on plain floats: it runs every cycle.
         Raises :class:`SingularConfigurationError` if |det J| < ``singular_det``.
         """
-        l1, l2 = self.arm.l1, self.arm.l2
-        q12 = q1 + q2
-        c1, s1 = math.cos(q1), math.sin(q1)
-        c12, s12 = math.cos(q12), math.sin(q12)
-        c2, s2 = math.cos(q2), math.sin(q2)
-        # base-frame Jacobian Jo and the drift acceleration Jo_dot q_dot
-        a11 = -l1 * s1 - l2 * s12
-        a12 = -l2 * s12
-        a21 = l1 * c1 + l2 * c12
-        a22 = l2 * c12
-        w12 = q1_dot + q2_dot
-        d1 = -(l1 * c1 * q1_dot * q1_dot + l2 * c12 * w12 * w12)
-        d2 = -(l1 * s1 * q1_dot * q1_dot + l2 * s12 * w12 * w12)
-        r00, r01, r10, r11 = self._r
-        j11 = r00 * a11 + r01 * a21
-        j12 = r00 * a12 + r01 * a22
-        j21 = r10 * a11 + r11 * a21
-        j22 = r10 * a12 + r11 * a22
-        det = j11 * j22 - j12 * j21
+        tau1, tau2, det = torque_closed_form(
+            self._closed_form, q1, q2, q1_dot, q2_dot, u1, u2, F1, F2
+        )
         if not abs(det) >= self.singular_det:  # also catches NaN
-            self._check_singular(np.array([[j11, j12], [j21, j22]]), np.array([q1, q2]))
-        e1 = u1 - (r00 * d1 + r01 * d2)
-        e2 = u2 - (r10 * d1 + r11 * d2)
-        qdd1 = (j22 * e1 - j12 * e2) / det
-        qdd2 = (-j21 * e1 + j11 * e2) / det
-        c0, k, c22 = self._c0, self._c1, self._c2
-        H11 = c0 + 2.0 * k * c2
-        H12 = c22 + k * c2
-        hh = k * s2
-        return (
-            H11 * qdd1 + H12 * qdd2 - hh * (2.0 * q1_dot * q2_dot + q2_dot * q2_dot)
-            - (j11 * F1 + j21 * F2),
-            H12 * qdd1 + c22 * qdd2 + hh * q1_dot * q1_dot - (j12 * F1 + j22 * F2),
-        )  # fmt: skip
+            self._refuse_singular(det, q1, q2)
+        return tau1, tau2
 
     # -- dynamics ------------------------------------------------------------------------------
     def mass_matrix(self, q) -> np.ndarray:
@@ -328,12 +287,15 @@ class NominalArm:
     def _check_singular(self, J: np.ndarray, q: np.ndarray) -> float:
         det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
         if not abs(det) >= self.singular_det:  # also catches NaN
-            raise SingularConfigurationError(
-                f"near-singular arm configuration q = ({q[0]:.4f}, {q[1]:.4f}) rad: "
-                f"|det J| = {abs(det):.3g} m^2 < {self.singular_det:g} m^2 (q2 near 0 or pi, "
-                "arm stretched or folded); J^-1 in the inverse-dynamics law (2.5) is undefined"
-            )
+            self._refuse_singular(det, q[0], q[1])
         return det
+
+    def _refuse_singular(self, det: float, q1: float, q2: float) -> None:
+        raise SingularConfigurationError(
+            f"near-singular arm configuration q = ({q1:.4f}, {q2:.4f}) rad: "
+            f"|det J| = {abs(det):.3g} m^2 < {self.singular_det:g} m^2 (q2 near 0 or pi, "
+            "arm stretched or folded); J^-1 in the inverse-dynamics law (2.5) is undefined"
+        )
 
     def joint_acceleration(self, q, q_dot, u) -> np.ndarray:
         """Joint acceleration q_ddot = J^-1 (u - J_dot q_dot) (2,) [rad/s^2] implied by u."""
@@ -411,3 +373,90 @@ def pose_for_task_point(x: np.ndarray, arm: Any = None, frame: Any = None) -> np
     q2 = math.acos(c2)
     q1 = math.atan2(xo[1], xo[0]) - math.atan2(arm.l2 * math.sin(q2), arm.l1 + arm.l2 * c2)
     return np.array([q1, q2])
+
+
+# -- the closed forms of the per-cycle path (one definition: NominalArm's methods and the compiled
+# cycle, rig.control.kernel, call these) --------------------------------------------------------
+#: what ``A`` holds, in order (:attr:`NominalArm.closed_form`): link lengths [m], cRo row-major,
+#: CO [m], the dynamics coefficients c0, c1, c2 [kg m^2] (H11 = c0 + 2 c1 cos q2,
+#: H12 = c2 + c1 cos q2, H22 = c2, h = c1 sin q2 (-(2 q1_dot q2_dot + q2_dot^2), q1_dot^2)) and
+#: ``singular_det`` [m^2]
+CLOSED_FORM_FIELDS = (
+    "l1", "l2", "r00", "r01", "r10", "r11", "co1", "co2", "c0", "c1", "c2", "singular_det",
+)  # fmt: skip
+SINGULAR_DET_INDEX = CLOSED_FORM_FIELDS.index("singular_det")
+
+
+def task_state_closed_form(
+    A: Any, q1: float, q2: float, q1_dot: float, q2_dot: float
+) -> tuple[float, float, float, float]:
+    """(x1, x2, x1_dot, x2_dot) of Appendix D ``JointToTask`` [m, m/s] for the arm ``A``
+    (:data:`CLOSED_FORM_FIELDS`): xo = (l1 c1 + l2 c12, l1 s1 + l2 s12), xo_dot = Jo q_dot,
+    x = CO + cRo xo, x_dot = cRo xo_dot."""
+    l1, l2 = A[0], A[1]
+    q12 = q1 + q2
+    c1, s1 = math.cos(q1), math.sin(q1)
+    c12, s12 = math.cos(q12), math.sin(q12)
+    xo1 = l1 * c1 + l2 * c12
+    xo2 = l1 * s1 + l2 * s12
+    w12 = q1_dot + q2_dot
+    vo1 = -l1 * s1 * q1_dot - l2 * s12 * w12
+    vo2 = l1 * c1 * q1_dot + l2 * c12 * w12
+    r00, r01, r10, r11 = A[2], A[3], A[4], A[5]
+    co1, co2 = A[6], A[7]
+    return (
+        co1 + r00 * xo1 + r01 * xo2,
+        co2 + r10 * xo1 + r11 * xo2,
+        r00 * vo1 + r01 * vo2,
+        r10 * vo1 + r11 * vo2,
+    )
+
+
+def torque_closed_form(
+    A: Any, q1: float, q2: float, q1_dot: float, q2_dot: float, u1: float, u2: float,
+    F1: float, F2: float,
+) -> tuple[float, float, float]:  # fmt: skip
+    """(tau1, tau2, det J) of eq. (2.5), tau = H_hat J^-1 (u - J_dot q_dot) + h_hat - J^T F
+    [N m, m^2], for the arm ``A`` (:data:`CLOSED_FORM_FIELDS`).
+
+    The planar 2R arm (horizontal, no gravity: Appendix D ``hh``) with point masses or rods:
+    H11 = m1 lc1^2 + I1 + m2 (l1^2 + lc2^2 + 2 l1 lc2 c2) + I2, H12 = m2 (lc2^2 + l1 lc2 c2) + I2,
+    H22 = m2 lc2^2 + I2, h = m2 l1 lc2 s2 (-(2 q1_dot q2_dot + q2_dot^2), q1_dot^2), J = cRo Jo,
+    J_dot q_dot = cRo (-(l1 c1 q1_dot^2 + l2 c12 w^2), -(l1 s1 q1_dot^2 + l2 s12 w^2)) with
+    w = q1_dot + q2_dot. Where |det J| < ``singular_det`` (or det J is NaN) J^-1 is undefined:
+    tau is NaN then, and the caller refuses the configuration."""
+    l1, l2 = A[0], A[1]
+    q12 = q1 + q2
+    c1, s1 = math.cos(q1), math.sin(q1)
+    c12, s12 = math.cos(q12), math.sin(q12)
+    c2, s2 = math.cos(q2), math.sin(q2)
+    # base-frame Jacobian Jo and the drift acceleration Jo_dot q_dot
+    a11 = -l1 * s1 - l2 * s12
+    a12 = -l2 * s12
+    a21 = l1 * c1 + l2 * c12
+    a22 = l2 * c12
+    w12 = q1_dot + q2_dot
+    d1 = -(l1 * c1 * q1_dot * q1_dot + l2 * c12 * w12 * w12)
+    d2 = -(l1 * s1 * q1_dot * q1_dot + l2 * s12 * w12 * w12)
+    r00, r01, r10, r11 = A[2], A[3], A[4], A[5]
+    j11 = r00 * a11 + r01 * a21
+    j12 = r00 * a12 + r01 * a22
+    j21 = r10 * a11 + r11 * a21
+    j22 = r10 * a12 + r11 * a22
+    det = j11 * j22 - j12 * j21
+    if not abs(det) >= A[SINGULAR_DET_INDEX]:
+        return math.nan, math.nan, det
+    e1 = u1 - (r00 * d1 + r01 * d2)
+    e2 = u2 - (r10 * d1 + r11 * d2)
+    qdd1 = (j22 * e1 - j12 * e2) / det
+    qdd2 = (-j21 * e1 + j11 * e2) / det
+    c0, k, c22 = A[8], A[9], A[10]
+    H11 = c0 + 2.0 * k * c2
+    H12 = c22 + k * c2
+    hh = k * s2
+    return (
+        H11 * qdd1 + H12 * qdd2 - hh * (2.0 * q1_dot * q2_dot + q2_dot * q2_dot)
+        - (j11 * F1 + j21 * F2),
+        H12 * qdd1 + c22 * qdd2 + hh * q1_dot * q1_dot - (j12 * F1 + j22 * F2),
+        det,
+    )  # fmt: skip

@@ -15,6 +15,10 @@ which is the same sequence)::
     v = SignalMap.torque_to_da(tau) -> SafetySupervisor.checked_da (DA_convert, -9.99 sat)
     write_da(v)
 
+From JointToTask to u_to_tau, every pass but the first is one compiled call
+(``controller.arm_cycle``), bit for bit the same numbers as the calls one at a time; the first
+pass, and a pass with faults injected between the steps, make them one at a time.
+
 On the first sample the controller is initialised as the Pascal main program does before its
 ``repeat`` (``reset``, then the first pass with the nominal dt). Because t and dt come from the
 rig's timestamps, lockstep (the rig advances exactly one period per request) and real time run
@@ -40,38 +44,31 @@ command just sent), so that the next cycle's wait for its sample carries nothing
 Every record goes into a :class:`rig.run.ring.RecordRing`; the MCAP writer drains it off this
 thread (a thread here, or the parent process). Events (start, faults, stop) go to ``emit``.
 
-``python -m rig.run.loop SPEC.json`` runs the loop as a child process of ``rig run`` (events as
-JSON lines on stdout).
+:func:`rig.run.loop_process.run_loop` opens the backend and runs a :class:`ControlLoop` with its
+real-time settings; ``python -m rig.run.loop_process SPEC.json`` is the loop as a child process
+of ``rig run``.
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
 import math
-import os
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from drivers.host import realtime as rt
-from drivers.host.processes import exit_with_parent
 from drivers.signals import SignalMap
-from rig.config import validate
-from rig.connection.backends import load_signal_map, open_backend
 from rig.control.controller import AdaptiveSlidingModeController
+from rig.control.kernel import ARM_CYCLE_OK
 from rig.control.model import NominalArm, pose_for_task_point
 from rig.run.experiment import LOCKSTEP_SAMPLE_TIMEOUT_S, ExperimentConfig
 from rig.run.inject import FaultInjector
-from rig.run.jsonable import finite_json, json_default
 from rig.run.pacing import DeadlineClock
 from rig.run.record import RecordLayout, controller_internal_names, record_groups, record_layout
 from rig.run.ring import RecordRing
-from rig.run.safety import SafetyStop, SafetySupervisor, SignalWaiter, StopRecord
+from rig.run.safety import SafetyStop, SafetySupervisor, StopRecord
 
 Emit = Callable[..., None]
 
@@ -101,6 +98,7 @@ class ControlLoop:
         self.layout = layout or record_layout(config)
         self.signals = signal_map or SignalMap()
         self.arm = NominalArm()
+        self._arm = np.array(self.arm.closed_form)  # the compiled pass's argument
         self.controller = AdaptiveSlidingModeController(config.controller)
         self.traj = config.trajectory.build()
         self.supervisor = supervisor or SafetySupervisor(config.safety, emit=emit)
@@ -390,11 +388,28 @@ class ControlLoop:
         if why is not None:
             return why
         self._back_after = sup.sample_accepted()
+        traj1, traj2 = self.traj
+        r1, r2 = traj1(t), traj2(t)
+        if self._first or inject.active:
+            x, u, tau = self._control_in_steps(t, dt, q1, q2, q1d, q2d, F1, r1, r2)
+        else:
+            done, x1, x2, x1d, x2d, u1, u2, tau1, tau2 = self.controller.arm_cycle(
+                self._arm, t, dt, q1, q2, q1d, q2d, F1, r1, r2
+            )
+            x, u, tau = (x1, x2, x1d, x2d), (u1, u2), (tau1, tau2)
+            if done != ARM_CYCLE_OK:
+                self._control_failed(x, u, (q1, q2, q1d, q2d, F1))
+        da = sup.checked_da(self.signals.torque_to_da(tau))
+        return (F1, q1, q1d, q2, q2d), x, r1, r2, u, tau, da
+
+    def _control_in_steps(self, t: float, dt: float, q1, q2, q1d, q2d, F1, r1, r2) -> tuple:
+        """JointToTask, Controller, u_to_tau one call each (the first pass, which initialises
+        the controller as the Pascal main program does, and a pass with faults injected
+        between them); the same numbers as the compiled pass (``controller.arm_cycle``)."""
+        sup, inject = self.supervisor, self.inject
         x = self.arm.task_state(q1, q2, q1d, q2d)
         sup.check_finite("task-space state x, x_dot", x)
         xl, xdl = [x[0], x[1]], [x[2], x[3]]
-        traj1, traj2 = self.traj
-        r1, r2 = traj1(t), traj2(t)
         x_r = [r1.tolist(), r2.tolist()]
         F = (F1, 0.0)  # F2 := 0, "because NO corner" (Appendix D.1)
         if self._first:
@@ -410,8 +425,16 @@ class ControlLoop:
         tau = self.arm.torque(q1, q2, q1d, q2d, u1, u2, F1, 0.0)
         if inject.active:
             tau = (tau[0], inject.value("tau", t, tau[1]))
-        da = sup.checked_da(self.signals.torque_to_da(tau))
-        return (F1, q1, q1d, q2, q2d), x, r1, r2, (u1, u2), tau, da
+        return x, (u1, u2), tau
+
+    def _control_failed(self, x: tuple, u: tuple, joint: tuple) -> None:
+        """The compiled pass stopped at a check: raise what the pass in steps raises there."""
+        sup = self.supervisor
+        sup.check_finite("task-space state x, x_dot", x)
+        sup.check_finite("controller output u", u)
+        q1, q2, q1d, q2d, F1 = joint
+        self.arm.torque(q1, q2, q1d, q2d, u[0], u[1], F1, 0.0)  # raises: |det J| too small
+        raise SafetyStop("exception", f"the compiled control pass failed at q = {joint[:2]}")
 
     def write(self, da: np.ndarray) -> None:
         """DA_convert: the checked volts to the card."""
@@ -484,115 +507,3 @@ class ControlLoop:
             self.overruns,
             self.log_dropped,
         )
-
-
-# --------------------------------------------------------------------------------------------
-# running the loop (in this process, or as the child of `rig run`)
-# --------------------------------------------------------------------------------------------
-
-
-def run_loop(
-    config: ExperimentConfig,
-    ring: RecordRing | None,
-    emit: Emit,
-    *,
-    backend: Any = None,
-    apply_rt: bool = True,
-    install_signals: bool = True,
-    layout: RecordLayout | None = None,
-    signal_waiter: SignalWaiter | None = None,
-) -> StopRecord:
-    """Apply the real-time settings, open the backend, run the loop, always stop safely.
-
-    Signals: ``signal_waiter`` (the loop process: a sigwait thread, see
-    :class:`rig.run.safety.SignalWaiter`), else with ``install_signals`` Python handlers (in-process
-    use; restored at the end). Real time (:mod:`drivers.host.realtime`) raises only the loop's
-    own thread: run in-process it shares the process with the log writer and the telemetry,
-    which must stay SCHED_OTHER."""
-    supervisor = SafetySupervisor(config.safety, emit=emit)
-    if signal_waiter is not None:
-        signal_waiter.attach(supervisor)
-    elif install_signals:
-        supervisor.install_signal_handlers()
-    be = backend
-    report: dict[str, str] = {}
-    try:
-        if apply_rt:
-            # before the backend opens: its timing probe claims the rig's lease, which then
-            # lives on the heartbeat thread's frames, and mlockall of a large process stalls
-            # every thread of it for as long as it takes (measured under load: past the rig's
-            # 0.5 s lease timeout, and a loop whose lease lapsed at start-up is refused)
-            t = config.timing
-            report = rt.apply(
-                sched_fifo=t.sched_fifo,
-                priority=t.priority,
-                cpus=t.cpus,
-                mlockall=t.mlockall,
-                gc_freeze=t.gc_freeze,
-            )
-            emit("info", "real-time settings: " + rt.summary(report), t=0.0, cycle=0, rt=report)
-        try:
-            signal_map, _cal_hash = load_signal_map(config)
-            if be is None:
-                be = open_backend(config, lambda: supervisor.stop_request is not None)
-            loop = ControlLoop(
-                config, be, ring, emit, layout=layout, signal_map=signal_map, supervisor=supervisor
-            )
-        except BaseException as exc:
-            kind, message, data = SafetySupervisor.classify(exc)
-            return supervisor.safe_stop(be, kind, f"start-up failed: {message}", **data)
-        return loop.run()
-    finally:
-        if report:
-            rt.restore(report)
-        if be is not None:
-            with contextlib.suppress(Exception):
-                be.close()
-        if ring is not None:
-            ring.mark_closed()
-        supervisor.restore_signal_handlers()
-
-
-class _StdoutEmit:
-    """Events as JSON lines on a file descriptor (the child's stdout, read by ``rig run``)."""
-
-    def __init__(self, fd: int) -> None:
-        self.fd = fd
-
-    def __call__(self, kind: str, message: str, t: float | None = None, cycle=None, **data):
-        line = json.dumps(
-            finite_json({"kind": kind, "message": message, "t": t, "cycle": cycle, "data": data}),
-            default=json_default,
-        )
-        with contextlib.suppress(OSError):
-            os.write(self.fd, (line + "\n").encode())
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Child entry: ``python -m rig.run.loop SPEC.json``; spec = {config, ring_path}.
-
-    SIGINT/SIGTERM (and the parent's death, PR_SET_PDEATHSIG) are taken by a sigwait thread
-    set up before anything else (:class:`rig.run.safety.SignalWaiter`)."""
-    signals = SignalWaiter()
-    argv = sys.argv[1:] if argv is None else argv
-    spec = json.loads(Path(argv[0]).read_text())
-    with contextlib.suppress(OSError):
-        os.unlink(argv[0])  # read: nothing of this run is left in /tmp however it ends
-    exit_with_parent()
-    config = validate(ExperimentConfig, spec["config"])
-    out_fd = os.dup(1)
-    os.dup2(2, 1)  # stray prints go to stderr; events own the original stdout
-    emit = _StdoutEmit(out_fd)
-    ring = RecordRing.attach(spec["ring_path"])
-    ring.unlink()  # both sides have it mapped: no file is left behind however they end
-    layout = record_layout(config)
-    if layout.width != ring.width:
-        emit("stop", "record layout differs from the logger's", reason="exception")
-        return 2
-    emit("info", f"loop process {os.getpid()} ready", t=0.0, cycle=0, pid=os.getpid())
-    stop = run_loop(config, ring, emit, layout=layout, signal_waiter=signals)
-    return 0 if stop.kind == "end" else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -100,7 +100,7 @@ def _finite(name: str, values: Any) -> None:
 
 
 class SignalWaiter:
-    """SIGINT / SIGTERM of the loop process (``python -m rig.run.loop``), taken by a sigwait
+    """SIGINT / SIGTERM of the loop process (``python -m rig.run.loop_process``), taken by a sigwait
     thread (:class:`drivers.host.signals.SignalThread`, which says why not a Python handler).
 
     Construct it first, before any other thread exists (threads inherit the blocked mask; a

@@ -7,7 +7,7 @@ Process model (docs/design.md §3)::
     ----------------------          ------------                   -------------------
     resolve config, run dir
     start virtual-hw  ------------------------------------------>  python -m virtual_hw ...
-    start loop  ---------------->  python -m rig.run.loop SPEC.json
+    start loop  ---------------->  python -m rig.run.loop_process SPEC.json
     drain record ring  <--------   per-cycle record (shared mmap)
     MCAP writer, telemetry,        events (JSON lines, stdout)
     status line                    request/sample/DA  <---- CAN udp_multicast | Zenoh ---->
@@ -64,7 +64,7 @@ from rig.connection.virtual_rig import (
 from rig.run.experiment import ExperimentConfig
 from rig.run.foxglove_schemas import StandardTopics
 from rig.run.live_view import LiveView
-from rig.run.loop import run_loop
+from rig.run.loop_process import run_loop
 from rig.run.record import RecordLayout, record_layout
 from rig.run.ring import RecordRing
 from rig.run.runlog import LogPump, RunLogWriter
@@ -126,10 +126,11 @@ class RunOutcome:
 
 
 class _StopLine:
-    """How ``rig run`` asks the loop it runs in its own process (``--in-process``) to stop: given
-    to :func:`rig.run.loop.run_loop` as its ``signal_waiter``, whose ``attach`` hands over the
-    loop's :class:`rig.run.safety.SafetySupervisor`; a :meth:`request` then becomes that
-    supervisor's stop request (the loop's safe stop at its next cycle, DA 0 V, reason logged).
+    """How ``rig run`` asks the loop it runs in its own process (``--in-process``) to stop:
+    given to :func:`rig.run.loop_process.run_loop` as its ``signal_waiter``, whose ``attach``
+    hands over the loop's :class:`rig.run.safety.SafetySupervisor`; a :meth:`request` then
+    becomes that supervisor's stop request (the loop's safe stop at its next cycle, DA 0 V,
+    reason logged).
     ``attach`` installs the in-process SIGINT/SIGTERM handlers, as ``run_loop`` does without a
     ``signal_waiter``."""
 
@@ -407,7 +408,7 @@ class RunSupervisor:
             json.dump(spec, fh)
         self.loop_proc = ManagedProcess(
             "loop",
-            [sys.executable, "-m", "rig.run.loop", self._spec_path],
+            [sys.executable, "-m", "rig.run.loop_process", self._spec_path],
             self.out_dir / "loop.log",
             block_signals=True,
             stdout=subprocess.PIPE,

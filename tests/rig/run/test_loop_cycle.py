@@ -11,7 +11,7 @@ from loop_fakes import RigFake
 
 from rig.control.model import NominalArm, pose_for_task_point
 from rig.run.experiment import load_experiment
-from rig.run.loop import run_loop
+from rig.run.loop_process import run_loop
 from rig.run.pacing import DeadlineClock
 from rig.run.record import columns_from_rows, record_layout
 from rig.run.ring import RecordRing
@@ -75,14 +75,19 @@ def test_dt_comes_from_hardware_timestamps_and_t_from_the_first_sample():
     be.drop = {50, 51}  # two missed samples in a row
     seen: list[tuple[float, float]] = []
 
-    def spy(loop):
-        step = loop.controller.step
+    def spy(loop):  # the first pass runs controller.step, the others controller.arm_cycle
+        ctrl = loop.controller
+        step, arm_cycle = ctrl.step, ctrl.arm_cycle
 
-        def wrapped(t, dt, *a):
+        def wrapped_step(t, dt, *a):
             seen.append((t, dt))
             return step(t, dt, *a)
 
-        loop.controller.step = wrapped
+        def wrapped_arm_cycle(arm, t, dt, *a):
+            seen.append((t, dt))
+            return arm_cycle(arm, t, dt, *a)
+
+        ctrl.step, ctrl.arm_cycle = wrapped_step, wrapped_arm_cycle
 
     stop, c, _ = _run(_cfg(), be, spy)
     assert stop.kind == "end"

@@ -13,7 +13,7 @@ import pytest
 from loop_fakes import RigFake
 
 from rig.run.experiment import ExperimentConfig, SafetySection, load_experiment
-from rig.run.loop import run_loop
+from rig.run.loop_process import run_loop
 from rig.run.safety import SafetyStop, SafetySupervisor
 
 
