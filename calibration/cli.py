@@ -12,6 +12,7 @@ be reached or a measurement failed; 4 aborted by the operator.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -23,7 +24,9 @@ SIGNAL_HELP = "q1 q2 q1_dot q2_dot F1 tau1 tau2"
 
 
 def _parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:
-    """``SIGNAL.param=value`` (e.g. ``F1.repeats=10``, ``tau1.contacts=20``) -> overrides."""
+    """``SIGNAL.param=value`` (e.g. ``F1.repeats=10``, ``tau1.contacts=20``) -> overrides, each
+    checked against its procedure's parameters (``ValueError``: the key and what it must be)."""
+    from calibration.procedures.registry import check_option
     from rig.config import parse_value
 
     out: dict[str, dict[str, Any]] = {}
@@ -32,10 +35,8 @@ def _parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:
         sig, dot, param = key.strip().partition(".")
         if not sep or not dot or not param:
             raise typer.BadParameter(f"--set {item!r} must be SIGNAL.param=value (F1.repeats=10)")
-        value = parse_value(raw.strip())
-        if isinstance(value, list):
-            value = tuple(value)
-        out.setdefault(sig, {})[param] = value
+        value = check_option(sig, param.strip(), parse_value(raw.strip()), raw.strip())
+        out.setdefault(sig, {})[param.strip()] = value
     return out
 
 
@@ -111,16 +112,19 @@ SetOpt = Annotated[
         "q1.angles=[0.5,1.0,1.5].",
     ),
 ]
+#: the bounds of ``--rate`` [Hz] (those of ``rig run``'s ``run.rate_hz``)
+RATE_RANGE = (1.0, 100_000.0)
 RateOpt = Annotated[
-    float, typer.Option("--rate", metavar="HZ", help="Sample rate of the measurements [Hz].")
+    float,
+    typer.Option("--rate", metavar="HZ", help="Sample rate of the measurements [Hz], 1..100000."),
 ]
 RtPriorityOpt = Annotated[
     int,
     typer.Option(
         "--rt-priority",
         metavar="N",
-        help="SCHED_FIFO priority of the sampling thread and of a virtual rig started here, "
-        "in real time, when permitted (0 = off).",
+        help="SCHED_FIFO priority (1..99) of the sampling thread and of a virtual rig started "
+        "here, in real time, when permitted (0 = off).",
     ),
 ]
 QuietOpt = Annotated[
@@ -173,15 +177,23 @@ def calibrate_cmd(
     if mode not in ("lockstep", "realtime"):
         say(f"[red]--mode {mode!r} must be lockstep or realtime[/]")
         raise typer.Exit(2)
+    lo, hi = RATE_RANGE
+    if not (math.isfinite(rate) and lo <= rate <= hi):
+        say(f"[red]--rate {rate:g} must be a number in {lo:g}..{hi:g} Hz[/]")
+        raise typer.Exit(2)
+    if not 0 <= rt_priority <= 99:
+        say(f"[red]--rt-priority {rt_priority} must be 0 (off) or in 1..99 (SCHED_FIFO)[/]")
+        raise typer.Exit(2)
     tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
     procs = _procedures(say, signals, set_, tacho)
     base_cal = _load_base(say, base)
     conn = RigConnection.from_options(
         locals(),
         rig_id=rig_id or (base_cal.rig_id if base_cal else "virtual"),
-        rig_priority=rt_priority + 10 if rt_priority > 0 else 0,
+        rig_priority=min(rt_priority + 10, 99) if rt_priority > 0 else 0,
     )
     ctx = Context.from_calibration(base_cal) if base_cal is not None else Context()
+    _plan(say, procs, ctx)
     report = _run(
         console, conn, procs, ctx, op_kind, rate=rate, rt_priority=rt_priority, quiet=quiet
     )
@@ -199,6 +211,19 @@ def _procedures(say, signals: list[str] | None, set_: list[str] | None, tacho: s
     except (ValueError, TypeError, typer.BadParameter) as exc:
         say(f"[red]bad option:[/] {exc}")
         raise typer.Exit(2) from None
+
+
+def _plan(say, procs: list, ctx) -> None:
+    """Plan every procedure's steps before the rig is opened: one that cannot work with the
+    options given (e.g. a clamp angle at which the tip cannot reach the wall) exits 2."""
+    from calibration.errors import ProcedureError
+
+    for p in procs:
+        try:
+            p.steps(ctx)
+        except (ProcedureError, ValueError) as exc:
+            say(f"[red]bad option:[/] {p.signal}: {exc}")
+            raise typer.Exit(2) from None
 
 
 def _load_base(say, base: Path | None):

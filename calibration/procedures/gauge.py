@@ -12,14 +12,22 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field
 
 from calibration.errors import ProcedureError
 from calibration.fitting import Average, LinearFit, Tolerance, average, check, repeatability
 from calibration.procedures.base import Context, Procedure, SignalResult
 from calibration.procedures.constants import NOMINAL, PARK_ANGLE
+from calibration.procedures.params import Count, NonNegative, Positive
 from calibration.procedures.steps import RELEASE, Point, Step, hold, press
+
+#: fewest points of a fit: the zero and the loads (averaged per load)
+MIN_POINTS = 4
+#: the loads [N] of a procedure: enough of them for a fit (with the zero)
+Loads = Annotated[tuple[Positive, ...], Field(min_length=MIN_POINTS - 1)]
 
 
 @dataclass
@@ -35,16 +43,16 @@ class GaugeProcedure(Procedure):
     Non-linearity is judged on the load-averaged points.
     """
 
-    loads: tuple[float, ...] = (2.0, 4.0, 6.0, 8.0, 10.0)
-    repeats: int = 80
-    repeat_load: float = 3.0
-    repeat_count: int = 20
-    samples: int = 30
+    loads: Loads = (2.0, 4.0, 6.0, 8.0, 10.0)
+    repeats: Count = 80
+    repeat_load: Positive = 3.0
+    repeat_count: Annotated[int, Field(ge=0)] = 20
+    samples: Count = 30
     #: wait after each press [s]: about ten time constants 1/(zeta w) of the default rig's gauge
     #: plate (20 Hz, zeta 0.38: 21 ms; it was 0.08 s for the former 100 Hz plate)
-    settle_s: float = 0.2
-    release_s: float = 0.02
-    zero_samples: int = 1000
+    settle_s: NonNegative = 0.2
+    release_s: NonNegative = 0.02
+    zero_samples: Count = 1000
     signal: str = "F1"
     title: str = "Strain gauge (contact force F1)"
     tolerance: Tolerance = field(
@@ -53,7 +61,7 @@ class GaugeProcedure(Procedure):
             max_gain_rel_stderr=0.0035,
             max_offset_stderr=0.02,
             max_repeatability=0.15,
-            min_points=4,
+            min_points=MIN_POINTS,
         )
     )
 

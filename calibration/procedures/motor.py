@@ -24,13 +24,16 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field
 
 from calibration.errors import ProcedureError
 from calibration.fitting import LinearFit, Tolerance, average, check, repeatability
 from calibration.procedures.base import Context, Procedure, SignalResult
 from calibration.procedures.constants import AD_CHANNELS, DA_CHANNELS, NOMINAL
+from calibration.procedures.params import NonNegative, Positive
 from calibration.procedures.steps import RELEASE, AveragedReading, Point, Step, hold
 
 #: per motor: clamp angle of the other joint [rad], tau_lo, tau_hi [N m], damping [N m s/rad],
@@ -46,6 +49,8 @@ MOTOR_DEFAULTS: dict[int, tuple[float, float, float, float, float]] = {
     1: (0.5, 0.5, 2.0, 2.0, 0.6),
     2: (1.25, 0.25, 1.0, 0.45, 0.3),
 }
+#: fewest points of a fit (the contact-averaged bins of the ramps)
+MIN_POINTS = 4
 
 
 @dataclass(frozen=True)
@@ -110,23 +115,24 @@ class MotorProcedure(Procedure):
 
     motor: int = 1
     clamp_angle: float | None = None
-    tau_lo: float | None = None
-    tau_hi: float | None = None
-    damping: float | None = None
-    contacts: int = 60
-    gap: float = 0.01
-    quiet_s: float = 0.105
-    approach_s: float = 0.2
-    ramp_s: float | None = None
-    skip: float = 0.1
-    bins: int = 6
+    tau_lo: Positive | None = None
+    tau_hi: Positive | None = None
+    damping: NonNegative | None = None
+    #: at least two: the fit is the mean over the contacts
+    contacts: Annotated[int, Field(ge=2)] = 60
+    gap: NonNegative = 0.01
+    quiet_s: NonNegative = 0.105
+    approach_s: Positive = 0.2
+    ramp_s: Positive | None = None
+    skip: Annotated[float, Field(ge=0, lt=1)] = 0.1
+    bins: Annotated[int, Field(ge=MIN_POINTS)] = 6
     tolerance: Tolerance = field(
         default_factory=lambda: Tolerance(
             max_nonlinearity=0.03,
             max_gain_rel_stderr=0.02,
             max_repeatability=0.25,
             gain_range=(0.5, 2.0),
-            min_points=4,
+            min_points=MIN_POINTS,
         )
     )
 
@@ -147,6 +153,11 @@ class MotorProcedure(Procedure):
             self.damping = d[3]
         if self.ramp_s is None:
             self.ramp_s = d[4]
+        if not self.tau_lo < self.tau_hi:
+            raise ValueError(
+                f"{self.signal}.tau_lo = {self.tau_lo:g} must be < {self.signal}.tau_hi = "
+                f"{self.tau_hi:g} N m"
+            )
 
     def method_text(self) -> str:
         return f"{self.contacts} contacts, torque ramps on the wall, tau = -J^T F"

@@ -9,11 +9,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Annotated
+
+from pydantic import Field
 
 from calibration.fitting import Tolerance
 from calibration.procedures.base import Context, Procedure, spread
 from calibration.procedures.constants import PARK_ANGLE
+from calibration.procedures.params import Count, NonNegative
 from calibration.procedures.steps import RELEASE, Step, hold
+
+#: fewest points (angles) of a fit
+MIN_POINTS = 3
 
 
 @dataclass
@@ -27,12 +34,16 @@ class PotentiometerProcedure(Procedure):
     """
 
     joint: int = 1
-    angles: tuple[float, ...] = ()
-    samples: int = 300
-    settle_s: float = 0.02
+    #: () = the default angles
+    angles: Annotated[tuple[float, ...], Field(min_length=MIN_POINTS)] = ()
+    samples: Count = 300
+    settle_s: NonNegative = 0.02
     tolerance: Tolerance = field(
         default_factory=lambda: Tolerance(
-            max_residual=0.005, max_nonlinearity=0.005, max_gain_rel_stderr=0.002, min_points=3
+            max_residual=0.005,
+            max_nonlinearity=0.005,
+            max_gain_rel_stderr=0.002,
+            min_points=MIN_POINTS,
         )
     )
 

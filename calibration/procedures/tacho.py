@@ -11,14 +11,22 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import Field
 
 from calibration.errors import ProcedureError
 from calibration.fitting import Tolerance
 from calibration.procedures.base import Context, Procedure, SignalResult
 from calibration.procedures.constants import AD_CHANNELS, PARK_ANGLE
+from calibration.procedures.params import Count, NonNegative
 from calibration.procedures.steps import RELEASE, AveragedReading, Point, Step, hold, spin
+
+#: fewest points of a fit: the rates and the zero rate
+MIN_POINTS = 3
+#: the rates [rad/s] of a procedure: enough of them for a fit (with the zero rate)
+Rates = Annotated[tuple[float, ...], Field(min_length=MIN_POINTS - 1)]
 
 
 @dataclass
@@ -32,14 +40,17 @@ class TachoProcedure(Procedure):
     """
 
     joint: int = 1
-    rates: tuple[float, ...] = (1.0, -1.0, 2.0, -2.0, 3.0, -3.0)
-    method: str = "rate"
-    samples: int = 200
-    settle_s: float = 0.01
+    rates: Rates = (1.0, -1.0, 2.0, -2.0, 3.0, -3.0)
+    method: Literal["rate", "pot"] = "rate"
+    samples: Count = 200
+    settle_s: NonNegative = 0.01
     start_angle: float = 1.2
     tolerance: Tolerance = field(
         default_factory=lambda: Tolerance(
-            max_residual=0.02, max_nonlinearity=0.01, max_gain_rel_stderr=0.002, min_points=3
+            max_residual=0.02,
+            max_nonlinearity=0.01,
+            max_gain_rel_stderr=0.002,
+            min_points=MIN_POINTS,
         )
     )
 

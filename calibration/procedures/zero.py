@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 from calibration.procedures.base import Context, Procedure
 from calibration.procedures.constants import PARK_ANGLE
+from calibration.procedures.params import Count, NonNegative
 from calibration.procedures.steps import RELEASE, AveragedReading, Point, Step, hold
 
 
@@ -18,8 +19,8 @@ from calibration.procedures.steps import RELEASE, AveragedReading, Point, Step, 
 class ZeroProcedure(Procedure):
     """AD channel offsets: both joints held still, nothing on the wall, DA at 0 V."""
 
-    samples: int = 1000
-    settle_s: float = 0.3
+    samples: Count = 1000
+    settle_s: NonNegative = 0.3
     signal: str = "zero"
     title: str = "AD channel offsets (arm still, no contact)"
 
