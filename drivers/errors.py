@@ -10,6 +10,7 @@
      +-- BackendError          a backend could not be opened or an operation failed (RuntimeError)
           +-- MaintenanceError the rig refused a maintenance request or did not answer
           +-- LeaseError       another session holds the rig's lease
+          +-- TimingMismatchError  the rig runs another timing (lockstep/realtime) than asked
 
 Bad data on the wire is counted, not raised: these are for the caller's mistakes and for links
 that cannot be used.
@@ -26,6 +27,7 @@ __all__ = [
     "MaintenanceError",
     "NonFiniteOutputError",
     "ProtocolError",
+    "TimingMismatchError",
 ]
 
 
@@ -59,3 +61,7 @@ class MaintenanceError(BackendError):
 
 class LeaseError(BackendError):
     """The rig is leased to another session (another loop or tool commands it)."""
+
+
+class TimingMismatchError(BackendError):
+    """The rig runs lockstep and the run asks for real time, or the other way round."""

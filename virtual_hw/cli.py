@@ -74,6 +74,12 @@ def _cpu_list(text: str | None) -> list[int] | None:
     return cpus
 
 
+def _seed(value: int) -> int:
+    if value < 0:
+        raise typer.BadParameter(f"{value} is not a seed: an integer >= 0")
+    return value
+
+
 def _key_value(values: list[str] | None) -> list[str] | None:
     for text in values or ():
         if "=" not in text or not text.partition("=")[0].strip():
@@ -237,7 +243,10 @@ def virtual_hw(
     seed: Annotated[
         int,
         typer.Option(
-            "--seed", metavar="N", help="Seed of every random draw (noise, sensor errors)."
+            "--seed",
+            metavar="N",
+            callback=_seed,
+            help="Seed of every random draw (noise, sensor errors); an integer >= 0.",
         ),
     ] = DEFAULT_SEED,
     virtual_config: Annotated[

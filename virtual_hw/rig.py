@@ -92,6 +92,8 @@ class VirtualRig:
     def __init__(self, config: VirtualRigConfig | None = None, seed: int = 0) -> None:
         cfg = config if config is not None else VirtualRigConfig()
         self.config = cfg
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"seed = {seed!r} must be an integer >= 0 (numpy SeedSequence)")
         self.seed = int(seed)
         r_params, r_noise, r_gauge, r_frames = (
             np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(4)

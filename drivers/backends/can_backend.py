@@ -59,7 +59,7 @@ from drivers.backends.session import (
     maintenance_requests,
     maintenance_result,
 )
-from drivers.errors import LeaseError
+from drivers.errors import LeaseError, TimingMismatchError
 from drivers.secoc import FrameAuthenticator, load_key
 
 log = logging.getLogger(__name__)
@@ -331,8 +331,15 @@ class CanBackend(IoBackend):
                 return
             s = self._probe()
             self._claimed = True
+            rig_timing = "lockstep" if s.status.lockstep else "realtime"
             if self._requested_timing == "auto":
-                self.timing = "lockstep" if s.status.lockstep else "realtime"
+                self.timing = rig_timing
+            elif rig_timing != self.timing:
+                raise TimingMismatchError(
+                    f"the rig on {self._bus.channel_info} runs {rig_timing}, this run asks for "
+                    f"{self.timing}: give --mode {rig_timing} (run.mode), or restart the rig "
+                    f"with --mode {self.timing}"
+                )
             if self.heartbeat_s > 0:
                 self._hb_thread = threading.Thread(
                     target=self._heartbeats, name="loop-heartbeat", daemon=True
@@ -375,12 +382,23 @@ class CanBackend(IoBackend):
                     "another loop or tool commands it (stop that one first)"
                 )
             if now >= deadline:
-                raise BackendError(
-                    f"no sample from the rig on {self.bus.channel_info} within "
-                    f"{self.open_timeout_s} s (timing probe; is message authentication set up "
-                    "alike on both sides?)"
-                )
+                raise BackendError(self._silent_rig())
             wait = min(2 * wait, 0.5)
+
+    def _silent_rig(self) -> str:
+        """Why the timing probe went unanswered, as far as the bus tells."""
+        where = f"{self.bus.channel_info} within {self.open_timeout_s} s (timing probe)"
+        if self.counts["rig_heartbeats"] == 0:
+            return (
+                f"no rig on {where}: nothing answered and no RIG_HEARTBEAT arrived. Is a rig "
+                "running, on this channel/port or endpoint? (a virtual rig: virtual-hw with the "
+                "same --transport and --can-channel/--can-port or --endpoint)"
+            )
+        return (
+            f"no sample from the rig on {where}, although its heartbeats arrive: it refuses "
+            "this loop's requests. Is message authentication (the MAC key) set up alike on "
+            "both sides?"
+        )
 
     def _heartbeats(self) -> None:
         """Heartbeat thread: LOOP_HEARTBEAT every ``heartbeat_s`` until :meth:`close`."""

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from drivers.backends import BackendError, load_backend
 from drivers.calibration_file import load_calibration
-from drivers.errors import LeaseError
+from drivers.errors import LeaseError, TimingMismatchError
 from drivers.signals import SignalMap
 
 if TYPE_CHECKING:
@@ -38,7 +38,8 @@ class Carrier(Protocol):
 def can_options(c: Carrier, *, rig_id: str, mode: str) -> dict[str, Any]:
     """``load_backend("can", ...)`` keywords in python-can's names: ``interface``, ``channel``,
     udp_multicast ``port``; Zenoh: ``channel`` = the rig id and ``endpoint`` to connect to; and
-    ``mode`` = the timing (a rig we connect to is asked: ``auto``)."""
+    ``mode`` = the timing (a rig we connect to must run it too: the backend refuses one that
+    does not)."""
     opts: dict[str, Any] = {}
     if c.transport == "zenoh":
         opts["interface"] = "zenoh"
@@ -51,7 +52,7 @@ def can_options(c: Carrier, *, rig_id: str, mode: str) -> dict[str, Any]:
             opts["channel"] = c.can_channel
         if c.can_port:
             opts["port"] = c.can_port
-    opts["mode"] = "auto" if c.connect else mode
+    opts["mode"] = mode
     if c.auth_key_file:
         opts["auth_key_file"] = c.auth_key_file
     return opts
@@ -62,7 +63,7 @@ def backend_options(config: ExperimentConfig) -> dict[str, Any]:
 
     ``can``: python-can names (``interface``, ``channel``, udp_multicast ``port``; Zenoh:
     ``channel`` = the rig id and ``endpoint`` to connect to) and ``mode`` = the timing (a rig we
-    connect to is asked: ``auto``). ``sim``: the in-process virtual rig (lockstep only).
+    connect to must run it too). ``sim``: the in-process virtual rig (lockstep only).
     """
     b = config.backend
     opts: dict[str, Any] = {}
@@ -98,10 +99,10 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
         try:
             be.open()
             return be
-        except LeaseError:
+        except (LeaseError, TimingMismatchError):
             with contextlib.suppress(Exception):
                 be.close()
-            raise  # another loop holds the rig: waiting would not help
+            raise  # another loop holds the rig / it runs another timing: waiting would not help
         except BackendError as exc:
             with contextlib.suppress(Exception):
                 be.close()

@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from rig.run.run_dir import THESIS_COMPARE_FILE
+
 __all__ = [
     "Feature",
     "compare",
@@ -374,6 +376,6 @@ def thesis_report(
     rows = compare(values, feats)
     out = Path(out_dir) if out_dir is not None else (run if run.is_dir() else run.parent)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "thesis_compare.json").write_text(json.dumps(rows, indent=1))
+    (out / THESIS_COMPARE_FILE).write_text(json.dumps(rows, indent=1))
     paths = thesis_figures(data.columns, values, out, feats) if figures else []
     return {"rows": rows, "table": comparison_table(rows), "paths": paths, "values": values}

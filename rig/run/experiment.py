@@ -66,7 +66,7 @@ class RunSection(BaseModel):
     mode: Literal["realtime", "lockstep"] = Field(
         "realtime", description="realtime: rig has its own clock; lockstep: one period per cycle"
     )
-    seed: int = Field(1, description="seed of the virtual rig (noise, sensor errors)")
+    seed: int = Field(1, ge=0, description="seed of the virtual rig (noise, sensor errors; >= 0)")
     rig_id: str = Field("virtual", description="name of the rig (telemetry key, logs)")
 
     @field_validator("rate_hz")

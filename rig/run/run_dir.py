@@ -37,6 +37,8 @@ def default_out_dir(base: Path = Path("runs")) -> Path:
 
 #: the file ``rig export`` writes into a run directory, by format (:mod:`rig.results.export`)
 RUN_EXPORTS = {"csv": "run.csv", "parquet": "run.parquet", "control-dat": "control.dat"}
+#: the table ``rig report --thesis`` writes into a run directory (:mod:`rig.results.thesis_compare`)
+THESIS_COMPARE_FILE = "thesis_compare.json"
 
 #: what a run, and ``rig export`` of it, write into its directory (beside its figures,
 #: ``*.png``): what ``--overwrite`` removes of the run before, so nothing of it mixes with the new
@@ -48,6 +50,7 @@ RUN_FILES = (
     "pids.json",
     "loop.log",
     "virtual_hw.log",
+    THESIS_COMPARE_FILE,
     *RUN_EXPORTS.values(),
 )
 

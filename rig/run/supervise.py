@@ -474,10 +474,15 @@ class RunSupervisor:
         self._note_silent_death(self.loop_proc.proc.wait(10))
 
     def _watch_rig(self) -> None:
+        """Say when the virtual rig this command started exits; before the loop's first sample
+        (its start-up would wait ``backend.startup_timeout_s`` for it) stop the loop too."""
         rig = self.rig_proc
         if rig is not None and rig.poll() is not None and not self._rig_dead_said:
             self._rig_dead_said = True
             self.say(f"[red]virtual rig exited (code {rig.poll()})[/]")
+            if "row" not in self.latest and self.loop_proc is not None:
+                self.say("[red]the run cannot start without it: stopping the loop[/]")
+                self.loop_proc.signal(signal.SIGTERM)
 
     def _note_silent_death(self, code: int | None) -> None:
         """A loop process that died without its stop event (SIGKILL): say so in the log."""

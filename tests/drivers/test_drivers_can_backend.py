@@ -17,6 +17,7 @@ from drivers.backends import BackendError, load_backend
 from drivers.backends.can_backend import CanBackend, free_udp_multicast_config
 from drivers.backends.session import MaintenanceError
 from drivers.card import code_to_volts, volts_to_code
+from drivers.errors import TimingMismatchError
 
 
 @pytest.fixture
@@ -212,6 +213,23 @@ def test_timing_auto_probe(channel):
         bus.shutdown()
 
 
+@pytest.mark.parametrize(("rig_lockstep", "asked"), [(True, "realtime"), (False, "lockstep")])
+def test_a_rig_that_runs_another_timing_is_refused(channel, rig_lockstep, asked):
+    """Asked for real time, a lockstep rig (or the other way round) is refused at open, naming
+    both timings, instead of running what was not asked for."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    r = ScriptedRig(bus, lockstep=rig_lockstep).start()
+    runs = "lockstep" if rig_lockstep else "realtime"
+    try:
+        b = CanBackend(interface="virtual", channel=channel, timing=asked, heartbeat_s=0)
+        with pytest.raises(TimingMismatchError, match=f"runs {runs}, this run asks for {asked}"):
+            b.open()
+        b.close()
+    finally:
+        r.stop()
+        bus.shutdown()
+
+
 def test_timing_probe_is_repeated_until_the_rig_answers(channel):
     """Start-up race (udp_multicast: a rig not bound yet never sees the datagram): the first
     probes get no answer; open() re-sends the same probe and the first loop sample is seq 1."""
@@ -233,7 +251,7 @@ def test_timing_probe_is_repeated_until_the_rig_answers(channel):
 
 def test_timing_auto_without_rig_fails_cleanly(channel):
     b = CanBackend(interface="virtual", channel=channel, open_timeout_s=0.2)
-    with pytest.raises(BackendError, match="no sample"):
+    with pytest.raises(BackendError, match=r"no rig on .* nothing answered"):
         b.open()
     b.close()
 

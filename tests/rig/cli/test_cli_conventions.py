@@ -122,6 +122,22 @@ def test_the_seed_of_a_virtual_rig_is_the_same_everywhere():
     assert help_line and f"[default: {DEFAULT_SEED}]" in help_line[0]
 
 
+def test_a_negative_seed_is_refused_up_front():
+    """numpy's SeedSequence takes integers >= 0: rig run and virtual-hw refuse another seed as a
+    usage error (exit 2) naming it, before any process starts."""
+    for cmd, says in (
+        ([str(BIN / "rig"), "run", "--seed", "-1", "-q"], "run.seed = -1"),
+        ([str(BIN / "virtual-hw"), "--seed", "-1"], "-1 is not a seed"),
+    ):
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, (cmd, r.stdout, r.stderr)
+        assert says in r.stdout + r.stderr and "Traceback" not in r.stderr
+    from virtual_hw.rig import VirtualRig
+
+    with pytest.raises(ValueError, match="seed = -1 must be an integer >= 0"):
+        VirtualRig(seed=-1)
+
+
 def test_every_command_names_every_value_in_its_help():
     """In-process over the whole application (a command added later is covered too): every
     help starts with its usage, no option or argument falls back to a type label (Typer's

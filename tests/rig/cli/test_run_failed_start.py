@@ -61,7 +61,8 @@ def test_a_run_whose_loop_never_starts_leaves_no_run_directory(processes, tmp_pa
     assert "run failed to start" in text
     # the message names the bus it listened on, not "unknown"
     where = f"udp_multicast channel {free['channel']} port {free['port']}"
-    assert f"no sample from the rig on {where}" in text and "on unknown" not in text
+    assert f"no rig on {where}" in text and "on unknown" not in text
+    assert "Is a rig running" in text  # not a hint about authentication: nothing answered
     assert "removed (the run did not start)" in text
     runs = tmp_path / "runs"
     assert not runs.exists() or not any(runs.iterdir()), list(runs.iterdir())
