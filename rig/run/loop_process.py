@@ -19,6 +19,7 @@ from drivers.host import realtime as rt
 from drivers.host.processes import exit_with_parent
 from rig.config import validate
 from rig.connection.backends import load_signal_map, open_backend
+from rig.control.kernel import ensure_compiled
 from rig.run.experiment import ExperimentConfig
 from rig.run.jsonable import finite_json, json_default
 from rig.run.loop import ControlLoop, Emit
@@ -53,6 +54,10 @@ def run_loop(
     be = backend
     report: dict[str, str] = {}
     try:
+        # the compiled controller loaded (or compiled) first: ~0.4 s of numba cache loading at
+        # SCHED_FIFO would starve the rig on the CPU this loop shares with it, and spend that
+        # CPU's real-time budget (RT throttling: both stall at the start of the run)
+        ensure_compiled(config.controller.n_axes)
         if apply_rt:
             # before the backend opens: its timing probe claims the rig's lease, which then
             # lives on the heartbeat thread's frames, and mlockall of a large process stalls

@@ -193,6 +193,20 @@ def test_a_pause_of_the_rig_process_pauses_the_emulated_clock(realtime):
     assert server.counts["pauses"] == 1 and server.counts["paused_ms"] == 100
 
 
+def test_a_pause_never_sets_the_clock_behind_the_plant(realtime):
+    """The stall is seen one turn late: a request that arrived inside it was handled first, at
+    its arrival time, and advanced the plant into the stall. The slip keeps the clock at the
+    plant (else every request for as long again gets the same hardware time: missed samples,
+    seen at 1 kHz as 10-20 in a row at the start of a run)."""
+    server, _ = realtime
+    inside = server.now_s() - 0.005  # the request arrived 95 ms into a 100 ms stall
+    server.rig.advance_to(inside)
+    plant = server.rig.time_s
+    after = server._pause(0.1)
+    assert after >= plant and server.now_s() >= plant
+    assert server.counts["pauses"] == 1 and 3 <= server.counts["paused_ms"] <= 7
+
+
 def test_a_fifo_rig_gives_the_cpu_up_once_a_sample_pair_is_out(realtime, monkeypatch):
     """At the loop's priority the rig is not preempted by the loop's wake-up: it sends both
     frames of the pair, then yields, so the loop takes the pair at once."""
