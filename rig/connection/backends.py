@@ -38,8 +38,7 @@ class Carrier(Protocol):
 def can_options(c: Carrier, *, rig_id: str, mode: str) -> dict[str, Any]:
     """``load_backend("can", ...)`` keywords in python-can's names: ``interface``, ``channel``,
     udp_multicast ``port``; Zenoh: ``channel`` = the rig id and ``endpoint`` to connect to; and
-    ``mode`` = the timing (a rig we connect to must run it too: the backend refuses one that
-    does not)."""
+    ``mode`` = the timing (a rig we connect to is asked: ``auto``)."""
     opts: dict[str, Any] = {}
     if c.transport == "zenoh":
         opts["interface"] = "zenoh"
@@ -52,7 +51,7 @@ def can_options(c: Carrier, *, rig_id: str, mode: str) -> dict[str, Any]:
             opts["channel"] = c.can_channel
         if c.can_port:
             opts["port"] = c.can_port
-    opts["mode"] = mode
+    opts["mode"] = "auto" if c.connect else mode
     if c.auth_key_file:
         opts["auth_key_file"] = c.auth_key_file
     return opts
@@ -63,7 +62,7 @@ def backend_options(config: ExperimentConfig) -> dict[str, Any]:
 
     ``can``: python-can names (``interface``, ``channel``, udp_multicast ``port``; Zenoh:
     ``channel`` = the rig id and ``endpoint`` to connect to) and ``mode`` = the timing (a rig we
-    connect to must run it too). ``sim``: the in-process virtual rig (lockstep only).
+    connect to is asked: ``auto``). ``sim``: the in-process virtual rig (lockstep only).
     """
     b = config.backend
     opts: dict[str, Any] = {}
