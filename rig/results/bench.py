@@ -464,7 +464,7 @@ def format_bench(
         lines.append(
             f"{p['transport']:<14}{p['logger']:<8}{p['rate_hz']:>7.0f}"
             f"{f(p['achieved_hz'], '.1f'):>10}"
-            f"{f(p['lateness_p50_us'], '.1f'):>9}{f(p['lateness_p99_us']):>9}"
+            f"{f(p['lateness_p50_us'], '.1f'):>9}{f(p['lateness_p99_us'], '.1f'):>9}"
             f"{100 * p['miss_rate']:>8.2f}{f(p['compute_p99_us']):>9}{f(p['rtt_p50_us']):>9}"
             f"{f(p['rtt_p99_us']):>9}{f(p['ratio_lateness_p99'], '.2f'):>11}"
             f"{f(p['ratio_rtt_p50'], '.2f'):>11}  {'FAIL' if p['failed'] else 'ok'}"
@@ -475,7 +475,7 @@ def format_bench(
     for rate, b in sorted(bare.items()):
         lines.append(
             f"  bare sleep loop {rate:>7.0f} Hz: lateness p50 {b['p50']:.1f} us, "
-            f"p99 {b['p99']:.0f} us, skipped {b['skipped']}/{b['ticks']}"
+            f"p99 {b['p99']:.1f} us, skipped {b['skipped']}/{b['ticks']}"
         )
     for tr, pp in ping.items():
         lines.append(

@@ -247,6 +247,7 @@ class ControlLoop:
                 timing="realtime" if self.realtime else "lockstep",
                 sample_timeout_s=self.timeout_s,
             )
+            self._say_adopted_timing()
             message = self._loop()
         except BaseException as exc:  # every way out ends in the safe stop
             kind, message, data = SafetySupervisor.classify(exc)
@@ -262,6 +263,20 @@ class ControlLoop:
         if started_ns is not None:  # wall time of the cycles (real-time factor in lockstep)
             data["wall_s"] = (time.perf_counter_ns() - started_ns) * 1e-9
         return sup.safe_stop(self.backend, kind, message, **data)
+
+    def _say_adopted_timing(self) -> None:
+        """A rig this run connected to decides the timing (docs/design.md §3): say so when that
+        is not the configured ``run.mode`` (the run's config.toml keeps what was asked)."""
+        ran = "realtime" if self.realtime else "lockstep"
+        asked = self.config.run.mode
+        if self.config.backend.connect and ran != asked:
+            self._event(
+                "warning",
+                f"run.mode = {asked}, but the rig this run connected to runs {ran}: this run "
+                f"is {ran} (give --mode {ran} to say so)",
+                asked=asked,
+                ran=ran,
+            )
 
     def _loop(self) -> str:
         """The cycles, each pace -> read -> update -> write -> record -> poll (Appendix D.1's main

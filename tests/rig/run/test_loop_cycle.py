@@ -214,3 +214,14 @@ def test_a_lockstep_rig_slow_at_start_up_gives_the_run_of_a_prompt_one():
     assert slow_be.requests == prompt_be.requests
     for name in ("ad_volts.F1", "measurement.q1", "command.da1"):
         assert np.array_equal(prompt[name], slow[name]), name
+
+
+def test_a_connected_rig_that_decides_another_timing_is_said():
+    """--connect: the rig decides the timing (a lockstep rig, run.mode = realtime); the log says
+    which timing the run had and how to ask for it, instead of running it silently."""
+    stop, _, events = _run(_cfg("mode=realtime", "backend.connect=true"), RigFake())
+    assert stop.kind == "end"
+    said = [a[1] for a, _ in events if a[0] == "warning"]
+    assert any("run.mode = realtime, but the rig" in m and "--mode lockstep" in m for m in said)
+    stop, _, events = _run(_cfg("backend.connect=true"), RigFake())  # lockstep asked: nothing
+    assert not [a for a, _ in events if a[0] == "warning"]
