@@ -28,7 +28,9 @@ Modes (docs/design.md §3):
   10-100 ms, real-time throttling). When the serving loop finds it did not run for more than
   ``pause_s`` (20 ms; its reads wait at most ``idle_s``), the emulated world pauses with it: the
   rig's clock is slipped by the time it was not running (the plant does not move, the watchdog
-  does not count it), logged and counted in ``counts["pauses"]`` / ``counts["paused_ms"]``. A
+  does not count it), logged and counted in ``counts["pauses"]`` / ``counts["paused_ms"]``; never
+  behind the plant (a frame that arrived inside the stall, handled at its arrival time before
+  the stall was seen, has already advanced the plant that far). A
   stall of the loop alone still trips the watchdog, and a stall of the rig alone still shows as
   missing samples at the loop: only the emulator's own absence is not charged to the emulated
   hardware.
