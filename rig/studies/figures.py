@@ -87,6 +87,10 @@ def stability_table(study: Study, rows: list[dict[str, Any]]) -> str | None:
             rs = groups.get((k, r), [])
             cells.append(f"{verdict(rs, study.tolerance_N):>9}")
         lines.append(f"{_label(k):>10} | " + " ".join(cells))
+    lines.append(
+        f"held: every run ended with the force within {study.tolerance_N:g} N; off: every run "
+        "ended, the force outside it; else the stop reason (limit: a safety limit)"
+    )
     return "\n".join(lines)
 
 
