@@ -63,6 +63,7 @@ class Sampler:
         #: watchdog trips re-armed while the outputs were at 0 V
         self.watchdog_rearms = 0
         self._next = time.perf_counter()
+        self._idle_next = self._next
         self._realtime = getattr(backend, "timing", "lockstep") == "realtime"
 
     def start(self) -> None:
@@ -204,5 +205,16 @@ class Sampler:
         return m
 
     def idle(self) -> None:
-        """One exchange at the held DA volts (waiting on a person without starving the rig)."""
+        """One exchange at the held DA volts (waiting on a person without starving the rig).
+
+        A person works in wall time, so a wait is paced to ``period_s`` of wall time in every
+        timing: a lockstep rig then advances as a real one would while the arm is held, and the
+        wait does not spin the host's CPU (a UI beside it stays responsive)."""
+        if not self._realtime:
+            now = time.perf_counter()
+            if self._idle_next > now:
+                time.sleep(self._idle_next - now)
+            self._idle_next = max(
+                self._idle_next + self.period_s, time.perf_counter() - self.period_s
+            )
         self.cycle()

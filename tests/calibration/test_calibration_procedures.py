@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -215,6 +216,23 @@ def test_queue_operator_bridges_a_worker_thread_and_a_ui(rig):
     assert events.count("prepare") == 3 and "review" in events
     assert sampler.cycles > 3 * 20  # it idled while waiting
     assert not rig.rig.status().watchdog_tripped
+
+
+def test_waiting_on_a_person_is_paced_to_the_wall_clock_in_lockstep(rig):
+    """A person works in wall time: while a lockstep rig waits on one, the sampler exchanges
+    one sample per period of wall time (the rig advances as a real one would), instead of
+    spinning the CPU and racing the rig's clock ahead."""
+    assert rig.timing == "lockstep"
+    sampler = Sampler(rig, period_s=5e-3)
+    sampler.start()
+    t_rig0, n0 = sampler.last.hw_time_s, sampler.cycles
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < 0.1:
+        sampler.idle()
+    elapsed = time.perf_counter() - t0
+    idles = sampler.cycles - n0
+    assert 1 <= idles <= elapsed / 5e-3 + 2
+    assert sampler.last.hw_time_s - t_rig0 <= elapsed + 2 * 5e-3
 
 
 class LateCommands(BowedPot):
