@@ -1,14 +1,20 @@
 """Motor channels tau1, tau2: the amplifier ratio from the static torque balance on the wall.
 
 The other joint is clamped so that the tip of the arm can reach the wall, and the motor drives
-the free joint onto the wall with a torque ramped up and down (:class:`MotorRamp`). In
-quasi-static contact the motor torque balances the wall: ``tau = -J(q)^T F`` (the static form of
-the thesis's eq. (2.5), F = (F1, 0) the wall's force on the tip in the compliance frame) plus the
-joint's Coulomb friction, which opposes the motion and so flips sign between the up and the down
-ramp. Per contact ``tau = a V + c dir + b`` is fitted (dir = +1 up, -1 down) with the noise-free
-ramp command as the instrument (instrumental variables: V also carries the damping term below,
-i.e. tacho noise, which would dilute an ordinary least-squares slope), and the amplifier ratio of
-``DA_convert`` (``V = -ratio tau``, Appendix D.1) is ``-1/a`` averaged over contacts.
+the free joint onto the wall with a torque ramped up and down (:class:`MotorRamp`). In contact
+the motor torque balances the wall, ``-J(q)^T F`` (the static form of the thesis's eq. (2.5),
+F = (F1, 0) the wall's force on the tip in the compliance frame), the joint's Coulomb friction,
+which opposes the motion and so flips sign between the up and the down ramp, and the joint's
+inertia ``H_ii q_ddot_i`` (eq. (2.1) with the other joint still). Per contact
+``-(J^T F)_i = a V + c dir + b + m q_ddot`` is fitted (dir = +1 up, -1 down) by instrumental
+variables: the noise-free ramp command instruments V (V also carries the damping term below, i.e.
+tacho noise, which would dilute an ordinary least-squares slope), and the potentiometer's second
+derivative instruments the tacho's derivative q_ddot (their noises are independent). The inertia
+is fitted, not taken from the nominal model: on a soft wall the joint turns by ~0.1 rad over a
+ramp and swings at each turn of the ramp, and Appendix D's point-mass arm has 2-3 times the
+distributed-mass arm's H_ii, so either leaving the term out or using the nominal H_ii reads the
+ratio several per cent off. The amplifier ratio of ``DA_convert`` (``V = -ratio tau``, Appendix
+D.1) is ``-1/a`` averaged over contacts.
 
 F1 and q come from the calibrated gauge and potentiometers and J from
 :class:`rig.control.model.NominalArm`; velocity feedback from the calibrated tacho damps the
@@ -51,6 +57,10 @@ MOTOR_DEFAULTS: dict[int, tuple[float, float, float, float, float]] = {
 }
 #: fewest points of a fit (the contact-averaged bins of the ramps)
 MIN_POINTS = 4
+#: Savitzky-Golay windows [samples] of the joint acceleration from the tacho (the regressor of
+#: the inertia term) and from the potentiometer (its instrument); 21 and 41 ms at 1 kHz
+ACCEL_WINDOW = 21
+ACCEL_INSTRUMENT_WINDOW = 41
 
 
 @dataclass(frozen=True)
@@ -160,7 +170,7 @@ class MotorProcedure(Procedure):
             )
 
     def method_text(self) -> str:
-        return f"{self.contacts} contacts, torque ramps on the wall, tau = -J^T F"
+        return f"{self.contacts} contacts, torque ramps on the wall, tau = -J^T F + H_ii q_ddot"
 
     def contact_angle(self, ctx: Context) -> tuple[float, float]:
         """(angle [rad] of the free joint at which the tip touches the wall x1 = 0, sign of the
@@ -270,21 +280,60 @@ class MotorProcedure(Procedure):
             return Point(step, 0.0, 0.0, 0.0, (("contact_lost", 1.0),))
         # Instrumental variables: V holds the damping term, i.e. the tacho's noise, which the
         # arm's inertia filters out of the contact force; ordinary least squares on V would
-        # dilute the slope. The noise-free ramp command is the instrument.
+        # dilute the slope. The noise-free ramp command is the instrument. The inertia term
+        # kappa q_ddot (kappa = -H_ii) is linear in kappa: (a, c, b) = theta0 - kappa theta1, so
+        # the contact keeps both and :meth:`fit` sets the one kappa of all contacts (one
+        # contact's own kappa, instrumented by the potentiometer, is too noisy to use alone).
         ramp = np.array([-drive.ratio * drive.push * p[0] for p in phases])
+        qdd, qdd_instrument = self._acceleration(m, ctx)
         ones = np.ones(int(use.sum()))
         X = np.column_stack([V[use], dirs[use], ones])
         Z = np.column_stack([ramp[use], dirs[use], ones])
-        a, c, b = (float(v) for v in np.linalg.solve(Z.T @ X, Z.T @ tau[use]))
-        vu, yu = V[use], tau[use] - c * dirs[use]
+        ZX = Z.T @ X
+        a0, c0, b0 = (float(v) for v in np.linalg.solve(ZX, Z.T @ tau[use]))
+        a1, c1, b1 = (float(v) for v in np.linalg.solve(ZX, Z.T @ qdd[use]))
+        X4 = np.column_stack([X, qdd[use]])
+        Z4 = np.column_stack([Z, qdd_instrument[use]])
+        kappa = float(np.linalg.solve(Z4.T @ X4, Z4.T @ tau[use])[3])
+        vu, y0 = V[use], tau[use] - c0 * dirs[use]
+        dy = qdd[use] - c1 * dirs[use]  # y(kappa) = y0 - kappa dy
+        series = self._binned(vu, y0, ramp[use])
+        dy_bins = self._binned(vu, dy, ramp[use])
         return Point(
             step,
             float(vu.mean()),
-            float(yu.mean()),
+            float(y0.mean()),
             0.0,
-            (("a", float(a)), ("c", float(c)), ("b", float(b)), ("F1_max", float(F1.min()))),
-            self._binned(vu, yu, ramp[use]),
+            (
+                ("a0", a0),
+                ("c0", c0),
+                ("b0", b0),
+                ("a1", a1),
+                ("c1", c1),
+                ("b1", b1),
+                ("kappa", kappa),
+                ("F1_max", float(F1.min())),
+                *((f"dy{j}", float(d)) for j, (_, d) in enumerate(dy_bins)),
+            ),
+            series,
         )
+
+    def _acceleration(self, m: AveragedReading, ctx: Context) -> tuple[np.ndarray, np.ndarray]:
+        """The free joint's acceleration q_ddot [rad/s^2] per sample, twice: the derivative of the
+        calibrated tacho (Savitzky-Golay, ``ACCEL_WINDOW`` samples, the regressor) and the second
+        derivative of the calibrated potentiometer (``ACCEL_INSTRUMENT_WINDOW`` samples, its
+        instrument: its noise is independent of the tacho's)."""
+        from scipy.signal import savgol_filter
+
+        i = self.motor
+        q = np.asarray(ctx.physical(f"q{i}", m.volts[:, AD_CHANNELS[f"q{i}"]]), dtype=float)
+        qd = np.asarray(ctx.physical(f"q{i}_dot", m.volts[:, AD_CHANNELS[f"q{i}_dot"]]))
+        if len(q) < ACCEL_INSTRUMENT_WINDOW:
+            raise ProcedureError(f"{self.signal}: too few samples in a contact")
+        dt = float(np.median(np.diff(m.t))) if len(m.t) > 1 else 1e-3
+        x = savgol_filter(qd, ACCEL_WINDOW, 2, deriv=1, delta=dt)
+        z = savgol_filter(q, ACCEL_INSTRUMENT_WINDOW, 3, deriv=2, delta=dt)
+        return x, z
 
     def _balance_torque(self, m: AveragedReading, ctx: Context, F1: np.ndarray) -> np.ndarray:
         """Per sample, the motor torque that balances the wall: ``-(J(q)^T F)_i``, F = (F1, 0)."""
@@ -310,16 +359,22 @@ class MotorProcedure(Procedure):
 
     def fit(self, points: Sequence[Point], ctx: Context) -> SignalResult:
         pts = [p for p in points if p.step.record]
-        good = [p for p in pts if "a" in p.info_dict()]
+        good = [p for p in pts if "a0" in p.info_dict()]
         lost = len(pts) - len(good)
         if len(good) < 2:
             raise ProcedureError(
                 f"{self.signal}: the tip did not stay on the wall ({lost} of {len(pts)} contacts "
                 "lost): check the clamp angle, the gap and the torques"
             )
-        slopes = average([p.info_dict()["a"] for p in good])
-        fit = _contact_averaged_fit(good, slopes.mean, slopes.sem)
-        rep = repeatability([p.info_dict()["a"] for p in good])
+        # the inertia term: the median of the contacts' own estimates (robust to a contact
+        # whose acceleration barely moved), never of the wrong sign (kappa = -H_ii <= 0: an
+        # estimate above 0 is the noise of a weakly excited joint, read without the term), then
+        # every contact's line with it
+        kappa = min(0.0, float(np.median([p.info_dict()["kappa"] for p in good])))
+        contacts = [_Contact.at(p, kappa) for p in good]
+        slopes = average([k.a for k in contacts])
+        fit = _contact_averaged_fit(contacts, slopes.mean, slopes.sem)
+        rep = repeatability([k.a for k in contacts])
         verdict = check(
             fit,
             self.tolerance,
@@ -346,11 +401,12 @@ class MotorProcedure(Procedure):
             repeat=rep,
             method=self.method_text(),
         )
-        c = float(np.mean([p.info_dict()["c"] for p in good]))
+        c = float(np.mean([k.c for k in contacts]))
         out.notes.append(
             f"joint friction seen on the ramps: +-{abs(c):.3f} N m (direction term), bias "
-            f"{fit.offset:+.3f} N m; slopes vary by {100 * slopes.std / abs(fit.gain):.1f} % "
-            "between contacts (gauge unrepeatability)"
+            f"{fit.offset:+.3f} N m; joint {self.motor} inertia seen {-kappa:.4f} kg m^2; "
+            f"slopes vary by {100 * slopes.std / abs(fit.gain):.1f} % between contacts (gauge "
+            "unrepeatability)"
         )
         return out
 
@@ -384,12 +440,31 @@ def _wall_crossings(arm, free: int, clamp: float) -> list[float]:
     return out
 
 
-def _contact_averaged_fit(good: Sequence[Point], a: float, a_sem: float) -> LinearFit:
+@dataclass(frozen=True)
+class _Contact:
+    """One contact's line ``tau = a V + c dir + b`` and its binned (V, tau) series, for the
+    inertia term ``kappa`` [kg m^2, -H_ii] set (:meth:`MotorProcedure.point` keeps both parts)."""
+
+    a: float
+    c: float
+    b: float
+    series: tuple[tuple[float, float], ...]
+
+    @classmethod
+    def at(cls, p: Point, kappa: float) -> _Contact:
+        d = p.info_dict()
+        series = tuple((x, y - kappa * d[f"dy{j}"]) for j, (x, y) in enumerate(p.series))
+        return cls(
+            d["a0"] - kappa * d["a1"], d["c0"] - kappa * d["c1"], d["b0"] - kappa * d["b1"], series
+        )
+
+
+def _contact_averaged_fit(contacts: Sequence[_Contact], a: float, a_sem: float) -> LinearFit:
     """The line ``tau = a V + b`` (``a`` the mean contact slope, ``b`` the mean bias) with its
     residuals at the contact-averaged bins."""
-    b = float(np.mean([p.info_dict()["b"] for p in good]))
-    nb = min(len(p.series) for p in good)
-    xs = [float(np.mean([p.series[j][0] for p in good])) for j in range(nb)]
-    ys = [float(np.mean([p.series[j][1] for p in good])) for j in range(nb)]
+    b = float(np.mean([k.b for k in contacts]))
+    nb = min(len(k.series) for k in contacts)
+    xs = [float(np.mean([k.series[j][0] for k in contacts])) for j in range(nb)]
+    ys = [float(np.mean([k.series[j][1] for k in contacts])) for j in range(nb)]
     res = [y - (a * x + b) for x, y in zip(xs, ys, strict=True)]
     return LinearFit(a, b, tuple(xs), tuple(ys), tuple(res), a_sem, 0.0)

@@ -146,6 +146,28 @@ def test_motor_ratio_from_the_static_torque_balance(motor):
         b.close()
 
 
+@pytest.mark.parametrize("motor", [1, 2])
+def test_motor_ratio_on_the_default_soft_wall_counts_the_joint_inertia(motor):
+    """On the default 1e3 N/m wall the joint turns ~0.1 rad over a ramp and swings at each turn
+    of it: without the inertia term joint 1 read its ratio 2.3 % low (20x its stated 1-sigma
+    with a repeatable gauge); the fitted H_ii brings both within 1 %."""
+    from virtual_hw.config import load_rig_config
+
+    b = SimBackend(load_rig_config(None, {"wall.unrepeatability": 0.0}), seed=1)
+    b.open()
+    try:
+        ctx = Context()
+        truth = b.rig.sensors.true_scaling()
+        for s in ("F1", "q1", "q2", "q1_dot", "q2_dot"):
+            ctx.gains[s], ctx.offsets[s] = truth[s]
+        res, _ = run(b, MotorProcedure(motor=motor, contacts=6), ctx)
+        assert res.ok, res.verdict.reasons
+        assert res.gain == pytest.approx(true_ratio(b, motor), rel=0.01)
+        assert any("inertia seen" in n for n in res.notes)
+    finally:
+        b.close()
+
+
 class BowedPot:
     """A backend whose joint-1 potentiometer track is non-linear (worn)."""
 
