@@ -18,6 +18,7 @@ from typing import Annotated, Any
 
 import typer
 
+from rig.config import RATE_RANGE_HZ
 from rig.connection import options as reach
 
 SIGNAL_HELP = "q1 q2 q1_dot q2_dot F1 tau1 tau2"
@@ -112,8 +113,6 @@ SetOpt = Annotated[
         "q1.angles=[0.5,1.0,1.5].",
     ),
 ]
-#: the bounds of ``--rate`` [Hz] (those of ``rig run``'s ``run.rate_hz``)
-RATE_RANGE = (1.0, 100_000.0)
 RateOpt = Annotated[
     float,
     typer.Option("--rate", metavar="HZ", help="Sample rate of the measurements [Hz], 1..100000."),
@@ -177,7 +176,7 @@ def calibrate_cmd(
     if mode not in ("lockstep", "realtime"):
         say(f"[red]--mode {mode!r} must be lockstep or realtime[/]")
         raise typer.Exit(2)
-    lo, hi = RATE_RANGE
+    lo, hi = RATE_RANGE_HZ
     if not (math.isfinite(rate) and lo <= rate <= hi):
         say(f"[red]--rate {rate:g} must be a number in {lo:g}..{hi:g} Hz[/]")
         raise typer.Exit(2)

@@ -20,6 +20,9 @@ from rig.errors import ConfigError
 
 M = TypeVar("M", bound=BaseModel)
 
+#: the sample rates [Hz] a loop may run at (``run.rate_hz``, ``rig calibrate --rate``)
+RATE_RANGE_HZ = (1.0, 100_000.0)
+
 
 def _field_names(model: type[BaseModel]) -> dict[str, str]:
     """Map each field's external name (alias if set) to its attribute name."""

@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from drivers.errors import AuthKeyError
 from drivers.secoc import load_key
-from rig.config import apply_overrides, read_toml, validate
+from rig.config import RATE_RANGE_HZ, apply_overrides, read_toml, validate
 from rig.control import trajectory as tr
 from rig.control.params import ControllerParams
 
@@ -72,8 +72,9 @@ class RunSection(BaseModel):
     @field_validator("rate_hz")
     @classmethod
     def _rate(cls, v: float) -> float:
-        if not (math.isfinite(v) and 1.0 <= v <= 100_000.0):
-            raise ValueError(f"rate_hz = {v!r} must satisfy 1 <= rate_hz <= 100000 Hz")
+        lo, hi = RATE_RANGE_HZ
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise ValueError(f"rate_hz = {v!r} must satisfy {lo:g} <= rate_hz <= {hi:g} Hz")
         return v
 
     @field_validator("duration_s")
