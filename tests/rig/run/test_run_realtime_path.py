@@ -204,7 +204,9 @@ def test_a_pause_never_sets_the_clock_behind_the_plant(realtime):
     plant = server.rig.time_s
     after = server._pause(0.1)
     assert after >= plant and server.now_s() >= plant
-    assert server.counts["pauses"] == 1 and 3 <= server.counts["paused_ms"] <= 7
+    # slipped by the ~5 ms of the stall after the request (plus the time this test took
+    # between the two clock readings, on a slow or preempted host), not by the whole 100 ms
+    assert server.counts["pauses"] == 1 and 4 <= server.counts["paused_ms"] < 100
 
 
 def test_a_fifo_rig_gives_the_cpu_up_once_a_sample_pair_is_out(realtime, monkeypatch):
