@@ -50,7 +50,9 @@ def simulate(
     """Reproduce a result of the thesis: appB (Appendix B), ch3 (Chapter 3), ch4 (Section 4.3).
 
     Writes metrics.json, the resolved config.toml and the figures to --out and prints a summary;
-    a progress bar with its ETA (the simulation, then each figure) goes to stderr.
+    a progress bar with its ETA (the simulation, then each figure) goes to stderr. An earlier
+    simulation's files there are replaced (a simulation is remade from its config.toml); a
+    directory holding a recorded run (run.mcap) is refused, exit status 2.
     """
     from drivers.host.cli import ProgressBar, stderr_console
     from rig.config import ConfigError, apply_overrides, dump_toml, read_toml, validate
@@ -77,6 +79,15 @@ def simulate(
         if out is not None
         else Path("out") / (scenario if stage is None else f"{scenario}-stage{stage}")
     )
+    if out_dir.exists() and not out_dir.is_dir():
+        console.print(f"[red]--out {out_dir} exists and is not a directory[/]")
+        raise typer.Exit(2)
+    if (out_dir / "run.mcap").exists():
+        console.print(
+            f"[red]--out {out_dir} holds a recorded run (run.mcap)[/]: a simulation never writes "
+            "over a run's config.toml, metrics.json and figures; choose another directory"
+        )
+        raise typer.Exit(2)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.toml").write_text(dump_toml(cfg))
     with ProgressBar(scenario, total=1.0, console=console, transient=True) as bar:

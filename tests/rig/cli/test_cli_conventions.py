@@ -156,3 +156,22 @@ def test_every_command_names_every_value_in_its_help():
         if found:
             bare[name] = found
     assert not bare, bare
+
+
+def test_simulate_never_writes_into_a_recorded_run(tmp_path):
+    """``rig simulate -o DIR`` where DIR holds a run (run.mcap) is refused before anything is
+    written: the run's config.toml and metrics.json stay as they were."""
+    from typer.testing import CliRunner
+
+    from rig.cli import app
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    for name, text in (("run.mcap", "log"), ("config.toml", "cfg"), ("metrics.json", "{}")):
+        (run_dir / name).write_text(text)
+    r = CliRunner().invoke(app, ["simulate", "appB", "-o", str(run_dir)])
+    assert r.exit_code == 2
+    assert "holds a recorded run" in r.output
+    assert (run_dir / "config.toml").read_text() == "cfg"
+    assert (run_dir / "metrics.json").read_text() == "{}"
+    assert sorted(p.name for p in run_dir.iterdir()) == ["config.toml", "metrics.json", "run.mcap"]
