@@ -6,15 +6,15 @@ the motor torque balances the wall, ``-J(q)^T F`` (the static form of the thesis
 F = (F1, 0) the wall's force on the tip in the compliance frame), the joint's Coulomb friction,
 which opposes the motion and so flips sign between the up and the down ramp, and the joint's
 inertia ``H_ii q_ddot_i`` (eq. (2.1) with the other joint still). Per contact
-``-(J^T F)_i = a V + c dir + b + m q_ddot`` is fitted (dir = +1 up, -1 down) by instrumental
-variables: the noise-free ramp command instruments V (V also carries the damping term below, i.e.
-tacho noise, which would dilute an ordinary least-squares slope), and the potentiometer's second
-derivative instruments the tacho's derivative q_ddot (their noises are independent). The inertia
-is fitted, not taken from the nominal model: on a soft wall the joint turns by ~0.1 rad over a
-ramp and swings at each turn of the ramp, and Appendix D's point-mass arm has 2-3 times the
-distributed-mass arm's H_ii, so either leaving the term out or using the nominal H_ii reads the
-ratio several per cent off. The amplifier ratio of ``DA_convert`` (``V = -ratio tau``, Appendix
-D.1) is ``-1/a`` averaged over contacts.
+``-(J^T F)_i = a V + c dir + b + kappa q_ddot`` (kappa = -H_ii; dir = +1 up, -1 down) is fitted by
+instrumental variables: the noise-free ramp command instruments V (V also carries the damping term
+below, i.e. tacho noise, which would dilute an ordinary least-squares slope), and the
+potentiometer's second derivative instruments the tacho's derivative q_ddot (their noises are
+independent). The inertia is fitted, not taken from the nominal model: on a soft wall the joint
+turns by ~0.1 rad over a ramp and swings at each turn of the ramp, and Appendix D's point-mass arm
+has 2-3 times the distributed-mass arm's H_ii, so either leaving the term out or using the nominal
+H_ii reads the ratio several per cent off. The amplifier ratio of ``DA_convert``
+(``V = -ratio tau``, Appendix D.1) is ``-1/a`` averaged over contacts.
 
 F1 and q come from the calibrated gauge and potentiometers and J from
 :class:`rig.control.model.NominalArm`; velocity feedback from the calibrated tacho damps the
@@ -404,9 +404,10 @@ class MotorProcedure(Procedure):
         c = float(np.mean([k.c for k in contacts]))
         out.notes.append(
             f"joint friction seen on the ramps: +-{abs(c):.3f} N m (direction term), bias "
-            f"{fit.offset:+.3f} N m; joint {self.motor} inertia seen {-kappa:.4f} kg m^2; "
-            f"slopes vary by {100 * slopes.std / abs(fit.gain):.1f} % between contacts (gauge "
-            "unrepeatability)"
+            f"{fit.offset:+.3f} N m; joint {self.motor} inertia "
+            + (f"seen {-kappa:.4f} kg m^2" if kappa < 0 else "not resolved (read without it)")
+            + f"; slopes vary by {100 * slopes.std / abs(fit.gain):.1f} % between contacts "
+            "(gauge unrepeatability)"
         )
         return out
 

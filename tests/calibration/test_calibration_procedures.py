@@ -163,7 +163,7 @@ def test_motor_ratio_on_the_default_soft_wall_counts_the_joint_inertia(motor):
         res, _ = run(b, MotorProcedure(motor=motor, contacts=6), ctx)
         assert res.ok, res.verdict.reasons
         assert res.gain == pytest.approx(true_ratio(b, motor), rel=0.01)
-        assert any("inertia seen" in n for n in res.notes)
+        assert any(f"joint {motor} inertia" in n for n in res.notes)
     finally:
         b.close()
 
