@@ -297,6 +297,10 @@ class RigTui(App):
                 args += ["--virtual-config", str(conn.virtual_config)]
         elif conn.backend == "can" and conn.connect:
             args += ["--connect", "--transport", conn.transport]
+            snap = self.snapshot()
+            if snap is not None and snap.timing in ("lockstep", "realtime"):
+                # the timing the connected rig reported: the run's run.mode says what it had
+                args += ["--mode", snap.timing]
             if conn.transport == "zenoh":
                 args += ["--endpoint", str(conn.endpoint)]
             else:

@@ -450,6 +450,21 @@ def test_runs_started_here_pass_foxglove_through(tmp_path):
     assert "--foxglove" in args and args[args.index("--duration") + 1] == "1"
 
 
+def test_a_run_on_a_connected_rig_asks_for_the_timing_that_rig_reported(tmp_path):
+    """``rig run --connect`` takes the rig's own timing; the TUI passes the one its link saw, so
+    the run's run.mode (its config.toml, metrics) says what the run had."""
+    from rig.tui.link import LiveSnapshot
+
+    form = {"experiment": None, "rate": 250.0, "duration": 1.0, "mode": "realtime",
+            "calibration": None, "sets": []}  # fmt: skip
+    app = make_app(tmp_path, RigConnection(backend="can", connect=True, mode="realtime"))
+    args = app.run_args(**form)
+    assert "--connect" in args and "--mode" not in args  # not connected yet: the rig decides
+    app.snapshot = lambda: LiveSnapshot(connected=True, timing="lockstep")
+    args = app.run_args(**form)
+    assert "--connect" in args and args[args.index("--mode") + 1] == "lockstep"
+
+
 def test_runs_screen_keeps_each_metric_with_its_value(tmp_path):
     """The Runs screen's detail at 80 columns: a metric's name and its value on one row (the
     detail used to wrap between 'achieved_rate_hz' and '250')."""
