@@ -36,7 +36,10 @@ Modes (docs/design.md §3):
   hardware.
 * ``lockstep``: each SAMPLE_REQUEST advances the plant by exactly ``step_us`` with the held DA,
   then samples: for a seed, the samples are bit-identical from run to run. The watchdog runs on
-  that simulated clock (a loop that stops asking also stops the arm).
+  that simulated clock (a loop that stops asking also stops the arm). A request asked again (the
+  same session and counter: a lost or late reply) gets the same sample, without advancing, also
+  after that session's lease lapsed and is claimed again (a loop whose first attempt gave up on a
+  late rig); another session never gets it.
 
 Authority (``virtual_hw.lease``, ``drivers/rig.dbc``): only the lease holder, the session that
 claimed the free rig with its RESYNC SAMPLE_REQUEST, is obeyed: its SAMPLE_REQUESTs are served,
@@ -394,7 +397,7 @@ class RigServer:
         self.rig.zero_outputs()
         self._last_request = None
         self._answered = None
-        self._last_reply = None
+        # the cached reply stays: only its own session may have it again (``_on_request``)
         self.counts["leases_ended"] += 1
         log.log(level, "lease of session %04x %s: outputs 0 V", old, why)
 
@@ -423,7 +426,8 @@ class RigServer:
             return
         if lease.holder != holder:
             self.rig.zero_outputs()  # a new lease starts from 0 V
-            self._last_reply = None
+            if self._last_reply is not None and self._last_reply[0] != lease.holder:
+                self._last_reply = None
             log.info("lease granted to session %04x", lease.holder)
         cached = self._last_reply
         if (

@@ -80,6 +80,33 @@ def test_lockstep_resync_asked_again_is_served_once(setup):
     assert server.rig.time_s == pytest.approx(2e-3)
 
 
+def test_lockstep_probe_asked_again_after_its_lease_lapsed_is_served_once(setup):
+    """A loop whose rig started late: the rig answered the timing probe after the loop had
+    given up on that attempt, and the lease lapsed while the loop waited to try again
+    (rig.connection.backends.open_backend keeps the session). The same probe then gets the same
+    sample, the plant advanced once and one noise draw: the lockstep run is the run of a prompt
+    rig (a fresh sample here shifted every sample of the run by one)."""
+    server, loop = setup
+    probe = p.SampleRequest(0, 0, p.RequestFlag.RESYNC)
+    send(server, probe)
+    reply = frames(loop)
+    server._end_lease("lost: no frame from it (test)")
+    assert not server.lease.holder
+    send(server, probe)
+    assert frames(loop) == reply
+    assert server.counts["samples"] == 1 and server.counts["retransmitted"] == 1
+    assert server.lease.holder == SESSION
+    # another session never gets that sample: a lease of its own, a sample of its own
+    send(server, dataclasses.replace(probe, session=0x0BAD))
+    assert frames(loop) == []  # leased to SESSION: refused
+    server._end_lease("handed back (test)")
+    send(server, dataclasses.replace(probe, session=0x0BAD))
+    assert server.counts["samples"] == 2 and server.counts["retransmitted"] == 1
+    send(server, p.SampleRequest(1, 1000, session=0x0BAD))
+    (_, meta) = frames(loop)[-2:]
+    assert meta.counter == 1 and meta.hw_time_us == 1000
+
+
 def test_lockstep_request_reply_and_counters(setup):
     server, loop = setup
     send(server, p.SampleRequest(0, 1000, p.RequestFlag.RESYNC))
