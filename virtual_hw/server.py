@@ -304,17 +304,12 @@ class RigServer:
         self.rig.advance_to(t)
 
     def _pause(self, gap_s: float) -> float:
-        """This process did not run for ``gap_s`` [s]: slip the clock (see the module
-        docstring); returns the new now. Never behind the plant: a frame handled at its arrival
-        time inside the stall (its bus timestamp) has already advanced the plant into it, and
-        the requests after the stall would otherwise all get the same hardware time."""
+        """This process did not run for ``gap_s`` [s]: slip the clock, never behind the plant
+        (see the module docstring); returns the new now."""
+        gap_s = min(gap_s, self.now_s() - self.rig.time_s)
         self._t0 += gap_s
-        ahead = self.rig.time_s - self.now_s()
-        if ahead > 0.0:
-            self._t0 -= ahead
-            gap_s -= ahead
-            if gap_s <= 0.0:
-                return self.now_s()
+        if gap_s <= 0.0:
+            return self.now_s()
         self.counts["pauses"] += 1
         self.counts["paused_ms"] += round(gap_s * 1e3)
         if self._pause_log.due(self.counts["pauses"]) is not None:
@@ -426,8 +421,6 @@ class RigServer:
             return
         if lease.holder != holder:
             self.rig.zero_outputs()  # a new lease starts from 0 V
-            if self._last_reply is not None and self._last_reply[0] != lease.holder:
-                self._last_reply = None
             log.info("lease granted to session %04x", lease.holder)
         cached = self._last_reply
         if (

@@ -63,7 +63,6 @@ class Sampler:
         #: watchdog trips re-armed while the outputs were at 0 V
         self.watchdog_rearms = 0
         self._next = time.perf_counter()
-        self._idle_next = self._next
         self._realtime = getattr(backend, "timing", "lockstep") == "realtime"
 
     def start(self) -> None:
@@ -89,10 +88,7 @@ class Sampler:
                 self.backend.zero_outputs()
             raise CalibrationAbortedError("stopped by a signal: outputs at 0 V")
         if self._realtime:
-            now = time.perf_counter()
-            if self._next > now:
-                time.sleep(self._next - now)
-            self._next = max(self._next + step, time.perf_counter() - step)
+            self._pace(step)
         self.backend.request_sample(step)
         s = self.backend.read_sample(self.timeout_s)
         self.backend.write_da(self.da)
@@ -210,11 +206,14 @@ class Sampler:
         A person works in wall time, so a wait is paced to ``period_s`` of wall time in every
         timing: a lockstep rig then advances as a real one would while the arm is held, and the
         wait does not spin the host's CPU (a UI beside it stays responsive)."""
-        if not self._realtime:
-            now = time.perf_counter()
-            if self._idle_next > now:
-                time.sleep(self._idle_next - now)
-            self._idle_next = max(
-                self._idle_next + self.period_s, time.perf_counter() - self.period_s
-            )
+        if not self._realtime:  # (in real time every cycle is paced)
+            self._pace(self.period_s)
         self.cycle()
+
+    def _pace(self, step: float) -> None:
+        """Sleep until the next exchange is due; the one after is ``step`` [s] later (a late
+        exchange is never made up by a burst)."""
+        now = time.perf_counter()
+        if self._next > now:
+            time.sleep(self._next - now)
+        self._next = max(self._next + step, time.perf_counter() - step)

@@ -267,7 +267,7 @@ class ControlLoop:
     def _say_adopted_timing(self) -> None:
         """A rig this run connected to decides the timing (docs/design.md §3): say so when that
         is not the configured ``run.mode`` (the run's config.toml keeps what was asked)."""
-        ran = "realtime" if self.realtime else "lockstep"
+        ran = "lockstep" if self._lockstep_rig else "realtime"
         asked = self.config.run.mode
         if self.config.backend.connect and ran != asked:
             self._event(
