@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 
 from rig.connection import options as reach
 from rig.errors import RunDirectoryError
@@ -51,7 +52,6 @@ def _discard_failed_start(console: Any, out_dir: Path, before: dict[str, int]) -
     """A run that failed to start leaves no run directory: what it wrote is removed
     (:func:`rig.run.run_dir.discard_failed_start`), after the virtual rig's last words (its
     log goes too) are shown."""
-    from rich.markup import escape
 
     from rig.run.run_dir import discard_failed_start
 
@@ -62,10 +62,13 @@ def _discard_failed_start(console: Any, out_dir: Path, before: dict[str, int]) -
             console.print(f"[dim]virtual rig: {escape(ln)}[/]", highlight=False, soft_wrap=True)
     removed = discard_failed_start(out_dir, before)
     if "." in removed:
-        console.print(f"nothing kept: {out_dir} removed (the run did not start)", highlight=False)
+        console.print(
+            f"nothing kept: {escape(str(out_dir))} removed (the run did not start)", highlight=False
+        )
     elif removed:
         console.print(
-            f"removed what the run wrote into {out_dir}: {', '.join(removed)}", highlight=False
+            escape(f"removed what the run wrote into {out_dir}: {', '.join(removed)}"),
+            highlight=False,
         )
 
 
@@ -199,18 +202,18 @@ def run(
             foxglove_port=foxglove_port,
         )
     except ConfigError as err:
-        console.print(f"[red]config error:[/] {err}")
+        console.print(f"[red]config error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
         raise typer.Exit(2) from None
     try:
         check_startable(cfg)  # no such backend, a calibration file that does not load
     except ConfigError as err:
-        console.print(f"[red]config error:[/] {err}", highlight=False, soft_wrap=True)
+        console.print(f"[red]config error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
         raise typer.Exit(2) from None
     before = {} if out is None else dir_listing(out)
     try:
         out_dir = default_out_dir() if out is None else claim_out_dir(out, overwrite=overwrite)
     except RunDirectoryError as err:
-        console.print(f"[red]run refused:[/] {err}")
+        console.print(f"[red]run refused:[/] {escape(str(err))}", highlight=False)
         raise typer.Exit(2) from None
     try:
         metrics = run_and_report(
@@ -222,13 +225,15 @@ def run(
             figures=not no_figures,
         )
     except Exception as exc:  # set-up failures (calibration, ring, ...): say it, non-zero exit
-        console.print(f"[red]run failed:[/] {type(exc).__name__}: {exc}")
+        console.print(
+            f"[red]run failed:[/] {escape(f'{type(exc).__name__}: {exc}')}", highlight=False
+        )
         if not _loop_started(out_dir):
             _discard_failed_start(console, out_dir, before)
         raise typer.Exit(1) from None
     if not metrics.get("started", True):  # the loop never ran a cycle: nothing worth keeping
         console.print(
-            f"[red]run failed to start:[/] {metrics.get('stop_message')}",
+            f"[red]run failed to start:[/] {escape(str(metrics.get('stop_message')))}",
             highlight=False,
             soft_wrap=True,
         )
@@ -239,24 +244,32 @@ def run(
     typer.echo("\n".join(ln for ln in lines if ln not in verdict))
     typer.echo(f"run directory: {out_dir}")
     if metrics.get("metrics_json_error"):
-        console.print(f"[red]metrics.json not written:[/] {metrics['metrics_json_error']}")
+        console.print(
+            f"[red]metrics.json not written:[/] {escape(str(metrics['metrics_json_error']))}"
+        )
     if metrics.get("figures_error"):
-        console.print(f"[yellow]figures not drawn:[/] {metrics['figures_error']} (rig report RUN)")
+        console.print(
+            f"[yellow]figures not drawn:[/] {escape(str(metrics['figures_error']))} "
+            "(rig report RUN)"
+        )
     failed = metrics.get("recording_failed")
     if failed:  # the last word: what is on disk
         until = metrics.get("recorded_until_s")
         console.print(
-            f"[red]{failed}[/]: {out_dir / 'run.mcap'} holds {metrics.get('rows_recorded')} "
-            f"of {metrics.get('cycles')} cycles"
-            + ("" if until is None else f", up to t = {until:.3f} s")
-            + f" (readable as it is; `rig recover {out_dir}` adds its summary; "
-            "figures: `rig report` once there is space)",
+            f"[red]{escape(str(failed))}[/]: "
+            + escape(
+                f"{out_dir / 'run.mcap'} holds {metrics.get('rows_recorded')} "
+                f"of {metrics.get('cycles')} cycles"
+                + ("" if until is None else f", up to t = {until:.3f} s")
+                + f" (readable as it is; `rig recover {out_dir}` adds its summary; "
+                "figures: `rig report` once there is space)"
+            ),
             highlight=False,
             soft_wrap=True,
         )
         raise typer.Exit(3)
     for ln in verdict:  # the last word: what failed was the machine's timing, not the physics
-        console.print(f"[red]{ln}[/]", highlight=False, soft_wrap=True)
+        console.print(f"[red]{escape(ln)}[/]", highlight=False, soft_wrap=True)
     raise typer.Exit(0 if metrics.get("stop_reason") == "end" else 1)
 
 
@@ -304,9 +317,15 @@ def report(
         raise typer.Exit(1) from None
     typer.echo(f"read {m['run_log']}")
     typer.echo("\n".join(summary_lines(m)))
-    typer.echo(
-        f"wrote {Path(m['out_dir']) / 'metrics.json'}" + ("" if no_figures else " and figures")
-    )
+    metrics_json = Path(m["out_dir"]) / "metrics.json"
+    if m.get("metrics_kept"):  # a run whose recording failed: its own metrics say more
+        typer.echo(
+            f"kept {metrics_json}: the run's own, of its {m.get('cycles')} cycles (the log holds "
+            f"{m.get('rows_recorded')}: {m.get('recording_failed')})"
+            + ("" if no_figures else "; wrote the figures of the log")
+        )
+    else:
+        typer.echo(f"wrote {metrics_json}" + ("" if no_figures else " and figures"))
     if thesis:
         from rig.results.thesis_compare import thesis_report
 

@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rich.markup import escape
 
 from drivers.host.processes import ManagedProcess
 from rig.config import dump_toml
@@ -275,7 +276,10 @@ class RunSupervisor:
         if self.cal_hash is None:
             self.say("[dim]no calibration file: Appendix D's nominal scaling constants[/]")
         else:
-            self.say(f"[dim]calibration {config.backend.calibration} ({self.cal_hash[:19]}...)[/]")
+            self.say(
+                f"[dim]calibration {escape(str(config.backend.calibration))} "
+                f"({self.cal_hash[:19]}...)[/]"
+            )
 
     def open_log(self) -> None:
         """The record ring the loop writes, the MCAP writer that drains it, telemetry."""
@@ -287,7 +291,7 @@ class RunSupervisor:
         fox = config.foxglove
         if fox.enabled:  # on the log writer's side: never in the loop's process (live_view)
             self.live_view = LiveView(
-                host=fox.host, port=fox.port, warn=lambda s: self.say(f"[yellow]{s}[/]")
+                host=fox.host, port=fox.port, warn=lambda s: self.say(f"[yellow]{escape(s)}[/]")
             )
         self.writer = RunLogWriter(
             self.out_dir / "run.mcap",
@@ -323,7 +327,7 @@ class RunSupervisor:
                 mode=tel.telemetry_mode,
                 publish_hz=tel.publish_hz,
                 F_d=config.controller.F_d,
-                warn=lambda s: self.say(f"[yellow]{s}[/]"),
+                warn=lambda s: self.say(f"[yellow]{escape(s)}[/]"),
             )
             if not self.telemetry.start():
                 self.telemetry = None
@@ -341,7 +345,7 @@ class RunSupervisor:
         stops through the loop's own safe stop, as for any other safety stop -- SIGTERM to the
         loop process, or the stop request of the loop running here."""
         self._recording_failure = message
-        where = f"[red]{message}[/] (writing {self.out_dir / 'run.mcap'})"
+        where = f"[red]{escape(message)}[/] (writing {escape(str(self.out_dir / 'run.mcap'))})"
         if not self._loop_started:  # run() refuses to start
             self.say(where)
             return
@@ -365,20 +369,21 @@ class RunSupervisor:
         self.writer.event(kind or "info", msg or "", ev.get("t"), ev.get("cycle"), **data)
         if kind == "fault" and self.telemetry is not None:
             self.telemetry.note_fault()
+        shown = escape(msg or "")  # a message is text, not console markup ("u = [nan, 1.2]")
         if kind in ("fault", "warning"):
             key = f"{kind}:{msg}"
             self._shown[key] = n = self._shown.get(key, 0) + 1
             if n <= 3:
-                self.say(f"[yellow]{kind}:[/] {msg} (t = {ev.get('t') or 0:.3f} s)")
+                self.say(f"[yellow]{kind}:[/] {shown} (t = {ev.get('t') or 0:.3f} s)")
             elif n == 4:
-                self.say(f"[yellow]{kind}:[/] {msg}: further ones counted, not printed")
+                self.say(f"[yellow]{kind}:[/] {shown}: further ones counted, not printed")
         elif kind == "stop":
             reason = data.get("reason")
             colour = "green" if reason == "end" else "red"
             zeroed = "0 V" if data.get("outputs_zeroed") else "not confirmed; rig watchdog"
-            self.say(f"[{colour}]stopped ({reason}):[/] {msg} (DA outputs {zeroed})")
+            self.say(f"[{colour}]stopped ({reason}):[/] {shown} (DA outputs {zeroed})")
         elif kind in ("start", "info") and not data.get("quiet"):
-            self.say(f"[dim]{msg}[/]")
+            self.say(f"[dim]{shown}[/]")
 
     def start_rig(self) -> None:
         """The virtual rig process (unless the run connects to a rig that is already there)."""
@@ -386,7 +391,7 @@ class RunSupervisor:
         if config.backend.name == "can" and not config.backend.connect:
             self.rig_proc = start_virtual_rig(config, self.out_dir / "virtual_hw.log")
             cmd = " ".join(virtual_hw_command(config)[1:])
-            self.say(f"[dim]virtual rig started (pid {self.rig_proc.pid}): {cmd}[/]")
+            self.say(f"[dim]virtual rig started (pid {self.rig_proc.pid}): {escape(cmd)}[/]")
 
     def _pids(self) -> None:
         pids = {

@@ -175,3 +175,14 @@ def test_simulate_never_writes_into_a_recorded_run(tmp_path):
     assert (run_dir / "config.toml").read_text() == "cfg"
     assert (run_dir / "metrics.json").read_text() == "{}"
     assert sorted(p.name for p in run_dir.iterdir()) == ["config.toml", "metrics.json", "run.mcap"]
+
+
+def test_a_stop_message_is_printed_as_text_not_console_markup(tmp_path):
+    """A message holding brackets ("u = [nan, -4.2]") is printed whole: it used to be read as a
+    Rich markup tag and dropped ("u = ; nothing is sent")."""
+    out = tmp_path / "run"
+    r = rig("run", "--backend", "sim", "--mode", "lockstep", "--duration", "1", "--no-figures",
+            "--set", "nan_at_s=0.3", "--set", "nan_in=u", "--out", str(out))  # fmt: skip
+    assert r.returncode == 1, r.stdout + r.stderr
+    said = r.stdout + r.stderr
+    assert re.search(r"stopped \(non_finite\): non-finite controller output u = \[nan, ", said)
