@@ -20,7 +20,9 @@ Windows (the definitions every number below depends on):
   after the first one (the first contact is where k_hat adapts from theta_hat(0) = 1e-3, i.e.
   k_hat = 1e3 N/m, towards the wall's stiffness; docs/design.md §9's "after the first impact").
 * **impact transient**: from the impact to the start of the force window;
-  ``force_peak_N`` is the most negative F1 of the run, ``force_overshoot_pct`` the worst
+  ``force_peak_N`` is the most negative F1 of the cycles the controller ran (valid = 1: a
+  sample that stopped the run on a limit is recorded with valid = 0, and its value is in the
+  stop message), ``force_overshoot_pct`` the worst
   ``(|min F1| - |F_d|) / |F_d|`` over the impact transients (0 when none exceeds F_d).
 * **free motion**: L off for at least ``free_settle_s`` (default 0.3 s, about 7/lambda: the
   alpha dynamics ``alpha_ddot + 2 lambda alpha_dot + lambda^2 alpha`` have decayed), not in

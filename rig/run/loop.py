@@ -142,6 +142,8 @@ class ControlLoop:
         self._prev_hw: float | None = None
         self._prev_seq: int | None = None
         self._missing_since: int | None = None
+        #: the sample read this cycle until its record is out: a stop in between records it
+        self._unrecorded: Any = None
         self.t = 0.0
         self.last_status = None
 
@@ -262,7 +264,16 @@ class ControlLoop:
         )
         if started_ns is not None:  # wall time of the cycles (real-time factor in lockstep)
             data["wall_s"] = (time.perf_counter_ns() - started_ns) * 1e-9
-        return sup.safe_stop(self.backend, kind, message, **data)
+        s, at = self._unrecorded, self.t
+        if s is not None and self._hw0 is not None:
+            at = float(s.hw_time_s) - self._hw0
+        stop = sup.safe_stop(
+            self.backend, kind, message, stop_t=at if started_ns is not None else None,
+            stop_cycle=self.cycles, **data,
+        )  # fmt: skip
+        if s is not None:  # the sample that stopped the run, after the outputs went to 0 V
+            self._record_unused(s, at, self.supervisor.consecutive_missed)
+        return stop
 
     def _say_adopted_timing(self) -> None:
         """A rig this run connected to decides the timing (docs/design.md §3): say so when that
@@ -295,14 +306,16 @@ class ControlLoop:
             else:
                 t, dt = self._sample_time(s)
                 if t >= end_t:
+                    self._unrecorded = None  # the end's sample: the run has its last cycle
                     return f"end of run at t = {t:.4f} s"
                 cycle = self.update(s, t, dt)
                 if isinstance(cycle, str):  # implausible: treated as a missed sample
-                    self._reject(cycle, lateness_us)
+                    self._reject(s, cycle, lateness_us)
                 else:
                     self.write(cycle[-1])
                     done = time.perf_counter_ns()
                     self._record(s, t, dt, cycle, (wake, req, s.rx_time_ns, done), lateness_us)
+                    self._unrecorded = None
                     self.cycles += 1
                     if self._missing_since is not None:
                         self._samples_back()
@@ -346,6 +359,7 @@ class ControlLoop:
                 self._missing_since = self.cycles
                 self._event("fault", "missed sample", first_cycle=self.cycles)
             return None
+        self._unrecorded = s
         sup.check_status(s.status)
         refused = s.status.refused
         if refused != self.refused:
@@ -485,31 +499,56 @@ class ControlLoop:
         rec[g["timing"]] = (*timing, *self._counters(0))  # TIMING
         self._put(rec)
 
-    def _record_missed(self, lateness_us: float) -> None:
-        """The record of a tick without a sample (valid = 0); counts toward the missed limit."""
+    def _record_missed(self, lateness_us: float, s: Any = None) -> None:
+        """The record of a tick without a sample (valid = 0); counts toward the missed limit.
+        ``s``: the sample it had, rejected as implausible (its AD volts, measurement, hw)."""
         sup = self.supervisor
         rec, g = self._rec, self._group
         rec.fill(math.nan)
         consecutive = sup.consecutive_missed + 1
         rec[g["cycle"]] = (self.cycles, self.t + self.period_s * consecutive, 0.0)
+        if s is not None:
+            self._fill_sample(rec, s)
         nan = math.nan
         rec[g["timing"]] = (lateness_us, nan, nan, nan, nan, *self._counters(consecutive))
         self._put(rec)
         sup.on_missed(self.cycles)
+
+    def _record_unused(self, s: Any, t: float, consecutive: int) -> None:
+        """The record (valid = 0) of the sample that stopped the run: read, not acted on (a
+        limit, a fault flag of the rig, a failure inside the pass); never raises."""
+        with contextlib.suppress(Exception):
+            rec, g = self._rec, self._group
+            rec.fill(math.nan)
+            rec[g["cycle"]] = (self.cycles, t, 0.0)
+            self._fill_sample(rec, s)
+            nan = math.nan
+            rec[g["timing"]] = (nan, nan, nan, nan, nan, *self._counters(consecutive))
+            self._put(rec)
+
+    def _fill_sample(self, rec: np.ndarray, s: Any) -> None:
+        """A sample's AD volts, measurement and hw fields into ``rec`` (dt: NaN)."""
+        g = self._group
+        rec[g["ad_volts"]] = s.volts
+        m = self.signals.ad_to_physical(s.volts)
+        rec[g["measurement"]] = (m.F1, m.q1, m.q1_dot, m.q2, m.q2_dot)
+        st = s.status
+        rec[g["hw"]] = (s.seq, float(s.hw_time_s), math.nan, st.flags, st.rx_errors, st.refused)
 
     def _samples_back(self) -> None:
         n = self._back_after
         self._event("info", f"samples back after {n} missed", consecutive=n, quiet=True)
         self._missing_since = None
 
-    def _reject(self, why: str, lateness_us: float) -> None:
+    def _reject(self, s: Any, why: str, lateness_us: float) -> None:
         """An implausible sample: logged (the first of each run of them), counted as missed."""
         self.rejected += 1
         self.missed += 1
         if self._missing_since is None:
             self._missing_since = self.cycles
             self._event("fault", "implausible sample rejected", detail=why, first_cycle=self.cycles)
-        self._record_missed(lateness_us)
+        self._record_missed(lateness_us, s)
+        self._unrecorded = None
 
     def _counters(self, consecutive: int) -> tuple:
         """The cumulative counters of TIMING (after its five per-cycle times)."""

@@ -196,7 +196,11 @@ def _count(text: str) -> FieldDoc:
 FIELD_DOCS: dict[str, FieldDoc] = {
     "cycle": _count("loop cycle number k (0 at the first tick)"),
     "t": FieldDoc("run time of the hardware clock at the sample", "s"),
-    "valid": _count("1: the cycle had a sample and ran the controller; 0: a missed tick"),
+    "valid": _count(
+        "1: the cycle had a sample and ran the controller; 0: no command came from it (a missed "
+        "tick; a sample rejected as implausible, or the sample that stopped the run: these "
+        "keep their AD volts, measurement and hw fields)"
+    ),
     **{
         f"reference.x_r{i}{d}": FieldDoc(
             f"reference {what} on axis {i} of the compliance frame (Appendix D ref_sig{i})", unit

@@ -360,9 +360,13 @@ class SafetySupervisor:
         kind: str,
         message: str,
         repeats: int = 3,
+        *,
+        stop_t: float | None = None,
+        stop_cycle: int | None = None,
         **data: Any,
     ) -> StopRecord:
-        """DA to 0 V (``repeats`` times), log and print the reason. Never raises."""
+        """DA to 0 V (``repeats`` times), log and print the reason. Never raises. ``stop_t`` [s]
+        and ``stop_cycle``: when the run stopped (the stop event's t and cycle)."""
         zeroed = False
         errors: list[str] = []
         if backend is not None:
@@ -382,12 +386,13 @@ class SafetySupervisor:
         with contextlib.suppress(Exception):
             self._out(line)
         if self._emit is not None:
+            extra = {k: v for k, v in rec.data.items() if k != "reason"}
+            t = extra.pop("t", None) if stop_t is None else stop_t
+            cycle = extra.pop("cycle", None) if stop_cycle is None else stop_cycle
+            extra.pop("t", None)
+            extra.pop("cycle", None)
             with contextlib.suppress(Exception):
                 self._emit(
-                    "stop",
-                    message,
-                    reason=kind,
-                    outputs_zeroed=zeroed,
-                    **{k: v for k, v in rec.data.items() if k != "reason"},
+                    "stop", message, t=t, cycle=cycle, reason=kind, outputs_zeroed=zeroed, **extra
                 )
         return rec

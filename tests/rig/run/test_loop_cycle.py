@@ -225,3 +225,49 @@ def test_a_connected_rig_that_decides_another_timing_is_said():
     assert any("run.mode = realtime, but the rig" in m and "--mode lockstep" in m for m in said)
     stop, _, events = _run(_cfg("backend.connect=true"), RigFake())  # lockstep asked: nothing
     assert not [a for a, _ in events if a[0] == "warning"]
+
+
+@pytest.mark.parametrize("why", ["limit", "hw_fault"])
+def test_the_sample_that_stops_the_run_is_recorded_and_the_stop_has_its_time(why):
+    """A limit (F1 beyond force_max_N) or a rig fault flag stops the run on a sample that is
+    read but never acted on: it is the log's last row (valid = 0, its AD volts, measurement and
+    hw fields), and the stop event carries its time and cycle."""
+    be = RigFake()
+    if why == "limit":
+        be.override_volts = {0: -6.0}  # -54 N on the gauge
+        be.override_after_s = 0.2
+    else:
+        be.fault_after_s = 0.2
+    stop, cols, events = _run(_cfg("force_max_N=40"), be)
+    assert stop.kind == why, stop.message
+    valid = cols["valid"]
+    n = int(np.sum(valid > 0))
+    assert valid[-1] == 0 and np.all(valid[:-1] > 0)
+    t_stop = cols["t"][-1]
+    assert t_stop == pytest.approx(cols["t"][-2] + 1 / 500, abs=1e-9)  # the next period's sample
+    assert np.isfinite(cols["ad_volts.F1"][-1]) and np.isfinite(cols["hw.seq"][-1])
+    assert np.isnan(cols["command.da1"][-1])  # nothing was sent for it
+    if why == "limit":
+        assert cols["measurement.F1"][-1] < -40.0  # the value the stop message names
+    (stop_ev,) = [(a, k) for a, k in events if a[0] == "stop"]
+    assert stop_ev[1]["t"] == pytest.approx(t_stop, abs=1e-12) and stop_ev[1]["cycle"] == n
+
+
+def test_a_sample_rejected_as_implausible_keeps_its_values_in_the_log():
+    """A garbled sample is not used (valid = 0, nothing sent) but what it said is recorded."""
+
+    class OneGarbledSample(RigFake):
+        def read_sample(self, timeout_s: float):
+            s = super().read_sample(timeout_s)
+            if s is not None and abs(self.rig.time_s - 0.3) < 1e-9:
+                volts = s.volts.copy()
+                volts[1] += 1.0 / ((np.pi / 2) / 7.5)  # q1 pot: +1 rad in one period
+                s = dataclasses.replace(s, volts=volts)
+            return s
+
+    stop, cols, _ = _run(_cfg(), OneGarbledSample())
+    assert stop.kind == "end" and stop.data["rejected"] == 1
+    (i,) = np.flatnonzero(cols["valid"] == 0)
+    assert np.isnan(cols["command.da1"][i])
+    q1 = cols["measurement.q1"]
+    assert q1[i] - q1[i - 1] == pytest.approx(1.0, abs=0.01)
