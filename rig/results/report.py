@@ -174,7 +174,11 @@ def make_report(
     itself: :func:`rig.results.runfile.read_run_log`), write ``metrics.json`` (with ``extra`` on
     top) and the figures into ``out_dir`` (default :func:`report_dir`); returns the metrics
     (``run_log``: the file read; ``out_dir``: where they went). A path that is not a run log,
-    or an ``out_dir`` that cannot be made, is :class:`rig.errors.RunLogError`."""
+    or an ``out_dir`` that cannot be made, is :class:`rig.errors.RunLogError`.
+
+    In the directory of a run whose recording failed (a full disk), that run's own
+    ``metrics.json`` is kept and returned (``metrics_kept``): it is of every cycle the loop ran,
+    the log only of those written before the failure; the figures are drawn from the log."""
     from rig.results.figures import make_figures
     from rig.results.runfile import RUN_LOG, output_dir, read_run_log
 
@@ -198,11 +202,31 @@ def make_report(
             **(extra or {}),
         },
     )
-    write_metrics(m, out)
+    kept = _own_metrics_of_a_failed_recording(log, out)
+    if kept is None:
+        write_metrics(m, out)
+    else:  # the run's metrics cover every cycle its loop ran, this log only what was written
+        m = {**kept, "run_log": str(log), "out_dir": str(out), "metrics_kept": True}
     if figures and len(run):
         title = log.parent.name if log.name == RUN_LOG else log.stem
         make_figures(run.columns, out, F_d=config.controller.F_d, title=title)
     return m
+
+
+def _own_metrics_of_a_failed_recording(log: Path, out: Path) -> dict[str, Any] | None:
+    """The ``metrics.json`` a run whose recording failed wrote into its own directory, if the
+    report goes there: it is kept (:func:`make_report`), being of every cycle the loop ran
+    (``recording_failed``, ``rows_recorded``, ``recorded_until_s`` say what ``run.mcap`` holds),
+    where the log holds only the cycles written before the failure."""
+    from rig.results.runfile import RUN_LOG
+
+    if log.name != RUN_LOG or Path(out).resolve() != log.parent.resolve():
+        return None
+    try:
+        m = json.loads((Path(out) / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return m if isinstance(m, dict) and m.get("recording_failed") else None
 
 
 __all__ = [

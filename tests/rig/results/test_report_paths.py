@@ -43,3 +43,26 @@ def test_a_killed_log_named_by_file_is_reported_as_killed(mix, tmp_path):
     assert r.exit_code == 0, r.output
     m = json.loads((tmp_path / "torn.report" / "metrics.json").read_text())
     assert m["stop_reason"] == "killed" and 0 < m["cycles"] < 250 and m["log_complete"] is False
+
+
+def test_report_in_a_run_whose_recording_failed_keeps_the_runs_own_metrics(mix, tmp_path):
+    """The run wrote metrics.json of every cycle its loop ran, and its log holds only those
+    written before the disk filled: ``rig report`` there (what the run's last line advises, for
+    the figures) draws the figures and keeps that metrics.json; elsewhere (``--out``) it writes
+    the log's own."""
+    import shutil
+
+    run = tmp_path / "full_disk"
+    shutil.copytree(mix, run)
+    own = json.loads((run / "metrics.json").read_text())
+    own.update(cycles=1000, recording_failed="the log could not be written: No space left on "
+               "device", rows_recorded=250, recorded_until_s=0.996, log_complete=False)  # fmt: skip
+    (run / "metrics.json").write_text(json.dumps(own))
+    r = _invoke("report", run)
+    assert r.exit_code == 0, r.output
+    assert json.loads((run / "metrics.json").read_text()) == own
+    assert (run / "fig5_5.png").is_file()
+    assert "kept " in r.output and "of its 1000 cycles (the log holds 250" in r.output
+    r = _invoke("report", run, "--out", tmp_path / "elsewhere", "--no-figures")
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "elsewhere" / "metrics.json").read_text())["cycles"] == 250
