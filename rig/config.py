@@ -9,6 +9,7 @@ as a string. Errors name the key, the value and the reason, and are raised as :c
 
 from __future__ import annotations
 
+import difflib
 import tomllib
 from pathlib import Path
 from typing import Any, TypeVar
@@ -68,8 +69,11 @@ def resolve_key(model: type[BaseModel], key: str) -> tuple[str, ...]:
     if len(matches) == 1:
         return matches[0]
     if not matches:
-        known = ", ".join(".".join(p) for p in leaves)
-        raise ConfigError(f"unknown key '{key}' (known keys: {known})")
+        names = [".".join(p) for p in leaves]
+        near = difflib.get_close_matches(key, names + [p[-1] for p in leaves], n=3, cutoff=0.75)
+        if near:  # a typo: the keys it is close to, not the whole list
+            raise ConfigError(f"unknown key '{key}' (did you mean {' or '.join(near)}?)")
+        raise ConfigError(f"unknown key '{key}' (known keys: {', '.join(names)})")
     options = ", ".join(".".join(p) for p in matches)
     raise ConfigError(f"key '{key}' is ambiguous: say one of {options}")
 
@@ -117,7 +121,14 @@ def format_validation_error(
         if e["type"] == "extra_forbidden":
             known = _section_keys(model, tuple(e["loc"][:-1]))
             msg = "unknown key" + (f" (known here: {', '.join(known)})" if known else "")
-        where = f"{loc} = {value!r}: " if loc and value is not None else (f"{loc}: " if loc else "")
+        if isinstance(value, dict) and msg.startswith(f"{loc}."):
+            where = ""  # a section's check that names its own key ("backend.can_port = ...")
+        elif isinstance(value, dict):
+            where = f"{loc}: "  # a section: its reason, not its whole table
+        else:
+            where = (
+                f"{loc} = {value!r}: " if loc and value is not None else (f"{loc}: " if loc else "")
+            )
         lines.append(f"{where}{msg}")
     return "; ".join(lines)
 

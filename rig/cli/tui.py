@@ -61,6 +61,7 @@ def tui_cmd(
     Keys: 1-4 switch screens (Connect, Calibrate, Run, Runs); E-STOP: ctrl+e always, e or
     escape when no text field has focus (in a field escape leaves it); ? every key; q quit.
     """
+    _refuse_bad_options(locals())
     from calibration.session import RigConnection
     from rig.tui.app import RigTui
 
@@ -92,6 +93,27 @@ def tui_cmd(
         app.run()
     finally:
         app.shutdown()
+
+
+def _refuse_bad_options(opts: dict) -> None:
+    """The options a run started here would be refused for, refused now (one line, exit 2),
+    as ``rig run`` refuses them: the rate, the run length, the backend, the carrier's settings, a
+    calibration file that does not load, a virtual rig's configuration file."""
+    from rich.markup import escape
+
+    from drivers.host.cli import stderr_console
+    from rig.config import ConfigError
+    from rig.run.experiment import resolve_config
+    from rig.run.supervise import check_startable
+
+    keys = ("rate", "duration", "mode", "seed", "backend", "connect", "transport",
+            "can_interface", "can_channel", "can_port", "endpoint", "calibration",
+            "telemetry_endpoint", "virtual_config")  # fmt: skip
+    try:
+        check_startable(resolve_config(None, None, **{k: opts[k] for k in keys}))
+    except ConfigError as err:
+        stderr_console().print(f"[red]config error:[/] {escape(str(err))}", highlight=False)
+        raise typer.Exit(2) from None
 
 
 def register(app: typer.Typer) -> None:

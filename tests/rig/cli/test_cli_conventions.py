@@ -186,3 +186,34 @@ def test_a_stop_message_is_printed_as_text_not_console_markup(tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     said = r.stdout + r.stderr
     assert re.search(r"stopped \(non_finite\): non-finite controller output u = \[nan, ", said)
+
+
+def test_a_refused_key_or_value_is_one_short_line(tmp_path):
+    """A typo names the keys it is close to (not all ~90 of them), and a section's check names
+    its own key without printing the whole section's table."""
+    out = str(tmp_path / "x")
+    r = rig("run", "--set", "lamda=20", "--out", out)
+    assert r.returncode == 2
+    assert "unknown key 'lamda' (did you mean lambda?)" in r.stderr and len(r.stderr) < 200
+    r = rig("run", "--can-port", "70000", "--out", out)
+    assert r.returncode == 2
+    assert "backend.can_port = 70000 must be a port" in r.stderr and "{" not in r.stderr
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize(
+    "args, said",
+    [
+        (["--calibration", "/no/cal.toml"], "backend.calibration: calibration file /no/cal.toml"),
+        (["--rate", "0"], "run.rate_hz = 0.0"),
+        (["--duration", "-1"], "run.duration_s = -1.0"),
+        (["--backend", "nosuch"], "backend.name = 'nosuch' is not an installed I/O backend"),
+        (["--virtual-config", "/no/v.toml"], "config file /no/v.toml does not exist"),
+    ],
+    ids=["calibration", "rate", "duration", "backend", "virtual-config"],
+)
+def test_tui_refuses_what_a_run_would_be_refused_for_before_it_starts(args, said):
+    r = rig("tui", *args)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert said in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
