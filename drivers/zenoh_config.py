@@ -67,7 +67,14 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-__all__ = ["access_control_for", "as_bool", "key_chunk", "make_config", "parse_endpoints"]
+__all__ = [
+    "access_control_for",
+    "as_bool",
+    "check_endpoint",
+    "key_chunk",
+    "make_config",
+    "parse_endpoints",
+]
 
 _FORBIDDEN = set("/*$#?")  # not allowed in a zenoh key chunk
 
@@ -79,6 +86,28 @@ def parse_endpoints(value: str | Sequence[str] | None) -> list[str] | None:
     if isinstance(value, str):
         return [v.strip() for v in value.split(",") if v.strip()]
     return [str(v) for v in value]
+
+
+_ENDPOINT = re.compile(r"(?P<proto>[a-z0-9-]+)/(?P<addr>[^?#]+)(?:[?#].*)?")
+#: locator protocols whose address is HOST:PORT
+_HOST_PORT = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+
+
+def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
+    """``endpoint`` if it is a zenoh locator, ``<protocol>/<address>`` (HOST:PORT with a port
+    1..65535 for tcp, udp, tls, quic, ws), else ``ValueError`` naming it (checked before zenoh
+    starts: zenoh itself only checks the ``/``, and its message carries its source paths)."""
+    m = _ENDPOINT.fullmatch(endpoint.strip()) if isinstance(endpoint, str) else None
+    ok = m is not None
+    if ok and m["proto"] in _HOST_PORT:
+        host, _, port = m["addr"].rpartition(":")
+        ok = bool(host) and port.isdigit() and 1 <= int(port) <= 65535
+    if not ok:
+        raise ValueError(
+            f"{what} = {endpoint!r} is not a zenoh endpoint: <protocol>/<address>, "
+            "e.g. tcp/127.0.0.1:7447"
+        )
+    return endpoint
 
 
 def as_bool(value: Any) -> bool:
@@ -157,7 +186,8 @@ def _insert(cfg: Any, key: str, value: Any, what: str | None = None, secret: boo
         cfg.insert_json5(key, value if isinstance(value, _Json5) else json.dumps(value))
     except Exception as exc:  # zenoh.ZError: unknown key, wrong type, bad value
         shown = "(hidden)" if secret else repr(value)
-        raise ValueError(f"{what or key} = {shown}: zenoh refused it ({exc})") from exc
+        why = re.sub(r" at /\S+\.rs:\d+(?::\d+)?", "", str(exc))  # zenoh's own source paths
+        raise ValueError(f"{what or key} = {shown}: zenoh refused it ({why})") from exc
 
 
 class _Json5(str):

@@ -232,8 +232,9 @@ def run(
             _discard_failed_start(console, out_dir, before)
         raise typer.Exit(1) from None
     if not metrics.get("started", True):  # the loop never ran a cycle: nothing worth keeping
-        console.print(
-            f"[red]run failed to start:[/] {escape(str(metrics.get('stop_message')))}",
+        console.print(  # why: the stop line above (the loop's safe stop says it once)
+            f"[red]run failed to start[/] ({escape(str(metrics.get('stop_reason')))}, above): "
+            "the loop ran no cycle",
             highlight=False,
             soft_wrap=True,
         )

@@ -111,8 +111,9 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
                 if attempts == 1:
                     raise
                 raise BackendError(
-                    f"{exc}; {attempts} attempts over {time.monotonic() - start:.1f} s "
-                    f"(backend.startup_timeout_s = {config.backend.startup_timeout_s:g})"
+                    f"{exc}; gave up after {attempts} attempts in "
+                    f"{time.monotonic() - start:.1f} s (backend.startup_timeout_s = "
+                    f"{config.backend.startup_timeout_s:g})"
                 ) from exc
             time.sleep(0.5)
 

@@ -181,6 +181,17 @@ class BackendSection(BaseModel):
         positive_finite("backend", "sample_timeout_s", self.sample_timeout_s)
         if self.can_port is not None and not 1 <= self.can_port <= 65535:
             raise ValueError(f"backend.can_port = {self.can_port} must be a port 1..65535")
+        if self.name == "can" and self.transport == "can":
+            from drivers.backends.can_backend import check_carrier
+
+            try:
+                check_carrier(self.can_interface, self.can_channel)
+            except ValueError as exc:
+                raise ValueError(f"backend.{exc}") from None
+        if self.name == "can" and self.transport == "zenoh" and self.endpoint is not None:
+            from drivers.zenoh_config import check_endpoint
+
+            check_endpoint(self.endpoint, "backend.endpoint")
         if self.auth_key_file is not None:
             try:
                 load_key(self.auth_key_file)

@@ -217,3 +217,22 @@ def test_tui_refuses_what_a_run_would_be_refused_for_before_it_starts(args, said
     assert r.returncode == 2, r.stdout + r.stderr
     assert said in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "args, said",
+    [
+        (["--transport", "zenoh", "--endpoint", "garbage"], "backend.endpoint = 'garbage' is not"),
+        (["--transport", "zenoh", "--endpoint", "tcp/127.0.0.1:99999"], "not a zenoh endpoint"),
+        (["--can-interface", "nosuchif"], "'nosuchif' is not a python-can interface"),
+        (["--can-channel", "10.0.0.1"], "can_channel = '10.0.0.1' is not a multicast group"),
+    ],
+    ids=["endpoint-form", "endpoint-port", "interface", "channel"],
+)
+def test_a_carrier_that_cannot_work_is_refused_before_a_rig_starts(tmp_path, args, said):
+    """Refused as configuration (exit 2, one line), before the virtual rig is started: they
+    used to start it, then fail to open the bus (exit 1, zenoh's source paths in the message)."""
+    r = rig("run", *args, "--out", str(tmp_path / "x"))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert said in r.stderr and "virtual rig started" not in r.stderr + r.stdout
+    assert ".rs:" not in r.stderr and len(r.stderr.strip().splitlines()) == 1

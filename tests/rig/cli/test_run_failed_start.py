@@ -62,6 +62,7 @@ def test_a_run_whose_loop_never_starts_leaves_no_run_directory(processes, tmp_pa
     # the message names the bus it listened on, not "unknown"
     where = f"udp_multicast channel {free['channel']} port {free['port']}"
     assert f"no rig on {where}" in text and "on unknown" not in text
+    assert text.count("no rig on") == 1  # said once, by the stop line (not again at the end)
     assert "Is a rig running" in text  # not a hint about authentication: nothing answered
     assert "removed (the run did not start)" in text
     runs = tmp_path / "runs"
