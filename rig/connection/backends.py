@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from drivers.backends import BackendError, load_backend
 from drivers.calibration_file import load_calibration
-from drivers.errors import LeaseError, TimingMismatchError
+from drivers.errors import CalibrationError, LeaseError, TimingMismatchError
 from drivers.signals import SignalMap
 
 if TYPE_CHECKING:
@@ -119,11 +119,20 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
 
 
 def load_signal_map(config: ExperimentConfig) -> tuple[Any, str | None]:
-    """The SignalMap (Appendix D defaults or the calibration file) and the calibration hash."""
+    """The SignalMap (Appendix D defaults or the calibration file) and the calibration hash.
+    A calibration file of another rig (its ``rig_id`` is not ``run.rig_id``) is refused
+    (:class:`drivers.errors.CalibrationError`)."""
 
     if not config.backend.calibration:
         return SignalMap(), None
 
     cal = load_calibration(config.backend.calibration)
+    rig_id = config.run.rig_id
+    if cal.rig_id != rig_id:  # another rig's constants would scale this rig's sensors wrongly
+        raise CalibrationError(
+            f"calibration file {config.backend.calibration} is of rig {cal.rig_id!r}, this run's "
+            f"rig is {rig_id!r} (run.rig_id): calibrate this rig (rig calibrate --rig-id "
+            f"{rig_id}), or say that this is that rig (--set run.rig_id={cal.rig_id})"
+        )
     sm = SignalMap.from_calibration(cal)
     return sm, cal.content_hash

@@ -236,3 +236,25 @@ def test_a_carrier_that_cannot_work_is_refused_before_a_rig_starts(tmp_path, arg
     assert r.returncode == 2, r.stdout + r.stderr
     assert said in r.stderr and "virtual rig started" not in r.stderr + r.stdout
     assert ".rs:" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_calibration_of_another_rig_is_refused(tmp_path):
+    """A calibration file is of the rig it names (``rig_id``): a run on another rig refuses it
+    up front (another rig's constants would scale this rig's sensors), naming both ids and the
+    two ways on; said to be that rig (``run.rig_id``), it runs."""
+    import datetime as dt
+
+    from drivers.calibration_file import default_calibration, save_calibration
+
+    cal = save_calibration(
+        default_calibration(rig_id="arm-2", operator="t", date=dt.date(2026, 1, 1)),
+        tmp_path / "cal.toml",
+    )
+    run = ["run", "--backend", "sim", "--mode", "lockstep", "--duration", "0.2", "--no-figures",
+           "--calibration", str(cal)]  # fmt: skip
+    r = rig(*run, "--out", str(tmp_path / "a"))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "is of rig 'arm-2', this run's rig is 'virtual'" in r.stderr
+    assert "--set run.rig_id=arm-2" in r.stderr and not (tmp_path / "a").exists()
+    r = rig(*run, "--set", "run.rig_id=arm-2", "--out", str(tmp_path / "b"))
+    assert r.returncode == 0, r.stdout + r.stderr
