@@ -5,14 +5,26 @@ Against a virtual rig (started here as its own process, like ``rig run`` does, o
 a person answers the prompts on the console (``--operator console``). A calibration that fails its
 tolerance is not written: the reasons are printed and the exit status is 1.
 
-Exit status: 0 written; 1 a tolerance failed (nothing written); 2 bad options; 3 the rig could not
-be reached or a measurement failed; 4 aborted by the operator.
+An ``--out`` file that exists already is refused (exit 2) unless ``--overwrite`` is given, as
+``rig run`` refuses an ``--out`` directory that holds a run; so is an ``--out`` whose directory
+does not exist (it is not created), or that is a directory. These are checked before the rig is
+opened.
+
+The line that reports the file gives two hashes: its sha256 (what ``sha256sum FILE`` prints; runs
+record it as ``calibration_file_sha256``) and its content hash (the sha256 of the canonical JSON of
+its values, which formatting and comments do not change; runs record it as ``calibration_hash``).
+
+Exit status: 0 written; 1 a tolerance failed (nothing written) or writing failed (disk full);
+2 bad options (``--out`` included); 3 the rig could not be reached or a measurement failed;
+4 aborted by the operator or by SIGINT, SIGTERM or SIGHUP (outputs at 0 V, nothing written).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import os
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -60,7 +72,21 @@ SignalsOpt = Annotated[
     ),
 ]
 OutOpt = Annotated[
-    Path, typer.Option("--out", "-o", metavar="FILE", help="Calibration file to write (TOML).")
+    Path,
+    typer.Option(
+        "--out",
+        "-o",
+        metavar="FILE",
+        help="Calibration file to write (TOML); its directory must exist.",
+    ),
+]
+OverwriteOpt = Annotated[
+    bool,
+    typer.Option(
+        "--overwrite",
+        help="Replace an existing --out file (and its FILE.report.json); without it an existing "
+        "file is refused before anything runs.",
+    ),
 ]
 BaseOpt = Annotated[
     Path | None,
@@ -134,6 +160,7 @@ QuietOpt = Annotated[
 def calibrate_cmd(
     signals: SignalsOpt = None,
     out: OutOpt = Path("calibration.toml"),
+    overwrite: OverwriteOpt = False,
     base: BaseOpt = None,
     backend: reach.BackendOpt = "can",
     connect: reach.ConnectOpt = False,
@@ -183,6 +210,10 @@ def calibrate_cmd(
     if not 0 <= rt_priority <= 99:
         say(f"[red]--rt-priority {rt_priority} must be 0 (off) or in 1..99 (SCHED_FIFO)[/]")
         raise typer.Exit(2)
+    problem = out_file_problem(Path(out), overwrite=overwrite)
+    if problem:
+        say(f"[red]--out: {problem}[/]")
+        raise typer.Exit(2)
     tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
     procs = _procedures(say, signals, set_, tacho)
     base_cal = _load_base(say, base)
@@ -198,6 +229,32 @@ def calibrate_cmd(
     )
     operator_name = operator_name or ("scripted operator" if op_kind == "scripted" else _user())
     _write(say, report, Path(out), rig_id=conn.rig_id, operator=operator_name, base=base_cal)
+
+
+def out_file_problem(out: Path, *, overwrite: bool = False) -> str | None:
+    """Why the calibration file cannot be written to ``out`` (None if it can): its directory
+    does not exist, is not a directory or is not writable; ``out`` is a directory; or it exists
+    and ``overwrite`` is false. Nothing is created here."""
+    parent = out.parent
+    if out.is_dir():
+        return f"cannot write {out}: it is a directory"
+    if not parent.exists():
+        return f"cannot write {out}: the directory {parent} does not exist"
+    if not parent.is_dir():
+        return f"cannot write {out}: {parent} is not a directory"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"cannot write {out}: the directory {parent} is not writable"
+    if out.exists() and not overwrite:
+        return (
+            f"{out} exists already; nothing is overwritten: choose another file, "
+            "or give --overwrite"
+        )
+    return None
+
+
+def file_sha256(path: Path) -> str:
+    """The sha256 of the file's bytes, hex (what ``sha256sum FILE`` prints)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _procedures(say, signals: list[str] | None, set_: list[str] | None, tacho: str) -> list:
@@ -306,7 +363,8 @@ def _run(console, conn, procs, ctx, op_kind: str, *, rate: float, rt_priority: i
 
 
 def _write(say, report, out: Path, *, rig_id: str, operator: str, base) -> None:
-    """Write the calibration file and its report; a failed tolerance writes nothing, exits 1."""
+    """Write the calibration file and its report; a failed tolerance writes nothing, exits 1
+    (as does a write that fails)."""
     from calibration.session import build_calibration, report_dict
     from drivers.calibration_file import save_calibration
 
@@ -316,11 +374,20 @@ def _write(say, report, out: Path, *, rig_id: str, operator: str, base) -> None:
             say(f"  - {reason}")
         raise typer.Exit(1)
     cal = build_calibration(report, rig_id=rig_id, operator=operator, base=base)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_calibration(cal, out)
     rep_path = out.with_name(out.name + ".report.json")
-    rep_path.write_text(json.dumps(report_dict(report, cal), indent=2) + "\n")
-    say(f"[green]wrote {out}[/] ({cal.content_hash}); report {rep_path}")
+    try:
+        save_calibration(cal, out)
+        digest = file_sha256(out)
+        rep = report_dict(report, cal)
+        rep["file_sha256"] = f"sha256:{digest}"
+        rep_path.write_text(json.dumps(rep, indent=2) + "\n")
+    except OSError as exc:
+        say(f"[red]cannot write {exc.filename or out}: {exc.strerror or exc}[/]")
+        raise typer.Exit(1) from None
+    say(
+        f"[green]wrote {out}[/] (sha256sum {digest}; content hash, canonical JSON, as runs "
+        f"record it: {cal.content_hash}); report {rep_path}"
+    )
     typer.echo(str(out))
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import signal
+import threading
 import time
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -153,10 +154,50 @@ class StopSignals(SignalThread):
     which the calibration sampler checks every exchange: the procedure stops, the outputs go to
     0 V, nothing is written. No escalation: a second signal stays pending until the end of the
     ``with`` (after the rig link has closed and zeroed the outputs), then takes its usual effect.
+    The same holds for a signal the kernel hands to a thread started before the mask was set (a
+    BLAS worker): a handler installed while active takes it (see :meth:`start`).
     """
 
     def __init__(self) -> None:
         super().__init__(signals=STOP_SIGNALS, name="calibration-signals")
+        self._old_handlers: dict[int, Any] = {}
+        self._repeated: signal.Signals | None = None
+
+    def start(self) -> StopSignals:
+        """Block the signals and start the sigwait thread (main thread only, else nothing).
+
+        Threads that existed before (a BLAS library's workers start when numpy or scipy is
+        imported) do not block the signals, and the kernel may hand one to them. While active, a
+        Python-level handler takes such a signal to the same orderly stop (:meth:`note`) instead
+        of ``KeyboardInterrupt``. It runs in the main thread after its current blocking call
+        returns: the main thread blocks the signals, so no wait of its own is interrupted."""
+        if self._active or threading.current_thread() is not threading.main_thread():
+            return self
+        self._repeated = None
+        for sig in self.signals:
+            with contextlib.suppress(ValueError, OSError):
+                self._old_handlers[sig] = signal.signal(sig, self._handler)
+        super().start()
+        return self
+
+    def close(self) -> None:
+        """Stop waiting, restore the previous handlers and unblock the signals: a repeated
+        signal (pending, or one the handler took) takes its usual effect now."""
+        if not self._active:
+            return
+        for sig, old in self._old_handlers.items():
+            with contextlib.suppress(ValueError, OSError, TypeError):
+                signal.signal(sig, old)
+        self._old_handlers.clear()
+        super().close()
+        repeated, self._repeated = self._repeated, None
+        if repeated is not None:
+            signal.raise_signal(repeated)
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        """Main thread: a stop signal that a thread not blocking it took."""
+        if self.note(signum) and self._repeated is None:
+            self._repeated = signal.Signals(signum)
 
 
 def realtime_thread(priority: int = 30) -> str:

@@ -86,10 +86,11 @@ def truth():
 
 
 def run_args(work: Path, label: str, *extra: str) -> list[str]:
-    """``rig run`` of the thesis experiment, 1 kHz lockstep, on the off-nominal rig."""
+    """``rig run`` of the thesis experiment, 1 kHz lockstep, on the off-nominal rig (its rig id:
+    a calibration file is refused by a run on another rig)."""
     return [
         "run", "--backend", "sim", "--mode", "lockstep", "--rate", "1000",
-        "--virtual-config", str(RIG_TOML), "--seed", str(SEED),
+        "--virtual-config", str(RIG_TOML), "--seed", str(SEED), "--set", "run.rig_id=off-nominal",
         "--no-figures", "-q", "-o", str(work / f"run-{label}"), *extra,
     ]  # fmt: skip
 

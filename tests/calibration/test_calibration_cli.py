@@ -218,3 +218,73 @@ def test_sigint_stops_the_calibration_zeroes_the_outputs_and_writes_nothing(tmp_
     assert proc.returncode == 4, text
     assert "aborted (SIGINT)" in text and "outputs at 0 V" in text
     assert not out.exists()
+
+
+def test_sigint_stops_an_in_process_sim_calibration_like_a_rig_process_one(tmp_path):
+    """With ``--backend sim`` the rig runs in this process and numpy's BLAS worker threads,
+    started on import before the stop signals are blocked, may be handed the SIGINT: it still
+    stops the calibration in order (outputs at 0 V, nothing written, exit 4), not with
+    ``KeyboardInterrupt``. OPENBLAS_NUM_THREADS=2 makes such a worker exist on any machine."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import threading
+
+    out = tmp_path / "cal.toml"
+    # many presses: the gauge procedure is still running when the signal comes, however fast
+    cmd = [
+        sys.executable, "-m", "rig.cli", "calibrate", "--backend", "sim", "-s", "F1",
+        "--set", "F1.repeats=5000", "-o", str(out),
+    ]  # fmt: skip
+    env = dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="2")
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    )
+    lines: list[str] = []
+    progress = threading.Event()
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("calibrate F1"):
+                progress.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        assert progress.wait(120), "".join(lines)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    reader.join(5)
+    text = "".join(lines)
+    assert proc.returncode == 4, text
+    assert "aborted (SIGINT): stopped by a signal: outputs at 0 V; nothing written" in text, text
+    assert not out.exists() and not (tmp_path / "cal.toml.report.json").exists()
+
+
+def test_the_printed_hashes_are_the_files_sha256sum_and_the_labelled_content_hash(tmp_path):
+    """The output line gives the file's own sha256 (what ``sha256sum`` prints, and what a run
+    records as ``calibration_file_sha256``) and, labelled as such, the canonical-JSON content
+    hash that a run records as ``calibration_hash``; the report holds both."""
+    import hashlib
+
+    from rig.run.supervise import _file_sha256
+
+    out = tmp_path / "cal.toml"
+    r = invoke("--backend", "sim", "-s", "q1", "-o", str(out))
+    assert r.exit_code == 0, r.output
+    digest = hashlib.sha256(out.read_bytes()).hexdigest()
+    cal = load_calibration(out)
+    assert cal.content_hash != f"sha256:{digest}"  # two different hashes: both must be named
+    line = next(ln for ln in r.output.splitlines() if ln.startswith("wrote "))
+    assert f"sha256sum {digest}" in line, line
+    assert f"content hash, canonical JSON, as runs record it: {cal.content_hash}" in line, line
+    report = json.loads((tmp_path / "cal.toml.report.json").read_text())
+    assert report["file_sha256"] == f"sha256:{digest}" == _file_sha256(str(out))
+    assert report["content_hash"] == cal.content_hash

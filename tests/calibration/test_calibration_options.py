@@ -83,3 +83,44 @@ def test_check_option_converts_a_list_and_default_procedures_checks_too():
     assert check_option("q2", "angles", [0.5, 1, 1.5]) == (0.5, 1.0, 1.5)
     with pytest.raises(ValueError, match=r"F1\.repeats = -5 must be an integer >= 1"):
         default_procedures(["F1"], overrides={"F1": {"repeats": -5}})
+
+
+@pytest.mark.parametrize(
+    ("where", "message"),
+    [
+        ("no/dir/cal.toml", "--out: cannot write {out}: the directory {parent} does not exist"),
+        ("a-dir", "--out: cannot write {out}: it is a directory"),
+        ("a-file/cal.toml", "--out: cannot write {out}: {parent} is not a directory"),
+    ],
+    ids=["missing-directory", "a-directory", "parent-is-a-file"],
+)
+def test_an_out_that_cannot_be_written_is_refused_before_anything_runs(tmp_path, where, message):
+    (tmp_path / "a-dir").mkdir()
+    (tmp_path / "a-file").write_text("")
+    out = tmp_path / where
+    r = invoke("-s", "q1", "-o", str(out))
+    assert r.exit_code == 2, r.output
+    assert message.format(out=out, parent=out.parent) in r.output, r.output
+    assert "rig:" not in r.output  # the rig was never opened
+    assert len(r.output.strip().splitlines()) == 1, r.output
+    assert not (tmp_path / "no").exists()  # no directory is made
+    assert (tmp_path / "a-dir").is_dir() and not any((tmp_path / "a-dir").iterdir())
+
+
+def test_an_existing_out_file_is_kept_unless_overwrite(tmp_path):
+    """As ``rig run`` keeps a recorded run: an existing calibration file is refused up front
+    (exit 2, one line) and left as it is; ``--overwrite`` replaces it and its report."""
+    out = tmp_path / "cal.toml"
+    out.write_text("# the previous calibration\n")
+    r = invoke("-s", "q1", "-o", str(out))
+    assert r.exit_code == 2, r.output
+    assert f"--out: {out} exists already; nothing is overwritten" in r.output
+    assert "--overwrite" in r.output and "rig:" not in r.output
+    assert len(r.output.strip().splitlines()) == 1, r.output
+    assert out.read_text() == "# the previous calibration\n"
+    assert not (tmp_path / "cal.toml.report.json").exists()
+
+    r = invoke("-s", "q1", "-o", str(out), "--overwrite")
+    assert r.exit_code == 0, r.output
+    assert "format_version = 1" in out.read_text()
+    assert json.loads((tmp_path / "cal.toml.report.json").read_text())["ok"] is True
