@@ -413,7 +413,10 @@ class RigTui(App):
             return
         self._run_watch = False
         rc = self.runner.returncode
-        self.run_message = f"run ended (exit {rc}) in {self.runner.out_dir}"
+        if self.runner.discard_refused():
+            self.run_message = "run refused (exit 2): nothing kept"
+        else:
+            self.run_message = f"run ended (exit {rc}) in {self.runner.out_dir}"
         resume, self._resume_after_run = self._resume_after_run, None
         if resume is not None:
             self.run_worker(

@@ -180,6 +180,20 @@ class RunController:
         for line in proc.stdout:
             self.lines.append(line.rstrip("\n"))
 
+    def discard_refused(self) -> bool:
+        """A run that ``rig run`` refused (exit status 2: its options or configuration) leaves no
+        run directory: the empty one made for it is removed (as ``rig run`` removes its own).
+        Returns whether it was."""
+        out = self.out_dir
+        if self.returncode != 2 or out is None:
+            return False
+        try:
+            out.rmdir()  # only an empty directory: a refusal wrote nothing
+        except OSError:
+            return False
+        self.out_dir = None
+        return True
+
     def pids(self) -> dict[str, int | None]:
         if self.out_dir is None:
             return {}
