@@ -92,6 +92,8 @@ def tui_cmd(
     try:
         app.run()
     finally:
+        for sig in (signal.SIGHUP, signal.SIGTERM):  # a second one while shutting down: its
+            signal.signal(sig, signal.SIG_DFL)  # default effect (the rig's children zero)
         app.shutdown()
 
 
