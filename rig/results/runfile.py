@@ -79,8 +79,11 @@ def read_run_log(path: Path | str) -> tuple[Path, RunData]:
 def output_file(path: Path | str, default_name: str) -> Path:
     """The file an output goes to: ``path`` itself, or ``path/default_name`` if ``path`` is an
     existing directory. Its directory must exist and be writable, and the file must not be a
-    directory: :class:`rig.errors.RunLogError` otherwise (nothing is created here)."""
+    directory: :class:`rig.errors.RunLogError` otherwise (nothing is created here). A ``path``
+    that ends in a separator (``out/``) names a directory, which must exist."""
     p = Path(path)
+    if str(path).endswith(("/", os.sep)) and not p.is_dir():
+        raise RunLogError(f"cannot write into {path}: no such directory")
     if p.is_dir():
         p = p / default_name
         if p.is_dir():

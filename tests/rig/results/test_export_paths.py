@@ -106,6 +106,9 @@ def test_bad_output_paths_are_refused_before_anything_is_written(mix, tmp_path):
     assert r.exit_code == 2 and isinstance(r.exception, SystemExit), r.output
     r = _invoke("export", mix, "-f", "xlsx")
     assert r.exit_code == 2 and "csv, parquet, control-dat" in r.output
+    r = _invoke("export", mix, "-f", "csv", "-o", f"{tmp_path}/exp1/")  # a directory, not a file
+    assert r.exit_code == 2 and "no such directory" in r.output, r.output
+    assert not (tmp_path / "exp1").exists()
 
 
 def test_the_real_command_says_one_line_on_stderr(tmp_path):
