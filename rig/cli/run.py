@@ -395,12 +395,12 @@ def export(
         ),
     ] = "csv",
     out: Annotated[
-        Path | None,
+        str | None,  # as typed: a trailing "/" says it is a directory (a Path drops it)
         typer.Option(
             "--out",
             "-o",
             metavar="PATH",
-            help="Output file, or a directory (default: beside the log).",
+            help="Output file, or a directory (DIR/: one that exists; default: beside the log).",
         ),
     ] = None,
 ) -> None:
