@@ -334,8 +334,8 @@ def summary_lines(m: Mapping[str, Any]) -> list[str]:
         f"force in contact   : mean {fmt(m.get('force_mean_N'), 1, ' N')}, "
         f"std {fmt(m.get('force_std_N'), 1, ' N')}, "
         f"rms error {fmt(m.get('force_rms_error_N'), 1, ' N')}, "
-        f"peak {fmt(m.get('force_peak_N'), 1, ' N', 2)}, "
-        f"overshoot {fmt(m.get('force_overshoot_pct'), 1, ' %', 1)}",
+        f"peak {fmt(m.get('force_peak_N'), 1, ' N', 2)} (whole run), "
+        f"impact overshoot {fmt(m.get('force_overshoot_pct'), 1, ' %', 1)}",
         f"  after 1st contact: mean {fmt(m.get('force_adapted_mean_N'), 1, ' N')}, "
         f"std {fmt(m.get('force_adapted_std_N'), 1, ' N')}",
         f"free-motion track  : rms {fmt(m.get('tracking_rms_m'), 1e3, ' mm')}, "
