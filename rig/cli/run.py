@@ -323,10 +323,12 @@ def report(
         typer.echo(
             f"kept {metrics_json}: the run's own, of its {m.get('cycles')} cycles (the log holds "
             f"{m.get('rows_recorded')}: {m.get('recording_failed')})"
-            + ("" if no_figures else "; wrote the figures of the log")
+            + ("; wrote the figures of the log" if m.get("figures_drawn") else "")
         )
     else:
-        typer.echo(f"wrote {metrics_json}" + ("" if no_figures else " and figures"))
+        drawn = " and figures" if m.get("figures_drawn") else ""
+        undrawn = "" if no_figures or drawn else " (no figures: the log holds no cycle)"
+        typer.echo(f"wrote {metrics_json}{drawn}{undrawn}")
     if thesis:
         from rig.results.thesis_compare import thesis_report
 

@@ -317,6 +317,11 @@ def realtime_verdict(m: Mapping[str, Any]) -> dict[str, Any]:
     return {"realtime_held": bool(held), "realtime_note": note}
 
 
+def _count(v: Any) -> str:
+    """A counter for the summary ("-" when the run has none: no cycle ran)."""
+    return "-" if v is None else str(v)
+
+
 def summary_lines(m: Mapping[str, Any]) -> list[str]:
     """Human-readable lines for the terminal (the CLI prints these after a run)."""
 
@@ -346,8 +351,8 @@ def summary_lines(m: Mapping[str, Any]) -> list[str]:
         f"timing             : lateness p50/p99 {fmt(m.get('lateness_p50_us'), 1, '', 0)}/"
         f"{fmt(m.get('lateness_p99_us'), 1, ' us', 0)}, compute p99 "
         f"{fmt(m.get('compute_p99_us'), 1, ' us', 0)}, deadline misses "
-        f"{m.get('deadline_misses')}, missed samples {m.get('missed_samples')}, "
-        f"stale {m.get('stale_samples')}"
+        f"{_count(m.get('deadline_misses'))}, missed samples {_count(m.get('missed_samples'))}, "
+        f"stale {_count(m.get('stale_samples'))}"
         + (
             f", {m['realtime_factor']:.1f}x real time ({m['loop_wall_s']:.2f} s of wall time)"
             if m.get("mode") == "lockstep" and m.get("realtime_factor")

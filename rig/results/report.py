@@ -173,7 +173,8 @@ def make_report(
     """Read the run log ``run_dir`` names (a run directory's ``run.mcap``, or the MCAP file
     itself: :func:`rig.results.runfile.read_run_log`), write ``metrics.json`` (with ``extra`` on
     top) and the figures into ``out_dir`` (default :func:`report_dir`); returns the metrics
-    (``run_log``: the file read; ``out_dir``: where they went). A path that is not a run log,
+    (``run_log``: the file read; ``out_dir``: where they went; ``figures_drawn``, not in the
+    file: whether there were cycles to draw). A path that is not a run log,
     or an ``out_dir`` that cannot be made, is :class:`rig.errors.RunLogError`.
 
     In the directory of a run whose recording failed (a full disk), that run's own
@@ -197,6 +198,7 @@ def make_report(
         extra={
             "calibration_hash": run.calibration_hash,
             "log_complete": run.complete,
+            "started": any(e.get("kind") == "start" for e in run.events),
             "run_log": str(log),
             "out_dir": str(out),
             **(extra or {}),
@@ -207,10 +209,11 @@ def make_report(
         write_metrics(m, out)
     else:  # the run's metrics cover every cycle its loop ran, this log only what was written
         m = {**kept, "run_log": str(log), "out_dir": str(out), "metrics_kept": True}
-    if figures and len(run):
+    drawn = bool(figures and len(run))  # a log without a cycle has nothing to draw
+    if drawn:
         title = log.parent.name if log.name == RUN_LOG else log.stem
         make_figures(run.columns, out, F_d=config.controller.F_d, title=title)
-    return m
+    return {**m, "figures_drawn": drawn}
 
 
 def _own_metrics_of_a_failed_recording(log: Path, out: Path) -> dict[str, Any] | None:

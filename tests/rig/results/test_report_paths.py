@@ -66,3 +66,20 @@ def test_report_in_a_run_whose_recording_failed_keeps_the_runs_own_metrics(mix, 
     r = _invoke("report", run, "--out", tmp_path / "elsewhere", "--no-figures")
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "elsewhere" / "metrics.json").read_text())["cycles"] == 250
+
+
+def test_report_keeps_the_keys_a_run_writes(mix, tmp_path):
+    """The report's metrics.json has the run's keys (``started`` too); whether figures were
+    drawn is said on the console, not written into the file."""
+    r = _invoke("report", mix, "--out", tmp_path / "a", "--no-figures")
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert m["started"] is True and "figures_drawn" not in m
+    assert "and figures" not in r.output
+
+
+def test_the_summary_of_a_run_without_a_cycle_has_no_none():
+    from rig.results.metrics import summary_lines
+
+    text = "\n".join(summary_lines({"cycles": 0, "faults": []}))
+    assert "None" not in text and "deadline misses -, missed samples -, stale -" in text
