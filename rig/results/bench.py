@@ -455,14 +455,14 @@ def format_bench(
         return "-" if v is None else format(v, fmt)
 
     head = (
-        f"{'transport':<14}{'logger':<8}{'rate':>7}{'achieved':>10}{'lat p50':>9}{'lat p99':>9}"
+        f"{'transport':<14}{'logger':<16}{'rate':>7}{'achieved':>10}{'lat p50':>9}{'lat p99':>9}"
         f"{'miss %':>8}{'comp p99':>9}{'rtt p50':>9}{'rtt p99':>9}"
         f"{'lat99/bare':>11}{'rtt50/ping':>11}  result"
     )
     lines = ["loop timing (us; realtime pacing; rig run's process model)", head, "-" * len(head)]
     for p in points:
         lines.append(
-            f"{p['transport']:<14}{p['logger']:<8}{p['rate_hz']:>7.0f}"
+            f"{p['transport']:<14}{p['logger']:<16}{p['rate_hz']:>7.0f}"
             f"{f(p['achieved_hz'], '.1f'):>10}"
             f"{f(p['lateness_p50_us'], '.1f'):>9}{f(p['lateness_p99_us'], '.1f'):>9}"
             f"{100 * p['miss_rate']:>8.2f}{f(p['compute_p99_us']):>9}{f(p['rtt_p50_us']):>9}"
