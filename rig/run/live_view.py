@@ -101,7 +101,10 @@ class LiveView:
                     context=self._context,
                 )
         except Exception as exc:
-            self._warn(f"live view off: {type(exc).__name__}: {exc}")
+            self._warn(
+                f"live view off: {type(exc).__name__}: {exc}; the run goes on without it "
+                "(--foxglove-port to choose another port)"
+            )
             self.close()
             return False
         return True
