@@ -39,13 +39,17 @@ def sweep(
         typer.Option(
             "--scheduler",
             metavar="ADDRESS",
-            help="A running Dask scheduler, tcp://HOST:PORT (default: a local cluster).",
+            help="A running Dask scheduler, tcp://HOST:PORT (default: a local cluster); it must "
+            "answer within 10 s.",
         ),
     ] = None,
     workers: Annotated[
         int | None,
         typer.Option(
-            "--workers", metavar="N", help="Local cluster workers (default: one per CPU)."
+            "--workers",
+            metavar="N",
+            min=1,
+            help="Local cluster workers, >= 1 (default: one per CPU).",
         ),
     ] = None,
     keep_logs: Annotated[
@@ -57,10 +61,14 @@ def sweep(
     figures (a map per metric; wall stiffness x rate: where the force loop holds).
 
     A progress bar (points done of the grid, failed, left, ETA) goes to stderr, plain lines when
-    stderr is not a terminal. Exit status 0; 2 a study refused (before any point runs); 130
+    stderr is not a terminal. Exit status 0; 2 a study refused before anything is written (a
+    bad study, DIR not empty, a malformed --scheduler or one where no scheduler answers); 130
     interrupted (what is done is kept: --resume DIR goes on).
     """
+    import contextlib
     import time
+
+    from rich.markup import escape
 
     from drivers.host.cli import ProgressBar, stderr_console
     from rig.errors import ConfigError
@@ -68,6 +76,7 @@ def sweep(
     from rig.studies.sweep import run_sweep
 
     console = stderr_console()
+    out_dir: Path | None = None
     try:
         if resume is None:
             if study is None:
@@ -76,21 +85,28 @@ def sweep(
             out_dir = out or Path("studies") / f"{s.name}-{time.strftime('%Y%m%d-%H%M%S')}"
         else:
             out_dir = resume
-        console.print(f"study directory: {out_dir}", highlight=False)
-        with ProgressBar("points", console=console, count=True) as bar:
+        with contextlib.ExitStack() as stack:
+            bars: list[ProgressBar] = []
 
             def on_progress(done: int, failed: int, left: int, total: int) -> None:
-                bar.update(done, total=total, detail=f"{failed} failed, {left} left")
+                if not bars:  # the study has started (its directory is written)
+                    console.print(f"study directory: {out_dir}", highlight=False)
+                    bars.append(stack.enter_context(ProgressBar("points", console=console,
+                                                                count=True)))  # fmt: skip
+                bars[0].update(done, total=total, detail=f"{failed} failed, {left} left")
 
             result = run_sweep(
                 study, out_dir, quick=quick, resume=resume is not None, scheduler=scheduler,
                 workers=workers, keep_logs=keep_logs, on_progress=on_progress,
             )  # fmt: skip
     except ConfigError as exc:
-        console.print(f"[red]study refused:[/] {exc}", highlight=False, markup=True)
+        console.print(f"[red]study refused:[/] {escape(str(exc))}", highlight=False, markup=True)
         raise typer.Exit(2) from None
     except KeyboardInterrupt:
-        console.print(f"interrupted: what is done is kept; go on with --resume {out_dir}")
+        if out_dir is not None and (out_dir / "study.json").is_file():
+            console.print(f"interrupted: what is done is kept; go on with --resume {out_dir}")
+        else:
+            console.print("interrupted before the study started: nothing was written")
         raise typer.Exit(130) from None
     rows = result["rows"]
     console.print(

@@ -15,16 +15,20 @@ The study directory::
 
 A killed study resumes with ``resume=True``: the points whose row exists are not run again, so
 every point is in points.parquet exactly once and the finished rows are untouched. Ctrl-C
-cancels what is queued, keeps what is done, and rebuilds points.parquet.
+(taken by this process; the local cluster's worker processes never see it) cancels what is
+queued, closes the cluster, keeps what is done, and rebuilds points.parquet.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +36,14 @@ from rig.errors import ConfigError
 from rig.studies.point import run_point
 from rig.studies.study import Study, load_study, rig_data
 
-__all__ = ["read_rows", "run_sweep", "write_points_parquet"]
+__all__ = [
+    "SCHEDULER_CONNECT_TIMEOUT_S",
+    "check_scheduler_address",
+    "check_workers",
+    "read_rows",
+    "run_sweep",
+    "write_points_parquet",
+]
 
 
 def _specs(study: Study, out: Path, keep_logs: bool) -> list[dict[str, Any]]:
@@ -87,17 +98,156 @@ def write_points_parquet(out: Path, rows: list[dict[str, Any]]) -> Path:
     return path
 
 
-def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
-    from dask.distributed import Client, LocalCluster
+#: how long a ``--scheduler`` has to answer the first connection (Client's ``timeout``)
+SCHEDULER_CONNECT_TIMEOUT_S = 10.0
+
+
+def check_scheduler_address(address: str) -> str:
+    """``address`` as given if it is a scheduler address ``tcp://HOST:PORT`` (``tls://`` too;
+    no scheme is tcp, as Dask reads it); :class:`ConfigError` naming it otherwise."""
+    scheme, sep, loc = address.rpartition("://")
+    host, colon, port = loc.rpartition(":")
+    if host.startswith("[") and host.endswith("]"):  # IPv6: [::1]:8786
+        host = host[1:-1]
+    elif ":" in host:
+        host = ""
+    if (sep and scheme not in ("tcp", "tls")) or not colon or not host or not port.isdigit() \
+            or not 0 < int(port) < 65536:  # fmt: skip
+        raise ConfigError(f"--scheduler {address!r} is not a scheduler address tcp://HOST:PORT")
+    return address
+
+
+def check_workers(workers: int | None) -> int | None:
+    """``workers`` if it is None (one per CPU) or >= 1; :class:`ConfigError` otherwise."""
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers must be at least 1 (got {workers})")
+    return workers
+
+
+class _Interrupts:
+    """Ctrl-C (SIGINT) while a study runs, taken only where it is harmless.
+
+    Entered in the main thread whose SIGINT raises KeyboardInterrupt (Python's default), it
+    raises KeyboardInterrupt only inside :meth:`allowed` blocks: plain waits (for the local
+    cluster to start, for the next point). Anywhere else, e.g. inside a Dask call on this
+    thread (one that Ctrl-C interrupts logs a traceback from Dask's event loop), the interrupt
+    is held and raised on entering the next allowed block, so closing the cluster after an
+    interrupt is not cut short by a second one. Elsewhere (another thread, SIGINT ignored or
+    handled by the caller) it changes nothing."""
+
+    def __init__(self) -> None:
+        self.pending = False
+        self._allowed = False
+        self._old: Any = None
+
+    def __enter__(self) -> _Interrupts:
+        main = threading.current_thread() is threading.main_thread()
+        if main and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
+        if self.pending and exc[0] is None:
+            self.pending = False
+            raise KeyboardInterrupt
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self._allowed:
+            raise KeyboardInterrupt
+        self.pending = True
+
+    @contextlib.contextmanager
+    def allowed(self) -> Iterator[None]:
+        """A block that Ctrl-C interrupts (a held interrupt is raised on entering it)."""
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
+        self._allowed = True
+        try:
+            yield
+        finally:
+            self._allowed = False
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread while the block runs (POSIX), and so in the threads it
+    starts and in the processes those spawn."""
+    can = hasattr(signal, "pthread_sigmask")
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if can else None
+    try:
+        yield
+    finally:
+        if old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _local_cluster(n: int, interrupts: _Interrupts) -> Any:
+    """A ``LocalCluster`` of ``n`` single-threaded worker processes on loopback whose processes
+    never see SIGINT: Ctrl-C at a terminal goes to the whole process group, and a worker it
+    reaches dies with a traceback. The cluster is made by a thread started with SIGINT blocked,
+    so its event loop thread, the threads that spawn (and respawn) the worker processes and the
+    worker processes themselves keep it blocked; this process takes the interrupt and closes
+    the cluster. Interrupted while the cluster starts, it waits for the start, closes the
+    cluster and raises KeyboardInterrupt (no worker is left running)."""
+    from multiprocessing import resource_tracker
+
+    from dask.distributed import LocalCluster
+
+    made: dict[str, Any] = {}
+
+    def make() -> None:
+        try:
+            made["cluster"] = LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=None, silence_logs=40,
+            )  # fmt: skip
+        except BaseException as exc:
+            made["error"] = exc
+
+    # the resource tracker process, started now if it is not running: multiprocessing starts
+    # it on first use with SIGINT and SIGTERM blocked, then *unblocks* them in the calling
+    # thread (CPython 3.11), which would be the cluster's event loop thread
+    resource_tracker.ensure_running()
+    with _sigint_blocked():
+        thread = threading.Thread(target=make, name="rig sweep: local cluster", daemon=True)
+        thread.start()
+    try:
+        with interrupts.allowed():
+            thread.join()
+    except KeyboardInterrupt:
+        thread.join()
+        if "cluster" in made:
+            made["cluster"].close()
+        raise
+    if "error" in made:
+        raise made["error"]
+    return made["cluster"]
+
+
+def _client(scheduler: str | None, workers: int | None, interrupts: _Interrupts) -> tuple[Any, Any]:
+    """A Dask client of ``scheduler``, or of a new local cluster (returned too, to close).
+    :class:`ConfigError` when no scheduler answers at ``scheduler``."""
+    from dask.distributed import Client
 
     if scheduler:
-        return Client(scheduler, timeout="30s"), None
-    n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(
-        n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=None, silence_logs=40,
-    )  # fmt: skip
-    return Client(cluster), cluster
+        try:
+            with interrupts.allowed():  # a wait of up to the timeout: Ctrl-C stops it
+                return Client(scheduler, timeout=f"{SCHEDULER_CONNECT_TIMEOUT_S}s"), None
+        except OSError:  # TimeoutError, connection refused, unknown host
+            raise ConfigError(
+                f"no Dask scheduler answered at {scheduler} within "
+                f"{SCHEDULER_CONNECT_TIMEOUT_S:g} s"
+            ) from None
+    cluster = _local_cluster(workers or os.cpu_count() or 1, interrupts)
+    try:
+        return Client(cluster), cluster
+    except BaseException:
+        cluster.close()
+        raise
 
 
 def run_sweep(
@@ -114,8 +264,15 @@ def run_sweep(
 ) -> dict[str, Any]:
     """Run (or resume) a study into ``out``; returns {"rows", "done", "failed", "ran", "out"}.
 
-    ``on_progress(done, failed, left, total)`` is called as points finish."""
+    ``on_progress(done, failed, left, total)`` is called once the study has started and as
+    points finish. Everything that can refuse the study does so with :class:`ConfigError`
+    before anything is written (a new study leaves no directory, a resumed one is untouched):
+    the study, ``out``, ``workers`` (>= 1), the form of ``scheduler`` and whether a scheduler
+    answers there within :data:`SCHEDULER_CONNECT_TIMEOUT_S`."""
     out = Path(out)
+    check_workers(workers)
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
     if resume:
         meta_path = out / "study.json"
         if not meta_path.is_file():
@@ -130,55 +287,65 @@ def run_sweep(
         study = load_study(study_path, quick=quick)  # refused here, before anything runs
         if out.exists() and any(out.iterdir()):
             raise ConfigError(f"{out} exists and is not empty (use --resume {out} to go on)")
-        out.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(study.path, out / "study.toml")
-        (out / "study.json").write_text(json.dumps({
-            "name": study.name, "quick": quick, "keep_logs": keep_logs,
-            "base": str(study.base.resolve()) if study.base else None,
-            "points": [p.id for p in study.points],
-        }, indent=1))  # fmt: skip
     done_ids = {r["point_id"] for r in read_rows(out)} if (out / "rows").is_dir() else set()
     specs = [s for s in _specs(study, out, keep_logs) if s["id"] not in done_ids]
     total = len(study.points)
     done = len(done_ids)
     failed = sum(1 for r in read_rows(out) if r.get("stop_reason") == "error") if done else 0
     ran = 0
-    if on_progress:
-        on_progress(done, failed, total - done, total)
-    if specs:
-        from dask.distributed import as_completed
-
-        client, cluster = _client(scheduler, workers)
-        futures = []
+    with _Interrupts() as interrupts:
+        # the cluster first: a scheduler that does not answer refuses the study, nothing written
+        client, cluster = _client(scheduler, workers, interrupts) if specs else (None, None)
+        futures: list[Any] = []
         try:
-            futures = [client.submit(run_point, s, key=f"point-{s['id']}-{time.time_ns()}",
-                                     pure=False) for s in specs]  # fmt: skip
-            for fut in as_completed(futures):
-                try:
-                    row = fut.result()
-                except Exception as exc:  # the worker itself died: still a row
-                    sid = next(s for s in specs if fut.key.startswith(f"point-{s['id']}-"))
-                    row = {"point_id": sid["id"], "stop_reason": "error",
-                           "stop_message": f"worker: {type(exc).__name__}: {exc}",
-                           **{f"param.{k}": v for k, v in sid["params"].items()}}  # fmt: skip
-                _write_row(out, row)
-                ran += 1
-                done += 1
-                failed += row.get("stop_reason") == "error"
-                if on_progress:
-                    on_progress(done, failed, total - done, total)
-        finally:
+            if not resume:
+                out.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(study.path, out / "study.toml")
+                (out / "study.json").write_text(json.dumps({
+                    "name": study.name, "quick": quick, "keep_logs": keep_logs,
+                    "base": str(study.base.resolve()) if study.base else None,
+                    "points": [p.id for p in study.points],
+                }, indent=1))  # fmt: skip
+            if on_progress:
+                on_progress(done, failed, total - done, total)
+            if specs:
+                from dask.distributed import as_completed
+
+                futures = [client.submit(run_point, s, key=f"point-{s['id']}-{time.time_ns()}",
+                                         pure=False) for s in specs]  # fmt: skip
+                # the results come with the futures (fetched on the client's event loop), so
+                # waiting for the next one is a plain wait, where Ctrl-C is taken
+                arrivals = as_completed(futures, with_results=True, raise_errors=False)
+                while True:
+                    with interrupts.allowed():
+                        arrived = next(arrivals, None)
+                    if arrived is None:
+                        break
+                    fut, result = arrived
+                    if fut.status == "finished":
+                        row = result
+                    else:  # the worker itself died: still a row
+                        exc = result[1] if isinstance(result, tuple) else result
+                        sid = next(s for s in specs if fut.key.startswith(f"point-{s['id']}-"))
+                        row = {"point_id": sid["id"], "stop_reason": "error",
+                               "stop_message": f"worker: {type(exc).__name__}: {exc}",
+                               **{f"param.{k}": v for k, v in sid["params"].items()}}  # fmt: skip
+                    _write_row(out, row)
+                    ran += 1
+                    done += 1
+                    failed += row.get("stop_reason") == "error"
+                    if on_progress:
+                        on_progress(done, failed, total - done, total)
+        finally:  # a Ctrl-C meanwhile is held until the cluster is closed
             for f in futures:
                 f.cancel()
-            client.close()
+            if client is not None:
+                client.close()
             if cluster is not None:
                 cluster.close()
-            rows = read_rows(out)
+            rows = read_rows(out) if (out / "rows").is_dir() else []
             if rows:
                 write_points_parquet(out, rows)
-    rows = read_rows(out)
-    if rows:
-        write_points_parquet(out, rows)
     if figures and rows:
         from rig.studies.figures import study_figures
 
