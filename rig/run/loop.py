@@ -547,8 +547,8 @@ class ControlLoop:
         if self._missing_since is None:
             self._missing_since = self.cycles
             self._event("fault", "implausible sample rejected", detail=why, first_cycle=self.cycles)
+        self._unrecorded = None  # recorded here (a stop on the missed limit must not again)
         self._record_missed(lateness_us, s)
-        self._unrecorded = None
 
     def _counters(self, consecutive: int) -> tuple:
         """The cumulative counters of TIMING (after its five per-cycle times)."""

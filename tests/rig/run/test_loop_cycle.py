@@ -271,3 +271,24 @@ def test_a_sample_rejected_as_implausible_keeps_its_values_in_the_log():
     assert np.isnan(cols["command.da1"][i])
     q1 = cols["measurement.q1"]
     assert q1[i] - q1[i - 1] == pytest.approx(1.0, abs=0.01)
+
+
+def test_samples_rejected_until_the_missed_limit_are_each_recorded_once():
+    """Garbled samples from t = 0.3 s on: each is recorded once (valid = 0), and the one that
+    reaches the missed limit is not recorded again as the sample that stopped the run."""
+
+    class GarbledFrom(RigFake):
+        def read_sample(self, timeout_s: float):
+            s = super().read_sample(timeout_s)
+            if s is not None and self.rig.time_s >= 0.3 - 1e-9:
+                volts = s.volts.copy()
+                volts[1] += (-1) ** round(self.rig.time_s * 500) / ((np.pi / 2) / 7.5)  # +-1 rad
+                s = dataclasses.replace(s, volts=volts)
+            return s
+
+    stop, cols, _ = _run(_cfg("max_missed=20"), GarbledFrom())
+    assert stop.kind == "missed", stop.message
+    unused = cols["valid"] == 0
+    assert int(unused.sum()) == 20
+    seqs = cols["hw.seq"][unused]
+    assert len(set(seqs.tolist())) == 20
