@@ -161,8 +161,10 @@ def test_ctrl_c_stops_a_study_without_worker_tracebacks_or_processes(tmp_path):
     """SIGINT to the process group (what Ctrl-C at a terminal does) once the study has started:
     exit 130 with the line that says how to go on, no traceback (the workers took the signal
     and died with a KeyboardInterrupt each), and no process of it left."""
-    # walls the loop holds on (1e3 and 2e3 N/m): two points that run their 60 s of rig time
-    slow = SMALL.replace("run.duration_s=2", "run.duration_s=60").replace("1e4, 1e5", "1e3, 2e3")
+    # walls the loop holds on (1e3 and 2e3 N/m): two points of 900 s of rig time, minutes of
+    # lockstep here, still running when the interrupt comes however fast the machine (60 s
+    # points ended before it in CI)
+    slow = SMALL.replace("run.duration_s=2", "run.duration_s=900").replace("1e4, 1e5", "1e3, 2e3")
     study = _study(tmp_path, slow)
     out = tmp_path / "out"
     proc = subprocess.Popen(
