@@ -156,6 +156,12 @@ def test_workers_below_one_are_refused(tmp_path, workers):
     assert not out.exists()
 
 
+def _sigint_default() -> None:
+    """The child's SIGINT as at a terminal: a test run in the background of a non-interactive
+    shell (CI) inherits SIGINT ignored, and Python then installs no KeyboardInterrupt for it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.slow
 def test_ctrl_c_stops_a_study_without_worker_tracebacks_or_processes(tmp_path):
     """SIGINT to the process group (what Ctrl-C at a terminal does) once the study has started:
@@ -170,7 +176,7 @@ def test_ctrl_c_stops_a_study_without_worker_tracebacks_or_processes(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "rig.cli", "sweep", str(study), "-o", str(out), "--workers", "2"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
-        start_new_session=True,
+        start_new_session=True, preexec_fn=_sigint_default,
     )  # fmt: skip
     try:
         assert proc.stderr is not None
