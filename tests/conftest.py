@@ -44,6 +44,13 @@ def _profile() -> str:
 
 settings.load_profile(_profile())
 
+# SIGINT as at a terminal, for this process and the children the tests start: a shell that runs
+# the suite in the background without job control (a CI script's `cmd &`) starts it with SIGINT
+# ignored, which every child inherits, and the tests that stop a child with Ctrl-C (python-can's
+# logger flushing its capture, rig sweep, rig calibrate) would then wait for nothing.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 
 # ---- child processes -------------------------------------------------------------------------
 class Processes:
