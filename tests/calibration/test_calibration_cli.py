@@ -176,37 +176,30 @@ def test_calibrate_against_a_virtual_rig_process(tmp_path, vr_config, transport)
         assert tomllib.load(fh)["format_version"] == 1
 
 
-def test_sigint_stops_the_calibration_zeroes_the_outputs_and_writes_nothing(tmp_path):
-    """Ctrl-C (or SIGTERM) is taken by a sigwait thread, not a Python handler (a handler inside
-    the Zenoh bus's queue wait can hang CPython 3.11): the procedure stops at the next exchange,
-    the outputs go to 0 V, the virtual rig process is stopped, nothing is written, exit 4."""
-    import os
+def _interrupted(cmd: list[str], when: str, env: dict[str, str], wait_s: float) -> tuple[int, str]:
+    """Run ``cmd``, SIGINT it once a line starts with or holds ``when``; (exit status, output).
+    The process is killed at the end whatever happens."""
     import signal
     import subprocess
-    import sys
     import threading
 
-    out = tmp_path / "cal.toml"
-    cmd = [sys.executable, "-m", "rig.cli", "calibrate", "-s", "F1", "-o", str(out)]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
     )
     lines: list[str] = []
-    pressing = threading.Event()
+    seen = threading.Event()
 
     def read() -> None:
         assert proc.stdout is not None
         for line in proc.stdout:
             lines.append(line)
-            if "Strain gauge" in line:
-                pressing.set()
+            if when in line:
+                seen.set()
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     try:
-        # the rig process is up and the gauge procedure has started (it presses for ~25 s)
-        assert pressing.wait(60), "".join(lines)
+        assert seen.wait(wait_s), "".join(lines)
         proc.send_signal(signal.SIGINT)
         proc.wait(60)
     finally:
@@ -214,8 +207,21 @@ def test_sigint_stops_the_calibration_zeroes_the_outputs_and_writes_nothing(tmp_
             proc.kill()
             proc.wait(5)
     reader.join(5)
-    text = "".join(lines)
-    assert proc.returncode == 4, text
+    return proc.returncode, "".join(lines)
+
+
+def test_sigint_stops_the_calibration_zeroes_the_outputs_and_writes_nothing(tmp_path):
+    """Ctrl-C (or SIGTERM) is taken by a sigwait thread, not a Python handler (a handler inside
+    the Zenoh bus's queue wait can hang CPython 3.11): the procedure stops at the next exchange,
+    the outputs go to 0 V, the virtual rig process is stopped, nothing is written, exit 4."""
+    import os
+    import sys
+
+    out = tmp_path / "cal.toml"
+    cmd = [sys.executable, "-m", "rig.cli", "calibrate", "-s", "F1", "-o", str(out)]
+    # the rig process is up and the gauge procedure has started (it presses for ~25 s)
+    code, text = _interrupted(cmd, "Strain gauge", dict(os.environ, PYTHONUNBUFFERED="1"), 60)
+    assert code == 4, text
     assert "aborted (SIGINT)" in text and "outputs at 0 V" in text
     assert not out.exists()
 
@@ -226,10 +232,7 @@ def test_sigint_stops_an_in_process_sim_calibration_like_a_rig_process_one(tmp_p
     stops the calibration in order (outputs at 0 V, nothing written, exit 4), not with
     ``KeyboardInterrupt``. OPENBLAS_NUM_THREADS=2 makes such a worker exist on any machine."""
     import os
-    import signal
-    import subprocess
     import sys
-    import threading
 
     out = tmp_path / "cal.toml"
     # many presses: the gauge procedure is still running when the signal comes, however fast
@@ -238,32 +241,8 @@ def test_sigint_stops_an_in_process_sim_calibration_like_a_rig_process_one(tmp_p
         "--set", "F1.repeats=5000", "-o", str(out),
     ]  # fmt: skip
     env = dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="2")
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
-    )
-    lines: list[str] = []
-    progress = threading.Event()
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line)
-            if line.startswith("calibrate F1"):
-                progress.set()
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    try:
-        assert progress.wait(120), "".join(lines)
-        proc.send_signal(signal.SIGINT)
-        proc.wait(60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
-    reader.join(5)
-    text = "".join(lines)
-    assert proc.returncode == 4, text
+    code, text = _interrupted(cmd, "calibrate F1", env, 120)
+    assert code == 4, text
     assert "aborted (SIGINT): stopped by a signal: outputs at 0 V; nothing written" in text, text
     assert not out.exists() and not (tmp_path / "cal.toml.report.json").exists()
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from study_texts import small_study
 
 from drivers.host.ports import free_tcp_port
 from rig.errors import ConfigError
@@ -25,19 +26,7 @@ from rig.studies.sweep import read_rows, run_sweep
 pytestmark = pytest.mark.slow
 
 #: a small study: the 1e4 N/m, 1 kHz point and one more; 2 s runs of the thesis experiment
-SMALL = """
-[study]
-name = "small"
-set = ["run.duration_s=2"]
-
-[[axis]]
-key = "wall.stiffness"
-values = [1e4, 1e5]
-
-[[axis]]
-key = "rate_hz"
-values = [1000]
-"""
+SMALL = small_study(rates="1000")
 
 
 def _study(tmp_path: Path, text: str = SMALL, name: str = "study.toml") -> Path:

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from study_texts import small_study
 
 from drivers.host.ports import free_tcp_port
 from rig.errors import ConfigError
@@ -25,15 +26,7 @@ from rig.studies.sweep import (
 )
 
 #: two points of 2 s runs (a study these tests refuse, or interrupt)
-SMALL = """
-[study]
-name = "small"
-set = ["run.duration_s=2"]
-
-[[axis]]
-key = "wall.stiffness"
-values = [1e4, 1e5]
-"""
+SMALL = small_study()
 
 
 def _study(tmp_path: Path, text: str = SMALL) -> Path:
@@ -170,7 +163,7 @@ def test_ctrl_c_stops_a_study_without_worker_tracebacks_or_processes(tmp_path):
     # walls the loop holds on (1e3 and 2e3 N/m): two points of 900 s of rig time, minutes of
     # lockstep here, still running when the interrupt comes however fast the machine (60 s
     # points ended before it in CI)
-    slow = SMALL.replace("run.duration_s=2", "run.duration_s=900").replace("1e4, 1e5", "1e3, 2e3")
+    slow = small_study("1e3, 2e3", duration_s=900)
     study = _study(tmp_path, slow)
     out = tmp_path / "out"
     proc = subprocess.Popen(
