@@ -41,7 +41,6 @@ or jumping counters are counted in :meth:`CanBackend.stats` and ignored.
 from __future__ import annotations
 
 import contextlib
-import ipaddress
 import logging
 import os
 import socket
@@ -97,29 +96,6 @@ UDP_MULTICAST_HOP_LIMIT = 0
 
 #: the named option that opens udp_multicast to the LAN segment (hop limit 1)
 UDP_MULTICAST_LAN_OPTION = "lan"
-
-
-def check_carrier(interface: str, channel: str | None = None) -> None:
-    """``ValueError`` unless ``interface`` is a python-can interface (its own, or a plug-in's
-    entry point: ``can.interfaces.VALID_INTERFACES``) and, for udp_multicast, ``channel`` is
-    None or a multicast group (IPv4 224.0.0.0/4, IPv6 ff00::/8): checked before any process
-    starts, where python-can would say only "could not create or configure socket"."""
-    known = can.interfaces.VALID_INTERFACES
-    if interface not in known:
-        raise ValueError(
-            f"can_interface = {interface!r} is not a python-can interface (installed: "
-            f"{', '.join(sorted(known))})"
-        )
-    if interface == "udp_multicast" and channel is not None:
-        try:
-            multicast = ipaddress.ip_address(channel).is_multicast
-        except ValueError:
-            multicast = False
-        if not multicast:
-            raise ValueError(
-                f"can_channel = {channel!r} is not a multicast group (udp_multicast: an IPv4 "
-                "address in 224.0.0.0/4, e.g. 239.74.163.2, or an IPv6 one in ff00::/8)"
-            )
 
 
 def host_only(cfg: dict[str, Any]) -> dict[str, Any]:

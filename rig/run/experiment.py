@@ -182,7 +182,7 @@ class BackendSection(BaseModel):
         if self.can_port is not None and not 1 <= self.can_port <= 65535:
             raise ValueError(f"backend.can_port = {self.can_port} must be a port 1..65535")
         if self.name == "can" and self.transport == "can":
-            from drivers.backends.can_backend import check_carrier
+            from rig.connection.backends import check_carrier
 
             try:
                 check_carrier(self.can_interface, self.can_channel)
