@@ -12,6 +12,7 @@ import contextlib
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,7 @@ def run_loop(
     install_signals: bool = True,
     layout: RecordLayout | None = None,
     signal_waiter: SignalWaiter | None = None,
+    say: Callable[[str], None] | None = None,
 ) -> StopRecord:
     """Apply the real-time settings, open the backend, run the loop, always stop safely.
 
@@ -45,8 +47,9 @@ def run_loop(
     :class:`rig.run.safety.SignalWaiter`), else with ``install_signals`` Python handlers (in-process
     use; restored at the end). Real time (:mod:`drivers.host.realtime`) raises only the loop's
     own thread: run in-process it shares the process with the log writer and the telemetry,
-    which must stay SCHED_OTHER."""
-    supervisor = SafetySupervisor(config.safety, emit=emit)
+    which must stay SCHED_OTHER. ``say``: where the safe stop's line goes (default stderr:
+    the loop process's log)."""
+    supervisor = SafetySupervisor(config.safety, emit=emit, out=say)
     if signal_waiter is not None:
         signal_waiter.attach(supervisor)
     elif install_signals:

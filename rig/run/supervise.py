@@ -535,6 +535,8 @@ class RunSupervisor:
                     emit,
                     layout=self.layout,
                     signal_waiter=self._stop_line,  # type: ignore[arg-type]
+                    # the stop event is said here ("stopped (...)", _on_event): not twice
+                    say=lambda line: None,
                 )
             finally:
                 done.set()
