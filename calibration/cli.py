@@ -24,12 +24,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
+from drivers.host.paths import why_unwritable
 from rig.config import RATE_RANGE_HZ
 from rig.connection import options as reach
 
@@ -232,24 +232,15 @@ def calibrate_cmd(
 
 
 def out_file_problem(out: Path, *, overwrite: bool = False) -> str | None:
-    """Why the calibration file cannot be written to ``out`` (None if it can): its directory
-    does not exist, is not a directory or is not writable; ``out`` is a directory; or it exists
-    and ``overwrite`` is false. Nothing is created here."""
-    parent = out.parent
-    if out.is_dir():
-        return f"cannot write {out}: it is a directory"
-    if not parent.exists():
-        return f"cannot write {out}: the directory {parent} does not exist"
-    if not parent.is_dir():
-        return f"cannot write {out}: {parent} is not a directory"
-    if not os.access(parent, os.W_OK | os.X_OK):
-        return f"cannot write {out}: the directory {parent} is not writable"
-    if out.exists() and not overwrite:
+    """Why the calibration file cannot be written to ``out`` (None if it can):
+    :func:`drivers.host.paths.why_unwritable`, or it exists and ``overwrite`` is false."""
+    why = why_unwritable(out)
+    if why is None and out.exists() and not overwrite:
         return (
-            f"{out} exists already; nothing is overwritten: choose another file, "
-            "or give --overwrite"
+            f"{out} exists already; nothing is overwritten: choose another file, or give "
+            "--overwrite"
         )
-    return None
+    return why
 
 
 def file_sha256(path: Path) -> str:

@@ -67,6 +67,8 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from drivers.host.ports import is_host_port
+
 __all__ = [
     "access_control_for",
     "as_bool",
@@ -100,8 +102,7 @@ def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
     m = _ENDPOINT.fullmatch(endpoint.strip()) if isinstance(endpoint, str) else None
     ok = m is not None
     if ok and m["proto"] in _HOST_PORT:
-        host, _, port = m["addr"].rpartition(":")
-        ok = bool(host) and port.isdigit() and 1 <= int(port) <= 65535
+        ok = is_host_port(m["addr"])
     if not ok:
         raise ValueError(
             f"{what} = {endpoint!r} is not a zenoh endpoint: <protocol>/<address>, "

@@ -72,6 +72,23 @@ def _discard_failed_start(console: Any, out_dir: Path, before: dict[str, int]) -
         )
 
 
+def startable_config(console: Any, config: Path | None, sets: list[str] | None, **cli: Any) -> Any:
+    """The experiment the options resolve to (:func:`rig.run.experiment.resolve_config`), once
+    it is one a run can start with (:func:`rig.run.supervise.check_startable`); else one line,
+    ``config error: ...``, and exit status 2 (``rig run``, and ``rig tui`` before it opens)."""
+    from rig.config import ConfigError
+    from rig.run.experiment import resolve_config
+    from rig.run.supervise import check_startable
+
+    try:
+        cfg = resolve_config(config, sets, **cli)
+        check_startable(cfg)  # no such backend, a calibration file that does not load
+    except ConfigError as err:
+        console.print(f"[red]config error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
+        raise typer.Exit(2) from None
+    return cfg
+
+
 def run(
     config: Annotated[
         Path | None,
@@ -171,44 +188,33 @@ def run(
     stop (DA 0 V) and run.mcap holds the run up to the last write that succeeded.
     """
     from drivers.host.cli import stderr_console
-    from rig.config import ConfigError
     from rig.results.metrics import summary_lines
     from rig.results.report import run_and_report
-    from rig.run.experiment import resolve_config
     from rig.run.run_dir import claim_out_dir, default_out_dir, dir_listing
-    from rig.run.supervise import check_startable
 
     console = stderr_console()
-    try:
-        cfg = resolve_config(
-            config,
-            set_,
-            rate=rate,
-            duration=duration,
-            mode=mode,
-            seed=seed,
-            backend=backend,
-            connect=connect,
-            transport=transport,
-            can_interface=can_interface,
-            can_channel=can_channel,
-            can_port=can_port,
-            endpoint=endpoint,
-            calibration=calibration,
-            telemetry_endpoint=telemetry_endpoint,
-            telemetry=telemetry,
-            virtual_config=virtual_config,
-            foxglove=foxglove,
-            foxglove_port=foxglove_port,
-        )
-    except ConfigError as err:
-        console.print(f"[red]config error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
-        raise typer.Exit(2) from None
-    try:
-        check_startable(cfg)  # no such backend, a calibration file that does not load
-    except ConfigError as err:
-        console.print(f"[red]config error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
-        raise typer.Exit(2) from None
+    cfg = startable_config(
+        console,
+        config,
+        set_,
+        rate=rate,
+        duration=duration,
+        mode=mode,
+        seed=seed,
+        backend=backend,
+        connect=connect,
+        transport=transport,
+        can_interface=can_interface,
+        can_channel=can_channel,
+        can_port=can_port,
+        endpoint=endpoint,
+        calibration=calibration,
+        telemetry_endpoint=telemetry_endpoint,
+        telemetry=telemetry,
+        virtual_config=virtual_config,
+        foxglove=foxglove,
+        foxglove_port=foxglove_port,
+    )
     before = {} if out is None else dir_listing(out)
     try:
         out_dir = default_out_dir() if out is None else claim_out_dir(out, overwrite=overwrite)

@@ -98,24 +98,16 @@ def tui_cmd(
 
 
 def _refuse_bad_options(opts: dict) -> None:
-    """The options a run started here would be refused for, refused now (one line, exit 2),
-    as ``rig run`` refuses them: the rate, the run length, the backend, the carrier's settings, a
-    calibration file that does not load, a virtual rig's configuration file."""
-    from rich.markup import escape
-
+    """The options a run started here would be refused for, refused now as ``rig run`` refuses
+    them (:func:`rig.cli.run.startable_config`): the rate, the run length, the backend, the
+    carrier's settings, a calibration file that does not load, a virtual rig's config file."""
     from drivers.host.cli import stderr_console
-    from rig.config import ConfigError
-    from rig.run.experiment import resolve_config
-    from rig.run.supervise import check_startable
+    from rig.cli.run import startable_config
 
     keys = ("rate", "duration", "mode", "seed", "backend", "connect", "transport",
             "can_interface", "can_channel", "can_port", "endpoint", "calibration",
             "telemetry_endpoint", "virtual_config")  # fmt: skip
-    try:
-        check_startable(resolve_config(None, None, **{k: opts[k] for k in keys}))
-    except ConfigError as err:
-        stderr_console().print(f"[red]config error:[/] {escape(str(err))}", highlight=False)
-        raise typer.Exit(2) from None
+    startable_config(stderr_console(), None, None, **{k: opts[k] for k in keys})
 
 
 def register(app: typer.Typer) -> None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from drivers.host.paths import why_unwritable
 from rig.errors import RunLogError
 from rig.run.runlog import CONFIG_TOPIC, CYCLE_TOPIC
 from rig.run.runlog_reader import RunData, read_run
@@ -86,17 +87,9 @@ def output_file(path: Path | str, default_name: str) -> Path:
         raise RunLogError(f"cannot write into {path}: no such directory")
     if p.is_dir():
         p = p / default_name
-        if p.is_dir():
-            raise RunLogError(f"cannot write {p}: it is a directory")
-    parent = p.parent
-    if not parent.exists():
-        raise RunLogError(f"cannot write {p}: the directory {parent} does not exist")
-    if not parent.is_dir():
-        raise RunLogError(f"cannot write {p}: {parent} is not a directory")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise RunLogError(f"cannot write {p}: the directory {parent} is not writable")
-    if p.exists() and not os.access(p, os.W_OK):
-        raise RunLogError(f"cannot write {p}: the file is not writable")
+    why = why_unwritable(p)
+    if why is not None:
+        raise RunLogError(why)
     return p
 
 

@@ -386,11 +386,10 @@ class SafetySupervisor:
         with contextlib.suppress(Exception):
             self._out(line)
         if self._emit is not None:
-            extra = {k: v for k, v in rec.data.items() if k != "reason"}
-            t = extra.pop("t", None) if stop_t is None else stop_t
-            cycle = extra.pop("cycle", None) if stop_cycle is None else stop_cycle
-            extra.pop("t", None)
-            extra.pop("cycle", None)
+            data = rec.data
+            t = data.get("t") if stop_t is None else stop_t
+            cycle = data.get("cycle") if stop_cycle is None else stop_cycle
+            extra = {k: v for k, v in data.items() if k not in ("reason", "t", "cycle")}
             with contextlib.suppress(Exception):
                 self._emit(
                     "stop", message, t=t, cycle=cycle, reason=kind, outputs_zeroed=zeroed, **extra

@@ -32,6 +32,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from drivers.host.ports import is_host_port
 from rig.errors import ConfigError
 from rig.studies.point import run_point
 from rig.studies.study import Study, load_study, rig_data
@@ -106,13 +107,7 @@ def check_scheduler_address(address: str) -> str:
     """``address`` as given if it is a scheduler address ``tcp://HOST:PORT`` (``tls://`` too;
     no scheme is tcp, as Dask reads it); :class:`ConfigError` naming it otherwise."""
     scheme, sep, loc = address.rpartition("://")
-    host, colon, port = loc.rpartition(":")
-    if host.startswith("[") and host.endswith("]"):  # IPv6: [::1]:8786
-        host = host[1:-1]
-    elif ":" in host:
-        host = ""
-    if (sep and scheme not in ("tcp", "tls")) or not colon or not host or not port.isdigit() \
-            or not 0 < int(port) < 65536:  # fmt: skip
+    if (sep and scheme not in ("tcp", "tls")) or not is_host_port(loc):
         raise ConfigError(f"--scheduler {address!r} is not a scheduler address tcp://HOST:PORT")
     return address
 
