@@ -187,7 +187,9 @@ def _local_cluster(n: int, interrupts: _Interrupts) -> Any:
     so its event loop thread, the threads that spawn (and respawn) the worker processes and the
     worker processes themselves keep it blocked; this process takes the interrupt and closes
     the cluster. Interrupted while the cluster starts, it waits for the start, closes the
-    cluster and raises KeyboardInterrupt (no worker is left running)."""
+    cluster and raises KeyboardInterrupt (no worker is left running). Each worker runs
+    :mod:`rig.studies.local_worker` as it starts (the heartbeat that races the close is not
+    logged)."""
     from multiprocessing import resource_tracker
 
     from dask.distributed import LocalCluster
@@ -198,7 +200,7 @@ def _local_cluster(n: int, interrupts: _Interrupts) -> Any:
         try:
             made["cluster"] = LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, silence_logs=40,
+                dashboard_address=None, silence_logs=40, preload=["rig.studies.local_worker"],
             )  # fmt: skip
         except BaseException as exc:
             made["error"] = exc

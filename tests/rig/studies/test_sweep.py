@@ -161,3 +161,32 @@ def test_a_killed_study_resumes_without_losing_or_repeating_a_point(tmp_path, pr
         assert (out / "rows" / name).read_bytes() == data
     df = pd.read_parquet(out / "points.parquet")
     assert sorted(df["point_id"]) == sorted(ids)
+
+
+def _heartbeat_records_kept() -> tuple[bool, bool]:
+    """In a worker: would its logger keep the failed-heartbeat record, and another ERROR?"""
+    import logging
+
+    from rig.studies.local_worker import HEARTBEAT_FAILED
+
+    log = logging.getLogger("distributed.worker")
+
+    def kept(msg: str) -> bool:
+        return bool(log.filter(log.makeRecord(log.name, logging.ERROR, __file__, 0, msg, (), None)))
+
+    return kept(HEARTBEAT_FAILED), kept("Compute Failed")
+
+
+def test_local_workers_drop_only_the_heartbeat_race_message():
+    """The local cluster's workers drop the record of the heartbeat that races the cluster's close
+    (it put tracebacks on the terminal of an interrupted study) and keep the others."""
+    from dask.distributed import Client
+
+    from rig.studies.sweep import _Interrupts, _local_cluster
+
+    cluster = _local_cluster(1, _Interrupts())
+    try:
+        with Client(cluster) as client:
+            assert list(client.run(_heartbeat_records_kept).values()) == [(False, True)]
+    finally:
+        cluster.close()
