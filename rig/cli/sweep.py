@@ -98,6 +98,7 @@ def sweep(
             result = run_sweep(
                 study, out_dir, quick=quick, resume=resume is not None, scheduler=scheduler,
                 workers=workers, keep_logs=keep_logs, on_progress=on_progress,
+                on_notice=lambda text: console.print(text, highlight=False, markup=False),
             )  # fmt: skip
     except ConfigError as exc:
         console.print(f"[red]study refused:[/] {escape(str(exc))}", highlight=False, markup=True)

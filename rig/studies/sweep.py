@@ -258,11 +258,13 @@ def run_sweep(
     keep_logs: bool = False,
     figures: bool = True,
     on_progress: Callable[[int, int, int, int], None] | None = None,
+    on_notice: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) a study into ``out``; returns {"rows", "done", "failed", "ran", "out"}.
 
     ``on_progress(done, failed, left, total)`` is called once the study has started and as
-    points finish. Everything that can refuse the study does so with :class:`ConfigError`
+    points finish; ``on_notice(text)`` with what the study waits for (a scheduler with no
+    worker yet). Everything that can refuse the study does so with :class:`ConfigError`
     before anything is written (a new study leaves no directory, a resumed one is untouched):
     the study, ``out``, ``workers`` (>= 1), the form of ``scheduler`` and whether a scheduler
     answers there within :data:`SCHEDULER_CONNECT_TIMEOUT_S`."""
@@ -307,6 +309,10 @@ def run_sweep(
                 on_progress(done, failed, total - done, total)
             if specs:
                 from dask.distributed import as_completed
+
+                if cluster is None and on_notice and not client.scheduler_info()["workers"]:
+                    on_notice(f"the scheduler at {scheduler} has no worker yet: the points wait "
+                              f"for one to join (dask worker {scheduler})")  # fmt: skip
 
                 futures = [client.submit(run_point, s, key=f"point-{s['id']}-{time.time_ns()}",
                                          pure=False) for s in specs]  # fmt: skip

@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -109,22 +110,32 @@ def _dask(processes, *args: str) -> subprocess.Popen:
 
 
 def test_the_same_study_on_a_scheduler_and_two_worker_processes(tmp_path, processes):
+    """A study sent to a scheduler with no worker says so and waits; the workers that join
+    then run it, with the same rows as on a local cluster."""
     port = free_tcp_port()
     address = f"tcp://127.0.0.1:{port}"
     _dask(processes, "dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
           "--dashboard-address", "127.0.0.1:0")  # fmt: skip
+    study = _study(tmp_path)
+    notices: list[str] = []
+    remote: dict = {}
+    sweep = threading.Thread(target=lambda: remote.update(run_sweep(
+        study, tmp_path / "remote", scheduler=address, figures=False, on_notice=notices.append,
+    )), daemon=True)  # fmt: skip
+    sweep.start()
+    deadline = time.monotonic() + 60
+    while not notices:
+        assert sweep.is_alive() and time.monotonic() < deadline, "no notice of the missing worker"
+        time.sleep(0.1)
+    assert notices == [
+        f"the scheduler at {address} has no worker yet: the points wait for one to join "
+        f"(dask worker {address})"
+    ]
     for _ in range(2):
         _dask(processes, "dask_worker", address, "--nthreads", "1", "--nworkers", "1",
               "--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0")  # fmt: skip
-    from dask.distributed import Client
-
-    deadline = time.monotonic() + 60
-    with Client(address, timeout="60s") as c:
-        while len(c.scheduler_info()["workers"]) < 2:
-            assert time.monotonic() < deadline, "two workers did not join"
-            time.sleep(0.2)
-    study = _study(tmp_path)
-    remote = run_sweep(study, tmp_path / "remote", scheduler=address, figures=False)
+    sweep.join(timeout=300)
+    assert not sweep.is_alive(), "the study did not end once the workers joined"
     local = run_sweep(study, tmp_path / "local", workers=1, figures=False)
     assert [_physics(r) for r in remote["rows"]] == [_physics(r) for r in local["rows"]]
 
