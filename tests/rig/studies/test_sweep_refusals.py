@@ -18,6 +18,7 @@ from study_texts import small_study
 
 from drivers.host.ports import free_tcp_port
 from rig.errors import ConfigError
+from rig.studies import sweep as sweep_module
 from rig.studies.study import load_study
 from rig.studies.sweep import (
     SCHEDULER_CONNECT_TIMEOUT_S,
@@ -107,9 +108,11 @@ def test_a_malformed_scheduler_is_refused_before_anything_is_written(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_scheduler_that_does_not_answer_refuses_the_study_and_writes_nothing(tmp_path):
+def test_a_scheduler_that_does_not_answer_refuses_the_study_and_writes_nothing(
+    tmp_path, monkeypatch
+):
     """Nothing listens on the port: one line naming the address (exit 2) and no study directory;
-    a study given with --resume is left as it was."""
+    a study given with --resume is left as it was (that one waits 1 s, not the 10 s default)."""
     address = f"tcp://127.0.0.1:{free_tcp_port()}"
     study = _study(tmp_path)
     out = tmp_path / "out"
@@ -127,7 +130,8 @@ def test_a_scheduler_that_does_not_answer_refuses_the_study_and_writes_nothing(t
     meta = {"name": "small", "quick": False, "keep_logs": False, "base": None, "points": ids}
     (resumed / "study.json").write_text(json.dumps(meta, indent=1))
     before = {p.name: p.read_bytes() for p in resumed.iterdir()}
-    with pytest.raises(ConfigError, match=f"no Dask scheduler answered at {address}"):
+    monkeypatch.setattr(sweep_module, "SCHEDULER_CONNECT_TIMEOUT_S", 1.0)
+    with pytest.raises(ConfigError, match=f"no Dask scheduler answered at {address} within 1 s"):
         run_sweep(None, resumed, resume=True, scheduler=address)
     assert {p.name: p.read_bytes() for p in resumed.iterdir()} == before
 
