@@ -53,14 +53,20 @@ def _discard_failed_start(console: Any, out_dir: Path, before: dict[str, int]) -
     (:func:`rig.run.run_dir.discard_failed_start`), after the virtual rig's last words (its
     log goes too) are shown."""
 
-    from rig.run.run_dir import discard_failed_start
+    from rig.run.run_dir import discard_failed_start, restore_previous_run
 
     log = out_dir / "virtual_hw.log"
     with contextlib.suppress(OSError):
         tail = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()][-3:]
         for ln in tail:
             console.print(f"[dim]virtual rig: {escape(ln)}[/]", highlight=False, soft_wrap=True)
+    back = restore_previous_run(out_dir)  # --overwrite's old run, over the failed start's files
     removed = discard_failed_start(out_dir, before)
+    if back:
+        console.print(
+            escape(f"the run --overwrite was to replace is kept in {out_dir} ({', '.join(back)})"),
+            highlight=False,
+        )
     if "." in removed:
         console.print(
             f"nothing kept: {escape(str(out_dir))} removed (the run did not start)", highlight=False
@@ -190,7 +196,7 @@ def run(
     from drivers.host.cli import stderr_console
     from rig.results.metrics import summary_lines
     from rig.results.report import run_and_report
-    from rig.run.run_dir import claim_out_dir, default_out_dir, dir_listing
+    from rig.run.run_dir import claim_out_dir, default_out_dir, dir_listing, drop_previous_run
 
     console = stderr_console()
     cfg = startable_config(
@@ -236,6 +242,8 @@ def run(
         )
         if not _loop_started(out_dir):
             _discard_failed_start(console, out_dir, before)
+        else:
+            drop_previous_run(out_dir)
         raise typer.Exit(1) from None
     if not metrics.get("started", True):  # the loop never ran a cycle: nothing worth keeping
         console.print(  # why: the stop line above (the loop's safe stop says it once)
@@ -246,6 +254,7 @@ def run(
         )
         _discard_failed_start(console, out_dir, before)
         raise typer.Exit(1)
+    drop_previous_run(out_dir)
     lines = summary_lines(metrics)
     verdict = [ln for ln in lines if ln.startswith("real time NOT held")]
     typer.echo("\n".join(ln for ln in lines if ln not in verdict))

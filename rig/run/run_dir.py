@@ -11,12 +11,15 @@ from pathlib import Path
 from rig.errors import RunDirectoryError
 
 __all__ = [
+    "PREVIOUS_RUN_DIR",
     "RUN_EXPORTS",
     "RUN_FILES",
     "claim_out_dir",
     "default_out_dir",
     "dir_listing",
     "discard_failed_start",
+    "drop_previous_run",
+    "restore_previous_run",
 ]
 
 
@@ -55,10 +58,18 @@ RUN_FILES = (
 )
 
 
+#: where ``--overwrite`` keeps the run it replaces until the new one has started (inside the
+#: run directory: a rename on the same file system); a run that fails to start puts it back
+PREVIOUS_RUN_DIR = ".previous-run"
+
+
 def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
     """``out_dir`` made ready for a run: created if missing; an existing directory that is not
-    empty is refused (:class:`rig.errors.RunDirectoryError`) unless ``overwrite``, which removes
-    the run it holds (:data:`RUN_FILES` and the figures) and keeps any other file."""
+    empty is refused (:class:`rig.errors.RunDirectoryError`) unless ``overwrite``, which moves
+    the run it holds (:data:`RUN_FILES` and the figures) into :data:`PREVIOUS_RUN_DIR` and
+    keeps any other file. :func:`drop_previous_run` deletes it once the new run has started,
+    :func:`restore_previous_run` puts it back if the new run does not start; a process killed
+    in between leaves it there, so the old run is never lost."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise RunDirectoryError(f"--out {out_dir} exists and is not a directory")
@@ -68,14 +79,48 @@ def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
                 f"--out {out_dir} already holds a run (or other files); nothing is overwritten: "
                 "choose another directory, or give --overwrite"
             )
-        for p in out_dir.iterdir():
-            if (p.name in RUN_FILES or p.suffix == ".png") and p.is_file():
-                try:
-                    p.unlink()
-                except OSError as exc:
-                    raise RunDirectoryError(f"--overwrite: cannot remove {p}: {exc}") from exc
+        aside = out_dir / PREVIOUS_RUN_DIR
+        if aside.exists():
+            raise RunDirectoryError(
+                f"--overwrite: {aside} holds a run that an earlier --overwrite set aside and "
+                "did not finish with (its process was killed); move it or remove it first"
+            )
+        old = [p for p in out_dir.iterdir()
+               if (p.name in RUN_FILES or p.suffix == ".png") and p.is_file()]  # fmt: skip
+        try:
+            aside.mkdir()
+            for p in old:
+                p.rename(aside / p.name)
+        except OSError as exc:
+            restore_previous_run(out_dir)
+            raise RunDirectoryError(f"--overwrite: cannot set the old run aside: {exc}") from exc
     out_dir.mkdir(parents=True, exist_ok=True)
     return out_dir
+
+
+def drop_previous_run(out_dir: Path) -> None:
+    """The new run has started: delete the run ``--overwrite`` set aside (if any)."""
+    import shutil
+
+    aside = Path(out_dir) / PREVIOUS_RUN_DIR
+    if aside.is_dir() and not aside.is_symlink():
+        shutil.rmtree(aside, ignore_errors=True)
+
+
+def restore_previous_run(out_dir: Path) -> list[str]:
+    """The new run did not start: put back the run ``--overwrite`` set aside, over what the
+    failed start wrote under the same names; returns the names put back."""
+    aside = Path(out_dir) / PREVIOUS_RUN_DIR
+    back: list[str] = []
+    if not aside.is_dir() or aside.is_symlink():
+        return back
+    for p in sorted(aside.iterdir()):
+        with contextlib.suppress(OSError):
+            p.replace(Path(out_dir) / p.name)
+            back.append(p.name)
+    with contextlib.suppress(OSError):
+        aside.rmdir()
+    return back
 
 
 def dir_listing(out_dir: Path) -> dict[str, int]:

@@ -169,7 +169,8 @@ def test_nothing_recorded_is_overwritten(tmp_path):
     from typer.testing import CliRunner
 
     from rig.cli import app
-    from rig.run.run_dir import claim_out_dir, default_out_dir
+    from rig.errors import RunDirectoryError
+    from rig.run.run_dir import PREVIOUS_RUN_DIR, claim_out_dir, default_out_dir
 
     out = tmp_path / "old-run"
     out.mkdir()
@@ -179,11 +180,41 @@ def test_nothing_recorded_is_overwritten(tmp_path):
     assert "nothing is overwritten" in res.output and "--overwrite" in res.output
     assert sorted(p.name for p in out.iterdir()) == ["run.mcap"]
     assert (out / "run.mcap").read_bytes() == b"recorded"
-    # --overwrite replaces the old run (its log, logs, metrics, figures) and keeps other files
-    for name in ("loop.log", "virtual_hw.log", "metrics.json", "fig5_5.png", "run.csv",
-                 "control.dat", "notes.txt"):  # fmt: skip
+    # --overwrite sets the old run (its log, logs, metrics, figures) aside and keeps other files
+    old = ("loop.log", "virtual_hw.log", "metrics.json", "fig5_5.png", "run.csv", "control.dat")
+    for name in (*old, "notes.txt"):
         (out / name).write_text("old run")
     assert claim_out_dir(out, overwrite=True) == out
-    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [PREVIOUS_RUN_DIR, "notes.txt"]
+    assert sorted(p.name for p in (out / PREVIOUS_RUN_DIR).iterdir()) == sorted(("run.mcap", *old))
+    with pytest.raises(RunDirectoryError, match="an earlier --overwrite set aside"):
+        claim_out_dir(out, overwrite=True)  # killed meanwhile: that run is not lost either
     a, b = default_out_dir(tmp_path / "runs"), default_out_dir(tmp_path / "runs")
     assert a != b and a.is_dir() and b.is_dir() and not any(a.iterdir())
+
+
+def test_overwrite_keeps_the_old_run_until_the_new_one_has_started(tmp_path):
+    """--overwrite: a new run that fails to start (a trajectory out of the arm's reach) puts
+    the old run back as it was; one that runs replaces it and leaves nothing set aside."""
+    from typer.testing import CliRunner
+
+    from rig.cli import app
+    from rig.run.run_dir import PREVIOUS_RUN_DIR
+
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["run", "--backend", "sim", "--duration", "0.2", "--quiet",
+                                   "--no-figures", "--out", str(out)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    (out / "notes.txt").write_text("mine")
+    old = {p.name: p.read_bytes() for p in out.iterdir()}
+    res = CliRunner().invoke(app, ["run", "--backend", "sim", "--set", "trajectory.amp=5.0",
+                                   "--out", str(out), "--overwrite"])  # fmt: skip
+    assert res.exit_code == 1, res.output
+    assert "the run --overwrite was to replace is kept" in res.output
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == old
+    res = CliRunner().invoke(app, ["run", "--backend", "sim", "--duration", "0.3", "--quiet",
+                                   "--no-figures", "--out", str(out), "--overwrite"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert not (out / PREVIOUS_RUN_DIR).exists()
+    assert (out / "notes.txt").read_text() == "mine"
+    assert (out / "metrics.json").read_bytes() != old["metrics.json"]
