@@ -420,18 +420,26 @@ def export(
             help="Output file, or a directory (DIR/: one that exists; default: beside the log).",
         ),
     ] = None,
+    overwrite: Annotated[
+        bool,
+        typer.Option(
+            "--overwrite",
+            help="Replace an output file that exists (never a run log, an MCAP file).",
+        ),
+    ] = False,
 ) -> None:
     """Export a run log as CSV, Parquet or the thesis's control.dat column order.
 
     Reads exactly the log named: RUN/run.mcap for a run directory, else the file itself.
     Exit status 0; 2 when the path is not a run log (none there, not an MCAP file) or the
-    output cannot go where asked (no such directory); 1 when writing fails (disk full).
+    output cannot go where asked (no such directory; a file that exists, unless --overwrite;
+    a run log, always); 1 when writing fails (disk full).
     """
     from rig.errors import RunLogError
     from rig.results.export import export_run
 
     try:
-        log, target, run_data = export_run(run_dir, fmt, out)
+        log, target, run_data = export_run(run_dir, fmt, out, overwrite=overwrite)
     except (RunLogError, ValueError) as err:
         typer.echo(f"rig export: {err}", err=True)
         raise typer.Exit(2) from None

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from rig.errors import RunLogError
-from rig.results.runfile import RUN_LOG, output_file, read_run_log
+from rig.results.runfile import MCAP_MAGIC, RUN_LOG, output_file, read_run_log
 from rig.run.record import describe_field
 from rig.run.run_dir import RUN_EXPORTS
 from rig.run.runlog_reader import RunData
@@ -185,14 +185,15 @@ def default_name(log: Path, fmt: str) -> str:
 
 
 def export_run(
-    path: Path | str, fmt: str, out: Path | str | None = None
+    path: Path | str, fmt: str, out: Path | str | None = None, *, overwrite: bool = False
 ) -> tuple[Path, Path, RunData]:
     """Export the run log ``path`` names (a run directory's ``run.mcap``, or the MCAP file
     itself: :func:`rig.results.runfile.read_run_log`) in format ``fmt`` to ``out`` (a file, or
     a directory for :func:`default_name`; default: beside the log). Returns (log read, file
     written, run). A bad input or output path is :class:`rig.errors.RunLogError`, checked
-    before anything is written; a write that fails (a full disk) is ``OSError``, and leaves no
-    partial file."""
+    before anything is written: among them a file that exists, unless ``overwrite``, and a run
+    log (an MCAP file) whatever ``overwrite`` says. A write that fails (a full disk) is
+    ``OSError``, and leaves no partial file."""
     if fmt not in FORMATS:
         raise ValueError(f"format {fmt!r} is not one of {', '.join(FORMATS)}")
     log, run = read_run_log(path)
@@ -200,6 +201,13 @@ def export_run(
     target = output_file(log.parent / name if out is None else out, name)
     if target.resolve() == log.resolve():
         raise RunLogError(f"cannot write {target}: it is the log being exported")
+    if target.exists():
+        if _is_run_log(target):
+            raise RunLogError(f"cannot write {target}: it is a run log (an MCAP file)")
+        if not overwrite:
+            raise RunLogError(
+                f"{target} exists; nothing is overwritten: give --overwrite, or -o another file"
+            )
     meta = {
         "calibration_hash": run.calibration_hash,
         "log_complete": run.complete,
@@ -210,6 +218,15 @@ def export_run(
     except KeyError as exc:
         raise RunLogError(f"{log}: {exc.args[0]}") from None
     return log, target, run
+
+
+def _is_run_log(path: Path) -> bool:
+    """Whether ``path`` begins with the MCAP magic (a recording, never an export's target)."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+    except OSError:
+        return False
 
 
 __all__ = [

@@ -48,6 +48,26 @@ def test_export_into_an_existing_directory_uses_the_default_name(mix, tmp_path):
     assert len((tmp_path / "control.dat").read_text().splitlines()) == 250
 
 
+def test_an_existing_file_is_not_overwritten_unless_asked_and_a_run_log_never(mix, tmp_path):
+    """Nothing recorded is lost: an export onto a file that exists is refused (exit 2) unless
+    --overwrite, and onto a run log (another run's run.mcap) even with it; both untouched."""
+    target = tmp_path / "a.csv"
+    assert _invoke("export", mix, "-o", target).exit_code == 0
+    target.write_text("kept")
+    r = _invoke("export", mix, "-o", target)
+    assert r.exit_code == 2 and "exists; nothing is overwritten: give --overwrite" in r.output
+    assert target.read_text() == "kept"
+    r = _invoke("export", mix, "-o", target, "--overwrite")
+    assert r.exit_code == 0, r.output
+    assert len(target.read_text().splitlines()) == 1 + 250
+    other = mix / "realtime_run.mcap"
+    before = other.read_bytes()
+    for extra in ((), ("--overwrite",)):
+        r = _invoke("export", mix, "-o", other, *extra)
+        assert r.exit_code == 2 and "it is a run log (an MCAP file)" in r.output, r.output
+    assert other.read_bytes() == before
+
+
 def _mcap_of_another_program(path):
     from mcap.writer import Writer
 
