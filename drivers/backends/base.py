@@ -143,6 +143,19 @@ class IoBackend(ABC):
     def zero_outputs(self) -> None:
         """DA outputs to 0 V now."""
 
+    def outputs_at_zero(self, timeout_s: float = 0.2) -> bool | None:
+        """After :meth:`zero_outputs`: whether the rig says its DA outputs are at 0 V (its
+        ``read_da`` readback within about ``timeout_s`` [s]); False when it does not answer or
+        reads otherwise; None when this backend has no readback (a card written directly,
+        where :meth:`zero_outputs` returning is the confirmation). Never raises."""
+        try:
+            volts = self.maintenance("read_da")["volts"]
+        except NotImplementedError:
+            return None
+        except Exception:
+            return False
+        return all(v == 0.0 for v in volts)
+
     @abstractmethod
     def close(self) -> None:
         """``zero_outputs()``, then release the carrier. Idempotent; never raises on a dead link."""

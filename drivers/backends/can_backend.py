@@ -542,6 +542,16 @@ class CanBackend(IoBackend):
         return sample
 
     # --- maintenance ----------------------------------------------------------------------------
+    def outputs_at_zero(self, timeout_s: float = 0.2) -> bool | None:
+        """:meth:`IoBackend.outputs_at_zero`, waiting ``timeout_s`` for the rig's reply."""
+        if self._bus is None or self._closed:
+            return False
+        wait, self.maintenance_timeout_s = self.maintenance_timeout_s, float(timeout_s)
+        try:
+            return super().outputs_at_zero(timeout_s)
+        finally:
+            self.maintenance_timeout_s = wait
+
     def maintenance(self, op: str, **kwargs: Any) -> dict[str, Any]:
         """Bench actions / fault injection / readback on the (virtual) rig, see
         :data:`drivers.backends.session.MAINTENANCE_OPS`; raises MaintenanceError if refused or

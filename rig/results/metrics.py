@@ -115,15 +115,19 @@ def compute_metrics(
     valid = np.isfinite(t_all) if valid_col is None else (valid_col > 0.5) & np.isfinite(t_all)
     t = t_all[valid]
     if t.size == 0:  # not one computed cycle (every sample missed)
-        missed = _get(cols, "timing.missed")
-        return {
+        missed, skipped = _get(cols, "timing.missed"), _get(cols, "timing.skipped")
+        realtime = mode != "lockstep"
+        out0: dict[str, Any] = {
             "cycles": 0,
             "missed_samples": int(np.nanmax(missed)) if missed is not None else 0,
-            "deadline_misses": 0,
+            "deadline_misses": int(np.nanmax(skipped)) if realtime and skipped is not None else 0,
             "faults": [],
             "mode": mode,
             "rate_hz": rate_hz,
         }
+        if realtime and rate_hz:
+            out0.update(realtime_verdict(out0))
+        return out0
     thr = F_d / 10.0 if contact_threshold_N is None else contact_threshold_N
     out: dict[str, Any] = {}
 
@@ -288,11 +292,18 @@ def realtime_verdict(m: Mapping[str, Any]) -> dict[str, Any]:
     """
     rate = float(m.get("rate_hz") or 0.0)
     achieved = m.get("achieved_rate_hz")
-    ticks = max(1.0, float(m.get("duration_s") or 0.0) * rate)
-    lost = int(m.get("deadline_misses") or 0) + int(m.get("missed_samples") or 0)
+    skipped, missed = int(m.get("deadline_misses") or 0), int(m.get("missed_samples") or 0)
+    lost = skipped + missed
+    # the ticks the loop went through: each one a cycle, a skipped deadline or a missed sample
+    ticks = max(1.0, float(m.get("duration_s") or 0.0) * rate, int(m.get("cycles") or 0) + lost)
     held = (
         achieved is not None and achieved >= REALTIME_MIN_RATE * rate
         and lost <= REALTIME_MAX_LOST * ticks
+    )  # fmt: skip
+    # the loop's own timing held, and what was lost were the rig's answers
+    kept_time = (
+        achieved is not None and achieved >= REALTIME_MIN_RATE * rate
+        and skipped <= REALTIME_MAX_LOST * ticks
     )  # fmt: skip
     period_us = 1e6 / rate if rate > 0 else float("nan")
     comp = m.get("compute_p99_us")
@@ -308,7 +319,12 @@ def realtime_verdict(m: Mapping[str, Any]) -> dict[str, Any]:
         f"{m.get('deadline_misses') or 0} deadline misses and {m.get('missed_samples') or 0} "
         f"missed samples ({100 * lost / ticks:.1f} % of the ticks), {comp_txt}"
     )
-    if not held:
+    if not held and kept_time:
+        note += (
+            ". The loop kept its deadlines; the samples were lost on the way (the rig or the "
+            "link: see the stop reason)."
+        )
+    elif not held:
         note += (
             ". This machine did not keep the loop's rate, and a stop on a limit may follow "
             "from that. Run it with --mode lockstep (exact, as fast as the CPU allows) or at a "

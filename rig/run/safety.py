@@ -376,6 +376,12 @@ class SafetySupervisor:
                     zeroed = True
                 except Exception as exc:  # a dead link: the rig's watchdog is the last line
                     errors.append(f"{type(exc).__name__}: {exc}")
+            if zeroed:  # sent; confirmed if the rig reads its outputs back at 0 V
+                confirm = getattr(backend, "outputs_at_zero", None)
+                with contextlib.suppress(Exception):
+                    if confirm is not None and confirm() is False:
+                        zeroed = False
+                        errors.append("the rig did not confirm its DA outputs at 0 V")
         rec = StopRecord(kind, message, dict(data), outputs_zeroed=zeroed)
         if errors:
             rec.data["zero_errors"] = errors[:3]

@@ -118,3 +118,35 @@ def test_realtime_verdict_says_plainly_when_the_rate_was_not_held():
     v = realtime_verdict(good)
     assert v["realtime_held"] is True
     assert not any("NOT held" in ln for ln in summary_lines({**good, **v}))
+
+
+def test_samples_lost_by_the_rig_are_not_blamed_on_the_machine():
+    """A rig killed 5 s in (20 missed samples in a row, the loop on time): not held, but the
+    note says the loop kept its deadlines, and gives no rate or lockstep advice."""
+    from rig.results.metrics import realtime_verdict
+
+    dead_rig = {"rate_hz": 250.0, "achieved_rate_hz": 250.0, "duration_s": 5.0, "cycles": 1250,
+                "deadline_misses": 0, "missed_samples": 20, "compute_p99_us": 200.0}  # fmt: skip
+    v = realtime_verdict(dead_rig)
+    assert v["realtime_held"] is False
+    assert "20 missed samples (1.6 % of the ticks)" in v["realtime_note"]
+    assert "The loop kept its deadlines; the samples were lost on the way" in v["realtime_note"]
+    assert "--mode lockstep" not in v["realtime_note"]
+
+
+def test_a_run_stopped_at_once_counts_its_ticks_and_misses():
+    """A rate far past the machine: 36 samples missed and 10 deadlines skipped in the few ms it
+    ran (a share of the ticks at most 100 %); with no cycle at all the deadline misses are the
+    loop's own count, not 0, and the run still gets its verdict."""
+    from rig.results.metrics import compute_metrics, realtime_verdict
+
+    v = realtime_verdict({"rate_hz": 5000.0, "achieved_rate_hz": None, "duration_s": 0.0,
+                          "cycles": 4, "deadline_misses": 10, "missed_samples": 36})  # fmt: skip
+    assert "(92.0 % of the ticks)" in v["realtime_note"] and "--rate" in v["realtime_note"]
+    nan = float("nan")
+    cols = {"t": np.array([nan, nan, nan]), "valid": np.zeros(3),
+            "timing.missed": np.array([1.0, 2.0, 20.0]),
+            "timing.skipped": np.array([10.0, 30.0, 46.0])}  # fmt: skip
+    m = compute_metrics(cols, rate_hz=100000.0, mode="realtime")
+    assert m["cycles"] == 0 and m["deadline_misses"] == 46 and m["missed_samples"] == 20
+    assert m["realtime_held"] is False and "46 deadline misses" in m["realtime_note"]

@@ -150,6 +150,10 @@ def test_killing_the_virtual_rig_stops_the_loop_within_the_missed_sample_limit(p
     ev = _stop_event(out)
     assert ev["data"]["consecutive"] == 20  # the default limit, not more
     assert "missed" in run.text()
+    # the 0 V command went out, but a dead rig cannot read its outputs back: not confirmed
+    assert m["outputs_zeroed"] is False and ev["data"]["outputs_zeroed"] is False, m
+    assert "(DA outputs not confirmed; rig watchdog)" in run.text()
+    assert "the rig did not confirm its DA outputs at 0 V" in ev["data"]["zero_errors"]
 
 
 def test_sigkill_of_the_loop_process_rig_watchdog_zeroes_outputs(processes, tmp_path):
