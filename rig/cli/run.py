@@ -496,8 +496,11 @@ def bench(
     (not 'end', > 5 % missed ticks, or < 95 % of the rate). A progress bar (measurements done of
     those planned, with its ETA) goes to stderr.
     """
+    import math
+
     from drivers.host.cli import ProgressBar, stderr_console
-    from rig.results.bench import run_bench
+    from drivers.host.paths import why_unwritable
+    from rig.results.bench import BENCH_MIN_DURATION_S, BENCH_TRANSPORTS, run_bench
 
     try:
         rate_list = [float(r) for r in rates.split(",") if r.strip()]
@@ -507,6 +510,24 @@ def bench(
         ) from None
     if not rate_list:
         raise typer.BadParameter("give at least one rate", param_hint="'--rates'")
+    if not all(math.isfinite(r) and r > 0 for r in rate_list):
+        raise typer.BadParameter(f"{rates!r}: every rate must be > 0 Hz", param_hint="'--rates'")
+    names = [t.strip() for t in transports.split(",") if t.strip()]
+    unknown = [t for t in names if t not in BENCH_TRANSPORTS]
+    if unknown or not names:
+        raise typer.BadParameter(
+            f"{', '.join(unknown) or repr(transports)}: not one of {', '.join(BENCH_TRANSPORTS)}",
+            param_hint="'--transports'",
+        )
+    if not (math.isfinite(duration) and duration >= BENCH_MIN_DURATION_S):
+        raise typer.BadParameter(
+            f"{duration:g} s: a point needs at least {BENCH_MIN_DURATION_S:g} s",
+            param_hint="'--duration'",
+        )
+    if not (math.isfinite(max_rate) and max_rate > 0):
+        raise typer.BadParameter(f"{max_rate:g}: must be > 0 Hz", param_hint="'--max-rate'")
+    if out is not None and (why := why_unwritable(out)) is not None:
+        raise typer.BadParameter(why, param_hint="'--out'")
     with ProgressBar("bench", console=stderr_console(), count=True) as bar:
 
         def progress(done: int, total: int, what: str) -> None:
@@ -514,7 +535,7 @@ def bench(
 
         result = run_bench(
             rate_list,
-            [t.strip() for t in transports.split(",") if t.strip()],
+            names,
             duration_s=duration,
             max_rate=max_rate,
             console=bar.console,

@@ -22,6 +22,11 @@ from rig.connection.virtual_rig import plan_cpus
 from rig.results.report import run_and_report
 from rig.run.experiment import ExperimentConfig, resolve_config
 
+#: what ``rig bench --transports`` measures: the in-process rig, and the two carriers
+BENCH_TRANSPORTS = ("sim", "udp_multicast", "zenoh")
+#: the shortest point [s]: its ping-pong and bare loop need cycles to measure
+BENCH_MIN_DURATION_S = 0.5
+
 _BARE_LOOP = """
 import json, sys, time
 import numpy as np

@@ -71,6 +71,11 @@ def test_units_in_brackets_are_shown_and_piped_help_keeps_whole_lines():
         (["simulate"], "'SCENARIO'"),
         (["run", "--no-such-option"], "--no-such-option"),
         (["bench", "--rates", "a,b"], "'--rates'"),
+        (["bench", "--rates", "0"], "'--rates'"),  # doubled for ever, silently
+        (["bench", "--transports", "zneoh"], "'--transports'"),  # was measured as udp_multicast
+        (["bench", "--duration", "0"], "'--duration'"),  # was a traceback
+        (["bench", "--max-rate", "-1"], "'--max-rate'"),
+        (["bench", "-o", "/no/such/dir/b.json"], "'--out'"),  # was a traceback at the end
     ],
 )
 def test_a_bad_value_is_a_three_line_usage_error(argv, named):
