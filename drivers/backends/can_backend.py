@@ -387,7 +387,8 @@ class CanBackend(IoBackend):
 
     def _silent_rig(self) -> str:
         """Why the timing probe went unanswered, as far as the bus tells."""
-        where = f"{self.bus.channel_info} (a timing probe unanswered for {self.open_timeout_s:g} s)"
+        waited = f"{self.open_timeout_s:.3g} s"
+        where = f"{self.bus.channel_info} (a timing probe unanswered for {waited})"
         if self.counts["rig_heartbeats"] == 0:
             same = "--can-channel/--can-port"
             if self._bus_args.get("interface") == "zenoh":  # the rig id is in the key expression

@@ -115,7 +115,11 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
     attempts = 0
     same_session: dict[str, int] = {}
     while True:
-        be = load_backend(config.backend.name, **backend_options(config), **same_session)
+        opts = backend_options(config)
+        if config.backend.name == "can" and "open_timeout_s" not in opts:
+            # an attempt's probe never outlasts the start-up timeout (its 5 s default otherwise)
+            opts["open_timeout_s"] = max(0.5, min(5.0, deadline - time.monotonic()))
+        be = load_backend(config.backend.name, **opts, **same_session)
         attempts += 1
         session = getattr(be, "session", None)
         if isinstance(session, int) and not same_session:

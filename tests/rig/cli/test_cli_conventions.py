@@ -206,6 +206,18 @@ def test_a_refused_key_or_value_is_one_short_line(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_a_start_pose_out_of_reach_is_a_config_error(tmp_path):
+    """The pose the virtual rig is put in, x_r(0), out of the arm's reach: one line, exit 2,
+    before a rig process starts or a run directory is made (it was a ValueError, exit 1)."""
+    r = rig("run", "--set", "trajectory.amp=5.0", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.strip() == (
+        "config error: trajectory: its start x_r(0) = (-5, -15) m is out of the arm's reach "
+        "(virtual_rig.start_at_reference puts the arm there)"
+    )
+    assert not (tmp_path / "x").exists()
+
+
 @pytest.mark.parametrize(
     "args, said",
     [

@@ -194,8 +194,8 @@ def test_nothing_recorded_is_overwritten(tmp_path):
 
 
 def test_overwrite_keeps_the_old_run_until_the_new_one_has_started(tmp_path):
-    """--overwrite: a new run that fails to start (a trajectory out of the arm's reach) puts
-    the old run back as it was; one that runs replaces it and leaves nothing set aside."""
+    """--overwrite: a new run that fails to start (no rig where --connect looks) puts the old
+    run back as it was; one that runs replaces it and leaves nothing set aside."""
     from typer.testing import CliRunner
 
     from rig.cli import app
@@ -207,8 +207,13 @@ def test_overwrite_keeps_the_old_run_until_the_new_one_has_started(tmp_path):
     assert res.exit_code == 0, res.output
     (out / "notes.txt").write_text("mine")
     old = {p.name: p.read_bytes() for p in out.iterdir()}
-    res = CliRunner().invoke(app, ["run", "--backend", "sim", "--set", "trajectory.amp=5.0",
-                                   "--out", str(out), "--overwrite"])  # fmt: skip
+    from drivers.backends.can_backend import free_udp_multicast_config
+
+    nobody = free_udp_multicast_config()  # a rig that is not there: the start fails in ~1 s
+    res = CliRunner().invoke(app, ["run", "--connect", "--can-channel", nobody["channel"],
+                                   "--can-port", str(nobody["port"]), "--set",
+                                   "backend.startup_timeout_s=1", "--out", str(out),
+                                   "--overwrite"])  # fmt: skip
     assert res.exit_code == 1, res.output
     assert "the run --overwrite was to replace is kept" in res.output
     assert {p.name: p.read_bytes() for p in out.iterdir()} == old
