@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import ipaddress
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, Protocol
 
 import can
@@ -101,6 +101,39 @@ def check_carrier(interface: str, channel: str | None = None) -> None:
                 f"can_channel = {channel!r} is not a multicast group (udp_multicast: an IPv4 "
                 "address in 224.0.0.0/4, e.g. 239.74.163.2, or an IPv6 one in ff00::/8)"
             )
+
+
+#: the interfaces whose every keyword is known here (their constructors name them all); an
+#: option for another interface (real CAN hardware) goes to it unchecked
+CHECKED_INTERFACES = ("udp_multicast", "zenoh", "virtual")
+
+
+def check_bus_options(interface: str, options: Mapping[str, Any]) -> None:
+    """``ValueError`` naming a ``[backend.options]`` key that neither the ``can`` backend nor
+    the python-can ``interface`` takes (for :data:`CHECKED_INTERFACES`): python-can drops an
+    unknown keyword silently, so a misspelt ``tls_cert`` would run without it."""
+    import difflib
+    import importlib
+    import inspect
+
+    from drivers.backends.can_backend import UDP_MULTICAST_LAN_OPTION, CanBackend
+
+    if interface not in CHECKED_INTERFACES or not options:
+        return
+
+    def named(fn: Any) -> set[str]:
+        kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+        return {n for n, p in inspect.signature(fn).parameters.items() if p.kind in kinds}
+
+    module, cls = can.interfaces.BACKENDS[interface]
+    bus_cls = getattr(importlib.import_module(module), cls)
+    known = (named(CanBackend.__init__) | named(bus_cls.__init__) | named(can.BusABC.__init__)
+             | {"mode", "endpoint", UDP_MULTICAST_LAN_OPTION}) - {"self"}  # fmt: skip
+    for key in options:
+        if key not in known:
+            near = difflib.get_close_matches(key, sorted(known), n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise ValueError(f"options.{key} is not an option of the {interface} bus{hint}")
 
 
 def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | None = None) -> Any:

@@ -181,11 +181,14 @@ class BackendSection(BaseModel):
         positive_finite("backend", "sample_timeout_s", self.sample_timeout_s)
         if self.can_port is not None and not 1 <= self.can_port <= 65535:
             raise ValueError(f"backend.can_port = {self.can_port} must be a port 1..65535")
-        if self.name == "can" and self.transport == "can":
-            from rig.connection.backends import check_carrier
+        if self.name == "can":
+            from rig.connection.backends import check_bus_options, check_carrier
 
+            interface = "zenoh" if self.transport == "zenoh" else self.can_interface
             try:
-                check_carrier(self.can_interface, self.can_channel)
+                if self.transport == "can":
+                    check_carrier(self.can_interface, self.can_channel)
+                check_bus_options(interface, self.options)
             except ValueError as exc:
                 raise ValueError(f"backend.{exc}") from None
         if self.name == "can" and self.transport == "zenoh" and self.endpoint is not None:

@@ -204,6 +204,16 @@ def test_a_refused_key_or_value_is_one_short_line(tmp_path):
     assert r.returncode == 2
     assert "backend.can_port = 70000 must be a port" in r.stderr and "{" not in r.stderr
     assert not (tmp_path / "x").exists()
+    # a bus option python-can would drop silently (a Zenoh run "with TLS" without it)
+    cfg = tmp_path / "tls.toml"
+    cfg.write_text('[backend]\ntransport = "zenoh"\n[backend.options]\ntls_certt = "c.pem"\n')
+    r = rig("run", "--config", str(cfg), "--out", out)
+    assert r.returncode == 2
+    assert r.stderr.strip() == (
+        "config error: backend.options.tls_certt is not an option of the zenoh bus; did you "
+        "mean 'tls_cert'?"
+    )
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_start_pose_out_of_reach_is_a_config_error(tmp_path):
