@@ -133,6 +133,9 @@ def open_bus(args: Options, rig_id: str) -> Any:
     cfg = can.util.load_config(path=args.can_config, config=given, context=args.can_context)
     # like `can`: imported when serving
     from drivers.backends.can_backend import group_only, host_only
+    from drivers.backends.carrier import check_carrier
+
+    check_carrier(str(cfg.get("interface")), cfg.get("channel"))  # ValueError: said, exit 2
 
     bus = can.Bus(ignore_config=True, **host_only(cfg))
     if cfg.get("interface") == "udp_multicast":

@@ -182,7 +182,8 @@ class BackendSection(BaseModel):
         if self.can_port is not None and not 1 <= self.can_port <= 65535:
             raise ValueError(f"backend.can_port = {self.can_port} must be a port 1..65535")
         if self.name == "can":
-            from rig.connection.backends import check_bus_options, check_carrier
+            from drivers.backends.carrier import check_carrier
+            from rig.connection.backends import check_bus_options
 
             interface = "zenoh" if self.transport == "zenoh" else self.can_interface
             try:

@@ -151,6 +151,15 @@ def test_the_old_spellings_are_refused_naming_the_new_one(old, new):
     assert f"renamed: use {new}" in r.stderr, r.stderr
 
 
+def test_a_udp_multicast_channel_that_is_no_group_is_refused_as_rig_run_refuses_it():
+    """The same check and words as ``rig run --can-channel``, before the bus is opened (python-
+    can said only "could not create or configure socket", then warned of an unclosed bus)."""
+    r = run("--transport", "can", "--can-channel", "1.2.3.4")
+    assert r.returncode == 2, r.stderr
+    assert "cannot open the can bus: can_channel = '1.2.3.4' is not a multicast group" in r.stderr
+    assert "not properly shut down" not in r.stderr and "Traceback" not in r.stderr
+
+
 def test_version_and_the_rig_alias():
     r = run("--version")
     assert (r.returncode, r.stdout.strip()) == (0, version_text("virtual-hw"))
