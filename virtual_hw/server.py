@@ -269,12 +269,13 @@ class RigServer:
             self._send(p.Heartbeat(self._hb_counter, p.HeartbeatState.STOPPING, "rig"))
         refusals = ", ".join(f"{k} {v}" for k, v in sorted(self.lease.refusals.items()))
         log.info(
-            "virtual rig %s stopping: outputs 0 V (t = %.3f s, %d samples, %d DA commands "
-            "applied, rx_errors %d, refused %d%s)",
+            "virtual rig %s stopping: outputs 0 V (t = %.3f s, %d samples, %d DA and %d zero "
+            "commands applied, rx_errors %d, refused %d%s)",
             self.rig.config.rig_id,
             self.rig.time_s,
             self.counts["samples"],
-            self.counts["da_commands"] + self.counts["zero_commands"],
+            self.counts["da_commands"],
+            self.counts["zero_commands"],
             self.rig.rx_errors,
             self.lease.refused,
             f": {refusals}" if refusals else "",
