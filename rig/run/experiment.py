@@ -507,4 +507,18 @@ def resolve_config(
         put("virtual_rig", "config", str(cli["virtual_config"]))
     data = _merge(data, opts)
     data = apply_overrides(ExperimentConfig, data, list(sets or []))
-    return validate(ExperimentConfig, data)
+    resolved = validate(ExperimentConfig, data)
+    asked = [cli.get("mode")] + [s.split("=", 1)[1].strip().strip("'\"") for s in sets or []
+                                 if s.split("=", 1)[0].strip() in ("mode", "run.mode")]  # fmt: skip
+    if config is not None:
+        asked.append(read_toml(config).get("run", {}).get("mode"))
+    if resolved.backend.name == "sim" and "realtime" in asked and resolved.timing.pacing == "auto":
+        from rig.config import ConfigError
+
+        raise ConfigError(
+            "run.mode = 'realtime' with backend.name = 'sim': the in-process virtual rig is "
+            "lockstep (it advances one period per request); use --mode lockstep, the virtual "
+            "rig process (--backend can, the default) for real time, or --set "
+            "timing.pacing=realtime to pace the in-process rig on the loop's deadlines"
+        )
+    return resolved

@@ -216,6 +216,18 @@ def test_a_refused_key_or_value_is_one_short_line(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_real_time_asked_of_the_in_process_rig_is_refused_not_run_lockstep(tmp_path):
+    """--backend sim --mode realtime ran lockstep without a word; asked outright (an option,
+    --set), it is refused with the ways to have either; not asked, sim runs lockstep."""
+    for asked in (["--mode", "realtime"], ["--set", "run.mode=realtime"]):
+        r = rig("run", "--backend", "sim", *asked, "--out", str(tmp_path / "x"))
+        assert r.returncode == 2, r.stdout + r.stderr
+        said = r.stderr.strip()
+        assert said.startswith("config error: run.mode = 'realtime' with backend.name = 'sim'")
+        assert "--mode lockstep" in said and "timing.pacing=realtime" in said
+        assert not (tmp_path / "x").exists()
+
+
 def test_a_start_pose_out_of_reach_is_a_config_error(tmp_path):
     """The pose the virtual rig is put in, x_r(0), out of the arm's reach: one line, exit 2,
     before a rig process starts or a run directory is made (it was a ValueError, exit 1)."""
