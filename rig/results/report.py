@@ -128,6 +128,9 @@ def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
             recorded_until_s=outcome.recorded_until_t,
         )
     metrics = run_metrics(cols, config, outcome.events, timing=outcome.timing, extra=extra)
+    if failed is not None and metrics.get("stop_reason") != "recording_failed":
+        # the loop had stopped on its own before the log failed: the failure is still a fault
+        metrics["faults"] = [*metrics.get("faults", []), failed]
     try:
         write_metrics(metrics, out_dir)
     except OSError as exc:

@@ -360,7 +360,13 @@ class RunSupervisor:
         if not self._loop_started:  # run() refuses to start
             self.say(where)
             return
-        self.say(f"{where}: stopping the run (the loop's safe stop, DA outputs to 0 V)")
+        proc = self.loop_proc if self.loop_process else None
+        ended = proc is not None and proc.poll() is not None
+        if ended or any(e.get("kind") == "stop" for e in self.events):  # the writer lagged
+            self.say(f"{where}: after the loop had stopped (its rows past that are not logged)")
+            return
+        # the loop's records reach the writer later: a fast (lockstep) loop may be done already
+        self.say(f"{where}: the run is stopped if still going (the loop's safe stop, DA 0 V)")
         if self.loop_process:
             proc = self.loop_proc
             if proc is not None and proc.poll() is None:

@@ -121,3 +121,25 @@ def test_disk_taken_by_another_writer_mid_run_stops_safely(processes, tmp_path):
         inside_namespace(holder, out), text, run.returncode, min_cycles=0
     )
     assert vh.read_da() == [0.0, 0.0]
+
+
+def test_a_disk_that_fills_after_a_fast_loop_ended_is_still_a_fault(processes, tmp_path):
+    """A lockstep run of the in-process rig outruns its log writer: the disk may fill after the
+    loop has ended (stop reason 'end') or before (stopped on it). Either way exit 3, the
+    failure among the faults (never 'faults: none'), and no claim that an ended run was
+    stopped."""
+    mnt = tmp_path / "small"
+    holder = small_disk(processes, mnt, "1m")
+    out = mnt / "run"
+    args = ["--backend", "sim", "--mode", "lockstep", "--duration", "10", "--no-figures",
+            "--no-telemetry", "--out", str(out)]  # fmt: skip
+    run = rig_run_in_namespace(processes, holder, args)
+    text, _ = run.communicate(timeout=90)
+    assert run.returncode == 3, text
+    m = json.loads((inside_namespace(holder, out) / "metrics.json").read_text())
+    reason = "recording failed: No space left on device"
+    assert m["stop_reason"] in ("end", "recording_failed"), m
+    assert any(reason in f for f in m["faults"]), m["faults"]
+    assert "faults             : none" not in text and "stopping the run" not in text
+    assert f"{reason} (writing " in text
+    assert "the run is stopped if still going" in text or "after the loop had stopped" in text
