@@ -25,6 +25,7 @@ import contextlib
 import gc
 import json
 import threading
+import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, ClassVar
@@ -265,17 +266,26 @@ class RigTui(App):
             return None
         report = CalibrationReport(list(self.results.values()), self.ctx, self.ctx.zero)
         rig_id = self.current.rig_id if self.current is not None else "virtual"
+        rep = self.cal_out.with_name(self.cal_out.name + ".report.json")
+        kept: Path | None = None
         try:
             cal = build_calibration(report, rig_id=rig_id, operator="rig tui", base=self.base_cal)
             self.cal_out.parent.mkdir(parents=True, exist_ok=True)
+            if self.cal_out.exists() and self.last_calibration != self.cal_out:
+                # a file this session did not write (the calibration in use): kept beside
+                stamp = time.strftime("%Y%m%d-%H%M%S")
+                kept = self.cal_out.with_name(f"{self.cal_out.name}.{stamp}.bak")
+                self.cal_out.replace(kept)
+                if rep.exists():
+                    rep.replace(rep.with_name(f"{rep.name}.{stamp}.bak"))
             save_calibration(cal, self.cal_out)
-            rep = self.cal_out.with_name(self.cal_out.name + ".report.json")
             rep.write_text(json.dumps(report_dict(report, cal), indent=2) + "\n")
         except Exception as exc:
             self.notify(f"not saved: {exc}", severity="error")
             return None
         self.last_calibration = self.cal_out
-        self.notify(f"saved {self.cal_out} ({cal.content_hash[:19]}...)")
+        also = f"; the earlier file kept as {kept.name}" if kept else ""
+        self.notify(f"saved {self.cal_out} ({cal.content_hash[:19]}...){also}")
         return self.cal_out
 
     # -- runs -----------------------------------------------------------------------------------

@@ -101,11 +101,17 @@ def test_connect_calibrate_save_and_switch_screens(tmp_path):
                 assert await wait_for(pilot, lambda: "q1" in app.results and scr.state == "idle")
                 truth = app.worker.link.backend.rig.sensors.true_scaling()["q1"]
                 assert app.ctx.gains["q1"] == pytest.approx(truth[0], rel=1e-3)
+                (tmp_path / "cal.toml").write_text("the calibration in use")  # not this session's
                 await pilot.press("s")
                 await pilot.pause(0.2)
                 cal = load_calibration(tmp_path / "cal.toml")
                 assert cal.signals.q1.gain == pytest.approx(truth[0], rel=1e-3)
                 assert cal.operator == "rig tui"
+                kept = list(tmp_path.glob("cal.toml.*.bak"))  # never lost to a save
+                assert [p.read_text() for p in kept] == ["the calibration in use"]
+                await pilot.press("s")  # this session's own file: saved over, nothing more kept
+                await pilot.pause(0.2)
+                assert list(tmp_path.glob("cal.toml.*.bak")) == kept
 
                 await pilot.press("3")
                 assert isinstance(app.screen, RunScreen)
