@@ -219,8 +219,8 @@ class ControlLoop:
                 pass
             except Exception as exc:
                 self._event("warning", f"rearm_watchdog failed: {type(exc).__name__}: {exc}")
-            self.backend.write_da(np.zeros(2))
         # flush the pipeline: a few fresh samples so the first cycle sees the rearmed status
+        # (each answered by one 0 V command: the first sample has had its own, above)
         for _ in range(3):
             self.backend.request_sample(self.period_s)
             s2 = self._await_sample(max(self.timeout_s, 0.2))

@@ -224,3 +224,20 @@ def test_sigkill_of_rig_run_log_reads_back(processes, tmp_path, in_process):
         assert r.exit_code == 0, r.output
     rows = np.loadtxt(out / "control.dat")
     assert rows.shape[1] == 12 and rows.shape[0] == int((log.columns["valid"] > 0).sum())
+
+
+def test_a_second_run_on_the_same_rig_sends_one_command_per_sample(processes, tmp_path):
+    """After a run the rig's watchdog times out on its last 0 V command (tripped). The next
+    loop re-arms it, and its first sample is answered by one 0 V command, not two: the second
+    was counted by the rig as a bad input ('da_repeated') of a normal run."""
+    vh = _vh(processes, tmp_path, 50)
+    for i in range(2):
+        out = tmp_path / f"run{i}"
+        run = _run(processes, ["--connect", *vh.run_args, "--duration", "1", *COMMON, *ROBUST,
+                               "--out", str(out)])  # fmt: skip
+        run.wait(60)
+        m = read_json(out / "metrics.json")
+        assert m["rig_rx_errors"] == 0, (m, run.text())
+    log = vh.log.read_text()
+    assert "TRIPPED -> ARMED" in log  # the second run found the watchdog tripped
+    assert "da_repeated" not in log
