@@ -266,12 +266,18 @@ def run_sweep(
     points finish; ``on_notice(text)`` with what the study waits for (a scheduler with no
     worker yet). Everything that can refuse the study does so with :class:`ConfigError`
     before anything is written (a new study leaves no directory, a resumed one is untouched):
-    the study, ``out``, ``workers`` (>= 1), the form of ``scheduler`` and whether a scheduler
-    answers there within :data:`SCHEDULER_CONNECT_TIMEOUT_S`."""
+    the study, ``out``, ``workers`` (>= 1, and not with ``scheduler``), the form of
+    ``scheduler`` and whether a scheduler answers there within
+    :data:`SCHEDULER_CONNECT_TIMEOUT_S`."""
     out = Path(out)
     check_workers(workers)
     if scheduler is not None:
         check_scheduler_address(scheduler)
+        if workers is not None:
+            raise ConfigError(
+                "--workers sizes the local cluster; with --scheduler the points run on that "
+                "cluster's own workers (dask worker ADDRESS --nworkers N)"
+            )
     if resume:
         meta_path = out / "study.json"
         if not meta_path.is_file():

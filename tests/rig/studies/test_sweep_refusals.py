@@ -99,6 +99,13 @@ def test_scheduler_addresses():
 
 
 @pytest.mark.slow
+def test_workers_with_a_scheduler_are_refused_not_ignored(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(ConfigError, match="--workers sizes the local cluster; with --scheduler"):
+        run_sweep(_study(tmp_path), out, scheduler="tcp://127.0.0.1:8786", workers=2)
+    assert not out.exists()
+
+
 def test_a_malformed_scheduler_is_refused_before_anything_is_written(tmp_path):
     out = tmp_path / "out"
     line = _refusal(_sweep(str(_study(tmp_path)), "--scheduler", "notanaddress", "-o", str(out)))
