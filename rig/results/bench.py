@@ -25,7 +25,7 @@ from rig.run.experiment import ExperimentConfig, resolve_config
 #: what ``rig bench --transports`` measures: the in-process rig, and the two carriers
 BENCH_TRANSPORTS = ("sim", "udp_multicast", "zenoh")
 #: the shortest point [s]: its ping-pong and bare loop need cycles to measure
-BENCH_MIN_DURATION_S = 0.5
+BENCH_MIN_DURATION_S = 0.1
 
 _BARE_LOOP = """
 import json, sys, time
