@@ -214,6 +214,11 @@ def calibrate_cmd(
     if problem:
         say(f"[red]--out: {problem}[/]")
         raise typer.Exit(2)
+    if tacho_method not in (None, "rate", "pot"):  # refused whatever signals are selected
+        from rich.markup import escape
+
+        say(f"[red]--tacho-method {escape(repr(tacho_method))} must be rate or pot[/]")
+        raise typer.Exit(2)
     tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
     procs = _procedures(say, signals, set_, tacho)
     base_cal = _load_base(say, base)
