@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -62,6 +63,9 @@ def tui_cmd(
     escape when no text field has focus (in a field escape leaves it); ? every key; q quit.
     """
     _refuse_bad_options(locals())
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):  # keys come from stdin, the screen
+        typer.echo("rig tui needs a terminal (its stdin and stdout are not one)", err=True)
+        raise typer.Exit(2)
     from calibration.session import RigConnection
     from rig.tui.app import RigTui
 

@@ -228,6 +228,15 @@ def test_real_time_asked_of_the_in_process_rig_is_refused_not_run_lockstep(tmp_p
         assert not (tmp_path / "x").exists()
 
 
+def test_tui_without_a_terminal_says_so_instead_of_waiting():
+    """Piped (CI, a script, ``rig tui < /dev/null``) it drew its screen and waited until
+    killed; now one line and exit 2, once its options have been checked as usual."""
+    r = rig("tui")
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.strip() == "rig tui needs a terminal (its stdin and stdout are not one)"
+    assert r.stdout == ""
+
+
 def test_a_start_pose_out_of_reach_is_a_config_error(tmp_path):
     """The pose the virtual rig is put in, x_r(0), out of the arm's reach: one line, exit 2,
     before a rig process starts or a run directory is made (it was a ValueError, exit 1)."""
