@@ -194,6 +194,10 @@ def calibrate_cmd(
 
     console = stderr_console(highlight=False, soft_wrap=True)
     say = console.print
+    if backend == "sim" and connect:
+        say("[red]--connect is for a rig that is already running (--backend can or a rig's "
+            "own backend); --backend sim is the in-process rig[/]")  # fmt: skip
+        raise typer.Exit(2)
     if backend not in ("can", "sim") and not connect:
         connect = True  # a third-party backend is a real rig
     op_kind = operator or ("console" if connect else "scripted")

@@ -46,6 +46,7 @@ def invoke(*args: str):
         (["--rate", "0"], "--rate 0 must be a number in 1..100000 Hz"),
         (["--rate", "nan"], "--rate nan must be a number in 1..100000 Hz"),
         (["--rt-priority", "120"], "--rt-priority 120 must be 0 (off) or in 1..99"),
+        (["--connect"], "--connect is for a rig that is already running"),  # it ran sim
         # refused with no tacho among the signals too (it was taken, and ignored)
         (["-s", "q1", "--tacho-method", "[x]"], "--tacho-method '[x]' must be rate or pot"),
     ],
