@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from rig.errors import RunLogError
 from rig.results.metrics import compute_metrics, summary_lines
 from rig.run.experiment import ExperimentConfig
 from rig.run.record import columns_from_rows
@@ -177,8 +178,9 @@ def make_report(
     itself: :func:`rig.results.runfile.read_run_log`), write ``metrics.json`` (with ``extra`` on
     top) and the figures into ``out_dir`` (default :func:`report_dir`); returns the metrics
     (``run_log``: the file read; ``out_dir``: where they went; ``figures_drawn``, not in the
-    file: whether there were cycles to draw). A path that is not a run log,
-    or an ``out_dir`` that cannot be made, is :class:`rig.errors.RunLogError`.
+    file: whether there were cycles to draw). A path that is not a run log, an ``out_dir``
+    that cannot be made, or one that holds another run's ``run.mcap`` (its metrics and figures
+    would be written over) is :class:`rig.errors.RunLogError`.
 
     In the directory of a run whose recording failed (a full disk), that run's own
     ``metrics.json`` is kept and returned (``metrics_kept``): it is of every cycle the loop ran,
@@ -187,6 +189,13 @@ def make_report(
     from rig.results.runfile import RUN_LOG, output_dir, read_run_log
 
     log, run = read_run_log(run_dir)
+    if out_dir is not None:
+        other = Path(out_dir) / RUN_LOG
+        if other.exists() and other.resolve() != log.resolve():
+            raise RunLogError(
+                f"--out {out_dir} holds another recorded run ({other}): its metrics.json and "
+                "figures are not written over; choose another directory"
+            )
     out = output_dir(report_dir(log) if out_dir is None else out_dir)
     config = config_from_toml(run.config_toml)
     timing = (run.info or {}).get("timing")

@@ -35,6 +35,23 @@ def test_report_out_puts_metrics_and_figures_where_asked(mix, tmp_path):
     assert sorted(p.name for p in mix.iterdir()) == before  # nothing written beside the log
 
 
+def test_report_out_into_another_recorded_run_is_refused(mix, tmp_path):
+    """--out naming another run's directory wrote over its metrics.json and figures."""
+    import shutil
+
+    other = tmp_path / "other"
+    other.mkdir()
+    shutil.copyfile(mix / "run.mcap", other / "run.mcap")
+    (other / "metrics.json").write_text("its own")
+    r = _invoke("report", mix / "realtime_run.mcap", "--out", other, "--no-figures")
+    assert r.exit_code == 2, r.output
+    assert f"--out {other} holds another recorded run" in r.output
+    assert sorted(p.name for p in other.iterdir()) == ["metrics.json", "run.mcap"]
+    assert (other / "metrics.json").read_text() == "its own"
+    r = _invoke("report", other, "--out", other, "--no-figures")  # its own log: written
+    assert r.exit_code == 0, r.output
+
+
 def test_a_killed_log_named_by_file_is_reported_as_killed(mix, tmp_path):
     data = (mix / "run.mcap").read_bytes()
     torn = tmp_path / "torn.mcap"
