@@ -198,3 +198,35 @@ def start_virtual_rig(config: ExperimentConfig, log_path: Path | None) -> Manage
     real-time tasks of its CPU and spend that CPU's real-time budget. Its priority is at most the
     loop's (:func:`plan_cpus`: it never preempts the loop's computation)."""
     return ManagedProcess("virtual-hw", virtual_hw_command(config), log_path)
+
+
+def check_virtual_rig(config: ExperimentConfig) -> None:
+    """Refuse (:class:`rig.errors.ConfigError`) what the virtual rig ``rig run`` starts (a
+    process, or ``sim`` in-process) could not run: a start pose x_r(0) out of the arm's reach
+    (``virtual_rig.start_at_reference`` puts the arm there, ``ControlLoop.prepare``), and a
+    period not shorter than its watchdog (``virtual_rig.watchdog_ms``: it would zero the outputs
+    between two commands, in real time and in lockstep alike)."""
+    import numpy as np
+
+    from rig.control.model import pose_for_task_point
+    from rig.errors import ConfigError
+
+    if config.backend.connect or config.backend.name not in ("can", "sim"):
+        return
+    vr = config.virtual_rig
+    period_ms = 1e3 / config.run.rate_hz
+    if period_ms >= vr.watchdog_ms:
+        raise ConfigError(
+            f"run.rate_hz = {config.run.rate_hz:g} Hz: its period ({period_ms:g} ms) is not "
+            f"shorter than the virtual rig's watchdog (virtual_rig.watchdog_ms = "
+            f"{vr.watchdog_ms:g} ms), which would zero the outputs between two commands"
+        )
+    if vr.start_at_reference:
+        x0 = np.array([tr(0.0)[0] for tr in config.trajectory.build()])
+        try:
+            pose_for_task_point(x0)
+        except ValueError:
+            raise ConfigError(
+                f"trajectory: its start x_r(0) = ({x0[0]:.4g}, {x0[1]:.4g}) m is out of the "
+                "arm's reach (virtual_rig.start_at_reference puts the arm there)"
+            ) from None

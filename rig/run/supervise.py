@@ -86,13 +86,13 @@ def _file_sha256(path: str | None) -> str | None:
 def check_startable(config: ExperimentConfig) -> None:
     """Refuse, before the run directory is made, what would stop the run before its loop
     starts: a backend that is not installed (entry point group ``rig.io_backends``), a
-    calibration file that does not load (missing, unreadable, refused) and a start pose x_r(0)
-    out of the arm's reach (when the virtual rig is put there). Raises
+    calibration file that does not load (missing, unreadable, refused) and what the virtual rig
+    it starts could not run (:func:`rig.connection.virtual_rig.check_virtual_rig`). Raises
     :class:`rig.errors.ConfigError` naming the key, so a run that cannot start leaves nothing
     behind (``rig run`` exit status 2)."""
     from drivers.backends import available_backends
     from drivers.errors import CalibrationError
-    from rig.control.model import pose_for_task_point
+    from rig.connection.virtual_rig import check_virtual_rig
     from rig.errors import ConfigError
 
     names = available_backends()
@@ -105,15 +105,7 @@ def check_startable(config: ExperimentConfig) -> None:
         load_signal_map(config)
     except (CalibrationError, OSError, ValueError) as exc:
         raise ConfigError(f"backend.calibration: {exc}") from None
-    if config.virtual_rig.start_at_reference and not config.backend.connect:
-        x0 = np.array([tr(0.0)[0] for tr in config.trajectory.build()])
-        try:  # the start pose the loop puts the virtual rig in (ControlLoop.prepare)
-            pose_for_task_point(x0)
-        except ValueError:
-            raise ConfigError(
-                f"trajectory: its start x_r(0) = ({x0[0]:.4g}, {x0[1]:.4g}) m is out of the "
-                "arm's reach (virtual_rig.start_at_reference puts the arm there)"
-            ) from None
+    check_virtual_rig(config)
 
 
 @dataclass

@@ -257,8 +257,9 @@ def test_a_start_pose_out_of_reach_is_a_config_error(tmp_path):
         (["--duration", "-1"], "run.duration_s = -1.0"),
         (["--backend", "nosuch"], "backend.name = 'nosuch' is not an installed I/O backend"),
         (["--virtual-config", "/no/v.toml"], "config file /no/v.toml does not exist"),
+        (["--rate", "10"], "run.rate_hz = 10 Hz: its period (100 ms) is not shorter than the"),
     ],
-    ids=["calibration", "rate", "duration", "backend", "virtual-config"],
+    ids=["calibration", "rate", "duration", "backend", "virtual-config", "watchdog"],
 )
 def test_tui_refuses_what_a_run_would_be_refused_for_before_it_starts(args, said):
     r = rig("tui", *args)
