@@ -89,6 +89,9 @@ def simulate(
         )
         raise typer.Exit(2)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if (out_dir / "metrics.json").exists():  # an earlier simulation: none of its figures stays
+        for old in out_dir.glob("fig*.png"):
+            old.unlink(missing_ok=True)
     (out_dir / "config.toml").write_text(dump_toml(cfg))
     with ProgressBar(scenario, total=1.0, console=console, transient=True) as bar:
 

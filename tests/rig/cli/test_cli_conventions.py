@@ -182,6 +182,28 @@ def test_simulate_never_writes_into_a_recorded_run(tmp_path):
     assert sorted(p.name for p in run_dir.iterdir()) == ["config.toml", "metrics.json", "run.mcap"]
 
 
+def test_a_second_simulation_leaves_none_of_the_first_ones_figures(tmp_path):
+    """The README: a second simulation into the same directory replaces the first's files; a
+    figure only the first drew (ch3 stage 1's fig3_11.png under stage 3's metrics) stayed."""
+    from typer.testing import CliRunner
+
+    from rig.cli import app
+
+    out = tmp_path / "sim"
+    out.mkdir()
+    (out / "metrics.json").write_text("{}")  # an earlier simulation's
+    (out / "fig3_11.png").write_bytes(b"stage 1")
+    (out / "notes.txt").write_text("mine")
+    r = CliRunner().invoke(app, ["simulate", "appB", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    names = sorted(p.name for p in out.iterdir())
+    assert "fig3_11.png" not in names and "notes.txt" in names
+    assert [n for n in names if n.endswith(".png")] == [
+        "fig_B1_cost_vs_zeta.png",
+        "fig_B2_wn_vs_zeta.png",
+    ]
+
+
 def test_a_stop_message_is_printed_as_text_not_console_markup(tmp_path):
     """A message holding brackets ("u = [nan, -4.2]") is printed whole: it used to be read as a
     Rich markup tag and dropped ("u = ; nothing is sent")."""
