@@ -475,8 +475,8 @@ def resolve_config(
 ) -> ExperimentConfig:
     """Shipped thesis experiment < ``--config`` < command-line options < ``--set``."""
     data = read_toml(default_scenario_path())
-    if config is not None:
-        data = _merge(data, read_toml(config))
+    given = read_toml(config) if config is not None else {}
+    data = _merge(data, given)
     opts: dict[str, dict[str, Any]] = {}
 
     def put(section: str, key: str, value: Any) -> None:
@@ -510,8 +510,7 @@ def resolve_config(
     resolved = validate(ExperimentConfig, data)
     asked = [cli.get("mode")] + [s.split("=", 1)[1].strip().strip("'\"") for s in sets or []
                                  if s.split("=", 1)[0].strip() in ("mode", "run.mode")]  # fmt: skip
-    if config is not None:
-        asked.append(read_toml(config).get("run", {}).get("mode"))
+    asked.append(given.get("run", {}).get("mode"))
     if resolved.backend.name == "sim" and "realtime" in asked and resolved.timing.pacing == "auto":
         from rig.config import ConfigError
 

@@ -360,8 +360,7 @@ class RunSupervisor:
         # the loop's records reach the writer later: a fast (lockstep) loop may be done already
         self.say(f"{where}: the run is stopped if still going (the loop's safe stop, DA 0 V)")
         if self.loop_process:
-            proc = self.loop_proc
-            if proc is not None and proc.poll() is None:
+            if proc is not None:  # still running (not ``ended``)
                 proc.signal(signal.SIGTERM)
         else:
             self._stop_line.request("recording_failed", message)
