@@ -2,16 +2,16 @@
 original.
 
 A run whose ``rig run`` was killed (SIGKILL, a power cut, a full disk) leaves a log without its
-summary: after every flush it ends in a provisional end (a Footer without a summary) and the
-stock reader reads it linearly, but a write cut short can leave a torn tail that no reader
-takes. Recovery reads every record up to the first one that does not read (torn, or a chunk
-whose CRC fails), writes them with the mcap library's own :class:`mcap.writer.Writer` -- the
-same schemas, channels, messages (log and publish times, sequence numbers) and metadata -- into
-a new file with a summary and footer, and only then renames: the original becomes
-``run.mcap.orig`` (``.orig-1``, ``-2``... if that name is taken) and the new file ``run.mcap``.
-Nothing recorded is destroyed. ``metrics.json`` is then made from the recovered log
-(:func:`rig.results.report.make_report`); a leftover ``run.mcap.reserve`` (space a killed writer
-held for closing its log: zeros) is removed.
+summary: it ends in a provisional end (a Footer without a summary), even when killed in the
+middle of a flush, and the stock reader reads it linearly; but a power cut (the disk got some
+pages and not others) can leave a torn tail that no reader takes. Recovery reads every record
+up to the first one that does not read (torn, or a chunk whose CRC fails), writes them with the
+mcap library's own :class:`mcap.writer.Writer` -- the same schemas, channels, messages (log and
+publish times, sequence numbers) and metadata -- into a new file with a summary and footer, and
+only then renames: the original becomes ``run.mcap.orig`` (``.orig-1``, ``-2``... if that name
+is taken) and the new file ``run.mcap``. Nothing recorded is destroyed. ``metrics.json`` is
+then made from the recovered log (:func:`rig.results.report.make_report`); a leftover
+``run.mcap.reserve`` (space a killed writer held for closing its log: zeros) is removed.
 """
 
 from __future__ import annotations

@@ -28,7 +28,8 @@ Data flow (docs/design.md §3, §7):
   ``flush_interval_s`` (default 0.5 s), so a SIGKILL of the writing process loses at most
   that much. Every flush leaves a valid MCAP on disk: what was written so far, ended by a
   provisional end (a DataEnd and a Footer without summary, then the magic) that the next flush
-  writes over (:class:`rig.run.logfile.LogFile`). So the stock reader
+  turns into a padding record once its own data and end are on disk, and a kill in the middle
+  of a flush leaves the file as before it (:class:`rig.run.logfile.LogFile`). So the stock reader
   (``mcap.reader.make_reader``) reads a killed run's file up to its last flush; only
   :meth:`RunLogWriter.close` writes the summary. :func:`rig.run.runlog_reader.read_run` reads a
   finished file and also a truncated one (no summary, no footer, a torn last chunk): it returns
