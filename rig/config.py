@@ -121,8 +121,8 @@ def format_validation_error(
         if e["type"] == "extra_forbidden":
             known = _section_keys(model, tuple(e["loc"][:-1]))
             msg = "unknown key" + (f" (known here: {', '.join(known)})" if known else "")
-        if isinstance(value, dict) and msg.startswith(f"{loc}."):
-            where = ""  # a section's check that names its own key ("backend.can_port = ...")
+        if not loc or (isinstance(value, dict) and msg.startswith(f"{loc}.")):
+            where = ""  # a check across sections, or one that names its own key
         elif isinstance(value, dict):
             where = f"{loc}: "  # a section: its reason, not its whole table
         else:

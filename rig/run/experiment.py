@@ -430,6 +430,18 @@ class ExperimentConfig(BaseModel):
             )
         return self
 
+    @model_validator(mode="after")
+    def _force_within_the_limit(self) -> ExperimentConfig:
+        """The desired contact force F_d must lie inside the force limit the run stops at:
+        otherwise the arm pushes until the safety supervisor stops it at contact."""
+        f_d, f_max = self.controller.F_d, self.safety.force_max_N
+        if abs(f_d) >= f_max:
+            raise ValueError(
+                f"controller.F_d = {f_d:g} N is not inside safety.force_max_N = {f_max:g} N: "
+                "the run would stop on the force limit at contact (F_d is in newtons)"
+            )
+        return self
+
     def rig_priority(self) -> int:
         """SCHED_FIFO priority of a virtual rig started for this run: ``virtual_rig.priority``;
         by default the loop's ``timing.priority`` when the two share one CPU (the plan of

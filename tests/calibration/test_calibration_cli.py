@@ -94,6 +94,25 @@ def test_base_file_keeps_the_signals_not_recalibrated(tmp_path, vr_config):
     assert b.signals.q2.gain != a.signals.q2.gain
 
 
+def test_a_base_file_of_another_rig_is_refused(tmp_path):
+    """``--base`` of rig 'arm-2' for a calibration of rig 'arm-1' used to merge arm-2's other
+    signals into arm-1's file without a word; it is refused before anything runs. Without
+    ``--rig-id`` the file's own rig is calibrated."""
+    first = tmp_path / "a.toml"
+    assert (
+        invoke("--backend", "sim", "-s", "q1", "--rig-id", "arm-2", "-o", str(first)).exit_code == 0
+    )
+    out = tmp_path / "b.toml"
+    r = invoke("--backend", "sim", "-s", "q2", "--base", str(first), "--rig-id", "arm-1",
+               "-o", str(out))  # fmt: skip
+    assert r.exit_code == 2, r.output
+    assert "is of rig 'arm-2', this calibration is of rig 'arm-1'" in " ".join(r.output.split())
+    assert not out.exists()
+    r = invoke("--backend", "sim", "-s", "q2", "--base", str(first), "-o", str(out))
+    assert r.exit_code == 0, r.output
+    assert load_calibration(out).rig_id == "arm-2"
+
+
 def _valid_text(tmp_path: Path) -> str:
     out = tmp_path / "ok.toml"
     assert invoke("--backend", "sim", "-s", "q1", "-o", str(out)).exit_code == 0

@@ -271,6 +271,18 @@ def test_a_start_pose_out_of_reach_is_a_config_error(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_a_desired_force_beyond_the_force_limit_is_a_config_error(tmp_path):
+    """F_d given in millinewtons (-3000 for -3 N) used to start, drive the arm into the wall and
+    stop on the force limit at contact; it is refused before a rig process starts."""
+    r = rig("run", "--set", "F_d=-3000", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.strip() == (
+        "config error: controller.F_d = -3000 N is not inside safety.force_max_N = 40 N: the run "
+        "would stop on the force limit at contact (F_d is in newtons)"
+    )
+    assert not (tmp_path / "x").exists()
+
+
 @pytest.mark.parametrize(
     "args, said",
     [
