@@ -369,9 +369,13 @@ def parse_args(argv: list[str]) -> Options:
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point; returns the exit status (0 on a clean stop, 2 on a usage
     error, a refused configuration or a bus that cannot be opened)."""
+    from drivers.host.processes import skip_exit_collection
+
     try:
         app(args=argv, prog_name=PROG)
     except SystemExit as stop:
         code = stop.code
         return code if isinstance(code, int) else (0 if code is None else 1)
+    finally:
+        skip_exit_collection()
     return 0

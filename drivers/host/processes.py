@@ -21,7 +21,13 @@ from typing import Any
 
 from drivers.host.signals import STOP_SIGNALS
 
-__all__ = ["ManagedProcess", "child_preexec", "exit_with_parent", "stop_process"]
+__all__ = [
+    "ManagedProcess",
+    "child_preexec",
+    "exit_with_parent",
+    "skip_exit_collection",
+    "stop_process",
+]
 
 PR_SET_PDEATHSIG = 1
 
@@ -35,7 +41,20 @@ def exit_with_parent() -> None:
         ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-def child_preexec(block_signals: bool = False, die_with_parent: bool = True) -> Callable[[], None]:
+def skip_exit_collection() -> None:
+    """Freeze the heap (``gc.freeze()``) as the process is about to exit: the interpreter's
+    teardown then skips its final collection over every object of the start-up (numba, numpy,
+    the configuration...), which took ~0.5 s of a 2-vCPU machine after a run, while ``rig run``
+    waited for the loop process to end. The exit is otherwise the usual one (atexit handlers,
+    flushed streams); the memory goes back to the system with the process."""
+    import gc
+
+    gc.freeze()
+
+
+def child_preexec(
+    block_signals: bool = False, die_with_parent: bool = True, cpus: set[int] | None = None
+) -> Callable[[], None]:
     """What runs in the child between fork and exec (Linux).
 
     - ``die_with_parent``: SIGTERM when the parent goes (``prctl(PR_SET_PDEATHSIG)``), so a
@@ -47,6 +66,10 @@ def child_preexec(block_signals: bool = False, die_with_parent: bool = True) -> 
       still gets them; or, with ``block_signals``, SIGINT/SIGTERM blocked from exec on, for a child
       that takes them in a sigwait thread of its own (the loop process): every thread its imports
       start inherits the mask, before its own code could block them.
+    - ``cpus``: the CPUs the child may run on, set rather than inherited. ``rig run`` moves
+      itself off the real-time CPUs before it starts its children; inherited, that would put
+      both children's start-up (imports, compiled kernels: ~1.5 s of CPU each) on the one CPU
+      left, one after the other. A child that wants CPUs of its own sets them once it is up.
     """
     blocked = set(STOP_SIGNALS) if block_signals else set()
 
@@ -54,6 +77,8 @@ def child_preexec(block_signals: bool = False, die_with_parent: bool = True) -> 
         if die_with_parent:
             exit_with_parent()
         signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        if cpus:
+            os.sched_setaffinity(0, cpus)
 
     return preexec
 
@@ -91,6 +116,7 @@ class ManagedProcess:
         log_path: Path | None,
         block_signals: bool = False,
         die_with_parent: bool = True,
+        cpus: set[int] | None = None,
         **popen: Any,
     ) -> None:
         self.name = name
@@ -108,7 +134,7 @@ class ManagedProcess:
             stdout=popen.pop("stdout", self._log),
             stderr=popen.pop("stderr", self._log),
             start_new_session=True,
-            preexec_fn=child_preexec(block_signals, die_with_parent)
+            preexec_fn=child_preexec(block_signals, die_with_parent, cpus)
             if sys.platform.startswith("linux")
             else None,
             env=env,

@@ -46,8 +46,14 @@ for _module in COMMAND_MODULES:
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app(prog_name="rig")
+    """Console-script entry point (its exit skips the final collection over the heap,
+    :func:`drivers.host.processes.skip_exit_collection`)."""
+    from drivers.host.processes import skip_exit_collection
+
+    try:
+        app(prog_name="rig")
+    finally:
+        skip_exit_collection()
 
 
 if __name__ == "__main__":

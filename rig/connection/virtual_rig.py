@@ -189,15 +189,18 @@ def virtual_hw_command(config: ExperimentConfig) -> list[str]:
     )
 
 
-def start_virtual_rig(config: ExperimentConfig, log_path: Path | None) -> ManagedProcess:
+def start_virtual_rig(
+    config: ExperimentConfig, log_path: Path | None, start_cpus: set[int] | None = None
+) -> ManagedProcess:
     """The virtual rig stands in for hardware, so it gets SCHED_FIFO when permitted (and when
     the run is real time): an emulated card that answers late is not what a real card does.
 
     The rig switches itself to SCHED_FIFO once it is on the bus (``virtual-hw --rt-priority``),
     not from exec on: its ~1 s of imports at real-time priority would starve the other
     real-time tasks of its CPU and spend that CPU's real-time budget. Its priority is at most the
-    loop's (:func:`plan_cpus`: it never preempts the loop's computation)."""
-    return ManagedProcess("virtual-hw", virtual_hw_command(config), log_path)
+    loop's (:func:`plan_cpus`: it never preempts the loop's computation). ``start_cpus``: the
+    CPUs it starts on (:class:`drivers.host.processes.ManagedProcess`), until it takes its own."""
+    return ManagedProcess("virtual-hw", virtual_hw_command(config), log_path, cpus=start_cpus)
 
 
 def check_virtual_rig(config: ExperimentConfig) -> None:

@@ -70,6 +70,7 @@ from rig.control.equations import (
     sat,
     sliding_variable,
 )
+from rig.control.internals import AXIS_INTERNALS, WHOLE_INTERNALS, internal_names
 from rig.control.params import ControllerParams
 
 #: Continuous controller states per axis, in the order of the vector z (then theta_hat).
@@ -83,15 +84,6 @@ AXIS_STATE_NAMES = (
     "omega_bar",
 )
 N_AXIS_STATES = len(AXIS_STATE_NAMES)
-#: shared entries of :meth:`AdaptiveSlidingModeController.internals` (ControllerState fields;
-#: k_hat = 1/theta_hat is derived)
-_WHOLE_INTERNALS = ("t", "theta_hat", "k_hat", "theta_hat_dot")
-#: per-axis entries of :meth:`AdaptiveSlidingModeController.internals` (AxisState fields, the
-#: name taking the axis number 1..n; gate_L is L_prev; k_phi_p = phi_p/theta_hat is derived)
-_AXIS_INTERNALS = (
-    "alpha", "alpha_dot", "alpha_ddot", "s", "minus_kp", "Phi_s", "phi_p", "k_phi_p",
-    "omega_bar", "gate_L", "gate_lpf", "gate_adapt", "gate_kp", "u",
-)  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------
@@ -261,8 +253,7 @@ class AdaptiveSlidingModeController:
 
     def internal_names(self) -> list[str]:
         """The names of :meth:`internals` in order: shared, then per axis (suffix 1..n)."""
-        n = self.n
-        return [*_WHOLE_INTERNALS, *(f"{b}{i}" for i in range(1, n + 1) for b in _AXIS_INTERNALS)]
+        return internal_names(self.n)
 
     def internals(self) -> dict[str, float]:
         """Flat named internals for logs and telemetry (suffix = axis number 1..n)."""
@@ -299,12 +290,12 @@ class AdaptiveSlidingModeController:
     def _internal_index(self, name: str) -> tuple[str, int]:
         """(kind, index into the state array) of the internal ``name``; k_hat = 1/theta_hat
         (the index of theta_hat), k_phi_p = phi_p/theta_hat (the index of phi_p)."""
-        if name in _WHOLE_INTERNALS:
+        if name in WHOLE_INTERNALS:
             if name == "k_hat":
                 return "k_hat", kn.W_THETA_HAT
             return "value", _WHOLE_INDEX[name]
         base = name.rstrip("0123456789")
-        if base == name or base not in _AXIS_INTERNALS:
+        if base == name or base not in AXIS_INTERNALS:
             raise KeyError(f"no controller internal {name!r}")
         i = int(name[len(base) :]) - 1
         if not 0 <= i < self.n:

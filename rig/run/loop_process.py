@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.host import realtime as rt
-from drivers.host.processes import exit_with_parent
+from drivers.host.processes import exit_with_parent, skip_exit_collection
 from rig.config import validate
 from rig.connection.backends import load_signal_map, open_backend
 from rig.control.kernel import ensure_compiled
@@ -135,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     emit("info", f"loop process {os.getpid()} ready", t=0.0, cycle=0, pid=os.getpid())
     stop = run_loop(config, ring, emit, layout=layout, signal_waiter=signals)
+    skip_exit_collection()  # the outputs are at 0 V and the stop is out: `rig run` waits for us
     return 0 if stop.kind == "end" else 1
 
 

@@ -19,7 +19,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from rig.control.controller import AdaptiveSlidingModeController
+from rig.control.internals import internal_names
 from rig.run.experiment import ExperimentConfig
 
 #: JSON encoder of the per-cycle messages (NaN and inf are written as null)
@@ -306,8 +306,7 @@ def describe_field(name: str) -> FieldDoc:
 
 def controller_internal_names(config: ExperimentConfig) -> list[str]:
     """Names of ``controller.internals()`` for this configuration (fixed per n_axes)."""
-    names = AdaptiveSlidingModeController(config.controller).internal_names()
-    return [k for k in names if k != "t"]
+    return [k for k in internal_names(config.controller.n_axes) if k != "t"]
 
 
 def record_layout(config: ExperimentConfig) -> RecordLayout:

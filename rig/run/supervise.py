@@ -397,7 +397,9 @@ class RunSupervisor:
         """The virtual rig process (unless the run connects to a rig that is already there)."""
         config = self.config
         if config.backend.name == "can" and not config.backend.connect:
-            self.rig_proc = start_virtual_rig(config, self.out_dir / "virtual_hw.log")
+            self.rig_proc = start_virtual_rig(
+                config, self.out_dir / "virtual_hw.log", start_cpus=self._own_cpus
+            )
             cmd = " ".join(virtual_hw_command(config)[1:])
             self.say(f"[dim]virtual rig started (pid {self.rig_proc.pid}): {escape(cmd)}[/]")
 
@@ -424,6 +426,7 @@ class RunSupervisor:
             [sys.executable, "-m", "rig.run.loop_process", self._spec_path],
             self.out_dir / "loop.log",
             block_signals=True,
+            cpus=self._own_cpus,  # this process is off the real-time CPUs: not its children
             stdout=subprocess.PIPE,
         )
         threading.Thread(target=self._read_events, name="loop-events", daemon=True).start()

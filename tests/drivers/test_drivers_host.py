@@ -264,6 +264,33 @@ def test_child_mask_is_set_not_inherited_and_no_real_time_from_exec():
     assert blocked == (_TERM_INT, os.SCHED_OTHER)
 
 
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_a_child_starts_on_the_cpus_it_is_given_not_its_parents():
+    """``rig run`` moves itself off the real-time CPUs before it starts the loop and the rig:
+    inherited, that affinity put both children's start-up on the one CPU left. Given ``cpus``,
+    the child runs on those; without, it inherits as before."""
+    code = """
+        import os, subprocess, sys
+        from drivers.host.processes import ManagedProcess
+        every = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {min(every)})
+        shown = "import os; print(sorted(os.sched_getaffinity(0)))"
+        for cpus in (every, None):
+            p = ManagedProcess("show", [sys.executable, "-c", shown], None, cpus=cpus,
+                               stdout=subprocess.PIPE, text=True)
+            print(p.proc.stdout.read().strip(), flush=True)
+            assert p.stop() == 0
+    """
+    r = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=30
+    )
+    assert r.returncode == 0, r.stderr
+    given, inherited = r.stdout.split("\n")[:2]
+    every = sorted(os.sched_getaffinity(0))
+    assert json.loads(given) == every
+    assert json.loads(inherited) == [min(every)]
+
+
 def test_stop_kills_a_child_that_ignores_sigterm():
     code = (
         "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "

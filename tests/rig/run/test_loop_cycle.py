@@ -292,3 +292,28 @@ def test_samples_rejected_until_the_missed_limit_are_each_recorded_once():
     assert int(unused.sum()) == 20
     seqs = cols["hw.seq"][unused]
     assert len(set(seqs.tolist())) == 20
+
+
+def test_the_record_layout_is_known_without_the_compiled_controller():
+    """``rig run``'s own process lays out the record (its log writer) without building a
+    controller: it used to load the compiled kernels (~0.7 s of start-up) for the names of the
+    controller's internals. The names are the controller's own, in its order."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from rig.run.experiment import ExperimentConfig; "
+        "from rig.run.record import record_layout; record_layout(ExperimentConfig()); "
+        "print('numba' in sys.modules)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
+    from rig.control.controller import AdaptiveSlidingModeController
+
+    cfg = load_experiment()
+    names = AdaptiveSlidingModeController(cfg.controller).internal_names()
+    layout = record_layout(cfg)
+    assert [n for n in layout.names if n.startswith("controller.")] == [
+        f"controller.{n}" for n in names if n != "t"
+    ]
