@@ -30,12 +30,12 @@ thread-safe (make one per thread).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
+from rig.control.geometry import ArmParameters, ComplianceFrame
 from rig.errors import SingularConfigurationError
 
 __all__ = [
@@ -47,71 +47,6 @@ __all__ = [
     "task_state_closed_form",
     "torque_closed_form",
 ]
-
-
-@dataclass(frozen=True)
-class ArmParameters:
-    """Link parameters of the planar 2R arm (Appendix D.1 ``Robot Parameters``).
-
-    m1, m2 [kg] link masses; l1, l2 [m] link lengths; lc1, lc2 [m] distance from each joint to its
-    link's centre of mass; I1, I2 [kg m^2] each link's moment of inertia about the vertical axis
-    through its centre of mass. Defaults are Appendix D's lumped nominal model (lc = l, I = 0).
-    """
-
-    m1: float = 0.484
-    m2: float = 0.260
-    l1: float = 0.30
-    l2: float = 0.27
-    lc1: float = 0.30
-    lc2: float = 0.27
-    I1: float = 0.0
-    I2: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("m1", "m2", "l1", "l2"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} = {value!r} must be finite and > 0 (ArmParameters)")
-        for name in ("lc1", "lc2", "I1", "I2"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} = {value!r} must be finite and >= 0 (ArmParameters)")
-
-    @classmethod
-    def uniform_rods(
-        cls, m1: float = 0.484, m2: float = 0.260, l1: float = 0.30, l2: float = 0.27
-    ) -> ArmParameters:
-        """Distributed-mass arm: uniform rods, lc = l/2 and I = m l^2 / 12 about the centre."""
-        return cls(
-            m1=m1,
-            m2=m2,
-            l1=l1,
-            l2=l2,
-            lc1=l1 / 2,
-            lc2=l2 / 2,
-            I1=m1 * l1**2 / 12,
-            I2=m2 * l2**2 / 12,
-        )
-
-
-@dataclass(frozen=True)
-class ComplianceFrame:
-    """Placement of the compliance frame C relative to the base frame O (Appendix D.1 constants).
-
-    beta [rad]: rotation from C to O, anticlockwise; co [m]: the vector from C to O expressed in C.
-    A base-frame point xo maps to x = co + cRo(beta) xo.
-    """
-
-    beta: float = -math.pi / 2
-    co: tuple[float, float] = (-0.532, -0.210)
-    rotation: np.ndarray = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        c, s = math.cos(self.beta), math.sin(self.beta)
-        rot = np.array([[c, -s], [s, c]])
-        rot.setflags(write=False)
-        object.__setattr__(self, "rotation", rot)
-        object.__setattr__(self, "co", (float(self.co[0]), float(self.co[1])))
 
 
 def _as2(name: str, value) -> np.ndarray:

@@ -46,7 +46,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from rig.control.model import ArmParameters, ComplianceFrame
+from rig.control.geometry import ArmParameters, ComplianceFrame
 from rig.run.record import RecordLayout
 
 JOINT_STATES_TOPIC = "/rig/joint_states"

@@ -65,7 +65,6 @@ from rig.connection.virtual_rig import (
 from rig.run.experiment import ExperimentConfig
 from rig.run.foxglove_schemas import StandardTopics
 from rig.run.live_view import LiveView
-from rig.run.loop_process import run_loop
 from rig.run.record import RecordLayout, record_layout
 from rig.run.ring import RecordRing
 from rig.run.runlog import LogPump, RunLogWriter
@@ -523,6 +522,8 @@ class RunSupervisor:
         def emit(kind: str, message: str, t: float | None = None, cycle=None, **data: Any):
             self._ev_queue.put({"kind": kind, "message": message, "t": t, "cycle": cycle,
                                 "data": data})  # fmt: skip
+
+        from rig.run.loop_process import run_loop  # the loop's modules: only when it runs here
 
         self._pids()
         self._loop_started = True  # a stop request now waits for the loop's supervisor
