@@ -259,27 +259,30 @@ def test_tui_without_a_terminal_says_so_instead_of_waiting():
     assert r.stdout == ""
 
 
-def test_a_start_pose_out_of_reach_is_a_config_error(tmp_path):
-    """The pose the virtual rig is put in, x_r(0), out of the arm's reach: one line, exit 2,
-    before a rig process starts or a run directory is made (it was a ValueError, exit 1)."""
-    r = rig("run", "--set", "trajectory.amp=5.0", "--out", str(tmp_path / "x"))
+@pytest.mark.parametrize(
+    "setting, said",
+    [
+        (
+            "trajectory.amp=5.0",
+            "trajectory: its start x_r(0) = (-5, -15) m is out of the arm's reach "
+            "(virtual_rig.start_at_reference puts the arm there)",
+        ),
+        (
+            "F_d=-3000",
+            "controller.F_d = -3000 N is not inside safety.force_max_N = 40 N: the run would "
+            "stop on the force limit at contact (F_d is in newtons)",
+        ),
+    ],
+    ids=["start-pose-out-of-reach", "F_d-in-millinewtons"],
+)
+def test_a_run_that_cannot_work_as_set_is_a_config_error(tmp_path, setting, said):
+    """One line, exit 2, before a rig process starts or a run directory is made: a start pose
+    x_r(0) out of the arm's reach (it was a ValueError, exit 1 once the rig had started); F_d
+    given in millinewtons, -3000 for -3 N (it started, drove the arm into the wall and stopped
+    on the force limit at contact)."""
+    r = rig("run", "--set", setting, "--out", str(tmp_path / "x"))
     assert r.returncode == 2, r.stdout + r.stderr
-    assert r.stderr.strip() == (
-        "config error: trajectory: its start x_r(0) = (-5, -15) m is out of the arm's reach "
-        "(virtual_rig.start_at_reference puts the arm there)"
-    )
-    assert not (tmp_path / "x").exists()
-
-
-def test_a_desired_force_beyond_the_force_limit_is_a_config_error(tmp_path):
-    """F_d given in millinewtons (-3000 for -3 N) used to start, drive the arm into the wall and
-    stop on the force limit at contact; it is refused before a rig process starts."""
-    r = rig("run", "--set", "F_d=-3000", "--out", str(tmp_path / "x"))
-    assert r.returncode == 2, r.stdout + r.stderr
-    assert r.stderr.strip() == (
-        "config error: controller.F_d = -3000 N is not inside safety.force_max_N = 40 N: the run "
-        "would stop on the force limit at contact (F_d is in newtons)"
-    )
+    assert r.stderr.strip() == f"config error: {said}"
     assert not (tmp_path / "x").exists()
 
 
