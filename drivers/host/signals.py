@@ -21,11 +21,18 @@ What a signal does is the caller's, through two callbacks (each given the ``sign
   rig exits at once). Without ``on_repeat`` the thread stops waiting after the first signal, so
   a repeated one stays pending until :meth:`SignalThread.close` unblocks it, and then takes its
   usual effect -- after the caller's orderly stop has run.
+
+A child of ``rig run`` dies with it (``PR_SET_PDEATHSIG``, :mod:`drivers.host.processes`): when
+a parent with several threads is killed, the kernel sends that signal again each time a thread
+the child was handed to ends (prctl(2)), a burst of "repeated" SIGTERMs. Once the parent is gone
+(:func:`parent_gone`), a repeated signal is therefore not escalated: the orderly stop (DA 0 V,
+the stop logged) runs to its end.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import threading
 from collections.abc import Callable, Iterable
@@ -34,6 +41,20 @@ from collections.abc import Callable, Iterable
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 OnSignal = Callable[[signal.Signals], None]
+
+
+def parent_gone(parent: int) -> bool:
+    """True once the process ``parent`` (pid) is no longer this one's live parent: this process
+    was handed to another (``getppid`` changed), or ``parent`` has exited or is exiting (its
+    main thread a zombie, ``/proc/<pid>/stat``; Linux)."""
+    if os.getppid() != parent:
+        return True
+    try:
+        with open(f"/proc/{parent}/stat", "rb") as fh:
+            state = fh.read().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False  # no /proc: only the ppid tells
+    return state in (b"Z", b"X", b"x")
 
 
 class SignalThread:
@@ -62,6 +83,7 @@ class SignalThread:
         self._name = name
         # re-entrant: a caller's main-thread handler may call note() inside set_target()
         self._lock = threading.RLock()
+        self._parent = os.getppid()
         self._thread: threading.Thread | None = None
         self._active = False
         self._closing = False
@@ -122,6 +144,11 @@ class SignalThread:
                 self.event.set()  # after the stop request: a waiter sees it made
             return False
 
+    def repeat_escalates(self) -> bool:
+        """Whether a repeated signal should escalate now: not once this process's parent is
+        gone (the kernel's repeated parent-death signal, see the module docstring)."""
+        return not parent_gone(self._parent)
+
     @property
     def signum(self) -> signal.Signals | None:
         """The first signal received, if any."""
@@ -138,7 +165,9 @@ class SignalThread:
             if self._closing:
                 return
             if self.note(sig):
-                if self._on_repeat is not None:
+                # the kernel's parent-death signal comes again as each of a killed parent's
+                # threads ends (module docstring): not an operator insisting
+                if self._on_repeat is not None and self.repeat_escalates():
                     self._on_repeat(signal.Signals(sig))
             elif self._on_repeat is None:
                 return  # no escalation: a repeated signal stays pending until close()

@@ -138,7 +138,7 @@ class SignalWaiter:
         """Main thread: after :meth:`_stop_now` asked for it (``interrupt_main``) -- or for a real
         signal that a thread started before this object (not blocking it) took."""
         name = signal.Signals(signum).name
-        if self._raise_pending or self.thread.note(signum):
+        if self._raise_pending or (self.thread.note(signum) and self.thread.repeat_escalates()):
             self._raise_pending = False
             raise SafetyStop("signal", f"{name} received again: stopping now", signal=name)
 
@@ -387,7 +387,9 @@ class SafetySupervisor:
             rec.data["zero_errors"] = errors[:3]
         self.stopped = rec
         line = f"safe stop [{kind}]: {message} -> DA outputs {'0 V' if zeroed else 'NOT confirmed'}"
-        if errors:
+        if backend is None:  # stopped before a backend opened: this loop commanded nothing
+            line = f"safe stop [{kind}]: {message} -> no backend open: no DA command was sent"
+        elif errors:
             line += f" ({errors[0]}; the rig's watchdog zeroes them)"
         with contextlib.suppress(Exception):
             self._out(line)

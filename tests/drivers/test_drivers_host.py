@@ -7,6 +7,7 @@ Whatever blocks signals or changes scheduling runs in a child process, never in 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import os
@@ -15,6 +16,7 @@ import socket
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -68,6 +70,41 @@ def test_sigterm_calls_the_stop_callback_and_a_second_one_escalates(processes):
     proc.send_signal(signal.SIGINT)
     assert _line(proc) == "repeat SIGINT"
     assert proc.wait(10) == 3
+
+
+def test_repeated_signals_after_the_parent_died_do_not_escalate(tmp_path):
+    """A child of a killed ``rig run`` gets its parent-death SIGTERM again as each of the
+    parent's threads ends (prctl(2)): that burst made the loop process and the virtual rig
+    "stop now", skipping their orderly stop. Once the parent is gone, a repeated signal only
+    counts; the orderly stop runs. (While the parent lives, it escalates:
+    test_sigterm_calls_the_stop_callback_and_a_second_one_escalates.)"""
+    out = tmp_path / "waiter.txt"
+    starter = f"""
+        import subprocess, sys, time
+        w = subprocess.Popen([sys.executable, "-c", {textwrap.dedent(_WAITER)!r}],
+                             stdout=open({str(out)!r}, "w"), stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, start_new_session=True)
+        while "ready" not in open({str(out)!r}).read():  # it knows its parent: then go
+            time.sleep(0.05)
+        print(w.pid, flush=True)
+    """
+    r = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(starter)], capture_output=True, text=True, timeout=30
+    )
+    assert r.returncode == 0, r.stderr
+    pid = int(r.stdout)  # its parent has exited
+    try:
+        for _ in range(3):
+            os.kill(pid, signal.SIGTERM)
+            time.sleep(0.2)
+        time.sleep(0.5)
+        said = out.read_text().splitlines()
+        assert said[:3] == ["ready 1", "stop SIGTERM test-signals", "event SIGTERM"], said
+        assert not any(line.startswith("repeat") for line in said), said
+        os.kill(pid, 0)  # still there: no stop-now exit
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
 
 
 def test_signal_before_the_target_is_passed_on_when_it_is_set(processes):
