@@ -49,7 +49,7 @@ ECHO_REPLY_ID = 0x110
 def carrier(transport: str, name: str) -> dict:
     """Bus keywords for the loop side, and the address the peer/rig must use."""
     if transport == "udp_multicast":
-        from drivers.backends.can_backend import free_udp_multicast_config
+        from drivers.backends.carrier import free_udp_multicast_config
 
         cfg = free_udp_multicast_config()
         return {"transport": transport, "bus": cfg, "channel": cfg["channel"], "port": cfg["port"]}

@@ -24,7 +24,8 @@ from pathlib import Path
 import can
 import numpy as np
 
-from drivers.backends.can_backend import free_udp_multicast_config, open_bus
+from drivers.backends.can_backend import open_bus
+from drivers.backends.carrier import free_udp_multicast_config
 from drivers.host.processes import stop_process
 
 ROOT = Path(__file__).resolve().parents[1]

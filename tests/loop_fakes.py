@@ -101,7 +101,7 @@ class VirtualHw:
 
     def __init__(self, log: Path, mode: str = "realtime", transport: str = "udp_multicast",
                  seed: int = 1, watchdog_ms: float = 50.0) -> None:  # fmt: skip
-        from drivers.backends.can_backend import free_udp_multicast_config
+        from drivers.backends.carrier import free_udp_multicast_config
 
         cmd = [sys.executable, "-m", "virtual_hw", "--mode", mode, "--seed", str(seed),
                "--watchdog-ms", str(watchdog_ms)]  # fmt: skip

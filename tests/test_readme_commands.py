@@ -37,7 +37,7 @@ from pathlib import Path
 
 import pytest
 
-from drivers.backends.can_backend import free_udp_multicast_config
+from drivers.backends.carrier import free_udp_multicast_config
 from drivers.host.ports import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -132,8 +132,7 @@ def open_bus(args: Options, rig_id: str) -> Any:
         given[k] = v
     cfg = can.util.load_config(path=args.can_config, config=given, context=args.can_context)
     # like `can`: imported when serving
-    from drivers.backends.can_backend import group_only, host_only
-    from drivers.backends.carrier import check_carrier
+    from drivers.backends.carrier import check_carrier, group_only, host_only
 
     check_carrier(str(cfg.get("interface")), cfg.get("channel"))  # ValueError: said, exit 2
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -120,10 +121,15 @@ class IoBackend(ABC):
 
     name: ClassVar[str] = "abstract"
     timing: Literal["realtime", "lockstep"] = "realtime"
+    #: set by whoever opens the backend (``rig.connection.backends.open_backend``): True once the
+    #: run is to stop (a stop signal during start-up), so that an :meth:`open` that waits for
+    #: the rig gives up at once instead of waiting out its timeout
+    open_should_stop: Callable[[], bool] | None = None
 
     @abstractmethod
     def open(self) -> None:
-        """Connect to the rig (idempotent)."""
+        """Connect to the rig (idempotent); raises ``BackendError`` soon after
+        :attr:`open_should_stop` turns true while it waits."""
 
     @abstractmethod
     def request_sample(self, step_s: float) -> None:

@@ -42,8 +42,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
-import socket
+import math
 import threading
 import time
 from typing import Any, ClassVar, Literal
@@ -53,6 +52,10 @@ import numpy as np
 
 from drivers import protocol as p
 from drivers.backends.base import AdSample, BackendError, IoBackend
+from drivers.backends.carrier import (
+    group_only,
+    host_only,
+)
 from drivers.backends.session import (
     LoopSession,
     MaintenanceError,
@@ -65,96 +68,8 @@ from drivers.secoc import FrameAuthenticator, load_key
 log = logging.getLogger(__name__)
 
 _BUS_KEYS = ("interface", "channel", "bitrate")
-
-
-def free_udp_multicast_config(group_prefix: str = "239.74.163") -> dict[str, Any]:
-    """An udp_multicast configuration no other test/rig on this host uses right now.
-
-    Picks a free UDP port from the kernel (bind to port 0) and derives a group in
-    ``<group_prefix>.2..251`` from it; returns ``{"interface", "channel", "port"}`` for
-    ``can.Bus(**cfg)``, ``load_backend("can", **cfg)`` or ``python -m can.logger -i udp_multicast
-    -c <channel> --bus-kwargs port=<port>``.
-    """
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("", 0))
-        port = s.getsockname()[1]
-    finally:
-        s.close()
-    return {
-        "interface": "udp_multicast",
-        "channel": f"{group_prefix}.{port % 250 + 2}",
-        "port": port,
-    }
-
-
-#: udp_multicast frames stay on this host unless a hop limit is given: python-can's default of 1
-#: puts every frame on the LAN segment; 0 keeps them on the host (multicast loopback delivers
-#: them to every local bus of the group and port)
-UDP_MULTICAST_HOP_LIMIT = 0
-
-
-#: the named option that opens udp_multicast to the LAN segment (hop limit 1)
-UDP_MULTICAST_LAN_OPTION = "lan"
-
-
-def host_only(cfg: dict[str, Any]) -> dict[str, Any]:
-    """``cfg`` (python-can bus keywords) with udp_multicast's hop limit defaulted to 0; the named
-    option ``lan=True`` opens it to the LAN segment (hop limit 1), an explicit ``hop_limit``
-    wins."""
-    if cfg.get("interface") != "udp_multicast":
-        return cfg
-    out = dict(cfg)
-    lan = out.pop(UDP_MULTICAST_LAN_OPTION, False)
-    if lan not in (True, False):
-        raise ValueError(f"udp_multicast option lan = {lan!r} must be true or false")
-    out.setdefault("hop_limit", 1 if lan else UDP_MULTICAST_HOP_LIMIT)
-    return out
-
-
-# classic BPF (linux/filter.h): accept a datagram only if its IPv4 destination is a multicast
-# address (224.0.0.0/4), i.e. drop unicast datagrams sent to the bus's port
-_SKF_NET_OFF = -0x100000
-_MULTICAST_ONLY_BPF = (
-    (0x20, 0, 0, (_SKF_NET_OFF + 16) & 0xFFFFFFFF),  # ld [net + 16]: the destination address
-    (0x54, 0, 0, 0xF0000000),  # and #0xf0000000
-    (0x15, 0, 1, 0xE0000000),  # jeq #0xe0000000, accept, drop
-    (0x06, 0, 0, 0xFFFFFFFF),  # accept: ret #-1
-    (0x06, 0, 0, 0),  # drop: ret #0
-)
-_SO_ATTACH_FILTER = 26
-_IP_MULTICAST_ALL = 49
-
-
-def group_only(bus: can.BusABC) -> bool:
-    """Make an udp_multicast bus hear only its own group: unicast datagrams to its port are
-    dropped by a socket filter, and other groups on the same port are not delivered
-    (IP_MULTICAST_ALL off). Linux, IPv4; returns False (and logs) where that is not possible.
-    python-can binds ``("", port)``, so without this a plain datagram to 127.0.0.1:<port> is
-    served like a frame of the bus."""
-    import ctypes
-    import struct
-
-    fd = bus.fileno()
-    try:
-        sock = socket.socket(fileno=os.dup(fd))
-    except OSError as exc:
-        log.warning("udp_multicast: cannot filter unicast datagrams (%s)", exc)
-        return False
-    try:
-        if sock.family != socket.AF_INET:
-            return False
-        prog = b"".join(struct.pack("HBBI", *ins) for ins in _MULTICAST_ONLY_BPF)
-        buf = ctypes.create_string_buffer(prog)
-        fprog = struct.pack("HL", len(_MULTICAST_ONLY_BPF), ctypes.addressof(buf))
-        sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
-        sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
-        return True
-    except OSError as exc:
-        log.warning("udp_multicast: cannot filter unicast datagrams (%s)", exc)
-        return False
-    finally:
-        sock.close()  # the duplicate only; the bus keeps its socket (and the filter)
+#: [s] a rig whose RIG_HEARTBEAT (every 0.1 s) has not come for this long has gone
+RIG_GONE_S = 1.0
 
 
 _SECRET_KEYS = ("password", "auth_dictionary", "tls_key")
@@ -323,10 +238,14 @@ class CanBackend(IoBackend):
         self._opened = True
         try:
             wait = getattr(self._bus, "wait_for_peer", None)
-            if callable(wait) and not wait(self.open_timeout_s):
-                raise BackendError(
-                    f"no rig on {self._bus.channel_info} within {self.open_timeout_s} s"
-                )
+            if callable(wait):
+                deadline = time.perf_counter() + self.open_timeout_s
+                while not wait(max(0.0, min(0.25, deadline - time.perf_counter()))):
+                    self._check_open_stop()
+                    if time.perf_counter() >= deadline:
+                        raise BackendError(
+                            f"no rig on {self._bus.channel_info} within {self.open_timeout_s} s"
+                        )
             if not self.claim:
                 return
             s = self._probe()
@@ -383,7 +302,16 @@ class CanBackend(IoBackend):
                 )
             if now >= deadline:
                 raise BackendError(self._silent_rig())
+            self._check_open_stop()
             wait = min(2 * wait, 0.5)
+
+    def _check_open_stop(self) -> None:
+        """While :meth:`open` waits: give up once :attr:`open_should_stop` says so."""
+        if self.open_should_stop is not None and self.open_should_stop():
+            raise BackendError(
+                f"start-up stopped before the rig on {self.bus.channel_info} answered: a stop "
+                "was asked for"
+            )
 
     def _silent_rig(self) -> str:
         """Why the timing probe went unanswered, as far as the bus tells."""
@@ -397,6 +325,13 @@ class CanBackend(IoBackend):
                 f"no rig on {where}: nothing answered and no RIG_HEARTBEAT arrived. Is a rig "
                 "running, on this channel/port or endpoint? (a virtual rig: virtual-hw with the "
                 f"same --transport and {same})"
+            )
+        heard = self.last_rig_heartbeat
+        quiet_s = time.monotonic() - heard[0] if heard is not None else math.inf
+        if quiet_s > RIG_GONE_S:
+            return (
+                f"no sample from the rig on {where}, and its heartbeats stopped {quiet_s:.1f} s "
+                "ago: the rig has gone (stopped, killed or its link lost)"
             )
         return (
             f"no sample from the rig on {where}, although its heartbeats arrive: it refuses "

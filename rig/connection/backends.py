@@ -93,7 +93,8 @@ def check_bus_options(interface: str, options: Mapping[str, Any]) -> None:
     import importlib
     import inspect
 
-    from drivers.backends.can_backend import UDP_MULTICAST_LAN_OPTION, CanBackend
+    from drivers.backends.can_backend import CanBackend
+    from drivers.backends.carrier import UDP_MULTICAST_LAN_OPTION
 
     if interface not in CHECKED_INTERFACES or not options:
         return
@@ -125,11 +126,14 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
     attempts = 0
     same_session: dict[str, int] = {}
     while True:
+        if should_stop is not None and should_stop():
+            raise BackendError("start-up stopped before the backend opened: a stop was asked for")
         opts = backend_options(config)
         if config.backend.name == "can" and "open_timeout_s" not in opts:
             # an attempt's probe never outlasts the start-up timeout (its 5 s default otherwise)
             opts["open_timeout_s"] = max(0.5, min(5.0, deadline - time.monotonic()))
         be = load_backend(config.backend.name, **opts, **same_session)
+        be.open_should_stop = should_stop
         attempts += 1
         session = getattr(be, "session", None)
         if isinstance(session, int) and not same_session:

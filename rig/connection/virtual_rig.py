@@ -32,7 +32,7 @@ def free_carrier(c: Carrier) -> dict[str, Any]:
     if c.transport == "zenoh":
         return {} if c.endpoint else {"endpoint": free_tcp_endpoint()}
     if c.can_interface == "udp_multicast" and (not c.can_channel or not c.can_port):
-        from drivers.backends.can_backend import free_udp_multicast_config
+        from drivers.backends.carrier import free_udp_multicast_config
 
         free = free_udp_multicast_config()
         return {

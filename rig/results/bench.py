@@ -108,7 +108,7 @@ def _pingpong(transport: str, n: int = 2000) -> dict[str, Any]:
     if transport == "zenoh":
         c = {"transport": "zenoh", "endpoint": free_tcp_endpoint()}
     else:
-        from drivers.backends.can_backend import free_udp_multicast_config
+        from drivers.backends.carrier import free_udp_multicast_config
 
         free = free_udp_multicast_config()
         c = {"transport": "udp_multicast", "channel": free["channel"], "port": free["port"]}

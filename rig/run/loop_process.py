@@ -26,7 +26,7 @@ from rig.run.jsonable import finite_json, json_default
 from rig.run.loop import ControlLoop, Emit
 from rig.run.record import RecordLayout, record_layout
 from rig.run.ring import RecordRing
-from rig.run.safety import SafetySupervisor, SignalWaiter, StopRecord
+from rig.run.safety import SafetyStop, SafetySupervisor, SignalWaiter, StopRecord
 
 
 def run_loop(
@@ -83,8 +83,16 @@ def run_loop(
                 config, be, ring, emit, layout=layout, signal_map=signal_map, supervisor=supervisor
             )
         except BaseException as exc:
-            kind, message, data = SafetySupervisor.classify(exc)
-            return supervisor.safe_stop(be, kind, f"start-up failed: {message}", **data)
+            if supervisor.stop_request is None:
+                kind, message, data = SafetySupervisor.classify(exc)
+                return supervisor.safe_stop(be, kind, f"start-up failed: {message}", **data)
+            try:  # asked to stop while starting (the backend gave up for it): say that
+                supervisor.check_requests()
+            except SafetyStop as stop:
+                return supervisor.safe_stop(
+                    be, stop.kind, f"stopped during start-up: {stop.message}", **stop.data
+                )
+            raise  # pragma: no cover - check_requests raises whenever a stop was asked for
         return loop.run()
     finally:
         if report:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import itertools
 import math
 import random
+import threading
+import time
 import uuid
 
 import can
@@ -14,7 +16,8 @@ from drivers_peer import ScriptedRig, codes_for
 
 from drivers import protocol as p
 from drivers.backends import BackendError, load_backend
-from drivers.backends.can_backend import CanBackend, free_udp_multicast_config
+from drivers.backends.can_backend import CanBackend
+from drivers.backends.carrier import free_udp_multicast_config
 from drivers.backends.session import MaintenanceError
 from drivers.card import code_to_volts, volts_to_code
 from drivers.errors import TimingMismatchError
@@ -256,6 +259,37 @@ def test_timing_auto_without_rig_fails_cleanly(channel):
     b.close()
 
 
+def test_a_rig_whose_heartbeats_stopped_is_said_to_be_gone(channel):
+    """A rig that answered heartbeats and then went (killed with the ``rig run`` that started
+    it) was reported as refusing this loop's requests, with a question about MAC keys."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        beat = p.encode(p.Heartbeat(1, p.HeartbeatState.IDLE, "rig"))
+        threading.Timer(0.2, bus.send, (beat,)).start()  # once the backend listens
+        b = CanBackend(interface="virtual", channel=channel, open_timeout_s=2.5, heartbeat_s=0)
+        with pytest.raises(
+            BackendError, match=r"its heartbeats stopped \d+\.\d s ago: the rig has gone"
+        ):
+            b.open()
+        b.close()
+    finally:
+        bus.shutdown()
+
+
+def test_a_stop_asked_for_while_open_waits_gives_up_at_once(channel):
+    """open() waits up to open_timeout_s for a rig; asked to stop meanwhile (a SIGTERM during
+    the loop's start-up) it gives up at its next look instead of waiting the timeout out."""
+    asked = threading.Event()
+    threading.Timer(0.3, asked.set).start()
+    b = CanBackend(interface="virtual", channel=channel, open_timeout_s=30.0, heartbeat_s=0)
+    b.open_should_stop = asked.is_set
+    t0 = time.monotonic()
+    with pytest.raises(BackendError, match=r"start-up stopped before the rig .* answered"):
+        b.open()
+    assert time.monotonic() - t0 < 10.0  # not the 30 s of the timeout
+    b.close()
+
+
 def test_random_frames_do_not_kill_the_backend(backend, rig, channel):
     """10 000 random frames on the bus: counted and ignored; the loop keeps working."""
     noise = can.Bus(interface="virtual", channel=channel)
@@ -338,7 +372,8 @@ def test_rig_loop_option_aliases(channel, rig):
 def test_udp_multicast_stays_on_the_host_unless_told():
     import socket
 
-    from drivers.backends.can_backend import free_udp_multicast_config, host_only, open_bus
+    from drivers.backends.can_backend import open_bus
+    from drivers.backends.carrier import free_udp_multicast_config, host_only
 
     assert host_only({"interface": "udp_multicast"})["hop_limit"] == 0
     assert host_only({"interface": "udp_multicast", "hop_limit": 3})["hop_limit"] == 3
@@ -353,7 +388,7 @@ def test_udp_multicast_stays_on_the_host_unless_told():
 
 
 def test_udp_multicast_lan_is_a_named_option():
-    from drivers.backends.can_backend import host_only
+    from drivers.backends.carrier import host_only
 
     assert host_only({"interface": "udp_multicast", "lan": True})["hop_limit"] == 1
     assert "lan" not in host_only({"interface": "udp_multicast", "lan": False})
@@ -368,7 +403,8 @@ def test_unicast_datagrams_to_the_port_are_not_frames():
 
     from can.interfaces.udp_multicast.utils import pack_message
 
-    from drivers.backends.can_backend import free_udp_multicast_config, group_only, open_bus
+    from drivers.backends.can_backend import open_bus
+    from drivers.backends.carrier import free_udp_multicast_config, group_only
 
     frame = can.Message(arbitration_id=p.MAINT_REQUEST_ID, data=bytes(8), is_extended_id=False)
     u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

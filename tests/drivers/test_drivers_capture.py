@@ -14,7 +14,8 @@ import can
 import pytest
 
 from drivers import protocol as p
-from drivers.backends.can_backend import CanBackend, free_udp_multicast_config
+from drivers.backends.can_backend import CanBackend
+from drivers.backends.carrier import free_udp_multicast_config
 
 PEER = Path(__file__).resolve().parents[1] / "drivers_peer.py"
 

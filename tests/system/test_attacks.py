@@ -21,7 +21,7 @@ import pytest
 from loop_fakes import RigRun, VirtualHw, read_json
 
 from drivers import protocol as p
-from drivers.backends.can_backend import free_udp_multicast_config
+from drivers.backends.carrier import free_udp_multicast_config
 from drivers.card import volts_to_code
 from drivers.host.ports import free_tcp_endpoint
 from rig.run.runlog_reader import read_run

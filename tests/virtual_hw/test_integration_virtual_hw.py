@@ -28,7 +28,7 @@ from scipy.integrate import solve_ivp
 
 from drivers import protocol as p
 from drivers.backends import load_backend
-from drivers.backends.can_backend import free_udp_multicast_config
+from drivers.backends.carrier import free_udp_multicast_config
 from drivers.card import code_to_volts, volts_to_code
 from drivers.host.ports import free_tcp_endpoint
 from drivers.host.processes import stop_process

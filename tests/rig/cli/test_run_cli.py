@@ -207,7 +207,7 @@ def test_overwrite_keeps_the_old_run_until_the_new_one_has_started(tmp_path):
     assert res.exit_code == 0, res.output
     (out / "notes.txt").write_text("mine")
     old = {p.name: p.read_bytes() for p in out.iterdir()}
-    from drivers.backends.can_backend import free_udp_multicast_config
+    from drivers.backends.carrier import free_udp_multicast_config
 
     nobody = free_udp_multicast_config()  # a rig that is not there: the start fails in ~1 s
     res = CliRunner().invoke(app, ["run", "--connect", "--can-channel", nobody["channel"],

@@ -9,7 +9,7 @@ import pytest
 from loop_fakes import RigRun
 from typer.testing import CliRunner
 
-from drivers.backends.can_backend import free_udp_multicast_config
+from drivers.backends.carrier import free_udp_multicast_config
 from rig.cli import app
 
 

@@ -70,3 +70,37 @@ def test_a_pair_sealed_for_another_session_is_not_taken():
     s = me.feed(p.decode_payload(p.SAMPLE_META_ID, mine), data=mine)
     assert s is not None and s.codes.tolist() == [1, 2, 3, 4, 5]
     assert time.perf_counter_ns() >= s.rx_time_ns
+
+
+def test_a_stop_during_start_up_ends_the_wait_for_the_rig_and_says_why():
+    """SIGTERM while the loop waits for its rig (a ``rig run`` killed during start-up: the
+    children get their parent-death signal) used to wait the probe out and then blame the rig
+    ("no sample... Is message authentication set up alike?"). The wait ends at its next look,
+    and the stop says it was a signal during start-up; nothing was commanded."""
+    from rig.run.loop_process import run_loop
+
+    class AskedToStop:  # the loop process's SignalWaiter, as a SIGTERM 0.3 s in would make it
+        def attach(self, supervisor):
+            threading.Timer(0.3, supervisor.request_stop, ("signal", "SIGTERM")).start()
+
+    cfg = load_experiment(
+        overrides=[
+            f'backend.options={{interface="virtual", channel="no-rig-{next(_ids)}", '
+            "heartbeat_s=0}",  # nothing answers on this channel
+            "backend.startup_timeout_s=60",
+        ]
+    )
+    events = []
+    t0 = time.monotonic()
+    stop = run_loop(
+        cfg,
+        None,
+        lambda kind, message, **data: events.append((kind, message)),
+        apply_rt=False,
+        signal_waiter=AskedToStop(),
+        say=lambda line: None,
+    )
+    assert time.monotonic() - t0 < 30.0  # not the probe's 5 s times the start-up timeout's 60
+    assert stop.kind == "signal"
+    assert stop.message == "stopped during start-up: SIGTERM received"
+    assert ("stop", stop.message) in events
