@@ -226,18 +226,20 @@ def calibrate_cmd(
     tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
     procs = _procedures(say, signals, set_, tacho)
     base_cal = _load_base(say, base)
-    if base_cal is not None and rig_id is not None and base_cal.rig_id != rig_id:
+    rig_id = rig_id or "virtual"
+    if base_cal is not None and base_cal.rig_id != rig_id:
         from rich.markup import escape
 
         say(
             f"[red]--base {escape(str(base))} is of rig {escape(repr(base_cal.rig_id))}, this "
-            f"calibration is of rig {escape(repr(rig_id))}: its other signals would go into "
-            "another rig's file (give that rig's own file, or no --base)[/]"
+            f"calibration is of rig {escape(repr(rig_id))} (--rig-id, default virtual): its "
+            "other signals would go into another rig's file (give this rig's own file, or "
+            f"--rig-id {escape(base_cal.rig_id)} if this is that rig)[/]"
         )
         raise typer.Exit(2)
     conn = RigConnection.from_options(
         locals(),
-        rig_id=rig_id or (base_cal.rig_id if base_cal else "virtual"),
+        rig_id=rig_id,
         rig_priority=min(rt_priority + 10, 99) if rt_priority > 0 else 0,
     )
     ctx = Context.from_calibration(base_cal) if base_cal is not None else Context()

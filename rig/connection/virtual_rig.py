@@ -9,6 +9,7 @@ the bus, reached through the same protocol as a real one).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -206,11 +207,14 @@ def start_virtual_rig(
 def check_virtual_rig(config: ExperimentConfig) -> None:
     """Refuse (:class:`rig.errors.ConfigError`) what the virtual rig ``rig run`` starts (a
     process, or ``sim`` in-process) could not run: a start pose x_r(0) out of the arm's reach
-    (``virtual_rig.start_at_reference`` puts the arm there, ``ControlLoop.prepare``), and a
-    period not shorter than its watchdog (``virtual_rig.watchdog_ms``: it would zero the outputs
-    between two commands, in real time and in lockstep alike)."""
+    (``virtual_rig.start_at_reference`` puts the arm there, ``ControlLoop.prepare``), a period
+    not shorter than its watchdog (``virtual_rig.watchdog_ms``: it would zero the outputs
+    between two commands, in real time and in lockstep alike), and a period shorter than its
+    plant's integration step (``[plant] step_s`` of its TOML, 100 us by default: the rig's clock
+    moves in whole steps, so samples would come without time passing and count as missed)."""
     import numpy as np
 
+    from rig.config import read_toml
     from rig.control.model import pose_for_task_point
     from rig.errors import ConfigError
 
@@ -218,6 +222,16 @@ def check_virtual_rig(config: ExperimentConfig) -> None:
         return
     vr = config.virtual_rig
     period_ms = 1e3 / config.run.rate_hz
+    step_s = 1e-4  # virtual_hw.config.PlantConfig.step_s (its TOML may make it finer)
+    if vr.config:
+        with contextlib.suppress(ConfigError, TypeError, ValueError, AttributeError):
+            step_s = float(read_toml(Path(vr.config)).get("plant", {}).get("step_s", step_s))
+    if period_ms * 1e-3 < step_s * (1 - 1e-9):
+        raise ConfigError(
+            f"run.rate_hz = {config.run.rate_hz:g} Hz: its period ({period_ms * 1e3:g} us) is "
+            f"shorter than the virtual rig's integration step ({step_s * 1e6:g} us, [plant] "
+            "step_s): its clock would not move between samples"
+        )
     if period_ms >= vr.watchdog_ms:
         raise ConfigError(
             f"run.rate_hz = {config.run.rate_hz:g} Hz: its period ({period_ms:g} ms) is not "

@@ -95,20 +95,23 @@ def test_base_file_keeps_the_signals_not_recalibrated(tmp_path, vr_config):
 
 
 def test_a_base_file_of_another_rig_is_refused(tmp_path):
-    """``--base`` of rig 'arm-2' for a calibration of rig 'arm-1' used to merge arm-2's other
-    signals into arm-1's file without a word; it is refused before anything runs. Without
-    ``--rig-id`` the file's own rig is calibrated."""
+    """``--base`` of rig 'arm-2' for a calibration of another rig (``--rig-id``, default
+    virtual) used to merge arm-2's other signals into that rig's file without a word (with no
+    ``--rig-id`` the file even took arm-2's id for signals measured on the virtual rig). It is
+    refused before anything runs; ``--rig-id arm-2`` says that this is that rig."""
     first = tmp_path / "a.toml"
-    assert (
-        invoke("--backend", "sim", "-s", "q1", "--rig-id", "arm-2", "-o", str(first)).exit_code == 0
-    )
+    made = invoke("--backend", "sim", "-s", "q1", "--rig-id", "arm-2", "-o", str(first))
+    assert made.exit_code == 0, made.output
     out = tmp_path / "b.toml"
-    r = invoke("--backend", "sim", "-s", "q2", "--base", str(first), "--rig-id", "arm-1",
+    for other in (["--rig-id", "arm-1"], []):
+        r = invoke("--backend", "sim", "-s", "q2", "--base", str(first), *other, "-o", str(out))
+        assert r.exit_code == 2, r.output
+        said = " ".join(r.output.split())
+        rig = other[1] if other else "virtual"
+        assert f"is of rig 'arm-2', this calibration is of rig '{rig}'" in said
+        assert not out.exists()
+    r = invoke("--backend", "sim", "-s", "q2", "--base", str(first), "--rig-id", "arm-2",
                "-o", str(out))  # fmt: skip
-    assert r.exit_code == 2, r.output
-    assert "is of rig 'arm-2', this calibration is of rig 'arm-1'" in " ".join(r.output.split())
-    assert not out.exists()
-    r = invoke("--backend", "sim", "-s", "q2", "--base", str(first), "-o", str(out))
     assert r.exit_code == 0, r.output
     assert load_calibration(out).rig_id == "arm-2"
 
