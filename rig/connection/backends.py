@@ -133,7 +133,8 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
             # an attempt's probe never outlasts the start-up timeout (its 5 s default otherwise)
             opts["open_timeout_s"] = max(0.5, min(5.0, deadline - time.monotonic()))
         be = load_backend(config.backend.name, **opts, **same_session)
-        be.open_should_stop = should_stop
+        with contextlib.suppress(AttributeError):  # a plug-in that takes no attributes
+            be.open_should_stop = should_stop
         attempts += 1
         session = getattr(be, "session", None)
         if isinstance(session, int) and not same_session:

@@ -280,13 +280,17 @@ def compute_metrics(
 REALTIME_MIN_RATE = 0.99
 #: ... and loses at most this share of its ticks (deadline misses + missed samples)
 REALTIME_MAX_LOST = 0.005
+#: the achieved rate is judged only over at least this many ticks (a run killed two cycles in
+#: has no rate worth the name: its two cycles' spacing said "243.9 Hz of 250 Hz, NOT held")
+REALTIME_RATE_MIN_TICKS = 100
 
 
 def realtime_verdict(m: Mapping[str, Any]) -> dict[str, Any]:
     """Whether a real-time run held its rate: ``realtime_held`` and ``realtime_note``.
 
-    Held means at least 99 % of the rate achieved and at most 0.5 % of the ticks lost (deadline
-    misses plus missed samples). When it is not held, the note says so in those terms, with the
+    Held means at least 99 % of the rate achieved (judged over at least
+    :data:`REALTIME_RATE_MIN_TICKS` ticks) and at most 0.5 % of the ticks lost (deadline misses
+    plus missed samples). When it is not held, the note says so in those terms, with the
     loop's compute p99 against the period, and what to do instead: a stop on a physical limit
     after the loop lost its rate is most likely a consequence, not the cause.
     """
@@ -296,15 +300,12 @@ def realtime_verdict(m: Mapping[str, Any]) -> dict[str, Any]:
     lost = skipped + missed
     # the ticks the loop went through: each one a cycle, a skipped deadline or a missed sample
     ticks = max(1.0, float(m.get("duration_s") or 0.0) * rate, int(m.get("cycles") or 0) + lost)
-    held = (
-        achieved is not None and achieved >= REALTIME_MIN_RATE * rate
-        and lost <= REALTIME_MAX_LOST * ticks
-    )  # fmt: skip
+    rate_kept = (achieved is not None and achieved >= REALTIME_MIN_RATE * rate) or (
+        ticks < REALTIME_RATE_MIN_TICKS and not lost
+    )
+    held = rate_kept and lost <= REALTIME_MAX_LOST * ticks
     # the loop's own timing held, and what was lost were the rig's answers
-    kept_time = (
-        achieved is not None and achieved >= REALTIME_MIN_RATE * rate
-        and skipped <= REALTIME_MAX_LOST * ticks
-    )  # fmt: skip
+    kept_time = rate_kept and skipped <= REALTIME_MAX_LOST * ticks
     period_us = 1e6 / rate if rate > 0 else float("nan")
     comp = m.get("compute_p99_us")
     comp_txt = (

@@ -150,3 +150,18 @@ def test_a_run_stopped_at_once_counts_its_ticks_and_misses():
     m = compute_metrics(cols, rate_hz=100000.0, mode="realtime")
     assert m["cycles"] == 0 and m["deadline_misses"] == 46 and m["missed_samples"] == 20
     assert m["realtime_held"] is False and "46 deadline misses" in m["realtime_note"]
+
+
+def test_a_run_of_a_few_cycles_is_not_judged_on_its_rate():
+    """A run killed two cycles in (rig recover, then rig report) read "real time NOT held:
+    243.9 Hz of 250 Hz ... this machine did not keep the loop's rate": two cycles' spacing is no
+    rate. With no tick lost it is not called a failure; losses still are, however short."""
+    from rig.results.metrics import realtime_verdict
+
+    two = {"rate_hz": 250.0, "achieved_rate_hz": 243.9, "duration_s": 0.008, "cycles": 2,
+           "deadline_misses": 0, "missed_samples": 0, "compute_p99_us": 150.0}  # fmt: skip
+    assert realtime_verdict(two)["realtime_held"] is True
+    lossy = {**two, "missed_samples": 1}
+    assert realtime_verdict(lossy)["realtime_held"] is False
+    long = {**two, "duration_s": 25.0, "cycles": 6097}  # the same rate over 25 s: judged
+    assert realtime_verdict(long)["realtime_held"] is False
