@@ -74,13 +74,15 @@ def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
       loop and the emulated rig on different CPUs such a stall stops only one of them: the loop
       alone -> the rig's watchdog trips; the rig alone -> the loop misses samples. On one CPU
       the stall pauses both (the rig slips its clock over its own pauses, ``virtual_hw.server``).
-    - Not for Zenoh (auto): its delivery threads would stay free while the two main threads
-      share a CPU (measured: shared 0/2 runs complete, apart 2/2 with 5 misses).
+    - Zenoh (auto): split, the loop on one CPU and the rig on another. Its delivery threads
+      hand every frame on between threads of each process; on one shared CPU they queue behind
+      the two main threads (measured: shared 0 of 2 runs complete). Left unpinned, 4 of 8 runs
+      at 1 kHz over 25 s held 95 % of the rate with under 5 % missed; split, 5 of 6.
     """
     b, vr, t = config.backend, config.virtual_rig, config.timing
     if b.connect or b.name != "can" or config.run.mode != "realtime" or vr.share_cpu == "never":
         return config
-    if vr.share_cpu == "auto" and (t.cpus or vr.cpus or b.transport == "zenoh"):
+    if vr.share_cpu == "auto" and (t.cpus or vr.cpus):
         return config
     try:
         available = sorted(os.sched_getaffinity(0))
@@ -90,7 +92,7 @@ def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
         return config
     # one of the CPUs, by process id: concurrent runs (test suites) spread over the CPUs
     cpus = list(t.cpus or vr.cpus or [available[os.getpid() % len(available)]])
-    if vr.share_cpu == "split":
+    if vr.share_cpu == "split" or (vr.share_cpu == "auto" and b.transport == "zenoh"):
         rig_cpus = list(vr.cpus) or [c for c in available if c not in cpus]
         if not rig_cpus:
             return config

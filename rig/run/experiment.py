@@ -237,8 +237,9 @@ class VirtualRigSection(BaseModel):
         "time, the rig not above the loop, and keep this process (logger, telemetry) off that "
         "CPU: a stall of the CPU (a vCPU frozen by the hypervisor) pauses the emulated "
         "hardware and the loop together instead of tripping the watchdog or missing samples, "
-        "and the rig's and the loop's hand-offs stay on one CPU; auto: unless the carrier is "
-        "Zenoh (its delivery threads) or timing.cpus / virtual_rig.cpus is set; split: the "
+        "and the rig's and the loop's hand-offs stay on one CPU; auto: that, or split when the "
+        "carrier is Zenoh (its delivery threads), nothing when timing.cpus / virtual_rig.cpus "
+        "is set; split: the "
         "loop alone on one CPU, the rig and this process on the others (no cache or CPU "
         "time shared with the emulated hardware); never: no affinity at all",
     )

@@ -78,7 +78,6 @@ def test_the_logger_process_moves_off_the_real_time_cpu():
 @pytest.mark.parametrize(
     "sets",
     [
-        ["backend.transport=zenoh"],  # zenoh's delivery threads
         ["virtual_rig.share_cpu=never"],
         ["timing.cpus=[0]"],  # the operator's choice
         ["run.mode=lockstep"],
@@ -96,10 +95,16 @@ def test_always_shares_the_given_cpu():
 
 
 @pytest.mark.skipif(len(_cpus()) < 2, reason="needs two CPUs")
-def test_split_gives_the_loop_a_cpu_of_its_own():
-    cfg = plan_cpus(_config("virtual_rig.share_cpu=split"))
+@pytest.mark.parametrize(
+    "sets", [["virtual_rig.share_cpu=split"], ["backend.transport=zenoh"]], ids=["split", "zenoh"]
+)
+def test_split_gives_the_loop_a_cpu_of_its_own(sets):
+    """Asked for, or by default over Zenoh, whose delivery threads queue behind the two main
+    threads on one shared CPU."""
+    cfg = plan_cpus(_config(*sets))
     (loop_cpu,) = cfg.timing.cpus
     assert cfg.virtual_rig.cpus == [c for c in _cpus() if c != loop_cpu]
+    assert cfg.rig_priority() < cfg.timing.priority  # on CPUs of its own: below the loop
 
 
 def test_no_real_time_options_for_a_lockstep_rig():
