@@ -76,8 +76,9 @@ def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
       the stall pauses both (the rig slips its clock over its own pauses, ``virtual_hw.server``).
     - Zenoh (auto): split, the loop on one CPU and the rig on another. Its delivery threads
       hand every frame on between threads of each process; on one shared CPU they queue behind
-      the two main threads (measured: shared 0 of 2 runs complete). Left unpinned, 4 of 8 runs
-      at 1 kHz over 25 s held 95 % of the rate with under 5 % missed; split, 5 of 6.
+      the two main threads (measured: shared 0 of 2 runs complete). Runs at 1 kHz over 25 s
+      that held 95 % of the rate with under 5 % missed: left unpinned 5 of 11 (3 stopped on
+      missed samples), split 9 of 12 (1 stopped), interleaved in the same hours.
     """
     b, vr, t = config.backend, config.virtual_rig, config.timing
     if b.connect or b.name != "can" or config.run.mode != "realtime" or vr.share_cpu == "never":
