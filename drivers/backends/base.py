@@ -155,12 +155,17 @@ class IoBackend(ABC):
         reads otherwise; None when this backend has no readback (a card written directly,
         where :meth:`zero_outputs` returning is the confirmation). Never raises."""
         try:
-            volts = self.maintenance("read_da")["volts"]
+            volts = self._read_da_volts(timeout_s)
         except NotImplementedError:
             return None
         except Exception:
             return False
         return all(v == 0.0 for v in volts)
+
+    def _read_da_volts(self, timeout_s: float) -> list[float]:
+        """The rig's DA readback [V] for :meth:`outputs_at_zero` (``read_da``; a backend whose
+        replies can be waited for less long than its other maintenance overrides this)."""
+        return self.maintenance("read_da")["volts"]
 
     @abstractmethod
     def close(self) -> None:

@@ -52,10 +52,7 @@ import numpy as np
 
 from drivers import protocol as p
 from drivers.backends.base import AdSample, BackendError, IoBackend
-from drivers.backends.carrier import (
-    group_only,
-    host_only,
-)
+from drivers.backends.carrier import group_only, host_only
 from drivers.backends.session import (
     LoopSession,
     MaintenanceError,
@@ -482,16 +479,19 @@ class CanBackend(IoBackend):
         """:meth:`IoBackend.outputs_at_zero`, waiting ``timeout_s`` for the rig's reply."""
         if self._bus is None or self._closed:
             return False
-        wait, self.maintenance_timeout_s = self.maintenance_timeout_s, float(timeout_s)
-        try:
-            return super().outputs_at_zero(timeout_s)
-        finally:
-            self.maintenance_timeout_s = wait
+        return super().outputs_at_zero(timeout_s)
+
+    def _read_da_volts(self, timeout_s: float) -> list[float]:
+        return self._maintenance("read_da", timeout_s)["volts"]
 
     def maintenance(self, op: str, **kwargs: Any) -> dict[str, Any]:
         """Bench actions / fault injection / readback on the (virtual) rig, see
         :data:`drivers.backends.session.MAINTENANCE_OPS`; raises MaintenanceError if refused or
         unanswered within ``maintenance_timeout_s``."""
+        return self._maintenance(op, self.maintenance_timeout_s, **kwargs)
+
+    def _maintenance(self, op: str, timeout_s: float, **kwargs: Any) -> dict[str, Any]:
+        """:meth:`maintenance`, each request waiting ``timeout_s`` for its reply."""
         labelled = maintenance_requests(op, **kwargs)
         replies = []
         self._drain()
@@ -500,7 +500,7 @@ class CanBackend(IoBackend):
             tag = self._tag
             self._replies.pop(tag, None)
             self._send(p.MaintenanceRequest(req.op, req.index, req.value, tag, self.session))
-            deadline = time.perf_counter() + self.maintenance_timeout_s
+            deadline = time.perf_counter() + timeout_s
             while True:
                 rep = self._replies.pop(tag, None)
                 if rep is not None and rep.op == req.op and rep.index == req.index:
@@ -508,9 +508,7 @@ class CanBackend(IoBackend):
                     break
                 remaining = deadline - time.perf_counter()
                 if remaining <= 0:
-                    raise MaintenanceError(
-                        f"no reply to maintenance {op!r} within {self.maintenance_timeout_s} s"
-                    )
+                    raise MaintenanceError(f"no reply to maintenance {op!r} within {timeout_s} s")
                 self._pump(remaining)
         return maintenance_result(op, [lab for lab, _ in labelled], replies)
 

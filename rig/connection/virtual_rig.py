@@ -218,26 +218,26 @@ def check_virtual_rig(config: ExperimentConfig) -> None:
     import numpy as np
 
     from rig.config import read_toml
-    from rig.control.model import pose_for_task_point
+    from rig.control.geometry import pose_for_task_point
     from rig.errors import ConfigError
 
     if config.backend.connect or config.backend.name not in ("can", "sim"):
         return
     vr = config.virtual_rig
-    period_ms = 1e3 / config.run.rate_hz
+    period_s = config.run.period_s
     step_s = 1e-4  # virtual_hw.config.PlantConfig.step_s (its TOML may make it finer)
     if vr.config:
         with contextlib.suppress(ConfigError, TypeError, ValueError, AttributeError):
             step_s = float(read_toml(Path(vr.config)).get("plant", {}).get("step_s", step_s))
-    if period_ms * 1e-3 < step_s * (1 - 1e-9):
+    if period_s < step_s * (1 - 1e-9):
         raise ConfigError(
-            f"run.rate_hz = {config.run.rate_hz:g} Hz: its period ({period_ms * 1e3:g} us) is "
+            f"run.rate_hz = {config.run.rate_hz:g} Hz: its period ({period_s * 1e6:g} us) is "
             f"shorter than the virtual rig's integration step ({step_s * 1e6:g} us, [plant] "
             "step_s): its clock would not move between samples"
         )
-    if period_ms >= vr.watchdog_ms:
+    if period_s * 1e3 >= vr.watchdog_ms:
         raise ConfigError(
-            f"run.rate_hz = {config.run.rate_hz:g} Hz: its period ({period_ms:g} ms) is not "
+            f"run.rate_hz = {config.run.rate_hz:g} Hz: its period ({period_s * 1e3:g} ms) is not "
             f"shorter than the virtual rig's watchdog (virtual_rig.watchdog_ms = "
             f"{vr.watchdog_ms:g} ms), which would zero the outputs between two commands"
         )

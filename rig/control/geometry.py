@@ -1,16 +1,18 @@
 """The planar 2R arm's parameters and the compliance frame of its task space (Lanzon 1997,
-Chapter 2 and Appendix D): plain data, without Pinocchio, for what only needs the geometry (the
-live view's scene, the log writer). :mod:`rig.control.model` builds the nominal model from them.
+Chapter 2 and Appendix D), and the pose that puts the tool at a task point: without Pinocchio,
+for what only needs the geometry (the live view's scene, the log writer, ``rig run``'s start-up
+checks). :mod:`rig.control.model` builds the nominal model from them.
 Lengths in m, masses in kg, inertias in kg m^2, angles in rad."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-__all__ = ["ArmParameters", "ComplianceFrame"]
+__all__ = ["ArmParameters", "ComplianceFrame", "pose_for_task_point"]
 
 
 @dataclass(frozen=True)
@@ -76,3 +78,23 @@ class ComplianceFrame:
         rot.setflags(write=False)
         object.__setattr__(self, "rotation", rot)
         object.__setattr__(self, "co", (float(self.co[0]), float(self.co[1])))
+
+
+def pose_for_task_point(x: np.ndarray, arm: Any = None, frame: Any = None) -> np.ndarray:
+    """Joint angles (q1, q2) [rad] that put the tool at x (compliance frame) [m], elbow q2 > 0.
+
+    Inverse of Appendix D ``JointToTask``: xo = cRo^T (x - CO), then the planar 2R solution
+    cos q2 = (|xo|^2 - l1^2 - l2^2) / (2 l1 l2), q1 = atan2(xo2, xo1) - atan2(l2 sin q2,
+    l1 + l2 cos q2). Raises ValueError if x is out of reach.
+    """
+    arm = arm or ArmParameters()
+    frame = frame or ComplianceFrame()
+    R = np.asarray(frame.rotation)
+    xo = R.T @ (np.asarray(x, dtype=float) - np.asarray(frame.co))
+    d2 = float(xo @ xo)
+    c2 = (d2 - arm.l1**2 - arm.l2**2) / (2 * arm.l1 * arm.l2)
+    if not -1.0 <= c2 <= 1.0:
+        raise ValueError(f"task point x = {x!r} m is out of the arm's reach")
+    q2 = math.acos(c2)
+    q1 = math.atan2(xo[1], xo[0]) - math.atan2(arm.l2 * math.sin(q2), arm.l1 + arm.l2 * c2)
+    return np.array([q1, q2])

@@ -61,8 +61,9 @@ import numpy as np
 
 from drivers.signals import SignalMap
 from rig.control.controller import AdaptiveSlidingModeController
+from rig.control.geometry import pose_for_task_point
 from rig.control.kernel import ARM_CYCLE_OK
-from rig.control.model import NominalArm, pose_for_task_point
+from rig.control.model import NominalArm
 from rig.run.experiment import LOCKSTEP_SAMPLE_TIMEOUT_S, ExperimentConfig
 from rig.run.inject import FaultInjector
 from rig.run.pacing import DeadlineClock

@@ -10,7 +10,8 @@ import pytest
 
 from rig.control import kernel as kn
 from rig.control.controller import AdaptiveSlidingModeController
-from rig.control.model import NominalArm, pose_for_task_point
+from rig.control.geometry import pose_for_task_point
+from rig.control.model import NominalArm
 from rig.control.params import ControllerParams
 from rig.run.experiment import ExperimentConfig
 

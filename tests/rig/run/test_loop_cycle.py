@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from loop_fakes import RigFake
 
-from rig.control.model import NominalArm, pose_for_task_point
+from rig.control.geometry import pose_for_task_point
+from rig.control.model import NominalArm
 from rig.run.experiment import load_experiment
 from rig.run.loop_process import run_loop
 from rig.run.pacing import DeadlineClock
