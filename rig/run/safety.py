@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from drivers.backends.base import RigStatus
+from drivers.card import CODE_MAX, code_to_volts
 from drivers.host.signals import STOP_SIGNALS, SignalThread
 from rig.run.experiment import SafetySection
 
@@ -59,6 +60,62 @@ STOP_KINDS = (
 #: position steps within this [rad] of what q_dot_max allows are plausible: 5 AD codes of a
 #: potentiometer (20 V / 4096 x (pi/2)/7.5 rad/V = 1.0 mrad per code) for quantisation and noise
 PLAUSIBLE_MARGIN_RAD = 5e-3
+
+
+def limits_out_of_reach(limits: SafetySection, signals: Any) -> list[str]:
+    """The limits of ``limits`` that no reading can cross, each with why (empty if none).
+
+    A sensor's reading ends at the AD card's rails (codes 0 and 4095, -10 V and +9.995 V at
+    gain 1, D.2 ``In_Voltage``) scaled by ``signals`` (D.1 ``AD_convert``: gain and offset of
+    the nominal constants or of the calibration file). A disconnected or saturated sensor reads
+    its rail, so a limit at or beyond the rail could never trip: the run would drive on with that
+    check gone. Each limit must lie strictly inside its sensor's range, on both sides for the
+    ``|F1|`` and ``|q_dot|`` limits."""
+    low = signals.ad_to_physical([code_to_volts(0)] * 5)
+    high = signals.ad_to_physical([code_to_volts(CODE_MAX)] * 5)
+    span = {
+        name: tuple(sorted((getattr(low, name), getattr(high, name))))
+        for name in ("F1", "q1", "q1_dot", "q2", "q2_dot")
+    }
+    sensor = {
+        "F1": "the strain gauge (F1)",
+        "q1": "the joint 1 potentiometer (q1)",
+        "q2": "the joint 2 potentiometer (q2)",
+        "q1_dot": "the joint 1 tacho (q1_dot)",
+        "q2_dot": "the joint 2 tacho (q2_dot)",
+    }
+    out = []
+
+    def reads(name: str, unit: str) -> str:
+        lo, hi = span[name]
+        return f"{sensor[name]} reads {lo:.4g} .. {hi:.4g} {unit} between the AD rails"
+
+    for name in ("q1", "q2"):
+        lo, hi = span[name]
+        q_min, q_max = getattr(limits, f"{name}_min"), getattr(limits, f"{name}_max")
+        if not q_min > lo:
+            out.append(
+                f"safety.{name}_min = {q_min:g} rad: {reads(name, 'rad')}, so a reading at "
+                "the rail would not trip it"
+            )
+        if not q_max < hi:
+            out.append(
+                f"safety.{name}_max = {q_max:g} rad: {reads(name, 'rad')}, so a reading at "
+                "the rail would not trip it"
+            )
+    for key, names, unit in (
+        ("q_dot_max", ("q1_dot", "q2_dot"), "rad/s"),
+        ("force_max_N", ("F1",), "N"),
+    ):
+        v = getattr(limits, key)
+        for name in names:
+            lo, hi = span[name]
+            if not (v < hi and -v > lo):
+                out.append(
+                    f"safety.{key} = {v:g} {unit}: {reads(name, unit)}, so a reading at a "
+                    "rail would not trip it"
+                )
+    return out
 
 
 class SafetyStop(Exception):  # noqa: N818 - a stop, not an error

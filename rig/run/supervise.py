@@ -85,14 +85,16 @@ def _file_sha256(path: str | None) -> str | None:
 def check_startable(config: ExperimentConfig) -> None:
     """Refuse, before the run directory is made, what would stop the run before its loop
     starts: a backend that is not installed (entry point group ``rig.io_backends``), a
-    calibration file that does not load (missing, unreadable, refused) and what the virtual rig
-    it starts could not run (:func:`rig.connection.virtual_rig.check_virtual_rig`). Raises
+    calibration file that does not load (missing, unreadable, refused), a safety limit that no
+    reading can cross (:func:`rig.run.safety.limits_out_of_reach`) and what the virtual rig it
+    starts could not run (:func:`rig.connection.virtual_rig.check_virtual_rig`). Raises
     :class:`rig.errors.ConfigError` naming the key, so a run that cannot start leaves nothing
     behind (``rig run`` exit status 2)."""
     from drivers.backends import available_backends
     from drivers.errors import CalibrationError
     from rig.connection.virtual_rig import check_virtual_rig
     from rig.errors import ConfigError
+    from rig.run.safety import limits_out_of_reach
 
     names = available_backends()
     if config.backend.name not in names:
@@ -101,9 +103,16 @@ def check_startable(config: ExperimentConfig) -> None:
             f"(entry point group 'rig.io_backends'); installed: {', '.join(names) or 'none'}"
         )
     try:
-        load_signal_map(config)
+        signals, _ = load_signal_map(config)
     except (CalibrationError, OSError, ValueError) as exc:
         raise ConfigError(f"backend.calibration: {exc}") from None
+    out_of_reach = limits_out_of_reach(config.safety, signals)
+    if out_of_reach:
+        scaling = config.backend.calibration or "Appendix D's nominal scaling"
+        raise ConfigError(
+            "; ".join(out_of_reach) + f" (scaling: {scaling}): a limit must lie inside what its "
+            "sensor can read"
+        )
     check_virtual_rig(config)
 
 

@@ -277,15 +277,27 @@ def test_tui_without_a_terminal_says_so_instead_of_waiting():
             "run.rate_hz = 20000 Hz: its period (50 us) is shorter than the virtual rig's "
             "integration step (100 us, [plant] step_s): its clock would not move between samples",
         ),
+        (
+            "safety.force_max_N=100",
+            "safety.force_max_N = 100 N: the strain gauge (F1) reads -90 .. 89.96 N between the "
+            "AD rails, so a reading at a rail would not trip it (scaling: Appendix D's nominal "
+            "scaling): a limit must lie inside what its sensor can read",
+        ),
     ],
-    ids=["start-pose-out-of-reach", "F_d-in-millinewtons", "faster-than-the-plant-step"],
+    ids=[
+        "start-pose-out-of-reach",
+        "F_d-in-millinewtons",
+        "faster-than-the-plant-step",
+        "force-limit-beyond-the-gauge",
+    ],
 )
 def test_a_run_that_cannot_work_as_set_is_a_config_error(tmp_path, setting, said):
     """One line, exit 2, before a rig process starts or a run directory is made: a start pose
     x_r(0) out of the arm's reach (it was a ValueError, exit 1 once the rig had started); F_d
     given in millinewtons, -3000 for -3 N (it started, drove the arm into the wall and stopped
     on the force limit at contact); a rate beyond the virtual rig's 10 kHz plant (lockstep at
-    20 kHz ended "normally" with every other sample missed)."""
+    20 kHz ended "normally" with every other sample missed); a force limit beyond what the gauge
+    can read (it never tripped: a reading ends at the rail)."""
     r = rig("run", "--set", setting, "--out", str(tmp_path / "x"))
     assert r.returncode == 2, r.stdout + r.stderr
     assert r.stderr.strip() == f"config error: {said}"

@@ -196,3 +196,26 @@ def test_an_implausible_position_step_is_rejected_not_used():
     assert stop.data["rejected"] == 1 and stop.data["missed"] == 1
     assert any(k == "fault" and "implausible" in m for k, m, _ in ev)
     assert all(np.all(np.abs(v) <= 9.99) for v in be.writes)
+
+
+def test_a_limit_no_reading_can_cross_is_named_with_its_sensor_range():
+    """A reading ends at the AD rails (a cut cable reads its rail): a limit at or beyond the
+    scaled rail could never trip. The defaults lie inside; each limit beyond is named with the
+    sensor's range, which follows the calibration's scaling (a gauge of 20 N/V reads 200 N)."""
+    from drivers.signals import SignalMap, SignalScale
+    from rig.run.safety import limits_out_of_reach
+
+    assert limits_out_of_reach(SafetySection(), SignalMap()) == []
+    said = limits_out_of_reach(SafetySection(force_max_N=90.0, q2_min=-2.2), SignalMap())
+    assert len(said) == 2
+    assert said[0].startswith("safety.q2_min = -2.2 rad: the joint 2 potentiometer (q2) reads")
+    assert said[1].startswith("safety.force_max_N = 90 N: the strain gauge (F1) reads -90 ..")
+    # one side is enough to refuse: 89.98 N trips at -90 N but never at the +89.96 N rail
+    assert len(limits_out_of_reach(SafetySection(force_max_N=89.98), SignalMap())) == 1
+    stronger_gauge = SignalMap({"F1": SignalScale(20.0, 0.0)})
+    assert limits_out_of_reach(SafetySection(force_max_N=150.0), stronger_gauge) == []
+    tachos = limits_out_of_reach(SafetySection(q_dot_max=16.7), SignalMap())
+    assert [m.split(":")[1].split(" reads")[0] for m in tachos] == [
+        " the joint 1 tacho (q1_dot)",
+        " the joint 2 tacho (q2_dot)",
+    ]
