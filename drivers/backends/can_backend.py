@@ -18,7 +18,7 @@ so on Linux a bus receives every group's datagrams sent to its *port* (IP_MULTIC
 kernel loops a bus's own frames back to it (receive_own_messages is "unsupported" but happens
 anyway). Isolation therefore needs a distinct **port** (and group) per rig/test:
 :func:`free_udp_multicast_config` picks both. Own frames coming back are recognised by direction
-(loop->rig ids) and counted as ``echoes``, not as errors.
+(loop->rig ids, not decoded) and counted as ``echoes``, not as errors.
 
 Timing: ``timing="lockstep"`` or ``"realtime"`` is what the loop is told; ``"auto"`` (default) asks
 the rig in :meth:`CanBackend.open` (a SAMPLE_REQUEST with step 0) and uses its LOCKSTEP flag. The
@@ -65,6 +65,10 @@ from drivers.secoc import FrameAuthenticator, load_key
 log = logging.getLogger(__name__)
 
 _BUS_KEYS = ("interface", "channel", "bitrate")
+#: frame ids of the loop->rig direction (rig.dbc): what this side sends, never decodes
+_LOOP_TO_RIG_IDS = frozenset(
+    (p.SAMPLE_REQUEST_ID, p.DA_COMMAND_ID, p.LOOP_HEARTBEAT_ID, p.MAINT_REQUEST_ID)
+)
 #: [s] a rig whose RIG_HEARTBEAT (every 0.1 s) has not come for this long has gone
 RIG_GONE_S = 1.0
 
@@ -412,6 +416,11 @@ class CanBackend(IoBackend):
 
     def _dispatch(self, msg: can.Message, rx_ns: int) -> None:
         self.counts["rx_frames"] += 1
+        if msg.arbitration_id in _LOOP_TO_RIG_IDS and not msg.is_extended_id:
+            # a loop's frame (this loop's own looped back, or another loop's): nothing for this
+            # side, not decoded (udp_multicast echoes two a cycle, read on the real-time path)
+            self.counts["echoes"] += 1
+            return
         try:
             frame = p.decode(msg)
         except p.ProtocolError:
@@ -425,12 +434,10 @@ class CanBackend(IoBackend):
         elif t is p.MaintenanceReply:
             self.counts["maint_replies"] += 1
             self._replies[frame.tag] = frame
-        elif t is p.Heartbeat and frame.source == "rig":
+        elif t is p.Heartbeat:  # the rig's (the loop's id is a loop->rig id, above)
             self.counts["rig_heartbeats"] += 1
             self.last_rig_heartbeat = (time.monotonic(), frame.state)
             self.rig_lease = frame.session
-        else:  # SampleRequest, DaCommand, loop heartbeat, MaintenanceRequest: loop->rig direction
-            self.counts["echoes"] += 1
 
     def _drain(self, limit: int = 100_000) -> None:
         """Handle every frame already waiting: a backlog (a tool that did not read while the bus
