@@ -23,3 +23,24 @@ def why_unwritable(path: Path | str) -> str | None:
     if p.exists() and not os.access(p, os.W_OK):
         return f"cannot write {p}: the file is not writable"
     return None
+
+
+def why_no_directory(path: Path | str) -> str | None:
+    """Why the directory ``path`` cannot be written into or made with its parents (None if it
+    can): it exists and is not a directory or not writable, or its nearest existing ancestor
+    is not a writable directory. Nothing is created here."""
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            return f"cannot use {p} as a directory: it is a file"
+        if not os.access(p, os.W_OK | os.X_OK):
+            return f"cannot write into {p}: the directory is not writable"
+        return None
+    above = p.parent
+    while not above.exists() and above != above.parent:
+        above = above.parent
+    if not above.is_dir():
+        return f"cannot make {p}: {above} is not a directory"
+    if not os.access(above, os.W_OK | os.X_OK):
+        return f"cannot make {p}: the directory {above} is not writable"
+    return None

@@ -104,7 +104,8 @@ def tui_cmd(
 def _refuse_bad_options(opts: dict) -> None:
     """The options a run started here would be refused for, refused now as ``rig run`` refuses
     them (:func:`rig.cli.run.startable_config`): the rate, the run length, the backend, the
-    carrier's settings, a calibration file that does not load, a virtual rig's config file."""
+    carrier's settings, a calibration file that does not load, a virtual rig's config file; and
+    where Calibrate > Save (``--cal-out``) and the runs (``--runs-dir``) could not write."""
     from drivers.host.cli import stderr_console
     from rig.cli.run import startable_config
 
@@ -112,6 +113,17 @@ def _refuse_bad_options(opts: dict) -> None:
             "can_interface", "can_channel", "can_port", "endpoint", "calibration",
             "telemetry_endpoint", "virtual_config")  # fmt: skip
     startable_config(stderr_console(), None, None, **{k: opts[k] for k in keys})
+    from drivers.host.paths import why_no_directory, why_unwritable
+
+    cal_out, runs_dir = Path(opts["cal_out"]), Path(opts["runs_dir"])
+    for option, why in (
+        ("--cal-out", why_unwritable(cal_out) if cal_out.parent.is_dir() else None),
+        ("--cal-out", why_no_directory(cal_out.parent)),
+        ("--runs-dir", why_no_directory(runs_dir)),
+    ):
+        if why:  # found now, not after a calibration or at the first run's start
+            typer.echo(f"config error: {option}: {why}", err=True)
+            raise typer.Exit(2)
 
 
 def register(app: typer.Typer) -> None:

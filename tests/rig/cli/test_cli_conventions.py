@@ -259,6 +259,28 @@ def test_tui_without_a_terminal_says_so_instead_of_waiting():
     assert r.stdout == ""
 
 
+def test_tui_refuses_where_it_could_not_save_before_any_work(tmp_path):
+    """Calibrate > Save wrote to --cal-out only at the end of a calibration, and a run made its
+    directory under --runs-dir only as it started: a path that cannot be written was found
+    after the work. Now one line and exit 2 at once (before the terminal check)."""
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    cases = [
+        (["--runs-dir", str(a_file / "runs")], f"--runs-dir: cannot make {a_file / 'runs'}: "),
+        (["--cal-out", str(tmp_path)], f"--cal-out: cannot write {tmp_path}: it is a directory"),
+        (["--cal-out", str(a_file / "sub" / "cal.toml")], f"--cal-out: cannot make {a_file}"),
+    ]
+    for args, said in cases:
+        r = rig("tui", *args)
+        assert r.returncode == 2, r.stdout + r.stderr
+        assert r.stderr.strip().startswith(f"config error: {said}"), r.stderr
+    # a directory still to be made is fine: the terminal check is what refuses here
+    r = rig(
+        "tui", "--cal-out", str(tmp_path / "new" / "cal.toml"), "--runs-dir", str(tmp_path / "r")
+    )
+    assert r.stderr.strip() == "rig tui needs a terminal (its stdin and stdout are not one)"
+
+
 @pytest.mark.parametrize(
     "setting, said",
     [
