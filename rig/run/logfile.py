@@ -8,9 +8,10 @@ killed run's file up to its last flush. A commit relies only on writes of at mos
 one page being whole or not at all at a process death: the new end first, beyond the file, then
 the data before it, then a two-byte write that turns the old end into a padding record readers
 skip -- so a SIGKILL anywhere leaves the file as at the last commit or at this one, never torn
-(:class:`LogFile`). A write that fails (disk full, an I/O error) never raises: the file is put
-back to its last commit, the space held by a :class:`DiskReserve` beside it
-(``run.mcap.reserve``) is given back and the write retried. Sizes in bytes.
+(:class:`LogFile`); against a power cut each commit is synced to the disk before its link. A
+write that fails (disk full, an I/O error) never raises: the file is put back to its last
+commit, the space held by a :class:`DiskReserve` beside it (``run.mcap.reserve``) is given back
+and the write retried. Sizes in bytes.
 """
 
 from __future__ import annotations
@@ -178,9 +179,15 @@ class LogFile:
     of the file: no summary, so it reads linearly from the start). Each commit's data goes after
     the previous provisional end, and :meth:`tell` says so: the writer's offsets (chunk
     indexes, the summary) are where the bytes are. (The padding records are not in a
-    data-section CRC; the writer computes none unless ``enable_data_crcs``.) This is about the
-    process dying; a power cut is another matter: nothing is fsynced, so the disk may have got
-    the pages in any order (``rig recover`` reads such a file up to its first unreadable record).
+    data-section CRC; the writer computes none unless ``enable_data_crcs``.)
+
+    A power cut: the disk may write a file's pages in any order, so steps 1-2 are put on the
+    disk (``fdatasync``) before the link of step 3, and the final commit after step 4. The link,
+    two bytes in one sector, is on the disk or not; either way the file reads to the old end or
+    the new one, as after a kill (the link of the last commit before the cut may be lost: that
+    commit's data, synced, is then beyond the end the file reads to; ``rig recover`` reads a
+    file up to its first unreadable record). One sync per commit (every
+    ``flush_interval_s``, 0.5 s), in the log writer, off the loop's CPU.
 
     A failed write (an :class:`OSError`: ENOSPC, EIO...) is never raised to the writer: the file
     is put back to its last commit (truncated to its old size: the old provisional end is only
@@ -270,16 +277,27 @@ class LogFile:
         else:
             link_at, link = self._live, _UNLINK
             self._write_at(start, data)
+        self._sync()  # on the disk before the link that makes the file read through to them
         self._linking = True
         self._write_at(link_at, link)
         if final:
             self._fh.truncate(stop)  # 4. the writer's footer at the end of the file
+            self._sync()
         self._linking = False
         self._largest = max(self._largest, len(self._pending))
         self._pos = stop if final else end_at + len(self._end_bytes)
         self._live = None if final else end_at
         self._pending.clear()
         self.final = final
+
+    def _sync(self) -> None:
+        """``fdatasync``: what was written is on the disk (a file without a descriptor, as in
+        tests, is left as it is)."""
+        try:
+            fd = self._fh.fileno()
+        except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is an OSError
+            return
+        os.fdatasync(fd)
 
     def _restore(self) -> None:
         """After a failed write: the file as it was after the last commit (best effort). The old

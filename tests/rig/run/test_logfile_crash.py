@@ -291,3 +291,35 @@ def test_a_failed_write_at_any_step_is_undone(
                 reader = make_reader(f)
                 assert reader.get_summary() is not None, i
                 assert [s for _, _, s, _ in _messages(reader)] == list(range(total)), i
+
+
+def test_each_commit_is_on_the_disk_before_its_link(tmp_path: Path, monkeypatch):
+    """Against a power cut (the disk writes pages in any order): every link -- the first
+    commit's magic at offset 0, each later one's two bytes over the old provisional end -- comes
+    right after an ``fdatasync`` of the new end and the data, and the final truncate is synced
+    too. A sync that fails (EIO) undoes the commit like a failed write."""
+    ops: list = []
+    import rig.run.logfile as logfile
+
+    monkeypatch.setattr(logfile.os, "fdatasync", lambda fd: ops.append(("sync", fd, 0)))
+    fh = _Mortal(tmp_path / "run.mcap", ops)
+    _run(fh, [])
+    links = [
+        i
+        for i, (kind, off, n) in enumerate(ops)
+        if kind == "write" and (n == 2 or (off, n) == (0, 8))
+    ]
+    assert len(links) >= 10
+    for i in links:
+        assert ops[i - 1][0] == "sync", ops[i - 3 : i + 1]
+    last_truncate = max(i for i, op in enumerate(ops) if op[0] == "truncate")
+    assert ops[last_truncate + 1][0] == "sync"
+
+    def eio(fd: int) -> None:
+        raise OSError(errno.EIO, os.strerror(errno.EIO))
+
+    monkeypatch.setattr(logfile.os, "fdatasync", eio)
+    log = LogFile(_Mortal(tmp_path / "eio.mcap", []))
+    log.write(b"x" * 100)
+    assert log.commit() is False and log.dead and isinstance(log.error, OSError)
+    assert (tmp_path / "eio.mcap").stat().st_size == 0  # put back: nothing half-committed
