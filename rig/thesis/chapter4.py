@@ -38,9 +38,9 @@ from rig.thesis.chapter3 import (
     _panels,
     _plt,
     fig_trajectories,
-    summary,
     windows_from_references,
 )
+from rig.thesis.chapter3 import summary as _summary
 from rig.thesis.task_plant import NewPlant, _runs, closed_loop_metrics, simulate
 
 DEFAULT_CONFIG = "ch4.toml"
@@ -89,6 +89,65 @@ THESIS = (
     "tracking error of order 1e-4 m (Fig. 4.1(c)), k_hat -> k in about 25 s (Fig. 4.2(e)), "
     "force overshoot < 0.5 % (Fig. 4.3(e, f)), u continuous (Fig. 4.3(b))"
 )
+#: the thesis's measurable claims of Section 4.3: tracking error of order 1e-4 m (Fig. 4.1(c)),
+#: k_hat at k after about 25 s (Fig. 4.2(e)), force overshoot under 0.5 % (Fig. 4.3(e, f))
+THESIS_TRACKING_ORDER_M = 1e-4
+THESIS_K_HAT_AT_K_S = 25.0
+THESIS_OVERSHOOT_PCT = 0.5
+
+
+def against_thesis(m: dict) -> dict[str, dict]:
+    """Each measurable claim of Section 4.3 beside this run's number: ``{claim: {"here",
+    "thesis", "held"}}``. Tracking: the largest free-motion error of either axis has the order
+    of magnitude 1e-4 m (rounded log10). k_hat: within 1 % of k no later than about 25 s (+-20 %
+    counts as "about"; sooner holds). Overshoot: the larger axis's force overshoot under 0.5 %."""
+
+    def worst(key: str) -> float:
+        v = [x for x in (m.get(key) or []) if x is not None and math.isfinite(x)]
+        return max(v) if v else math.nan
+
+    track = worst("tracking_max_m")
+    k_at = m.get("k_hat_converged_s")
+    k_at = math.nan if k_at is None else float(k_at)
+    over = worst("force_overshoot_pct")
+    return {
+        "tracking_max_m": {
+            "here": track,
+            "thesis": "of order 1e-4 m",
+            "held": track > 0 and round(math.log10(track)) == round(math.log10(1e-4)),
+        },
+        "k_hat_converged_s": {
+            "here": k_at,
+            "thesis": f"about {THESIS_K_HAT_AT_K_S:g} s",
+            "held": k_at <= 1.2 * THESIS_K_HAT_AT_K_S,
+        },
+        "force_overshoot_pct": {
+            "here": over,
+            "thesis": f"< {THESIS_OVERSHOOT_PCT:g} %",
+            "held": over < THESIS_OVERSHOOT_PCT,
+        },
+    }
+
+
+def summary(metrics: dict) -> str:
+    """The summary of :func:`rig.thesis.chapter3.summary`, then each claim of the thesis with
+    this run's number and whether it holds (:func:`against_thesis`)."""
+    verdict = metrics.get("against_thesis") or against_thesis(metrics)
+    words = {
+        "tracking_max_m": ("tracking max", "{:.3g} m"),
+        "k_hat_converged_s": ("k_hat within 1 % of k from", "{:.3g} s"),
+        "force_overshoot_pct": ("force overshoot", "{:.3g} %"),
+    }
+    parts = []
+    for key, (what, fmt) in words.items():
+        v = verdict.get(key)
+        if v is None:
+            continue
+        here = fmt.format(v["here"]) if v["here"] is not None else "-"
+        parts.append(f"{what} {here} (thesis {v['thesis']}): {'yes' if v['held'] else 'NO'}")
+    return _summary(metrics) + "\n  against the thesis: " + "; ".join(parts)
+
+
 #: Fig. 4.1 zoom windows per axis: (c, d) tracking errors, (e) before hitting, (f) after leaving.
 TRAJ_WINDOWS = {
     "err": [(9.0, 12.5), (12.0, 15.5)],
@@ -154,6 +213,7 @@ def run(config: Config, out_dir: Path, progress: Callable[[float, str], None]) -
         adaptation=p.adaptation,
         thesis=THESIS,
     )
+    m["against_thesis"] = against_thesis(m)
     if config.figures:
         windows = windows_from_references(refs, TRAJ_WINDOWS)
         k, F_d, settle = config.plant.k, p.F_d, config.metrics.impact_settle_s
