@@ -438,7 +438,10 @@ def run_bench(
         pp = ping[p["transport"]]
         p["bare_lateness_p50_us"] = b["p50"]
         p["bare_lateness_p99_us"] = b["p99"]
-        p["ratio_lateness_p99"] = (p["lateness_p99_us"] or 0) / b["p99"] if b["p99"] else None
+        # the loop's wake-up lateness beyond the bare loop's [us] (not a ratio: the bare loop's
+        # p99 is often a fraction of a microsecond, which makes any ratio to it meaningless)
+        lat99 = p["lateness_p99_us"]
+        p["lateness_p99_over_bare_us"] = None if lat99 is None else lat99 - b["p99"]
         p["pingpong_p50_us"] = pp["p50"]
         p["ratio_rtt_p50"] = (p["rtt_p50_us"] or 0) / pp["p50"] if pp["p50"] else None
         p["failed"] = _failed(p)
@@ -462,7 +465,7 @@ def format_bench(
     head = (
         f"{'transport':<14}{'logger':<16}{'rate':>7}{'achieved':>10}{'lat p50':>9}{'lat p99':>9}"
         f"{'miss %':>8}{'comp p99':>9}{'rtt p50':>9}{'rtt p99':>9}"
-        f"{'lat99/bare':>11}{'rtt50/ping':>11}  result"
+        f"{'lat99-bare':>11}{'rtt50/ping':>11}  result"
     )
     lines = ["loop timing (us; realtime pacing; rig run's process model)", head, "-" * len(head)]
     for p in points:
@@ -471,7 +474,7 @@ def format_bench(
             f"{f(p['achieved_hz'], '.1f'):>10}"
             f"{f(p['lateness_p50_us'], '.1f'):>9}{f(p['lateness_p99_us'], '.1f'):>9}"
             f"{100 * p['miss_rate']:>8.2f}{f(p['compute_p99_us']):>9}{f(p['rtt_p50_us']):>9}"
-            f"{f(p['rtt_p99_us']):>9}{f(p['ratio_lateness_p99'], '.2f'):>11}"
+            f"{f(p['rtt_p99_us']):>9}{f(p['lateness_p99_over_bare_us'], '.1f'):>11}"
             f"{f(p['ratio_rtt_p50'], '.2f'):>11}  {'FAIL' if p['failed'] else 'ok'}"
             f"{'' if p['stop_reason'] == 'end' else ' (' + str(p['stop_reason']) + ')'}"
         )
