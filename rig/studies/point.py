@@ -37,11 +37,17 @@ HOST_METRICS = frozenset({
 
 
 def _scalar(v: Any) -> Any:
-    """A metrics value as a parquet-friendly scalar (lists become JSON text)."""
+    """A metrics value as a parquet-friendly value: a number or text as it is (a non-finite
+    float: None), a list of numbers (per-axis metrics) as a list of floats (non-finite: None),
+    anything else (records per impact...) as JSON text."""
     if isinstance(v, bool | int | str) or v is None:
         return v
     if isinstance(v, float):
         return v if math.isfinite(v) else None
+    if isinstance(v, list | tuple) and all(
+        x is None or (isinstance(x, int | float) and not isinstance(x, bool)) for x in v
+    ):
+        return [None if x is None or not math.isfinite(x) else float(x) for x in v]
     import json
 
     return json.dumps(v, default=str)

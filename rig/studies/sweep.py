@@ -73,7 +73,8 @@ def read_rows(out: Path) -> list[dict[str, Any]]:
 
 
 def write_points_parquet(out: Path, rows: list[dict[str, Any]]) -> Path:
-    """``points.parquet`` from the rows (columns: the union of their keys)."""
+    """``points.parquet`` from the rows (columns: the union of their keys; booleans, integers,
+    floats, lists of floats for per-axis metrics, text for anything else)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -90,6 +91,8 @@ def write_points_parquet(out: Path, rows: list[dict[str, Any]]) -> Path:
             cols[k] = pa.array(vals, pa.int64())
         elif kinds and kinds <= {int, float}:
             cols[k] = pa.array([None if v is None else float(v) for v in vals], pa.float64())
+        elif kinds == {list}:  # per-axis metrics: lists of floats (None where not finite)
+            cols[k] = pa.array(vals, pa.list_(pa.float64()))
         else:
             cols[k] = pa.array([None if v is None else str(v) for v in vals], pa.string())
     path = out / "points.parquet"

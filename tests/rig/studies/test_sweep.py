@@ -72,6 +72,9 @@ def test_local_study_matches_a_plain_rig_run(tmp_path):
     assert len(df) == 2 and set(df["param.wall.stiffness"]) == {1e4, 1e5}
     assert (df["stop_reason"] != "").all() and "wall_s" in df and "seed" in df
     assert df["cycles"].dtype.kind == "i"
+    # per-axis metrics are lists of floats, not JSON text (pandas reads them as arrays)
+    assert [len(v) for v in df["tracking_rms_m"]] == [2, 2]
+    assert all(isinstance(float(x), float) for v in df["tracking_rms_m"] for x in v)
     assert (out / "figures" / "force_rms_error_N.png").is_file()
     (row,) = [r for r in res["rows"] if r["param.wall.stiffness"] == 1e4]
     # the same settings through plain `rig run` (its own virtual rig process, udp_multicast):
@@ -201,3 +204,26 @@ def test_local_workers_drop_only_the_heartbeat_race_message():
             assert list(client.run(_heartbeat_records_kept).values()) == [(False, True)]
     finally:
         cluster.close()
+
+
+def test_points_parquet_keeps_per_axis_lists_as_lists(tmp_path):
+    """A per-axis metric (a list of numbers, NaN or inf as None) is a list<double> column;
+    records (a list of dicts) stay JSON text."""
+    from rig.studies.point import _scalar
+    from rig.studies.sweep import write_points_parquet
+
+    rows = [
+        {"point_id": "a", "m": _scalar([1.0, float("nan")]), "r": _scalar([{"axis": 1}])},
+        {"point_id": "b", "m": _scalar((2, 3.5)), "r": None},
+        {"point_id": "c", "m": None, "r": _scalar([{"axis": 2}])},
+    ]
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(write_points_parquet(tmp_path, rows))
+    import pyarrow as pa
+
+    m_type = table.schema.field("m").type
+    assert pa.types.is_list(m_type) and m_type.value_type == pa.float64()
+    assert table.column("m").to_pylist() == [[1.0, None], [2.0, 3.5], None]
+    r = table.column("r").to_pylist()
+    assert json.loads(r[0]) == [{"axis": 1}] and r[1] is None
