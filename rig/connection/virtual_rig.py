@@ -43,6 +43,23 @@ def free_carrier(c: Carrier) -> dict[str, Any]:
     return {}
 
 
+def named_rig_id(virtual_config: str | Path | None) -> str | None:
+    """The ``rig_id`` a virtual rig's TOML names (None: none named, or no file): the name of a
+    virtual rig started with it, unless a run or a calibration names another
+    (``virtual_hw/rig_off_nominal.toml``: ``off-nominal``, so its calibration file is refused on
+    the default rig). A file that cannot be read names nothing here (its error comes where the
+    rig is checked and started)."""
+    if not virtual_config:
+        return None
+    from rig.config import ConfigError, read_toml
+
+    try:
+        named = read_toml(Path(virtual_config)).get("rig_id")
+    except ConfigError:
+        return None
+    return named if isinstance(named, str) and named else None
+
+
 def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:
     """Fill in the carrier addresses ``rig run`` picks itself for the virtual rig it starts
     (:func:`free_carrier`)."""

@@ -486,7 +486,9 @@ def resolve_config(
     sets: list[str] | None = None,
     **cli: Any,
 ) -> ExperimentConfig:
-    """Shipped thesis experiment < ``--config`` < command-line options < ``--set``."""
+    """Shipped thesis experiment < ``--config`` < command-line options < ``--set``. A virtual
+    rig started with ``virtual_rig.config`` is the rig its TOML names (``run.rig_id`` then
+    follows it, unless the experiment file or a ``--set`` names the rig)."""
     data = read_toml(default_scenario_path())
     given = read_toml(config) if config is not None else {}
     data = _merge(data, given)
@@ -520,6 +522,15 @@ def resolve_config(
         put("virtual_rig", "config", str(cli["virtual_config"]))
     data = _merge(data, opts)
     data = apply_overrides(ExperimentConfig, data, list(sets or []))
+    named_here = "rig_id" in given.get("run", {}) or any(
+        s.split("=", 1)[0].strip() in ("rig_id", "run.rig_id") for s in sets or []
+    )
+    vr_file = data.get("virtual_rig", {}).get("config")
+    if not named_here and vr_file and not data.get("backend", {}).get("connect"):
+        # the virtual rig started here is the rig its TOML names (its calibration file's rig)
+        from rig.connection.virtual_rig import named_rig_id
+
+        data["run"] = {**data.get("run", {}), "rig_id": named_rig_id(vr_file) or "virtual"}
     resolved = validate(ExperimentConfig, data)
     asked = [cli.get("mode")] + [s.split("=", 1)[1].strip().strip("'\"") for s in sets or []
                                  if s.split("=", 1)[0].strip() in ("mode", "run.mode")]  # fmt: skip

@@ -364,6 +364,23 @@ def test_a_carrier_that_cannot_work_is_refused_before_a_rig_starts(tmp_path, arg
     assert ".rs:" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+def test_a_virtual_rig_started_from_a_toml_is_the_rig_it_names(tmp_path):
+    """``virtual_hw/rig_off_nominal.toml`` names its rig ``off-nominal``: the rig started with
+    it is that rig (run.rig_id follows it), so its calibration file is refused on the default
+    rig and taken on that one, unless the run names its rig itself; --connect leaves the id."""
+    from rig.run.experiment import resolve_config
+
+    toml = Path(__file__).parents[3] / "virtual_hw" / "rig_off_nominal.toml"
+    assert resolve_config(virtual_config=toml).run.rig_id == "off-nominal"
+    assert resolve_config().run.rig_id == "virtual"
+    named = resolve_config(virtual_config=toml, sets=["run.rig_id=bench-3"])
+    assert named.run.rig_id == "bench-3"
+    assert resolve_config(virtual_config=toml, connect=True).run.rig_id == "virtual"
+    bare = tmp_path / "bare.toml"
+    bare.write_text("[wall]\nstiffness = 1e4\n")  # names no rig: the default's name
+    assert resolve_config(virtual_config=bare).run.rig_id == "virtual"
+
+
 def test_a_calibration_of_another_rig_is_refused(tmp_path):
     """A calibration file is of the rig it names (``rig_id``): a run on another rig refuses it
     up front (another rig's constants would scale this rig's sensors), naming both ids and the
