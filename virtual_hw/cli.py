@@ -369,8 +369,10 @@ def parse_args(argv: list[str]) -> Options:
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point; returns the exit status (0 on a clean stop, 2 on a usage
     error, a refused configuration or a bus that cannot be opened)."""
+    from drivers.host.cli import survive_closed_pipes
     from drivers.host.processes import skip_exit_collection
 
+    survive_closed_pipes()
     try:
         app(args=argv, prog_name=PROG)
     except SystemExit as stop:

@@ -11,12 +11,16 @@
   help wraps at its width (at most :data:`HELP_WIDTH` columns).
 - Long work shows a progress bar with an ETA on stderr (:class:`ProgressBar`); when stderr is
   not a terminal it prints a plain line per stage and every :data:`PLAIN_INTERVAL_S` seconds.
+- A reader that goes away (``rig run | head``, a closed ``less``) never stops the work: its
+  stream then writes to ``/dev/null`` (:func:`survive_closed_pipes`), and the run still ends as
+  it would, its files written.
 
 The defaults both command lines must agree on live here too (:data:`DEFAULT_SEED`).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from types import TracebackType
@@ -36,6 +40,7 @@ __all__ = [
     "format_duration",
     "is_terminal",
     "stderr_console",
+    "survive_closed_pipes",
     "typer_app",
     "version_option",
     "version_text",
@@ -324,3 +329,51 @@ class ProgressBar:
             self.console.print(
                 f"{self.name}: finished in {elapsed}", highlight=False, markup=False, soft_wrap=True
             )
+
+
+class _PipeSafeStream:
+    """A text stream (``sys.stdout``/``sys.stderr``) whose reader may go away: a write or flush
+    that finds the pipe closed (``BrokenPipeError``) points the stream's descriptor at
+    ``/dev/null`` and carries on, so what was being done (a run, its report) is not cut short
+    by a print. Everything else is the wrapped stream's."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._reader_gone()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._reader_gone()
+            self._stream.flush()  # what was buffered now goes to /dev/null
+
+    def _reader_gone(self) -> None:
+        try:
+            fd = self._stream.fileno()
+            devnull = os.open(os.devnull, os.O_WRONLY)
+        except (OSError, ValueError):
+            return
+        try:
+            os.dup2(devnull, fd)
+        finally:
+            os.close(devnull)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+def survive_closed_pipes() -> None:
+    """Make ``sys.stdout`` and ``sys.stderr`` survive their reader going away (a closed pipe
+    then reads as ``/dev/null``, :class:`_PipeSafeStream`); called by each command's entry
+    point before anything is printed."""
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        if stream is not None and not isinstance(stream, _PipeSafeStream):
+            setattr(sys, name, _PipeSafeStream(stream))

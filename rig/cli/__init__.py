@@ -46,10 +46,13 @@ for _module in COMMAND_MODULES:
 
 
 def main() -> None:
-    """Console-script entry point (its exit skips the final collection over the heap,
-    :func:`drivers.host.processes.skip_exit_collection`)."""
+    """Console-script entry point: output that survives a reader going away
+    (:func:`drivers.host.cli.survive_closed_pipes`); its exit skips the final collection over
+    the heap (:func:`drivers.host.processes.skip_exit_collection`)."""
+    from drivers.host.cli import survive_closed_pipes
     from drivers.host.processes import skip_exit_collection
 
+    survive_closed_pipes()  # `rig run | head`: the run goes on, its report is written
     try:
         app(prog_name="rig")
     finally:

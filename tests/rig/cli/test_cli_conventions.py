@@ -6,6 +6,7 @@ the options ``rig`` shares with ``virtual-hw`` agree."""
 from __future__ import annotations
 
 import inspect
+import json
 import os
 import re
 import subprocess
@@ -401,3 +402,45 @@ def test_a_calibration_of_another_rig_is_refused(tmp_path):
     assert "--set run.rig_id=arm-2" in r.stderr and not (tmp_path / "a").exists()
     r = rig(*run, "--set", "run.rig_id=arm-2", "--out", str(tmp_path / "b"))
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_a_reader_that_goes_away_does_not_cut_the_run_short(tmp_path):
+    """``rig run ... | head -2``: the first print after the reader left raised BrokenPipeError
+    and the run died (exit 1, no metrics.json; in real time the loop was stopped by its parent's
+    death). Both streams' readers gone before the first line: the run ends normally, with its
+    report written, and the command's status is the run's."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [RIG, "run", "--backend", "sim", "--mode", "lockstep", "--duration", "0.5",
+         "--no-figures", "--no-telemetry", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # the readers go away at once, as `| head -0` would
+    proc.stderr.close()
+    try:
+        assert proc.wait(timeout=120) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stop_reason"] == "end" and metrics["cycles"] > 0
+
+
+def test_pipe_safe_stream_points_a_closed_pipe_at_dev_null():
+    """The stream under a closed pipe keeps taking text (to /dev/null) and flushing."""
+    from drivers.host.cli import _PipeSafeStream
+
+    r, w = os.pipe()
+    os.close(r)  # the reader has gone
+    raw = open(w, "w", buffering=1)  # noqa: SIM115 - closed below
+    try:
+        safe = _PipeSafeStream(raw)
+        assert safe.write("a line\n") == len("a line\n")
+        safe.flush()
+        safe.write("more\n")
+        safe.flush()
+        assert os.path.samestat(os.fstat(w), os.stat(os.devnull))
+    finally:
+        raw.close()
