@@ -5,7 +5,7 @@ Examples::
 
     virtual-hw --transport can --can-interface udp_multicast --can-channel 239.74.163.7 \\
                --can-port 43117 --mode realtime --seed 1
-    virtual-hw --transport zenoh --endpoint tcp/127.0.0.1:7447 --rig-id rig1 --mode lockstep
+    virtual-hw --transport zenoh --endpoint tcp/127.0.0.1:7448 --rig-id rig1 --mode lockstep
     virtual-hw --virtual-config badly_calibrated.toml --watchdog-ms 100
     virtual-hw --transport zenoh --endpoint tls/0.0.0.0:7447 --rig-id rig1 \\
                --zenoh-tls-ca ca.pem --zenoh-tls-cert rig.pem --zenoh-tls-key rig.key \\
@@ -22,7 +22,7 @@ Zenoh endpoints, now ``--zenoh-connect``) are refused with a pointer to the new 
 
 The loop then talks to it with ``load_backend("can", interface="udp_multicast",
 channel="239.74.163.7", port=43117)`` or ``load_backend("can", interface="zenoh", channel="rig1",
-connect="tcp/127.0.0.1:7447")`` (with TLS: ``connect="tls/<rig host>:7447", node="loop1",
+connect="tcp/127.0.0.1:7448")`` (with TLS: ``connect="tls/<rig host>:7447", node="loop1",
 tls_root_ca=..., tls_cert=..., tls_key=...``, see README "Zenoh across machines"). Logs go to
 stderr. SIGTERM or SIGINT: outputs to 0 V, exit 0. Exit status 2 on a bad option (a usage error),
 a bad configuration or a bus that cannot be opened (a --zenoh-* option that cannot work
@@ -156,9 +156,10 @@ def virtual_hw(
             "--endpoint",
             metavar="ENDPOINT",
             help="Zenoh endpoint of the rig: it listens here and the loop connects here "
-            "(rig run --endpoint); loopback by default.",
+            "(rig run --endpoint); default tcp/127.0.0.1:7448 (loopback; 7447 is the "
+            "telemetry's of rig run).",
         ),
-    ] = "tcp/127.0.0.1:7447",
+    ] = "tcp/127.0.0.1:7448",
     zenoh_connect: Annotated[
         list[str] | None,
         typer.Option(

@@ -27,7 +27,7 @@ class Options:
     can_config: str | None = None
     can_context: str | None = None
     can_option: tuple[str, ...] = ()
-    endpoint: str = "tcp/127.0.0.1:7447"
+    endpoint: str = "tcp/127.0.0.1:7448"  # off 7447, rig run's telemetry
     zenoh_connect: tuple[str, ...] = ()
     zenoh_config: str | None = None
     zenoh_tls_ca: str | None = None

@@ -245,7 +245,7 @@ class CanBackend(IoBackend):
                     self._check_open_stop()
                     if time.perf_counter() >= deadline:
                         raise BackendError(
-                            f"no rig on {self._bus.channel_info} within {self.open_timeout_s} s"
+                            f"no rig on {self._bus.channel_info} within {self.open_timeout_s:.3g} s"
                         )
             if not self.claim:
                 return
@@ -515,7 +515,9 @@ class CanBackend(IoBackend):
                     break
                 remaining = deadline - time.perf_counter()
                 if remaining <= 0:
-                    raise MaintenanceError(f"no reply to maintenance {op!r} within {timeout_s} s")
+                    raise MaintenanceError(
+                        f"no reply to maintenance {op!r} within {timeout_s:.3g} s"
+                    )
                 self._pump(remaining)
         return maintenance_result(op, [lab for lab, _ in labelled], replies)
 

@@ -180,3 +180,61 @@ def load_signal_map(config: ExperimentConfig) -> tuple[Any, str | None]:
         )
     sm = SignalMap.from_calibration(cal)
     return sm, cal.content_hash
+
+
+def check_carrier_fits(b: Any) -> None:
+    """Refuse (``ValueError``) the carrier settings of ``b`` (a
+    :class:`rig.run.experiment.BackendSection`) that its backend and transport would not use,
+    instead of ignoring them: any carrier with ``sim`` (the rig in this process), a Zenoh
+    endpoint over CAN, CAN settings over Zenoh; and a rig to connect to needs its address (over
+    udp_multicast its group and port, over Zenoh its endpoint: nothing is discovered)."""
+    can_keys = {
+        "can_interface": None if b.can_interface == "udp_multicast" else b.can_interface,
+        "can_channel": b.can_channel,
+        "can_port": b.can_port,
+    }
+    if b.name == "sim":
+        carrier = {
+            "connect": b.connect or None,
+            "transport": None if b.transport == "can" else b.transport,
+            **can_keys,
+            "endpoint": b.endpoint,
+        }
+        given = [f"backend.{k} = {v!r}" for k, v in carrier.items() if v is not None]
+        if given:
+            raise ValueError(
+                f"{given[0]} is for the can backend: backend.name = 'sim' runs the virtual "
+                "rig in this process, over no carrier (--backend can: the virtual rig "
+                "process, or a rig on a bus)"
+            )
+        return
+    if b.name != "can":
+        return
+    if b.transport == "can" and b.endpoint is not None:
+        raise ValueError(
+            f"backend.endpoint = {b.endpoint!r} is a Zenoh endpoint: it is for "
+            "backend.transport = 'zenoh' (--transport zenoh); over CAN the rig is on "
+            "backend.can_channel / can_port"
+        )
+    if b.transport == "zenoh":
+        given = [f"backend.{k} = {v!r}" for k, v in can_keys.items() if v is not None]
+        if given:
+            raise ValueError(
+                f"{given[0]} is a CAN setting: over Zenoh (backend.transport = 'zenoh') "
+                "the rig is at backend.endpoint (--endpoint)"
+            )
+        if b.connect and b.endpoint is None:
+            raise ValueError(
+                "backend.connect over Zenoh needs the rig's endpoint (--endpoint, e.g. "
+                "tcp/127.0.0.1:7448, where virtual-hw listens unless given --endpoint)"
+            )
+    elif (
+        b.connect
+        and b.can_interface == "udp_multicast"
+        and (not b.can_channel or b.can_port is None)
+    ):
+        raise ValueError(
+            "backend.connect over udp_multicast needs the rig's group and port "
+            "(--can-channel and --can-port, as the rig was given them: virtual-hw prints "
+            "them as it starts)"
+        )

@@ -181,6 +181,9 @@ class BackendSection(BaseModel):
         positive_finite("backend", "sample_timeout_s", self.sample_timeout_s)
         if self.can_port is not None and not 1 <= self.can_port <= 65535:
             raise ValueError(f"backend.can_port = {self.can_port} must be a port 1..65535")
+        from rig.connection.backends import check_carrier_fits
+
+        check_carrier_fits(self)
         if self.name == "can":
             from drivers.backends.carrier import check_carrier
             from rig.connection.backends import check_bus_options
@@ -481,6 +484,27 @@ def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _refuse_virtual_rig_options(cli: dict[str, Any], sets: list[str]) -> None:
+    """With ``--connect`` the rig runs as it was started: a seed or a virtual rig TOML asked
+    for here would not apply, and the run's config.toml would say they did."""
+    from rig.config import ConfigError
+
+    keys = {s.split("=", 1)[0].strip() for s in sets}
+    for option, given, key in (
+        ("--seed", cli.get("seed") is not None or keys & {"seed", "run.seed"}, "run.seed"),
+        (
+            "--virtual-config",
+            cli.get("virtual_config") is not None or "virtual_rig.config" in keys,
+            "virtual_rig.config",
+        ),
+    ):
+        if given:
+            raise ConfigError(
+                f"{option} ({key}) is for a virtual rig rig run starts: with --connect the rig "
+                "runs as it was started (virtual-hw --seed / --virtual-config)"
+            )
+
+
 def resolve_config(
     config: Path | None = None,
     sets: list[str] | None = None,
@@ -522,6 +546,8 @@ def resolve_config(
         put("virtual_rig", "config", str(cli["virtual_config"]))
     data = _merge(data, opts)
     data = apply_overrides(ExperimentConfig, data, list(sets or []))
+    if data.get("backend", {}).get("connect"):
+        _refuse_virtual_rig_options(cli, sets or [])
     named_here = "rig_id" in given.get("run", {}) or any(
         s.split("=", 1)[0].strip() in ("rig_id", "run.rig_id") for s in sets or []
     )

@@ -34,7 +34,7 @@ def test_options_and_their_defaults_are_rigs():
     from rig.run.experiment import ExperimentConfig
 
     a = parse_args([])
-    assert (a.transport, a.mode, a.endpoint) == ("can", "realtime", "tcp/127.0.0.1:7447")
+    assert (a.transport, a.mode, a.endpoint) == ("can", "realtime", "tcp/127.0.0.1:7448")
     # the seed of a virtual rig nobody gave one is rig's: [run] seed (was 0 here, 1 in rig)
     assert a.seed == DEFAULT_SEED == ExperimentConfig().run.seed
     a = parse_args(

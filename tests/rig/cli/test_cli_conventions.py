@@ -368,7 +368,8 @@ def test_a_carrier_that_cannot_work_is_refused_before_a_rig_starts(tmp_path, arg
 def test_a_virtual_rig_started_from_a_toml_is_the_rig_it_names(tmp_path):
     """``virtual_hw/rig_off_nominal.toml`` names its rig ``off-nominal``: the rig started with
     it is that rig (run.rig_id follows it), so its calibration file is refused on the default
-    rig and taken on that one, unless the run names its rig itself; --connect leaves the id."""
+    rig and taken on that one, unless the run names its rig itself; a rig connected to is not
+    started from it: the id stays."""
     from rig.run.experiment import resolve_config
 
     toml = Path(__file__).parents[3] / "virtual_hw" / "rig_off_nominal.toml"
@@ -376,7 +377,10 @@ def test_a_virtual_rig_started_from_a_toml_is_the_rig_it_names(tmp_path):
     assert resolve_config().run.rig_id == "virtual"
     named = resolve_config(virtual_config=toml, sets=["run.rig_id=bench-3"])
     assert named.run.rig_id == "bench-3"
-    assert resolve_config(virtual_config=toml, connect=True).run.rig_id == "virtual"
+    exp = tmp_path / "exp.toml"  # an experiment file's virtual rig, then --connect: not started
+    exp.write_text(f"[virtual_rig]\nconfig = {str(toml)!r}\n")
+    connected = resolve_config(exp, connect=True, can_channel="239.1.2.3", can_port=40000)
+    assert connected.run.rig_id == "virtual"
     bare = tmp_path / "bare.toml"
     bare.write_text("[wall]\nstiffness = 1e4\n")  # names no rig: the default's name
     assert resolve_config(virtual_config=bare).run.rig_id == "virtual"
@@ -444,3 +448,34 @@ def test_pipe_safe_stream_points_a_closed_pipe_at_dev_null():
         assert os.path.samestat(os.fstat(w), os.stat(os.devnull))
     finally:
         raw.close()
+
+
+@pytest.mark.parametrize(
+    "args, said",
+    [
+        (["--backend", "sim", "--transport", "zenoh"], "backend.transport = 'zenoh' is for"),
+        (["--backend", "sim", "--connect"], "backend.connect = True is for the can backend"),
+        (["--backend", "sim", "--can-channel", "239.1.1.1"], "backend.can_channel = '239.1.1"),
+        (["--endpoint", "tcp/127.0.0.1:7000"], "backend.endpoint = 'tcp/127.0.0.1:7000' is a"),
+        (["--transport", "zenoh", "--can-port", "4000"], "backend.can_port = 4000 is a CAN"),
+        (["--connect"], "backend.connect over udp_multicast needs the rig's group and port"),
+        (["--connect", "--transport", "zenoh"], "backend.connect over Zenoh needs the rig's"),
+        (
+            ["--connect", "--transport", "zenoh", "--endpoint", "tcp/127.0.0.1:70", "--seed", "7"],
+            "--seed (run.seed) is for a virtual rig rig run starts",
+        ),
+        (
+            ["--connect", "--can-channel", "239.1.1.1", "--can-port", "40000",
+             "--virtual-config", "virtual_hw/rig_stiff_wall.toml"],
+            "--virtual-config (virtual_rig.config) is for a virtual rig rig run starts",
+        ),
+    ],
+)  # fmt: skip
+def test_carrier_options_the_run_would_not_use_are_refused(tmp_path, args, said):
+    """Options that the backend or transport would not use were ignored (each run exited 0,
+    its config.toml saying they applied); a rig to connect to without its address was waited
+    for 20 s. Now one line, exit 2, nothing made."""
+    r = rig("run", *args, "--out", str(tmp_path / "x"))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.strip().startswith(f"config error: {said}"), r.stderr
+    assert not (tmp_path / "x").exists()

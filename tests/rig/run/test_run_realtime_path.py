@@ -81,7 +81,7 @@ def test_the_logger_process_moves_off_the_real_time_cpu():
         ["virtual_rig.share_cpu=never"],
         ["timing.cpus=[0]"],  # the operator's choice
         ["run.mode=lockstep"],
-        ["backend.connect=true"],  # not our rig
+        ["backend.connect=true", "backend.can_channel=239.1.2.3", "backend.can_port=40000"],
     ],
 )
 def test_no_shared_cpu_where_it_does_not_fit(sets):
