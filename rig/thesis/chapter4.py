@@ -90,7 +90,9 @@ THESIS = (
     "force overshoot < 0.5 % (Fig. 4.3(e, f)), u continuous (Fig. 4.3(b))"
 )
 #: the thesis's measurable claims of Section 4.3: tracking error of order 1e-4 m (Fig. 4.1(c)),
-#: k_hat at k after about 25 s (Fig. 4.2(e)), force overshoot under 0.5 % (Fig. 4.3(e, f))
+#: "k_hat converges to k in about 25 seconds" (Fig. 4.2(e); an independent port of the thesis,
+#: docs/design.md §9, has it within 5 % of k after ~26 s), force overshoot under 0.5 % (Fig.
+#: 4.3(e, f))
 THESIS_TRACKING_ORDER_M = 1e-4
 THESIS_K_HAT_AT_K_S = 25.0
 THESIS_OVERSHOOT_PCT = 0.5
@@ -99,15 +101,16 @@ THESIS_OVERSHOOT_PCT = 0.5
 def against_thesis(m: dict) -> dict[str, dict]:
     """Each measurable claim of Section 4.3 beside this run's number: ``{claim: {"here",
     "thesis", "held"}}``. Tracking: the largest free-motion error of either axis has the order
-    of magnitude 1e-4 m (rounded log10). k_hat: within 1 % of k no later than about 25 s (+-20 %
-    counts as "about"; sooner holds). Overshoot: the larger axis's force overshoot under 0.5 %."""
+    of magnitude 1e-4 m (rounded log10). k_hat: within 5 % of k (``k_hat_settle_s``) after
+    about 25 s, within +-25 % of it (sooner is a faster adaptation than the thesis's, not a
+    match). Overshoot: the larger axis's force overshoot under 0.5 %."""
 
     def worst(key: str) -> float:
         v = [x for x in (m.get(key) or []) if x is not None and math.isfinite(x)]
         return max(v) if v else math.nan
 
     track = worst("tracking_max_m")
-    k_at = m.get("k_hat_converged_s")
+    k_at = m.get("k_hat_settle_s")
     k_at = math.nan if k_at is None else float(k_at)
     over = worst("force_overshoot_pct")
     return {
@@ -116,10 +119,10 @@ def against_thesis(m: dict) -> dict[str, dict]:
             "thesis": "of order 1e-4 m",
             "held": track > 0 and round(math.log10(track)) == round(math.log10(1e-4)),
         },
-        "k_hat_converged_s": {
+        "k_hat_settle_s": {
             "here": k_at,
             "thesis": f"about {THESIS_K_HAT_AT_K_S:g} s",
-            "held": k_at <= 1.2 * THESIS_K_HAT_AT_K_S,
+            "held": abs(k_at - THESIS_K_HAT_AT_K_S) <= 0.25 * THESIS_K_HAT_AT_K_S,
         },
         "force_overshoot_pct": {
             "here": over,
@@ -135,7 +138,7 @@ def summary(metrics: dict) -> str:
     verdict = metrics.get("against_thesis") or against_thesis(metrics)
     words = {
         "tracking_max_m": ("tracking max", "{:.3g} m"),
-        "k_hat_converged_s": ("k_hat within 1 % of k from", "{:.3g} s"),
+        "k_hat_settle_s": ("k_hat within 5 % of k from", "{:.3g} s"),
         "force_overshoot_pct": ("force overshoot", "{:.3g} %"),
     }
     parts = []

@@ -84,15 +84,15 @@ def test_select_adaptation_also_converges(tmp_path):
 
 def test_the_summary_says_which_claims_of_the_thesis_hold(ch4):
     """Section 4.3's measurable claims beside the run's numbers, in metrics.json and as the
-    summary's last line; a claim not held reads NO (the force overshoot here: 0.75-0.85 %
-    against the thesis's < 0.5 %)."""
+    summary's last line; a claim not held reads NO (here the force overshoot, 0.75-0.85 %
+    against the thesis's < 0.5 %, and k_hat within 5 % of k after 9.3 s, not about 25 s)."""
     m, _ = ch4
     v = m["against_thesis"]
-    assert set(v) == {"tracking_max_m", "k_hat_converged_s", "force_overshoot_pct"}
+    assert set(v) == {"tracking_max_m", "k_hat_settle_s", "force_overshoot_pct"}
     assert v["tracking_max_m"]["held"] is True
     assert v["tracking_max_m"]["here"] == max(m["tracking_max_m"])
     assert v["force_overshoot_pct"]["held"] == (max(m["force_overshoot_pct"]) < 0.5)
-    assert v["k_hat_converged_s"]["held"] == (m["k_hat_converged_s"] <= 30.0)
+    assert v["k_hat_settle_s"]["held"] == (18.75 <= m["k_hat_settle_s"] <= 31.25)
     line = chapter4.summary(m).splitlines()[-1]
     assert line.startswith("  against the thesis: tracking max ")
     assert ("NO" in line) == (not all(c["held"] for c in v.values()))
