@@ -112,11 +112,17 @@ def _stock_count(p: Path) -> int:
 
 
 def main(argv: list[str]) -> None:
+    """Measure each writer in a temporary directory, removed at the end (also on an error)."""
+    with tempfile.TemporaryDirectory(prefix="mcap-bench-") as tmp:
+        _measure(argv, Path(tmp))
+
+
+def _measure(argv: list[str], tmp: Path) -> None:
     if argv:
         src = Path(argv[0])
         src = src / "run.mcap" if src.is_dir() else src
     else:
-        out = Path(tempfile.mkdtemp(prefix="mcap-bench-")) / "run"
+        out = tmp / "run"
         subprocess.run(
             [sys.executable, "-m", "rig.cli", "run", "--backend", "sim", "--mode", "lockstep",
              "--duration", "3", "--no-telemetry", "--quiet", "--no-figures", "--out", str(out)],
@@ -125,7 +131,8 @@ def main(argv: list[str]) -> None:
         src = out / "run.mcap"
     chans, msgs = _messages(src)
     msgs = msgs * max(1, 20000 // max(1, len(msgs)))
-    work = Path(tempfile.mkdtemp(prefix="mcap-w-"))
+    work = tmp / "writers"
+    work.mkdir()
     cases: list[tuple[str, Callable[[Path], object]]] = [
         ("mcap library, plain file", lambda p: _library(chans, msgs, p, False)),
         ("mcap library via LogFile (rig's)", lambda p: _library(chans, msgs, p, True)),

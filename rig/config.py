@@ -70,7 +70,8 @@ def resolve_key(model: type[BaseModel], key: str) -> tuple[str, ...]:
         return matches[0]
     if not matches:
         names = [".".join(p) for p in leaves]
-        near = difflib.get_close_matches(key, names + [p[-1] for p in leaves], n=3, cutoff=0.75)
+        candidates = list(dict.fromkeys(names + [p[-1] for p in leaves]))  # each name once
+        near = difflib.get_close_matches(key, candidates, n=3, cutoff=0.75)
         if near:  # a typo: the keys it is close to, not the whole list
             raise ConfigError(f"unknown key '{key}' (did you mean {' or '.join(near)}?)")
         raise ConfigError(f"unknown key '{key}' (known keys: {', '.join(names)})")

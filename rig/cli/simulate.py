@@ -66,6 +66,9 @@ def simulate(
     module = importlib.import_module(SCENARIOS[scenario])
     overrides = list(set_ or [])
     if stage is not None:
+        if "stage" not in module.Config.model_fields:
+            console.print(f"[red]--stage is for ch3 only[/] (Sections 3.1-3.3), not {scenario}")
+            raise typer.Exit(2)
         overrides.append(f"stage={stage}")
     try:
         path = config if config is not None else _default_config_path(module)

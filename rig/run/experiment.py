@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from drivers.errors import AuthKeyError
 from drivers.secoc import load_key
-from rig.config import RATE_RANGE_HZ, apply_overrides, read_toml, validate
+from rig.config import RATE_RANGE_HZ, ConfigError, apply_overrides, read_toml, validate
 from rig.control import trajectory as tr
 from rig.control.params import ControllerParams
 
@@ -83,6 +83,15 @@ class RunSection(BaseModel):
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"duration_s = {v!r} must be > 0 s")
         return v
+
+    @model_validator(mode="after")
+    def _one_cycle(self) -> RunSection:
+        if self.duration_s < self.period_s:
+            raise ValueError(
+                f"run.duration_s = {self.duration_s:g} s is shorter than one period "
+                f"({self.period_s * 1e3:g} ms at {self.rate_hz:g} Hz): the run would have no cycle"
+            )
+        return self
 
     @property
     def period_s(self) -> float:
@@ -484,10 +493,27 @@ def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+#: sections of the virtual rig's TOML (virtual_hw.config.VirtualRigConfig), not of an experiment
+VIRTUAL_RIG_SECTIONS = ("plant", "motors", "wall", "sensors", "faults", "watchdog", "lease")
+
+
+def _with_virtual_rig_hint(message: str) -> str:
+    """An unknown ``--set`` key that is the virtual rig's (``wall.stiffness``): say where it
+    goes instead of listing every experiment key."""
+    for section in VIRTUAL_RIG_SECTIONS:
+        if message.startswith(f"unknown key '{section}."):
+            key = message.split("'", 2)[1]
+            return (
+                f"unknown key '{key}': [{section}] is a section of the virtual rig's TOML, not of "
+                f"the experiment: put it in a TOML given as --virtual-config (virtual_hw/"
+                "rig_default.toml lists every key), or vary it in a study (rig sweep)"
+            )
+    return message
+
+
 def _refuse_virtual_rig_options(cli: dict[str, Any], sets: list[str]) -> None:
     """With ``--connect`` the rig runs as it was started: a seed or a virtual rig TOML asked
     for here would not apply, and the run's config.toml would say they did."""
-    from rig.config import ConfigError
 
     keys = {s.split("=", 1)[0].strip() for s in sets}
     for option, given, key in (
@@ -545,7 +571,10 @@ def resolve_config(
     if cli.get("virtual_config") is not None:
         put("virtual_rig", "config", str(cli["virtual_config"]))
     data = _merge(data, opts)
-    data = apply_overrides(ExperimentConfig, data, list(sets or []))
+    try:
+        data = apply_overrides(ExperimentConfig, data, list(sets or []))
+    except ConfigError as err:
+        raise ConfigError(_with_virtual_rig_hint(str(err))) from None
     if data.get("backend", {}).get("connect"):
         _refuse_virtual_rig_options(cli, sets or [])
     named_here = "rig_id" in given.get("run", {}) or any(
@@ -562,8 +591,6 @@ def resolve_config(
                                  if s.split("=", 1)[0].strip() in ("mode", "run.mode")]  # fmt: skip
     asked.append(given.get("run", {}).get("mode"))
     if resolved.backend.name == "sim" and "realtime" in asked and resolved.timing.pacing == "auto":
-        from rig.config import ConfigError
-
         raise ConfigError(
             "run.mode = 'realtime' with backend.name = 'sim': the in-process virtual rig is "
             "lockstep (it advances one period per request); use --mode lockstep, the virtual "

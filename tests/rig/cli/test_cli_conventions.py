@@ -306,12 +306,25 @@ def test_tui_refuses_where_it_could_not_save_before_any_work(tmp_path):
             "AD rails, so a reading at a rail would not trip it (scaling: Appendix D's nominal "
             "scaling): a limit must lie inside what its sensor can read",
         ),
+        (
+            "run.duration_s=0.001",
+            "run.duration_s = 0.001 s is shorter than one period (4 ms at 250 Hz): the run would "
+            "have no cycle",
+        ),
+        (
+            "wall.stiffness=1e4",
+            "unknown key 'wall.stiffness': [wall] is a section of the virtual rig's TOML, not of "
+            "the experiment: put it in a TOML given as --virtual-config (virtual_hw/"
+            "rig_default.toml lists every key), or vary it in a study (rig sweep)",
+        ),
     ],
     ids=[
         "start-pose-out-of-reach",
         "F_d-in-millinewtons",
         "faster-than-the-plant-step",
         "force-limit-beyond-the-gauge",
+        "shorter-than-a-period",
+        "a-virtual-rig-key",
     ],
 )
 def test_a_run_that_cannot_work_as_set_is_a_config_error(tmp_path, setting, said):
@@ -479,3 +492,16 @@ def test_carrier_options_the_run_would_not_use_are_refused(tmp_path, args, said)
     assert r.returncode == 2, r.stdout + r.stderr
     assert r.stderr.strip().startswith(f"config error: {said}"), r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_simulate_names_what_is_wrong_in_one_line(tmp_path):
+    """A typo is suggested once ("did you mean lambda or lambda?" listed a key by its full and
+    its bare name); --stage with a scenario that has none is said to be ch3's."""
+    r = rig("simulate", "appB", "--set", "lamda=3", "--out", str(tmp_path / "a"))
+    assert r.returncode == 2 and r.stderr.strip() == (
+        "config error: unknown key 'lamda' (did you mean lambda?)"
+    ), r.stderr
+    r = rig("simulate", "appB", "--stage", "2", "--out", str(tmp_path / "b"))
+    said = "--stage is for ch3 only (Sections 3.1-3.3), not appB"
+    assert r.returncode == 2 and r.stderr.strip() == said
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
