@@ -461,7 +461,7 @@ def test_foxglove(ws, a_run):
 @pytest.mark.slow
 @runs(
     ".venv/bin/virtual-hw --transport can --can-interface udp_multicast --can-channel "
-    "239.74.163.7 --can-port 43113",
+    "239.74.163.7 --can-port 43113 --rt-priority 50",
     ".venv/bin/rig run --connect --can-channel 239.74.163.7 --can-port 43113",
 )
 def test_a_rig_already_running(ws, processes):
@@ -469,7 +469,7 @@ def test_a_rig_already_running(ws, processes):
     rig, log = ws.start(
         processes,
         ".venv/bin/virtual-hw --transport can --can-interface udp_multicast --can-channel "
-        "239.74.163.7 --can-port 43113",
+        "239.74.163.7 --can-port 43113 --rt-priority 50",
         subs=subs,
     )
     ws.wait_for(rig, log, "serving on")
