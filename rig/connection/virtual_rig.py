@@ -60,6 +60,45 @@ def named_rig_id(virtual_config: str | Path | None) -> str | None:
     return named if isinstance(named, str) and named else None
 
 
+#: sections of the virtual rig's TOML (virtual_hw.config.VirtualRigConfig), not of an experiment
+VIRTUAL_RIG_SECTIONS = ("plant", "motors", "wall", "sensors", "faults", "watchdog", "lease")
+
+
+def virtual_rig_key_hint(message: str) -> str:
+    """An unknown ``--set`` key that is the virtual rig's (``wall.stiffness``): say where it
+    goes instead of listing every experiment key."""
+    for section in VIRTUAL_RIG_SECTIONS:
+        if message.startswith(f"unknown key '{section}."):
+            key = message.split("'", 2)[1]
+            return (
+                f"unknown key '{key}': [{section}] is a section of the virtual rig's TOML, not of "
+                f"the experiment: put it in a TOML given as --virtual-config (virtual_hw/"
+                "rig_default.toml lists every key), or vary it in a study (rig sweep)"
+            )
+    return message
+
+
+def refuse_virtual_rig_options(cli: dict[str, Any], sets: list[str]) -> None:
+    """With ``--connect`` the rig runs as it was started: a seed or a virtual rig TOML asked
+    for here would not apply, and the run's config.toml would say they did."""
+    from rig.errors import ConfigError
+
+    keys = {s.split("=", 1)[0].strip() for s in sets}
+    for option, given, key in (
+        ("--seed", cli.get("seed") is not None or keys & {"seed", "run.seed"}, "run.seed"),
+        (
+            "--virtual-config",
+            cli.get("virtual_config") is not None or "virtual_rig.config" in keys,
+            "virtual_rig.config",
+        ),
+    ):
+        if given:
+            raise ConfigError(
+                f"{option} ({key}) is for a virtual rig rig run starts: with --connect the rig "
+                "runs as it was started (virtual-hw --seed / --virtual-config)"
+            )
+
+
 def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:
     """Fill in the carrier addresses ``rig run`` picks itself for the virtual rig it starts
     (:func:`free_carrier`)."""

@@ -33,6 +33,11 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from drivers.errors import AuthKeyError
 from drivers.secoc import load_key
 from rig.config import RATE_RANGE_HZ, ConfigError, apply_overrides, read_toml, validate
+from rig.connection.virtual_rig import (
+    named_rig_id,
+    refuse_virtual_rig_options,
+    virtual_rig_key_hint,
+)
 from rig.control import trajectory as tr
 from rig.control.params import ControllerParams
 
@@ -389,6 +394,13 @@ class TelemetrySection(BaseModel):
     telemetry_mode: Literal["listen", "connect"] = Field("listen", description="listen|connect")
     publish_hz: float = Field(50.0, description="publish rate [Hz] (>= 30)")
 
+    @model_validator(mode="after")
+    def _endpoint(self) -> TelemetrySection:
+        from drivers.zenoh_config import check_endpoint
+
+        check_endpoint(self.telemetry_endpoint, "telemetry.telemetry_endpoint")
+        return self
+
 
 class FoxgloveSection(BaseModel):
     """The live view (:mod:`rig.run.live_view`): the run's channels served to Foxglove over its
@@ -493,44 +505,6 @@ def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-#: sections of the virtual rig's TOML (virtual_hw.config.VirtualRigConfig), not of an experiment
-VIRTUAL_RIG_SECTIONS = ("plant", "motors", "wall", "sensors", "faults", "watchdog", "lease")
-
-
-def _with_virtual_rig_hint(message: str) -> str:
-    """An unknown ``--set`` key that is the virtual rig's (``wall.stiffness``): say where it
-    goes instead of listing every experiment key."""
-    for section in VIRTUAL_RIG_SECTIONS:
-        if message.startswith(f"unknown key '{section}."):
-            key = message.split("'", 2)[1]
-            return (
-                f"unknown key '{key}': [{section}] is a section of the virtual rig's TOML, not of "
-                f"the experiment: put it in a TOML given as --virtual-config (virtual_hw/"
-                "rig_default.toml lists every key), or vary it in a study (rig sweep)"
-            )
-    return message
-
-
-def _refuse_virtual_rig_options(cli: dict[str, Any], sets: list[str]) -> None:
-    """With ``--connect`` the rig runs as it was started: a seed or a virtual rig TOML asked
-    for here would not apply, and the run's config.toml would say they did."""
-
-    keys = {s.split("=", 1)[0].strip() for s in sets}
-    for option, given, key in (
-        ("--seed", cli.get("seed") is not None or keys & {"seed", "run.seed"}, "run.seed"),
-        (
-            "--virtual-config",
-            cli.get("virtual_config") is not None or "virtual_rig.config" in keys,
-            "virtual_rig.config",
-        ),
-    ):
-        if given:
-            raise ConfigError(
-                f"{option} ({key}) is for a virtual rig rig run starts: with --connect the rig "
-                "runs as it was started (virtual-hw --seed / --virtual-config)"
-            )
-
-
 def resolve_config(
     config: Path | None = None,
     sets: list[str] | None = None,
@@ -574,17 +548,15 @@ def resolve_config(
     try:
         data = apply_overrides(ExperimentConfig, data, list(sets or []))
     except ConfigError as err:
-        raise ConfigError(_with_virtual_rig_hint(str(err))) from None
+        raise ConfigError(virtual_rig_key_hint(str(err))) from None
     if data.get("backend", {}).get("connect"):
-        _refuse_virtual_rig_options(cli, sets or [])
+        refuse_virtual_rig_options(cli, sets or [])
     named_here = "rig_id" in given.get("run", {}) or any(
         s.split("=", 1)[0].strip() in ("rig_id", "run.rig_id") for s in sets or []
     )
     vr_file = data.get("virtual_rig", {}).get("config")
     if not named_here and vr_file and not data.get("backend", {}).get("connect"):
         # the virtual rig started here is the rig its TOML names (its calibration file's rig)
-        from rig.connection.virtual_rig import named_rig_id
-
         data["run"] = {**data.get("run", {}), "rig_id": named_rig_id(vr_file) or "virtual"}
     resolved = validate(ExperimentConfig, data)
     asked = [cli.get("mode")] + [s.split("=", 1)[1].strip().strip("'\"") for s in sets or []

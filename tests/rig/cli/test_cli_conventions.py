@@ -472,6 +472,7 @@ def test_pipe_safe_stream_points_a_closed_pipe_at_dev_null():
         (["--endpoint", "tcp/127.0.0.1:7000"], "backend.endpoint = 'tcp/127.0.0.1:7000' is a"),
         (["--transport", "zenoh", "--can-port", "4000"], "backend.can_port = 4000 is a CAN"),
         (["--connect"], "backend.connect over udp_multicast needs the rig's group and port"),
+        (["--telemetry-endpoint", "garbage"], "telemetry.telemetry_endpoint = 'garbage' is not"),
         (["--connect", "--transport", "zenoh"], "backend.connect over Zenoh needs the rig's"),
         (
             ["--connect", "--transport", "zenoh", "--endpoint", "tcp/127.0.0.1:70", "--seed", "7"],
