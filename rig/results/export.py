@@ -191,9 +191,9 @@ def export_run(
     itself: :func:`rig.results.runfile.read_run_log`) in format ``fmt`` to ``out`` (a file, or
     a directory for :func:`default_name`; default: beside the log). Returns (log read, file
     written, run). A bad input or output path is :class:`rig.errors.RunLogError`, checked
-    before anything is written: among them a file that exists, unless ``overwrite``, and a run
-    log (an MCAP file) whatever ``overwrite`` says. A write that fails (a full disk) is
-    ``OSError``, and leaves no partial file."""
+    before anything is written: among them a file that exists, unless ``overwrite``, a run
+    log (an MCAP file) whatever ``overwrite`` says, and a name with another format's suffix. A
+    write that fails (a full disk) is ``OSError``, and leaves no partial file."""
     if fmt not in FORMATS:
         raise ValueError(f"format {fmt!r} is not one of {', '.join(FORMATS)}")
     log, run = read_run_log(path)
@@ -201,6 +201,12 @@ def export_run(
     target = output_file(log.parent / name if out is None else out, name)
     if target.resolve() == log.resolve():
         raise RunLogError(f"cannot write {target}: it is the log being exported")
+    named = [f for f, sfx in SUFFIX.items() if f != fmt and target.suffix.lower() == sfx]
+    if named:  # CSV in a file called .parquet: whatever reads it by its name fails
+        raise RunLogError(
+            f"cannot write {fmt} to {target}: its name says {named[0]} (give -f {named[0]}, or a "
+            f"name ending in {SUFFIX[fmt]})"
+        )
     if target.exists():
         if _is_run_log(target):
             raise RunLogError(f"cannot write {target}: it is a run log (an MCAP file)")

@@ -129,6 +129,12 @@ def test_bad_output_paths_are_refused_before_anything_is_written(mix, tmp_path):
     r = _invoke("export", mix, "-f", "csv", "-o", f"{tmp_path}/exp1/")  # a directory, not a file
     assert r.exit_code == 2 and "no such directory" in r.output, r.output
     assert not (tmp_path / "exp1").exists()
+    for fmt, name, says in (("csv", "a.parquet", "parquet"), ("parquet", "a.CSV", "csv")):
+        r = _invoke("export", mix, "-f", fmt, "-o", tmp_path / name)  # its name says another
+        assert r.exit_code == 2 and f"its name says {says} (give -f {says}" in r.output, r.output
+        assert not (tmp_path / name).exists()
+    r = _invoke("export", mix, "-f", "csv", "-o", tmp_path / "a.txt")  # any other name is fine
+    assert r.exit_code == 0, r.output
 
 
 def test_the_real_command_says_one_line_on_stderr(tmp_path):
