@@ -76,7 +76,7 @@ def default_procedures(
     tacho or the gauge is calibrated. ``overrides`` maps a signal (or ``"zero"``) to constructor
     arguments, e.g. ``{"F1": {"repeats": 10}}``, each checked by :func:`check_option` (a
     ``ValueError`` before any procedure is built); a tacho's ``method`` defaults to
-    ``tacho_method``."""
+    ``tacho_method``. An override for a procedure that does not run is a ``ValueError``."""
     wanted = list(CALIBRATED_SIGNALS) if not signals else list(signals)
     unknown = [s for s in wanted if s not in PROCEDURES and s != "zero"]
     if unknown:
@@ -89,8 +89,16 @@ def default_procedures(
         }
         for s, kw in (overrides or {}).items()
     }
+    zero_runs = any(s in wanted for s in AFTER_ZERO)
+    idle = [s for s in ov if s not in wanted and not (s == "zero" and zero_runs)]
+    if idle:  # a setting that would change nothing: the procedure it is for does not run
+        runs = ", ".join((["zero"] if zero_runs else []) + wanted)
+        raise ValueError(
+            f"--set {idle[0]}.{next(iter(ov[idle[0]]), '...')}: {idle[0]} is not calibrated "
+            f"in this run (it calibrates {runs}; --signals chooses)"
+        )
     procs: list[Procedure] = []
-    if any(s in wanted for s in AFTER_ZERO):
+    if zero_runs:
         procs.append(ZeroProcedure(**ov.get("zero", {})))
     for s, (cls, fixed) in PROCEDURES.items():
         if s not in wanted:

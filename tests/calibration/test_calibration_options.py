@@ -42,6 +42,9 @@ def invoke(*args: str):
         (["--set", "tau1.skip=1"], "tau1.skip = 1 must be a number >= 0 and < 1"),
         (["--set", "tau1.tau_lo=3"], "tau1.tau_lo = 3 must be < tau1.tau_hi = 2 N m"),
         (["--set", "F3.repeats=5"], "unknown signal 'F3'"),
+        # a setting for a procedure this run does not make (it was taken, and changed nothing)
+        (["-s", "q1", "--set", "F1.repeats=3"], "--set F1.repeats: F1 is not calibrated in this"),
+        (["-s", "q1", "--set", "zero.samples=30"], "zero is not calibrated in this run (it "),
         (["-s", "tau1", "--set", "tau1.clamp_angle=3"], "tau1: with joint 2 clamped at 3.000 rad"),
         (["--rate", "0"], "--rate 0 must be a number in 1..100000 Hz"),
         (["--rate", "nan"], "--rate nan must be a number in 1..100000 Hz"),
