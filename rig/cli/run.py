@@ -80,11 +80,11 @@ def _discard_failed_start(console: Any, out_dir: Path, before: dict[str, int]) -
 
 def startable_config(console: Any, config: Path | None, sets: list[str] | None, **cli: Any) -> Any:
     """The experiment the options resolve to (:func:`rig.run.experiment.resolve_config`), once
-    it is one a run can start with (:func:`rig.run.supervise.check_startable`); else one line,
+    it is one a run can start with (:func:`rig.run.preflight.check_startable`); else one line,
     ``config error: ...``, and exit status 2 (``rig run``, and ``rig tui`` before it opens)."""
     from rig.config import ConfigError
     from rig.run.experiment import resolve_config
-    from rig.run.supervise import check_startable
+    from rig.run.preflight import check_startable
 
     try:
         cfg = resolve_config(config, sets, **cli)

@@ -82,40 +82,6 @@ def _file_sha256(path: str | None) -> str | None:
         return None
 
 
-def check_startable(config: ExperimentConfig) -> None:
-    """Refuse, before the run directory is made, what would stop the run before its loop
-    starts: a backend that is not installed (entry point group ``rig.io_backends``), a
-    calibration file that does not load (missing, unreadable, refused), a safety limit that no
-    reading can cross (:func:`rig.run.safety.limits_out_of_reach`) and what the virtual rig it
-    starts could not run (:func:`rig.connection.virtual_rig.check_virtual_rig`). Raises
-    :class:`rig.errors.ConfigError` naming the key, so a run that cannot start leaves nothing
-    behind (``rig run`` exit status 2)."""
-    from drivers.backends import available_backends
-    from drivers.errors import CalibrationError
-    from rig.connection.virtual_rig import check_virtual_rig
-    from rig.errors import ConfigError
-    from rig.run.safety import limits_out_of_reach
-
-    names = available_backends()
-    if config.backend.name not in names:
-        raise ConfigError(
-            f"backend.name = {config.backend.name!r} is not an installed I/O backend "
-            f"(entry point group 'rig.io_backends'); installed: {', '.join(names) or 'none'}"
-        )
-    try:
-        signals, _ = load_signal_map(config)
-    except (CalibrationError, OSError, ValueError) as exc:
-        raise ConfigError(f"backend.calibration: {exc}") from None
-    out_of_reach = limits_out_of_reach(config.safety, signals)
-    if out_of_reach:
-        scaling = config.backend.calibration or "Appendix D's nominal scaling"
-        raise ConfigError(
-            "; ".join(out_of_reach) + f" (scaling: {scaling}): a limit must lie inside what its "
-            "sensor can read"
-        )
-    check_virtual_rig(config)
-
-
 @dataclass
 class RunOutcome:
     """What a finished run hands to its report (:mod:`rig.results.report`): the resolved
@@ -242,9 +208,18 @@ class RunSupervisor:
         for e in self.events:
             if e.get("kind") == "start" and (e.get("data") or {}).get("timing"):
                 timing = e["data"]["timing"]
+        config = self.config
+        if config.backend.connect and timing != config.run.mode:  # the rig decided (§3)
+            config = config.model_copy(
+                update={"run": config.run.model_copy(update={"mode": timing})}
+            )
+            with contextlib.suppress(
+                OSError
+            ):  # config.toml says what ran (the log: what was asked)
+                (self.out_dir / "config.toml").write_text(dump_toml(config))
         w = self.writer
         return RunOutcome(
-            self.config,
+            config,
             self.out_dir,
             self.layout,
             table,

@@ -506,3 +506,26 @@ def test_simulate_names_what_is_wrong_in_one_line(tmp_path):
     said = "--stage is for ch3 only (Sections 3.1-3.3), not appB"
     assert r.returncode == 2 and r.stderr.strip() == said
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_a_connected_rig_that_decided_the_timing_is_what_config_toml_records(processes, tmp_path):
+    """--connect to a lockstep rig without --mode: the run is lockstep (the rig decides, and the
+    log says so), and the run directory's config.toml says what ran, run.mode = lockstep, not
+    the realtime it would have asked for."""
+    from loop_fakes import VirtualHw
+
+    vh = VirtualHw(tmp_path / "vh.log", mode="lockstep", watchdog_ms=60000)
+    processes.add(vh)
+    vh.wait_ready()
+    out = tmp_path / "run"
+    r = subprocess.run(
+        [RIG, "run", "--connect", *vh.run_args, "--duration", "0.3", "--no-figures",
+         "--no-telemetry", "-q", "--out", str(out)],
+        capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "run.mode = realtime, but the rig this run connected to runs lockstep" in r.stderr
+    from rig.run.experiment import load_experiment
+
+    assert load_experiment(out / "config.toml").run.mode == "lockstep"
+    assert json.loads((out / "metrics.json").read_text())["mode"] == "lockstep"
