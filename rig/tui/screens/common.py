@@ -58,7 +58,7 @@ def fmt(v: Any, spec: str = "+.4f", none: str = "-") -> str:
         x = float(v)
     except (TypeError, ValueError):
         return str(v)
-    return none if not math.isfinite(x) else format(x, spec)
+    return none if not math.isfinite(x) else format(x + 0.0, spec)  # -0.0 shown as +0.0000
 
 
 def text_field_focused(screen: Screen) -> bool:

@@ -183,7 +183,7 @@ class ConnectScreen(RigScreen):
                 v = snap.da[i]
                 t.update_cell(name, "volts", f"{v:+.4f}")
                 g, o = ctx.gains[name], ctx.offsets[name]
-                t.update_cell(name, "phys", f"{(-v - o) / g:+.4f}")
+                t.update_cell(name, "phys", f"{(-v - o) / g + 0.0:+.4f}")  # + 0.0: no -0.0000
         st = snap.status
         ft = Text()
 
