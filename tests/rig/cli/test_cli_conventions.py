@@ -529,3 +529,12 @@ def test_a_connected_rig_that_decided_the_timing_is_what_config_toml_records(pro
 
     assert load_experiment(out / "config.toml").run.mode == "lockstep"
     assert json.loads((out / "metrics.json").read_text())["mode"] == "lockstep"
+
+
+def test_the_virtual_rig_sections_named_in_hints_are_its_configs():
+    """The sections the wall.stiffness hint knows are those of virtual_hw.config (no drift)."""
+    from rig.connection.virtual_rig import VIRTUAL_RIG_SECTIONS
+    from virtual_hw.config import VirtualRigConfig
+
+    sections = {k for k, f in VirtualRigConfig.model_fields.items() if k != "rig_id"}
+    assert set(VIRTUAL_RIG_SECTIONS) == sections
