@@ -44,6 +44,18 @@ class Operator:
     def notify(self, message: str) -> None:
         pass
 
+    def let_go(self) -> None:
+        """A procedure cut short (an abort, an E-STOP, a fault): undo the bench actions this
+        operator made (a clamp, a press), which the procedure's last step would have released.
+        A person's hands are theirs to take away: nothing to do here."""
+
+
+def _release(backend: Any, actions: list[str]) -> None:
+    """``release`` on ``backend`` if the last of ``actions`` made is not one already."""
+    if actions and not actions[-1].startswith("release"):
+        backend.maintenance("release")
+        actions.append("release()")
+
 
 class ScriptedOperator(Operator):
     """Performs each step's bench actions on the (virtual) rig: the operator's hands.
@@ -57,6 +69,9 @@ class ScriptedOperator(Operator):
         self.backend = backend
         self.log = log
         self.actions: list[str] = []
+
+    def let_go(self) -> None:
+        _release(self.backend, self.actions)
 
     def prepare(self, step: Step, sampler, index: int = 0) -> float | None:
         for action in step.actions:
@@ -155,6 +170,7 @@ class QueueOperator(Operator):
         self._answers: queue.Queue[Any] = queue.Queue()
         self.cancelled = threading.Event()
         self._sampler = None
+        self.actions: list[str] = []  # bench actions made for the operator (assist)
 
     def answer(self, value: Any = None) -> None:
         self._answers.put(value)
@@ -186,6 +202,7 @@ class QueueOperator(Operator):
         if self.assist is not None:
             for action in step.actions:
                 self.assist.maintenance(action.op, **action.as_kwargs())
+                self.actions.append(str(action))
         if self.auto_prepare or not step.record:
             self.on_prompt("step", (index, step))
             return None
@@ -194,6 +211,10 @@ class QueueOperator(Operator):
         if value == "abort":
             raise CalibrationAbortedError("operator aborted")
         return None if value is None else float(value)
+
+    def let_go(self) -> None:
+        if self.assist is not None:
+            _release(self.assist, self.actions)
 
     def review(self, result: SignalResult) -> str:
         self.on_prompt("review", result)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -24,7 +25,8 @@ def run_procedure(
     """Run ``proc``: for each step the operator makes it true (a person follows the prompt, a
     scripted operator performs the bench actions), the sampler measures, the point is captured
     (``on_point(point, k, n_steps)``); ``on_step(proc, k, steps)`` after each step, measured or
-    lost (progress). Returns the fit (None for ``zero``). DA at 0 V after."""
+    lost (progress). Returns the fit (None for ``zero``). DA at 0 V after; cut short, the
+    operator lets go of the bench actions it made (:meth:`calibration.prompts.Operator.let_go`)."""
     points: list[Point] = []
     steps = proc.steps(ctx)
     try:
@@ -50,6 +52,13 @@ def run_procedure(
                 on_point(p, k, len(steps))
             if on_step is not None:
                 on_step(proc, k, steps)
+    except BaseException:
+        # cut short (an abort, an E-STOP, a fault): no clamp or press is left on the rig, which
+        # would hold it in bench mode (every run refused) with a joint free to swing
+        with contextlib.suppress(Exception):
+            sampler.set_da((0.0, 0.0))
+            operator.let_go()
+        raise
     finally:
         sampler.set_da((0.0, 0.0))
     if isinstance(proc, ZeroProcedure):

@@ -240,6 +240,28 @@ def test_queue_operator_bridges_a_worker_thread_and_a_ui(rig):
     assert not rig.rig.status().watchdog_tripped
 
 
+def test_a_procedure_cut_short_leaves_no_bench_action_on_the_rig(rig):
+    """An E-STOP (the TUI cancels its operator) while a joint is clamped and the arm presses
+    the wall: the clamp stayed, the rig stayed in bench mode, and every later run was refused
+    (hw_fault). Now the operator lets go of what it did: bench mode ends, DA at 0 V."""
+    op = QueueOperator(lambda kind, payload: None)  # a person who never answers
+    op.assist = rig
+    sampler = Sampler(rig)
+    sampler.start()
+    proc = PotentiometerProcedure(joint=2, angles=(0.8, 1.2, 1.6), samples=20)
+    threading.Timer(0.3, op.cancel).start()  # the E-STOP, while it waits at the clamp
+    with pytest.raises(CalibrationAbortedError):
+        run_procedure(proc, sampler, op, Context())
+    assert "hold_joint" in op.actions[0] and op.actions[-1] == "release()"
+    assert not rig.rig.bench_mode
+    assert rig.rig.commanded_volts == (0.0, 0.0)
+    scripted = ScriptedOperator(rig)  # the same for the scripted operator (rig calibrate)
+    scripted.prepare(proc.steps(Context())[0], sampler)
+    assert rig.rig.bench_mode
+    scripted.let_go()
+    assert not rig.rig.bench_mode and scripted.actions[-1] == "release()"
+
+
 def test_waiting_on_a_person_is_paced_to_the_wall_clock_in_lockstep(rig):
     """A person works in wall time: while a lockstep rig waits on one, the sampler exchanges
     one sample per period of wall time (the rig advances as a real one would), instead of

@@ -110,7 +110,8 @@ class RunScreen(RigScreen):
 
     def status_text(self) -> Text:
         """The status line, three rows that never wrap: the run's state with its stop reason,
-        the live numbers (SI units), the last line ``rig run`` printed."""
+        the live numbers (SI units), the last line ``rig run`` printed (once it has ended: its
+        line saying why it stopped)."""
         app = self.rig
         runner = app.runner
         last = app.history.last
@@ -141,6 +142,11 @@ class RunScreen(RigScreen):
             f"{fmt(last.get('F1'), '+.2f')} N | k_hat {fmt(last.get('k_hat'), '.3g')} N/m"
         )
         tail = runner.lines[-1] if runner.lines else (app.run_message or "")
+        if runner.proc is not None and not runner.running:
+            # ended: why it stopped, which rig run says before its report and clean-up lines
+            # ("stopped (hw_fault): the rig is in bench (maintenance) mode; not running")
+            stops = [ln for ln in runner.lines if ln.lstrip().startswith("stopped (")]
+            tail = stops[-1] if stops else tail
         return Text("\n").join([head, nums, Text(tail.strip(), style="dim")])
 
     def refresh_plots(self) -> None:

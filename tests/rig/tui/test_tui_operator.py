@@ -251,7 +251,8 @@ def test_help_screen_lists_every_key(tmp_path):
 # -- layout at 80 x 24 -----------------------------------------------------------------------------
 def test_run_status_keeps_the_stop_reason_on_its_first_row(tmp_path):
     """An e-stopped run's status at 80 columns: row 1 says E-STOPPED with the stop reason, row 2
-    the numbers, each on its own row (the reason used to wrap onto the second row)."""
+    the numbers, each on its own row (the reason used to wrap onto the second row); row 3 the
+    line that says why it stopped, not whatever rig run printed last."""
 
     async def main() -> None:
         app = make_app(tmp_path)
@@ -264,6 +265,9 @@ def test_run_status_keeps_the_stop_reason_on_its_first_row(tmp_path):
                 app.runner.estopped = True
                 app.runner.out_dir = tmp_path / "runs" / "20261219-120000"
                 app.runner.lines.append("stopped (signal): SIGTERM (DA outputs 0 V)")
+                # what rig run prints after it (a run refused in bench mode ended with "nothing
+                # kept: ... removed", and the reason was not on the screen)
+                app.runner.lines.append("virtual rig stopped (exit code 0)")
                 app.history.add(
                     {"t": 12.345, "rate_hz": 999.7, "misses": 12, "faults": 3, "F1": -2.987,
                      "k_hat": 10234.5, "state": "stopped", "reason": "signal"}
