@@ -84,6 +84,12 @@ def sweep(
             s = load_study(study, quick=quick)  # refused here, before any point runs
             out_dir = out or Path("studies") / f"{s.name}-{time.strftime('%Y%m%d-%H%M%S')}"
         else:
+            given = [n for n, v in (("STUDY", study), ("--quick", quick), ("--out", out)) if v]
+            if given:  # the study goes on as it was started (its study.toml and study.json)
+                raise ConfigError(
+                    f"{given[0]} is not taken with --resume: {resume} goes on with the study it "
+                    "was started with (its study.toml, grid and directory)"
+                )
             out_dir = resume
         with contextlib.ExitStack() as stack:
             bars: list[ProgressBar] = []

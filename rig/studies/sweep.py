@@ -74,7 +74,8 @@ def read_rows(out: Path) -> list[dict[str, Any]]:
 
 def write_points_parquet(out: Path, rows: list[dict[str, Any]]) -> Path:
     """``points.parquet`` from the rows (columns: the union of their keys; booleans, integers,
-    floats, lists of floats for per-axis metrics, text for anything else)."""
+    floats, lists of floats for per-axis metrics, text for anything else; a column no row has
+    a value in is of the null type)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -85,7 +86,9 @@ def write_points_parquet(out: Path, rows: list[dict[str, Any]]) -> Path:
     for k in keys:
         vals = [r.get(k) for r in rows]
         kinds = {type(v) for v in vals if v is not None}
-        if kinds and kinds <= {bool}:
+        if not kinds:  # no point has a value (lateness in lockstep): no type to claim
+            cols[k] = pa.nulls(len(vals))
+        elif kinds <= {bool}:
             cols[k] = pa.array(vals, pa.bool_())
         elif kinds and kinds <= {int}:
             cols[k] = pa.array(vals, pa.int64())

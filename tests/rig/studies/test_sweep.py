@@ -64,6 +64,25 @@ def test_bad_studies_are_refused_naming_the_key(tmp_path):
         assert not out.exists(), what  # nothing ran
 
 
+def test_resume_refuses_what_it_would_not_take(tmp_path):
+    """--resume DIR goes on with the study DIR was started with: a STUDY, --quick or --out
+    given with it were ignored without a word (exit 0); now refused, and nothing runs."""
+    done = tmp_path / "done"
+    done.mkdir()
+    for extra, said in (
+        ([str(_study(tmp_path))], "STUDY is not taken with --resume"),
+        (["--quick"], "--quick is not taken with --resume"),
+        (["--out", str(tmp_path / "elsewhere")], "--out is not taken with --resume"),
+    ):
+        r = subprocess.run(
+            [sys.executable, "-m", "rig.cli", "sweep", "--resume", str(done), *extra],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert r.returncode == 2, (extra, r.stdout, r.stderr)
+        assert "study refused: " + said in r.stderr, r.stderr
+    assert list(done.iterdir()) == [] and not (tmp_path / "elsewhere").exists()
+
+
 def test_local_study_matches_a_plain_rig_run(tmp_path):
     out = tmp_path / "local"
     res = run_sweep(_study(tmp_path), out, workers=2)
@@ -217,6 +236,8 @@ def test_points_parquet_keeps_per_axis_lists_as_lists(tmp_path):
         {"point_id": "b", "m": _scalar((2, 3.5)), "r": None},
         {"point_id": "c", "m": None, "r": _scalar([{"axis": 2}])},
     ]
+    for row in rows:
+        row["lateness_p99_us"] = _scalar(float("nan"))  # none has it: the null type, not text
     import pyarrow.parquet as pq
 
     table = pq.read_table(write_points_parquet(tmp_path, rows))
@@ -225,5 +246,6 @@ def test_points_parquet_keeps_per_axis_lists_as_lists(tmp_path):
     m_type = table.schema.field("m").type
     assert pa.types.is_list(m_type) and m_type.value_type == pa.float64()
     assert table.column("m").to_pylist() == [[1.0, None], [2.0, 3.5], None]
+    assert pa.types.is_null(table.schema.field("lateness_p99_us").type)
     r = table.column("r").to_pylist()
     assert json.loads(r[0]) == [{"axis": 1}] and r[1] is None
