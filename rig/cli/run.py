@@ -436,7 +436,7 @@ def export(
     a run log, always); 1 when writing fails (disk full).
     """
     from rig.errors import RunLogError
-    from rig.results.export import export_run
+    from rig.results.export import export_run, rows_written
 
     try:
         log, target, run_data = export_run(run_dir, fmt, out, overwrite=overwrite)
@@ -448,8 +448,11 @@ def export(
             f"rig export: cannot write {out or 'the export'}: {exc.strerror or exc}", err=True
         )
         raise typer.Exit(1) from None
+    n = rows_written(run_data.columns, fmt)
+    left_out = len(run_data) - n  # control-dat: the ticks without a sample (valid = 0)
     typer.echo(
-        f"wrote {target} ({len(run_data)} rows from {log}"
+        f"wrote {target} ({n} rows from {log}"
+        f"{f', {left_out} without a sample left out' if left_out else ''}"
         f"{'' if run_data.complete else ', log truncated'})"
     )
 

@@ -175,6 +175,14 @@ def export(
     return writer(cols, Path(out), metadata)
 
 
+def rows_written(cols: Mapping[str, np.ndarray], fmt: str) -> int:
+    """How many rows :func:`export` writes of ``cols`` in format ``fmt``: every row, but for
+    ``control-dat`` only the cycles with a sample (valid = 1), as the Pascal program wrote."""
+    if fmt == "control-dat":
+        return int(np.count_nonzero(_valid_mask(cols)))
+    return len(next(iter(cols.values()), ()))
+
+
 def default_name(log: Path, fmt: str) -> str:
     """The export's file name: ``run.csv`` / ``run.parquet`` / ``control.dat`` for a run
     directory's ``run.mcap``, ``NAME.csv`` / ``NAME.parquet`` / ``NAME.control.dat`` for another
@@ -242,6 +250,7 @@ __all__ = [
     "default_name",
     "export",
     "export_run",
+    "rows_written",
     "run_table",
     "write_control_dat",
     "write_csv",

@@ -196,3 +196,15 @@ def test_the_csv_export_holds_the_logged_values_bit_for_bit(mix, tmp_path):
             assert np.array_equal(np.isnan(got), np.isnan(want)), name
             ok = ~np.isnan(want)
             assert np.array_equal(got[ok].view(np.int64), want[ok].view(np.int64)), name
+
+
+def test_the_rows_said_are_the_rows_written():
+    """control.dat leaves out the ticks without a sample (valid = 0), as the Pascal program
+    wrote only its cycles: "wrote ... (3405 rows" said the rows read, the file had 3404."""
+    import numpy as np
+
+    from rig.results.export import rows_written
+
+    cols = {"t": np.arange(5.0) * 4e-3, "valid": np.array([1.0, 1.0, 0.0, 1.0, 1.0])}
+    assert rows_written(cols, "control-dat") == 4
+    assert rows_written(cols, "csv") == rows_written(cols, "parquet") == 5
