@@ -266,12 +266,17 @@ class RunController:
             return None
 
     def kill(self, timeout_s: float = 5.0) -> None:
-        """Make sure the child is gone (the loop and ``rig run`` TERM, wait, KILL)."""
+        """Make sure the child is gone: a loop that runs gets SIGTERM (its safe stop) and ``rig
+        run`` ends the run as after any stop; ``rig run`` gets SIGTERM only if it has not ended
+        within ``timeout_s`` (both at once made the loop's stop "SIGTERM received again": rig
+        run forwards its own), then SIGKILL."""
         if self.proc is None or self.proc.poll() is not None:
             return
         if self.loop_alive():
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.kill(int(self.loop_pid() or 0), signal.SIGTERM)
+            if self.wait(timeout_s) is not None:
+                return
         self._signal_run(signal.SIGTERM)
         if self.wait(timeout_s) is None:
             with contextlib.suppress(ProcessLookupError):

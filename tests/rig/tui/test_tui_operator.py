@@ -501,3 +501,34 @@ def test_runs_screen_keeps_each_metric_with_its_value(tmp_path):
             app.shutdown()
 
     asyncio.run(main())
+
+
+def test_quitting_during_a_run_stops_its_loop_once(tmp_path):
+    """Quitting the TUI mid-run (``RunController.kill``) sent SIGTERM to the loop and to rig
+    run at once, which forwards its own: the loop logged "SIGTERM received again: stopping
+    now". Now the loop alone is signalled, and rig run ends the run as after any stop."""
+    import time
+
+    from rig.tui.runs import RunController
+
+    runner = RunController()
+    out = tmp_path / "run"
+    runner.start(["--backend", "sim", "--mode", "lockstep", "--duration", "300", "--no-figures",
+                  "--no-telemetry", "-q"], out)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and runner.running:
+            if any(ln.startswith("loop started") for ln in list(runner.lines)):
+                break
+            time.sleep(0.1)
+        assert runner.loop_alive(), list(runner.lines)
+        time.sleep(0.5)
+        runner.kill(timeout_s=30)
+        assert runner.returncode is not None
+    finally:
+        if runner.running:
+            os.killpg(runner.proc.pid, signal.SIGKILL)
+            runner.wait(10)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stop_reason"] == "signal" and metrics["outputs_zeroed"] is True
+    assert "again" not in metrics["stop_message"], metrics["stop_message"]
