@@ -191,7 +191,7 @@ class CalibrateScreen(RigScreen):
             if self.messages:
                 txt.append("\n" + self.messages[-1], style="yellow")
         elif self.state == "review":
-            txt = Text("a: accept  r: redo  x: discard", style="bold")
+            txt = Text("a: accept  r: redo  x: cancel (discard it)", style="bold")
         else:
             step = getattr(self, "_step", None)
             txt = Text(step.prompt if step is not None else "")
