@@ -280,13 +280,22 @@ def file_sha256(path: Path) -> str:
 def _procedures(say, signals: list[str] | None, set_: list[str] | None, tacho: str) -> list:
     """The procedures the options ask for; a bad option exits 2."""
     from calibration.procedures import default_procedures
+    from calibration.procedures.registry import unused_overrides
 
     try:
         overrides = _parse_sets(list(set_ or []))
-        return default_procedures(_split_signals(signals), tacho_method=tacho, overrides=overrides)
+        procs = default_procedures(_split_signals(signals), tacho_method=tacho, overrides=overrides)
     except (ValueError, TypeError, typer.BadParameter) as exc:
         say(f"[red]bad option:[/] {exc}")
         raise typer.Exit(2) from None
+    unused = unused_overrides(procs, overrides)
+    if unused:  # a kept list of settings with fewer --signals: said, not silently dropped
+        runs = ", ".join(p.signal for p in procs)
+        say(
+            f"[yellow]not used:[/] --set {', '.join(unused)}: this calibration runs {runs} "
+            "(--signals chooses)"
+        )
+    return procs
 
 
 def _plan(say, procs: list, ctx) -> None:

@@ -532,6 +532,8 @@ def test_calibrate_then_run(ws):
             ws,
             ".venv/bin/rig run --calibration cal.toml --set F_d=-2.5 --out runs/today",
             *RUN_SHORT,
+            # "cal.toml of this rig": the default rig's (the off-nominal rig's is refused here)
+            subs={"cal.toml": "cal-q1.toml"},
             realtime=True,
         ),
     )

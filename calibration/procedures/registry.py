@@ -66,6 +66,15 @@ def check_option(signal: str, key: str, value: Any, text: str | None = None) -> 
         raise ValueError(f"{signal}.{key} = {shown} {exc}") from None
 
 
+def unused_overrides(
+    procs: Sequence[Procedure], overrides: dict[str, dict[str, Any]] | None
+) -> list[str]:
+    """The ``--set`` keys (``"tau1.contacts"``) for procedures that are not among ``procs``:
+    they change nothing in this calibration (``--signals F1 --set tau1.contacts=80``)."""
+    running = {p.signal for p in procs}
+    return [f"{s}.{k}" for s, kw in (overrides or {}).items() if s not in running for k in kw]
+
+
 def default_procedures(
     signals: Sequence[str] | None = None,
     *,
@@ -76,7 +85,8 @@ def default_procedures(
     tacho or the gauge is calibrated. ``overrides`` maps a signal (or ``"zero"``) to constructor
     arguments, e.g. ``{"F1": {"repeats": 10}}``, each checked by :func:`check_option` (a
     ``ValueError`` before any procedure is built); a tacho's ``method`` defaults to
-    ``tacho_method``. An override for a procedure that does not run is a ``ValueError``."""
+    ``tacho_method``. Overrides for procedures that do not run are not used
+    (:func:`unused_overrides` names them)."""
     wanted = list(CALIBRATED_SIGNALS) if not signals else list(signals)
     unknown = [s for s in wanted if s not in PROCEDURES and s != "zero"]
     if unknown:
@@ -89,16 +99,8 @@ def default_procedures(
         }
         for s, kw in (overrides or {}).items()
     }
-    zero_runs = any(s in wanted for s in AFTER_ZERO)
-    idle = [s for s in ov if s not in wanted and not (s == "zero" and zero_runs)]
-    if idle:  # a setting that would change nothing: the procedure it is for does not run
-        runs = ", ".join((["zero"] if zero_runs else []) + wanted)
-        raise ValueError(
-            f"--set {idle[0]}.{next(iter(ov[idle[0]]), '...')}: {idle[0]} is not calibrated "
-            f"in this run (it calibrates {runs}; --signals chooses)"
-        )
     procs: list[Procedure] = []
-    if zero_runs:
+    if any(s in wanted for s in AFTER_ZERO):
         procs.append(ZeroProcedure(**ov.get("zero", {})))
     for s, (cls, fixed) in PROCEDURES.items():
         if s not in wanted:

@@ -42,9 +42,6 @@ def invoke(*args: str):
         (["--set", "tau1.skip=1"], "tau1.skip = 1 must be a number >= 0 and < 1"),
         (["--set", "tau1.tau_lo=3"], "tau1.tau_lo = 3 must be < tau1.tau_hi = 2 N m"),
         (["--set", "F3.repeats=5"], "unknown signal 'F3'"),
-        # a setting for a procedure this run does not make (it was taken, and changed nothing)
-        (["-s", "q1", "--set", "F1.repeats=3"], "--set F1.repeats: F1 is not calibrated in this"),
-        (["-s", "q1", "--set", "zero.samples=30"], "zero is not calibrated in this run (it "),
         (["-s", "tau1", "--set", "tau1.clamp_angle=3"], "tau1: with joint 2 clamped at 3.000 rad"),
         (["--rate", "0"], "--rate 0 must be a number in 1..100000 Hz"),
         (["--rate", "nan"], "--rate nan must be a number in 1..100000 Hz"),
@@ -67,9 +64,12 @@ def test_a_bad_option_is_a_one_line_usage_error_and_nothing_runs(tmp_path, args,
 def test_a_good_set_reaches_the_procedure(tmp_path):
     out = tmp_path / "cal.toml"
     r = invoke(
-        "-s", "q1", "-o", str(out), "--set", "q1.angles=[0.6, 1.0, 1.4]", "--set", "q1.samples=50"
-    )
+        "-s", "q1", "-o", str(out), "--set", "q1.angles=[0.6, 1.0, 1.4]", "--set", "q1.samples=50",
+        "--set", "F1.repeats=3",
+    )  # fmt: skip
     assert r.exit_code == 0, r.output
+    # a setting for a procedure this calibration does not run is said (it was taken silently)
+    assert "not used: --set F1.repeats: this calibration runs q1 (--signals chooses)" in r.output
     report = json.loads(Path(f"{out}.report.json").read_text())
     assert len(report["signals"]["q1"]["fit_points"]) == 3
 
