@@ -37,7 +37,7 @@ from drivers.host import realtime
 from drivers.host.processes import ManagedProcess
 from drivers.host.signals import SignalThread
 from drivers.signals import SIGNALS as FILE_SIGNALS
-from rig.connection.virtual_rig import free_carrier, virtual_hw_args
+from rig.connection.virtual_rig import free_carrier, named_rig_id, virtual_hw_args
 
 
 @dataclass
@@ -69,11 +69,15 @@ class RigConnection:
     @classmethod
     def from_options(cls, options: dict[str, Any], **overrides: Any) -> RigConnection:
         """From a command's rig-reaching options (``rig.connection.options``: the command's
-        locals) plus ``overrides``; other keys are ignored, a virtual config path becomes str."""
+        locals) plus ``overrides``; other keys are ignored, a virtual config path becomes str.
+        Unless named, the rig id of a virtual rig started here is the one its TOML names."""
         names = {f.name for f in fields(cls)}
         kw = {k: v for k, v in options.items() if k in names}
         if kw.get("virtual_config") is not None:
             kw["virtual_config"] = str(kw["virtual_config"])
+        if kw.get("rig_id") is None and "rig_id" not in overrides and not kw.get("connect"):
+            # a virtual rig started here is the rig its TOML names, as in rig run
+            kw["rig_id"] = named_rig_id(kw.get("virtual_config")) or "virtual"
         return cls(**{**kw, **overrides})
 
     @property

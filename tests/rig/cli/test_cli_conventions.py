@@ -538,3 +538,17 @@ def test_the_virtual_rig_sections_named_in_hints_are_its_configs():
 
     sections = {k for k, f in VirtualRigConfig.model_fields.items() if k != "rig_id"}
     assert set(VIRTUAL_RIG_SECTIONS) == sections
+
+
+def test_the_tui_and_calibrate_name_a_virtual_rig_as_rig_run_does():
+    """The TUI's connection (no --rig-id option) names the virtual rig it starts from the TOML
+    as rig run does: its saved calibration is then of the rig its runs are on (off-nominal),
+    not refused by them as another rig's."""
+    from calibration.session import RigConnection
+
+    toml = Path(__file__).parents[3] / "virtual_hw" / "rig_off_nominal.toml"
+    assert RigConnection.from_options({"virtual_config": toml}).rig_id == "off-nominal"
+    assert RigConnection.from_options({}).rig_id == "virtual"
+    assert RigConnection.from_options({"virtual_config": toml, "connect": True}).rig_id == "virtual"
+    named = RigConnection.from_options({"virtual_config": toml}, rig_id="bench-2")
+    assert named.rig_id == "bench-2"
