@@ -231,11 +231,10 @@ def calibrate_cmd(
     tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
     procs = _procedures(say, signals, set_, tacho)
     base_cal = _load_base(say, base)
-    if rig_id is None and not connect:  # the virtual rig started here: the one its TOML names
-        from rig.connection.virtual_rig import named_rig_id
+    if rig_id is None:  # a virtual rig started here: the one its TOML names
+        from rig.connection.virtual_rig import DEFAULT_RIG_ID, started_rig_id
 
-        rig_id = named_rig_id(virtual_config)
-    rig_id = rig_id or "virtual"
+        rig_id = DEFAULT_RIG_ID if connect else started_rig_id(virtual_config)
     if base_cal is not None and base_cal.rig_id != rig_id:
         from rich.markup import escape
 

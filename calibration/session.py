@@ -37,7 +37,7 @@ from drivers.host import realtime
 from drivers.host.processes import ManagedProcess
 from drivers.host.signals import SignalThread
 from drivers.signals import SIGNALS as FILE_SIGNALS
-from rig.connection.virtual_rig import free_carrier, named_rig_id, virtual_hw_args
+from rig.connection.virtual_rig import free_carrier, started_rig_id, virtual_hw_args
 
 
 @dataclass
@@ -77,7 +77,7 @@ class RigConnection:
             kw["virtual_config"] = str(kw["virtual_config"])
         if kw.get("rig_id") is None and "rig_id" not in overrides and not kw.get("connect"):
             # a virtual rig started here is the rig its TOML names, as in rig run
-            kw["rig_id"] = named_rig_id(kw.get("virtual_config")) or "virtual"
+            kw["rig_id"] = started_rig_id(kw.get("virtual_config"))
         return cls(**{**kw, **overrides})
 
     @property

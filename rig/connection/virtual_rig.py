@@ -43,21 +43,25 @@ def free_carrier(c: Carrier) -> dict[str, Any]:
     return {}
 
 
-def named_rig_id(virtual_config: str | Path | None) -> str | None:
-    """The ``rig_id`` a virtual rig's TOML names (None: none named, or no file): the name of a
-    virtual rig started with it, unless a run or a calibration names another
-    (``virtual_hw/rig_off_nominal.toml``: ``off-nominal``, so its calibration file is refused on
-    the default rig). A file that cannot be read names nothing here (its error comes where the
-    rig is checked and started)."""
+#: the name of a virtual rig whose TOML names none (virtual_hw.config, run.rig_id's default)
+DEFAULT_RIG_ID = "virtual"
+
+
+def started_rig_id(virtual_config: str | Path | None) -> str:
+    """The name of a virtual rig started with the TOML ``virtual_config``: the ``rig_id`` it
+    names (``virtual_hw/rig_off_nominal.toml``: ``off-nominal``, so its calibration file is
+    refused on the default rig), else :data:`DEFAULT_RIG_ID`; used by ``rig run``, ``rig
+    calibrate`` and the TUI unless they are told a name. A file that cannot be read names
+    nothing here (its error comes where the rig is checked and started)."""
     if not virtual_config:
-        return None
+        return DEFAULT_RIG_ID
     from rig.config import ConfigError, read_toml
 
     try:
         named = read_toml(Path(virtual_config)).get("rig_id")
     except ConfigError:
-        return None
-    return named if isinstance(named, str) and named else None
+        return DEFAULT_RIG_ID
+    return named if isinstance(named, str) and named else DEFAULT_RIG_ID
 
 
 #: sections of the virtual rig's TOML (virtual_hw.config.VirtualRigConfig), not of an experiment
@@ -78,12 +82,12 @@ def virtual_rig_key_hint(message: str) -> str:
     return message
 
 
-def refuse_virtual_rig_options(cli: dict[str, Any], sets: list[str]) -> None:
+def refuse_virtual_rig_options(cli: dict[str, Any], keys: set[str]) -> None:
     """With ``--connect`` the rig runs as it was started: a seed or a virtual rig TOML asked
-    for here would not apply, and the run's config.toml would say they did."""
+    for here (``cli`` options, ``keys`` of the ``--set`` overrides) would not apply, and the
+    run's config.toml would say they did."""
     from rig.errors import ConfigError
 
-    keys = {s.split("=", 1)[0].strip() for s in sets}
     for option, given, key in (
         ("--seed", cli.get("seed") is not None or keys & {"seed", "run.seed"}, "run.seed"),
         (

@@ -34,8 +34,8 @@ from drivers.errors import AuthKeyError
 from drivers.secoc import load_key
 from rig.config import RATE_RANGE_HZ, ConfigError, apply_overrides, read_toml, validate
 from rig.connection.virtual_rig import (
-    named_rig_id,
     refuse_virtual_rig_options,
+    started_rig_id,
     virtual_rig_key_hint,
 )
 from rig.control import trajectory as tr
@@ -549,18 +549,20 @@ def resolve_config(
         data = apply_overrides(ExperimentConfig, data, list(sets or []))
     except ConfigError as err:
         raise ConfigError(virtual_rig_key_hint(str(err))) from None
-    if data.get("backend", {}).get("connect"):
-        refuse_virtual_rig_options(cli, sets or [])
-    named_here = "rig_id" in given.get("run", {}) or any(
-        s.split("=", 1)[0].strip() in ("rig_id", "run.rig_id") for s in sets or []
+    set_values = {s.split("=", 1)[0].strip(): s.split("=", 1)[-1] for s in sets or []}
+    connect = data.get("backend", {}).get("connect")
+    if connect:
+        refuse_virtual_rig_options(cli, set(set_values))
+    named_here = "rig_id" in given.get("run", {}) or bool(
+        {"rig_id", "run.rig_id"} & set(set_values)
     )
     vr_file = data.get("virtual_rig", {}).get("config")
-    if not named_here and vr_file and not data.get("backend", {}).get("connect"):
+    if not named_here and vr_file and not connect:
         # the virtual rig started here is the rig its TOML names (its calibration file's rig)
-        data["run"] = {**data.get("run", {}), "rig_id": named_rig_id(vr_file) or "virtual"}
+        data["run"] = {**data.get("run", {}), "rig_id": started_rig_id(vr_file)}
     resolved = validate(ExperimentConfig, data)
-    asked = [cli.get("mode")] + [s.split("=", 1)[1].strip().strip("'\"") for s in sets or []
-                                 if s.split("=", 1)[0].strip() in ("mode", "run.mode")]  # fmt: skip
+    asked = [cli.get("mode")] + [v.strip().strip("'\"") for k, v in set_values.items()
+                                 if k in ("mode", "run.mode")]  # fmt: skip
     asked.append(given.get("run", {}).get("mode"))
     if resolved.backend.name == "sim" and "realtime" in asked and resolved.timing.pacing == "auto":
         raise ConfigError(

@@ -204,9 +204,9 @@ class RigTui(App):
             if hasattr(base, k):
                 setattr(base, k, v)
         if not base.connect:  # the virtual rig started here is the one its TOML names (rig run)
-            from rig.connection.virtual_rig import named_rig_id
+            from rig.connection.virtual_rig import started_rig_id
 
-            base.rig_id = named_rig_id(base.virtual_config) or "virtual"
+            base.rig_id = started_rig_id(base.virtual_config)
         self.link_state = f"connecting: {base.describe()} ..."
         # the bench actions stand in for a person's hands only on a virtual rig
         self.bench_assist = base.backend == "sim" or (base.backend == "can" and not base.connect)
