@@ -213,9 +213,8 @@ class RunSupervisor:
             config = config.model_copy(
                 update={"run": config.run.model_copy(update={"mode": timing})}
             )
-            with contextlib.suppress(
-                OSError
-            ):  # config.toml says what ran (the log: what was asked)
+            # config.toml says what ran (the log's config metadata: what was asked)
+            with contextlib.suppress(OSError):
                 (self.out_dir / "config.toml").write_text(dump_toml(config))
         w = self.writer
         return RunOutcome(
