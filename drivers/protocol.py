@@ -29,7 +29,7 @@ it answers.
 
 Authority (docs/design.md §4): ``session`` is the lease a loop claims at RESYNC; ``mac`` the
 optional truncated MAC of :mod:`drivers.secoc` (0 when off); ``e2e_crc`` the CRC-8 of the sample
-pair (:func:`sample_crc`). :func:`decode` raises :class:`ProtocolError` on an unknown id, an
+pair (:mod:`drivers.e2e`). :func:`decode` raises :class:`ProtocolError` on an unknown id, an
 extended, remote, error or FD frame, a wrong DLC, a spare bit set, an unknown enum value or a
 non-finite float: a receiver counts that and ignores the frame.
 """
@@ -215,7 +215,7 @@ class AdSampleFrame:
 @dataclass(frozen=True, slots=True)
 class SampleMeta:
     """0x111 rig->loop: status flags, hardware time of the sample [us, mod 2^32], counts (mod 64)
-    of malformed and of refused frames, and the pair's E2E CRC-8 (:func:`sample_crc`)."""
+    of malformed and of refused frames, and the pair's E2E CRC-8 (:mod:`drivers.e2e`)."""
 
     counter: int
     status: int  # StatusFlag
@@ -343,17 +343,17 @@ def encode_payload(msg: Frame) -> tuple[int, bytes]:
         c = msg.codes
         if len(c) != 2:
             raise _bad("DaCommand.codes", c, "two codes")
-        x = (
-            _u("counter", msg.counter, 15)
-            | _u("da0", c[0], CODE_MAX) << 4
-            | _u("da1", c[1], CODE_MAX) << 16
-            | _u("DaCommand.flags", int(msg.flags), _DA_MASK) << 28
-            | _u("session", msg.session, SESSION_MAX) << 32
-            | _u("mac", msg.mac, 0xFFFF) << 48
+        fields = (
+            _u("counter", msg.counter, 15),
+            _u("da0", c[0], CODE_MAX),
+            _u("da1", c[1], CODE_MAX),
+            _u("DaCommand.flags", int(msg.flags), _DA_MASK),
+            _u("session", msg.session, SESSION_MAX),
+            _u("mac", msg.mac, 0xFFFF),
         )
         if msg.flags & ~_DA_MASK:
             raise _bad("DaCommand.flags", msg.flags, f"only bits {_DA_MASK:#x}")
-        return DA_COMMAND_ID, x.to_bytes(8, "little")
+        return DA_COMMAND_ID, da_command_payload(*fields)
     if t is SampleRequest:
         f = _u("SampleRequest.flags", int(msg.flags), 0xFF)
         if f & ~_REQ_MASK:
@@ -422,6 +422,15 @@ def encode_payload(msg: Frame) -> tuple[int, bytes]:
         head = bytes((op, _u("index", int(msg.index), 255), _u("tag", msg.tag, 255), st))
         return MAINT_REPLY_ID, head + _f32("value", msg.value)
     raise ProtocolError(f"cannot encode {msg!r}: not a protocol frame")
+
+
+def da_command_payload(
+    counter: int, da0: int, da1: int, flags: int, session: int, mac: int = 0
+) -> bytes:
+    """The DA_COMMAND payload of fields already in range (unchecked: :func:`encode_payload`
+    checks them; the loop's session makes them in range, every cycle)."""
+    x = counter | da0 << 4 | da1 << 16 | flags << 28 | session << 32 | mac << 48
+    return x.to_bytes(8, "little")
 
 
 def encode(msg: Frame) -> can.Message:
@@ -534,53 +543,6 @@ def decode(msg: can.Message) -> Frame:
             f"DLC {msg.dlc} does not match {0 if data is None else len(data)} bytes"
         )
     return decode_payload(msg.arbitration_id, data)
-
-
-# --- end-to-end check of a sample pair ---------------------------------------------------------
-def _crc8_table(poly: int = 0x1D) -> bytes:
-    table = bytearray(256)
-    for b in range(256):
-        c = b
-        for _ in range(8):
-            c = ((c << 1) ^ poly) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-        table[b] = c
-    return bytes(table)
-
-
-_CRC8 = _crc8_table()
-_AD_ID_BYTES = AD_SAMPLE_ID.to_bytes(2, "little")
-_CRC_CLEAR = ~(0xFF << 44) & 0xFFFFFFFFFFFFFFFF
-
-
-def crc8_sae_j1850(data: bytes | bytearray) -> int:
-    """CRC-8 SAE J1850 as in AUTOSAR ``Crc_CalculateCRC8`` (poly 0x1D, init 0xFF, final xor
-    0xFF; check value of b"123456789" = 0x4B)."""
-    t = _CRC8
-    crc = 0xFF
-    for b in data:
-        crc = t[crc ^ b]
-    return crc ^ 0xFF
-
-
-def sample_crc(ad_data: bytes | bytearray, meta_data: bytes | bytearray, session: int) -> int:
-    """The E2E CRC-8 of a sample pair answering a request of lease ``session``: over the
-    AD_SAMPLE id (2 bytes LE) and that session (2 bytes LE; the data ID of AUTOSAR E2E), the
-    AD_SAMPLE payload and the SAMPLE_META payload with its ``e2e_crc`` field zeroed (rig.dbc).
-    The session binds the pair to the request it answers: a pair sent to another session (a
-    stale lease, another loop on the same bus) fails the check of this one, like a corrupted
-    pair, and is never taken for this loop's sample."""
-    meta = (int.from_bytes(meta_data, "little") & _CRC_CLEAR).to_bytes(8, "little")
-    sid = (session & 0xFFFF).to_bytes(2, "little")
-    return crc8_sae_j1850(_AD_ID_BYTES + sid + bytes(ad_data) + meta)
-
-
-def seal_sample_meta(
-    ad_data: bytes | bytearray, meta_data: bytes | bytearray, session: int
-) -> bytes:
-    """``meta_data`` with its ``e2e_crc`` field set to :func:`sample_crc` of the pair (the reply
-    to a request of lease ``session``)."""
-    x = int.from_bytes(meta_data, "little") & _CRC_CLEAR
-    return (x | sample_crc(ad_data, meta_data, session) << 44).to_bytes(8, "little")
 
 
 def counter_delta(new: int, old: int) -> int:

@@ -95,9 +95,12 @@ DEFAULT_SCALES: dict[str, SignalScale] = {
 }
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Measurement:
-    """AD sample in physical units: F1 [N], q1 [rad], q1_dot [rad/s], q2 [rad], q2_dot [rad/s]."""
+    """AD sample in physical units: F1 [N], q1 [rad], q1_dot [rad/s], q2 [rad], q2_dot [rad/s].
+
+    Made once a control cycle (:meth:`SignalMap.ad_to_physical`), so not frozen: a frozen
+    dataclass costs about 4x as much to make."""
 
     F1: float
     q1: float
@@ -159,14 +162,10 @@ class SignalMap:
     def ad_to_physical(self, volts: Any) -> Measurement:
         """Card volts (5,) in AD channel order -> :class:`Measurement` (D.1 ``AD_convert``)."""
         (g0, o0), (g1, o1), (g2, o2), (g3, o3), (g4, o4) = self._ad
-        v0, v1, v2, v3, v4 = volts
-        return Measurement(
-            g0 * float(v0) + o0,
-            g1 * float(v1) + o1,
-            g2 * float(v2) + o2,
-            g3 * float(v3) + o3,
-            g4 * float(v4) + o4,
-        )
+        # an array's tolist() gives the five floats in one call (not five numpy scalars)
+        v = volts.tolist() if type(volts) is np.ndarray else [float(x) for x in volts]
+        v0, v1, v2, v3, v4 = v
+        return Measurement(g0 * v0 + o0, g1 * v1 + o1, g2 * v2 + o2, g3 * v3 + o3, g4 * v4 + o4)
 
     def physical_to_ad(self, m: Measurement | Any) -> np.ndarray:
         """Inverse of :meth:`ad_to_physical`: the volts a sensor reading ``m`` would give (5,)."""

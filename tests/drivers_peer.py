@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import can
 
+from drivers import e2e
 from drivers import protocol as p
 
 
@@ -115,7 +116,7 @@ def encode_sealed(frames: list[p.Frame | can.Message], session: int) -> list[can
             continue
         m = p.encode(f)
         if isinstance(f, p.SampleMeta) and f.counter in ads and f.crc == 0:
-            m.data = bytearray(p.seal_sample_meta(ads[f.counter], m.data, session))
+            m.data = bytearray(e2e.seal_sample_meta(ads[f.counter], m.data, session))
         out.append(m)
     return out
 

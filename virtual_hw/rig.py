@@ -26,6 +26,7 @@ import numpy as np
 
 from drivers.backends.base import RigStatus
 from drivers.card import code_to_volts, volts_to_code
+from drivers.e2e import seal_sample_meta
 from drivers.protocol import (
     HW_TIME_MODULO,
     META_COUNT_MODULO,
@@ -36,7 +37,6 @@ from drivers.protocol import (
     ReadTrueIndex,
     SampleMeta,
     encode_payload,
-    seal_sample_meta,
 )
 from virtual_hw.card import EmulatedCard
 from virtual_hw.config import VirtualRigConfig
@@ -319,7 +319,7 @@ class VirtualRig:
     def sample_reply(self, counter: int, session: int) -> tuple[bytes, bytes]:
         """:meth:`sample` as the payloads of the reply to SAMPLE_REQUEST ``counter`` of lease
         ``session``: AD_SAMPLE, and SAMPLE_META (hw_time_us = the rig clock, counts mod 64)
-        sealed with the pair's E2E CRC-8 (``drivers.protocol.seal_sample_meta``)."""
+        sealed with the pair's E2E CRC-8 (``drivers.e2e.seal_sample_meta``)."""
         codes, t, status = self.sample()
         n = META_COUNT_MODULO
         ad = encode_payload(AdSampleFrame(counter, tuple(codes.tolist())))[1]

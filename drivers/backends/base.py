@@ -78,14 +78,15 @@ class RigStatus:
         return self.watchdog_tripped or self.sensor_fault or self.amplifier_fault
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class AdSample:
     """One AD sample of the five channels (D.1 ``AD_convert`` order: F1, q1, q1_dot, q2, q2_dot).
 
     ``seq`` is the unwrapped sample number (+1 per sample the rig produced; a jump means samples
     were lost), ``hw_time_s`` the rig's clock at the sample [s] (unwrapped), ``codes`` the 12-bit
     card codes, ``volts`` the card volts at gain 1 [V], ``rx_time_ns`` the host's
-    ``time.perf_counter_ns()`` when the sample was complete.
+    ``time.perf_counter_ns()`` when the sample was complete. A value handed to the loop, which
+    does not change it (not frozen: a frozen dataclass costs 4x as much to make, once a cycle).
     """
 
     seq: int

@@ -396,7 +396,7 @@ class CanBackend(IoBackend):
     def write_da(self, volts: np.ndarray) -> None:
         if not self.claim:
             raise BackendError("a monitor backend (claim=False) does not command the rig")
-        self._send(self._session.da_command(volts))
+        self._send_msg(self._session.da_message(volts))
 
     def zero_outputs(self) -> None:
         if self.claim:  # a monitor holds no lease: the rig would refuse (and count) it

@@ -11,7 +11,7 @@ do not answer the pending request are dropped and counted:
 - ``jumps``: a counter that was never asked for (ahead of the pending one);
 - ``unsolicited``: a sample frame while no request is pending;
 - ``incomplete``: a request superseded while only one of its two frames had arrived;
-- ``e2e_failed``: a pair whose CRC-8 (SAMPLE_META ``e2e_crc``, :func:`drivers.protocol.sample_crc`)
+- ``e2e_failed``: a pair whose CRC-8 (SAMPLE_META ``e2e_crc``, :func:`drivers.e2e.sample_crc`)
   does not match: a corrupted sample, never delivered (the cycle sees a missed sample).
 
 Authority (``rig.dbc``): the session has a random lease ``session`` id (1..65535) sent in every
@@ -36,8 +36,9 @@ from typing import Any
 import can
 import numpy as np
 
-from drivers.backends.base import AdSample, RigStatus, check_da_volts
+from drivers.backends.base import DA_LIMIT_V, AdSample, RigStatus, check_da_volts
 from drivers.card import AD_GAINS, CODE_ZERO, volts_to_code
+from drivers.e2e import sample_crc
 from drivers.errors import LeaseError, MaintenanceError
 from drivers.protocol import (
     DA_COMMAND_ID,
@@ -63,11 +64,12 @@ from drivers.protocol import (
     RequestFlag,
     SampleMeta,
     SampleRequest,
+    da_command_payload,
     encode_payload,
-    sample_crc,
 )
 from drivers.secoc import FrameAuthenticator
 
+_ARM = int(DaFlag.ARM)
 COUNTERS = (
     "samples",
     "timeouts",
@@ -123,6 +125,9 @@ class LoopSession:
         self._done_seq = -1  # request number of the last delivered sample
         self.heartbeats = 0  # LOOP_HEARTBEATs made (their freshness value)
         self._counts_raw: tuple[int, int] | None = None  # last (rx_errors, refused) mod 64
+        #: the last sample's RigStatus and what it was made from (the same, most cycles)
+        self._status: RigStatus | None = None
+        self._status_of: tuple[int, int, int] | None = None
         self.rig_rx_errors = 0
         self.rig_refused = 0
 
@@ -243,6 +248,10 @@ class LoopSession:
             self.rig_rx_errors += (raw_counts[0] - last[0]) % META_COUNT_MODULO
             self.rig_refused += (raw_counts[1] - last[1]) % META_COUNT_MODULO
         self._counts_raw = raw_counts
+        status_of = (meta.status, self.rig_rx_errors, self.rig_refused)
+        if status_of != self._status_of:
+            self._status_of = status_of
+            self._status = RigStatus.from_flags(*status_of)
         c = ad.codes
         scale, offset = self._scale_f, self._offset_f
         sample = AdSample(
@@ -252,7 +261,7 @@ class LoopSession:
             # code * 20/4096/g - 10/g per channel, in plain floats (the same IEEE operations as
             # the array expression): one array made instead of three
             volts=np.array([c[i] * scale[i] - offset[i] for i in range(5)]),
-            status=RigStatus.from_flags(meta.status, self.rig_rx_errors, self.rig_refused),
+            status=self._status,
             rx_time_ns=time.perf_counter_ns() if rx_ns is None else rx_ns,
         )
         self.last_done = ad.counter
@@ -276,6 +285,22 @@ class LoopSession:
         flags = 0 if self._sent_command else int(DaFlag.ARM)
         self._sent_command = True
         return DaCommand(self._da_counter(), codes, flags, self.session)
+
+    def da_message(self, volts: Any) -> can.Message:
+        """``encode(da_command(volts))`` in one step, the same frame (the loop's command, every
+        cycle: no DaCommand made or checked field by field when the volts are in range)."""
+        if type(volts) is np.ndarray and volts.shape == (2,):
+            v0, v1 = volts.tolist()
+        else:
+            v0, v1 = check_da_volts(volts).tolist()
+        if self.auth is not None or not (abs(v0) <= DA_LIMIT_V and abs(v1) <= DA_LIMIT_V):
+            return self.encode(self.da_command(volts))  # raises on NaN, inf, |v| > 10 V
+        flags = 0 if self._sent_command else _ARM
+        self._sent_command = True
+        data = da_command_payload(
+            self._da_counter(), volts_to_code(v0), volts_to_code(v1), flags, self.session
+        )
+        return can.Message(arbitration_id=DA_COMMAND_ID, data=data, is_extended_id=False, dlc=8)
 
     def zero_command(self) -> DaCommand:
         """DA_COMMAND with the ZERO flag (outputs 0 V now)."""

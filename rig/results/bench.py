@@ -154,6 +154,7 @@ def protocol_costs(n: int = 5000) -> dict[str, float]:
     truncated HMAC-SHA256 of ``drivers.secoc``), and the CRC-8 alone (seal + check)."""
     import os
 
+    from drivers import e2e
     from drivers import protocol as p
     from drivers.backends.session import LoopSession
     from drivers.secoc import FrameAuthenticator
@@ -170,11 +171,11 @@ def protocol_costs(n: int = 5000) -> dict[str, float]:
             fr = p.decode(req)
             lease.admit_request(fr, req.data)
             meta = p.encode_payload(p.SampleMeta(fr.counter, 0, i * 1000 % p.HW_TIME_MODULO))[1]
-            meta = p.seal_sample_meta(ad, meta, loop.session)
+            meta = e2e.seal_sample_meta(ad, meta, loop.session)
             a_frame = p.decode_payload(p.AD_SAMPLE_ID, ad)
             a_frame = p.AdSampleFrame(fr.counter, a_frame.codes)
             ad_i = p.encode_payload(a_frame)[1]
-            meta = p.seal_sample_meta(ad_i, meta, loop.session)
+            meta = e2e.seal_sample_meta(ad_i, meta, loop.session)
             loop.feed(a_frame, data=ad_i)
             loop.feed(p.decode_payload(p.SAMPLE_META_ID, meta), data=meta)
             cmd = loop.encode(loop.da_command((0.5, -0.5)))
@@ -186,8 +187,8 @@ def protocol_costs(n: int = 5000) -> dict[str, float]:
     meta0 = p.encode_payload(p.SampleMeta(3, 0, 12345))[1]
     t0 = time.perf_counter()
     for _ in range(n):
-        sealed = p.seal_sample_meta(ad, meta0, 0x2A2A)
-        p.sample_crc(ad, sealed, 0x2A2A)
+        sealed = e2e.seal_sample_meta(ad, meta0, 0x2A2A)
+        e2e.sample_crc(ad, sealed, 0x2A2A)
     crc = (time.perf_counter() - t0) / n * 1e6
     return {"cycle_plain_us": plain, "cycle_secoc_us": secoc, "secoc_us": secoc - plain,
             "e2e_crc_us": crc}  # fmt: skip

@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from drivers import e2e
 from drivers import protocol as p
 
 DB = p.load_dbc()
@@ -288,31 +289,43 @@ def test_random_frames_only_raise_protocol_error():
 
 
 def test_crc8_is_sae_j1850():
-    assert p.crc8_sae_j1850(b"123456789") == 0x4B  # the AUTOSAR check value
-    assert p.crc8_sae_j1850(b"") == 0x00
+    assert e2e.crc8_sae_j1850(b"123456789") == 0x4B  # the AUTOSAR check value
+    assert e2e.crc8_sae_j1850(b"") == 0x00
 
 
 def test_sample_crc_covers_both_frames_of_the_pair_and_the_session():
     ad = p.encode_payload(p.AdSampleFrame(3, (1, 2, 3, 4, 5)))[1]
     meta = p.encode_payload(p.SampleMeta(3, 0x10, 123456, 2, 1))[1]
     session = 0x5A3C
-    sealed = p.seal_sample_meta(ad, meta, session)
+    sealed = e2e.seal_sample_meta(ad, meta, session)
     m = p.decode_payload(p.SAMPLE_META_ID, sealed)
-    assert m.crc == p.sample_crc(ad, sealed, session) == p.sample_crc(ad, meta, session)
+    assert m.crc == e2e.sample_crc(ad, sealed, session) == e2e.sample_crc(ad, meta, session)
     # the AUTOSAR check over the documented bytes: AD id, session (LE), AD, META with crc 0
     data = p.AD_SAMPLE_ID.to_bytes(2, "little") + session.to_bytes(2, "little") + ad + meta
-    assert m.crc == p.crc8_sae_j1850(data)
+    assert m.crc == e2e.crc8_sae_j1850(data)
     got = DB.decode_message(p.SAMPLE_META_ID, sealed, decode_choices=False, scaling=False)
     assert got["e2e_crc"] == m.crc
     for i in range(64):  # any single bit flip in either payload is caught
         bad_ad = (int.from_bytes(ad, "little") ^ (1 << i)).to_bytes(8, "little")
-        assert p.sample_crc(bad_ad, sealed, session) != m.crc
+        assert e2e.sample_crc(bad_ad, sealed, session) != m.crc
         if 44 <= i < 52:
             continue  # the crc field itself
         bad_meta = (int.from_bytes(sealed, "little") ^ (1 << i)).to_bytes(8, "little")
-        assert p.sample_crc(ad, bad_meta, session) != m.crc
+        assert e2e.sample_crc(ad, bad_meta, session) != m.crc
     for i in range(16):  # a pair sealed for another session fails this one's check
-        assert p.sample_crc(ad, sealed, session ^ (1 << i)) != m.crc
+        assert e2e.sample_crc(ad, sealed, session ^ (1 << i)) != m.crc
+
+
+def test_sample_crc_is_the_crc_of_the_documented_bytes_for_random_pairs():
+    """The per-session start state and the masked e2e_crc nibbles give the CRC-8 of the whole
+    byte string (AD id, session, AD payload, META payload with e2e_crc zeroed)."""
+    rng = random.Random(7)
+    for _ in range(500):
+        ad, meta = rng.randbytes(8), rng.randbytes(8)
+        session = rng.randrange(1, 0x10000)
+        zeroed = (int.from_bytes(meta, "little") & ~(0xFF << 44)).to_bytes(8, "little")
+        data = p.AD_SAMPLE_ID.to_bytes(2, "little") + session.to_bytes(2, "little") + ad + zeroed
+        assert e2e.sample_crc(ad, meta, session) == e2e.crc8_sae_j1850(data)
 
 
 def test_all_4096_codes_exhaustively_against_the_dbc():
@@ -342,3 +355,34 @@ def test_all_4096_codes_exhaustively_against_the_dbc():
             "mac": 0,
         }
         assert p.decode_payload(p.DA_COMMAND_ID, data) == d
+
+
+def test_the_loops_da_message_is_the_checked_encoding_of_its_da_command():
+    """LoopSession.da_message (the loop's every-cycle path) makes the frame encode(da_command())
+    makes, ARM on the first command only, with and without authentication, and refuses what
+    da_command refuses."""
+    import numpy as np
+
+    from drivers.backends.session import LoopSession
+    from drivers.secoc import FrameAuthenticator
+
+    rng = random.Random(3)
+    for auth in (None, FrameAuthenticator(bytes(range(16)))):
+        fast = LoopSession(session=0x1234, auth=auth)
+        slow = LoopSession(session=0x1234, auth=auth)
+        for i in range(300):
+            for s in (fast, slow):
+                s.request(0.001)
+            v = np.array([rng.uniform(-10.0, 10.0), rng.choice((0.0, 10.0, -10.0, 9.99))])
+            m = fast.da_message(v)
+            ref = slow.encode(slow.da_command(v))
+            assert (m.arbitration_id, bytes(m.data), m.dlc) == (
+                ref.arbitration_id,
+                bytes(ref.data),
+                ref.dlc,
+            )
+            assert not m.is_extended_id
+            assert bool(p.decode(m).flags & p.DaFlag.ARM) == (i == 0)
+    for bad in ([math.nan, 0.0], [0.0, math.inf], [10.5, 0.0], [0.0, -11.0], [1.0]):
+        with pytest.raises(ValueError):
+            fast.da_message(np.array(bad))

@@ -12,6 +12,7 @@ import can
 import numpy as np
 import pytest
 
+from drivers import e2e
 from drivers import protocol as p
 from drivers.card import CODE_ZERO, volts_to_code
 from virtual_hw.rig import VirtualRig
@@ -204,7 +205,7 @@ def test_frame_faults_drop_corrupt_delay(setup):
     codes, t, status = ref.sample()
     clean_ad = p.encode(p.AdSampleFrame(1, tuple(int(c) for c in codes))).data
     clean_meta = p.encode(p.SampleMeta(1, status.flags, round(t * 1e6), 0)).data
-    clean = [clean_ad, p.seal_sample_meta(clean_ad, clean_meta, SESSION)]
+    clean = [clean_ad, e2e.seal_sample_meta(clean_ad, clean_meta, SESSION)]
     send(server, p.SampleRequest(1, 1000))
     msgs = []
     while (m := loop.recv(0.05)) is not None:

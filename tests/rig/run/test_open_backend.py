@@ -9,6 +9,7 @@ import time
 
 import can
 
+from drivers import e2e
 from drivers import protocol as p
 from drivers.backends.session import LoopSession
 from rig.connection.backends import open_backend
@@ -61,11 +62,11 @@ def test_a_pair_sealed_for_another_session_is_not_taken():
     other.request(0.001)  # the same counter
     ad = p.encode_payload(p.AdSampleFrame(req.counter, (1, 2, 3, 4, 5)))[1]
     meta = p.encode_payload(p.SampleMeta(req.counter, 0, 1000))[1]
-    for_other = p.seal_sample_meta(ad, meta, other.session)
+    for_other = e2e.seal_sample_meta(ad, meta, other.session)
     me.feed(p.decode_payload(p.AD_SAMPLE_ID, ad), data=ad)
     assert me.feed(p.decode_payload(p.SAMPLE_META_ID, for_other), data=for_other) is None
     assert me.counts["e2e_failed"] == 1 and me.pending == req.counter
-    mine = p.seal_sample_meta(ad, meta, me.session)
+    mine = e2e.seal_sample_meta(ad, meta, me.session)
     me.feed(p.decode_payload(p.AD_SAMPLE_ID, ad), data=ad)
     s = me.feed(p.decode_payload(p.SAMPLE_META_ID, mine), data=mine)
     assert s is not None and s.codes.tolist() == [1, 2, 3, 4, 5]
