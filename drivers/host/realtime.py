@@ -11,7 +11,13 @@ The loop (:func:`rig.run.loop_process.run_loop`), the virtual rig
   that no page fault on a swapped-out or not yet touched page lands inside a cycle;
 * ``gc.freeze()`` after a collection: the start-up objects move out of the cyclic collector's
   reach, so a collection while running is short; with ``gc_disable`` the collector is also off
-  until :func:`restore` (the loop allocates no reference cycles, so it never needs to run there).
+  until :func:`restore` (the loop allocates no reference cycles, so it never needs to run there);
+* a CPU wake-up latency limit (PM QoS, ``/dev/cpu_dma_latency``, as cyclictest does; needs root
+  or write access to it), held while the file stays open, so released however the process
+  ends: with 0 us an idle CPU polls instead of halting. On a VM a halted vCPU is a VM exit, and
+  what runs after it, runs cold: measured here at 1 kHz over udp_multicast (6 runs each,
+  interleaved), the loop's compute p50 was 57-84 us held against 80-93 us not, the round trip
+  p50 206-289 us against 314-344 us. The price: the idle CPUs spin while it is held.
 
 Why these rules, which every caller keeps:
 
@@ -43,6 +49,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import sys
 from typing import Any
 
 MCL_CURRENT = 1
@@ -51,7 +58,9 @@ MCL_FUTURE = 2
 __all__ = [
     "apply",
     "freeze_gc",
+    "hold_cpu_latency",
     "lock_memory",
+    "release_cpu_latency",
     "restore",
     "set_affinity",
     "set_fifo",
@@ -163,6 +172,45 @@ def freeze_gc(disable: bool = True) -> str:
     return f"ok (frozen {gc.get_freeze_count()} start-up objects, collector on)"
 
 
+#: the open /dev/cpu_dma_latency while a limit is held (closing it releases the limit)
+_cpu_latency_fd: int | None = None
+CPU_LATENCY_PATH = "/dev/cpu_dma_latency"
+
+
+def hold_cpu_latency(max_us: int, path: str = CPU_LATENCY_PATH) -> str:
+    """Ask every CPU to wake within ``max_us`` [us] (0: idle CPUs poll, never halt) until
+    :func:`release_cpu_latency` or the end of the process (the kernel drops the request when
+    the file closes)."""
+    global _cpu_latency_fd
+    if not 0 <= max_us <= 2_000_000_000:
+        return f"refused: {max_us!r} us is not 0..2e9"
+    release_cpu_latency()
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+    except FileNotFoundError:
+        return f"not available: no {path}"
+    except PermissionError as exc:
+        return f"not permitted: {exc.strerror} (needs root or write access to {path})"
+    except OSError as exc:
+        return f"failed: {exc}"
+    try:
+        os.write(fd, int(max_us).to_bytes(4, sys.byteorder, signed=True))
+    except OSError as exc:
+        os.close(fd)
+        return f"failed: {exc}"
+    _cpu_latency_fd = fd
+    return f"ok ({max_us} us while the run lasts)"
+
+
+def release_cpu_latency() -> None:
+    """Drop the limit :func:`hold_cpu_latency` holds (none: nothing to do)."""
+    global _cpu_latency_fd
+    fd, _cpu_latency_fd = _cpu_latency_fd, None
+    if fd is not None:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+
+
 def apply(
     *,
     sched_fifo: bool = True,
@@ -172,9 +220,11 @@ def apply(
     gc_freeze: bool = True,
     gc_disable: bool = True,
     all_threads: bool = False,
+    cpu_latency_us: int | None = None,
 ) -> dict[str, str]:
     """Apply the requested settings, SCHED_FIFO last (module docstring); a report per setting,
-    in the order ``affinity, sched_fifo, mlockall, gc_freeze``. Never raises."""
+    in the order ``affinity, sched_fifo, mlockall, gc_freeze, cpu_latency``
+    (``cpu_latency_us`` None: left as it is, not reported). Never raises."""
     report: dict[str, str] = {}
     report["affinity"] = set_affinity(list(cpus or []))
     mlock = lock_memory() if mlockall else "off"
@@ -182,6 +232,8 @@ def apply(
     report["sched_fifo"] = set_fifo(priority, all_threads=all_threads) if sched_fifo else "off"
     report["mlockall"] = mlock
     report["gc_freeze"] = gcf
+    if cpu_latency_us is not None:
+        report["cpu_latency"] = hold_cpu_latency(cpu_latency_us)
     return report
 
 
@@ -195,6 +247,8 @@ def restore(report: dict[str, str], *, all_threads: bool = False) -> None:
         unlock_memory()
     if report.get("sched_fifo", "").startswith("ok"):
         set_other(all_threads=all_threads)
+    if report.get("cpu_latency", "").startswith("ok"):
+        release_cpu_latency()
 
 
 def summary(report: dict[str, Any]) -> str:

@@ -32,8 +32,8 @@ import json, sys, time
 import numpy as np
 from drivers.host import realtime as rt
 from rig.run.pacing import DeadlineClock
-rate, dur, spin = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
-report = rt.apply()
+rate, dur, spin, lat = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+report = rt.apply(cpu_latency_us=None if lat < 0 else lat)
 clock = DeadlineClock(1.0 / rate, spin)
 n = int(rate * dur)
 lat = np.empty(n)
@@ -73,10 +73,13 @@ finally:
 """
 
 
-def _bare_sleep_loop(rate: float, duration_s: float, spin_us: float) -> dict[str, Any]:
+def _bare_sleep_loop(
+    rate: float, duration_s: float, spin_us: float, cpu_latency_us: int = -1
+) -> dict[str, Any]:
     """The DeadlineClock alone (same rt settings, own process): the pacing baseline."""
+    args = (str(rate), str(duration_s), str(spin_us), str(cpu_latency_us))
     out = subprocess.run(
-        [sys.executable, "-c", _BARE_LOOP, str(rate), str(duration_s), str(spin_us)],
+        [sys.executable, "-c", _BARE_LOOP, *args],
         capture_output=True,
         text=True,
         timeout=duration_s + 60,
@@ -85,8 +88,20 @@ def _bare_sleep_loop(rate: float, duration_s: float, spin_us: float) -> dict[str
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _pingpong(transport: str, n: int = 2000) -> dict[str, Any]:
-    """The carrier's bare ping-pong with an echo process (8-byte frame out, one back) [us]."""
+def _pingpong(transport: str, n: int = 2000, cpu_latency_us: int = -1) -> dict[str, Any]:
+    """The carrier's bare ping-pong with an echo process (8-byte frame out, one back) [us],
+    with the CPU wake-up limit the loop holds (``timing.cpu_latency_us``, -1: none) held
+    meanwhile: the baseline of a run's round trip on the same machine state."""
+    from drivers.host import realtime as rt
+
+    held = rt.hold_cpu_latency(cpu_latency_us) if cpu_latency_us >= 0 else "off"
+    try:
+        return {**_pingpong_held(transport, n), "cpu_latency": held}
+    finally:
+        rt.release_cpu_latency()
+
+
+def _pingpong_held(transport: str, n: int) -> dict[str, Any]:
     import numpy as np
 
     if transport == "sim":
@@ -383,7 +398,8 @@ def run_bench(
         done += 1
 
     work = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="rig-bench-"))
-    spin = ExperimentConfig().timing.spin_us
+    timing = ExperimentConfig().timing
+    spin, latency = timing.spin_us, timing.cpu_latency_us
     points: list[dict[str, Any]] = []
     bare: dict[float, dict[str, Any]] = {}
     ping: dict[str, dict[str, Any]] = {}
@@ -396,14 +412,14 @@ def run_bench(
     for tr in transports:
         say(f"[bold]{tr}[/]: bare ping-pong ...")
         step(f"{tr}: bare ping-pong")
-        ping[tr] = _pingpong(tr)
+        ping[tr] = _pingpong(tr, cpu_latency_us=latency)
         left = plan[tr] - 1  # this transport's measurements still to come
         for rate in _rate_list(rates, max_rate):
             if rate not in bare:
                 say(f"bare sleep loop at {rate:g} Hz ...")
                 step(f"bare sleep loop at {rate:g} Hz")
                 left -= 1
-                bare[rate] = _bare_sleep_loop(rate, duration_s, spin)
+                bare[rate] = _bare_sleep_loop(rate, duration_s, spin, latency)
             say(f"{tr} loop at {rate:g} Hz ...")
             step(f"{tr} loop at {rate:g} Hz")
             left -= 1

@@ -348,6 +348,14 @@ class TimingSection(BaseModel):
     cpus: list[int] = Field(default_factory=list, description="CPU affinity (empty: leave)")
     mlockall: bool = Field(True, description="lock memory when permitted")
     gc_freeze: bool = Field(True, description="gc.freeze() + disable after start-up")
+    cpu_latency_us: int = Field(
+        0,
+        ge=-1,
+        description="while the loop runs, every CPU wakes within this [us] (PM QoS, "
+        "/dev/cpu_dma_latency, when permitted): 0 = idle CPUs poll instead of halting, so a "
+        "wake-up (the rig's reply, the next deadline) is not a VM exit and a cold start; "
+        "-1 = leave the machine's setting",
+    )
     logger: Literal["process", "thread"] = Field(
         "process", description="log writer in the parent process or a thread of the loop"
     )

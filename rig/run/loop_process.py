@@ -73,6 +73,7 @@ def run_loop(
                 cpus=t.cpus,
                 mlockall=t.mlockall,
                 gc_freeze=t.gc_freeze,
+                cpu_latency_us=None if t.cpu_latency_us < 0 else t.cpu_latency_us,
             )
             emit("info", "real-time settings: " + rt.summary(report), t=0.0, cycle=0, rt=report)
         try:

@@ -267,6 +267,26 @@ def test_apply_gives_every_thread_the_priority_or_says_why_not():
     assert set(out["other"]) == {os.SCHED_OTHER}
 
 
+def test_cpu_latency_is_held_while_the_file_is_open_and_released_on_restore(tmp_path):
+    """The limit is written as the kernel reads it (a native int32) and held by the open file;
+    restore() closes it (the kernel then drops the request); a missing device is reported."""
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+    assert realtime.hold_cpu_latency(0, path=str(dev)) == "ok (0 us while the run lasts)"
+    fd = realtime._cpu_latency_fd
+    assert fd is not None and os.fstat(fd).st_ino == dev.stat().st_ino
+    assert dev.read_bytes() == (0).to_bytes(4, sys.byteorder, signed=True)
+    report = {"cpu_latency": "ok (0 us while the run lasts)"}
+    realtime.restore(report)
+    assert realtime._cpu_latency_fd is None
+    with pytest.raises(OSError):
+        os.fstat(fd)  # closed
+    missing = str(tmp_path / "none")
+    assert realtime.hold_cpu_latency(0, path=missing).startswith("not available: no ")
+    assert realtime.hold_cpu_latency(-1, path=str(dev)).startswith("refused")
+    assert "cpu_latency" not in realtime.apply(gc_freeze=False, sched_fifo=False, mlockall=False)
+
+
 # ---- child processes -------------------------------------------------------------------------
 
 _SHOW_CHILD = (
