@@ -370,23 +370,20 @@ def encode_payload(msg: Frame) -> tuple[int, bytes]:
         c = msg.codes
         if len(c) != 5:
             raise _bad("AdSampleFrame.codes", c, "five codes")
-        x = _u("counter", msg.counter, 15)
-        for i, name in enumerate(_AD_CHANNELS):
-            x |= _u(name, c[i], CODE_MAX) << (4 + 12 * i)
-        return AD_SAMPLE_ID, x.to_bytes(8, "little")
+        codes = [_u(name, c[i], CODE_MAX) for i, name in enumerate(_AD_CHANNELS)]
+        return AD_SAMPLE_ID, ad_sample_payload(_u("counter", msg.counter, 15), codes)
     if t is SampleMeta:
         s = _u("SampleMeta.status", int(msg.status), 0xFF)
         if s & ~_STATUS_MASK:
             raise _bad("SampleMeta.status", s, f"only bits {_STATUS_MASK:#x}")
-        x = (
-            _u("counter", msg.counter, 15)
-            | s << 4
-            | _u("hw_time_us", msg.hw_time_us, HW_TIME_MODULO - 1) << 12
-            | _u("crc", msg.crc, 0xFF) << 44
-            | _u("rx_errors", msg.rx_errors, META_COUNT_MODULO - 1) << 52
-            | _u("refused", msg.refused, META_COUNT_MODULO - 1) << 58
+        return SAMPLE_META_ID, sample_meta_payload(
+            _u("counter", msg.counter, 15),
+            s,
+            _u("hw_time_us", msg.hw_time_us, HW_TIME_MODULO - 1),
+            _u("rx_errors", msg.rx_errors, META_COUNT_MODULO - 1),
+            _u("refused", msg.refused, META_COUNT_MODULO - 1),
+            _u("crc", msg.crc, 0xFF),
         )
-        return SAMPLE_META_ID, x.to_bytes(8, "little")
     if t is Heartbeat:
         if msg.source == "rig":
             fid = RIG_HEARTBEAT_ID
@@ -422,6 +419,22 @@ def encode_payload(msg: Frame) -> tuple[int, bytes]:
         head = bytes((op, _u("index", int(msg.index), 255), _u("tag", msg.tag, 255), st))
         return MAINT_REPLY_ID, head + _f32("value", msg.value)
     raise ProtocolError(f"cannot encode {msg!r}: not a protocol frame")
+
+
+def ad_sample_payload(counter: int, codes: list[int] | tuple[int, ...]) -> bytes:
+    """The AD_SAMPLE payload of fields already in range (unchecked, as :func:`da_command_payload`;
+    the rig's card makes the codes in range, every sample)."""
+    c0, c1, c2, c3, c4 = codes
+    x = counter | c0 << 4 | c1 << 16 | c2 << 28 | c3 << 40 | c4 << 52
+    return x.to_bytes(8, "little")
+
+
+def sample_meta_payload(
+    counter: int, status: int, hw_time_us: int, rx_errors: int, refused: int, crc: int = 0
+) -> bytes:
+    """The SAMPLE_META payload of fields already in range (unchecked, as above)."""
+    x = counter | status << 4 | hw_time_us << 12 | crc << 44 | rx_errors << 52 | refused << 58
+    return x.to_bytes(8, "little")
 
 
 def da_command_payload(

@@ -35,6 +35,10 @@ class EmulatedCard:
 
     def convert(self, volts: Sequence[float]) -> np.ndarray:
         """AD-convert the sensor volts (5,) -> codes (5,) int64 (a fresh array)."""
+        return np.array(self.convert_codes(volts), dtype=np.int64)
+
+    def convert_codes(self, volts: Sequence[float]) -> list[int]:
+        """:meth:`convert` as a list of int codes, each 0..4095 (a fresh list)."""
         if self.stuck or self.disconnected:
             out = self.codes
             for ch, g in enumerate(self.ad_gains):
@@ -42,12 +46,14 @@ class EmulatedCard:
                     continue  # holds the previous code
                 v = self.disconnect_rail_v if ch in self.disconnected else float(volts[ch])
                 out[ch] = volts_to_code_nearest(v, g)
+            out = list(out)
         else:  # no sensor fault: every channel converts (the common case, without the lookups)
             gains = self.ad_gains
             self.codes = out = [
                 volts_to_code_nearest(float(v), g) for v, g in zip(volts, gains, strict=True)
             ]
-        return np.array(out, dtype=np.int64)
+            out = list(out)
+        return out
 
     def code_volts(self, ch: int, code: int) -> float:
         """Volts the card reports for ``code`` on AD channel ``ch`` (at that channel's gain)."""

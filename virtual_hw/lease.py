@@ -29,6 +29,7 @@ __all__ = ["DEFAULT_LEASE_TIMEOUT_S", "Lease"]
 
 #: wall time [s] without a frame from the holder after which its lease is lost
 DEFAULT_LEASE_TIMEOUT_S = 0.5
+_RESYNC = int(p.RequestFlag.RESYNC)  # a plain int: an IntFlag operation costs a microsecond
 
 
 class Lease:
@@ -97,7 +98,7 @@ class Lease:
         now = self.clock()
         if self.holder and now - self._seen > self.timeout_s:
             self.release()
-        resync = bool(req.flags & p.RequestFlag.RESYNC)
+        resync = bool(req.flags & _RESYNC)
         if resync:
             if req.session == 0:
                 return self._refuse("no_session")

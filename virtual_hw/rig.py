@@ -30,13 +30,12 @@ from drivers.e2e import seal_sample_meta
 from drivers.protocol import (
     HW_TIME_MODULO,
     META_COUNT_MODULO,
-    AdSampleFrame,
     FaultKind,
     MaintOp,
     MaintStatus,
     ReadTrueIndex,
-    SampleMeta,
-    encode_payload,
+    ad_sample_payload,
+    sample_meta_payload,
 )
 from virtual_hw.card import EmulatedCard
 from virtual_hw.config import VirtualRigConfig
@@ -306,43 +305,41 @@ class VirtualRig:
 
     def sample(self) -> tuple[np.ndarray, float, RigStatus]:
         """AD codes (5,) of F1, q1, q1_dot, q2, q2_dot now, the rig time [s], and the status."""
+        return np.array(self._sample_codes(), dtype=np.int64), self.time_s, self.status()
+
+    def _sample_codes(self) -> list[int]:
+        """The AD codes of :meth:`sample` (0..4095 each)."""
         self._sample_step = self.step_count
         if self._faults_at is not None and self.time_s >= self._faults_at:
             self._faults_at = None
             self._apply_initial_faults()
         f = self.faults
         burst = f.noise_burst_rms_v if f.burst_active(self.step_count) else 0.0
-        volts = self.sensors.volts(self.physical(), burst)
-        codes = self.card.convert(volts)
-        return codes, self.time_s, self.status()
+        return self.card.convert_codes(self.sensors.volts(self.physical(), burst))
 
     def sample_reply(self, counter: int, session: int) -> tuple[bytes, bytes]:
         """:meth:`sample` as the payloads of the reply to SAMPLE_REQUEST ``counter`` of lease
         ``session``: AD_SAMPLE, and SAMPLE_META (hw_time_us = the rig clock, counts mod 64)
         sealed with the pair's E2E CRC-8 (``drivers.e2e.seal_sample_meta``)."""
-        codes, t, status = self.sample()
+        ad = ad_sample_payload(counter & 0xF, self._sample_codes())
         n = META_COUNT_MODULO
-        ad = encode_payload(AdSampleFrame(counter, tuple(codes.tolist())))[1]
-        meta = encode_payload(
-            SampleMeta(
-                counter, status.flags, round(t * 1e6) % HW_TIME_MODULO, status.rx_errors % n,
-                status.refused % n,
-            )
-        )[1]  # fmt: skip
+        hw_time_us = round(self.time_s * 1e6) % HW_TIME_MODULO
+        meta = sample_meta_payload(
+            counter & 0xF, self.status_flags(), hw_time_us, self.rx_errors % n, self.refused % n
+        )
         return ad, seal_sample_meta(ad, meta, session)
 
     def status(self) -> RigStatus:
+        """The rig's status now (SAMPLE_META's flags and counts)."""
+        return RigStatus.from_flags(self.status_flags(), self.rx_errors, self.refused)
+
+    def status_flags(self) -> int:
+        """SAMPLE_META's status byte now (:class:`drivers.protocol.StatusFlag`)."""
         f, s = self.faults, self.step_count
-        return RigStatus(
-            watchdog_tripped=self.watchdog.tripped,
-            sensor_fault=f.sensor_fault(s),
-            amplifier_fault=f.amplifier,
-            bench_mode=self.bench_mode,
-            lockstep=self.lockstep,
-            rx_errors=self.rx_errors,
-            fault_injected=f.any(s),
-            refused=self.refused,
-        )
+        return RigStatus.flags_of(
+            self.watchdog.tripped, f.sensor_fault(s), f.amplifier, self.bench_mode, self.lockstep,
+            f.any(s),
+        )  # fmt: skip
 
     @property
     def bench_mode(self) -> bool:

@@ -456,7 +456,9 @@ class RigServer:
         if self.mode == "lockstep":
             rig.advance(req.step_us * 1e-6)
         else:
-            if any(m.arbitration_id == p.SAMPLE_REQUEST_ID for m in self._backlog):
+            if self._backlog and any(
+                m.arbitration_id == p.SAMPLE_REQUEST_ID for m in self._backlog
+            ):
                 self.counts["superseded"] += 1  # a newer request waits: answer that one
                 return
             self._catch_up(self._event_time())

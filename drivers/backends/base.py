@@ -50,13 +50,33 @@ class RigStatus:
     @property
     def flags(self) -> int:
         """The SAMPLE_META status byte (:class:`drivers.protocol.StatusFlag`)."""
+        return self.flags_of(
+            self.watchdog_tripped,
+            self.sensor_fault,
+            self.amplifier_fault,
+            self.bench_mode,
+            self.lockstep,
+            self.fault_injected,
+        )
+
+    @staticmethod
+    def flags_of(
+        watchdog_tripped: bool,
+        sensor_fault: bool,
+        amplifier_fault: bool,
+        bench_mode: bool,
+        lockstep: bool,
+        fault_injected: bool,
+    ) -> int:
+        """The SAMPLE_META status byte of these conditions (a rig makes it without a
+        RigStatus, every sample)."""
         return (
-            (_WATCHDOG_TRIPPED if self.watchdog_tripped else 0)
-            | (_SENSOR_FAULT if self.sensor_fault else 0)
-            | (_AMPLIFIER_FAULT if self.amplifier_fault else 0)
-            | (_BENCH_MODE if self.bench_mode else 0)
-            | (_LOCKSTEP if self.lockstep else 0)
-            | (_FAULT_INJECTED if self.fault_injected else 0)
+            (_WATCHDOG_TRIPPED if watchdog_tripped else 0)
+            | (_SENSOR_FAULT if sensor_fault else 0)
+            | (_AMPLIFIER_FAULT if amplifier_fault else 0)
+            | (_BENCH_MODE if bench_mode else 0)
+            | (_LOCKSTEP if lockstep else 0)
+            | (_FAULT_INJECTED if fault_injected else 0)
         )
 
     @classmethod

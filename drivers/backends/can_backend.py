@@ -389,7 +389,7 @@ class CanBackend(IoBackend):
         if not self.claim:
             raise BackendError("a monitor backend (claim=False) does not command the rig")
         self._ready = None
-        msg = self._session.encode(self._session.request(step_s))
+        msg = self._session.request_message(step_s)
         self._last_request = msg
         self._send_msg(msg)
 

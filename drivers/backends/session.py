@@ -125,6 +125,8 @@ class LoopSession:
         self._done_seq = -1  # request number of the last delivered sample
         self.heartbeats = 0  # LOOP_HEARTBEATs made (their freshness value)
         self._counts_raw: tuple[int, int] | None = None  # last (rx_errors, refused) mod 64
+        #: SAMPLE_REQUEST frames by (counter, step_us, flags), never changed once made
+        self._request_messages: dict[tuple[int, int, int], can.Message] = {}
         #: the last sample's RigStatus and what it was made from (the same, most cycles)
         self._status: RigStatus | None = None
         self._status_of: tuple[int, int, int] | None = None
@@ -134,6 +136,23 @@ class LoopSession:
     # --- requests -------------------------------------------------------------------------------
     def request(self, step_s: float) -> SampleRequest:
         """The next SAMPLE_REQUEST; ``step_s`` [s] is rounded to whole microseconds."""
+        return SampleRequest(*self._next_request(step_s), self.session)
+
+    def request_message(self, step_s: float) -> can.Message:
+        """``encode(request(step_s))``, the same frame (the loop's request, every cycle: without
+        message authentication one of the 16 counters' frames, made once per step and kept)."""
+        fields = self._next_request(step_s)
+        if self.auth is not None:
+            return self.encode(SampleRequest(*fields, self.session))
+        msg = self._request_messages.get(fields)
+        if msg is None:
+            msg = self.encode(SampleRequest(*fields, self.session))
+            if len(self._request_messages) < 64:
+                self._request_messages[fields] = msg
+        return msg
+
+    def _next_request(self, step_s: float) -> tuple[int, int, int]:
+        """(counter, step_us, flags) of the next SAMPLE_REQUEST, counted as sent."""
         if not (math.isfinite(step_s) and step_s >= 0.0):
             raise ValueError(f"step_s = {step_s!r} must be finite and >= 0")
         step_us = round(step_s * 1e6)
@@ -153,7 +172,7 @@ class LoopSession:
         counter = self.seq & 0xF
         self.pending = counter
         self._ad = self._meta = None
-        return SampleRequest(counter, step_us, flags, self.session)
+        return counter, step_us, flags
 
     def heartbeat(self, state: int = HeartbeatState.RUNNING) -> Heartbeat:
         """The next LOOP_HEARTBEAT of this session."""

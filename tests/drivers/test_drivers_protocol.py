@@ -386,3 +386,30 @@ def test_the_loops_da_message_is_the_checked_encoding_of_its_da_command():
     for bad in ([math.nan, 0.0], [0.0, math.inf], [10.5, 0.0], [0.0, -11.0], [1.0]):
         with pytest.raises(ValueError):
             fast.da_message(np.array(bad))
+
+
+def test_the_loops_request_message_is_the_encoding_of_its_request():
+    """LoopSession.request_message (kept frames, one per counter and step) makes the frame
+    encode(request()) makes, through RESYNC, counter wrap and a change of step, with and without
+    authentication (signed afresh every time: the freshness value differs)."""
+    from drivers.backends.session import LoopSession
+    from drivers.secoc import FrameAuthenticator
+
+    for auth in (None, FrameAuthenticator(bytes(range(16)))):
+        fast = LoopSession(session=0x2345, auth=auth)
+        slow = LoopSession(session=0x2345, auth=auth)
+        for i in range(60):
+            step = 0.001 if i < 40 else 0.004
+            m = fast.request_message(step)
+            ref = slow.encode(slow.request(step))
+            assert (m.arbitration_id, bytes(m.data), m.dlc) == (
+                ref.arbitration_id,
+                bytes(ref.data),
+                ref.dlc,
+            )
+            if i == 2:  # the rig answers: RESYNC ends, the counter starts to move
+                for s in (fast, slow):
+                    s.last_done = s.pending
+        assert fast.seq == slow.seq and fast.counts == slow.counts
+    with pytest.raises(ValueError):
+        fast.request_message(math.nan)

@@ -292,3 +292,38 @@ def test_command_delay_applies_the_da_after_the_sample_in_rig_time():
     rig.sample()
     rig.apply_da((0.0, 0.0), zero=True)  # a zero command is never delayed
     assert rig.da_out == (0.0, 0.0)
+
+
+def test_sample_reply_is_the_encoded_sample_with_its_status():
+    """The reply payloads decode to the codes a sample() of the same state gives, the status of
+    rig.status() (watchdog, sensor fault, amplifier, bench, fault injected) and the rig clock,
+    sealed for the session; and RigStatus's flags round-trip every status byte."""
+    from drivers import e2e
+    from drivers import protocol as p
+    from drivers.backends.base import RigStatus
+
+    for flags in range(64):
+        assert RigStatus.from_flags(flags).flags == flags
+    states = [
+        lambda r: None,
+        lambda r: r.bench(MaintOp.SET_FAULT, FaultKind.STUCK, 2),
+        lambda r: r.bench(MaintOp.SET_FAULT, FaultKind.AMPLIFIER, 1),
+        lambda r: r.bench(MaintOp.PRESS_GAUGE, 0, -3.0),
+        lambda r: r.advance(1.0),  # the watchdog trips (no DA command for 1 s)
+    ]
+    for i, put in enumerate(states):
+        a, b = VirtualRig(config=exact_config(), seed=4), VirtualRig(config=exact_config(), seed=4)
+        for r in (a, b):
+            r.apply_da((0.5, -0.5), arm=True)
+            r.advance(0.0123)
+            put(r)
+        ad, meta = a.sample_reply(i + 3, 0x4321)
+        codes, t, status = b.sample()
+        frame = p.decode_payload(p.AD_SAMPLE_ID, ad)
+        m = p.decode_payload(p.SAMPLE_META_ID, meta)
+        assert frame.counter == m.counter == i + 3
+        assert list(frame.codes) == codes.tolist()
+        assert m.status == status.flags == a.status().flags
+        assert m.hw_time_us == round(t * 1e6)
+        assert m.crc == e2e.sample_crc(ad, meta, 0x4321)
+    assert {VirtualRig(config=exact_config(), seed=4).status().flags} == {0}
