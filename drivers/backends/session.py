@@ -70,6 +70,7 @@ from drivers.protocol import (
 from drivers.secoc import FrameAuthenticator
 
 _ARM = int(DaFlag.ARM)
+_F64 = np.dtype(np.float64)
 COUNTERS = (
     "samples",
     "timeouts",
@@ -308,7 +309,7 @@ class LoopSession:
     def da_message(self, volts: Any) -> can.Message:
         """``encode(da_command(volts))`` in one step, the same frame (the loop's command, every
         cycle: no DaCommand made or checked field by field when the volts are in range)."""
-        if type(volts) is np.ndarray and volts.shape == (2,):
+        if type(volts) is np.ndarray and volts.dtype is _F64 and volts.shape == (2,):
             v0, v1 = volts.tolist()
         else:
             v0, v1 = check_da_volts(volts).tolist()
