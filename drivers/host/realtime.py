@@ -127,8 +127,10 @@ def set_other(*, all_threads: bool = False) -> None:
         _set_policy(os.SCHED_OTHER, 0, thread_ids() if all_threads else [0])
 
 
-def set_affinity(cpus: list[int]) -> str:
-    """Run on ``cpus`` (this thread and the threads it starts from now on); ``"off"`` if none."""
+def set_affinity(cpus: list[int], *, all_threads: bool = False) -> str:
+    """Run on ``cpus``: this thread and the threads it starts from now on, and with
+    ``all_threads`` every thread already running (a carrier's receive threads, started with the
+    bus); ``"off"`` if none."""
     if not cpus:
         return "off"
     if not hasattr(os, "sched_setaffinity"):
@@ -137,7 +139,21 @@ def set_affinity(cpus: list[int]) -> str:
         os.sched_setaffinity(0, set(cpus))
     except OSError as exc:
         return f"failed: {exc}"
-    return f"ok (cpus {sorted(os.sched_getaffinity(0))})"
+    on = ""
+    if all_threads:
+        done, found = 0, 0
+        for tid in thread_ids():
+            try:
+                os.sched_setaffinity(tid, set(cpus))
+            except ProcessLookupError:
+                continue  # ended meanwhile
+            except OSError:
+                found += 1
+            else:
+                found += 1
+                done += 1
+        on = f" on {done}/{found} threads"
+    return f"ok (cpus {sorted(os.sched_getaffinity(0))}{on})"
 
 
 def lock_memory() -> str:
@@ -226,7 +242,7 @@ def apply(
     in the order ``affinity, sched_fifo, mlockall, gc_freeze, cpu_latency``
     (``cpu_latency_us`` None: left as it is, not reported). Never raises."""
     report: dict[str, str] = {}
-    report["affinity"] = set_affinity(list(cpus or []))
+    report["affinity"] = set_affinity(list(cpus or []), all_threads=all_threads)
     mlock = lock_memory() if mlockall else "off"
     gcf = freeze_gc(gc_disable) if gc_freeze else "off"
     report["sched_fifo"] = set_fifo(priority, all_threads=all_threads) if sched_fifo else "off"

@@ -138,7 +138,11 @@ def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
       hand every frame on between threads of each process; on one shared CPU they queue behind
       the two main threads (measured: shared 0 of 2 runs complete). Runs at 1 kHz over 25 s
       that held 95 % of the rate with under 5 % missed: left unpinned 5 of 11 (3 stopped on
-      missed samples), split 9 of 12 (1 stopped), interleaved in the same hours.
+      missed samples), split 9 of 12 (1 stopped), interleaved in the same hours. Split, every
+      thread of the rig (its carrier's too, started before it pins itself) goes to the rig's
+      CPU, and ``rig run`` itself to the rig's side (:func:`off_the_loops_cpus`): before that,
+      the rig's receive thread and ``rig run`` ran on the loop's CPU, and 1 of 7 runs lost 7 %
+      of its samples (917 Hz); after, 4 of 4 held 996-998 Hz with 47-78 of 25000 missed.
     """
     b, vr, t = config.backend, config.virtual_rig, config.timing
     if b.connect or b.name != "can" or config.run.mode != "realtime" or vr.share_cpu == "never":
@@ -169,6 +173,15 @@ def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
             "virtual_rig": vr.model_copy(update={"cpus": cpus}),
         }
     )
+
+
+def off_the_loops_cpus(config: ExperimentConfig, planned: bool) -> bool:
+    """Whether ``rig run`` (log writer, telemetry, status line) moves off the loop's CPUs
+    (:func:`keep_off_cpus`): when :func:`plan_cpus` gave the loop its CPU (``planned``: shared
+    with the rig, or one of its own over Zenoh), and when the loop and the rig were pinned
+    alike or split by the configuration."""
+    t, vr = config.timing, config.virtual_rig
+    return bool(t.cpus) and (planned or vr.share_cpu == "split" or vr.cpus == t.cpus)
 
 
 def keep_off_cpus(rt_cpus: list[int]) -> list[int] | None:

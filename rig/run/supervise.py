@@ -57,6 +57,7 @@ from rig.config import dump_toml
 from rig.connection.backends import load_signal_map
 from rig.connection.virtual_rig import (
     keep_off_cpus,
+    off_the_loops_cpus,
     plan_carrier,
     plan_cpus,
     start_virtual_rig,
@@ -235,7 +236,8 @@ class RunSupervisor:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         config = plan_carrier(self.config)
         shared = plan_cpus(config)
-        if shared is not config:
+        planned = shared is not config
+        if planned:
             t, vr = shared.timing, shared.virtual_rig
             where = (
                 f"loop and virtual rig share CPU {t.cpus}"
@@ -244,11 +246,10 @@ class RunSupervisor:
             )
             self.say(f"[dim]{where} (virtual_rig.share_cpu = {config.virtual_rig.share_cpu})[/]")
             config = shared
-        t, vr = config.timing, config.virtual_rig
-        if self.loop_process and t.cpus and (vr.cpus == t.cpus or vr.share_cpu == "split"):
+        if self.loop_process and off_the_loops_cpus(config, planned):
             with contextlib.suppress(AttributeError, OSError):
                 self._own_cpus = os.sched_getaffinity(0)
-            rest = keep_off_cpus(t.cpus)
+            rest = keep_off_cpus(config.timing.cpus)
             if rest is None:
                 self._own_cpus = None
             else:

@@ -234,8 +234,8 @@ def test_apply_reports_not_permitted_without_raising(monkeypatch):
 
 @pytest.mark.skipif(not LINUX, reason="Linux scheduling API")
 def test_apply_gives_every_thread_the_priority_or_says_why_not():
-    """In a child: SCHED_FIFO 1 for every thread (one started before) when permitted, an honest
-    report when not; restore() puts every thread back to SCHED_OTHER."""
+    """In a child: SCHED_FIFO 1 and the CPU for every thread (one started before) when
+    permitted, an honest report when not; restore() puts every thread back to SCHED_OTHER."""
     code = """
         import json, os, threading
         from drivers.host import realtime
@@ -243,10 +243,11 @@ def test_apply_gives_every_thread_the_priority_or_says_why_not():
         cpu = min(os.sched_getaffinity(0))
         report = realtime.apply(priority=1, cpus=[cpu], all_threads=True, gc_disable=False)
         fifo = {t: os.sched_getscheduler(t) for t in realtime.thread_ids()}
+        cpus = [sorted(os.sched_getaffinity(t)) for t in realtime.thread_ids()]
         realtime.restore(report, all_threads=True)
         other = {t: os.sched_getscheduler(t) for t in realtime.thread_ids()}
         print(json.dumps({"report": report, "cpu": cpu, "fifo": list(fifo.values()),
-                          "other": list(other.values())}))
+                          "other": list(other.values()), "cpus": cpus}))
     """
     r = subprocess.run(
         [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=30
@@ -254,7 +255,9 @@ def test_apply_gives_every_thread_the_priority_or_says_why_not():
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     rep = out["report"]
-    assert rep["affinity"] == f"ok (cpus [{out['cpu']}])"
+    n = len(out["fifo"])
+    assert rep["affinity"] == f"ok (cpus [{out['cpu']}] on {n}/{n} threads)"
+    assert out["cpus"] == [[out["cpu"]]] * n
     assert rep["gc_freeze"].startswith("ok (frozen") and "collector on" in rep["gc_freeze"]
     assert rep["mlockall"].startswith(("ok", "not permitted"))
     assert len(out["fifo"]) >= 2

@@ -20,7 +20,12 @@ import can
 import pytest
 
 from drivers import protocol as p
-from rig.connection.virtual_rig import keep_off_cpus, plan_cpus, virtual_hw_command
+from rig.connection.virtual_rig import (
+    keep_off_cpus,
+    off_the_loops_cpus,
+    plan_cpus,
+    virtual_hw_command,
+)
 from rig.run.experiment import ExperimentConfig, resolve_config
 from virtual_hw.rig import VirtualRig
 from virtual_hw.server import RigServer
@@ -105,6 +110,9 @@ def test_split_gives_the_loop_a_cpu_of_its_own(sets):
     (loop_cpu,) = cfg.timing.cpus
     assert cfg.virtual_rig.cpus == [c for c in _cpus() if c != loop_cpu]
     assert cfg.rig_priority() < cfg.timing.priority  # on CPUs of its own: below the loop
+    # and rig run's own threads (log writer, telemetry) leave the loop's CPU to it
+    assert off_the_loops_cpus(cfg, planned=True)
+    assert not off_the_loops_cpus(_config(*sets), planned=False)
 
 
 def test_no_real_time_options_for_a_lockstep_rig():
