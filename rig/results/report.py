@@ -21,7 +21,7 @@ import numpy as np
 from rig.errors import RunLogError
 from rig.results.metrics import compute_metrics, summary_lines
 from rig.run.experiment import ExperimentConfig
-from rig.run.record import columns_from_rows
+from rig.run.record import RecordColumns
 from rig.run.supervise import RunOutcome, execute_run
 
 
@@ -112,7 +112,7 @@ def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
     run. ``started`` is false for a run whose loop never started (no "start" event: ``rig run``
     then removes its directory)."""
     config, out_dir = outcome.config, outcome.out_dir
-    cols = columns_from_rows(outcome.layout, outcome.table)
+    cols = RecordColumns(outcome.layout, outcome.table)
     failed = outcome.recording_failure
     extra: dict[str, Any] = {
         "calibration_hash": outcome.calibration_hash,

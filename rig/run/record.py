@@ -12,7 +12,7 @@ a new signal: add its name to its group here and its value where the cycle packs
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -135,6 +135,33 @@ class RecordLayout:
             "type": "object",
             "properties": props,
         }
+
+
+class RecordColumns(Mapping):
+    """The columns of a record table by name (``Mapping[str, ndarray]``, as
+    :func:`columns_from_rows`), each copied out of the table the first time it is asked for: the
+    end-of-run metrics and figures read a few columns of what may be hours of records, mapped
+    from disk (:class:`rig.run.row_store.RowStore`), and never need the whole table copied."""
+
+    def __init__(self, layout: RecordLayout, rows: np.ndarray) -> None:
+        self._index = {name: i for i, name in enumerate(layout.names)}
+        self._rows = np.asarray(rows, dtype=np.float64).reshape(-1, layout.width)
+        self._copied: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        col = self._copied.get(name)
+        if col is None:
+            col = self._copied[name] = self._rows[:, self._index[name]].copy()
+        return col
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._index
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._index)
+
+    def __len__(self) -> int:
+        return len(self._index)
 
 
 def columns_from_rows(layout: RecordLayout, rows: np.ndarray) -> dict[str, np.ndarray]:

@@ -68,6 +68,7 @@ from rig.run.foxglove_schemas import StandardTopics
 from rig.run.live_view import LiveView
 from rig.run.record import RecordLayout, record_layout
 from rig.run.ring import RecordRing
+from rig.run.row_store import RowStore
 from rig.run.runlog import LogPump, RunLogWriter
 from rig.run.status_line import StatusLine, row_view
 from rig.run.telemetry import TelemetryPublisher
@@ -164,7 +165,7 @@ class RunSupervisor:
         self.loop_process = loop_process
         self.on_started = on_started
         self.events: list[dict[str, Any]] = []
-        self.rows: list[np.ndarray] = []
+        self.rows: RowStore | None = None  # made with the run directory (plan)
         self.latest: dict[str, Any] = {}
         self.cal_hash: str | None = None
         self.telemetry: TelemetryPublisher | None = None
@@ -204,7 +205,10 @@ class RunSupervisor:
                 self.run_loop_here()
         finally:
             self.close()
-        table = np.concatenate(self.rows) if self.rows else np.empty((0, self.layout.width))
+        table = np.empty((0, self.layout.width))
+        if self.rows is not None:  # every record is in (close): mapped, the file can go
+            table = self.rows.table()
+            self.rows.close()
         timing = self.config.run.mode
         for e in self.events:
             if e.get("kind") == "start" and (e.get("data") or {}).get("timing"):
@@ -271,6 +275,7 @@ class RunSupervisor:
         """The record ring the loop writes, the MCAP writer that drains it, telemetry."""
         config = self.config
         self.layout = record_layout(config)
+        self.rows = RowStore(self.out_dir, self.layout.width)
         self.ring = RecordRing.create(self.layout.width, capacity=config.logging.ring_capacity)
         if not self.loop_process:
             self.ring.unlink()  # mapped here, the loop's too: no file to leave behind
@@ -321,7 +326,8 @@ class RunSupervisor:
         self.pump = LogPump(self.ring, self.writer, on_rows=self._on_rows)
 
     def _on_rows(self, batch: np.ndarray) -> None:
-        self.rows.append(batch)
+        if self.rows is not None:
+            self.rows.append(batch)
         if self.telemetry is not None:
             self.telemetry.offer(batch)
         self.latest["row"] = batch[-1]
