@@ -8,12 +8,15 @@ import random
 import struct
 
 import can
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers import e2e
 from drivers import protocol as p
+from drivers.backends.session import LoopSession
+from drivers.secoc import FrameAuthenticator
 
 DB = p.load_dbc()
 
@@ -357,15 +360,15 @@ def test_all_4096_codes_exhaustively_against_the_dbc():
         assert p.decode_payload(p.DA_COMMAND_ID, data) == d
 
 
+def _wire(m: can.Message) -> tuple:
+    """What goes on the wire of a classic frame."""
+    return m.arbitration_id, bytes(m.data), m.dlc, m.is_extended_id
+
+
 def test_the_loops_da_message_is_the_checked_encoding_of_its_da_command():
     """LoopSession.da_message (the loop's every-cycle path) makes the frame encode(da_command())
     makes, ARM on the first command only, with and without authentication, and refuses what
     da_command refuses."""
-    import numpy as np
-
-    from drivers.backends.session import LoopSession
-    from drivers.secoc import FrameAuthenticator
-
     rng = random.Random(3)
     for auth in (None, FrameAuthenticator(bytes(range(16)))):
         fast = LoopSession(session=0x1234, auth=auth)
@@ -375,13 +378,7 @@ def test_the_loops_da_message_is_the_checked_encoding_of_its_da_command():
                 s.request(0.001)
             v = np.array([rng.uniform(-10.0, 10.0), rng.choice((0.0, 10.0, -10.0, 9.99))])
             m = fast.da_message(v)
-            ref = slow.encode(slow.da_command(v))
-            assert (m.arbitration_id, bytes(m.data), m.dlc) == (
-                ref.arbitration_id,
-                bytes(ref.data),
-                ref.dlc,
-            )
-            assert not m.is_extended_id
+            assert _wire(m) == _wire(slow.encode(slow.da_command(v)))
             assert bool(p.decode(m).flags & p.DaFlag.ARM) == (i == 0)
     for bad in ([math.nan, 0.0], [0.0, math.inf], [10.5, 0.0], [0.0, -11.0], [1.0]):
         with pytest.raises(ValueError):
@@ -392,21 +389,12 @@ def test_the_loops_request_message_is_the_encoding_of_its_request():
     """LoopSession.request_message (kept frames, one per counter and step) makes the frame
     encode(request()) makes, through RESYNC, counter wrap and a change of step, with and without
     authentication (signed afresh every time: the freshness value differs)."""
-    from drivers.backends.session import LoopSession
-    from drivers.secoc import FrameAuthenticator
-
     for auth in (None, FrameAuthenticator(bytes(range(16)))):
         fast = LoopSession(session=0x2345, auth=auth)
         slow = LoopSession(session=0x2345, auth=auth)
         for i in range(60):
             step = 0.001 if i < 40 else 0.004
-            m = fast.request_message(step)
-            ref = slow.encode(slow.request(step))
-            assert (m.arbitration_id, bytes(m.data), m.dlc) == (
-                ref.arbitration_id,
-                bytes(ref.data),
-                ref.dlc,
-            )
+            assert _wire(fast.request_message(step)) == _wire(slow.encode(slow.request(step)))
             if i == 2:  # the rig answers: RESYNC ends, the counter starts to move
                 for s in (fast, slow):
                     s.last_done = s.pending

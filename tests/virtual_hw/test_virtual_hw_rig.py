@@ -7,6 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from drivers import e2e
+from drivers import protocol as p
+from drivers.backends.base import RigStatus
 from drivers.card import code_to_volts, volts_to_code_nearest
 from drivers.protocol import FaultKind, MaintOp, MaintStatus, ReadTrueIndex
 from virtual_hw.config import validate_rig_config
@@ -298,10 +301,6 @@ def test_sample_reply_is_the_encoded_sample_with_its_status():
     """The reply payloads decode to the codes a sample() of the same state gives, the status of
     rig.status() (watchdog, sensor fault, amplifier, bench, fault injected) and the rig clock,
     sealed for the session; and RigStatus's flags round-trip every status byte."""
-    from drivers import e2e
-    from drivers import protocol as p
-    from drivers.backends.base import RigStatus
-
     for flags in range(64):
         assert RigStatus.from_flags(flags).flags == flags
     states = [
