@@ -13,7 +13,7 @@ from rig.run.row_store import RowStore
 
 
 def test_rows_go_to_an_unnamed_file_and_come_back_as_they_were(tmp_path):
-    store = RowStore(tmp_path, 3)
+    store = RowStore(tmp_path, 3, min_free_bytes=1)
     batches = [np.arange(i, i + 3 * n, dtype=float).reshape(n, 3) for i, n in ((0, 2), (9, 5))]
     buf = batches[0]
     store.append(buf)
@@ -30,8 +30,25 @@ def test_rows_go_to_an_unnamed_file_and_come_back_as_they_were(tmp_path):
     assert RowStore(tmp_path, 3).table().shape == (0, 3)
 
 
+def test_a_nearly_full_disk_is_left_to_the_log(tmp_path, monkeypatch):
+    """Below min_free_bytes free no file is made, and a disk that fills while the run goes is
+    looked at every 64 batches: from then on the rows stay in memory."""
+    free = os.statvfs(tmp_path).f_bavail * os.statvfs(tmp_path).f_frsize
+    store = RowStore(tmp_path, 2, min_free_bytes=free * 2)
+    store.append(np.ones((1, 2)))
+    assert not store.on_disk and np.array_equal(store.table(), np.ones((1, 2)))
+    store = RowStore(tmp_path, 2, min_free_bytes=1)
+    for _ in range(63):
+        store.append(np.ones((1, 2)))
+    assert store.on_disk
+    monkeypatch.setattr(store, "min_free_bytes", free * 2)
+    store.append(np.zeros((1, 2)))  # the 64th: the disk is looked at
+    assert not store.on_disk and len(store) == 64
+    assert np.array_equal(store.table(), np.vstack([np.ones((63, 2)), np.zeros((1, 2))]))
+
+
 def test_a_file_that_fails_keeps_the_rest_in_memory(tmp_path):
-    store = RowStore(tmp_path, 2)
+    store = RowStore(tmp_path, 2, min_free_bytes=1)
     store.append(np.ones((3, 2)))
 
     class Full:
