@@ -142,7 +142,7 @@ def plan_cpus(config: ExperimentConfig) -> ExperimentConfig:
       thread of the rig (its carrier's too, started before it pins itself) goes to the rig's
       CPU, and ``rig run`` itself to the rig's side (:func:`off_the_loops_cpus`): before that,
       the rig's receive thread and ``rig run`` ran on the loop's CPU, and 1 of 7 runs lost 7 %
-      of its samples (917 Hz); after, 4 of 4 held 996-998 Hz with 47-78 of 25000 missed.
+      of its samples (917 Hz); after, 10 of 10 held 996-998 Hz with 41-78 of 25000 missed.
     """
     b, vr, t = config.backend, config.virtual_rig, config.timing
     if b.connect or b.name != "can" or config.run.mode != "realtime" or vr.share_cpu == "never":
