@@ -291,7 +291,8 @@ def run(
 
 def report(
     run_dir: Annotated[
-        Path, typer.Argument(help="Run directory (its run.mcap) or an MCAP log file.")
+        Path,
+        typer.Argument(metavar="RUN_DIR", help="Run directory (its run.mcap) or an MCAP log file."),
     ],
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Metrics only.")] = False,
     thesis: Annotated[
@@ -353,7 +354,8 @@ def report(
 
 def recover(
     run_dir: Annotated[
-        Path, typer.Argument(help="Run directory (its run.mcap) or an MCAP log file.")
+        Path,
+        typer.Argument(metavar="RUN_DIR", help="Run directory (its run.mcap) or an MCAP log file."),
     ],
 ) -> None:
     """Make a killed run's run.mcap complete again (summary and footer) and write metrics.json.
@@ -400,7 +402,8 @@ def recover(
 
 def export(
     run_dir: Annotated[
-        Path, typer.Argument(help="Run directory (its run.mcap) or an MCAP log file.")
+        Path,
+        typer.Argument(metavar="RUN_DIR", help="Run directory (its run.mcap) or an MCAP log file."),
     ],
     fmt: Annotated[
         str,
