@@ -15,9 +15,9 @@ The loop (:func:`rig.run.loop_process.run_loop`), the virtual rig
 * a CPU wake-up latency limit (PM QoS, ``/dev/cpu_dma_latency``, as cyclictest does; needs root
   or write access to it), held while the file stays open, so released however the process
   ends: with 0 us an idle CPU polls instead of halting. On a VM a halted vCPU is a VM exit, and
-  what runs after it, runs cold: measured here at 1 kHz over udp_multicast (6 runs each,
-  interleaved), the loop's compute p50 was 57-84 us held against 80-93 us not, the round trip
-  p50 206-289 us against 314-344 us. The price: the idle CPUs spin while it is held.
+  what runs after it, runs cold: measured here at 1 kHz over udp_multicast (4 runs each,
+  interleaved), the loop's compute p50 was 54-70 us held against 77-87 us not, the round trip
+  p50 193-253 us against 305-351 us. The price: the idle CPUs spin while it is held.
 
 Why these rules, which every caller keeps:
 
