@@ -189,7 +189,9 @@ class ProgressBar:
 
     ``total`` is in any unit of work (seconds of rig time, points, a fraction 1.0); ``count``
     shows ``done/total`` instead of a percentage (whole things: points of a study, runs).
-    ``detail`` is extra text after the numbers (e.g. ``3 failed, 10 left``).
+    ``detail`` is extra text after the numbers (e.g. ``3 failed, 10 left``). ``done_before``: work
+    done before this bar started (the points a resumed study already has), shown as done but
+    not counted in the rate the ETA assumes.
     """
 
     def __init__(
@@ -202,12 +204,13 @@ class ProgressBar:
         transient: bool = False,
         enabled: bool = True,
         plain_interval_s: float = PLAIN_INTERVAL_S,
+        done_before: float = 0.0,
     ) -> None:
         self.console = console if console is not None else stderr_console()
         self.name = description
         self.description = description
         self.total = total
-        self.completed = 0.0
+        self.completed = self._done_before = float(done_before)
         self.detail = ""
         self.count = count
         self.enabled = enabled
@@ -245,7 +248,9 @@ class ProgressBar:
                 transient=self.transient,
             )
             self._progress.start()
-            self._task = self._progress.add_task(self.description, total=self.total, detail="")
+            self._task = self._progress.add_task(
+                self.description, total=self.total, completed=self.completed, detail=""
+            )
         return self
 
     def update(
@@ -285,11 +290,12 @@ class ProgressBar:
         self.console.print(text, highlight=False, soft_wrap=not self.live)
 
     def eta_s(self) -> float | None:
-        """Seconds left at the average rate so far (None before any work is done)."""
-        if not self.total or self.completed <= 0:
+        """Seconds left at the average rate of this bar's work so far (None before any)."""
+        done_here = self.completed - self._done_before
+        if not self.total or done_here <= 0:
             return None
         elapsed = time.monotonic() - self._t0
-        return elapsed * max(0.0, self.total - self.completed) / self.completed
+        return elapsed * max(0.0, self.total - self.completed) / done_here
 
     def line(self) -> str:
         """The plain progress line (see the class docstring)."""

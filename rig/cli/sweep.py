@@ -97,8 +97,8 @@ def sweep(
             def on_progress(done: int, failed: int, left: int, total: int) -> None:
                 if not bars:  # the study has started (its directory is written)
                     console.print(f"study directory: {out_dir}", highlight=False)
-                    bars.append(stack.enter_context(ProgressBar("points", console=console,
-                                                                count=True)))  # fmt: skip
+                    bar = ProgressBar("points", console=console, count=True, done_before=done)
+                    bars.append(stack.enter_context(bar))
                 bars[0].update(done, total=total, detail=f"{failed} failed, {left} left")
 
             result = run_sweep(

@@ -81,6 +81,15 @@ def test_plain_progress_lines_and_counts():
     assert lines[2] == "a message among the lines"
     assert re.fullmatch(r"points: finished in \d+:\d\d:\d\d", lines[3])
     assert "\x1b" not in out.getvalue() and "\r" not in out.getvalue()
+    out = io.StringIO()  # a resumed study: 40 of 100 done before, 5 more now
+    with ProgressBar("points", console=Console(file=out), count=True, plain_interval_s=0.0,
+                     done_before=40) as bar:  # fmt: skip
+        bar.update(40, total=100)
+        assert bar.eta_s() is None  # not 0:00:00: nothing done at this bar's rate yet
+        bar._t0 -= 10.0  # 10 s of this bar's work
+        bar.update(45)
+        assert bar.eta_s() == pytest.approx(10.0 * 55 / 5, rel=0.01)
+    assert out.getvalue().splitlines()[0].endswith("ETA -:--:--)")
     quiet = io.StringIO()
     with ProgressBar("x", 1.0, console=Console(file=quiet), enabled=False) as bar:
         bar.update(0.5)
