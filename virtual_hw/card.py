@@ -46,14 +46,12 @@ class EmulatedCard:
                     continue  # holds the previous code
                 v = self.disconnect_rail_v if ch in self.disconnected else float(volts[ch])
                 out[ch] = volts_to_code_nearest(v, g)
-            out = list(out)
         else:  # no sensor fault: every channel converts (the common case, without the lookups)
             gains = self.ad_gains
-            self.codes = out = [
+            self.codes = [
                 volts_to_code_nearest(float(v), g) for v, g in zip(volts, gains, strict=True)
             ]
-            out = list(out)
-        return out
+        return list(self.codes)
 
     def code_volts(self, ch: int, code: int) -> float:
         """Volts the card reports for ``code`` on AD channel ``ch`` (at that channel's gain)."""

@@ -143,13 +143,12 @@ class LoopSession:
         """``encode(request(step_s))``, the same frame (the loop's request, every cycle: without
         message authentication one of the 16 counters' frames, made once per step and kept)."""
         fields = self._next_request(step_s)
-        if self.auth is not None:
-            return self.encode(SampleRequest(*fields, self.session))
-        msg = self._request_messages.get(fields)
+        kept = self._request_messages if self.auth is None else None
+        msg = kept.get(fields) if kept is not None else None
         if msg is None:
             msg = self.encode(SampleRequest(*fields, self.session))
-            if len(self._request_messages) < 64:
-                self._request_messages[fields] = msg
+            if kept is not None and len(kept) < 64:
+                kept[fields] = msg
         return msg
 
     def _next_request(self, step_s: float) -> tuple[int, int, int]:
@@ -301,10 +300,15 @@ class LoopSession:
         """DA_COMMAND for volts (2,) [V]; ``ValueError`` on non-finite or |v| > 10 V. The first
         command of a session carries ARM (a fresh loop arms the rig's watchdog)."""
         v0, v1 = check_da_volts(volts).tolist()
-        codes = (volts_to_code(v0), volts_to_code(v1))
-        flags = 0 if self._sent_command else int(DaFlag.ARM)
+        counter, codes, flags = self._da_fields(v0, v1)
+        return DaCommand(counter, codes, flags, self.session)
+
+    def _da_fields(self, v0: float, v1: float) -> tuple[int, tuple[int, int], int]:
+        """(counter, codes, flags) of the next DA_COMMAND for checked volts [V], counted as
+        sent (ARM on the session's first)."""
+        flags = 0 if self._sent_command else _ARM
         self._sent_command = True
-        return DaCommand(self._da_counter(), codes, flags, self.session)
+        return self._da_counter(), (volts_to_code(v0), volts_to_code(v1)), flags
 
     def da_message(self, volts: Any) -> can.Message:
         """``encode(da_command(volts))`` in one step, the same frame (the loop's command, every
@@ -315,11 +319,8 @@ class LoopSession:
             v0, v1 = check_da_volts(volts).tolist()
         if self.auth is not None or not (abs(v0) <= DA_LIMIT_V and abs(v1) <= DA_LIMIT_V):
             return self.encode(self.da_command(volts))  # raises on NaN, inf, |v| > 10 V
-        flags = 0 if self._sent_command else _ARM
-        self._sent_command = True
-        data = da_command_payload(
-            self._da_counter(), volts_to_code(v0), volts_to_code(v1), flags, self.session
-        )
+        counter, (c0, c1), flags = self._da_fields(v0, v1)
+        data = da_command_payload(counter, c0, c1, flags, self.session)
         return can.Message(arbitration_id=DA_COMMAND_ID, data=data, is_extended_id=False, dlc=8)
 
     def zero_command(self) -> DaCommand:

@@ -50,6 +50,7 @@ import ctypes.util
 import gc
 import os
 import sys
+from collections.abc import Callable
 from typing import Any
 
 MCL_CURRENT = 1
@@ -86,12 +87,18 @@ def thread_ids() -> list[int]:
 
 
 def _set_policy(policy: int, priority: int, tids: list[int]) -> tuple[int, int, OSError | None]:
-    """``(threads changed, threads found, the last refusal)``; a thread that ended meanwhile is
-    not counted."""
+    """``(threads changed, threads found, the last refusal)`` of the scheduling policy."""
+    param = os.sched_param(priority)
+    return _each_thread(lambda tid: os.sched_setscheduler(tid, policy, param), tids)
+
+
+def _each_thread(call: Callable[[int], object], tids: list[int]) -> tuple[int, int, OSError | None]:
+    """``call(tid)`` for each thread: ``(threads changed, threads found, the last refusal)``;
+    a thread that ended meanwhile is not counted."""
     done, found, why = 0, 0, None
     for tid in tids:
         try:
-            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+            call(tid)
         except ProcessLookupError:
             continue
         except OSError as exc:
@@ -141,17 +148,8 @@ def set_affinity(cpus: list[int], *, all_threads: bool = False) -> str:
         return f"failed: {exc}"
     on = ""
     if all_threads:
-        done, found = 0, 0
-        for tid in thread_ids():
-            try:
-                os.sched_setaffinity(tid, set(cpus))
-            except ProcessLookupError:
-                continue  # ended meanwhile
-            except OSError:
-                found += 1
-            else:
-                found += 1
-                done += 1
+        mask = set(cpus)
+        done, found, _ = _each_thread(lambda tid: os.sched_setaffinity(tid, mask), thread_ids())
         on = f" on {done}/{found} threads"
     return f"ok (cpus {sorted(os.sched_getaffinity(0))}{on})"
 

@@ -166,8 +166,7 @@ class RecordColumns(Mapping):
 
 def columns_from_rows(layout: RecordLayout, rows: np.ndarray) -> dict[str, np.ndarray]:
     """Columns of an in-memory record table (same shape as :func:`read_run` returns)."""
-    rows = np.asarray(rows, dtype=np.float64).reshape(-1, layout.width)
-    return {name: rows[:, i].copy() for i, name in enumerate(layout.names)}
+    return dict(RecordColumns(layout, rows))
 
 
 REFERENCE = ("x_r1", "x_r1_dot", "x_r1_ddot", "x_r2", "x_r2_dot", "x_r2_ddot")
