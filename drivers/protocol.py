@@ -57,6 +57,9 @@ MAINT_REQUEST_ID = 0x600
 MAINT_REPLY_ID = 0x601
 RIG_HEARTBEAT_ID = 0x700
 LOOP_HEARTBEAT_ID = 0x701
+#: the ids each side sends (rig.dbc's transmitters): the other side's to read
+LOOP_TO_RIG_IDS = frozenset((SAMPLE_REQUEST_ID, DA_COMMAND_ID, MAINT_REQUEST_ID, LOOP_HEARTBEAT_ID))
+RIG_TO_LOOP_IDS = frozenset((AD_SAMPLE_ID, SAMPLE_META_ID, MAINT_REPLY_ID, RIG_HEARTBEAT_ID))
 
 #: data length code of every frame id
 DLC: dict[int, int] = {

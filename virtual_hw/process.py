@@ -132,13 +132,16 @@ def open_bus(args: Options, rig_id: str) -> Any:
         given[k] = v
     cfg = can.util.load_config(path=args.can_config, config=given, context=args.can_context)
     # like `can`: imported when serving
+    from drivers import protocol as p
     from drivers.backends.carrier import check_carrier, group_only, host_only
 
     check_carrier(str(cfg.get("interface")), cfg.get("channel"))  # ValueError: said, exit 2
 
     bus = can.Bus(ignore_config=True, **host_only(cfg))
     if cfg.get("interface") == "udp_multicast":
-        group_only(bus)  # unicast datagrams to the port are not frames of the bus
+        # unicast datagrams to the port are not frames of the bus; its own frames, looped back,
+        # never reach it
+        group_only(bus, p.RIG_TO_LOOP_IDS)
     return bus
 
 

@@ -63,8 +63,8 @@ Sequence rules (counted in ``rx_errors``, reported in every SAMPLE_META, never f
   is counted in ``refused`` (not an rx error).
 * unknown id, wrong DLC, spare bits, unknown op, non-finite float (``ProtocolError``), and
   maintenance requests the rig refuses (bad index/value) are counted as rx errors. Frames of the
-  rig->loop direction seen on the bus (udp_multicast loops a sender's own datagrams back) are
-  counted as ``echoes``, not errors.
+  rig->loop direction seen on the bus are counted as ``echoes``, not errors (udp_multicast loops
+  a sender's own datagrams back; the rig's socket filter drops those ids before they reach it).
 
 Heartbeat: RIG_HEARTBEAT every ``heartbeat_s`` (0.1 s) with the state INIT (no request yet),
 IDLE (watchdog idle), RUNNING (commands flowing), BENCH, FAULT (watchdog tripped or a fault

@@ -17,8 +17,10 @@ udp_multicast on one machine (python-can 4.6): every bus binds ``("", port)`` an
 so on Linux a bus receives every group's datagrams sent to its *port* (IP_MULTICAST_ALL), and the
 kernel loops a bus's own frames back to it (receive_own_messages is "unsupported" but happens
 anyway). Isolation therefore needs a distinct **port** (and group) per rig/test:
-:func:`free_udp_multicast_config` picks both. Own frames coming back are recognised by direction
-(loop->rig ids, not decoded) and counted as ``echoes``, not as errors.
+:func:`free_udp_multicast_config` picks both. Own frames coming back are dropped by the bus's
+socket filter (:func:`drivers.backends.carrier.group_only`); where they still arrive (another
+carrier that echoes, a python-can packing the filter does not know) they are recognised by
+direction (loop->rig ids, not decoded) and counted as ``echoes``, not as errors.
 
 Timing: ``timing="lockstep"`` or ``"realtime"`` is what the loop is told; ``"auto"`` (default) asks
 the rig in :meth:`CanBackend.open` (a SAMPLE_REQUEST with step 0) and uses its LOCKSTEP flag. The
@@ -66,9 +68,7 @@ log = logging.getLogger(__name__)
 
 _BUS_KEYS = ("interface", "channel", "bitrate")
 #: frame ids of the loop->rig direction (rig.dbc): what this side sends, never decodes
-_LOOP_TO_RIG_IDS = frozenset(
-    (p.SAMPLE_REQUEST_ID, p.DA_COMMAND_ID, p.LOOP_HEARTBEAT_ID, p.MAINT_REQUEST_ID)
-)
+_LOOP_TO_RIG_IDS = p.LOOP_TO_RIG_IDS
 #: [s] a rig whose RIG_HEARTBEAT (every 0.1 s) has not come for this long has gone
 RIG_GONE_S = 1.0
 
@@ -87,9 +87,12 @@ def open_bus(
     bitrate: int | None = None,
     config_file: str | None = None,
     context: str | None = None,
+    drop_ids: frozenset[int] = frozenset(),
     **kwargs: Any,
 ) -> can.BusABC:
-    """``can.Bus`` from python-can names, a python-can config file/section and ``CAN_*`` env."""
+    """``can.Bus`` from python-can names, a python-can config file/section and ``CAN_*`` env;
+    ``drop_ids``: frame ids this node never reads (udp_multicast: dropped in the kernel,
+    :func:`drivers.backends.carrier.group_only`)."""
     given = {k: v for k, v in zip(_BUS_KEYS, (interface, channel, bitrate), strict=True) if v}
     given.update(kwargs)
     try:
@@ -105,7 +108,7 @@ def open_bus(
     except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
         raise BackendError(f"cannot open CAN bus {_shown(cfg)}: {exc}") from exc
     if cfg.get("interface") == "udp_multicast":
-        group_only(bus)
+        group_only(bus, drop_ids)
     if str(getattr(bus, "channel_info", "") or "unknown") == "unknown":
         # python-can leaves it "unknown" for some interfaces (udp_multicast): name the bus in
         # messages ("no sample from the rig on ...") by what was opened, without secrets
@@ -235,7 +238,8 @@ class CanBackend(IoBackend):
         if self._closed:
             raise BackendError("CAN backend was closed; make a new one")
         if self._bus is None:
-            self._bus = open_bus(**self._bus_args)
+            # its own frames, looped back by udp_multicast, never reach it
+            self._bus = open_bus(**self._bus_args, drop_ids=_LOOP_TO_RIG_IDS)
         self._opened = True
         try:
             wait = getattr(self._bus, "wait_for_peer", None)

@@ -9,6 +9,7 @@ import ipaddress
 import logging
 import os
 import socket
+from collections.abc import Iterable
 from typing import Any
 
 import can
@@ -92,26 +93,74 @@ def host_only(cfg: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-# classic BPF (linux/filter.h): accept a datagram only if its IPv4 destination is a multicast
-# address (224.0.0.0/4), i.e. drop unicast datagrams sent to the bus's port
+# classic BPF (linux/filter.h); offsets are from the UDP header, SKF_NET_OFF reaches the IP header
 _SKF_NET_OFF = -0x100000
-_MULTICAST_ONLY_BPF = (
-    (0x20, 0, 0, (_SKF_NET_OFF + 16) & 0xFFFFFFFF),  # ld [net + 16]: the destination address
-    (0x54, 0, 0, 0xF0000000),  # and #0xf0000000
-    (0x15, 0, 1, 0xE0000000),  # jeq #0xe0000000, accept, drop
-    (0x06, 0, 0, 0xFFFFFFFF),  # accept: ret #-1
-    (0x06, 0, 0, 0),  # drop: ret #0
+_LD_W, _LD_H, _LD_B, _LD_LEN = 0x20, 0x28, 0x30, 0x80
+_AND, _JEQ, _JGE, _RET = 0x54, 0x15, 0x35, 0x06
+_UDP_HEADER = 8
+#: python-can's udp_multicast datagram (``pack_message``: msgpack of an 11-key map in a fixed key
+#: order, a float timestamp) as far as the frame id and id type: payload offset -> bytes. A
+#: datagram that differs anywhere here (another python-can packing) is never dropped.
+_PACKED_PREFIX = (
+    (0, b"\x8b"),  # fixmap of 11 keys
+    (1, b"\xa9tim"),  # "timestamp"
+    (11, b"\xcb"),  # its float64
+    (20, b"\xaearb"),  # "arbitration_id"
+    (35, b"\xcd"),  # a uint16 id (0x100..0x7ff: every id of rig.dbc) in 36..37
+    (38, b"\xaeis_"),  # "is_extended_id"
+    (53, b"\xc2"),  # false: a standard id
 )
+_PACKED_ID_AT = 36
+_PACKED_PREFIX_LEN = 54
 _SO_ATTACH_FILTER = 26
 _IP_MULTICAST_ALL = 49
 
 
-def group_only(bus: can.BusABC) -> bool:
+def _acceptance_filter(drop_ids: Iterable[int]) -> list[tuple[int, int, int, int]]:
+    """The socket filter of :func:`group_only`: drop a datagram not sent to a multicast address
+    (224.0.0.0/4), then one that is a standard frame with an id of ``drop_ids`` (the
+    acceptance filter of a CAN controller); accept every other datagram."""
+    ids = sorted({int(i) for i in drop_ids if 0x100 <= int(i) <= 0x7FF})
+    checks: list[tuple[int, int, int]] = []  # (load opcode, offset, value): a mismatch accepts
+    if ids:
+        checks.append((_LD_LEN, 0, _UDP_HEADER + _PACKED_PREFIX_LEN))
+        for off, raw in _PACKED_PREFIX:
+            load = {1: _LD_B, 2: _LD_H, 4: _LD_W}[len(raw)]
+            checks.append((load, _UDP_HEADER + off, int.from_bytes(raw, "big")))
+    # layout: [multicast test] [checks: 2 each] [ldh id] [jeq per id] accept drop
+    n_after_checks = (1 + len(ids)) if ids else 0
+    prog: list[tuple[int, int, int, int]] = [
+        (_LD_W, 0, 0, (_SKF_NET_OFF + 16) & 0xFFFFFFFF),  # the destination address
+        (_AND, 0, 0, 0xF0000000),
+    ]
+    to_accept = 2 * len(checks) + n_after_checks  # from after the multicast jump
+    prog.append((_JEQ, 0, to_accept + 1, 0xE0000000))  # not multicast: to drop
+    for k, (load, off, value) in enumerate(checks):
+        skip = 2 * (len(checks) - k - 1) + n_after_checks  # to accept from after this jump
+        prog.append((load, 0, 0, off if load != _LD_LEN else 0))
+        prog.append((_JGE if load == _LD_LEN else _JEQ, 0, skip, value))
+    if ids:
+        prog.append((_LD_H, 0, 0, _UDP_HEADER + _PACKED_ID_AT))
+        for k, i in enumerate(ids):
+            prog.append((_JEQ, len(ids) - k, 0, i))  # an own id: to drop
+    prog.append((_RET, 0, 0, 0xFFFFFFFF))  # accept
+    prog.append((_RET, 0, 0, 0))  # drop
+    return prog
+
+
+def group_only(bus: can.BusABC, drop_ids: Iterable[int] = ()) -> bool:
     """Make an udp_multicast bus hear only its own group: unicast datagrams to its port are
     dropped by a socket filter, and other groups on the same port are not delivered
     (IP_MULTICAST_ALL off). Linux, IPv4; returns False (and logs) where that is not possible.
     python-can binds ``("", port)``, so without this a plain datagram to 127.0.0.1:<port> is
-    served like a frame of the bus."""
+    served like a frame of the bus.
+
+    ``drop_ids``: standard frame ids this node sends and never reads. Multicast loopback gives
+    every node its own frames back (python-can has no ``receive_own_messages=False`` for
+    udp_multicast); the filter drops them in the kernel, as a CAN controller's acceptance
+    filter would, so that they neither wake this process nor cost it a receive and an unpack
+    on the real-time path. Frames of those ids from another node are dropped alike: this node
+    never reads them either."""
     import ctypes
     import struct
 
@@ -124,9 +173,10 @@ def group_only(bus: can.BusABC) -> bool:
     try:
         if sock.family != socket.AF_INET:
             return False
-        prog = b"".join(struct.pack("HBBI", *ins) for ins in _MULTICAST_ONLY_BPF)
+        filt = _acceptance_filter(drop_ids)
+        prog = b"".join(struct.pack("HBBI", *ins) for ins in filt)
         buf = ctypes.create_string_buffer(prog)
-        fprog = struct.pack("HL", len(_MULTICAST_ONLY_BPF), ctypes.addressof(buf))
+        fprog = struct.pack("HL", len(filt), ctypes.addressof(buf))
         sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
         sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
         return True

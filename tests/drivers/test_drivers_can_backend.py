@@ -434,6 +434,56 @@ def test_unicast_datagrams_to_the_port_are_not_frames():
         rx.shutdown()
 
 
+def test_acceptance_filter_drops_only_the_ids_a_node_sends():
+    """udp_multicast loops every frame back to its sender: a bus opened with ``drop_ids`` (the
+    loop's, rig.dbc's loop->rig ids) never receives those standard frames, from itself or
+    another bus, and still receives every other frame, an extended frame of the same id, and a
+    datagram packed otherwise (an int timestamp): never a frame it reads."""
+    import socket
+
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    from drivers.backends.can_backend import open_bus
+    from drivers.backends.carrier import free_udp_multicast_config
+
+    cfg = free_udp_multicast_config()
+    rx = open_bus(**cfg, drop_ids=p.LOOP_TO_RIG_IDS)
+    tx = open_bus(**cfg)
+    u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sent = [
+            can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False)
+            for i in sorted(p.LOOP_TO_RIG_IDS | p.RIG_TO_LOOP_IDS)
+        ]
+        sent.append(can.Message(arbitration_id=p.DA_COMMAND_ID, data=bytes(8)))  # extended
+        sent.append(
+            can.Message(
+                arbitration_id=p.DA_COMMAND_ID, data=b"\x05" * 8, is_extended_id=False, timestamp=5
+            )
+        )
+        for m in sent:
+            tx.send(m)
+            rx.send(m)  # its own, looped back
+        kept_frame = can.Message(arbitration_id=p.AD_SAMPLE_ID, data=bytes(8), is_extended_id=False)
+        u.sendto(pack_message(kept_frame), ("127.0.0.1", cfg["port"]))  # unicast: dropped
+        got = []
+        while (m := rx.recv(0.5)) is not None:
+            got.append((m.arbitration_id, m.is_extended_id, bytes(m.data) == b"\x05" * 8))
+        kept = sorted(p.RIG_TO_LOOP_IDS)
+        want = [(i, False, False) for i in kept] + [(p.DA_COMMAND_ID, True, False)]
+        want.append((p.DA_COMMAND_ID, False, True))
+        assert sorted(got) == sorted(want * 2)
+        # the other bus, without drop_ids, hears all of them, twice
+        heard = 0
+        while tx.recv(0.5) is not None:
+            heard += 1
+        assert heard == 2 * len(sent)
+    finally:
+        u.close()
+        tx.shutdown()
+        rx.shutdown()
+
+
 def test_poll_reads_the_echo_of_the_command_before_the_next_request(channel, rig):
     """On a bus that echoes a node's own frames (udp_multicast does), poll() after the DA write
     takes the DA_COMMAND's echo, so the next cycle's read waits for its sample only."""

@@ -60,8 +60,9 @@ def test_capture_decodes_with_cantools(tmp_path, processes):
                 backend.write_da([0.5, -0.5])
             assert backend.maintenance("read_da")["ok"]
             stats = backend.stats()
-        # udp_multicast loops our own frames back to us: recognised by direction, not errors
-        assert stats["echoes"] > 0 and stats["rx_errors"] == 0
+        # udp_multicast loops our own frames back to every bus of the group: the capture (a
+        # plain python-can bus) records them, the backend's socket filter drops them
+        assert stats["echoes"] == 0 and stats["rx_errors"] == 0
         time.sleep(0.5)
     finally:  # before the capture is read
         if peer is not None:

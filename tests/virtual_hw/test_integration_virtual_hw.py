@@ -561,8 +561,13 @@ def test_random_frames_are_counted_and_survived(lockstep_rig):
         n = rng.randint(0, 8)
         data = bytes(rng.getrandbits(8) for _ in range(n))
         frames.append(can.Message(arbitration_id=ident, is_extended_id=ext, data=data, dlc=n))
+    # over udp_multicast the rig's socket filter drops the ids the rig sends (they never reach
+    # it, like its own looped-back frames); it reads, and counts as errors, all the others
+    filtered = lockstep_rig.carrier.transport == "udp_multicast"
     rejected = 0
     for m in frames:
+        if filtered and not m.is_extended_id and m.arbitration_id in p.RIG_TO_LOOP_IDS:
+            continue
         try:
             p.decode(m)
         except p.ProtocolError:
