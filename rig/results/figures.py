@@ -24,16 +24,52 @@ def _axes_grid(title: str):
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 2, figsize=(11, 10), constrained_layout=True)
+    # a fixed layout: constrained layout measures every label by drawing it first (a third of
+    # the figures' time on a 25 s run)
+    fig, axes = plt.subplots(3, 2, figsize=(11, 10))
+    fig.subplots_adjust(left=0.085, right=0.98, bottom=0.055, top=0.93, wspace=0.24, hspace=0.42)
     fig.suptitle(title)
     return fig, axes
+
+
+#: a trace of more points than this is drawn as its envelope over half as many bins
+ENVELOPE_POINTS = 4000
+
+
+def envelope(t: np.ndarray, y: np.ndarray, points: int = ENVELOPE_POINTS):
+    """``(t, y)`` reduced to the minimum and the maximum of ``y`` in each of at most
+    ``points / 2`` consecutive bins, each at its own time and in time order: the same picture at the
+    resolution of a figure (no extreme is lost), at a fraction of the drawing time of a long
+    run (a 1 kHz run of 25 s has 25 000 points a trace). Non-finite values stay gaps."""
+    n = len(y)
+    bins = points // 2
+    if n <= points or bins < 1:
+        return t, y
+    size = -(-n // bins)  # points per bin
+    bins = -(-n // size)  # the last one shorter (padded here, never empty)
+    pad = bins * size - n
+    yy = np.concatenate([y, np.full(pad, np.nan)]).reshape(bins, size)
+    finite = np.isfinite(yy)
+    if not finite.all():
+        rows = finite.any(axis=1)
+        lo = np.where(finite, yy, np.inf).argmin(axis=1)
+        hi = np.where(finite, yy, -np.inf).argmax(axis=1)
+    else:
+        rows = np.ones(bins, bool)
+        lo, hi = yy.argmin(axis=1), yy.argmax(axis=1)
+    first, second = np.minimum(lo, hi), np.maximum(lo, hi)
+    idx = np.stack([first, second], axis=1) + (np.arange(bins) * size)[:, None]
+    idx = np.minimum(idx, n - 1)
+    out_t, out_y = t[idx], y[idx]
+    out_y[~rows] = np.nan  # a bin without a finite value: a gap, as in the full trace
+    return out_t.ravel(), out_y.ravel()
 
 
 def _plot(ax, t, y, label=None, **kw):
     if t is None or y is None:
         ax.text(0.5, 0.5, "no data", ha="center", va="center", transform=ax.transAxes)
         return
-    ax.plot(t, y, lw=0.8, label=label, **kw)
+    ax.plot(*envelope(t, y), lw=0.8, label=label, **kw)
 
 
 def _panel(ax, letter: str, title: str, ylabel: str, xlabel: str = "Time [s]") -> None:
@@ -145,7 +181,7 @@ def make_figures(
         for i in (1, 2):
             y = v(f"controller.{name}{i}")
             if y is not None:
-                ax[0, 1].plot(t, y + (i - 1) * 1.2, ls=style, lw=0.8, label=f"{name}{i}")
+                ax[0, 1].plot(*envelope(t, y + (i - 1) * 1.2), ls=style, lw=0.8, label=f"{name}{i}")
     ax[0, 1].legend(fontsize=7, ncol=2, loc="upper right")
     _panel(ax[0, 1], "b", "Gates (axis 2 offset by 1.2)", "[-]")
     for i in (1, 2):
@@ -170,7 +206,8 @@ def make_figures(
     # ---- timing --------------------------------------------------------------------------------
     import matplotlib.pyplot as plt2
 
-    fig, ax = plt2.subplots(1, 3, figsize=(13, 3.6), constrained_layout=True)
+    fig, ax = plt2.subplots(1, 3, figsize=(13, 3.6))
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.14, top=0.82, wspace=0.2)
     fig.suptitle(f"Loop timing{suffix}")
     for a, (name, label) in zip(
         ax,
@@ -185,6 +222,8 @@ def make_figures(
         if y is not None and np.isfinite(y).any():
             a.plot(t, y, ",", color="tab:blue")
             a.set_yscale("symlog", linthresh=10.0)
+        else:  # lateness in lockstep: the loop does not wait for a time
+            a.text(0.5, 0.5, "no data", ha="center", va="center", transform=a.transAxes)
         a.set_title(label, fontsize=10)
         a.set_xlabel("Time [s]")
         a.grid(True, lw=0.3)
