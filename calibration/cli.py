@@ -231,6 +231,8 @@ def calibrate_cmd(
     tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
     procs = _procedures(say, signals, set_, tacho)
     base_cal = _load_base(say, base)
+    if virtual_config is not None and not connect:
+        _check_virtual_config(say, virtual_config)
     if rig_id is None:  # a virtual rig started here: the one its TOML names
         from rig.connection.virtual_rig import DEFAULT_RIG_ID, started_rig_id
 
@@ -308,6 +310,21 @@ def _plan(say, procs: list, ctx) -> None:
         except (ProcedureError, ValueError) as exc:
             say(f"[red]bad option:[/] {p.signal}: {exc}")
             raise typer.Exit(2) from None
+
+
+def _check_virtual_config(say, virtual_config: str | Path) -> None:
+    """The virtual rig's TOML by the rig's own rules, before anything starts (as ``rig run``
+    does): a file that cannot work exits 2 with its error, not a rig that never answers."""
+    from rich.markup import escape
+
+    from virtual_hw.config import load_rig_config
+    from virtual_hw.errors import VirtualRigConfigError
+
+    try:
+        load_rig_config(virtual_config)
+    except VirtualRigConfigError as err:
+        say(f"[red]config error:[/] {escape(f'--virtual-config {str(virtual_config)!r}: {err}')}")
+        raise typer.Exit(2) from None
 
 
 def _load_base(say, base: Path | None):

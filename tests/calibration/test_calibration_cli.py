@@ -289,3 +289,20 @@ def test_the_printed_hashes_are_the_files_sha256sum_and_the_labelled_content_has
     report = json.loads((tmp_path / "cal.toml.report.json").read_text())
     assert report["file_sha256"] == f"sha256:{digest}" == _file_sha256(str(out))
     assert report["content_hash"] == cal.content_hash
+
+
+@pytest.mark.parametrize("backend", ["can", "sim"])
+def test_a_bad_virtual_rig_file_is_refused_before_anything_starts(tmp_path, backend):
+    """A virtual rig TOML with a misspelt key (or no such file) used to start a rig that exited
+    at once, and the calibration then waited 5 s for it and blamed a rig that never answered
+    (exit 3). It is refused first, naming the file and the key, exit 2, as ``rig run`` does."""
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[wall]\nstifness = 1e4\n")
+    out = tmp_path / "cal.toml"
+    for given, why in ((typo, "wall.stifness = 10000.0: unknown key"),
+                       (tmp_path / "none.toml", "does not exist")):  # fmt: skip
+        r = invoke("--backend", backend, "--virtual-config", str(given), "-o", str(out))
+        assert r.exit_code == 2, r.output
+        said = " ".join(r.output.split())
+        assert "config error:" in said and why in said and "no rig" not in said
+        assert not out.exists()
