@@ -500,7 +500,8 @@ def bench(
     the bare deadline/sleep loop with the same real-time settings, and each transport's bare
     ping-pong with an echo process. Rates past the given ones double until a point fails
     (not 'end', > 5 % missed ticks, or < 95 % of the rate). A progress bar (measurements done of
-    those planned, with its ETA) goes to stderr.
+    those planned, with its ETA) goes to stderr. Ctrl-C stops the bench (a point's run stops
+    safely, DA 0 V): nothing is reported, exit 130.
     """
     import math
 
@@ -534,19 +535,24 @@ def bench(
         raise typer.BadParameter(f"{max_rate:g}: must be > 0 Hz", param_hint="'--max-rate'")
     if out is not None and (why := why_unwritable(out)) is not None:
         raise typer.BadParameter(why, param_hint="'--out'")
-    with ProgressBar("bench", console=stderr_console(), count=True) as bar:
+    console = stderr_console()
+    try:
+        with ProgressBar("bench", console=console, count=True) as bar:
 
-        def progress(done: int, total: int, what: str) -> None:
-            bar.update(done, total=total, description=f"bench: {what}")
+            def progress(done: int, total: int, what: str) -> None:
+                bar.update(done, total=total, description=f"bench: {what}")
 
-        result = run_bench(
-            rate_list,
-            names,
-            duration_s=duration,
-            max_rate=max_rate,
-            console=bar.console,
-            progress=progress,
-        )
+            result = run_bench(
+                rate_list,
+                names,
+                duration_s=duration,
+                max_rate=max_rate,
+                console=bar.console,
+                progress=progress,
+            )
+    except KeyboardInterrupt:  # a point's run stopped on the signal (DA 0 V), or between points
+        console.print("interrupted: the bench stopped; no results written", highlight=False)
+        raise typer.Exit(130) from None
     typer.echo(result["table"])
     if out is not None:
         out.write_text(json.dumps(result, indent=2, default=str) + "\n")

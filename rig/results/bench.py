@@ -260,6 +260,8 @@ def _bench_point(
         if live_view:
             done.set()
             client.join(10)
+    if m.get("stop_reason") == "signal":  # Ctrl-C stopped this point's run: the bench ends
+        raise KeyboardInterrupt(f"{name}: {m.get('stop_message') or 'signal'}")
     from rig.run.runlog_reader import read_run
 
     cols = read_run(out_dir / name).columns
@@ -409,47 +411,54 @@ def run_bench(
     key = work / "bench.key"
     key.write_text(os.urandom(16).hex() + "\n")
     key.chmod(0o600)
-    for tr in transports:
-        say(f"[bold]{tr}[/]: bare ping-pong ...")
-        step(f"{tr}: bare ping-pong")
-        ping[tr] = _pingpong(tr, cpu_latency_us=latency)
-        left = plan[tr] - 1  # this transport's measurements still to come
-        for rate in _rate_list(rates, max_rate):
-            if rate not in bare:
-                say(f"bare sleep loop at {rate:g} Hz ...")
-                step(f"bare sleep loop at {rate:g} Hz")
+    try:
+        for tr in transports:
+            say(f"[bold]{tr}[/]: bare ping-pong ...")
+            step(f"{tr}: bare ping-pong")
+            ping[tr] = _pingpong(tr, cpu_latency_us=latency)
+            left = plan[tr] - 1  # this transport's measurements still to come
+            for rate in _rate_list(rates, max_rate):
+                if rate not in bare:
+                    say(f"bare sleep loop at {rate:g} Hz ...")
+                    step(f"bare sleep loop at {rate:g} Hz")
+                    left -= 1
+                    bare[rate] = _bare_sleep_loop(rate, duration_s, spin, latency)
+                say(f"{tr} loop at {rate:g} Hz ...")
+                step(f"{tr} loop at {rate:g} Hz")
                 left -= 1
-                bare[rate] = _bare_sleep_loop(rate, duration_s, spin, latency)
-            say(f"{tr} loop at {rate:g} Hz ...")
-            step(f"{tr} loop at {rate:g} Hz")
-            left -= 1
-            try:
-                pt = _bench_point(tr, rate, duration_s, work)
-            except Exception as exc:  # a point that cannot run at all is a failed point
-                pt = {"transport": tr, "logger": "process", "rate_hz": rate, "achieved_hz": 0.0,
-                      "lateness_p50_us": None, "lateness_p99_us": None, "miss_rate": 1.0,
-                      "deadline_misses": None, "missed_samples": None, "compute_p99_us": None,
-                      "cycle_p99_us": None, "rtt_p50_us": None, "rtt_p99_us": None,
-                      "stop_reason": f"error: {type(exc).__name__}: {exc}"}  # fmt: skip
-            points.append(pt)
-            if tr == "udp_multicast" and rate in thread_logger_at:
-                say(f"{tr} loop at {rate:g} Hz, logger thread in the loop process ...")
-                step(f"{tr} loop at {rate:g} Hz, logger thread")
-                left -= 1
-                points.append(_bench_point(tr, rate, duration_s, work, logger="thread"))
-            if tr != "sim" and rate in secoc_at:
-                say(f"{tr} loop at {rate:g} Hz, message authentication on ...")
-                step(f"{tr} loop at {rate:g} Hz, authentication on")
-                left -= 1
-                points.append(_bench_point(tr, rate, duration_s, work, auth_key=key))
-            if rate in live_view_at:
-                say(f"{tr} loop at {rate:g} Hz, Foxglove live view on, a client subscribed ...")
-                step(f"{tr} loop at {rate:g} Hz, Foxglove live view")
-                left -= 1
-                points.append(_bench_point(tr, rate, duration_s, work, live_view=True))
-            if rate > max(rates) and _failed(pt):
-                total -= left  # the doubling stops here: what was planned past it is not run
-                break
+                try:
+                    pt = _bench_point(tr, rate, duration_s, work)
+                except Exception as exc:  # a point that cannot run at all is a failed point
+                    pt = {"transport": tr, "logger": "process", "rate_hz": rate, "achieved_hz": 0.0,
+                          "lateness_p50_us": None, "lateness_p99_us": None, "miss_rate": 1.0,
+                          "deadline_misses": None, "missed_samples": None, "compute_p99_us": None,
+                          "cycle_p99_us": None, "rtt_p50_us": None, "rtt_p99_us": None,
+                          "stop_reason": f"error: {type(exc).__name__}: {exc}"}  # fmt: skip
+                points.append(pt)
+                if tr == "udp_multicast" and rate in thread_logger_at:
+                    say(f"{tr} loop at {rate:g} Hz, logger thread in the loop process ...")
+                    step(f"{tr} loop at {rate:g} Hz, logger thread")
+                    left -= 1
+                    points.append(_bench_point(tr, rate, duration_s, work, logger="thread"))
+                if tr != "sim" and rate in secoc_at:
+                    say(f"{tr} loop at {rate:g} Hz, message authentication on ...")
+                    step(f"{tr} loop at {rate:g} Hz, authentication on")
+                    left -= 1
+                    points.append(_bench_point(tr, rate, duration_s, work, auth_key=key))
+                if rate in live_view_at:
+                    say(f"{tr} loop at {rate:g} Hz, Foxglove live view on, a client subscribed ...")
+                    step(f"{tr} loop at {rate:g} Hz, Foxglove live view")
+                    left -= 1
+                    points.append(_bench_point(tr, rate, duration_s, work, live_view=True))
+                if rate > max(rates) and _failed(pt):
+                    total -= left  # the doubling stops here: what was planned past it is not run
+                    break
+    except KeyboardInterrupt:  # Ctrl-C: nothing is reported; a temporary work dir goes
+        if out_dir is None:
+            import shutil
+
+            shutil.rmtree(work, ignore_errors=True)
+        raise
     for p in points:
         b = bare[p["rate_hz"]]
         pp = ping[p["transport"]]

@@ -1,0 +1,57 @@
+"""Ctrl-C during ``rig bench`` stops the bench: the point's run stops safely on the signal, no
+later point runs, nothing is reported, exit 130."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+RIG = str(Path(sys.executable).parent / "rig")
+
+
+def _sigint_default() -> None:
+    """SIGINT as at a terminal (a background job of a non-interactive shell inherits it
+    ignored, and Python then installs no KeyboardInterrupt for it)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_a_point_stops_the_bench(tmp_path):
+    """It used to end that point as "FAIL (signal)" and go on to the next rate, exit 0."""
+    out = tmp_path / "bench.json"
+    argv = [RIG, "bench", "--rates", "250,500", "--transports", "sim", "--duration", "8",
+            "--max-rate", "500", "-o", str(out)]  # fmt: skip
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+        text=True, start_new_session=True, preexec_fn=_sigint_default, cwd=tmp_path,
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        seen = []
+        for line in proc.stderr:  # ends at EOF if the process ends first
+            seen.append(line)
+            if "sim loop at 250 Hz" in line:  # the first point's run starts now
+                break
+        assert seen and "sim loop at 250 Hz" in seen[-1], "".join(seen)
+        time.sleep(2.0)  # into the 8 s point's run
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            rest_out, rest = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            pytest.fail("rig bench did not stop on SIGINT within 60 s")
+        err = "".join(seen) + rest
+        assert proc.returncode == 130, err
+        assert "interrupted: the bench stopped; no results written" in err
+        assert "500 Hz" not in err, err  # no later point ran
+        assert "Traceback" not in err, err
+        assert rest_out == "" and not out.exists()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
