@@ -572,11 +572,17 @@ def resolve_config(
     asked = [cli.get("mode")] + [v.strip().strip("'\"") for k, v in set_values.items()
                                  if k in ("mode", "run.mode")]  # fmt: skip
     asked.append(given.get("run", {}).get("mode"))
-    if resolved.backend.name == "sim" and "realtime" in asked and resolved.timing.pacing == "auto":
+    sim_auto = resolved.backend.name == "sim" and resolved.timing.pacing == "auto"
+    if sim_auto and "realtime" in asked:
         raise ConfigError(
             "run.mode = 'realtime' with backend.name = 'sim': the in-process virtual rig is "
             "lockstep (it advances one period per request); use --mode lockstep, the virtual "
             "rig process (--backend can, the default) for real time, or --set "
             "timing.pacing=realtime to pace the in-process rig on the loop's deadlines"
         )
+    if sim_auto and resolved.run.mode != "lockstep":
+        # the in-process rig runs lockstep: the resolved file (a run's config.toml) says so,
+        # and runs again as it ran
+        data["run"] = {**data.get("run", {}), "mode": "lockstep"}
+        resolved = validate(ExperimentConfig, data)
     return resolved

@@ -251,6 +251,22 @@ def test_real_time_asked_of_the_in_process_rig_is_refused_not_run_lockstep(tmp_p
         assert not (tmp_path / "x").exists()
 
 
+def test_a_sim_runs_resolved_config_says_lockstep_and_runs_again(tmp_path):
+    """--backend sim without --mode ran lockstep, but its resolved config said mode =
+    'realtime', so ``rig run --config <its config.toml>`` was refused. The resolved config
+    says what runs; run again from it, the run is the same."""
+    from rig.config import dump_toml
+    from rig.run.experiment import resolve_config
+
+    cfg = resolve_config(backend="sim", duration=1.0)
+    assert cfg.run.mode == "lockstep"
+    again = tmp_path / "config.toml"
+    again.write_text(dump_toml(cfg))
+    assert resolve_config(again) == cfg
+    # the paced in-process rig (rig bench's sim points) keeps the mode it was given
+    assert resolve_config(backend="sim", sets=["timing.pacing=realtime"]).run.mode == "realtime"
+
+
 def test_tui_without_a_terminal_says_so_instead_of_waiting():
     """Piped (CI, a script, ``rig tui < /dev/null``) it drew its screen and waited until
     killed; now one line and exit 2, once its options have been checked as usual."""
