@@ -572,6 +572,15 @@ def resolve_config(
     asked = [cli.get("mode")] + [v.strip().strip("'\"") for k, v in set_values.items()
                                  if k in ("mode", "run.mode")]  # fmt: skip
     asked.append(given.get("run", {}).get("mode"))
+    named = [m for m in asked if m in ("realtime", "lockstep")]
+    b = resolved.backend
+    if b.connect and b.name == "can" and named and "mode" not in b.options:
+        # a rig this run connects to decides the timing unless the run names one (--mode,
+        # --set run.mode, its --config): then the rig must run it, or the run is refused
+        # before its first cycle (drivers.errors.TimingMismatchError)
+        mode = resolved.run.mode  # the one named last in precedence order
+        data["backend"] = {**data.get("backend", {}), "options": {**b.options, "mode": mode}}
+        resolved = validate(ExperimentConfig, data)
     sim_auto = resolved.backend.name == "sim" and resolved.timing.pacing == "auto"
     if sim_auto and "realtime" in asked:
         raise ConfigError(

@@ -277,15 +277,16 @@ class ControlLoop:
         return stop
 
     def _say_adopted_timing(self) -> None:
-        """A rig this run connected to decides the timing (docs/design.md §3): say so when that
-        is not the configured ``run.mode`` (the run's config.toml keeps what was asked)."""
+        """A rig this run connected to decides the timing unless the run names one (docs/
+        design.md §3; a named one the rig does not run is refused as the backend opens): say
+        so when that is not the default ``run.mode`` (the run's config.toml says what ran)."""
         ran = "lockstep" if self._lockstep_rig else "realtime"
         asked = self.config.run.mode
         if self.config.backend.connect and ran != asked:
             self._event(
-                "warning",
-                f"run.mode = {asked}, but the rig this run connected to runs {ran}: this run "
-                f"is {ran} (give --mode {ran} to say so)",
+                "info",
+                f"this run is {ran}, the timing of the rig it connected to (no --mode named; "
+                "one named is required of the rig)",
                 asked=asked,
                 ran=ran,
             )

@@ -527,7 +527,9 @@ def test_simulate_names_what_is_wrong_in_one_line(tmp_path):
 def test_a_connected_rig_that_decided_the_timing_is_what_config_toml_records(processes, tmp_path):
     """--connect to a lockstep rig without --mode: the run is lockstep (the rig decides, and the
     log says so), and the run directory's config.toml says what ran, run.mode = lockstep, not
-    the realtime it would have asked for."""
+    the realtime it would have asked for; run again from it, the run is lockstep again. A mode
+    named (--mode realtime) is required of the rig: it used to be overridden with a warning,
+    and is now refused before the first cycle."""
     from loop_fakes import VirtualHw
 
     vh = VirtualHw(tmp_path / "vh.log", mode="lockstep", watchdog_ms=60000)
@@ -540,11 +542,30 @@ def test_a_connected_rig_that_decided_the_timing_is_what_config_toml_records(pro
         capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "run.mode = realtime, but the rig this run connected to runs lockstep" in r.stderr
+    said = " ".join(r.stderr.split())
+    assert "this run is lockstep, the timing of the rig it connected to" in said, said
     from rig.run.experiment import load_experiment
 
     assert load_experiment(out / "config.toml").run.mode == "lockstep"
     assert json.loads((out / "metrics.json").read_text())["mode"] == "lockstep"
+    again = tmp_path / "again"
+    r = subprocess.run(
+        [RIG, "run", "--config", str(out / "config.toml"), "--connect", *vh.run_args,
+         "--no-figures", "--no-telemetry", "-q", "--out", str(again)],
+        capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert json.loads((again / "metrics.json").read_text())["mode"] == "lockstep"
+    refused = tmp_path / "refused"
+    r = subprocess.run(
+        [RIG, "run", "--connect", *vh.run_args, "--mode", "realtime", "--duration", "0.3",
+         "--no-figures", "--no-telemetry", "-q", "--out", str(refused)],
+        capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert r.returncode == 1, r.stdout + r.stderr
+    said = " ".join(r.stderr.split())
+    assert "runs lockstep, this run asks for realtime: give --mode lockstep" in said, said
+    assert not refused.exists()
 
 
 def test_the_virtual_rig_sections_named_in_hints_are_its_configs():
