@@ -116,13 +116,18 @@ def virtual_hw(
         typer.Option(
             "--can-channel",
             metavar="CHANNEL",
-            help="python-can channel (udp_multicast: the multicast group, e.g. 239.74.163.7).",
+            help="python-can channel (udp_multicast: the multicast group, e.g. 239.74.163.7; "
+            "default 239.74.163.2).",
         ),
     ] = None,
     can_port: Annotated[
         int | None,
         typer.Option(
-            "--can-port", metavar="PORT", min=1, max=65535, help="udp_multicast UDP port."
+            "--can-port",
+            metavar="PORT",
+            min=1,
+            max=65535,
+            help="udp_multicast UDP port (default 43113).",
         ),
     ] = None,
     can_bitrate: Annotated[

@@ -133,8 +133,15 @@ def open_bus(args: Options, rig_id: str) -> Any:
     cfg = can.util.load_config(path=args.can_config, config=given, context=args.can_context)
     # like `can`: imported when serving
     from drivers import protocol as p
-    from drivers.backends.carrier import check_carrier, group_only, host_only
+    from drivers.backends.carrier import (
+        bus_description,
+        check_carrier,
+        group_only,
+        host_only,
+        udp_multicast_defaults,
+    )
 
+    cfg = udp_multicast_defaults(cfg)  # where it serves, said as it starts
     check_carrier(str(cfg.get("interface")), cfg.get("channel"))  # ValueError: said, exit 2
 
     bus = can.Bus(ignore_config=True, **host_only(cfg))
@@ -142,6 +149,7 @@ def open_bus(args: Options, rig_id: str) -> Any:
         # unicast datagrams to the port are not frames of the bus; its own frames, looped back,
         # never reach it
         group_only(bus, p.RIG_TO_LOOP_IDS)
+    bus.channel_info = bus_description(cfg)
     return bus
 
 
@@ -191,8 +199,8 @@ def serve(args: Options) -> int:
         return 2
     if args.transport == "zenoh":
         where = f"zenoh {args.endpoint} (key rig/{config.rig_id}/can/*)"
-    else:
-        where = f"{args.can_interface} channel {args.can_channel} port {args.can_port}"
+    else:  # the bus as opened (a python-can config file, the udp_multicast defaults)
+        where = str(bus.channel_info)
     lease = Lease(config.lease.timeout_s, auth)
     server = RigServer(
         rig, bus, mode=args.mode, where=where, lease=lease, yield_after_reply=args.rt_priority > 0

@@ -54,7 +54,7 @@ import numpy as np
 
 from drivers import protocol as p
 from drivers.backends.base import AdSample, BackendError, IoBackend
-from drivers.backends.carrier import group_only, host_only
+from drivers.backends.carrier import bus_description, group_only, host_only
 from drivers.backends.session import (
     LoopSession,
     MaintenanceError,
@@ -114,15 +114,6 @@ def open_bus(
         # messages ("no sample from the rig on ...") by what was opened, without secrets
         bus.channel_info = bus_description(cfg)
     return bus
-
-
-def bus_description(cfg: dict[str, Any]) -> str:
-    """A python-can bus named for a message: ``"udp_multicast channel 239.74.163.7 port 43113"``
-    (interface, channel, and the udp_multicast port when given)."""
-    text = f"{cfg.get('interface') or 'CAN'} channel {cfg.get('channel') or '(default)'}"
-    if cfg.get("port"):
-        text += f" port {cfg['port']}"
-    return text
 
 
 class CanBackend(IoBackend):

@@ -17,10 +17,12 @@ import can
 __all__ = [
     "UDP_MULTICAST_HOP_LIMIT",
     "UDP_MULTICAST_LAN_OPTION",
+    "bus_description",
     "check_carrier",
     "free_udp_multicast_config",
     "group_only",
     "host_only",
+    "udp_multicast_defaults",
 ]
 
 log = logging.getLogger("drivers.backends.can_backend")  # the carrier's messages, as before
@@ -67,6 +69,34 @@ def free_udp_multicast_config(group_prefix: str = "239.74.163") -> dict[str, Any
         "channel": f"{group_prefix}.{port % 250 + 2}",
         "port": port,
     }
+
+
+def udp_multicast_defaults(cfg: dict[str, Any]) -> dict[str, Any]:
+    """``cfg`` with an udp_multicast bus's group and port filled in where not given: python-can's
+    IPv4 default group (``UdpMulticastBus.DEFAULT_GROUP_IPv4``, 239.74.163.2) and its default
+    port (43113), so that a rig started without them can say where it serves (python-can's own
+    default group is IPv6, where this module's socket filter does not apply)."""
+    if cfg.get("interface") != "udp_multicast":
+        return cfg
+    import inspect
+
+    from can.interfaces.udp_multicast import UdpMulticastBus
+
+    out = dict(cfg)
+    if out.get("channel") is None:
+        out["channel"] = UdpMulticastBus.DEFAULT_GROUP_IPv4
+    if out.get("port") is None:
+        out["port"] = inspect.signature(UdpMulticastBus).parameters["port"].default
+    return out
+
+
+def bus_description(cfg: dict[str, Any]) -> str:
+    """A python-can bus named for a message: ``"udp_multicast channel 239.74.163.7 port 43113"``
+    (interface, channel, and the udp_multicast port when given)."""
+    text = f"{cfg.get('interface') or 'CAN'} channel {cfg.get('channel') or '(default)'}"
+    if cfg.get("port"):
+        text += f" port {cfg['port']}"
+    return text
 
 
 #: udp_multicast frames stay on this host unless a hop limit is given: python-can's default of 1

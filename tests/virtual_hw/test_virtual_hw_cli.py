@@ -205,3 +205,22 @@ def test_rig_run_starts_virtual_hw_with_its_virtual_config(tmp_path):
     assert f"configuration: {toml}" in log, log
     assert "mode lockstep" in log and "seed 1" in log and "stopped cleanly" in log, log
     assert read_json(out / "metrics.json")["stop_reason"] == "end"
+
+
+def test_a_bus_without_a_channel_or_port_is_named_where_it_serves(monkeypatch):
+    """``virtual-hw`` with no --can-channel/--can-port served on python-can's defaults and said
+    "channel None port None", so nobody could connect to it. It fills in python-can's IPv4
+    group and port and names them; a given channel keeps the default port."""
+    from can.interfaces.udp_multicast import UdpMulticastBus
+
+    from virtual_hw.process import open_bus
+
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
+    for given, group in ((Options(), UdpMulticastBus.DEFAULT_GROUP_IPv4),
+                         (Options(can_channel="239.74.163.9"), "239.74.163.9")):  # fmt: skip
+        bus = open_bus(given, "virtual")
+        try:
+            assert bus.channel_info == f"udp_multicast channel {group} port 43113"
+        finally:
+            bus.shutdown()
