@@ -177,6 +177,8 @@ class RunSupervisor:
         self._old_handlers: dict[int, Any] = {}
         self._shown: dict[str, int] = {}
         self._rig_dead_said = False
+        #: the exit code of a virtual rig that exited before the loop's first sample
+        self._rig_died_first: int | None = None
         self._ev_queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         self._held_stop: list[dict[str, Any]] = []  # stop events waiting for the ring drain
         self._stop_line = _StopLine()
@@ -362,6 +364,14 @@ class RunSupervisor:
             data = {**data, "reason": "recording_failed", "loop_message": msg}
             msg = self._recording_failure
             ev = {**ev, "message": msg, "data": data}
+        elif kind == "stop" and self._rig_died_first is not None and data.get("reason") == "signal":
+            # the SIGTERM was ours too: the virtual rig had exited before the first sample
+            data = {**data, "reason": "exception", "loop_message": msg}
+            msg = (
+                f"start-up failed: the virtual rig exited (code {self._rig_died_first}) before "
+                "the loop's first sample (its log is shown below)"
+            )
+            ev = {**ev, "message": msg, "data": data}
         self.events.append(ev)
         self.writer.event(kind or "info", msg or "", ev.get("t"), ev.get("cycle"), **data)
         if kind == "fault" and self.telemetry is not None:
@@ -487,6 +497,7 @@ class RunSupervisor:
             self.say(f"[red]virtual rig exited (code {rig.poll()})[/]")
             if "row" not in self.latest and self.loop_proc is not None:
                 self.say("[red]the run cannot start without it: stopping the loop[/]")
+                self._rig_died_first = rig.poll()
                 self.loop_proc.signal(signal.SIGTERM)
 
     def _note_silent_death(self, code: int | None) -> None:

@@ -71,6 +71,26 @@ def test_a_run_whose_loop_never_starts_leaves_no_run_directory(processes, tmp_pa
 
 
 @pytest.mark.slow
+def test_a_virtual_rig_that_exits_at_start_up_is_the_reason_given(processes, tmp_path):
+    """The rig this run starts cannot open its bus (socketcan: no such device here) and exits
+    with code 2 before the first sample; the loop, stopped by rig run, said "stopped (signal):
+    SIGTERM received", as if someone had pressed Ctrl-C. The stop now says the rig exited."""
+    run = RigRun(
+        ["--can-interface", "socketcan", "--can-channel", "vcan-none", "--duration", "1",
+         "--no-telemetry", "--quiet"],
+        cwd=tmp_path,
+    )  # fmt: skip
+    processes.add(run)
+    assert run.wait(90) == 1, run.text()
+    said = " ".join(run.text().split())
+    assert "stopped (exception): start-up failed: the virtual rig exited (code 2)" in said, said
+    assert "SIGTERM" not in said and "run failed to start (exception, above)" in said
+    assert "cannot open the can bus" in said  # the rig's own error, from its log
+    runs = tmp_path / "runs"
+    assert not runs.exists() or not any(runs.iterdir()), list(runs.iterdir())
+
+
+@pytest.mark.slow
 def test_a_failed_start_into_an_old_directory_keeps_what_was_there(processes, tmp_path):
     out = tmp_path / "old"
     out.mkdir()
