@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import re
 from pathlib import Path
 
 from rig.errors import RunDirectoryError
@@ -58,6 +59,17 @@ RUN_FILES = (
 )
 
 
+#: the original logs ``rig recover`` keeps beside the one it rewrote: ``run.mcap.orig``,
+#: ``run.mcap.orig-1``, ... (rig.results.recover)
+_RECOVERED_ORIGINAL = re.compile(r"run\.mcap\.orig(-\d+)?")
+
+
+def of_the_run(name: str) -> bool:
+    """Whether a file of a run directory is the run's: :data:`RUN_FILES`, its figures
+    (``*.png``) and the originals ``rig recover`` kept; what ``--overwrite`` sets aside."""
+    return name in RUN_FILES or name.endswith(".png") or bool(_RECOVERED_ORIGINAL.fullmatch(name))
+
+
 #: where ``--overwrite`` keeps the run it replaces until the new one has started (inside the
 #: run directory: a rename on the same file system); a run that fails to start puts it back
 PREVIOUS_RUN_DIR = ".previous-run"
@@ -85,8 +97,7 @@ def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
                 f"--overwrite: {aside} holds a run that an earlier --overwrite set aside and "
                 "did not finish with (its process was killed); move it or remove it first"
             )
-        old = [p for p in out_dir.iterdir()
-               if (p.name in RUN_FILES or p.suffix == ".png") and p.is_file()]  # fmt: skip
+        old = [p for p in out_dir.iterdir() if of_the_run(p.name) and p.is_file()]
         try:
             aside.mkdir()
             for p in old:

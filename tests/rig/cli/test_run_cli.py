@@ -180,12 +180,15 @@ def test_nothing_recorded_is_overwritten(tmp_path):
     assert "nothing is overwritten" in res.output and "--overwrite" in res.output
     assert sorted(p.name for p in out.iterdir()) == ["run.mcap"]
     assert (out / "run.mcap").read_bytes() == b"recorded"
-    # --overwrite sets the old run (its log, logs, metrics, figures) aside and keeps other files
-    old = ("loop.log", "virtual_hw.log", "metrics.json", "fig5_5.png", "run.csv", "control.dat")
-    for name in (*old, "notes.txt"):
+    # --overwrite sets the old run (its log, logs, metrics, figures, the originals rig recover
+    # kept) aside and keeps other files
+    old = ("loop.log", "virtual_hw.log", "metrics.json", "fig5_5.png", "run.csv", "control.dat",
+           "run.mcap.orig", "run.mcap.orig-1")  # fmt: skip
+    for name in (*old, "notes.txt", "run.mcap.original"):
         (out / name).write_text("old run")
     assert claim_out_dir(out, overwrite=True) == out
-    assert sorted(p.name for p in out.iterdir()) == [PREVIOUS_RUN_DIR, "notes.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [PREVIOUS_RUN_DIR, "notes.txt",
+                                                     "run.mcap.original"]  # fmt: skip
     assert sorted(p.name for p in (out / PREVIOUS_RUN_DIR).iterdir()) == sorted(("run.mcap", *old))
     with pytest.raises(RunDirectoryError, match="an earlier --overwrite set aside"):
         claim_out_dir(out, overwrite=True)  # killed meanwhile: that run is not lost either
