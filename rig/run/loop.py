@@ -143,6 +143,7 @@ class ControlLoop:
         self._prev_hw: float | None = None
         self._prev_seq: int | None = None
         self._missing_since: int | None = None
+        self._stale_at_miss = 0  # the backend's stale count when the missing began
         #: the sample read this cycle until its record is out: a stop in between records it
         self._unrecorded: Any = None
         self.t = 0.0
@@ -359,6 +360,8 @@ class ControlLoop:
             self.missed += 1
             if self._missing_since is None:
                 self._missing_since = self.cycles
+                self._stats()
+                self._stale_at_miss = self.stale
                 self._event("fault", "missed sample", first_cycle=self.cycles)
             return None
         self._unrecorded = s
@@ -514,7 +517,23 @@ class ControlLoop:
         nan = math.nan
         rec[g["timing"]] = (lateness_us, nan, nan, nan, nan, *self._counters(consecutive))
         self._put(rec)
-        sup.on_missed(self.cycles)
+        try:
+            sup.on_missed(self.cycles)
+        except SafetyStop as stop:
+            raise self._missed_stop(stop) from None
+
+    def _missed_stop(self, stop: SafetyStop) -> SafetyStop:
+        """The stop on missed samples, saying so when the rig did answer, only too late for
+        them (real time not held at this rate), rather than "link or rig lost"."""
+        self._stats()
+        late = self.stale - self._stale_at_miss
+        if stop.kind != "missed" or late <= 0 or not stop.message.endswith("link or rig lost"):
+            return stop
+        why = (
+            f"the rig answers, too late: {late} replies came after their "
+            f"{self.timeout_s * 1e6:.0f} us timeout (real time not held at this rate)"
+        )
+        return SafetyStop("missed", stop.message.replace("link or rig lost", why), **stop.data)
 
     def _record_unused(self, s: Any, t: float, consecutive: int) -> None:
         """The record (valid = 0) of the sample that stopped the run: read, not acted on (a

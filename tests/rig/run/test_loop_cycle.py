@@ -218,15 +218,16 @@ def test_a_lockstep_rig_slow_at_start_up_gives_the_run_of_a_prompt_one():
 
 
 def test_a_connected_rig_that_decides_another_timing_is_said():
-    """--connect: the rig decides the timing (a lockstep rig, run.mode = realtime); the log says
-    which timing the run had and how to ask for it, instead of running it silently."""
+    """--connect without a --mode: the rig decides the timing (a lockstep rig, the default
+    run.mode = realtime); the log says which timing the run had, instead of running it
+    silently (a mode named is required of the rig: the backend refuses it as it opens)."""
     rig = ("backend.connect=true", "backend.can_channel=239.1.2.3", "backend.can_port=40000")
     stop, _, events = _run(_cfg("mode=realtime", *rig), RigFake())
     assert stop.kind == "end"
-    said = [a[1] for a, _ in events if a[0] == "warning"]
-    assert any("run.mode = realtime, but the rig" in m and "--mode lockstep" in m for m in said)
-    stop, _, events = _run(_cfg(*rig), RigFake())  # lockstep asked: nothing
-    assert not [a for a, _ in events if a[0] == "warning"]
+    said = [a[1] for a, _ in events if a[0] == "info"]
+    assert any("this run is lockstep, the timing of the rig it connected to" in m for m in said)
+    stop, _, events = _run(_cfg(*rig), RigFake())  # the rig's own timing: nothing
+    assert not [a for a, _ in events if "the timing of the rig" in a[1]]
 
 
 @pytest.mark.parametrize("why", ["limit", "hw_fault"])

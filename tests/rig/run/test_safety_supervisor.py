@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import signal
 import threading
 
@@ -81,6 +82,41 @@ def test_missed_samples_in_a_row_stop_the_loop():
     _assert_safe(stop, be, ev, "missed")
     assert stop.data["consecutive"] == 20
     assert any(k == "fault" and "missed" in m for k, m, _ in ev)
+
+
+def test_missed_samples_say_lost_or_late():
+    """No reply at all is a lost link or rig; replies that keep coming after their timeout (the
+    backend counts them stale) are a rig that answers too late for the rate, said so instead."""
+    be = RigFake()
+    be.drop_after_s = 0.4
+    stop, be, ev = _run(_cfg("max_missed=20", "sample_timeout_s=0.001"), be)
+    assert stop.message.endswith("link or rig lost"), stop.message
+
+    class LateRig(RigFake):
+        """From 0.4 s on each reply comes after its timeout: dropped by the session as stale."""
+
+        stale = 0
+
+        def read_sample(self, timeout_s):
+            if self.rig.time_s >= 0.4:
+                self.stale += 1
+                return None
+            return super().read_sample(timeout_s)
+
+        def stats(self):
+            return {"stale": self.stale}
+
+    late = LateRig()
+    stop, late, ev = _run(_cfg("max_missed=20", "sample_timeout_s=0.001"), late)
+    _assert_safe(stop, late, ev, "missed")
+    assert stop.data["consecutive"] == 20
+    # counted from the first miss on (its own late reply may be counted before it)
+    assert re.search(
+        r"the rig answers, too late: (19|20) replies came after their 1000 us "
+        r"timeout \(real time not held at this rate\)",
+        stop.message,
+    ), stop.message
+    assert "lost" not in stop.message
 
 
 def test_hardware_fault_flag():
