@@ -422,6 +422,21 @@ class VirtualRigConfig(_Model):
     lease: LeaseConfig = Field(default_factory=LeaseConfig)
 
 
+def _near_keys(loc: tuple[Any, ...]) -> list[str]:
+    """The keys of the section at ``loc[:-1]`` that look like the unknown ``loc[-1]``."""
+    import difflib
+
+    model: Any = VirtualRigConfig
+    for part in loc[:-1]:
+        field = getattr(model, "model_fields", {}).get(part)
+        ann = getattr(field, "annotation", None)
+        if not isinstance(ann, type) or not issubclass(ann, BaseModel):
+            return []  # a table of tables (sensors.F1): its keys are the entry model's
+        model = ann
+    keys = list(getattr(model, "model_fields", {}))
+    return difflib.get_close_matches(str(loc[-1]), keys, n=2, cutoff=0.7)
+
+
 def _format(err: ValidationError, data: dict[str, Any]) -> str:
     lines = []
     for e in err.errors():
@@ -438,7 +453,8 @@ def _format(err: ValidationError, data: dict[str, Any]) -> str:
                 break
         msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
-            msg = "unknown key"
+            near = _near_keys(tuple(e["loc"]))
+            msg = "unknown key" + (f" (did you mean {' or '.join(near)}?)" if near else "")
         if loc and found and not isinstance(value, dict):
             lines.append(f"{loc} = {value!r}: {msg}")
         elif loc:

@@ -92,3 +92,21 @@ def test_default_sensors_are_nominal_and_off_nominal_toml_is_several_percent_off
     assert all(off.sensors.channel(s).offset_error for s in gains)  # every offset set, non-zero
     assert 0.03 <= min(map(abs, off.motors.gain_error)) <= max(map(abs, off.motors.gain_error))
     assert off.wall == c.wall and off.plant == c.plant  # otherwise the default rig
+
+
+@pytest.mark.parametrize(
+    ("data", "said"),
+    [
+        ({"wall": {"stifness": 1e4}},
+         "wall.stifness = 10000.0: unknown key (did you mean stiffness?)"),
+        ({"wal": {}}, "wal: unknown key (did you mean wall?)"),
+        ({"sensors": {"F1": {"gain_eror": 0.1}}},
+         "sensors.F1.gain_eror = 0.1: unknown key (did you mean gain_error?)"),
+        ({"wall": {"zzz": 1}}, "wall.zzz = 1: unknown key"),
+    ],
+)  # fmt: skip
+def test_a_misspelt_key_is_shown_its_near_names(data, said):
+    """As `rig run --set lamda=20` is: the section's keys that look like it."""
+    with pytest.raises(VirtualRigConfigError) as err:
+        validate_rig_config(data)
+    assert str(err.value) == said
