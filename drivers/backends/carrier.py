@@ -1,7 +1,8 @@
 """What is particular to a CAN carrier, for the loop's backend and ``virtual-hw`` alike: the checks
 before anything opens it (python-can itself says only "could not create or configure socket"),
 and python-can's udp_multicast kept to this host and to its own group (hop limit 0, no unicast
-datagrams, no other groups on the port) with a free group and port for a new bus."""
+datagrams, no other groups on the port, no frames of the ids the node sends itself) with a free
+group and port for a new bus, and the group and port a bus opened without them serves on."""
 
 from __future__ import annotations
 
