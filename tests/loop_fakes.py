@@ -85,6 +85,7 @@ import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import threading  # noqa: E402
+from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
@@ -226,6 +227,30 @@ class RigRun:
 
     def stop(self) -> None:
         stop_process(self.proc, timeout_s=10.0)
+
+
+def _sigint_default() -> None:
+    """The child's SIGINT as at a terminal: a test run in the background of a non-interactive
+    shell (CI) inherits SIGINT ignored, and Python then installs no KeyboardInterrupt for it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def interruptible(argv: list[str], until: Callable[[str], bool], **kw) -> tuple:
+    """``argv`` in a session of its own with SIGINT as at a terminal (Ctrl-C is then
+    ``os.killpg(proc.pid, SIGINT)``), its stderr read until a line ``until`` accepts; returns
+    (the process, the stderr lines read). Fails if it ends first."""
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+        text=True, start_new_session=True, preexec_fn=_sigint_default, **kw,
+    )  # fmt: skip
+    assert proc.stderr is not None
+    seen: list[str] = []
+    for line in proc.stderr:  # ends at EOF if the process ends first
+        seen.append(line)
+        if until(line):
+            return proc, seen
+    proc.wait(30)
+    raise AssertionError("".join(seen) or f"{argv[:3]} ended before the line it was waited for")
 
 
 def read_json(path: Path) -> dict:

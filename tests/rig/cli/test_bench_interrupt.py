@@ -11,14 +11,9 @@ import time
 from pathlib import Path
 
 import pytest
+from loop_fakes import interruptible
 
 RIG = str(Path(sys.executable).parent / "rig")
-
-
-def _sigint_default() -> None:
-    """SIGINT as at a terminal (a background job of a non-interactive shell inherits it
-    ignored, and Python then installs no KeyboardInterrupt for it)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.mark.slow
@@ -27,18 +22,8 @@ def test_ctrl_c_in_a_point_stops_the_bench(tmp_path):
     out = tmp_path / "bench.json"
     argv = [RIG, "bench", "--rates", "250,500", "--transports", "sim", "--duration", "8",
             "--max-rate", "500", "-o", str(out)]  # fmt: skip
-    proc = subprocess.Popen(
-        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
-        text=True, start_new_session=True, preexec_fn=_sigint_default, cwd=tmp_path,
-    )  # fmt: skip
+    proc, seen = interruptible(argv, lambda line: "sim loop at 250 Hz" in line, cwd=tmp_path)
     try:
-        assert proc.stderr is not None
-        seen = []
-        for line in proc.stderr:  # ends at EOF if the process ends first
-            seen.append(line)
-            if "sim loop at 250 Hz" in line:  # the first point's run starts now
-                break
-        assert seen and "sim loop at 250 Hz" in seen[-1], "".join(seen)
         time.sleep(2.0)  # into the 8 s point's run
         os.killpg(proc.pid, signal.SIGINT)
         try:

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from loop_fakes import interruptible
 from study_texts import small_study
 
 from drivers.host.ports import free_tcp_port
@@ -160,12 +161,6 @@ def test_workers_below_one_are_refused(tmp_path, workers):
     assert not out.exists()
 
 
-def _sigint_default() -> None:
-    """The child's SIGINT as at a terminal: a test run in the background of a non-interactive
-    shell (CI) inherits SIGINT ignored, and Python then installs no KeyboardInterrupt for it."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 @pytest.mark.slow
 def test_ctrl_c_stops_a_study_without_worker_tracebacks_or_processes(tmp_path):
     """SIGINT to the process group (what Ctrl-C at a terminal does) once the study has started:
@@ -177,19 +172,10 @@ def test_ctrl_c_stops_a_study_without_worker_tracebacks_or_processes(tmp_path):
     slow = small_study("1e3, 2e3", duration_s=900)
     study = _study(tmp_path, slow)
     out = tmp_path / "out"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "rig.cli", "sweep", str(study), "-o", str(out), "--workers", "2"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
-        start_new_session=True, preexec_fn=_sigint_default,
-    )  # fmt: skip
+    argv = [sys.executable, "-m", "rig.cli", "sweep", str(study), "-o", str(out), "--workers", "2"]
+    # until the study has started: its first progress line
+    proc, seen = interruptible(argv, lambda line: line.startswith("points:"))
     try:
-        assert proc.stderr is not None
-        seen = []
-        for line in proc.stderr:  # ends at EOF if the process ends first
-            seen.append(line)
-            if line.startswith("points:"):  # the study has started: its first progress line
-                break
-        assert seen and seen[-1].startswith("points:"), "".join(seen)
         deadline = time.monotonic() + 120
         while len(list((out / "points").glob("*/"))) < 2:  # each worker has begun its point
             assert proc.poll() is None and time.monotonic() < deadline, "no points began"
