@@ -253,6 +253,18 @@ def interruptible(argv: list[str], until: Callable[[str], bool], **kw) -> tuple:
     raise AssertionError("".join(seen) or f"{argv[:3]} ended before the line it was waited for")
 
 
+def ctrl_c(proc: subprocess.Popen, seen: list[str], timeout_s: float) -> tuple[str, str]:
+    """SIGINT to the process group of an :func:`interruptible` process (what Ctrl-C at a
+    terminal does); its stdout and its whole stderr once it has ended (fails after
+    ``timeout_s``)."""
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        out, rest = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"{proc.args!r} did not stop on SIGINT within {timeout_s:g} s")
+    return out, "".join(seen) + rest
+
+
 def read_json(path: Path) -> dict:
     return json.loads(Path(path).read_text())
 

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
-from loop_fakes import interruptible
+from loop_fakes import ctrl_c, interruptible
 
 RIG = str(Path(sys.executable).parent / "rig")
 
@@ -25,12 +24,7 @@ def test_ctrl_c_in_a_point_stops_the_bench(tmp_path):
     proc, seen = interruptible(argv, lambda line: "sim loop at 250 Hz" in line, cwd=tmp_path)
     try:
         time.sleep(2.0)  # into the 8 s point's run
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            rest_out, rest = proc.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            pytest.fail("rig bench did not stop on SIGINT within 60 s")
-        err = "".join(seen) + rest
+        rest_out, err = ctrl_c(proc, seen, 60)
         assert proc.returncode == 130, err
         assert "interrupted: the bench stopped; no results written" in err
         assert "500 Hz" not in err, err  # no later point ran

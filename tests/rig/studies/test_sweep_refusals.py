@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from loop_fakes import interruptible
+from loop_fakes import ctrl_c, interruptible
 from study_texts import small_study
 
 from drivers.host.ports import free_tcp_port
@@ -186,12 +186,7 @@ def test_ctrl_c_stops_a_study_without_worker_tracebacks_or_processes(tmp_path):
             os.kill(pid, signal.SIGINT)
         time.sleep(1.0)
         assert set(workers) <= set(_session_pids(proc.pid)), "a worker died of SIGINT"
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            rest_out, rest = proc.communicate(timeout=90)
-        except subprocess.TimeoutExpired:
-            pytest.fail("rig sweep did not stop on SIGINT within 90 s")
-        err = "".join(seen) + rest
+        rest_out, err = ctrl_c(proc, seen, 90)
         assert rest_out == "", rest_out
         assert proc.returncode == 130, err
         assert f"interrupted: what is done is kept; go on with --resume {out}" in err
