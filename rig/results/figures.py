@@ -36,7 +36,9 @@ def _axes_grid(title: str):
 ENVELOPE_POINTS = 4000
 
 
-def envelope(t: np.ndarray, y: np.ndarray, points: int = ENVELOPE_POINTS):
+def envelope(
+    t: np.ndarray, y: np.ndarray, points: int = ENVELOPE_POINTS
+) -> tuple[np.ndarray, np.ndarray]:
     """``(t, y)`` reduced to the minimum and the maximum of ``y`` in each of at most
     ``points / 2`` consecutive bins, each at its own time and in time order: the same picture at the
     resolution of a figure (no extreme is lost), at a fraction of the drawing time of a long
