@@ -15,7 +15,16 @@ from calibration.procedures import (
     GAIN_UNIT,
     PHYS_UNIT,
 )
-from rig.tui.screens.common import FIELD_CSS, RigFooter, RigScreen, field, fmt
+from drivers.host.cli import DEFAULT_SEED
+from rig.tui.screens.common import (
+    FIELD_CSS,
+    FormError,
+    RigFooter,
+    RigScreen,
+    field,
+    fmt,
+    form_number,
+)
 
 
 class ConnectScreen(RigScreen):
@@ -121,22 +130,29 @@ class ConnectScreen(RigScreen):
         def sel(id_: str) -> str:
             return str(self.query_one(f"#{id_}", Select).value)
 
-        port = val("port")
-        seed = val("seed")
+        connect = sel("who") == "connect"
+        vcfg = val("vcfg") or None
+        if vcfg is not None and not connect:
+            _check_virtual_config(vcfg)
         return {
             "backend": sel("backend"),
             "transport": "zenoh" if sel("transport") == "zenoh" else "can",
-            "connect": sel("who") == "connect",
+            "connect": connect,
             "mode": sel("mode"),
             "can_channel": val("channel") or None,
-            "can_port": int(port) if port.isdigit() else None,
+            "can_port": form_number(val("port"), "port", None, integer=True, low=1, high=65535),
             "endpoint": val("ep") or None,
-            "seed": int(seed) if seed.lstrip("-").isdigit() else 1,
-            "virtual_config": val("vcfg") or None,
+            "seed": form_number(val("seed"), "seed", DEFAULT_SEED, integer=True, low=0),
+            "virtual_config": vcfg,
         }
 
     def action_connect(self) -> None:
-        self.rig.connect_rig(**self.form())
+        try:
+            form = self.form()
+        except FormError as err:
+            self.notify(f"not connected: {err}", severity="error")
+            return
+        self.rig.connect_rig(**form)
 
     def action_disconnect(self) -> None:
         self.rig.disconnect_rig()
@@ -164,6 +180,9 @@ class ConnectScreen(RigScreen):
                 text.append(f"\nvirtual rig process: {state} ({app.vrig.conn.describe()})")
             status.update(text)
             flags.update(self._found_text())
+            for name in [*AD_CHANNELS, "tau1", "tau2"]:  # no reading shown without a link
+                t.update_cell(name, "volts", "-")
+                t.update_cell(name, "phys", "-")
             return
         text = Text()
         text.append("connected ", style="bold green")
@@ -225,3 +244,16 @@ class ConnectScreen(RigScreen):
         if not found:
             return Text("")
         return Text(found, style="cyan")
+
+
+def _check_virtual_config(path: str) -> None:
+    """The virtual rig's TOML by the rig's own rules, before its process starts
+    (:class:`FormError`): a missing file or a misspelt key is said at once, not as a rig that
+    never answers."""
+    from virtual_hw.config import load_rig_config
+    from virtual_hw.errors import VirtualRigConfigError
+
+    try:
+        load_rig_config(path)
+    except VirtualRigConfigError as err:
+        raise FormError(f"virtual rig config {path!r}: {err}") from None

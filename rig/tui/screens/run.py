@@ -11,7 +11,15 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import Header, Input, Select, Static
 
 from rig.tui.plot import Plot, Series
-from rig.tui.screens.common import FIELD_CSS, RigFooter, RigScreen, field, fmt
+from rig.tui.screens.common import (
+    FIELD_CSS,
+    FormError,
+    RigFooter,
+    RigScreen,
+    field,
+    fmt,
+    form_number,
+)
 
 
 class RunScreen(RigScreen):
@@ -84,26 +92,29 @@ class RunScreen(RigScreen):
             cal.value = str(self.rig.last_calibration)
 
     def form(self) -> dict[str, Any]:
+        """The run's options from the fields (an empty number: ``rig tui``'s --rate/--duration);
+        a field that is not a number is :class:`FormError`."""
+
         def val(id_: str) -> str:
             return self.query_one(f"#{id_}", Input).value.strip()
 
-        def num(id_: str, default: float) -> float:
-            try:
-                return float(val(id_))
-            except ValueError:
-                return default
-
+        app = self.rig
         return {
             "experiment": val("exp") or None,
-            "rate": num("rate", 250.0),
-            "duration": num("dur", 25.0),
+            "rate": form_number(val("rate"), "rate [Hz]", app.run_rate),
+            "duration": form_number(val("dur"), "length [s]", app.run_duration),
             "mode": str(self.query_one("#rmode", Select).value),
             "calibration": val("cal") or None,
             "sets": val("sets").split(),
         }
 
     def action_start(self) -> None:
-        self.rig.start_run(**self.form())
+        try:
+            form = self.form()
+        except FormError as err:  # a run of the wrong length is worse than no run
+            self.notify(f"not started: {err}", severity="error")
+            return
+        self.rig.start_run(**form)
 
     def action_stop(self) -> None:
         self.rig.stop_run()

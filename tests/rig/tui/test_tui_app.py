@@ -252,3 +252,63 @@ def test_run_and_estop_with_a_field_focused_against_a_virtual_rig_process(tmp_pa
         assert app.vrig is None and not app.runner.running
 
     asyncio.run(main())
+
+
+def test_a_field_that_is_not_a_number_starts_nothing(tmp_path):
+    """A length of "5s" or a rate of "abc" ran the default (25 s, 250 Hz) without a word; a seed
+    or port that is not a number was replaced by the default; a virtual rig TOML that does not
+    exist started a rig that exited, and the link waited 20 s for it. Each is now said at once
+    and nothing starts. An empty number field is ``rig tui``'s own --rate/--duration."""
+
+    async def main() -> None:
+        app = make_app(tmp_path, RigConnection(backend="sim"), run_rate=500.0, run_duration=2.0)
+        try:
+            async with app.run_test(size=(80, 24)) as pilot:
+                await pilot.press("3")
+                screen = app.screen
+                assert isinstance(screen, RunScreen)
+                for field_id, typed, said in (
+                    ("dur", "5s", "length [s]: '5s' is not a number"),
+                    ("rate", "abc", "rate [Hz]: 'abc' is not a number"),
+                ):
+                    screen.query_one(f"#{field_id}").value = typed
+                    screen.action_start()
+                    await pilot.pause(0.2)
+                    shown = [n.message for n in app._notifications]
+                    assert any(said in m and m.startswith("not started") for m in shown), shown
+                    assert app.runner.proc is None and not app.runner.running
+                    screen.query_one(f"#{field_id}").value = ""
+                form = screen.form()
+                assert (form["rate"], form["duration"]) == (500.0, 2.0)
+                await pilot.press("1")
+                screen = app.screen
+                assert isinstance(screen, ConnectScreen)
+                for field_id, typed, said in (
+                    ("seed", "abc", "seed: 'abc' is not a whole number"),
+                    ("seed", "-3", "seed: -3 is below 0"),
+                    ("port", "70000", "port: 70000 is above 65535"),
+                    ("vcfg", str(tmp_path / "none.toml"), "does not exist"),
+                ):
+                    screen.query_one(f"#{field_id}").value = typed
+                    screen.action_connect()
+                    await pilot.pause(0.2)
+                    shown = [n.message for n in app._notifications]
+                    assert any(said in m and m.startswith("not connected") for m in shown), shown
+                    assert app.worker is None and app.vrig is None
+                    screen.query_one(f"#{field_id}").value = ""
+                # connected, the table reads the rig; disconnected, it shows no reading at all
+                await pilot.press("c")
+                assert await wait_for(
+                    pilot, lambda: (s := app.snapshot()) is not None and s.volts is not None
+                )
+                await pilot.pause(0.5)
+                table = screen.query_one("#channels")
+                assert table.get_cell("q1", "volts") != "-"
+                await pilot.press("d")
+                assert await wait_for(pilot, lambda: table.get_cell("q1", "volts") == "-")
+                assert {table.get_cell(n, c) for n in ("F1", "q2", "tau1")
+                        for c in ("volts", "phys")} == {"-"}  # fmt: skip
+        finally:
+            app.shutdown()
+
+    asyncio.run(main())
