@@ -370,7 +370,9 @@ class RigTui(App):
     def stop_run(self) -> None:
         if self.runner.running:
             self.runner.stop()
-            self.notify("stopping the run (SIGINT)")
+            self.notify("stopping the run: its loop puts the outputs at 0 V and the report is kept")
+        else:
+            self.notify("no run in progress (g starts one)")
 
     def action_estop(self) -> None:
         """E-STOP (ctrl+e anywhere; e or escape without a text field focused): a run's loop is

@@ -136,6 +136,8 @@ class RunController:
         self.cmd: list[str] = []
         self.lines: deque[str] = deque(maxlen=400)
         self.estopped = False
+        #: the operator asked for a normal stop (:meth:`stop`)
+        self.stopped = False
         #: what the E-STOP signalled (:meth:`estop`): "loop", "run" (before the loop started)
         self.estop_kind: str | None = None
         self.started_at = 0.0
@@ -156,6 +158,7 @@ class RunController:
         self.cmd = [sys.executable, "-m", "rig.cli", "run", *args, "-o", str(out_dir)]
         self.lines.clear()
         self.estopped = False
+        self.stopped = False
         self.estop_kind = None
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
@@ -226,6 +229,8 @@ class RunController:
 
     def stop(self) -> None:
         """A normal stop: SIGINT (Ctrl-C) to ``rig run``, which forwards it to the loop."""
+        if self.running:
+            self.stopped = True
         self._signal_run(signal.SIGINT)
 
     def estop(self) -> str:

@@ -138,11 +138,15 @@ class RunScreen(RigScreen):
             by_estop = runner.estopped and (not reason or "signal" in reason)
             if by_estop and runner.estop_kind == "run" and not reason:
                 why = " (before its loop started)"
+            by_operator = runner.stopped and not by_estop and reason in ("", "signal")
             ended = f"ENDED (exit {rc})" + (f": {reason}" if reason else "")
-            head = Text(
-                f"E-STOPPED{why}" if by_estop else ended,
-                style="bold red" if by_estop or rc else "bold",
-            )
+            if by_operator:  # the Stop key: not a failure (rig run exits 1 on any stop)
+                head = Text("STOPPED by the operator", style="bold yellow")
+            else:
+                head = Text(
+                    f"E-STOPPED{why}" if by_estop else ended,
+                    style="bold red" if by_estop or rc else "bold",
+                )
         else:
             head = Text("idle - g starts a run", style="dim")
         if runner.out_dir is not None:

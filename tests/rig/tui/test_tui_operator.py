@@ -280,6 +280,16 @@ def test_run_status_keeps_the_stop_reason_on_its_first_row(tmp_path):
                 assert rows[1].startswith("t 12.35 s | 1000 Hz | misses 12 | faults 3"), rows
                 assert "k_hat 1.02e+04 N/m" in rows[1], rows
                 assert rows[2].startswith("stopped (signal): SIGTERM"), rows
+                # the Stop key: not shown as a failure ("ENDED (exit 1): signal" in red)
+                app.runner.estopped, app.runner.stopped = False, True
+                app.runner.lines.append("stopped (signal): SIGINT received (DA outputs 0 V)")
+                await pilot.pause(0.5)
+                rows = screen_lines(app)[status.region.y : status.region.bottom]
+                assert rows[0].startswith("STOPPED by the operator"), rows
+                assert rows[2].startswith("stopped (signal): SIGINT received"), rows
+                app.screen.action_stop()  # no run in progress: said so
+                await pilot.pause(0.2)
+                assert any("no run in progress" in n.message for n in app._notifications)
         finally:
             app.shutdown()
 
