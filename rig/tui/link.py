@@ -218,7 +218,11 @@ class RigWorker:
         if self.found_da is not None:
             parts.append(f"DA {self.found_da[0]:+.3f} V {self.found_da[1]:+.3f} V")
         if self.found_status is not None:
-            wd = "tripped (0 V), re-armed" if self.found_status.watchdog_tripped else "ok"
+            wd = (
+                "timed out after the last command (0 V, as designed); re-armed"
+                if self.found_status.watchdog_tripped
+                else "ok"
+            )
             parts.append(f"watchdog {wd}")
         if parts:
             when = time.strftime("%H:%M:%S")
