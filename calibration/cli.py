@@ -313,18 +313,16 @@ def _plan(say, procs: list, ctx) -> None:
 
 
 def _check_virtual_config(say, virtual_config: str | Path) -> None:
-    """The virtual rig's TOML by the rig's own rules, before anything starts (as ``rig run``
-    does): a file that cannot work exits 2 with its error, not a rig that never answers."""
+    """The virtual rig's TOML before anything starts, as ``rig run`` checks it: a file that
+    cannot work exits 2 with its error, not as a rig that never answers."""
     from rich.markup import escape
 
-    from virtual_hw.config import load_rig_config
-    from virtual_hw.errors import VirtualRigConfigError
+    from rig.connection.virtual_rig import virtual_config_error
 
-    try:
-        load_rig_config(virtual_config)
-    except VirtualRigConfigError as err:
+    err = virtual_config_error(virtual_config)
+    if err is not None:
         say(f"[red]config error:[/] {escape(f'--virtual-config {str(virtual_config)!r}: {err}')}")
-        raise typer.Exit(2) from None
+        raise typer.Exit(2)
 
 
 def _load_base(say, base: Path | None):

@@ -64,6 +64,21 @@ def started_rig_id(virtual_config: str | Path | None) -> str:
     return named if isinstance(named, str) and named else DEFAULT_RIG_ID
 
 
+def virtual_config_error(virtual_config: str | Path) -> str | None:
+    """Why the virtual rig's TOML ``virtual_config`` cannot work, by the rig's own rules
+    (:func:`virtual_hw.config.load_rig_config`; None if it can): checked before the rig's
+    process starts, by ``rig run``, ``rig calibrate`` and the TUI alike, so that a missing file
+    or a misspelt key is said at once, not as a rig that never answers."""
+    from virtual_hw.config import load_rig_config
+    from virtual_hw.errors import VirtualRigConfigError
+
+    try:
+        load_rig_config(virtual_config)
+    except VirtualRigConfigError as err:
+        return str(err)
+    return None
+
+
 #: sections of the virtual rig's TOML (virtual_hw.config.VirtualRigConfig), not of an experiment
 VIRTUAL_RIG_SECTIONS = ("plant", "motors", "wall", "sensors", "faults", "watchdog", "lease")
 

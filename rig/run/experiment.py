@@ -274,13 +274,11 @@ class VirtualRigSection(BaseModel):
         positive_finite("virtual_rig", "stop_timeout_s", self.stop_timeout_s)
         if self.config is not None:
             # imported here: `rig --help` and `rig virtual-hw` stay free of the emulator
-            from virtual_hw.config import load_rig_config
-            from virtual_hw.errors import VirtualRigConfigError
+            from rig.connection.virtual_rig import virtual_config_error
 
-            try:  # the rig's own rules, before any process starts
-                load_rig_config(self.config)
-            except VirtualRigConfigError as err:
-                raise ValueError(f"virtual_rig.config = {self.config!r}: {err}") from None
+            err = virtual_config_error(self.config)  # before any process starts
+            if err is not None:
+                raise ValueError(f"virtual_rig.config = {self.config!r}: {err}")
         return self
 
 

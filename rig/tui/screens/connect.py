@@ -247,13 +247,10 @@ class ConnectScreen(RigScreen):
 
 
 def _check_virtual_config(path: str) -> None:
-    """The virtual rig's TOML by the rig's own rules, before its process starts
-    (:class:`FormError`): a missing file or a misspelt key is said at once, not as a rig that
-    never answers."""
-    from virtual_hw.config import load_rig_config
-    from virtual_hw.errors import VirtualRigConfigError
+    """The virtual rig's TOML before its process starts (:class:`FormError`), as ``rig run``
+    checks it."""
+    from rig.connection.virtual_rig import virtual_config_error
 
-    try:
-        load_rig_config(path)
-    except VirtualRigConfigError as err:
-        raise FormError(f"virtual rig config {path!r}: {err}") from None
+    err = virtual_config_error(path)
+    if err is not None:
+        raise FormError(f"virtual rig config {path!r}: {err}")
