@@ -61,39 +61,6 @@ def fmt(v: Any, spec: str = "+.4f", none: str = "-") -> str:
     return none if not math.isfinite(x) else format(x + 0.0, spec)  # -0.0 shown as +0.0000
 
 
-class FormError(ValueError):
-    """A form field that cannot be used: said to the operator, nothing is started."""
-
-
-def form_number(
-    text: str,
-    what: str,
-    default: float | None,
-    *,
-    integer: bool = False,
-    low: float | None = None,
-    high: float | None = None,
-) -> Any:
-    """The number a form field holds: ``default`` when it is empty, :class:`FormError` naming
-    the field when it is not a number (or not a whole one, or outside ``low..high``) - never a
-    silent default for a mistyped "5s"."""
-    text = text.strip()
-    if not text:
-        return default
-    try:
-        value: float = int(text) if integer else float(text)
-    except ValueError:
-        kind = "a whole number" if integer else "a number"
-        raise FormError(f"{what}: {text!r} is not {kind}") from None
-    if not math.isfinite(value):
-        raise FormError(f"{what}: {text!r} is not a finite number")
-    if low is not None and value < low:
-        raise FormError(f"{what}: {text} is below {low:g}")
-    if high is not None and value > high:
-        raise FormError(f"{what}: {text} is above {high:g}")
-    return value
-
-
 def text_field_focused(screen: Screen) -> bool:
     """True when the focused widget of ``screen`` takes typed letters (a text field, an open
     choice list that searches as one types): there ``e`` is a letter, not an E-STOP."""

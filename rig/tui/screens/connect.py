@@ -16,15 +16,8 @@ from calibration.procedures import (
     PHYS_UNIT,
 )
 from drivers.host.cli import DEFAULT_SEED
-from rig.tui.screens.common import (
-    FIELD_CSS,
-    FormError,
-    RigFooter,
-    RigScreen,
-    field,
-    fmt,
-    form_number,
-)
+from rig.tui.screens.common import FIELD_CSS, RigFooter, RigScreen, field, fmt
+from rig.tui.screens.forms import FormError, form_number
 
 
 class ConnectScreen(RigScreen):

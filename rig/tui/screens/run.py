@@ -11,15 +11,8 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import Header, Input, Select, Static
 
 from rig.tui.plot import Plot, Series
-from rig.tui.screens.common import (
-    FIELD_CSS,
-    FormError,
-    RigFooter,
-    RigScreen,
-    field,
-    fmt,
-    form_number,
-)
+from rig.tui.screens.common import FIELD_CSS, RigFooter, RigScreen, field, fmt
+from rig.tui.screens.forms import FormError, form_number
 
 
 class RunScreen(RigScreen):

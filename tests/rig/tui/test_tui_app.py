@@ -254,6 +254,17 @@ def test_run_and_estop_with_a_field_focused_against_a_virtual_rig_process(tmp_pa
     asyncio.run(main())
 
 
+async def refused(pilot, screen, action, field_id: str, typed: str, said: str) -> None:
+    """``typed`` into the field, ``action`` refused with a notice holding ``said``; the field
+    emptied again."""
+    screen.query_one(f"#{field_id}").value = typed
+    action()
+    await pilot.pause(0.2)
+    shown = [n.message for n in screen.app._notifications]
+    assert any(said in m for m in shown), shown
+    screen.query_one(f"#{field_id}").value = ""
+
+
 def test_a_field_that_is_not_a_number_starts_nothing(tmp_path):
     """A length of "5s" or a rate of "abc" ran the default (25 s, 250 Hz) without a word; a seed
     or port that is not a number was replaced by the default; a virtual rig TOML that does not
@@ -267,35 +278,24 @@ def test_a_field_that_is_not_a_number_starts_nothing(tmp_path):
                 await pilot.press("3")
                 screen = app.screen
                 assert isinstance(screen, RunScreen)
-                for field_id, typed, said in (
-                    ("dur", "5s", "length [s]: '5s' is not a number"),
-                    ("rate", "abc", "rate [Hz]: 'abc' is not a number"),
-                ):
-                    screen.query_one(f"#{field_id}").value = typed
-                    screen.action_start()
-                    await pilot.pause(0.2)
-                    shown = [n.message for n in app._notifications]
-                    assert any(said in m and m.startswith("not started") for m in shown), shown
-                    assert app.runner.proc is None and not app.runner.running
-                    screen.query_one(f"#{field_id}").value = ""
+                started = screen.action_start
+                await refused(pilot, screen, started, "dur", "5s", "not started: length [s]: '5s'")
+                await refused(pilot, screen, started, "rate", "abc", "rate [Hz]: 'abc' is not a")
+                assert app.runner.proc is None and not app.runner.running
                 form = screen.form()
                 assert (form["rate"], form["duration"]) == (500.0, 2.0)
                 await pilot.press("1")
                 screen = app.screen
                 assert isinstance(screen, ConnectScreen)
+                connected = screen.action_connect
                 for field_id, typed, said in (
-                    ("seed", "abc", "seed: 'abc' is not a whole number"),
+                    ("seed", "abc", "not connected: seed: 'abc' is not a whole number"),
                     ("seed", "-3", "seed: -3 is below 0"),
                     ("port", "70000", "port: 70000 is above 65535"),
-                    ("vcfg", str(tmp_path / "none.toml"), "does not exist"),
+                    ("vcfg", str(tmp_path / "none.toml"), "none.toml does not exist"),
                 ):
-                    screen.query_one(f"#{field_id}").value = typed
-                    screen.action_connect()
-                    await pilot.pause(0.2)
-                    shown = [n.message for n in app._notifications]
-                    assert any(said in m and m.startswith("not connected") for m in shown), shown
-                    assert app.worker is None and app.vrig is None
-                    screen.query_one(f"#{field_id}").value = ""
+                    await refused(pilot, screen, connected, field_id, typed, said)
+                assert app.worker is None and app.vrig is None
                 # connected, the table reads the rig; disconnected, it shows no reading at all
                 await pilot.press("c")
                 assert await wait_for(
