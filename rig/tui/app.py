@@ -41,6 +41,9 @@ from rig.tui.link import LiveSnapshot, RigWorker, VirtualRigHandle
 from rig.tui.runs import RunController, RunHistory, TelemetryListener
 from rig.tui.screens import CalibrateScreen, ConnectScreen, RunScreen, RunsScreen
 
+#: [s] during a run, ``q`` quits only when pressed again within this time
+QUIT_AGAIN_S = 3.0
+
 
 def quick_overrides() -> dict[str, dict[str, Any]]:
     """Fewer gauge presses and motor contacts for demonstrations, with the gain-uncertainty
@@ -143,6 +146,7 @@ class RigTui(App):
         self.link_state = ""
         self.last_found = ""
         self.runner = RunController()
+        self._quit_asked_at = -1e9  # when q was last pressed during a run (monotonic [s])
         self.history = RunHistory()
         self.telemetry = TelemetryListener(self.telemetry_endpoint)
         self.run_message = ""
@@ -174,6 +178,21 @@ class RigTui(App):
 
     def on_unmount(self) -> None:
         self.shutdown()
+
+    async def action_quit(self) -> None:
+        """Quit; during a run only when asked twice within :data:`QUIT_AGAIN_S` (a stray ``q``
+        would end the run: safely, 0 V, but unasked). Quitting stops the run as after any
+        stop (:meth:`shutdown`)."""
+        now = time.monotonic()
+        if self.runner.running and now - self._quit_asked_at > QUIT_AGAIN_S:
+            self._quit_asked_at = now
+            self.notify(
+                f"a run is in progress: q again within {QUIT_AGAIN_S:g} s stops it (outputs "
+                "0 V) and quits",
+                severity="warning",
+            )
+            return
+        self.exit()
 
     def shutdown(self) -> None:
         """Stop the run, the link and the virtual rig (each with a timeout). Idempotent."""

@@ -348,6 +348,33 @@ def test_run_screen_plots_show_time_ticks(tmp_path):
     asyncio.run(main())
 
 
+# -- quitting during a run -----------------------------------------------------------------------
+@pytest.mark.slow
+def test_q_during_a_run_asks_again_before_it_stops_the_run(tmp_path):
+    """A stray ``q`` mid-run quit the app and so ended the run (safely, 0 V) without a word. Now
+    the first ``q`` only says how to quit; a second one within 3 s stops the run and quits."""
+
+    async def main() -> None:
+        app = make_app(tmp_path, run_rate=250.0, run_duration=300.0, run_mode="lockstep")
+        try:
+            async with app.run_test(size=SIZE) as pilot:
+                await pilot.press("3", "g")
+                assert await wait_for(pilot, lambda: app.runner.running, 30), app.run_message
+                await pilot.press("q")
+                await pilot.pause(0.3)
+                assert app.is_running and app.runner.running
+                said = [n.message for n in app._notifications]
+                assert any("q again within 3 s stops it (outputs 0 V)" in m for m in said), said
+                await pilot.press("q")
+                await pilot.pause(0.3)
+                assert not app.is_running
+        finally:
+            app.shutdown()
+        assert not app.runner.running
+
+    asyncio.run(main())
+
+
 # -- a run that ended by itself ------------------------------------------------------------------
 @pytest.mark.slow
 def test_estop_after_the_run_ended_keeps_its_report(tmp_path):
