@@ -67,8 +67,6 @@ from drivers.secoc import FrameAuthenticator, load_key
 log = logging.getLogger(__name__)
 
 _BUS_KEYS = ("interface", "channel", "bitrate")
-#: frame ids of the loop->rig direction (rig.dbc): what this side sends, never decodes
-_LOOP_TO_RIG_IDS = p.LOOP_TO_RIG_IDS
 #: [s] a rig whose RIG_HEARTBEAT (every 0.1 s) has not come for this long has gone
 RIG_GONE_S = 1.0
 
@@ -230,7 +228,7 @@ class CanBackend(IoBackend):
             raise BackendError("CAN backend was closed; make a new one")
         if self._bus is None:
             # its own frames, looped back by udp_multicast, never reach it
-            self._bus = open_bus(**self._bus_args, drop_ids=_LOOP_TO_RIG_IDS)
+            self._bus = open_bus(**self._bus_args, drop_ids=p.LOOP_TO_RIG_IDS)
         self._opened = True
         try:
             wait = getattr(self._bus, "wait_for_peer", None)
@@ -411,7 +409,7 @@ class CanBackend(IoBackend):
 
     def _dispatch(self, msg: can.Message, rx_ns: int) -> None:
         self.counts["rx_frames"] += 1
-        if msg.arbitration_id in _LOOP_TO_RIG_IDS and not msg.is_extended_id:
+        if msg.arbitration_id in p.LOOP_TO_RIG_IDS and not msg.is_extended_id:
             # a loop's frame (this loop's own looped back, or another loop's): nothing for this
             # side, not decoded (udp_multicast echoes two a cycle, read on the real-time path)
             self.counts["echoes"] += 1

@@ -453,12 +453,11 @@ def run_bench(
                 if rate > max(rates) and _failed(pt):
                     total -= left  # the doubling stops here: what was planned past it is not run
                     break
-    except KeyboardInterrupt:  # Ctrl-C: nothing is reported; a temporary work dir goes
+    finally:  # the points are read: a temporary work dir goes (after Ctrl-C too)
         if out_dir is None:
             import shutil
 
             shutil.rmtree(work, ignore_errors=True)
-        raise
     for p in points:
         b = bare[p["rate_hz"]]
         pp = ping[p["transport"]]
@@ -474,10 +473,6 @@ def run_bench(
     if progress is not None:
         progress(total, total, "done")
     table = format_bench(points, bare, ping, costs)
-    if out_dir is None:
-        import shutil
-
-        shutil.rmtree(work, ignore_errors=True)
     return {"points": points, "bare_sleep": bare, "pingpong": ping, "protocol": costs,
             "table": table, "work_dir": str(out_dir) if out_dir else None}  # fmt: skip
 

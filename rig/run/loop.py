@@ -517,23 +517,20 @@ class ControlLoop:
         nan = math.nan
         rec[g["timing"]] = (lateness_us, nan, nan, nan, nan, *self._counters(consecutive))
         self._put(rec)
-        try:
-            sup.on_missed(self.cycles)
-        except SafetyStop as stop:
-            raise self._missed_stop(stop) from None
+        sup.on_missed(self.cycles, self._late_replies)
 
-    def _missed_stop(self, stop: SafetyStop) -> SafetyStop:
-        """The stop on missed samples, saying so when the rig did answer, only too late for
-        them (real time not held at this rate), rather than "link or rig lost"."""
+    def _late_replies(self) -> str | None:
+        """Why samples are missing when the rig did answer, only too late for them (replies
+        the backend dropped as stale since the missing began): real time not held at this
+        rate, not a lost link; None when no reply came."""
         self._stats()
         late = self.stale - self._stale_at_miss
-        if stop.kind != "missed" or late <= 0 or not stop.message.endswith("link or rig lost"):
-            return stop
-        why = (
+        if late <= 0:
+            return None
+        return (
             f"the rig answers, too late: {late} replies came after their "
             f"{self.timeout_s * 1e6:.0f} us timeout (real time not held at this rate)"
         )
-        return SafetyStop("missed", stop.message.replace("link or rig lost", why), **stop.data)
 
     def _record_unused(self, s: Any, t: float, consecutive: int) -> None:
         """The record (valid = 0) of the sample that stopped the run: read, not acted on (a

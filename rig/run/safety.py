@@ -118,6 +118,11 @@ def limits_out_of_reach(limits: SafetySection, signals: Any) -> list[str]:
     return out
 
 
+def _missing_cause(why: Callable[[], str | None] | None) -> str:
+    """Why samples are missing, for the stop: what ``why()`` knows, else a lost link or rig."""
+    return (why() if why is not None else None) or "link or rig lost"
+
+
 class SafetyStop(Exception):  # noqa: N818 - a stop, not an error
     """Raised inside the loop to end the run; ``kind`` is one of :data:`STOP_KINDS`."""
 
@@ -252,15 +257,18 @@ class SafetySupervisor:
             raise SafetyStop(kind, what)
 
     # ---- per-cycle checks --------------------------------------------------------------------
-    def on_missed(self, cycle: int) -> None:
+    def on_missed(self, cycle: int, why: Callable[[], str | None] | None = None) -> None:
         """A sample did not arrive in time: stop after ``max_missed`` in a row, or when none has
-        arrived for ``dead_rig_s`` of wall time (whichever comes first)."""
+        arrived for ``dead_rig_s`` of wall time (whichever comes first). ``why()``, asked only
+        then, says what the loop knows of the cause (the rig answering too late); without it
+        the stop says the link or the rig is lost."""
         self.consecutive_missed += 1
         n = self.limits.max_missed
         if self.consecutive_missed >= n:
             raise SafetyStop(
                 "missed",
-                f"{self.consecutive_missed} samples in a row missed (limit {n}): link or rig lost",
+                f"{self.consecutive_missed} samples in a row missed (limit {n}): "
+                f"{_missing_cause(why)}",
                 consecutive=self.consecutive_missed,
                 cycle=cycle,
             )
@@ -271,7 +279,7 @@ class SafetySupervisor:
                 raise SafetyStop(
                     "missed",
                     f"no sample from the rig for {silent_s:.1f} s (limit "
-                    f"{self.limits.dead_rig_s:g} s): link or rig lost",
+                    f"{self.limits.dead_rig_s:g} s): {_missing_cause(why)}",
                     consecutive=self.consecutive_missed,
                     cycle=cycle,
                 )

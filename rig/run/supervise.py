@@ -177,12 +177,12 @@ class RunSupervisor:
         self._old_handlers: dict[int, Any] = {}
         self._shown: dict[str, int] = {}
         self._rig_dead_said = False
-        #: the exit code of a virtual rig that exited before the loop's first sample
-        self._rig_died_first: int | None = None
         self._ev_queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         self._held_stop: list[dict[str, Any]] = []  # stop events waiting for the ring drain
         self._stop_line = _StopLine()
-        self._recording_failure: str | None = None
+        #: (reason, message) of a SIGTERM this command sent the loop (a failed recording, a
+        #: virtual rig that exited before the first sample): the loop's "signal" stop says it
+        self._stopped_for: tuple[str, str] | None = None
         self._loop_started = False
 
     def say(self, text: str) -> None:
@@ -338,7 +338,7 @@ class RunSupervisor:
         """The log could not be written (disk full, an I/O error; the writer's thread): the run
         stops through the loop's own safe stop, as for any other safety stop -- SIGTERM to the
         loop process, or the stop request of the loop running here."""
-        self._recording_failure = message
+        self._stopped_for = ("recording_failed", message)
         where = f"[red]{escape(message)}[/] (writing {escape(str(self.out_dir / 'run.mcap'))})"
         if not self._loop_started:  # run() refuses to start
             self.say(where)
@@ -359,18 +359,11 @@ class RunSupervisor:
     def record_event(self, ev: dict[str, Any]) -> None:
         """Log an event of the loop (MCAP, telemetry) and say what matters on the console."""
         kind, msg, data = ev.get("kind"), ev.get("message"), ev.get("data") or {}
-        if kind == "stop" and self._recording_failure and data.get("reason") == "signal":
+        if kind == "stop" and self._stopped_for is not None and data.get("reason") == "signal":
             # the SIGTERM that stopped the loop process was ours: say why it was sent
-            data = {**data, "reason": "recording_failed", "loop_message": msg}
-            msg = self._recording_failure
-            ev = {**ev, "message": msg, "data": data}
-        elif kind == "stop" and self._rig_died_first is not None and data.get("reason") == "signal":
-            # the SIGTERM was ours too: the virtual rig had exited before the first sample
-            data = {**data, "reason": "exception", "loop_message": msg}
-            msg = (
-                f"start-up failed: the virtual rig exited (code {self._rig_died_first}) before "
-                "the loop's first sample (its log is shown below)"
-            )
+            reason, msg_for = self._stopped_for
+            data = {**data, "reason": reason, "loop_message": msg}
+            msg = msg_for
             ev = {**ev, "message": msg, "data": data}
         self.events.append(ev)
         self.writer.event(kind or "info", msg or "", ev.get("t"), ev.get("cycle"), **data)
@@ -497,7 +490,11 @@ class RunSupervisor:
             self.say(f"[red]virtual rig exited (code {rig.poll()})[/]")
             if "row" not in self.latest and self.loop_proc is not None:
                 self.say("[red]the run cannot start without it: stopping the loop[/]")
-                self._rig_died_first = rig.poll()
+                self._stopped_for = (
+                    "exception",
+                    f"start-up failed: the virtual rig exited (code {rig.poll()}) before the "
+                    "loop's first sample (its log is shown below)",
+                )
                 self.loop_proc.signal(signal.SIGTERM)
 
     def _note_silent_death(self, code: int | None) -> None:
