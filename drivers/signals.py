@@ -162,8 +162,14 @@ class SignalMap:
     def ad_to_physical(self, volts: Any) -> Measurement:
         """Card volts (5,) in AD channel order -> :class:`Measurement` (D.1 ``AD_convert``)."""
         (g0, o0), (g1, o1), (g2, o2), (g3, o3), (g4, o4) = self._ad
-        # an array's tolist() gives the five floats in one call (not five numpy scalars)
-        v = volts.tolist() if type(volts) is np.ndarray else [float(x) for x in volts]
+        # a tuple of floats as it is (the CAN backend's); an array's tolist() gives the five
+        # floats in one call (not five numpy scalars)
+        if type(volts) is tuple:
+            v = volts
+        elif type(volts) is np.ndarray:
+            v = volts.tolist()
+        else:
+            v = [float(x) for x in volts]
         v0, v1, v2, v3, v4 = v
         return Measurement(g0 * v0 + o0, g1 * v1 + o1, g2 * v2 + o2, g3 * v3 + o3, g4 * v4 + o4)
 

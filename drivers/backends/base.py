@@ -103,16 +103,18 @@ class AdSample:
     """One AD sample of the five channels (D.1 ``AD_convert`` order: F1, q1, q1_dot, q2, q2_dot).
 
     ``seq`` is the unwrapped sample number (+1 per sample the rig produced; a jump means samples
-    were lost), ``hw_time_s`` the rig's clock at the sample [s] (unwrapped), ``codes`` the 12-bit
-    card codes, ``volts`` the card volts at gain 1 [V], ``rx_time_ns`` the host's
+    were lost), ``hw_time_s`` the rig's clock at the sample [s] (unwrapped), ``codes`` the five
+    12-bit card codes, ``volts`` the five card volts at gain 1 [V] (tuples from the CAN backend:
+    no array made on the loop's path; a backend may give arrays, the loop takes either),
+    ``rx_time_ns`` the host's
     ``time.perf_counter_ns()`` when the sample was complete. A value handed to the loop, which
     does not change it (not frozen: a frozen dataclass costs 4x as much to make, once a cycle).
     """
 
     seq: int
     hw_time_s: float
-    codes: np.ndarray
-    volts: np.ndarray
+    codes: tuple[int, ...] | np.ndarray
+    volts: tuple[float, ...] | np.ndarray
     status: RigStatus
     rx_time_ns: int
 

@@ -271,15 +271,15 @@ class LoopSession:
         if status_of != self._status_of:
             self._status_of = status_of
             self._status = RigStatus.from_flags(*status_of)
-        c = ad.codes
-        scale, offset = self._scale_f, self._offset_f
+        c = c0, c1, c2, c3, c4 = tuple(ad.codes)
+        (s0, s1, s2, s3, s4), (o0, o1, o2, o3, o4) = self._scale_f, self._offset_f
         sample = AdSample(
             seq=self.seq,
             hw_time_s=(self._hw_wraps * HW_TIME_MODULO + raw) * 1e-6,
-            codes=np.array(c, dtype=np.int64),
+            codes=c,
             # code * 20/4096/g - 10/g per channel, in plain floats (the same IEEE operations as
-            # the array expression): one array made instead of three
-            volts=np.array([c[i] * scale[i] - offset[i] for i in range(5)]),
+            # the array expression), as a tuple: no array made on the loop's path
+            volts=(c0 * s0 - o0, c1 * s1 - o1, c2 * s2 - o2, c3 * s3 - o3, c4 * s4 - o4),
             status=self._status,
             rx_time_ns=time.perf_counter_ns() if rx_ns is None else rx_ns,
         )

@@ -63,7 +63,7 @@ def _cycle(b: CanBackend, step=0.004, timeout=1.0):
 def test_cycle_reads_codes_and_volts(backend, rig):
     s = _cycle(backend)
     assert s is not None and s.seq == 1
-    assert s.codes.tolist() == list(codes_for(1, 0))
+    assert list(s.codes) == list(codes_for(1, 0))
     assert s.volts == pytest.approx([code_to_volts(c) for c in s.codes])
     assert s.hw_time_s == pytest.approx(0.004)
     assert not s.status.watchdog_tripped and not s.status.lockstep
@@ -113,7 +113,7 @@ def test_timeout_then_late_reply_is_stale(backend, rig):
 def test_repeated_and_reordered_frames(backend, rig):
     rig.script = lambda req, frames: [frames[1], frames[0], frames[0], frames[1]]
     s = _cycle(backend)
-    assert s is not None and s.codes.tolist() == list(codes_for(1, 0))
+    assert s is not None and list(s.codes) == list(codes_for(1, 0))
     s = _cycle(backend)  # the duplicates of sample 1 arrive before sample 2 is complete
     assert s is not None and s.seq == 2
     assert backend.stats()["repeated"] >= 2

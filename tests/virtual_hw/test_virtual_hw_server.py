@@ -330,7 +330,7 @@ def _lockstep_run(first_request_delay_s: float) -> list:
             for k in range(20):
                 backend.request_sample(0.001)
                 s = backend.read_sample(2.0)
-                out.append((s.hw_time_s, s.codes.tolist()))
+                out.append((s.hw_time_s, list(s.codes)))
                 backend.write_da(np.array([0.5 * math.sin(k), -0.2]))
             stats = backend.stats()
     finally:

@@ -69,7 +69,7 @@ def test_a_pair_sealed_for_another_session_is_not_taken():
     mine = e2e.seal_sample_meta(ad, meta, me.session)
     me.feed(p.decode_payload(p.AD_SAMPLE_ID, ad), data=ad)
     s = me.feed(p.decode_payload(p.SAMPLE_META_ID, mine), data=mine)
-    assert s is not None and s.codes.tolist() == [1, 2, 3, 4, 5]
+    assert s is not None and s.codes == (1, 2, 3, 4, 5)
     assert time.perf_counter_ns() >= s.rx_time_ns
 
 
