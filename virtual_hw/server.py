@@ -89,6 +89,7 @@ from typing import Literal
 import can
 
 from drivers import protocol as p
+from drivers.backends.carrier import send_timeout
 from virtual_hw.lease import Lease
 from virtual_hw.rig import VirtualRig
 from virtual_hw.state_log import CountLog, StateLog
@@ -132,7 +133,7 @@ class RigServer:
         if mode not in ("realtime", "lockstep"):
             raise ValueError(f"mode = {mode!r} must be 'realtime' or 'lockstep'")
         self.rig = rig
-        self.bus = bus
+        self.bus, self._send_timeout = bus, send_timeout(bus, 0.05)  # a send waits <= 50 ms
         self.where = where or str(getattr(bus, "channel_info", "bus"))
         self.mode = mode
         self.rig.lockstep = mode == "lockstep"
@@ -555,7 +556,7 @@ class RigServer:
 
     def _send_msg(self, msg: can.Message) -> None:
         try:
-            self.bus.send(msg, timeout=0.05)
+            self.bus.send(msg, timeout=self._send_timeout)
             self.counts["tx_frames"] += 1
         except (can.CanError, OSError) as exc:
             self.counts["tx_errors"] += 1

@@ -54,7 +54,7 @@ import numpy as np
 
 from drivers import protocol as p
 from drivers.backends.base import AdSample, BackendError, IoBackend
-from drivers.backends.carrier import bus_description, group_only, host_only
+from drivers.backends.carrier import bus_description, group_only, host_only, send_timeout
 from drivers.backends.session import (
     LoopSession,
     MaintenanceError,
@@ -69,6 +69,8 @@ log = logging.getLogger(__name__)
 _BUS_KEYS = ("interface", "channel", "bitrate")
 #: [s] a rig whose RIG_HEARTBEAT (every 0.1 s) has not come for this long has gone
 RIG_GONE_S = 1.0
+#: [s] the longest a frame's send may wait for the carrier before it counts as failed
+SEND_TIMEOUT_S = 0.1
 
 
 _SECRET_KEYS = ("password", "auth_dictionary", "tls_key")
@@ -181,6 +183,7 @@ class CanBackend(IoBackend):
         )
         self._bus: can.BusABC | None = bus
         self._own_bus = bus is None or own_bus
+        self._send_timeout: float | None = SEND_TIMEOUT_S  # carrier.send_timeout once open
         self._requested_timing = timing
         self.timing = "lockstep" if timing == "lockstep" else "realtime"
         self._ad_gains = tuple(ad_gains)
@@ -229,6 +232,7 @@ class CanBackend(IoBackend):
         if self._bus is None:
             # its own frames, looped back by udp_multicast, never reach it
             self._bus = open_bus(**self._bus_args, drop_ids=p.LOOP_TO_RIG_IDS)
+        self._send_timeout = send_timeout(self._bus, SEND_TIMEOUT_S)
         self._opened = True
         try:
             wait = getattr(self._bus, "wait_for_peer", None)
@@ -372,7 +376,7 @@ class CanBackend(IoBackend):
     def _send_msg(self, msg: can.Message, bus: can.BusABC | None = None) -> None:
         b = bus if bus is not None else self.bus
         try:
-            b.send(msg, timeout=0.1)
+            b.send(msg, timeout=self._send_timeout)
         except (can.CanError, OSError) as exc:
             self.counts["tx_errors"] += 1
             raise BackendError(f"CAN send failed on {b.channel_info}: {exc}") from exc

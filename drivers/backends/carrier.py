@@ -1,8 +1,9 @@
 """What is particular to a CAN carrier, for the loop's backend and ``virtual-hw`` alike: the checks
 before anything opens it (python-can itself says only "could not create or configure socket"),
 and python-can's udp_multicast kept to this host and to its own group (hop limit 0, no unicast
-datagrams, no other groups on the port, no frames of the ids the node sends itself) with a free
-group and port for a new bus, and the group and port a bus opened without them serves on."""
+datagrams, no other groups on the port, no frames of the ids the node sends itself, a send's
+wait bounded by the kernel rather than by a poll per frame) with a free group and port for a new
+bus, and the group and port a bus opened without them serves on."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ __all__ = [
     "free_udp_multicast_config",
     "group_only",
     "host_only",
+    "send_timeout",
     "udp_multicast_defaults",
 ]
 
@@ -216,3 +218,38 @@ def group_only(bus: can.BusABC, drop_ids: Iterable[int] = ()) -> bool:
         return False
     finally:
         sock.close()  # the duplicate only; the bus keeps its socket (and the filter)
+
+
+def send_timeout(bus: can.BusABC, timeout_s: float) -> float | None:
+    """The ``timeout`` to give ``bus.send`` for a send that may wait at most ``timeout_s`` [s].
+
+    udp_multicast: python-can's ``send(msg, timeout=x)`` makes its socket a CPython timeout
+    socket, and CPython then calls ``poll()`` before every ``sendto`` and ``recvmsg`` of it: a
+    system call more per frame, in every node, every frame (python-can's ``recv`` has already
+    waited in ``select()``). Here the kernel bounds a blocked send instead (``SO_SNDTIMEO``:
+    after ``timeout_s`` it fails, as the timeout did) and the sends are given ``None``, so the
+    socket stays a plain blocking one. ``SO_RCVTIMEO`` bounds a receive alike, which never
+    waits after ``select()`` said a datagram is there. Any other bus, or where the options
+    cannot be set: ``timeout_s``."""
+    import struct
+
+    from can.interfaces.udp_multicast import UdpMulticastBus
+
+    if not isinstance(bus, UdpMulticastBus):
+        return timeout_s
+    whole = int(timeout_s)
+    tv = struct.pack("ll", whole, round((timeout_s - whole) * 1e6))
+    try:
+        sock = socket.socket(fileno=os.dup(bus.fileno()))
+    except OSError as exc:
+        log.warning("udp_multicast: cannot set the kernel's send timeout (%s)", exc)
+        return timeout_s
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, tv)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, tv)
+        return None
+    except OSError as exc:
+        log.warning("udp_multicast: cannot set the kernel's send timeout (%s)", exc)
+        return timeout_s
+    finally:
+        sock.close()  # the duplicate only; the bus keeps its socket (and the options)

@@ -434,6 +434,46 @@ def test_unicast_datagrams_to_the_port_are_not_frames():
         rx.shutdown()
 
 
+def test_udp_multicast_sends_are_bounded_by_the_kernel_not_by_a_poll_per_frame():
+    """python-can's ``send(timeout=x)`` made the udp_multicast socket a CPython timeout socket:
+    a ``poll()`` before every send and receive. ``send_timeout`` sets the bound in the kernel
+    (SO_SNDTIMEO, SO_RCVTIMEO) and gives ``None`` to send with: the socket stays blocking
+    (no O_NONBLOCK, so no poll) through sends and receives. Other buses keep their timeout."""
+    import os
+    import socket
+    import struct
+
+    from drivers.backends.can_backend import open_bus
+    from drivers.backends.carrier import free_udp_multicast_config, send_timeout
+
+    cfg = free_udp_multicast_config()
+    tx, rx = open_bus(**cfg), open_bus(**cfg)
+    try:
+        assert send_timeout(tx, 0.1) is None and send_timeout(rx, 0.25) is None
+        dup = socket.socket(fileno=os.dup(tx.fileno()))
+        try:
+            for opt in (socket.SO_SNDTIMEO, socket.SO_RCVTIMEO):
+                assert struct.unpack("ll", dup.getsockopt(socket.SOL_SOCKET, opt, 16)) == (
+                    0,
+                    100000,
+                )
+        finally:
+            dup.close()
+        for i in range(3):
+            tx.send(can.Message(arbitration_id=0x123, data=bytes([i]), is_extended_id=False))
+        got = [rx.recv(2.0) for _ in range(3)]
+        assert [m.data[0] for m in got if m is not None] == [0, 1, 2]
+        assert os.get_blocking(tx.fileno()) and os.get_blocking(rx.fileno())
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    bus = can.Bus(interface="virtual", channel="send-timeout", receive_own_messages=False)
+    try:
+        assert send_timeout(bus, 0.1) == 0.1
+    finally:
+        bus.shutdown()
+
+
 def test_acceptance_filter_drops_only_the_ids_a_node_sends():
     """udp_multicast loops every frame back to its sender: a bus opened with ``drop_ids`` (the
     loop's, rig.dbc's loop->rig ids) never receives those standard frames, from itself or
