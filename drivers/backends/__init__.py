@@ -44,6 +44,15 @@ def backend_class(name: str) -> type[IoBackend]:
             f"unknown I/O backend {name!r}; available backends "
             f"(entry point group {ENTRY_POINT_GROUP!r}): {names}"
         )
+    targets = sorted({ep.value for ep in eps})
+    if len(targets) > 1:
+        # which one loads would depend on the order packages are found in, which may differ
+        # between this process and the ones it starts (a study's workers): refuse, never guess
+        by = ", ".join(f"{ep.value} ({_dist(ep)})" for ep in eps if ep.value in targets)
+        raise BackendError(
+            f"I/O backend {name!r} is registered more than once (entry point group "
+            f"{ENTRY_POINT_GROUP!r}): {by}; uninstall one or rename its entry point"
+        )
     try:
         cls = eps[0].load()
     except Exception as exc:  # a broken third-party package must not look like "unknown"
@@ -51,6 +60,12 @@ def backend_class(name: str) -> type[IoBackend]:
     if not (isinstance(cls, type) and issubclass(cls, IoBackend)) and not callable(cls):
         raise BackendError(f"I/O backend {name!r} ({eps[0].value}) is not an IoBackend")
     return cls
+
+
+def _dist(ep: Any) -> str:
+    """The distribution that declares entry point ``ep`` (its name), for messages."""
+    dist = getattr(ep, "dist", None)
+    return str(getattr(dist, "name", None) or "unknown package")
 
 
 def load_backend(name: str, **options: Any) -> IoBackend:

@@ -39,3 +39,24 @@ def test_unknown_backend_lists_available():
     msg = str(info.value)
     assert "nidaq-not-installed" in msg and "can" in msg and "sim" in msg
     assert "loopback_daq" in msg
+
+
+def test_a_backend_name_registered_twice_is_refused_never_guessed(monkeypatch):
+    """Two packages declaring the same backend name: which one loaded depended on the order
+    packages are found in, which can differ between processes (a study's workers ran an
+    operator's ``sim`` while the main process checked the built-in). It is refused, naming
+    both; the same target declared twice (one package found twice) is still one backend."""
+    from importlib.metadata import EntryPoint
+
+    import drivers.backends as backends
+
+    builtin = [ep for ep in entry_points(group="rig.io_backends") if ep.name == "sim"]
+    other = EntryPoint("sim", "my_daq.backend:FakeSim", "rig.io_backends")
+    monkeypatch.setattr(backends, "entry_points", lambda group: [*builtin, other])
+    with pytest.raises(BackendError) as info:
+        load_backend("sim")
+    msg = str(info.value)
+    assert "registered more than once" in msg
+    assert "virtual_hw.sim_backend:SimBackend" in msg and "my_daq.backend:FakeSim" in msg
+    monkeypatch.setattr(backends, "entry_points", lambda group: [*builtin, *builtin])
+    assert backends.backend_class("sim").__name__ == "SimBackend"
