@@ -141,6 +141,7 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
             same_session["session"] = session
         try:
             be.open()
+            check_timing(config, be)
             return be
         except (LeaseError, TimingMismatchError):
             with contextlib.suppress(Exception):
@@ -160,6 +161,24 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
                     f"{config.backend.startup_timeout_s:g})"
                 ) from exc
             time.sleep(0.5)
+
+
+def check_timing(config: ExperimentConfig, backend: Any) -> None:
+    """A backend runs its own timing (``backend.timing``, docs/design.md §3): a run whose
+    ``run.mode`` is another one is refused (:class:`drivers.errors.TimingMismatchError`) before
+    its first cycle, instead of running in the backend's timing while its config.toml says
+    otherwise. The ``can`` backend checks its rig as it opens (a rig connected to without a
+    named mode decides it); a lockstep rig paced on deadlines (``timing.pacing = 'realtime'``)
+    is either mode."""
+    name, mode = config.backend.name, config.run.mode
+    ran = getattr(backend, "timing", "realtime")
+    if name == "can" or ran == mode or (ran == "lockstep" and config.timing.pacing == "realtime"):
+        return
+    how = "one period per request" if ran == "lockstep" else "on its own clock"
+    raise TimingMismatchError(
+        f"backend {name!r} runs {ran} ({how}) and this run asks for {mode} (run.mode): use "
+        f"--mode {ran}"
+    )
 
 
 def load_signal_map(config: ExperimentConfig) -> tuple[Any, str | None]:

@@ -105,3 +105,25 @@ def test_a_stop_during_start_up_ends_the_wait_for_the_rig_and_says_why():
     assert stop.kind == "signal"
     assert stop.message == "stopped during start-up: SIGTERM received"
     assert ("stop", stop.message) in events
+
+
+def test_a_backend_running_another_timing_than_the_run_names_is_refused_before_a_cycle():
+    """An operator's backend runs on its own clock: ``--mode lockstep`` with it ran in real
+    time while the run's config.toml said lockstep. Opening it now refuses the mismatch and
+    says which mode to ask for; the same mode is taken, and a lockstep rig paced on the loop's
+    deadlines (timing.pacing = 'realtime') is either."""
+    import pytest
+
+    from drivers.errors import TimingMismatchError
+
+    def opened(*overrides: str):
+        be = open_backend(load_experiment(overrides=list(overrides)))
+        be.close()
+        return be
+
+    with pytest.raises(TimingMismatchError, match="runs realtime .* use --mode realtime"):
+        opened("backend.name=loopback_daq", "mode=lockstep")
+    assert opened("backend.name=loopback_daq", "mode=realtime").timing == "realtime"
+    assert opened("backend.name=sim", "mode=lockstep").timing == "lockstep"
+    paced = opened("backend.name=sim", "mode=realtime", "timing.pacing=realtime")
+    assert paced.timing == "lockstep"
