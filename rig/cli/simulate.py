@@ -54,8 +54,12 @@ def simulate(
     simulation's files there are replaced (a simulation is remade from its config.toml); a
     directory holding a recorded run (run.mcap) is refused, exit status 2.
     """
+    from rich.markup import escape
+
     from drivers.host.cli import ProgressBar, stderr_console
     from rig.config import ConfigError, apply_overrides, dump_toml, read_toml, validate
+    from rig.errors import RunDirectoryError
+    from rig.run.run_dir import make_out_dir
 
     console = stderr_console()
     if scenario not in SCENARIOS:
@@ -91,7 +95,11 @@ def simulate(
             "over a run's config.toml, metrics.json and figures; choose another directory"
         )
         raise typer.Exit(2)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        make_out_dir(out_dir)
+    except RunDirectoryError as err:
+        console.print(f"[red]--out {escape(str(out_dir))}[/]: {escape(str(err))}", highlight=False)
+        raise typer.Exit(2) from None
     if (out_dir / "metrics.json").exists():  # an earlier simulation: none of its figures stays
         for old in out_dir.glob("fig*.png"):
             old.unlink(missing_ok=True)

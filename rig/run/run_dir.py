@@ -18,10 +18,40 @@ __all__ = [
     "claim_out_dir",
     "default_out_dir",
     "dir_listing",
+    "directory_refusal",
     "discard_failed_start",
     "drop_previous_run",
+    "make_out_dir",
     "restore_previous_run",
 ]
+
+
+def directory_refusal(path: Path) -> str | None:
+    """Why ``path`` cannot be an output directory, found without creating anything (None if
+    nothing is in the way): it, or the nearest of its parents that exists, is not a directory.
+    The parents that do not exist are created with it (:func:`make_out_dir`)."""
+    p = Path(path)
+    if p.exists():
+        return None if p.is_dir() else "exists and is not a directory"
+    above = p.parent
+    while not above.exists() and above != above.parent:
+        above = above.parent
+    return None if above.is_dir() else f"{above} is not a directory"
+
+
+def make_out_dir(path: Path) -> Path:
+    """Create output directory ``path`` and its parents (an existing one is kept);
+    :class:`rig.errors.RunDirectoryError` saying why when it cannot be (a file in the way, a
+    directory not writable, /proc), not the ``OSError`` of a traceback."""
+    p = Path(path)
+    why = directory_refusal(p)
+    if why is None:
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+            return p
+        except OSError as exc:
+            why = f"cannot be created ({exc.strerror or exc})"
+    raise RunDirectoryError(why)
 
 
 def default_out_dir(base: Path = Path("runs")) -> Path:
@@ -85,6 +115,9 @@ def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise RunDirectoryError(f"--out {out_dir} exists and is not a directory")
+    why = directory_refusal(out_dir)
+    if why is not None:
+        raise RunDirectoryError(f"--out {out_dir}: {why}")
     if out_dir.is_dir() and any(out_dir.iterdir()):
         if not overwrite:
             raise RunDirectoryError(
@@ -105,8 +138,10 @@ def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
         except OSError as exc:
             restore_previous_run(out_dir)
             raise RunDirectoryError(f"--overwrite: cannot set the old run aside: {exc}") from exc
-    out_dir.mkdir(parents=True, exist_ok=True)
-    return out_dir
+    try:
+        return make_out_dir(out_dir)
+    except RunDirectoryError as exc:
+        raise RunDirectoryError(f"--out {out_dir}: {exc}") from None
 
 
 def drop_previous_run(out_dir: Path) -> None:

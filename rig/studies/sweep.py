@@ -33,7 +33,8 @@ from pathlib import Path
 from typing import Any
 
 from drivers.host.ports import is_host_port
-from rig.errors import ConfigError
+from rig.errors import ConfigError, RunDirectoryError
+from rig.run.run_dir import directory_refusal, make_out_dir
 from rig.studies.point import run_point
 from rig.studies.study import Study, load_study, rig_data
 
@@ -296,6 +297,9 @@ def run_sweep(
         if study_path is None:
             raise ConfigError("a study file is needed (or --resume DIR)")
         study = load_study(study_path, quick=quick)  # refused here, before anything runs
+        why = directory_refusal(out)
+        if why is not None:  # refused before any cluster starts
+            raise ConfigError(f"-o {out}: {why}")
         if out.exists() and any(out.iterdir()):
             raise ConfigError(f"{out} exists and is not empty (use --resume {out} to go on)")
     done_ids = {r["point_id"] for r in read_rows(out)} if (out / "rows").is_dir() else set()
@@ -310,7 +314,10 @@ def run_sweep(
         futures: list[Any] = []
         try:
             if not resume:
-                out.mkdir(parents=True, exist_ok=True)
+                try:
+                    make_out_dir(out)
+                except RunDirectoryError as exc:
+                    raise ConfigError(f"-o {out}: {exc}") from None
                 shutil.copyfile(study.path, out / "study.toml")
                 (out / "study.json").write_text(json.dumps({
                     "name": study.name, "quick": quick, "keep_logs": keep_logs,
