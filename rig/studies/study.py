@@ -234,6 +234,7 @@ def load_study(path: Path | str, quick: bool = False, base: Path | None = None) 
     if base is not None and not base.is_file():
         raise ConfigError(f"study {path}: base experiment {base} does not exist")
     where = {a.key: _where(a.key) for a in axes}
+    _check_keys(path, axes, where, sets)
     study = Study(s.name, path, base, sets, axes, s.samples, s.sample_seed, s.tolerance_N,
                   s.description, quick)  # fmt: skip
     for params in _grid(axes, s.samples, s.sample_seed):
@@ -257,6 +258,44 @@ def load_study(path: Path | str, quick: bool = False, base: Path | None = None) 
                 raise ConfigError(f"study {path}: point {params}: {exc}") from None
         study.points.append(point)
     return study
+
+
+def _check_keys(
+    path: Path, axes: list[Axis], where: dict[str, tuple[str, str]], sets: list[str]
+) -> None:
+    """Refuse what a point would not run as recorded: two axes on one key (``rate_hz`` and
+    ``run.rate_hz``: the row would give both, the run one of them), and an axis, or a ``set``
+    of another value, on a key every point is run with (``rig.studies.point.POINT_SETS``:
+    lockstep over the in-process rig), which would be recorded but not applied."""
+    from rig.studies.point import POINT_SETS
+
+    fixed = dict(entry.split("=", 1) for entry in POINT_SETS)
+    seen: dict[tuple[str, str], str] = {}
+    for a in axes:
+        at = where[a.key]
+        if at in seen:
+            raise ConfigError(
+                f"study {path}: axes {seen[at]!r} and {a.key!r} are the same key ({at[1]}); "
+                "give it one axis"
+            )
+        seen[at] = a.key
+        if at[0] == "experiment" and at[1] in fixed:
+            raise ConfigError(
+                f"study {path}: axis {a.key!r}: every point of a study runs with "
+                f"{at[1]} = {fixed[at[1]]} (lockstep over the in-process virtual rig); it cannot "
+                "be an axis"
+            )
+    for entry in sets:
+        key, _, value = entry.partition("=")
+        try:
+            full = ".".join(resolve_key(ExperimentConfig, key.strip()))
+        except ConfigError:
+            continue  # refused with the experiment's own message when the points are made
+        if full in fixed and parse_value(value.strip()) != parse_value(fixed[full]):
+            raise ConfigError(
+                f"study {path}: set {entry!r}: every point of a study runs with "
+                f"{full} = {fixed[full]} (lockstep over the in-process virtual rig)"
+            )
 
 
 def _rig_data(cfg: ExperimentConfig, overrides: dict[str, Any]) -> dict[str, Any]:

@@ -49,6 +49,24 @@ def test_bad_studies_are_refused_naming_the_key(tmp_path):
         "rho >= 2 lambda": ("[[axis]]\nkey = 'rho'\nvalues = [10.0, 60.0]\n", "2*lambda"),
         "refused rig value": ("[[axis]]\nkey = 'wall.stiffness'\nvalues = [1e9]\n", "stiffness"),
         "no axis": ("", "no [[axis]]"),
+        # recorded in a row but not what ran: one key twice, a key every point runs with
+        "one key twice": (
+            "[[axis]]\nkey = 'rate_hz'\nvalues = [250]\n"
+            "[[axis]]\nkey = 'run.rate_hz'\nvalues = [500]\n",
+            "axes 'rate_hz' and 'run.rate_hz' are the same key (run.rate_hz)",
+        ),
+        "a point's own key": (
+            "[[axis]]\nkey = 'run.mode'\nvalues = ['realtime']\n",
+            "axis 'run.mode': every point of a study runs with run.mode = lockstep",
+        ),
+        "a point's own backend": (
+            "[[axis]]\nkey = 'backend.name'\nvalues = ['can']\n",
+            "runs with backend.name = sim",
+        ),
+        "a set of a point's own key": (
+            "set = ['mode=realtime']\n[[axis]]\nkey = 'rho'\nvalues = [1.0]\n",
+            "set 'mode=realtime': every point of a study runs with run.mode = lockstep",
+        ),
     }
     for what, (axes, needle) in cases.items():
         path = _study(tmp_path, f"[study]\nname = 'bad'\n{axes}")
