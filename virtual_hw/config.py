@@ -81,6 +81,15 @@ class PlantConfig(_Model):
     stiction: tuple[float, float] = (0.060, 0.020)
     stick_velocity: float = 1e-3
 
+    @field_validator("urdf")
+    @classmethod
+    def _urdf(cls, v: str | None) -> str | None:
+        if v is not None:
+            from virtual_hw.plant import load_arm_model
+
+            load_arm_model(v)  # ValueError: missing, unreadable, not this arm
+        return v
+
     @field_validator("step_s")
     @classmethod
     def _step(cls, v: float) -> float:

@@ -53,7 +53,15 @@ from virtual_hw.friction import KarnoppFriction
 from virtual_hw.kernel import FREE, HELD, SPUN
 from virtual_hw.wall import ComplianceFrame, WallContact
 
-__all__ = ["FREE", "HELD", "SPUN", "ArmPlant", "default_urdf_path", "inverse_kinematics"]
+__all__ = [
+    "FREE",
+    "HELD",
+    "SPUN",
+    "ArmPlant",
+    "default_urdf_path",
+    "inverse_kinematics",
+    "load_arm_model",
+]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -61,6 +69,25 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 def default_urdf_path() -> Path:
     """The URDF shipped in the package (``virtual_hw/arm.urdf``)."""
     return Path(str(resources.files("virtual_hw") / "arm.urdf"))
+
+
+def load_arm_model(urdf: str | Path | None = None) -> pin.Model:
+    """The Pinocchio model of the arm's URDF (None: :func:`default_urdf_path`); ``ValueError``
+    saying what is wrong with the file: missing, not a URDF Pinocchio reads, not 2 revolute
+    joints, no ``ee`` frame (the tool point at the tip of link 2)."""
+    path = Path(urdf) if urdf is not None else default_urdf_path()
+    if not path.is_file():
+        where = "" if path.is_absolute() else " (a relative path is from the working directory)"
+        raise ValueError(f"{path}: no such file{where}")
+    try:
+        model = pin.buildModelFromUrdf(str(path))
+    except (ValueError, RuntimeError) as exc:
+        raise ValueError(f"{path}: not a URDF model Pinocchio reads ({exc})") from None
+    if model.nq != 2 or model.nv != 2:
+        raise ValueError(f"{path}: the arm must have 2 revolute joints (nq = {model.nq})")
+    if not model.existFrame("ee"):
+        raise ValueError(f"{path}: no frame named 'ee' (tool point at the tip of link 2)")
+    return model
 
 
 def inverse_kinematics(
@@ -105,14 +132,9 @@ class ArmPlant:
         q0: tuple[float, float] = (0.0, 1.0),
         kernel: bool = True,
     ) -> None:
-        path = Path(urdf) if urdf is not None else default_urdf_path()
-        self.model = pin.buildModelFromUrdf(str(path))
-        if self.model.nq != 2 or self.model.nv != 2:
-            raise ValueError(f"{path}: the arm must have 2 revolute joints (nq = {self.model.nq})")
+        self.model = load_arm_model(urdf)
         self.model.gravity.setZero()
         self.data = self.model.createData()
-        if not self.model.existFrame("ee"):
-            raise ValueError(f"{path}: no frame named 'ee' (tool point at the tip of link 2)")
         self._fid = self.model.getFrameId("ee")
         self.friction = friction if friction is not None else KarnoppFriction()
         self.wall = wall if wall is not None else WallContact()

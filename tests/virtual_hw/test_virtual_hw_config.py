@@ -44,6 +44,10 @@ def test_toml_file(tmp_path):
         ({"faults": {"drop_share": 1.5}}, "faults.drop_share"),
         ({"plant": {"coulomb": [0.1, 0.1], "stiction": [0.05, 0.2]}}, "stiction"),
         ({"watchdog": {"timeout_ms": 0}}, "watchdog.timeout_ms"),
+        # the arm's URDF is read when the config is checked, not when the plant is built
+        ({"plant": {"urdf": "/no/such/arm.urdf"}}, "plant.urdf = '/no/such/arm.urdf'"),
+        ({"plant": {"urdf": "no_such_arm.urdf"}}, "a relative path is from the working"),
+        ({"plant": {"urdf": __file__}}, "not a URDF model Pinocchio reads"),
     ],
 )
 def test_errors_name_the_key(data, key):
