@@ -34,6 +34,7 @@ from calibration.procedures import (
 )
 from drivers.calibration_file import Calibration, default_calibration, parse_calibration
 from drivers.host import realtime
+from drivers.host.cli import DEFAULT_SEED
 from drivers.host.processes import ManagedProcess
 from drivers.host.signals import SignalThread
 from drivers.signals import SIGNALS as FILE_SIGNALS
@@ -54,7 +55,7 @@ class RigConnection:
     #: message authentication key file shared with the rig (``drivers.secoc``; None = off)
     auth_key_file: str | None = None
     mode: str = "lockstep"
-    seed: int = 1
+    seed: int = DEFAULT_SEED
     virtual_config: str | None = None
     rig_id: str = "virtual"
     watchdog_ms: float = 50.0

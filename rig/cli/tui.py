@@ -20,7 +20,7 @@ def tui_cmd(
     can_port: reach.CanPortOpt = None,
     endpoint: reach.EndpointOpt = None,
     mode: reach.ModeOpt = "realtime",
-    seed: reach.SeedOpt = 1,
+    seed: reach.SeedOpt = None,
     virtual_config: reach.VirtualConfigOpt = None,
     calibration: reach.CalibrationOpt = None,
     cal_out: Annotated[
@@ -69,7 +69,8 @@ def tui_cmd(
     from calibration.session import RigConnection
     from rig.tui.app import RigTui
 
-    conn = RigConnection.from_options(locals())
+    # a seed not given is RigConnection's default (given with --connect, refused above)
+    conn = RigConnection.from_options({k: v for k, v in locals().items() if v is not None})
     app = RigTui(
         conn,
         calibration=calibration,

@@ -114,6 +114,36 @@ def check_bus_options(interface: str, options: Mapping[str, Any]) -> None:
             raise ValueError(f"options.{key} is not an option of the {interface} bus{hint}")
 
 
+def check_backend_options(name: str, options: Mapping[str, Any]) -> None:
+    """``ValueError`` naming a ``[backend.options]`` key that backend ``name`` (``sim``, an
+    operator's) does not take: its constructor's keywords, unless it takes ``**kwargs``. Found
+    before any process starts, not as a TypeError at start-up. A backend that does not load is
+    left to the run, which says why."""
+    import difflib
+    import inspect
+
+    from drivers.backends import backend_class
+
+    if not options:
+        return
+    try:
+        params = inspect.signature(backend_class(name)).parameters
+    except (BackendError, TypeError, ValueError):
+        return
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    known = sorted(n for n, p in params.items() if p.kind in kinds)
+    for key in options:
+        if key not in known:
+            near = difflib.get_close_matches(key, known, n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise ValueError(
+                f"options.{key} is not an option of the {name} backend (it takes: "
+                f"{', '.join(known) or 'none'}){hint}"
+            )
+
+
 def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | None = None) -> Any:
     """Load and open the configured backend, retrying a rig that is not up yet (a process just
     started, a rig still booting) until ``backend.startup_timeout_s``. Every attempt uses the
@@ -201,12 +231,19 @@ def load_signal_map(config: ExperimentConfig) -> tuple[Any, str | None]:
     return sm, cal.content_hash
 
 
-def check_carrier_fits(b: Any) -> None:
-    """Refuse (``ValueError``) the carrier settings of ``b`` (a
+def check_settings_fit(b: Any) -> None:
+    """Refuse (``ValueError``) the settings of ``b`` (a
     :class:`rig.run.experiment.BackendSection`) that its backend and transport would not use,
-    instead of ignoring them: any carrier with ``sim`` (the rig in this process), a Zenoh
-    endpoint over CAN, CAN settings over Zenoh; and a rig to connect to needs its address (over
-    udp_multicast its group and port, over Zenoh its endpoint: nothing is discovered)."""
+    instead of ignoring them: any carrier with ``sim`` (the rig in this process) or an
+    operator's backend, ``[backend.options]`` its constructor does not take
+    (:func:`check_backend_options`), a Zenoh endpoint over CAN, CAN settings over Zenoh; and a
+    rig to connect to needs its address (over udp_multicast its group and port, over Zenoh its
+    endpoint: nothing is discovered)."""
+    if b.name != "can":
+        try:
+            check_backend_options(b.name, b.options)
+        except ValueError as exc:
+            raise ValueError(f"backend.{exc}") from None
     can_keys = {
         "can_interface": None if b.can_interface == "udp_multicast" else b.can_interface,
         "can_channel": b.can_channel,
@@ -228,6 +265,14 @@ def check_carrier_fits(b: Any) -> None:
             )
         return
     if b.name != "can":
+        carrier = {"transport": None if b.transport == "can" else b.transport, **can_keys,
+                   "endpoint": b.endpoint}  # fmt: skip
+        given = [f"backend.{k} = {v!r}" for k, v in carrier.items() if v is not None]
+        if given:
+            raise ValueError(
+                f"{given[0]} is for the can backend: backend.name = {b.name!r} reaches its rig "
+                "itself (its settings go in [backend.options])"
+            )
         return
     if b.transport == "can" and b.endpoint is not None:
         raise ValueError(

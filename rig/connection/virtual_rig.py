@@ -97,11 +97,18 @@ def virtual_rig_key_hint(message: str) -> str:
     return message
 
 
-def refuse_virtual_rig_options(cli: dict[str, Any], keys: set[str]) -> None:
-    """With ``--connect`` the rig runs as it was started: a seed or a virtual rig TOML asked
-    for here (``cli`` options, ``keys`` of the ``--set`` overrides) would not apply, and the
-    run's config.toml would say they did."""
+def refuse_virtual_rig_options(cli: dict[str, Any], keys: set[str], backend: str = "can") -> None:
+    """No virtual rig is started with ``--connect`` (the rig runs as it was started) nor with an
+    operator's ``backend``: a seed or a virtual rig TOML asked for here (``cli`` options,
+    ``keys`` of the ``--set`` overrides) would not apply, and the run's config.toml would say
+    they did."""
     from rig.errors import ConfigError
+
+    why = (
+        "with --connect the rig runs as it was started (virtual-hw --seed / --virtual-config)"
+        if backend == "can"
+        else f"backend.name = {backend!r} is a rig of its own"
+    )
 
     for option, given, key in (
         ("--seed", cli.get("seed") is not None or keys & {"seed", "run.seed"}, "run.seed"),
@@ -112,10 +119,7 @@ def refuse_virtual_rig_options(cli: dict[str, Any], keys: set[str]) -> None:
         ),
     ):
         if given:
-            raise ConfigError(
-                f"{option} ({key}) is for a virtual rig rig run starts: with --connect the rig "
-                "runs as it was started (virtual-hw --seed / --virtual-config)"
-            )
+            raise ConfigError(f"{option} ({key}) is for a virtual rig rig run starts: {why}")
 
 
 def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:

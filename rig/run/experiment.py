@@ -195,9 +195,9 @@ class BackendSection(BaseModel):
         positive_finite("backend", "sample_timeout_s", self.sample_timeout_s)
         if self.can_port is not None and not 1 <= self.can_port <= 65535:
             raise ValueError(f"backend.can_port = {self.can_port} must be a port 1..65535")
-        from rig.connection.backends import check_carrier_fits
+        from rig.connection.backends import check_settings_fit
 
-        check_carrier_fits(self)
+        check_settings_fit(self)
         if self.name == "can":
             from drivers.backends.carrier import check_carrier
             from rig.connection.backends import check_bus_options
@@ -567,6 +567,8 @@ def resolve_config(
         # the virtual rig started here is the rig its TOML names (its calibration file's rig)
         data["run"] = {**data.get("run", {}), "rig_id": started_rig_id(vr_file)}
     resolved = validate(ExperimentConfig, data)
+    if resolved.backend.name not in ("can", "sim"):  # an operator's rig: no virtual rig started
+        refuse_virtual_rig_options(cli, set(set_values), resolved.backend.name)
     asked = [cli.get("mode")] + [v.strip().strip("'\"") for k, v in set_values.items()
                                  if k in ("mode", "run.mode")]  # fmt: skip
     asked.append(given.get("run", {}).get("mode"))

@@ -342,6 +342,8 @@ class RigTui(App):
                     args += ["--can-channel", str(conn.can_channel)]
                 if conn.can_port:
                     args += ["--can-port", str(conn.can_port)]
+        elif conn.backend != "can":  # an operator's backend: its own rig, its own settings
+            args += ["--backend", conn.backend, "--mode", mode]
         else:  # rig run starts its own virtual rig
             args += ["--transport", conn.transport, "--mode", mode, "--seed", str(conn.seed)]
             if conn.virtual_config:

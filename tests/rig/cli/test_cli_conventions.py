@@ -111,6 +111,7 @@ def test_the_seed_of_a_virtual_rig_is_the_same_everywhere():
     """rig run ([run] seed), rig calibrate, rig tui and virtual-hw start a virtual rig with the
     same seed when none is given (virtual-hw's was 0, rig's 1)."""
     from calibration.cli import calibrate_cmd
+    from calibration.session import RigConnection
     from rig.cli.tui import tui_cmd
     from rig.run.experiment import ExperimentConfig
     from virtual_hw.cli import parse_args
@@ -118,7 +119,8 @@ def test_the_seed_of_a_virtual_rig_is_the_same_everywhere():
     defaults = {
         "rig run": ExperimentConfig().run.seed,
         "rig calibrate": inspect.signature(calibrate_cmd).parameters["seed"].default,
-        "rig tui": inspect.signature(tui_cmd).parameters["seed"].default,
+        # rig tui: not given (None), its RigConnection's (None would be refused with --connect)
+        "rig tui": inspect.signature(tui_cmd).parameters["seed"].default or RigConnection().seed,
         "virtual-hw": parse_args([]).seed,
     }
     assert set(defaults.values()) == {DEFAULT_SEED}, defaults
@@ -499,6 +501,11 @@ def test_pipe_safe_stream_points_a_closed_pipe_at_dev_null():
              "--virtual-config", "virtual_hw/rig_stiff_wall.toml"],
             "--virtual-config (virtual_rig.config) is for a virtual rig rig run starts",
         ),
+        (["--backend", "loopback_daq", "--can-channel", "239.1.1.1"],  # an operator's backend
+         "backend.can_channel = '239.1.1.1' is for the can backend: backend.name = 'loopback_da"),
+        (["--backend", "loopback_daq", "--seed", "3"], "--seed (run.seed) is for a virtual rig"),
+        (["--backend", "sim", "--set", "backend.options={sed=1}"],
+         "backend.options.sed is not an option of the sim backend (it takes: config, "),
     ],
 )  # fmt: skip
 def test_carrier_options_the_run_would_not_use_are_refused(tmp_path, args, said):

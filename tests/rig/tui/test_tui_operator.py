@@ -506,6 +506,18 @@ def test_a_run_on_a_connected_rig_asks_for_the_timing_that_rig_reported(tmp_path
     assert "--connect" in args and args[args.index("--mode") + 1] == "lockstep"
 
 
+def test_a_run_on_an_operators_backend_runs_on_that_backend(tmp_path):
+    """``rig tui --backend loopback_daq``: its runs started ``rig run`` with the default can
+    backend and a virtual rig of its own (another rig than the one connected); now on the
+    backend connected, without the virtual rig's settings (a seed), which rig run refuses."""
+    form = {"experiment": None, "rate": 250.0, "duration": 1.0, "mode": "realtime",
+            "calibration": None, "sets": []}  # fmt: skip
+    args = make_app(tmp_path, RigConnection(backend="loopback_daq")).run_args(**form)
+    assert args[args.index("--backend") + 1] == "loopback_daq"
+    assert args[args.index("--mode") + 1] == "realtime"
+    assert "--seed" not in args and "--transport" not in args
+
+
 def test_runs_screen_keeps_each_metric_with_its_value(tmp_path):
     """The Runs screen's detail at 80 columns: a metric's name and its value on one row (the
     detail used to wrap between 'achieved_rate_hz' and '250')."""
@@ -569,3 +581,17 @@ def test_quitting_during_a_run_stops_its_loop_once(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["stop_reason"] == "signal" and metrics["outputs_zeroed"] is True
     assert "again" not in metrics["stop_message"], metrics["stop_message"]
+
+
+def test_tui_options_a_connected_or_operators_rig_takes_are_not_refused():
+    """``rig tui --connect ...`` was refused before it opened ("--seed is for a virtual rig"):
+    the seed it never asked for was its own default. Not given, no seed is passed on."""
+    import subprocess
+    import sys
+
+    for args in (["--connect", "--can-channel", "239.1.1.1", "--can-port", "40000"],
+                 ["--backend", "loopback_daq"]):  # fmt: skip
+        r = subprocess.run([sys.executable, "-m", "rig.cli", "tui", *args], capture_output=True,
+                           text=True, timeout=60, stdin=subprocess.DEVNULL)  # fmt: skip
+        # past the refusals, to the check that it is run in a terminal
+        assert r.stderr.strip() == "rig tui needs a terminal (its stdin and stdout are not one)"
