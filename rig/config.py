@@ -59,6 +59,14 @@ def parse_value(text: str) -> Any:
         return text
 
 
+def near_keys(model: type[BaseModel], key: str) -> list[str]:
+    """The keys of ``model`` (dotted or bare) that ``key`` is a typo of, nearest first."""
+    leaves = _leaf_paths(model)
+    names = [".".join(p) for p in leaves]
+    candidates = list(dict.fromkeys(names + [p[-1] for p in leaves]))  # each name once
+    return difflib.get_close_matches(key, candidates, n=3, cutoff=0.75)
+
+
 def resolve_key(model: type[BaseModel], key: str) -> tuple[str, ...]:
     """Resolve a dotted or bare override key to its full path in ``model``."""
     parts = tuple(key.split("."))
@@ -69,11 +77,10 @@ def resolve_key(model: type[BaseModel], key: str) -> tuple[str, ...]:
     if len(matches) == 1:
         return matches[0]
     if not matches:
-        names = [".".join(p) for p in leaves]
-        candidates = list(dict.fromkeys(names + [p[-1] for p in leaves]))  # each name once
-        near = difflib.get_close_matches(key, candidates, n=3, cutoff=0.75)
+        near = near_keys(model, key)
         if near:  # a typo: the keys it is close to, not the whole list
             raise ConfigError(f"unknown key '{key}' (did you mean {' or '.join(near)}?)")
+        names = [".".join(p) for p in leaves]
         raise ConfigError(f"unknown key '{key}' (known keys: {', '.join(names)})")
     options = ", ".join(".".join(p) for p in matches)
     raise ConfigError(f"key '{key}' is ambiguous: say one of {options}")

@@ -119,6 +119,28 @@ class AdSample:
     rx_time_ns: int
 
 
+def sample_contract_error(s: Any) -> str | None:
+    """What a value a backend's ``read_sample`` returned gets wrong about :class:`AdSample`
+    (None if nothing): the loop reads its fields every cycle, so a backend that breaks the
+    contract is named at its first sample, not by an ``AttributeError`` or a failed unpack."""
+    if not isinstance(s, AdSample):
+        return f"a {type(s).__name__}, not an AdSample (drivers.backends.base)"
+    for name in ("codes", "volts"):
+        try:
+            n = len(getattr(s, name))
+        except TypeError:
+            return f"AdSample.{name} = {getattr(s, name)!r}: not five values"
+        if n != 5:
+            return f"AdSample.{name} has {n} values, not five (F1, q1, q1_dot, q2, q2_dot)"
+    if not isinstance(s.status, RigStatus):
+        return f"AdSample.status = {s.status!r}: not a RigStatus"
+    try:
+        float(s.hw_time_s)
+    except (TypeError, ValueError):
+        return f"AdSample.hw_time_s = {s.hw_time_s!r}: not a time [s]"
+    return None
+
+
 def check_da_volts(volts: Any, n: int = 2) -> np.ndarray:
     """Validate a DA command: shape (n,), every value finite, ``|v| <= 10 V`` (docs/design.md §8).
 

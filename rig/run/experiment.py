@@ -398,7 +398,9 @@ class TelemetrySection(BaseModel):
     enabled: bool = Field(True, description="publish telemetry")
     telemetry_endpoint: str = Field("tcp/127.0.0.1:7447", description="zenoh endpoint")
     telemetry_mode: Literal["listen", "connect"] = Field("listen", description="listen|connect")
-    publish_hz: float = Field(50.0, description="publish rate [Hz] (>= 30)")
+    publish_hz: float = Field(
+        50.0, ge=30.0, allow_inf_nan=False, description="publish rate [Hz] (>= 30)"
+    )
 
     @model_validator(mode="after")
     def _endpoint(self) -> TelemetrySection:

@@ -59,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.backends.base import BackendError, sample_contract_error
 from drivers.signals import SignalMap
 from rig.control.controller import AdaptiveSlidingModeController
 from rig.control.geometry import pose_for_task_point
@@ -180,6 +181,11 @@ class ControlLoop:
             s = self.backend.read_sample(min(0.25, max(self.timeout_s, 0.05)))
             attempt += 1
             if s is not None:
+                why = sample_contract_error(s)
+                if why is not None:
+                    raise BackendError(
+                        f"backend {self.config.backend.name!r}: read_sample returned {why}"
+                    )
                 return s
         raise SafetyStop(
             "missed",
@@ -246,7 +252,7 @@ class ControlLoop:
                 "start",
                 f"loop started: {self.config.run.rate_hz:g} Hz, "
                 f"{'real time' if self.realtime else 'lockstep'}, "
-                f"backend {getattr(self.backend, 'name', '?')}",
+                f"backend {self.config.backend.name}",
                 rate_hz=self.config.run.rate_hz,
                 timing="realtime" if self.realtime else "lockstep",
                 sample_timeout_s=self.timeout_s,

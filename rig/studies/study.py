@@ -47,7 +47,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from rig.config import parse_value, resolve_key
+from rig.config import near_keys, parse_value, resolve_key
 from rig.errors import ConfigError
 from rig.run.experiment import ExperimentConfig, resolve_config
 
@@ -176,8 +176,12 @@ def _where(key: str) -> tuple[str, str]:
         try:
             return "rig", ".".join(resolve_key(VirtualRigConfig, key))
         except ConfigError:
+            # a typo: the near names of either kind; every experiment key only when none is
+            near = [f"{n} (experiment)" for n in near_keys(ExperimentConfig, key)]
+            near += [f"{n} (virtual rig)" for n in near_keys(VirtualRigConfig, key)]
+            why = f"did you mean {' or '.join(near)}?" if near else str(exp_err)
             raise ConfigError(
-                f"axis key {key!r} is neither an experiment key nor a virtual rig key ({exp_err})"
+                f"axis key {key!r} is neither an experiment key nor a virtual rig key ({why})"
             ) from None
 
 

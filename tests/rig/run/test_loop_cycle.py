@@ -320,3 +320,29 @@ def test_the_record_layout_is_known_without_the_compiled_controller():
     assert [n for n in layout.names if n.startswith("controller.")] == [
         f"controller.{n}" for n in names if n != "t"
     ]
+
+
+@pytest.mark.parametrize(
+    ("broken", "said"),
+    [
+        (lambda s: (s.codes, s.volts), "a tuple, not an AdSample"),
+        (lambda s: dataclasses.replace(s, volts=s.volts[:3]), "AdSample.volts has 3 values"),
+        (lambda s: dataclasses.replace(s, status=0), "AdSample.status = 0: not a RigStatus"),
+    ],
+)
+def test_a_backend_that_breaks_the_sample_contract_is_named_at_its_first_sample(broken, said):
+    """An operator's backend returning something else than an AdSample of five channels was
+    met as "not enough values to unpack" or an AttributeError mid-start; now the stop names
+    the backend and what its sample gets wrong, with nothing commanded."""
+
+    class Broken(RigFake):
+        def read_sample(self, timeout_s):
+            s = super().read_sample(timeout_s)
+            return None if s is None else broken(s)
+
+    be = Broken()
+    stop, c, _ = _run(_cfg(), be)
+    assert stop.kind == "exception"
+    assert "BackendError: backend 'can': read_sample returned " in stop.message
+    assert said in stop.message, stop.message
+    assert be.writes == [] and be.zeroed >= 1 and len(c["t"]) == 0

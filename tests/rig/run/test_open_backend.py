@@ -121,7 +121,7 @@ def test_a_backend_running_another_timing_than_the_run_names_is_refused_before_a
         be.close()
         return be
 
-    with pytest.raises(TimingMismatchError, match="runs realtime .* use --mode realtime"):
+    with pytest.raises(TimingMismatchError, match=r"runs realtime .* use --mode realtime"):
         opened("backend.name=loopback_daq", "mode=lockstep")
     assert opened("backend.name=loopback_daq", "mode=realtime").timing == "realtime"
     assert opened("backend.name=sim", "mode=lockstep").timing == "lockstep"
