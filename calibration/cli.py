@@ -203,6 +203,15 @@ def calibrate_cmd(
         say("[red]--connect is for a rig that is already running (--backend can or a rig's "
             "own backend); --backend sim is the in-process rig[/]")  # fmt: skip
         raise typer.Exit(2)
+    from rich.markup import escape
+
+    from drivers.backends import BackendError, backend_class
+
+    try:
+        backend_class(backend)  # not installed, declared twice, does not load: said now
+    except BackendError as exc:
+        say(f"[red]config error:[/] --backend: {escape(str(exc))}")
+        raise typer.Exit(2) from None
     if backend not in ("can", "sim") and not connect:
         connect = True  # a third-party backend is a real rig
     op_kind = operator or ("console" if connect else "scripted")
@@ -224,8 +233,6 @@ def calibrate_cmd(
         say(f"[red]--out: {problem}[/]")
         raise typer.Exit(2)
     if tacho_method not in (None, "rate", "pot"):  # refused whatever signals are selected
-        from rich.markup import escape
-
         say(f"[red]--tacho-method {escape(repr(tacho_method))} must be rate or pot[/]")
         raise typer.Exit(2)
     tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
@@ -238,8 +245,6 @@ def calibrate_cmd(
 
         rig_id = DEFAULT_RIG_ID if connect else started_rig_id(virtual_config)
     if base_cal is not None and base_cal.rig_id != rig_id:
-        from rich.markup import escape
-
         say(
             f"[red]--base {escape(str(base))} is of rig {escape(repr(base_cal.rig_id))}, this "
             f"calibration is of rig {escape(repr(rig_id))} (--rig-id, default virtual): its "

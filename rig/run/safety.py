@@ -464,7 +464,6 @@ class SafetySupervisor:
             cycle = data.get("cycle") if stop_cycle is None else stop_cycle
             extra = {k: v for k, v in data.items() if k not in ("reason", "t", "cycle")}
             with contextlib.suppress(Exception):
-                self._emit(
-                    "stop", message, t=t, cycle=cycle, reason=kind, outputs_zeroed=zeroed, **extra
-                )
+                self._emit("stop", message, t=t, cycle=cycle, reason=kind, outputs_zeroed=zeroed,
+                           backend_open=backend is not None, **extra)  # fmt: skip
         return rec

@@ -380,8 +380,12 @@ class RunSupervisor:
         elif kind == "stop":
             reason = data.get("reason")
             colour = "green" if reason == "end" else "red"
-            zeroed = "0 V" if data.get("outputs_zeroed") else "not confirmed; rig watchdog"
-            self.say(f"[{colour}]stopped ({reason}):[/] {shown} (DA outputs {zeroed})")
+            zeroed = "DA outputs " + (
+                "0 V" if data.get("outputs_zeroed") else "not confirmed; rig watchdog"
+            )
+            if data.get("backend_open") is False:  # stopped before a backend opened
+                zeroed = "no backend open: no DA command was sent"
+            self.say(f"[{colour}]stopped ({reason}):[/] {shown} ({zeroed})")
         elif kind in ("start", "info") and not data.get("quiet"):
             self.say(f"[dim]{shown}[/]")
 

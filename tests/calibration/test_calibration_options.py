@@ -47,6 +47,7 @@ def invoke(*args: str):
         (["--rate", "nan"], "--rate nan must be a number in 1..100000 Hz"),
         (["--rt-priority", "120"], "--rt-priority 120 must be 0 (off) or in 1..99"),
         (["--connect"], "--connect is for a rig that is already running"),  # it ran sim
+        (["--backend", "nosuch"], "config error: --backend: unknown I/O backend 'nosuch'"),  # 3
         # refused with no tacho among the signals too (it was taken, and ignored)
         (["-s", "q1", "--tacho-method", "[x]"], "--tacho-method '[x]' must be rate or pot"),
     ],

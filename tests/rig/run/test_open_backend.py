@@ -127,3 +127,21 @@ def test_a_backend_running_another_timing_than_the_run_names_is_refused_before_a
     assert opened("backend.name=sim", "mode=lockstep").timing == "lockstep"
     paced = opened("backend.name=sim", "mode=realtime", "timing.pacing=realtime")
     assert paced.timing == "lockstep"
+
+
+def test_a_start_that_failed_before_any_backend_opened_says_nothing_was_commanded(tmp_path):
+    """A backend whose constructor fails: the stop line said "(DA outputs not confirmed; rig
+    watchdog)", as if a command might be out; nothing was ever sent, and it says so."""
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "rig.cli", "run", "--backend", "sim", "--mode", "lockstep",
+         "--set", 'backend.options={seed="x"}', "--duration", "0.3", "--no-figures",
+         "--no-telemetry", "--out", str(tmp_path / "run")],
+        capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert r.returncode == 1, r.stderr
+    assert "start-up failed: ValueError" in r.stderr
+    assert "(no backend open: no DA command was sent)" in r.stderr
+    assert "rig watchdog" not in r.stderr
