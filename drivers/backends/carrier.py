@@ -11,7 +11,7 @@ import ipaddress
 import logging
 import os
 import socket
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import can
@@ -197,13 +197,7 @@ def group_only(bus: can.BusABC, drop_ids: Iterable[int] = ()) -> bool:
     import ctypes
     import struct
 
-    fd = bus.fileno()
-    try:
-        sock = socket.socket(fileno=os.dup(fd))
-    except OSError as exc:
-        log.warning("udp_multicast: cannot filter unicast datagrams (%s)", exc)
-        return False
-    try:
+    def attach(sock: socket.socket) -> bool:
         if sock.family != socket.AF_INET:
             return False
         filt = _acceptance_filter(drop_ids)
@@ -213,11 +207,26 @@ def group_only(bus: can.BusABC, drop_ids: Iterable[int] = ()) -> bool:
         sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
         sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
         return True
+
+    return _on_socket(bus, "filter unicast datagrams", attach)
+
+
+def _on_socket(bus: can.BusABC, what: str, apply: Callable[[socket.socket], bool]) -> bool:
+    """``apply`` (socket options) to the bus's socket through a duplicate of its descriptor:
+    the options belong to the socket, which the bus keeps; its result, or False (logged as what
+    could not be done) on an ``OSError``."""
+    try:
+        sock = socket.socket(fileno=os.dup(bus.fileno()))
     except OSError as exc:
-        log.warning("udp_multicast: cannot filter unicast datagrams (%s)", exc)
+        log.warning("udp_multicast: cannot %s (%s)", what, exc)
+        return False
+    try:
+        return apply(sock)
+    except OSError as exc:
+        log.warning("udp_multicast: cannot %s (%s)", what, exc)
         return False
     finally:
-        sock.close()  # the duplicate only; the bus keeps its socket (and the filter)
+        sock.close()  # the duplicate only
 
 
 def send_timeout(bus: can.BusABC, timeout_s: float) -> float | None:
@@ -239,17 +248,10 @@ def send_timeout(bus: can.BusABC, timeout_s: float) -> float | None:
         return timeout_s
     whole = int(timeout_s)
     tv = struct.pack("ll", whole, round((timeout_s - whole) * 1e6))
-    try:
-        sock = socket.socket(fileno=os.dup(bus.fileno()))
-    except OSError as exc:
-        log.warning("udp_multicast: cannot set the kernel's send timeout (%s)", exc)
-        return timeout_s
-    try:
+
+    def bound(sock: socket.socket) -> bool:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, tv)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, tv)
-        return None
-    except OSError as exc:
-        log.warning("udp_multicast: cannot set the kernel's send timeout (%s)", exc)
-        return timeout_s
-    finally:
-        sock.close()  # the duplicate only; the bus keeps its socket (and the options)
+        return True
+
+    return None if _on_socket(bus, "set the kernel's send timeout", bound) else timeout_s
