@@ -249,30 +249,22 @@ def check_settings_fit(b: Any) -> None:
         "can_channel": b.can_channel,
         "can_port": b.can_port,
     }
-    if b.name == "sim":
+    if b.name != "can":
         carrier = {
-            "connect": b.connect or None,
+            "connect": (b.connect or None) if b.name == "sim" else None,
             "transport": None if b.transport == "can" else b.transport,
             **can_keys,
             "endpoint": b.endpoint,
         }
         given = [f"backend.{k} = {v!r}" for k, v in carrier.items() if v is not None]
         if given:
-            raise ValueError(
-                f"{given[0]} is for the can backend: backend.name = 'sim' runs the virtual "
-                "rig in this process, over no carrier (--backend can: the virtual rig "
-                "process, or a rig on a bus)"
+            why = (
+                "runs the virtual rig in this process, over no carrier (--backend can: the "
+                "virtual rig process, or a rig on a bus)"
+                if b.name == "sim"
+                else "reaches its rig itself (its settings go in [backend.options])"
             )
-        return
-    if b.name != "can":
-        carrier = {"transport": None if b.transport == "can" else b.transport, **can_keys,
-                   "endpoint": b.endpoint}  # fmt: skip
-        given = [f"backend.{k} = {v!r}" for k, v in carrier.items() if v is not None]
-        if given:
-            raise ValueError(
-                f"{given[0]} is for the can backend: backend.name = {b.name!r} reaches its rig "
-                "itself (its settings go in [backend.options])"
-            )
+            raise ValueError(f"{given[0]} is for the can backend: backend.name = {b.name!r} {why}")
         return
     if b.transport == "can" and b.endpoint is not None:
         raise ValueError(
