@@ -176,7 +176,7 @@ def _where(key: str) -> tuple[str, str]:
         try:
             return "rig", ".".join(resolve_key(VirtualRigConfig, key))
         except ConfigError:
-            # a typo: the near names of either kind; every experiment key only when none is
+            # a typo: the near keys of either kind (all the experiment keys when none is near)
             near = [f"{n} (experiment)" for n in near_keys(ExperimentConfig, key)]
             near += [f"{n} (virtual rig)" for n in near_keys(VirtualRigConfig, key)]
             why = f"did you mean {' or '.join(near)}?" if near else str(exp_err)
