@@ -266,16 +266,25 @@ class RigLink:
         return self
 
     def _open_backend(self) -> None:
+        """Open the backend, retrying a rig that is not up yet; a rig leased to another loop or
+        running another timing is refused at once (as ``rig run`` is): waiting would not help,
+        and a calibration must not touch a rig an experiment is running on. Every failed
+        attempt's backend is closed (its heartbeats stopped) before the next."""
+        from drivers.backends import load_backend
+        from drivers.errors import LeaseError, TimingMismatchError
+
         deadline = time.monotonic() + self.conn.startup_timeout_s
         while True:
             try:
                 self.backend.open()
                 return
-            except Exception:
+            except Exception as exc:
+                with contextlib.suppress(Exception):
+                    self.backend.close()
+                if isinstance(exc, LeaseError | TimingMismatchError):
+                    raise
                 if time.monotonic() > deadline or (self.process and not self.process.alive()):
                     raise
-                from drivers.backends import load_backend
-
                 time.sleep(0.2)
                 self.backend = load_backend(self.conn.backend, **self.conn.backend_options())
 
