@@ -53,6 +53,7 @@ callback entities), all in a helper thread joined with a timeout.
 from __future__ import annotations
 
 import contextlib
+import inspect
 import logging
 import os
 import re
@@ -176,6 +177,78 @@ def close_session(
     return not t.is_alive()
 
 
+def session_config(
+    rig_id: str,
+    *,
+    connect: str | Sequence[str] | None = None,
+    listen: str | Sequence[str] | None = None,
+    mode: str = "peer",
+    multicast_scouting: bool | str = False,
+    lease_ms: int | str = 1000,
+    keep_alive: int | str = 4,
+    tx_queue: int | str = 16,
+    config_file: str | None = None,
+    config_json5: str | None = None,
+    zenoh_config: str | None = None,
+    settings: Mapping[str, Any] | None = None,
+    tls_root_ca: str | None = None,
+    tls_cert: str | None = None,
+    tls_key: str | None = None,
+    tls_mtls: bool | str | None = None,
+    tls_verify_name: bool | str | None = None,
+    user: str | None = None,
+    password: str | None = None,
+    auth_dictionary: str | None = None,
+    access_control: Mapping[str, Any] | str | None = None,
+    acl_node: str | None = None,
+    acl_cert_common_names: str | Sequence[str] | None = None,
+    acl_usernames: str | Sequence[str] | None = None,
+) -> Any:
+    """The ``zenoh.Config`` of a :class:`ZenohBus` on rig ``rig_id`` from its session keywords
+    (see the class): ``ValueError`` when they cannot work (a missing or non-PEM file, TLS
+    certificates with a ``tcp/`` endpoint, an ACL without its node, ...), found before any
+    session opens, so a loop's configuration is refused at once (``rig run``: a config error,
+    not a bus that fails to open until the start-up timeout)."""
+    if config_file and zenoh_config:
+        raise ValueError("give config_file or zenoh_config (the same thing), not both")
+    if acl_node is not None:
+        if access_control is not None:
+            raise ValueError("give access_control or acl_node (which builds one), not both")
+        access_control = access_control_for(
+            rig_id,
+            str(acl_node),
+            cert_common_names=acl_cert_common_names,
+            usernames=acl_usernames,
+        )
+    elif acl_cert_common_names or acl_usernames:
+        raise ValueError("acl_cert_common_names/acl_usernames need acl_node (the peer's node)")
+    return make_config(
+        connect=parse_endpoints(connect),
+        listen=parse_endpoints(listen),
+        mode=mode,
+        multicast_scouting=as_bool(multicast_scouting),
+        lease_ms=int(lease_ms),
+        keep_alive=int(keep_alive),
+        tx_queue=int(tx_queue),
+        config_file=config_file or zenoh_config,
+        config_json5=config_json5,
+        settings=settings,
+        tls_root_ca=tls_root_ca,
+        tls_cert=tls_cert,
+        tls_key=tls_key,
+        tls_mtls=None if tls_mtls is None else as_bool(tls_mtls),
+        tls_verify_name=None if tls_verify_name is None else as_bool(tls_verify_name),
+        user=user,
+        password=password,
+        auth_dictionary=auth_dictionary,
+        access_control=access_control,
+    )
+
+
+#: the keywords of a bus that make its session's zenoh config (:func:`session_config`)
+SESSION_KEYWORDS = frozenset(inspect.signature(session_config).parameters) - {"rig_id"}
+
+
 class ZenohBus(can.BusABC):
     """CAN frames over Zenoh (see the module docstring).
 
@@ -214,33 +287,13 @@ class ZenohBus(can.BusABC):
         the thread calling :meth:`recv` (default True; see the module docstring).
     """
 
+    #: its session's keywords, taken besides those of ``__init__`` (:func:`session_config`)
+    session_keywords = SESSION_KEYWORDS
+
     def __init__(
         self,
         channel: str = "default",
-        connect: str | Sequence[str] | None = None,
-        listen: str | Sequence[str] | None = None,
-        mode: str = "peer",
         node: str | None = None,
-        multicast_scouting: bool | str = False,
-        lease_ms: int | str = 1000,
-        keep_alive: int | str = 4,
-        tx_queue: int | str = 16,
-        config_file: str | None = None,
-        config_json5: str | None = None,
-        zenoh_config: str | None = None,
-        settings: Mapping[str, Any] | None = None,
-        tls_root_ca: str | None = None,
-        tls_cert: str | None = None,
-        tls_key: str | None = None,
-        tls_mtls: bool | str | None = None,
-        tls_verify_name: bool | str | None = None,
-        user: str | None = None,
-        password: str | None = None,
-        auth_dictionary: str | None = None,
-        access_control: Mapping[str, Any] | str | None = None,
-        acl_node: str | None = None,
-        acl_cert_common_names: str | Sequence[str] | None = None,
-        acl_usernames: str | Sequence[str] | None = None,
         receive_own_messages: bool | str = False,
         close_timeout: float | str = 2.0,
         follow_reader_priority: bool | str = True,
@@ -270,40 +323,9 @@ class ZenohBus(can.BusABC):
         self._sched_warned = False
         self._sched_checked = -1.0  # monotonic time of the last look at the reader's policy
         threads_before = _task_ids() if self._follow else set()
-        if config_file and zenoh_config:
-            raise ValueError("give config_file or zenoh_config (the same thing), not both")
-        if acl_node is not None:
-            if access_control is not None:
-                raise ValueError("give access_control or acl_node (which builds one), not both")
-            access_control = access_control_for(
-                self.rig_id,
-                str(acl_node),
-                cert_common_names=acl_cert_common_names,
-                usernames=acl_usernames,
-            )
-        elif acl_cert_common_names or acl_usernames:
-            raise ValueError("acl_cert_common_names/acl_usernames need acl_node (the peer's node)")
-        cfg = make_config(
-            connect=parse_endpoints(connect),
-            listen=parse_endpoints(listen),
-            mode=mode,
-            multicast_scouting=as_bool(multicast_scouting),
-            lease_ms=int(lease_ms),
-            keep_alive=int(keep_alive),
-            tx_queue=int(tx_queue),
-            config_file=config_file or zenoh_config,
-            config_json5=config_json5,
-            settings=settings,
-            tls_root_ca=tls_root_ca,
-            tls_cert=tls_cert,
-            tls_key=tls_key,
-            tls_mtls=None if tls_mtls is None else as_bool(tls_mtls),
-            tls_verify_name=None if tls_verify_name is None else as_bool(tls_verify_name),
-            user=user,
-            password=password,
-            auth_dictionary=auth_dictionary,
-            access_control=access_control,
-        )
+        # the session keywords (SESSION_KEYWORDS) make its zenoh config; the rest is python-can's
+        session = {k: kwargs.pop(k) for k in SESSION_KEYWORDS & kwargs.keys()}
+        cfg = session_config(self.rig_id, **session)
         try:
             self._session = zenoh.open(cfg)
         except Exception as exc:  # zenoh.ZError: bad endpoint, port in use, ...

@@ -85,10 +85,15 @@ def backend_options(config: ExperimentConfig) -> dict[str, Any]:
 CHECKED_INTERFACES = ("udp_multicast", "zenoh", "virtual")
 
 
-def check_bus_options(interface: str, options: Mapping[str, Any]) -> None:
+def check_bus_options(
+    interface: str, options: Mapping[str, Any], endpoint: str | None = None
+) -> None:
     """``ValueError`` naming a ``[backend.options]`` key that neither the ``can`` backend nor
     the python-can ``interface`` takes (for :data:`CHECKED_INTERFACES`): python-can drops an
-    unknown keyword silently, so a misspelt ``tls_cert`` would run without it."""
+    unknown keyword silently, so a misspelt ``tls_cert`` would run without it. Zenoh: its
+    session settings too (:func:`drivers.zenoh_bus.session_config`, connecting to
+    ``endpoint``): a missing or non-PEM file, TLS with a ``tcp/`` endpoint, ... are refused
+    now, not retried as a bus that fails to open until the start-up timeout."""
     import difflib
     import importlib
     import inspect
@@ -106,12 +111,22 @@ def check_bus_options(interface: str, options: Mapping[str, Any]) -> None:
     module, cls = can.interfaces.BACKENDS[interface]
     bus_cls = getattr(importlib.import_module(module), cls)
     known = (named(CanBackend.__init__) | named(bus_cls.__init__) | named(can.BusABC.__init__)
+             | set(getattr(bus_cls, "session_keywords", ()))
              | {"mode", "endpoint", UDP_MULTICAST_LAN_OPTION}) - {"self"}  # fmt: skip
     for key in options:
         if key not in known:
             near = difflib.get_close_matches(key, sorted(known), n=1)
             hint = f"; did you mean {near[0]!r}?" if near else ""
             raise ValueError(f"options.{key} is not an option of the {interface} bus{hint}")
+    if interface == "zenoh":
+        from drivers.zenoh_bus import SESSION_KEYWORDS, session_config
+
+        given = {k: v for k, v in options.items() if k in SESSION_KEYWORDS}
+        if given:
+            try:
+                session_config("check", **{"connect": endpoint, **given})
+            except ValueError as exc:
+                raise ValueError(f"options.{exc}") from None
 
 
 def check_backend_options(name: str, options: Mapping[str, Any]) -> None:

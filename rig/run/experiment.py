@@ -206,7 +206,7 @@ class BackendSection(BaseModel):
             try:
                 if self.transport == "can":
                     check_carrier(self.can_interface, self.can_channel)
-                check_bus_options(interface, self.options)
+                check_bus_options(interface, self.options, self.endpoint)
             except ValueError as exc:
                 raise ValueError(f"backend.{exc}") from None
         if self.name == "can" and self.transport == "zenoh" and self.endpoint is not None:
