@@ -159,6 +159,22 @@ def check_backend_options(name: str, options: Mapping[str, Any]) -> None:
             )
 
 
+#: ``[backend.options]`` keys whose values are secrets (a Zenoh login's password): recorded as
+#: ``***`` in a run's config.toml and log, which are shared as results are
+SECRET_OPTIONS = ("password",)
+
+
+def without_secrets(config: ExperimentConfig) -> ExperimentConfig:
+    """``config`` as a run records it: the :data:`SECRET_OPTIONS` values replaced by ``***``
+    (a run again from its config.toml is given them again, ``--set backend.options=...``)."""
+    opts = config.backend.options
+    hidden = {k: "***" for k in SECRET_OPTIONS if opts.get(k)}
+    if not hidden:
+        return config
+    backend = config.backend.model_copy(update={"options": {**opts, **hidden}})
+    return config.model_copy(update={"backend": backend})
+
+
 def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | None = None) -> Any:
     """Load and open the configured backend, retrying a rig that is not up yet (a process just
     started, a rig still booting) until ``backend.startup_timeout_s``. Every attempt uses the

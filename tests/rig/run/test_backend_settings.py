@@ -30,3 +30,19 @@ def test_zenoh_session_settings_that_cannot_work_are_a_config_error(options, sai
 def test_good_zenoh_session_settings_pass():
     cfg = load_experiment(overrides=["backend.transport=zenoh", "backend.options={lease_ms=500}"])
     assert cfg.backend.options == {"lease_ms": 500}
+
+
+def test_a_login_password_is_not_recorded():
+    """A Zenoh login's password was written in clear into the run's config.toml and log (shared
+    as results are); they record ``***``, and the run itself keeps the password."""
+    from rig.config import dump_toml
+    from rig.connection.backends import without_secrets
+
+    cfg = load_experiment(
+        overrides=["backend.transport=zenoh", 'backend.options={user="loop1", password="s3cret"}']
+    )
+    text = dump_toml(without_secrets(cfg))
+    assert "s3cret" not in text and 'password = "***"' in text and 'user = "loop1"' in text
+    assert cfg.backend.options["password"] == "s3cret"
+    plain = load_experiment(overrides=["backend.transport=zenoh"])
+    assert without_secrets(plain) is plain
