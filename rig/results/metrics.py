@@ -304,8 +304,9 @@ def realtime_verdict(m: Mapping[str, Any]) -> dict[str, Any]:
         ticks < REALTIME_RATE_MIN_TICKS and not lost
     )
     held = rate_kept and lost <= REALTIME_MAX_LOST * ticks
-    # the loop's own timing held, and what was lost were the rig's answers
-    kept_time = rate_kept and skipped <= REALTIME_MAX_LOST * ticks
+    # the loop's own timing held (a tick it could not keep is a deadline miss), and what was
+    # lost were the rig's answers: a missed sample lowers the achieved rate (valid cycles) too
+    kept_time = skipped <= REALTIME_MAX_LOST * ticks
     period_us = 1e6 / rate if rate > 0 else float("nan")
     comp = m.get("compute_p99_us")
     comp_txt = (

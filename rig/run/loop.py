@@ -137,6 +137,7 @@ class ControlLoop:
         self.seq_gap = 0
         self.log_dropped = 0
         self.stale = 0
+        self._corrupted = 0  # samples the backend dropped as failing their E2E check
         self.rejected = 0  # samples rejected as implausible (also counted in missed)
         self.refused = 0  # frames the rig refused for authority since the run began
         self._back_after = 0  # missed in a row before the sample just accepted
@@ -167,6 +168,15 @@ class ControlLoop:
         except Exception:
             return
         self.stale = int(st.get("stale", 0)) + int(st.get("repeated", 0))
+        corrupted = int(st.get("e2e_failed", 0))
+        if corrupted and not self._corrupted:  # dropped and asked again: no sample missed
+            self._event(
+                "fault",
+                "samples from the rig fail their E2E check (corrupted on the link): each is "
+                "dropped, never used",
+                e2e_failed=corrupted,
+            )
+        self._corrupted = corrupted
 
     # ---- start-up ----------------------------------------------------------------------------
     def wait_first_sample(self, timeout_s: float) -> Any:

@@ -132,6 +132,15 @@ def test_samples_lost_by_the_rig_are_not_blamed_on_the_machine():
     assert "20 missed samples (1.6 % of the ticks)" in v["realtime_note"]
     assert "The loop kept its deadlines; the samples were lost on the way" in v["realtime_note"]
     assert "--mode lockstep" not in v["realtime_note"]
+    # 5 % of the samples corrupted on the way (E2E CRC): the achieved rate counts valid cycles,
+    # so it is below 99 % too; with no deadline missed that is still not the machine
+    corrupted = {"rate_hz": 250.0, "achieved_rate_hz": 237.5, "duration_s": 10.0,
+                 "cycles": 2375, "deadline_misses": 0, "missed_samples": 125,
+                 "compute_p99_us": 120.0}  # fmt: skip
+    v = realtime_verdict(corrupted)
+    assert v["realtime_held"] is False
+    assert "The loop kept its deadlines; the samples were lost on the way" in v["realtime_note"]
+    assert "--mode lockstep" not in v["realtime_note"]
 
 
 def test_a_run_stopped_at_once_counts_its_ticks_and_misses():
