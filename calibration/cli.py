@@ -177,6 +177,7 @@ def calibrate_cmd(
     mode: ModeOpt = "lockstep",
     seed: reach.SeedOpt = 1,
     virtual_config: reach.VirtualConfigOpt = None,
+    auth_key_file: reach.AuthKeyOpt = None,
     rig_id: RigIdOpt = None,
     operator: OperatorOpt = None,
     operator_name: OperatorNameOpt = None,
@@ -212,6 +213,15 @@ def calibrate_cmd(
     except BackendError as exc:
         say(f"[red]config error:[/] --backend: {escape(str(exc))}")
         raise typer.Exit(2) from None
+    if auth_key_file is not None:
+        from drivers.errors import AuthKeyError
+        from drivers.secoc import load_key
+
+        try:
+            load_key(auth_key_file)
+        except AuthKeyError as exc:
+            say(f"[red]config error:[/] --auth-key: {escape(str(exc))}")
+            raise typer.Exit(2) from None
     if backend not in ("can", "sim") and not connect:
         connect = True  # a third-party backend is a real rig
     op_kind = operator or ("console" if connect else "scripted")

@@ -74,8 +74,9 @@ class RigConnection:
         Unless named, the rig id of a virtual rig started here is the one its TOML names."""
         names = {f.name for f in fields(cls)}
         kw = {k: v for k, v in options.items() if k in names}
-        if kw.get("virtual_config") is not None:
-            kw["virtual_config"] = str(kw["virtual_config"])
+        for key in ("virtual_config", "auth_key_file"):
+            if kw.get(key) is not None:
+                kw[key] = str(kw[key])
         if kw.get("rig_id") is None and "rig_id" not in overrides and not kw.get("connect"):
             # a virtual rig started here is the rig its TOML names, as in rig run
             kw["rig_id"] = started_rig_id(kw.get("virtual_config"))

@@ -643,7 +643,8 @@ def test_benchmarks(ws):
 @runs(
     'python -c "import os; print(os.urandom(16).hex())" > rig.key && chmod 600 rig.key',
     ".venv/bin/virtual-hw ... --auth-key rig.key",
-    ".venv/bin/rig run --connect ... --set backend.auth_key_file=rig.key",
+    ".venv/bin/rig run --connect ... --auth-key rig.key",
+    ".venv/bin/rig calibrate --connect ... --auth-key rig.key",
 )
 def test_message_authentication(ws, processes):
     ws.run('python -c "import os; print(os.urandom(16).hex())" > rig.key && chmod 600 rig.key')
@@ -658,13 +659,11 @@ def test_message_authentication(ws, processes):
     )
     said = ws.wait_for(rig, log, "serving on")
     assert "message authentication on" in said, said
-    run_ok(
-        ws,
-        ".venv/bin/rig run --connect ... --set backend.auth_key_file=rig.key",
-        *RUN_SHORT,
-        subs={"...": where},
-        realtime=True,
-    )
+    run_ok(ws, ".venv/bin/rig run --connect ... --auth-key rig.key", *RUN_SHORT,
+           subs={"...": where}, realtime=True)  # fmt: skip
+    scripted = f"{where} --mode realtime --operator scripted --signals q1 --out cal.toml"
+    r = ws.run(".venv/bin/rig calibrate --connect ... --auth-key rig.key", subs={"...": scripted})
+    assert (ws.path / "cal.toml").is_file(), r.stdout + r.stderr
     assert processes.stop(rig) == 0
     assert "refused 0" in log.read_text()  # every command frame carried a good MAC
 
@@ -722,7 +721,11 @@ def test_zenoh_across_machines(ws, processes, tmp_path):
         assert f"tls/127.0.0.1:{port}" in said, said
         assert processes.stop(rig) == 0, log.read_text()
     section = ws.path / "loop1.toml"
-    section.write_text(block_with(text, "[backend.options]", "toml"))
+    # its files where the certificates were made (the README's are the other machine's paths;
+    # the configuration checks that they exist and are PEM)
+    section.write_text(
+        block_with(text, "[backend.options]", "toml").replace("/etc/rig/", f"{certs}/")
+    )
     cfg = resolve_config(section)
     assert cfg.backend.transport == "zenoh" and cfg.backend.connect is True
     assert cfg.backend.options["node"] == "loop1" and cfg.run.rig_id == "rig1"

@@ -131,6 +131,7 @@ def run(
     seed: reach.SeedOpt = None,
     calibration: reach.CalibrationOpt = None,
     virtual_config: reach.VirtualConfigOpt = None,
+    auth_key_file: reach.AuthKeyOpt = None,
     out: Annotated[
         Path | None,
         typer.Option(
@@ -218,6 +219,7 @@ def run(
         telemetry_endpoint=telemetry_endpoint,
         telemetry=telemetry,
         virtual_config=virtual_config,
+        auth_key_file=auth_key_file,
         foxglove=foxglove,
         foxglove_port=foxglove_port,
     )

@@ -22,6 +22,7 @@ def tui_cmd(
     mode: reach.ModeOpt = "realtime",
     seed: reach.SeedOpt = None,
     virtual_config: reach.VirtualConfigOpt = None,
+    auth_key_file: reach.AuthKeyOpt = None,
     calibration: reach.CalibrationOpt = None,
     cal_out: Annotated[
         Path, typer.Option("--cal-out", metavar="FILE", help="Where Calibrate > Save writes.")
@@ -112,7 +113,7 @@ def _refuse_bad_options(opts: dict) -> None:
 
     keys = ("rate", "duration", "mode", "seed", "backend", "connect", "transport",
             "can_interface", "can_channel", "can_port", "endpoint", "calibration",
-            "telemetry_endpoint", "virtual_config")  # fmt: skip
+            "telemetry_endpoint", "virtual_config", "auth_key_file")  # fmt: skip
     startable_config(stderr_console(), None, None, **{k: opts[k] for k in keys})
     from drivers.host.paths import why_no_directory, why_unwritable
 

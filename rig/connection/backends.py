@@ -121,7 +121,8 @@ def check_bus_options(
     if interface == "zenoh":
         from drivers.zenoh_bus import SESSION_KEYWORDS, session_config
 
-        given = {k: v for k, v in options.items() if k in SESSION_KEYWORDS}
+        # "mode" in the options is the can backend's timing, not the zenoh session's mode
+        given = {k: v for k, v in options.items() if k in SESSION_KEYWORDS and k != "mode"}
         if given:
             try:
                 session_config("check", **{"connect": endpoint, **given})

@@ -13,6 +13,7 @@ from typing import Annotated
 import typer
 
 __all__ = [
+    "AuthKeyOpt",
     "BackendOpt",
     "CanChannelOpt",
     "CanInterfaceOpt",
@@ -88,6 +89,15 @@ ModeOpt = Annotated[
         "--mode",
         metavar="[realtime|lockstep]",
         help="Timing: realtime (deadlines) or lockstep (the rig advances one period per cycle).",
+    ),
+]
+AuthKeyOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--auth-key",
+        metavar="FILE",
+        help="Message authentication key file (hex, mode 600) shared with the rig: command "
+        "frames carry a MAC (a virtual rig started here gets it too).",
     ),
 ]
 CalibrationOpt = Annotated[

@@ -552,6 +552,7 @@ def resolve_config(
     put("foxglove", "port", cli.get("foxglove_port"))
     if cli.get("virtual_config") is not None:
         put("virtual_rig", "config", str(cli["virtual_config"]))
+    put("backend", "auth_key_file", cli.get("auth_key_file") and str(cli["auth_key_file"]))
     data = _merge(data, opts)
     try:
         data = apply_overrides(ExperimentConfig, data, list(sets or []))

@@ -48,6 +48,7 @@ def invoke(*args: str):
         (["--rt-priority", "120"], "--rt-priority 120 must be 0 (off) or in 1..99"),
         (["--connect"], "--connect is for a rig that is already running"),  # it ran sim
         (["--backend", "nosuch"], "config error: --backend: unknown I/O backend 'nosuch'"),  # 3
+        (["--auth-key", "/no/rig.key"], "config error: --auth-key: auth key file /no/rig.key"),
         # refused with no tacho among the signals too (it was taken, and ignored)
         (["-s", "q1", "--tacho-method", "[x]"], "--tacho-method '[x]' must be rate or pot"),
     ],
