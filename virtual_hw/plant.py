@@ -255,7 +255,7 @@ class ArmPlant:
                 self.v[i] = 0.0
             elif self.mode[i] == SPUN:
                 self.v[i] = self.target[i]
-        self.force = 0.0
+        self._contact_now()
 
     def hold(self, i: int, angle: float) -> None:
         """Bench: an operator's hand holds joint i at ``angle`` [rad] (placed there at once)."""
@@ -263,6 +263,14 @@ class ArmPlant:
         self.target[i] = float(angle)
         self.q[i] = float(angle)
         self.v[i] = 0.0
+        self._contact_now()
+
+    def _contact_now(self) -> None:
+        """The contact force of the pose just placed (the wall's law at its x1, x1_dot), not the
+        last step's: read before the next step (``read_true`` right after a bench move), it
+        is the force of where the arm is."""
+        x, xd = self.tool()
+        self.force = self.wall.force(float(x[0]), float(xd[0]))
 
     def spin(self, i: int, rate: float) -> None:
         """Bench: joint i is driven at a constant ``rate`` [rad/s] (from now on)."""

@@ -326,3 +326,23 @@ def test_sample_reply_is_the_encoded_sample_with_its_status():
         assert m.hw_time_us == round(t * 1e6)
         assert m.crc == e2e.sample_crc(ad, meta, 0x4321)
     assert {VirtualRig(config=exact_config(), seed=4).status().flags} == {0}
+
+
+def test_the_true_force_after_a_bench_move_is_that_of_the_new_pose():
+    """hold_joint places a joint at once; read_true's F1 was the last plant step's contact
+    force until the next step, so a reading right after moving the arm off the wall could
+    still be the force inside it (a race in a real-time rig, seen in CI). It is the wall's
+    force at the pose placed, in and out of contact, before any step."""
+    from virtual_hw.plant import inverse_kinematics
+
+    rig = VirtualRig(seed=0)
+    stiffness = rig.config.wall.stiffness
+    q_in, q_out = inverse_kinematics((1e-3, -0.21)), inverse_kinematics((-1e-3, -0.21))
+    for i in (0, 1):
+        rig.maintenance(MaintOp.HOLD_JOINT, i, q_in[i])
+    _, f_in = rig.maintenance(MaintOp.READ_TRUE, ReadTrueIndex.F1, 0.0)
+    assert f_in == pytest.approx(-stiffness * 1e-3, rel=1e-3)  # before any step
+    rig.advance(0.01)
+    for i in (0, 1):
+        rig.maintenance(MaintOp.HOLD_JOINT, i, q_out[i])
+    assert rig.maintenance(MaintOp.READ_TRUE, ReadTrueIndex.F1, 0.0)[1] == 0.0
