@@ -661,9 +661,9 @@ def test_message_authentication(ws, processes):
     assert "message authentication on" in said, said
     run_ok(ws, ".venv/bin/rig run --connect ... --auth-key rig.key", *RUN_SHORT,
            subs={"...": where}, realtime=True)  # fmt: skip
-    scripted = f"{where} --mode realtime --operator scripted --signals q1 --out cal.toml"
+    scripted = f"{where} --mode realtime --operator scripted --signals q1 --out auth-cal.toml"
     r = ws.run(".venv/bin/rig calibrate --connect ... --auth-key rig.key", subs={"...": scripted})
-    assert (ws.path / "cal.toml").is_file(), r.stdout + r.stderr
+    assert (ws.path / "auth-cal.toml").is_file(), r.stdout + r.stderr
     assert processes.stop(rig) == 0
     assert "refused 0" in log.read_text()  # every command frame carried a good MAC
 
