@@ -110,19 +110,19 @@ def check_bus_options(
 
     module, cls = can.interfaces.BACKENDS[interface]
     bus_cls = getattr(importlib.import_module(module), cls)
+    session = frozenset(getattr(bus_cls, "session_keywords", ()))  # zenoh's session config
     known = (named(CanBackend.__init__) | named(bus_cls.__init__) | named(can.BusABC.__init__)
-             | set(getattr(bus_cls, "session_keywords", ()))
-             | {"mode", "endpoint", UDP_MULTICAST_LAN_OPTION}) - {"self"}  # fmt: skip
+             | session | {"mode", "endpoint", UDP_MULTICAST_LAN_OPTION}) - {"self"}  # fmt: skip
     for key in options:
         if key not in known:
             near = difflib.get_close_matches(key, sorted(known), n=1)
             hint = f"; did you mean {near[0]!r}?" if near else ""
             raise ValueError(f"options.{key} is not an option of the {interface} bus{hint}")
-    if interface == "zenoh":
-        from drivers.zenoh_bus import SESSION_KEYWORDS, session_config
+    if session:
+        from drivers.zenoh_bus import session_config
 
         # "mode" in the options is the can backend's timing, not the zenoh session's mode
-        given = {k: v for k, v in options.items() if k in SESSION_KEYWORDS and k != "mode"}
+        given = {k: v for k, v in options.items() if k in session and k != "mode"}
         if given:
             try:
                 session_config("check", **{"connect": endpoint, **given})

@@ -115,9 +115,6 @@ def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise RunDirectoryError(f"--out {out_dir} exists and is not a directory")
-    why = directory_refusal(out_dir)
-    if why is not None:
-        raise RunDirectoryError(f"--out {out_dir}: {why}")
     if out_dir.is_dir() and any(out_dir.iterdir()):
         if not overwrite:
             raise RunDirectoryError(
