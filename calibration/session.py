@@ -267,12 +267,13 @@ class RigLink:
         return self
 
     def _open_backend(self) -> None:
-        """Open the backend, retrying a rig that is not up yet; a rig leased to another loop or
-        running another timing is refused at once (as ``rig run`` is): waiting would not help,
+        """Open the backend, retrying a rig that is not up yet; a rig leased to another loop,
+        running another timing or one of two on the bus is refused at once (as ``rig run`` is,
+        :class:`drivers.errors.OpenRefusedError`): waiting would not help,
         and a calibration must not touch a rig an experiment is running on. Every failed
         attempt's backend is closed (its heartbeats stopped) before the next."""
         from drivers.backends import load_backend
-        from drivers.errors import LeaseError, TimingMismatchError
+        from drivers.errors import OpenRefusedError
 
         deadline = time.monotonic() + self.conn.startup_timeout_s
         while True:
@@ -282,7 +283,7 @@ class RigLink:
             except Exception as exc:
                 with contextlib.suppress(Exception):
                     self.backend.close()
-                if isinstance(exc, LeaseError | TimingMismatchError):
+                if isinstance(exc, OpenRefusedError):
                     raise
                 if time.monotonic() > deadline or (self.process and not self.process.alive()):
                     raise

@@ -9,8 +9,10 @@
      +-- AuthKeyError          a message-authentication key file refused (ValueError)
      +-- BackendError          a backend could not be opened or an operation failed (RuntimeError)
           +-- MaintenanceError the rig refused a maintenance request or did not answer
-          +-- LeaseError       another session holds the rig's lease
-          +-- TimingMismatchError  the rig runs another timing (lockstep/realtime) than asked
+          +-- OpenRefusedError the rig is there but must not be used: waiting would not help
+               +-- LeaseError       another session holds the rig's lease
+               +-- TimingMismatchError  the rig runs another timing (lockstep/realtime) than asked
+               +-- RigConflictError two rigs answer on the backend's bus
 
 Bad data on the wire is counted, not raised: these are for the caller's mistakes and for links
 that cannot be used.
@@ -26,7 +28,9 @@ __all__ = [
     "LeaseError",
     "MaintenanceError",
     "NonFiniteOutputError",
+    "OpenRefusedError",
     "ProtocolError",
+    "RigConflictError",
     "TimingMismatchError",
 ]
 
@@ -59,9 +63,19 @@ class MaintenanceError(BackendError):
     """The rig refused a maintenance request (status not OK) or did not answer."""
 
 
-class LeaseError(BackendError):
+class OpenRefusedError(BackendError):
+    """The rig answers but this backend must not use it, and waiting would not help: a start-up
+    that retries a rig not up yet gives up at once on it."""
+
+
+class LeaseError(OpenRefusedError):
     """The rig is leased to another session (another loop or tool commands it)."""
 
 
-class TimingMismatchError(BackendError):
+class TimingMismatchError(OpenRefusedError):
     """The rig runs lockstep and the run asks for real time, or the other way round."""
+
+
+class RigConflictError(OpenRefusedError):
+    """Two rigs answer on the backend's bus (their RIG_HEARTBEAT instances interleave): their
+    samples cannot be told apart, and every command drives both."""

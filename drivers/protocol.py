@@ -16,7 +16,8 @@ Frames (bit positions are LSB-first in the little-endian 64-bit payload)::
                                             e2e_crc 44|8, rx_errors 52|6, refused 58|6 (mod 64)
     0x120 DA_COMMAND      DLC 8  loop->rig  counter 0|4, da0 4|12, da1 16|12, zero 28|1, arm 29|1,
                                             session 32|16, mac 48|16
-    0x700 RIG_HEARTBEAT   DLC 4  rig        counter 0|4, state 8|8 (HeartbeatState), lease 16|16
+    0x700 RIG_HEARTBEAT   DLC 6  rig        counter 0|4, state 8|8 (HeartbeatState), lease 16|16,
+                                            instance 32|16
     0x701 LOOP_HEARTBEAT  DLC 6  loop       counter 0|4, state 8|8, session 16|16, mac 32|16
     0x600 MAINT_REQUEST   DLC 8  tool->rig  op 0|8 (MaintOp), index 8|4, tag 12|4, session 16|16,
                                             value 32|32 float32
@@ -69,7 +70,7 @@ DLC: dict[int, int] = {
     DA_COMMAND_ID: 8,
     MAINT_REQUEST_ID: 8,
     MAINT_REPLY_ID: 8,
-    RIG_HEARTBEAT_ID: 4,
+    RIG_HEARTBEAT_ID: 6,
     LOOP_HEARTBEAT_ID: 6,
 }
 #: frame name (as in rig.dbc) of every frame id
@@ -266,13 +267,17 @@ class DaCommand:
 @dataclass(frozen=True, slots=True)
 class Heartbeat:
     """0x700 (``source="rig"``) / 0x701 (``source="loop"``) periodic heartbeat; ``session`` is the
-    rig's lease holder (0 = none) or the loop's own session; ``mac`` (loop only) 0 when off."""
+    rig's lease holder (0 = none) or the loop's own session; ``mac`` (loop only) 0 when off;
+    ``instance`` (rig only) a number the rig process drew as it started, 1..65535 (0: not
+    said), so that a node tells two rigs answering on one bus from one rig (two instances'
+    heartbeats interleave) or a restarted one (one instance follows the other)."""
 
     counter: int
     state: int  # HeartbeatState
     source: str = "rig"
     session: int = 0
     mac: int = 0
+    instance: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -402,7 +407,9 @@ def encode_payload(msg: Frame) -> tuple[int, bytes]:
         if fid == RIG_HEARTBEAT_ID:
             if msg.mac:
                 raise _bad("Heartbeat.mac", msg.mac, "0 (a rig heartbeat has no mac)")
-            return fid, head + session
+            return fid, head + session + _u("instance", msg.instance, 0xFFFF).to_bytes(2, "little")
+        if msg.instance:
+            raise _bad("Heartbeat.instance", msg.instance, "0 (a loop heartbeat has no instance)")
         return fid, head + session + _u("mac", msg.mac, 0xFFFF).to_bytes(2, "little")
     if t is MaintenanceRequest:
         op = _u("MaintenanceRequest.op", int(msg.op), 255)
@@ -503,6 +510,8 @@ def _d_heartbeat(x: int, source: str) -> Heartbeat:
     state = (x >> 8) & 0xFF
     if x & 0xF0 or state not in _HB_STATES:
         raise ProtocolError(f"HEARTBEAT: spare bits set or unknown state {state}")
+    if source == "rig":
+        return Heartbeat(x & 0xF, state, source, (x >> 16) & 0xFFFF, 0, x >> 32)
     return Heartbeat(x & 0xF, state, source, (x >> 16) & 0xFFFF, x >> 32)
 
 

@@ -101,7 +101,9 @@ class VirtualHw:
     """A ``python -m virtual_hw`` process on its own udp_multicast group/port or zenoh port."""
 
     def __init__(self, log: Path, mode: str = "realtime", transport: str = "udp_multicast",
-                 seed: int = 1, watchdog_ms: float = 50.0) -> None:  # fmt: skip
+                 seed: int = 1, watchdog_ms: float = 50.0,
+                 on: VirtualHw | None = None) -> None:  # fmt: skip
+        """``on``: serve on that rig's udp_multicast group and port (a second rig on its bus)."""
         from drivers.backends.carrier import free_udp_multicast_config
 
         cmd = [sys.executable, "-m", "virtual_hw", "--mode", mode, "--seed", str(seed),
@@ -113,7 +115,7 @@ class VirtualHw:
             self.backend_opts = {"interface": "zenoh", "channel": "virtual",
                                  "endpoint": self.endpoint}  # fmt: skip
         else:
-            free = free_udp_multicast_config()
+            free = free_udp_multicast_config() if on is None else vars(on)
             self.channel, self.port = free["channel"], free["port"]
             cmd += ["--transport", "can", "--can-interface", "udp_multicast",
                     "--can-channel", self.channel, "--can-port", str(self.port)]  # fmt: skip

@@ -147,8 +147,9 @@ def open_bus(args: Options, rig_id: str) -> Any:
     bus = can.Bus(ignore_config=True, **host_only(cfg))
     if cfg.get("interface") == "udp_multicast":
         # unicast datagrams to the port are not frames of the bus; its own frames, looped back,
-        # never reach it
-        group_only(bus, p.RIG_TO_LOOP_IDS)
+        # never reach it, its RIG_HEARTBEAT apart (10 a second): another rig's tells it that
+        # two rigs answer on this bus
+        group_only(bus, p.RIG_TO_LOOP_IDS - {p.RIG_HEARTBEAT_ID})
     bus.channel_info = bus_description(cfg)
     return bus
 

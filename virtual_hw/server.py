@@ -51,27 +51,23 @@ lease timeout (wall time, its LOOP_HEARTBEAT included), or says STOPPING, the le
 outputs go to 0 V at once, in lockstep as in real time: outside a lease the rig never drives the
 motors, and a new lease starts from 0 V. RIG_HEARTBEAT carries the holder's session (0 = none).
 
-Sequence rules (counted in ``rx_errors``, reported in every SAMPLE_META, never fatal):
+Sequence rules (counted in ``rx_errors``, reported in every SAMPLE_META, never fatal): a
+SAMPLE_REQUEST's counter must be the previous one + 1 (mod 16): a repeated one is refused (no
+advance, no reply), any other jump counted and served (lost requests must not stall the loop);
+RESYNC starts a new history. A DA_COMMAND must answer the last sample sent (its counter), once: a
+stale, jumping or repeated one is counted and ignored (the held DA stays), except that ZERO is
+always obeyed (0 V); ARM re-arms a tripped watchdog (``virtual_hw.watchdog``), and a command a
+tripped watchdog refuses is counted in ``refused``. Unknown ids, wrong DLCs, spare bits, unknown
+ops, non-finite floats (``ProtocolError``) and refused maintenance requests are rx errors;
+rig->loop frames are ``echoes`` (udp_multicast loops a sender's datagrams back; the socket
+filter drops this rig's own ids, its RIG_HEARTBEAT apart).
 
-* SAMPLE_REQUEST: the counter must be the previous one + 1 (mod 16). A repeated counter is
-  refused (no advance, no reply); any other jump is counted and served (lost requests must not
-  stall the loop). The RESYNC flag starts a new history (no error).
-* DA_COMMAND: must answer the last sample this rig sent (counter equal to that request's
-  counter), once. A stale, jumping or repeated counter is counted and ignored (the held DA
-  stays). Exception: a command with the ZERO flag is always obeyed (outputs 0 V). The ARM flag
-  re-arms a tripped watchdog (``virtual_hw.watchdog``); a command refused by a tripped watchdog
-  is counted in ``refused`` (not an rx error).
-* unknown id, wrong DLC, spare bits, unknown op, non-finite float (``ProtocolError``), and
-  maintenance requests the rig refuses (bad index/value) are counted as rx errors. Frames of the
-  rig->loop direction seen on the bus are counted as ``echoes``, not errors (udp_multicast loops
-  a sender's own datagrams back; the rig's socket filter drops those ids before they reach it).
-
-Heartbeat: RIG_HEARTBEAT every ``heartbeat_s`` (0.1 s) with the state INIT (no request yet),
-IDLE (watchdog idle), RUNNING (commands flowing), BENCH, FAULT (watchdog tripped or a fault
-injected), STOPPING (last one, on exit). Logging: one line per state change (loop seen, resync,
-watchdog armed/tripped/re-armed, bench, faults), rx-error summaries at most once per second.
-On SIGTERM/SIGINT the outputs go to 0 V, a STOPPING heartbeat is sent, the bus is shut down and
-the process exits with status 0.
+Heartbeat: RIG_HEARTBEAT every ``heartbeat_s`` (0.1 s): state INIT (no request yet), IDLE,
+RUNNING, BENCH, FAULT (watchdog tripped or a fault injected), STOPPING (the last, on exit); the
+lease holder; the instance this process drew (``drivers.rig_instances``). Another instance's
+heartbeat is another rig answering on the same bus: logged as an error, once per instance.
+Logging: one line per state change, rx-error summaries at most once per second. On SIGTERM/SIGINT
+the outputs go to 0 V, a STOPPING heartbeat is sent, the bus is shut down, exit status 0.
 """
 
 from __future__ import annotations
@@ -90,10 +86,10 @@ import can
 
 from drivers import protocol as p
 from drivers.backends.carrier import send_timeout
+from virtual_hw.heartbeat import RigHeartbeat, heartbeat_state
 from virtual_hw.lease import Lease
 from virtual_hw.rig import VirtualRig
 from virtual_hw.state_log import CountLog, StateLog
-from virtual_hw.watchdog import WatchdogState
 
 __all__ = ["CARRIER_BACKOFF_AFTER", "RigServer"]
 
@@ -147,7 +143,6 @@ class RigServer:
         self._last_request: int | None = None
         self._answered: int | None = None  # counter of the last sample sent
         self._da_done = False
-        self._hb_counter = 0
         self._delayed: list[tuple[float, int, can.Message]] = []
         self._seq = 0
         self.errors: Counter[str] = Counter()
@@ -166,6 +161,7 @@ class RigServer:
         self.lease = lease if lease is not None else Lease(rig.config.lease.timeout_s)
         self._refused_log = CountLog()
         self.yield_after_reply = yield_after_reply  # sched_yield once a pair is out (docstring)
+        self.heartbeat = RigHeartbeat()
 
     # -- control -------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -180,8 +176,10 @@ class RigServer:
         """Run until :meth:`stop`; then outputs 0 V, STOPPING heartbeat (the bus stays open)."""
         self._t0 = time.monotonic()
         log.info(
-            "virtual rig %s serving on %s, mode %s, step %.0f us, watchdog %s ms, seed %d",
+            "virtual rig %s (instance %04x) serving on %s, mode %s, step %.0f us, watchdog %s ms, "
+            "seed %d",
             self.rig.config.rig_id,
+            self.heartbeat.instance,
             self.where,
             self.mode,
             self.rig.step_s * 1e6,
@@ -267,7 +265,7 @@ class RigServer:
         """Outputs to 0 V now and say STOPPING (idempotent)."""
         self.rig.zero_outputs()
         with contextlib.suppress(Exception):
-            self._send(p.Heartbeat(self._hb_counter, p.HeartbeatState.STOPPING, "rig"))
+            self._send(self.heartbeat.stopping())
         refusals = ", ".join(f"{k} {v}" for k, v in sorted(self.lease.refusals.items()))
         log.info(
             "virtual rig %s stopping: outputs 0 V (t = %.3f s, %d samples, %d DA and %d zero "
@@ -370,6 +368,14 @@ class RigServer:
             self._on_maintenance(frame, data)
         elif t is p.Heartbeat and frame.source == "loop":
             self._on_loop_heartbeat(frame, data)
+        elif t is p.Heartbeat and self.heartbeat.other_rig(frame.instance):
+            self.counts["other_rigs"] += 1
+            log.error(
+                "another rig (instance %04x) sends heartbeats on %s: two rigs answer the same "
+                "requests and obey the same commands (a loop stops on it); stop one of them",
+                frame.instance,
+                self.where,
+            )
         else:
             self.counts["echoes"] += 1  # rig->loop frames (own frames looped back, other rigs)
 
@@ -569,21 +575,8 @@ class RigServer:
             self._send_msg(msg)
 
     def _heartbeat(self) -> None:
-        self._hb_counter = p.next_counter(self._hb_counter)
-        state = self.heartbeat_state()
-        self._send(p.Heartbeat(self._hb_counter, state, "rig", self.lease.holder))
-
-    def heartbeat_state(self) -> p.HeartbeatState:
-        rig = self.rig
-        if rig.watchdog.tripped or rig.faults.any(rig.step_count):
-            return p.HeartbeatState.FAULT
-        if rig.bench_mode:
-            return p.HeartbeatState.BENCH
-        if self._last_request is None:
-            return p.HeartbeatState.INIT
-        if rig.watchdog.state == WatchdogState.ARMED:
-            return p.HeartbeatState.RUNNING
-        return p.HeartbeatState.IDLE
+        state = heartbeat_state(self.rig, self._last_request is not None)
+        self._send(self.heartbeat.next(state, self.lease.holder))
 
     # -- accounting ----------------------------------------------------------------------------
     def _error(self, kind: str, detail: str) -> None:

@@ -61,7 +61,8 @@ from drivers.backends.session import (
     maintenance_requests,
     maintenance_result,
 )
-from drivers.errors import LeaseError, TimingMismatchError
+from drivers.errors import LeaseError, RigConflictError, TimingMismatchError
+from drivers.rig_instances import RigInstances
 from drivers.secoc import FrameAuthenticator, load_key
 
 log = logging.getLogger(__name__)
@@ -205,6 +206,8 @@ class CanBackend(IoBackend):
         self._closed = False
         self.last_rig_heartbeat: tuple[float, int] | None = None  # (monotonic s, state)
         self.rig_lease = 0  # session holding the rig's lease, from its last heartbeat
+        self.rigs = RigInstances()  # the rigs heard, by their heartbeats' instance
+        self._conflict: str | None = None  # why a read is refused: two rigs answer
         self.counts: dict[str, int] = {
             "rx_frames": 0,
             "rx_errors": 0,  # undecodable frames (unknown id, DLC, garbage)
@@ -337,6 +340,15 @@ class CanBackend(IoBackend):
             "both sides?"
         )
 
+    def _two_rigs(self) -> str:
+        """Why two rigs are said to answer on this bus (:class:`RigConflictError`)."""
+        why = self._conflict or ("two requests in a row, each sent once, were answered twice")
+        return (
+            f"two rigs answer on {self.bus.channel_info}: {why} (another virtual-hw or rig "
+            "serves the same channel/port or endpoint), so a sample may be either's and every "
+            "command drives both; stop one of them"
+        )
+
     def _heartbeats(self) -> None:
         """Heartbeat thread: LOOP_HEARTBEAT every ``heartbeat_s`` until :meth:`close`."""
         session = self._session
@@ -435,6 +447,9 @@ class CanBackend(IoBackend):
             self.counts["rig_heartbeats"] += 1
             self.last_rig_heartbeat = (time.monotonic(), frame.state)
             self.rig_lease = frame.session
+            if self._conflict is None and self.rigs.heard(frame.instance) is not None:
+                pair = RigInstances.describe(self.rigs.conflict)
+                self._conflict = f"the heartbeats of {pair} interleave"
 
     def _drain(self, limit: int = 100_000) -> None:
         """Handle every frame already waiting: a backlog (a tool that did not read while the bus
@@ -460,6 +475,8 @@ class CanBackend(IoBackend):
         (a dropped frame) is asked for again every ``retransmit_s`` with the same request, which
         the rig answers with the same sample without advancing: a lost frame costs
         ``retransmit_s``, not the whole timeout, and the run stays exact."""
+        if self._conflict is not None or self._session.two_rigs:
+            raise RigConflictError(self._two_rigs())
         now = time.perf_counter()
         deadline = now + max(0.0, timeout_s)
         retry = self.retransmit_s if self.timing == "lockstep" else 0.0
@@ -472,6 +489,7 @@ class CanBackend(IoBackend):
                 return None
             if now >= resend_at and self._last_request is not None:
                 self._send_msg(self._last_request)
+                self._session.resent()
                 self.counts["retransmits"] += 1
                 resend_at = now + retry
             self._pump(min(remaining, max(0.0, resend_at - now)))

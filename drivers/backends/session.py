@@ -6,6 +6,11 @@ here), pairs the AD_SAMPLE and SAMPLE_META that echo the pending request's count
 do not answer the pending request are dropped and counted:
 
 - ``repeated``: a frame of the sample already delivered (duplicate);
+- ``duplicates``: a frame answering, again, a request that was sent once (not RESYNC, not sent
+  again: :meth:`LoopSession.resent`) and has been answered. A rig answers each request once; a
+  CAN bus may deliver a frame twice now and then (a retransmission after an error in the last
+  bit), but duplicates for two requests in a row are a second rig answering on the bus
+  (:attr:`LoopSession.two_rigs`, ``drivers.errors.RigConflictError``);
 - ``stale``: an answer to an older request (counter 1..8 behind the pending one), e.g. a late reply
   after a timeout;
 - ``jumps``: a counter that was never asked for (ahead of the pending one);
@@ -75,6 +80,7 @@ COUNTERS = (
     "samples",
     "timeouts",
     "repeated",
+    "duplicates",
     "stale",
     "jumps",
     "unsolicited",
@@ -133,6 +139,11 @@ class LoopSession:
         self._status_of: tuple[int, int, int] | None = None
         self.rig_rx_errors = 0
         self.rig_refused = 0
+        self._sent_once = False  # the pending request was sent once (not RESYNC, not again)
+        #: per counter: its last request was sent once and answered (a frame more: duplicates)
+        self._answered_once = [False] * 16
+        self._duplicated: int | None = None  # the counter of the last duplicate frame
+        self.two_rigs = False  # duplicates answered two requests in a row
 
     # --- requests -------------------------------------------------------------------------------
     def request(self, step_s: float) -> SampleRequest:
@@ -172,7 +183,14 @@ class LoopSession:
         counter = self.seq & 0xF
         self.pending = counter
         self._ad = self._meta = None
+        self._sent_once = not flags
+        self._answered_once[counter] = False
         return counter, step_us, flags
+
+    def resent(self) -> None:
+        """The pending request was sent again (a lockstep retransmit): a second answer to it is
+        the rig's answer to the second, not a duplicate."""
+        self._sent_once = False
 
     def heartbeat(self, state: int = HeartbeatState.RUNNING) -> Heartbeat:
         """The next LOOP_HEARTBEAT of this session."""
@@ -215,7 +233,12 @@ class LoopSession:
         in and the pair passed its CRC-8."""
         c = frame.counter
         if self.pending is None or c != self.pending:
-            if c == self.last_done:
+            if self._answered_once[c]:
+                self.counts["duplicates"] += 1
+                if self._duplicated == (c - 1) & 0xF:
+                    self.two_rigs = True
+                self._duplicated = c
+            elif c == self.last_done:
                 self.counts["repeated"] += 1
             elif self.pending is None:
                 self.counts["unsolicited"] += 1
@@ -284,6 +307,7 @@ class LoopSession:
             rx_time_ns=time.perf_counter_ns() if rx_ns is None else rx_ns,
         )
         self.last_done = ad.counter
+        self._answered_once[ad.counter] = self._sent_once
         self._done_seq = self.seq
         self.pending = None
         self._ad = self._meta = None

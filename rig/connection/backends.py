@@ -17,7 +17,7 @@ import can
 
 from drivers.backends import BackendError, load_backend
 from drivers.calibration_file import load_calibration
-from drivers.errors import CalibrationError, LeaseError, TimingMismatchError
+from drivers.errors import CalibrationError, OpenRefusedError, TimingMismatchError
 from drivers.signals import SignalMap
 
 if TYPE_CHECKING:
@@ -205,10 +205,10 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
             be.open()
             check_timing(config, be)
             return be
-        except (LeaseError, TimingMismatchError):
+        except OpenRefusedError:
             with contextlib.suppress(Exception):
                 be.close()
-            raise  # another loop holds the rig / it runs another timing: waiting would not help
+            raise  # another loop holds the rig, another timing, two rigs: waiting would not help
         except BackendError as exc:
             with contextlib.suppress(Exception):
                 be.close()

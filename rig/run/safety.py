@@ -13,6 +13,8 @@ is logged as a ``stop`` event and printed. The loop raises :class:`SafetyStop` f
 * ``limit``        a joint angle, joint rate or force beyond its limit (:class:`SafetySection`);
 * ``singular``     the nominal model met a singular configuration (q2 near 0 or pi);
 * ``non_finite``   a NaN or inf anywhere between the sample and the DA command;
+* ``foreign``      command frames from another sender refused by the rig (``foreign_frames_max``),
+                   or a second rig answering on the bus (:class:`drivers.errors.RigConflictError`);
 * ``exception``    any other exception (its type, message and traceback are logged).
 
 :meth:`checked_da` is the last gate before the wire: a DA command must be finite and within
@@ -37,6 +39,7 @@ import numpy as np
 
 from drivers.backends.base import RigStatus
 from drivers.card import CODE_MAX, code_to_volts
+from drivers.errors import RigConflictError
 from drivers.host.signals import STOP_SIGNALS, SignalThread
 from rig.run.experiment import SafetySection
 
@@ -401,6 +404,8 @@ class SafetySupervisor:
             return exc.kind, exc.message, dict(exc.data)
         if isinstance(exc, KeyboardInterrupt):
             return "signal", "SIGINT received (KeyboardInterrupt)", {"signal": "SIGINT"}
+        if isinstance(exc, RigConflictError):  # another rig on the bus: foreign frames
+            return "foreign", str(exc), {}
         name = type(exc).__name__
         tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
         try:

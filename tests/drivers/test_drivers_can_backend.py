@@ -20,7 +20,7 @@ from drivers.backends.can_backend import CanBackend
 from drivers.backends.carrier import free_udp_multicast_config
 from drivers.backends.session import MaintenanceError
 from drivers.card import code_to_volts, volts_to_code
-from drivers.errors import TimingMismatchError
+from drivers.errors import RigConflictError, TimingMismatchError
 
 
 @pytest.fixture
@@ -111,12 +111,54 @@ def test_timeout_then_late_reply_is_stale(backend, rig):
 
 
 def test_repeated_and_reordered_frames(backend, rig):
+    """Frames out of order and a pair delivered twice (a CAN bus may deliver a frame twice):
+    counted and dropped, the next samples are whole."""
     rig.script = lambda req, frames: [frames[1], frames[0], frames[0], frames[1]]
     s = _cycle(backend)
     assert s is not None and list(s.codes) == list(codes_for(1, 0))
+    rig.script = None
     s = _cycle(backend)  # the duplicates of sample 1 arrive before sample 2 is complete
     assert s is not None and s.seq == 2
-    assert backend.stats()["repeated"] >= 2
+    assert backend.stats()["repeated"] + backend.stats()["duplicates"] == 2
+    assert _cycle(backend) is not None
+
+
+def test_every_request_answered_twice_is_two_rigs(backend, rig):
+    """Two requests in a row answered twice: a second rig answers on the bus (its frames may be
+    identical: two lockstep rigs of one seed); the next read is refused, the reason said."""
+    rig.script = lambda req, frames: [*frames, *frames]
+    _cycle(backend)
+    with pytest.raises(RigConflictError, match=r"two rigs answer .* two requests in a row"):
+        for _ in range(3):
+            _cycle(backend)
+    assert backend.stats()["duplicates"] >= 4
+
+
+def test_lockstep_retransmit_answered_twice_is_not_two_rigs(channel):
+    """Lockstep requests sent again (their replies were late), two in a row, are each answered
+    twice by one rig: the answers to the second sending, not duplicates."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    rig = ScriptedRig(bus, lockstep=True).start()
+    slow = {2, 3}
+
+    def late(req, frames):
+        if req.counter in slow:
+            slow.discard(req.counter)
+            time.sleep(0.08)  # longer than retransmit_s: the loop asks again
+        return None
+
+    b = CanBackend(interface="virtual", channel=channel, timing="lockstep", retransmit_s=0.03)
+    try:
+        b.open()
+        rig.script = late
+        for _ in range(6):
+            assert _cycle(b) is not None
+        assert b.stats()["retransmits"] >= 2
+        assert b.stats()["duplicates"] == 0
+    finally:
+        b.close()
+        rig.stop()
+        bus.shutdown()
 
 
 def test_jumping_counter_is_dropped(backend, rig):
@@ -547,3 +589,40 @@ def test_poll_reads_the_echo_of_the_command_before_the_next_request(channel, rig
         assert _cycle(b) is not None
     finally:
         b.close()
+
+
+def _rig_beats(bus: can.Bus, instances: list[int]) -> None:
+    for k, inst in enumerate(instances):
+        bus.send(p.encode(p.Heartbeat(k & 0xF, p.HeartbeatState.RUNNING, "rig", 0, 0, inst)))
+
+
+def test_two_rigs_heartbeats_interleaving_stop_the_reads(backend, channel):
+    """A second rig on the bus (another virtual-hw on the same channel) answers every request
+    and obeys every command too: once the heartbeats of two instances interleave, a read is
+    refused with both named (the loop's safe stop: ``foreign``)."""
+    other = can.Bus(interface="virtual", channel=channel)
+    try:
+        _cycle(backend)
+        _rig_beats(other, [0x1111, 0x2222, 0x1111])
+        with pytest.raises(
+            RigConflictError, match=r"two rigs answer .* instances 2222 and 1111 interleave"
+        ):
+            for _ in range(50):  # the heartbeats are read on the way
+                _cycle(backend)
+        assert backend.rigs.conflict == (0x2222, 0x1111)
+    finally:
+        other.shutdown()
+
+
+def test_a_restarted_rig_is_not_two_rigs(backend, channel):
+    """One instance's heartbeats, then another's (the rig was restarted), then silence of the
+    first: one rig at a time, reads go on; instance 0 (a rig that does not name itself) is
+    never counted."""
+    other = can.Bus(interface="virtual", channel=channel)
+    try:
+        _rig_beats(other, [0x1111, 0x1111, 0, 0x2222, 0x2222, 0])
+        for _ in range(20):
+            _cycle(backend)
+        assert backend.rigs.conflict is None and backend.rigs.current == 0x2222
+    finally:
+        other.shutdown()

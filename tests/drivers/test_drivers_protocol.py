@@ -64,7 +64,12 @@ def _expected_signals(frame: p.Frame) -> dict[str, float | int]:
         }
     if isinstance(frame, p.Heartbeat):
         if frame.source == "rig":
-            return {"counter": frame.counter, "state": frame.state, "lease": frame.session}
+            return {
+                "counter": frame.counter,
+                "state": frame.state,
+                "lease": frame.session,
+                "instance": frame.instance,
+            }
         return {
             "counter": frame.counter,
             "state": frame.state,
@@ -97,7 +102,9 @@ u16 = st.integers(0, 0xFFFF)
 
 
 def _heartbeat(counter: int, state: int, source: str, session: int, mac: int) -> p.Heartbeat:
-    return p.Heartbeat(counter, state, source, session, mac if source == "loop" else 0)
+    if source == "loop":
+        return p.Heartbeat(counter, state, source, session, mac)
+    return p.Heartbeat(counter, state, source, session, instance=mac)
 
 
 frames = st.one_of(
@@ -224,6 +231,8 @@ def test_counter_wraparound():
         p.SampleRequest(0, 0, 0, 0x10000),
         p.DaCommand(0, (0, 0), 0, 0, 0x10000),
         p.Heartbeat(0, 1, "rig", 1, 5),  # a rig heartbeat has no mac
+        p.Heartbeat(0, 1, "loop", 1, 0, 7),  # a loop heartbeat has no instance
+        p.Heartbeat(0, 1, "rig", 1, 0, 0x10000),
         p.MaintenanceRequest(1, 16),
         p.MaintenanceRequest(1, 0, 0.0, 16),
         p.Heartbeat(0, 99),
@@ -261,7 +270,8 @@ def _msg(fid, data, **kw):
         _msg(p.DA_COMMAND_ID, bytes([0, 0, 0, 0x40, 0, 0, 0, 0])),  # spare flag bit
         _msg(p.SAMPLE_REQUEST_ID, bytes([0x20, 0, 0, 0, 0, 0, 0, 0])),  # spare flag bit
         _msg(p.SAMPLE_REQUEST_ID, bytes(5)),  # the short frame of protocol 1
-        _msg(p.RIG_HEARTBEAT_ID, bytes([0, 99, 0, 0])),  # unknown state
+        _msg(p.RIG_HEARTBEAT_ID, bytes([0, 99, 0, 0, 0, 0])),  # unknown state
+        _msg(p.RIG_HEARTBEAT_ID, bytes([0, 1, 0, 0])),  # the short frame without an instance
         _msg(p.LOOP_HEARTBEAT_ID, bytes([0x10, 1, 0, 0, 0, 0])),  # spare nibble
         _msg(p.MAINT_REQUEST_ID, bytes([0, 0, 0, 0]) + struct.pack("<f", 1.0)),  # op 0
         _msg(p.MAINT_REQUEST_ID, bytes([1, 0, 0, 0]) + struct.pack("<f", math.inf)),

@@ -241,3 +241,31 @@ def test_a_second_run_on_the_same_rig_sends_one_command_per_sample(processes, tm
     log = vh.log.read_text()
     assert "TRIPPED -> ARMED" in log  # the second run found the watchdog tripped
     assert "da_repeated" not in log
+
+
+def test_a_second_rig_on_the_bus_stops_the_run(processes, tmp_path):
+    """Two virtual rigs on one udp_multicast group and port (a second virtual-hw started by
+    mistake): both answer every request and obey every command. The loop sees a request
+    answered twice (or two rigs' heartbeats) and stops (``foreign``; before its first cycle
+    when the first requests show it), saying so; each rig logs the other and ends at 0 V."""
+    first = _vh(processes, tmp_path, 60000, mode="lockstep")
+    second = VirtualHw(tmp_path / "vh2.log", mode="lockstep", watchdog_ms=60000, on=first)
+    processes.add(second)
+    deadline = time.monotonic() + 30
+    while "another rig (instance" not in second.log.read_text():
+        assert second.proc.poll() is None and time.monotonic() < deadline, second.log.read_text()
+        time.sleep(0.1)
+    out = tmp_path / "run"
+    run = _run(processes, ["--connect", *first.run_args, "--mode", "lockstep", "--duration",
+                           "30", *COMMON, *MOVING, "--out", str(out)])  # fmt: skip
+    code = run.wait(60)
+    assert code == 1, run.text()
+    text = run.text()
+    assert "stopped (foreign): two rigs answer on udp_multicast" in text, text
+    if (out / "metrics.json").exists():
+        assert read_json(out / "metrics.json")["stop_reason"] == "foreign"
+    for vh in (first, second):
+        processes.stop(vh)
+        log = vh.log.read_text()
+        assert "another rig (instance" in log, log
+        assert "stopping: outputs 0 V" in log, log
