@@ -222,6 +222,12 @@ def serve(args: Options) -> int:
     try:
         server.serve_forever()
     finally:
+        if args.rt_priority > 0:
+            # the outputs are at 0 V: the teardown (bus, logging, interpreter) is no real-time
+            # work, and at SCHED_FIFO it would hold the CPU the loop shares for tens of ms
+            from drivers.host import realtime
+
+            realtime.set_other(all_threads=True)
         try:
             bus.shutdown()
         except Exception:
