@@ -369,6 +369,8 @@ def recover(
     """
     from rig.errors import RunLogError
     from rig.results.recover import recover_run
+    from rig.results.runfile import RUN_LOG
+    from rig.run.run_dir import PREVIOUS_RUN_DIR
 
     try:
         r = recover_run(run_dir)
@@ -396,10 +398,22 @@ def recover(
         typer.echo(f"stop reason: none logged: the run was killed (the log ends at t = {last})")
     if r.reserve_removed:
         typer.echo(f"removed {r.path}.reserve (space the killed writer held: zeros)")
+    where = r.report_dir or path
+    named = path if r.path.name == RUN_LOG else r.path  # what `rig report` reads the same log by
     if r.metrics:
-        typer.echo(f"wrote {path / 'metrics.json'} (`rig report {path}` for the figures)")
+        typer.echo(f"wrote {where / 'metrics.json'} (`rig report {named}` for the figures)")
+    elif not r.rows:
+        typer.echo(
+            "no metrics.json: the log holds no cycle (the run was killed before its loop ran)"
+        )
     else:
-        typer.echo(f"{path / 'metrics.json'} left as it is")
+        typer.echo(f"{where / 'metrics.json'} left as it is")
+    aside = path / PREVIOUS_RUN_DIR
+    if aside.is_dir():
+        typer.echo(
+            f"{aside} holds the run an --overwrite set aside and did not finish with: move its "
+            f"files back into {path} to keep it, or remove it"
+        )
 
 
 def export(

@@ -45,6 +45,7 @@ class Recovered:
     was_complete: bool
     reserve_removed: bool = False
     metrics: dict[str, Any] = field(default_factory=dict)
+    report_dir: Path | None = None  # where its metrics.json is (rig.results.report.report_dir)
 
 
 def _orig_name(path: Path) -> Path:
@@ -83,7 +84,8 @@ def recover_run(run_dir: Path | str, *, metrics: bool = True) -> Recovered:
     """Rewrite ``RUN/run.mcap`` (or the MCAP file ``run_dir`` names) as a complete MCAP
     (original kept, see the module docstring) and write ``metrics.json`` from it
     (``Recovered.metrics``; for a log not named ``run.mcap`` into
-    :func:`rig.results.report.report_dir`). A log that is already complete is left as it is,
+    :func:`rig.results.report.report_dir`), unless it holds no cycle (a run killed before its
+    loop ran one has no metrics). A log that is already complete is left as it is,
     and so is its ``metrics.json`` if it has one (``rig run`` wrote it from every cycle the
     loop ran). A path that is not a run log (none there, not an MCAP file) is
     :class:`rig.errors.RunLogError`; an :class:`OSError` while writing leaves the original
@@ -181,7 +183,8 @@ def recover_run(run_dir: Path | str, *, metrics: bool = True) -> Recovered:
     )
     from rig.results.report import make_report, report_dir
 
-    if metrics and not (complete and (report_dir(path) / "metrics.json").exists()):
+    result.report_dir = report_dir(path)
+    if metrics and rows and not (complete and (result.report_dir / "metrics.json").exists()):
         extra: dict[str, Any] = {}
         if original is not None:  # what was lost at the kill is lost: the run's log is not whole
             extra = {"log_complete": False, "recovered_from": original.name}

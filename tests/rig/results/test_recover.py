@@ -113,3 +113,36 @@ def test_recover_a_log_killed_between_flushes_keeps_every_row_and_the_stop(tmp_p
 def test_recover_without_a_log(tmp_path: Path):
     r = CliRunner().invoke(app, ["recover", str(tmp_path)])
     assert r.exit_code == 2 and "no run.mcap" in r.output
+
+
+def test_recover_a_log_named_by_its_file_says_where_its_report_went(tmp_path: Path):
+    """A killed log under another name: its metrics go to NAME.report/, and the command said to
+    make the figures is one that reads the same log."""
+    _killed_log(tmp_path / "run", torn=False, stop=True)
+    mix = tmp_path / "mix"
+    mix.mkdir()
+    (mix / "other.mcap").write_bytes((tmp_path / "run" / "run.mcap").read_bytes())
+    r = CliRunner().invoke(app, ["recover", str(mix / "other.mcap")])
+    assert r.exit_code == 0, r.output
+    report = mix / "other.report"
+    assert f"wrote {report / 'metrics.json'} (`rig report {mix / 'other.mcap'}`" in r.output
+    assert (report / "metrics.json").exists() and not (mix / "metrics.json").exists()
+    r = CliRunner().invoke(app, ["report", str(mix / "other.mcap"), "--no-figures"])
+    assert r.exit_code == 0, r.output
+
+
+def test_recover_a_run_killed_before_its_loop_ran(tmp_path: Path):
+    """``--overwrite`` set the old run aside, and the new one was killed before its first
+    cycle: there is nothing to make metrics of, and the old run is pointed to."""
+    run = tmp_path / "run"
+    (run / ".previous-run").mkdir(parents=True)
+    (run / ".previous-run" / "run.mcap").write_bytes(b"the old run")
+    w = RunLogWriter(run / "run.mcap", LAYOUT, flush_interval_s=1e9)
+    w.write_config("[run]\nrate_hz = 250.0\n", "sha256:abc")
+    w.flush()  # killed here: never closed
+    r = CliRunner().invoke(app, ["recover", str(run)])
+    assert r.exit_code == 0, r.output
+    assert "0 cycle rows" in r.output
+    assert "no metrics.json: the log holds no cycle" in r.output
+    assert not (run / "metrics.json").exists()
+    assert f"{run / '.previous-run'} holds the run an --overwrite set aside" in r.output
