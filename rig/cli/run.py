@@ -270,6 +270,12 @@ def run(
             f"[yellow]figures not drawn:[/] {escape(str(metrics['figures_error']))} "
             "(rig report RUN)"
         )
+    if metrics.get("recording_warning"):
+        console.print(
+            f"[yellow]{escape(str(metrics['recording_warning']))}[/]",
+            highlight=False,
+            soft_wrap=True,
+        )
     failed = metrics.get("recording_failed")
     if failed:  # the last word: what is on disk
         until = metrics.get("recorded_until_s")
@@ -279,7 +285,7 @@ def run(
                 f"{out_dir / 'run.mcap'} holds {metrics.get('rows_recorded')} "
                 f"of {metrics.get('cycles')} cycles"
                 + ("" if until is None else f", up to t = {until:.3f} s")
-                + f" (readable as it is; `rig recover {out_dir}` adds its summary; "
+                + f" (readable as it is; `rig recover {out_dir}` adds its summary if it has none; "
                 "figures: `rig report` once there is space)"
             ),
             highlight=False,

@@ -105,15 +105,33 @@ def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
 
     The metrics are those of every cycle the loop ran. A run whose recording failed gets
     ``recording_failed`` (the reason), ``rows_recorded`` and ``recorded_until_s`` (what
-    ``run.mcap`` holds, [s]) and ``log_complete = false``; its figures are not drawn (the disk
-    is full; ``rig report`` draws them later), and if ``metrics.json`` cannot be written either,
-    ``metrics_json_error`` says why (the metrics are still returned); figures that cannot be
-    written (a disk that fills after the log closed) leave ``figures_error``, not a failed
-    run. ``started`` is false for a run whose loop never started (no "start" event: ``rig run``
-    then removes its directory)."""
+    ``run.mcap`` holds, [s]) and ``log_complete = false``, and its figures are not drawn (the
+    disk is full; ``rig report`` draws them later). A run that ended on its own with every
+    cycle and the summary in its log all the same (the write that failed was retried in the
+    reserve's space) gets ``recording_warning`` instead: not a failed run. If ``metrics.json``
+    cannot be written, ``metrics_json_error`` says why (the metrics are still returned);
+    figures that cannot be written (a disk that fills after the log closed) leave
+    ``figures_error``, not a failed run. ``started`` is false for a run whose loop never
+    started (no "start" event: ``rig run`` then removes its directory)."""
     config, out_dir = outcome.config, outcome.out_dir
     cols = RecordColumns(outcome.layout, outcome.table)
     failed = outcome.recording_failure
+    stopped_by_it = any(
+        e.get("kind") == "stop" and (e.get("data") or {}).get("reason") == "recording_failed"
+        for e in outcome.events
+    )
+    warning = None
+    if (
+        failed is not None
+        and not stopped_by_it
+        and outcome.log_complete
+        and outcome.rows_recorded == len(outcome.table)
+    ):  # the disk filled at the end: the reserve's space took the rest, nothing was lost
+        warning = (
+            f"{failed} at the end of the run: the log was completed in the space kept in "
+            f"reserve (all {len(outcome.table)} cycles and its summary)"
+        )
+        failed = None
     extra: dict[str, Any] = {
         "calibration_hash": outcome.calibration_hash,
         "log_complete": failed is None,
@@ -122,6 +140,8 @@ def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
         # it failed to start (no backend, no rig answering) and ran no cycle
         "started": any(e.get("kind") == "start" for e in outcome.events),
     }
+    if warning is not None:
+        extra["recording_warning"] = warning
     if failed is not None:
         extra.update(
             recording_failed=failed,

@@ -205,6 +205,12 @@ class RunLogWriter:
         """True once nothing more can be written (the file stays as at its last flush)."""
         return self._file.dead
 
+    @property
+    def complete(self) -> bool:
+        """True once :meth:`close` wrote the summary and footer (also after a failed write whose
+        retry, in the reserve's space, succeeded)."""
+        return self._closed and self._file.final and not self._file.dead
+
     def _check(self) -> None:
         """(Under the lock.) Turn a write error of the file into :attr:`failure`."""
         err = self._file.error

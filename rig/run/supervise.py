@@ -103,6 +103,7 @@ class RunOutcome:
     recording_failure: str | None = None
     rows_recorded: int | None = None
     recorded_until_t: float | None = None
+    log_complete: bool = False  # run.mcap has its summary and footer
 
 
 class _StopLine:
@@ -235,6 +236,7 @@ class RunSupervisor:
             recording_failure=w.failure,
             rows_recorded=w.rows_recorded,
             recorded_until_t=w.recorded_until_t,
+            log_complete=w.complete,
         )
 
     def plan(self) -> None:
@@ -346,7 +348,7 @@ class RunSupervisor:
         proc = self.loop_proc if self.loop_process else None
         ended = proc is not None and proc.poll() is not None
         if ended or any(e.get("kind") == "stop" for e in self.events):  # the writer lagged
-            self.say(f"{where}: after the loop had stopped (its rows past that are not logged)")
+            self.say(f"{where}: after the loop had stopped (the last lines say what is on disk)")
             return
         # the loop's records reach the writer later: a fast (lockstep) loop may be done already
         self.say(f"{where}: the run is stopped if still going (the loop's safe stop, DA 0 V)")

@@ -100,3 +100,32 @@ def test_the_summary_of_a_run_without_a_cycle_has_no_none():
 
     text = "\n".join(summary_lines({"cycles": 0, "faults": []}))
     assert "None" not in text and "deadline misses -, missed samples -, stale -" in text
+
+
+def test_a_disk_that_filled_at_the_end_with_nothing_lost_is_a_warning(tmp_path):
+    """The write that failed was retried in the reserve's space and the log has every cycle
+    and its summary: a warning, not a failed recording (it said rows were lost and to recover
+    a file that needed nothing); with a row missing, or a run stopped by the failure, it is
+    still a failed recording."""
+    import dataclasses
+
+    from rig.results.report import report_run
+    from rig.run.experiment import load_experiment
+    from rig.run.supervise import execute_run
+
+    cfg = load_experiment(overrides=[
+        "backend.name=sim", "mode=lockstep", "rate_hz=250", "duration_s=0.5",
+        "telemetry.enabled=false",
+    ])  # fmt: skip
+    outcome = execute_run(cfg, tmp_path / "run", status=False, loop_process=False)
+    n = len(outcome.table)
+    full = "recording failed: No space left on device"
+    whole = dataclasses.replace(outcome, recording_failure=full, rows_recorded=n, log_complete=True)
+    m = report_run(whole, figures=False)
+    assert "recording_failed" not in m and m["log_complete"] is True, m
+    assert m["recording_warning"].startswith(f"{full} at the end of the run")
+    assert m["stop_reason"] == "end"
+    short = dataclasses.replace(whole, rows_recorded=n - 1)
+    m = report_run(short, figures=False)
+    assert m["recording_failed"] == full and m["rows_recorded"] == n - 1
+    assert m["log_complete"] is False and "recording_warning" not in m

@@ -174,9 +174,11 @@ def test_a_write_that_fails_midway_is_undone_and_retried_in_the_reserve(tmp_path
     assert w.failure == "recording failed: No space left on device"
     assert w.rows_recorded == 250 and not w.dead  # ... and went in again after the reserve
     w.event("stop", w.failure, reason="recording_failed")
+    assert not w.complete
     w.close()
-    cycles, events, _ = _stock_read(path)
-    assert len(cycles) == 250
+    assert w.complete  # the summary went in too: every row and the stop on disk, whole
+    cycles, events, summary = _stock_read(path)
+    assert len(cycles) == 250 and summary
     assert events[-1]["message"] == w.failure
 
 
