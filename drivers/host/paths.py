@@ -1,9 +1,32 @@
-"""Whether a file can be written where a command is told to write it, asked before any work."""
+"""Whether a file can be written where a command is told to write it, asked before any work;
+and a file written whole or not at all."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+
+def replace_file(path: Path | str, write: Callable[[Path], Any]) -> Path:
+    """``write(tmp)`` to a hidden file beside ``path`` (``.NAME.PID.tmp``: a writer that goes by
+    the suffix must be told the format), then rename it to ``path``: never a partial file under
+    the name asked for (a disk that fills part way leaves the old file, or none). An
+    :class:`OSError` is raised with ``path`` as its filename, the temporary file removed."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if isinstance(exc, OSError) and exc.filename != str(path):
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
+        raise
+    return path
 
 
 def why_unwritable(path: Path | str) -> str | None:

@@ -338,7 +338,8 @@ def report(
         typer.echo(f"rig report: {err}", err=True)
         raise typer.Exit(2) from None
     except OSError as exc:
-        typer.echo(f"rig report: cannot write the report: {exc.strerror or exc}", err=True)
+        what = f" {exc.filename}" if exc.filename else " the report"
+        typer.echo(f"rig report: cannot write{what}: {exc.strerror or exc}", err=True)
         raise typer.Exit(1) from None
     typer.echo(f"read {m['run_log']}")
     typer.echo("\n".join(summary_lines(m)))

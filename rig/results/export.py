@@ -26,15 +26,14 @@ Every file is written beside its destination first and renamed into place, so a 
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from drivers.host.paths import replace_file
 from rig.errors import RunLogError
 from rig.results.runfile import MCAP_MAGIC, RUN_LOG, output_file, read_run_log
 from rig.run.record import describe_field
@@ -105,21 +104,6 @@ def run_table(cols: Mapping[str, np.ndarray], metadata: Mapping[str, Any] | None
     return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=schema_meta or None))
 
 
-def _replace(path: Path, write: Any) -> Path:
-    """``write(tmp)`` to a file beside ``path``, then rename it to ``path`` (never a partial
-    file under the name asked for)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    return path
-
-
 def write_csv(
     cols: Mapping[str, np.ndarray], path: Path, metadata: Mapping[str, Any] | None = None
 ) -> Path:
@@ -129,7 +113,7 @@ def write_csv(
 
     table = run_table(cols)
     opts = pacsv.WriteOptions(quoting_header="none")
-    return _replace(path, lambda p: pacsv.write_csv(table, str(p), write_options=opts))
+    return replace_file(path, lambda p: pacsv.write_csv(table, str(p), write_options=opts))
 
 
 def write_parquet(
@@ -141,7 +125,7 @@ def write_parquet(
     import pyarrow.parquet as pq
 
     table = run_table(cols, metadata)
-    return _replace(path, lambda p: pq.write_table(table, str(p)))
+    return replace_file(path, lambda p: pq.write_table(table, str(p)))
 
 
 def write_control_dat(
@@ -156,7 +140,7 @@ def write_control_dat(
         [np.asarray(cols[src], dtype=float)[mask] for _, src in CONTROL_DAT_COLUMNS]
     )
     # Borland Pascal writes a real as " d.dddddddddE+xx"; the same precision here.
-    return _replace(path, lambda p: np.savetxt(p, data, fmt="% .10E", delimiter=" "))
+    return replace_file(path, lambda p: np.savetxt(p, data, fmt="% .10E", delimiter=" "))
 
 
 _WRITERS = {"csv": write_csv, "parquet": write_parquet, "control-dat": write_control_dat}

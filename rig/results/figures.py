@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.host.paths import replace_file
+
 
 def _axes_grid(title: str):
     import matplotlib
@@ -132,7 +134,7 @@ def make_figures(
     _plot(ax[2, 1], t, v("measurement.q2"))
     _panel(ax[2, 1], "f", "Joint angular position 2", "q2 [rad]")
     p = out / "fig5_5.png"
-    fig.savefig(p, dpi=110)
+    replace_file(p, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
     paths.append(p)
 
@@ -161,7 +163,7 @@ def make_figures(
     ax[2, 1].legend(fontsize=8, loc="lower right")
     _panel(ax[2, 1], "f", "End-effector motion in x1-x2 plane", "x1 [m]", xlabel="x2 [m]")
     p = out / "fig5_6.png"
-    fig.savefig(p, dpi=110)
+    replace_file(p, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
     paths.append(p)
 
@@ -201,7 +203,7 @@ def make_figures(
     _panel(ax[2, 0], "e", "Force sliding variable -kp", "-kp")
     _panel(ax[2, 1], "f", "Position boundary layer Phi", "Phi [m/s]")
     p = out / "controller.png"
-    fig.savefig(p, dpi=100)
+    replace_file(p, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
     plt.close(fig)
     paths.append(p)
 
@@ -230,7 +232,7 @@ def make_figures(
         a.set_xlabel("Time [s]")
         a.grid(True, lw=0.3)
     p = out / "timing.png"
-    fig.savefig(p, dpi=100)
+    replace_file(p, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
     plt2.close(fig)
     paths.append(p)
     return paths

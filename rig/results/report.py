@@ -9,7 +9,6 @@ the mode; without it the thesis defaults are used.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -18,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.host.paths import replace_file
 from rig.errors import RunLogError
 from rig.results.metrics import compute_metrics, summary_lines
 from rig.run.experiment import ExperimentConfig
@@ -95,9 +95,8 @@ def run_metrics(
 
 def write_metrics(metrics: Mapping[str, Any], out_dir: Path) -> Path:
     """Write ``out_dir/metrics.json``; returns its path."""
-    p = Path(out_dir) / "metrics.json"
-    p.write_text(json.dumps(metrics, indent=2, sort_keys=True, default=str) + "\n")
-    return p
+    text = json.dumps(metrics, indent=2, sort_keys=True, default=str) + "\n"
+    return replace_file(Path(out_dir) / "metrics.json", lambda tmp: tmp.write_text(text))
 
 
 def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
@@ -155,9 +154,7 @@ def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:
     try:
         write_metrics(metrics, out_dir)
     except OSError as exc:
-        metrics["metrics_json_error"] = f"{exc.strerror or exc}"
-        with contextlib.suppress(OSError):  # a torn metrics.json is worse than none
-            (Path(out_dir) / "metrics.json").unlink()
+        metrics["metrics_json_error"] = f"{exc.strerror or exc}"  # (never a torn file)
     if failed is not None:
         return metrics
     if figures and len(outcome.table):

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.host.paths import replace_file
 from rig.run.run_dir import THESIS_COMPARE_FILE
 
 __all__ = [
@@ -334,7 +335,7 @@ def thesis_figures(
             ax.set_ylabel(ylabel)
             ax.grid(True, lw=0.3)
         p = out / f"thesis_{fig_name}.png"
-        fig.savefig(p, dpi=110)
+        replace_file(p, lambda tmp, fig=fig: fig.savefig(tmp, dpi=110, format="png"))
         plt.close(fig)
         paths.append(p)
     return paths

@@ -32,6 +32,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from drivers.host.paths import replace_file
 from drivers.host.ports import is_host_port
 from rig.errors import ConfigError, RunDirectoryError
 from rig.run.run_dir import directory_refusal, make_out_dir
@@ -63,9 +64,8 @@ def _specs(study: Study, out: Path, keep_logs: bool) -> list[dict[str, Any]]:
 def _write_row(out: Path, row: dict[str, Any]) -> None:
     rows = out / "rows"
     rows.mkdir(exist_ok=True)
-    tmp = rows / f".{row['point_id']}.json.tmp"
-    tmp.write_text(json.dumps(row, default=str))
-    os.replace(tmp, rows / f"{row['point_id']}.json")
+    text = json.dumps(row, default=str)
+    replace_file(rows / f"{row['point_id']}.json", lambda tmp: tmp.write_text(text))
 
 
 def read_rows(out: Path) -> list[dict[str, Any]]:
@@ -99,11 +99,7 @@ def write_points_parquet(out: Path, rows: list[dict[str, Any]]) -> Path:
             cols[k] = pa.array(vals, pa.list_(pa.float64()))
         else:
             cols[k] = pa.array([None if v is None else str(v) for v in vals], pa.string())
-    path = out / "points.parquet"
-    tmp = out / ".points.parquet.tmp"
-    pq.write_table(pa.table(cols), tmp)
-    os.replace(tmp, path)
-    return path
+    return replace_file(out / "points.parquet", lambda tmp: pq.write_table(pa.table(cols), tmp))
 
 
 #: how long a ``--scheduler`` has to answer the first connection (Client's ``timeout``)
