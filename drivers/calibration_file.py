@@ -40,6 +40,7 @@ import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 from drivers.errors import CalibrationError
+from drivers.host.paths import replace_file
 from drivers.signals import DEFAULT_SCALES, SIGNALS, UNITS
 
 FORMAT_VERSION = 1
@@ -202,10 +203,8 @@ def dumps_calibration(cal: Calibration) -> str:
 def save_calibration(cal: Calibration, path: str | Path) -> Path:
     """Write ``cal`` as TOML to ``path`` (atomically: temp file then rename); returns the path."""
     p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(dumps_calibration(cal), encoding="utf-8")
-    tmp.replace(p)
-    return p
+    text = dumps_calibration(cal)
+    return replace_file(p, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def default_calibration(

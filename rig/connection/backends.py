@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 import can
@@ -165,15 +166,35 @@ def check_backend_options(name: str, options: Mapping[str, Any]) -> None:
 SECRET_OPTIONS = ("password",)
 
 
-def without_secrets(config: ExperimentConfig) -> ExperimentConfig:
-    """``config`` as a run records it: the :data:`SECRET_OPTIONS` values replaced by ``***``
-    (a run again from its config.toml is given them again, ``--set backend.options=...``)."""
-    opts = config.backend.options
-    hidden = {k: "***" for k in SECRET_OPTIONS if opts.get(k)}
-    if not hidden:
-        return config
-    backend = config.backend.model_copy(update={"options": {**opts, **hidden}})
-    return config.model_copy(update={"backend": backend})
+def recorded_config(
+    config: ExperimentConfig, calibration_hash: str | None = None
+) -> ExperimentConfig:
+    """``config`` as a run records it (config.toml, the log's config): the
+    :data:`SECRET_OPTIONS` values replaced by ``***`` (a run again from its config.toml is
+    given them again, ``--set backend.options=...``); the files it names (calibration, key
+    file, the virtual rig's TOML) as absolute paths, so that it runs again from any directory;
+    and the calibration's content hash as ``backend.calibration_hash``, so that a run again from
+    it refuses the file once its content changed."""
+    b, vr = config.backend, config.virtual_rig
+
+    def absolute(path: str | None) -> str | None:
+        return None if path is None else str(Path(path).expanduser().absolute())
+
+    hidden = {k: "***" for k in SECRET_OPTIONS if b.options.get(k)}
+    backend = b.model_copy(
+        update={
+            "options": {**b.options, **hidden},
+            "calibration": absolute(b.calibration),
+            "auth_key_file": absolute(b.auth_key_file),
+            "calibration_hash": calibration_hash or b.calibration_hash,
+        }
+    )
+    return config.model_copy(
+        update={
+            "backend": backend,
+            "virtual_rig": vr.model_copy(update={"config": absolute(vr.config)}),
+        }
+    )
 
 
 def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | None = None) -> Any:
@@ -245,13 +266,22 @@ def check_timing(config: ExperimentConfig, backend: Any) -> None:
 
 def load_signal_map(config: ExperimentConfig) -> tuple[Any, str | None]:
     """The SignalMap (Appendix D defaults or the calibration file) and the calibration hash.
-    A calibration file of another rig (its ``rig_id`` is not ``run.rig_id``) is refused
+    A calibration file of another rig (its ``rig_id`` is not ``run.rig_id``), or whose content
+    hash is not ``backend.calibration_hash`` when that is given, is refused
     (:class:`drivers.errors.CalibrationError`)."""
 
     if not config.backend.calibration:
         return SignalMap(), None
 
     cal = load_calibration(config.backend.calibration)
+    pinned = config.backend.calibration_hash
+    if pinned and cal.content_hash != pinned:
+        raise CalibrationError(
+            f"calibration file {config.backend.calibration} has content hash "
+            f"{cal.content_hash}, the run asks for {pinned} (backend.calibration_hash, as a "
+            "run's config.toml records it): the file changed since that run. Give the file that "
+            "run used, or leave backend.calibration_hash out to take this one"
+        )
     rig_id = config.run.rig_id
     if cal.rig_id != rig_id:  # another rig's constants would scale this rig's sensors wrongly
         raise CalibrationError(

@@ -176,6 +176,9 @@ class BackendSection(BaseModel):
         None, description="zenoh endpoint of the rig, e.g. tcp/127.0.0.1:7448 (default: auto)"
     )
     calibration: str | None = Field(None, description="calibration TOML (its hash is logged)")
+    calibration_hash: str | None = Field(
+        None, description="refuse a calibration of another content hash (config.toml says it)"
+    )
     auth_key_file: str | None = Field(
         None,
         description="message authentication key file (hex, mode 600) shared with the rig: "
@@ -237,13 +240,10 @@ class VirtualRigSection(BaseModel):
     )
     priority: int | None = Field(
         None,
-        description="its SCHED_FIFO priority, at most the loop's timing.priority (default: "
-        "the same when they share a CPU, see share_cpu, else 10 below): on the CPU they share "
-        "the rig runs only while the loop waits (for its sample or its next deadline; "
-        "SCHED_FIFO never preempts an equal priority), so it never preempts the loop's "
-        "computation, and it gives the CPU back once a sample pair is out, so the loop takes "
-        "both frames at once; applied by the rig once it is on the bus (virtual-hw "
-        "--rt-priority)",
+        description="its SCHED_FIFO priority, at most timing.priority (default: the same when "
+        "they share a CPU, see share_cpu, else 10 below): on a shared CPU the rig runs only "
+        "while the loop waits (SCHED_FIFO never preempts an equal priority) and gives the CPU "
+        "back once a sample pair is out; applied by the rig on the bus (--rt-priority)",
     )
     cpus: list[int] = Field(
         default_factory=list, description="its CPU affinity (virtual-hw --cpus; empty: leave)"

@@ -54,7 +54,7 @@ from rich.markup import escape
 
 from drivers.host.processes import ManagedProcess
 from rig.config import dump_toml
-from rig.connection.backends import load_signal_map, without_secrets
+from rig.connection.backends import load_signal_map, recorded_config
 from rig.connection.virtual_rig import (
     keep_off_cpus,
     off_the_loops_cpus,
@@ -223,7 +223,8 @@ class RunSupervisor:
             )
             # config.toml says what ran (the log's config metadata: what was asked)
             with contextlib.suppress(OSError):
-                (self.out_dir / "config.toml").write_text(dump_toml(without_secrets(config)))
+                recorded = recorded_config(config, self.cal_hash)
+                (self.out_dir / "config.toml").write_text(dump_toml(recorded))
         w = self.writer
         return RunOutcome(
             config,
@@ -265,7 +266,7 @@ class RunSupervisor:
         self.config = config
         # a bad calibration file is refused before anything is written into the run directory
         _, self.cal_hash = load_signal_map(config)
-        self.config_toml = dump_toml(without_secrets(config))  # recorded: no secrets
+        self.config_toml = dump_toml(recorded_config(config, self.cal_hash))  # no secrets
         (self.out_dir / "config.toml").write_text(self.config_toml)
         if self.cal_hash is None:
             self.say("[dim]no calibration file: Appendix D's nominal scaling constants[/]")

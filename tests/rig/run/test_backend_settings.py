@@ -36,13 +36,39 @@ def test_a_login_password_is_not_recorded():
     """A Zenoh login's password was written in clear into the run's config.toml and log (shared
     as results are); they record ``***``, and the run itself keeps the password."""
     from rig.config import dump_toml
-    from rig.connection.backends import without_secrets
+    from rig.connection.backends import recorded_config
 
     cfg = load_experiment(
         overrides=["backend.transport=zenoh", 'backend.options={user="loop1", password="s3cret"}']
     )
-    text = dump_toml(without_secrets(cfg))
+    text = dump_toml(recorded_config(cfg))
     assert "s3cret" not in text and 'password = "***"' in text and 'user = "loop1"' in text
     assert cfg.backend.options["password"] == "s3cret"
-    plain = load_experiment(overrides=["backend.transport=zenoh"])
-    assert without_secrets(plain) is plain
+
+
+def test_a_recorded_config_runs_again_from_anywhere_with_the_same_calibration(
+    tmp_path, monkeypatch
+):
+    """config.toml named its files as typed (``t/cal.toml``), so a run again from it worked only
+    in the directory it was started from, and took a calibration file edited since: it now
+    names them by absolute path with the calibration's content hash, which a run again checks."""
+    from drivers.calibration_file import default_calibration, save_calibration
+    from drivers.errors import CalibrationError
+    from rig.config import dump_toml
+    from rig.connection.backends import load_signal_map, recorded_config
+
+    here = tmp_path / "lab"
+    (here / "t").mkdir(parents=True)
+    monkeypatch.chdir(here)
+    save_calibration(default_calibration(rig_id="virtual"), "t/cal.toml")
+    cfg = load_experiment(overrides=["backend.calibration='t/cal.toml'"])
+    _, digest = load_signal_map(cfg)
+    (tmp_path / "run.toml").write_text(dump_toml(recorded_config(cfg, digest)))
+    monkeypatch.chdir(tmp_path)  # elsewhere
+    again = load_experiment(tmp_path / "run.toml")
+    assert again.backend.calibration == str(here / "t" / "cal.toml")
+    assert again.backend.calibration_hash == digest
+    assert load_signal_map(again)[1] == digest
+    save_calibration(default_calibration(rig_id="virtual", operator="someone"), here / "t/cal.toml")
+    with pytest.raises(CalibrationError, match=r"the file changed since that run"):
+        load_signal_map(again)
