@@ -201,8 +201,8 @@ def calibrate_cmd(
     console = stderr_console(highlight=False, soft_wrap=True)
     say = console.print
     if backend == "sim" and connect:
-        say("[red]--connect is for a rig that is already running (--backend can or a rig's "
-            "own backend); --backend sim is the in-process rig[/]")  # fmt: skip
+        say("[red]config error:[/] --connect is for a rig that is already running (--backend "
+            "can or a rig's own backend); --backend sim is the in-process rig")  # fmt: skip
         raise typer.Exit(2)
     from rich.markup import escape
 
@@ -226,24 +226,29 @@ def calibrate_cmd(
         connect = True  # a third-party backend is a real rig
     op_kind = operator or ("console" if connect else "scripted")
     if op_kind not in ("scripted", "console"):
-        say(f"[red]--operator {op_kind!r} must be scripted or console[/]")
+        say(f"[red]config error:[/] --operator {op_kind!r} must be scripted or console")
         raise typer.Exit(2)
     if mode not in ("lockstep", "realtime"):
-        say(f"[red]--mode {mode!r} must be lockstep or realtime[/]")
+        say(f"[red]config error:[/] --mode {mode!r} must be lockstep or realtime")
         raise typer.Exit(2)
     lo, hi = RATE_RANGE_HZ
     if not (math.isfinite(rate) and lo <= rate <= hi):
-        say(f"[red]--rate {rate:g} must be a number in {lo:g}..{hi:g} Hz[/]")
+        say(f"[red]config error:[/] --rate {rate:g} must be a number in {lo:g}..{hi:g} Hz")
         raise typer.Exit(2)
     if not 0 <= rt_priority <= 99:
-        say(f"[red]--rt-priority {rt_priority} must be 0 (off) or in 1..99 (SCHED_FIFO)[/]")
+        say(
+            f"[red]config error:[/] --rt-priority {rt_priority} must be 0 (off) or in 1..99 "
+            "(SCHED_FIFO)"
+        )
         raise typer.Exit(2)
     problem = out_file_problem(Path(out), overwrite=overwrite)
     if problem:
-        say(f"[red]--out: {problem}[/]")
+        say(f"[red]config error:[/] --out: {problem}")
         raise typer.Exit(2)
     if tacho_method not in (None, "rate", "pot"):  # refused whatever signals are selected
-        say(f"[red]--tacho-method {escape(repr(tacho_method))} must be rate or pot[/]")
+        say(
+            f"[red]config error:[/] --tacho-method {escape(repr(tacho_method))} must be rate or pot"
+        )
         raise typer.Exit(2)
     tacho = tacho_method or ("rate" if op_kind == "scripted" else "pot")
     procs = _procedures(say, signals, set_, tacho)
@@ -256,10 +261,11 @@ def calibrate_cmd(
         rig_id = DEFAULT_RIG_ID if connect else started_rig_id(virtual_config)
     if base_cal is not None and base_cal.rig_id != rig_id:
         say(
-            f"[red]--base {escape(str(base))} is of rig {escape(repr(base_cal.rig_id))}, this "
-            f"calibration is of rig {escape(repr(rig_id))} (--rig-id, default virtual): its "
-            "other signals would go into another rig's file (give this rig's own file, or "
-            f"--rig-id {escape(base_cal.rig_id)} if this is that rig)[/]"
+            f"[red]config error:[/] --base {escape(str(base))} is of rig "
+            f"{escape(repr(base_cal.rig_id))}, this calibration is of rig {escape(repr(rig_id))} "
+            "(--rig-id, default virtual): its other signals would go into another rig's file "
+            f"(give this rig's own file, or --rig-id {escape(base_cal.rig_id)} if this is that "
+            "rig)"
         )
         raise typer.Exit(2)
     conn = RigConnection.from_options(
@@ -302,7 +308,7 @@ def _procedures(say, signals: list[str] | None, set_: list[str] | None, tacho: s
         overrides = _parse_sets(list(set_ or []))
         procs = default_procedures(_split_signals(signals), tacho_method=tacho, overrides=overrides)
     except (ValueError, TypeError, typer.BadParameter) as exc:
-        say(f"[red]bad option:[/] {exc}")
+        say(f"[red]config error:[/] {exc}")
         raise typer.Exit(2) from None
     unused = unused_overrides(procs, overrides)
     if unused:  # a kept list of settings with fewer --signals: said, not silently dropped
@@ -323,7 +329,7 @@ def _plan(say, procs: list, ctx) -> None:
         try:
             p.steps(ctx)
         except (ProcedureError, ValueError) as exc:
-            say(f"[red]bad option:[/] {p.signal}: {exc}")
+            say(f"[red]config error:[/] {p.signal}: {exc}")
             raise typer.Exit(2) from None
 
 
@@ -350,7 +356,7 @@ def _load_base(say, base: Path | None):
     try:
         return load_calibration(base)
     except FileError as exc:
-        say(f"[red]{exc}[/]")
+        say(f"[red]config error:[/] {exc}")
         raise typer.Exit(2) from None
 
 

@@ -64,14 +64,17 @@ def simulate(
     console = stderr_console()
     if scenario not in SCENARIOS:
         console.print(
-            f"[red]unknown scenario '{scenario}'[/]; choose one of {', '.join(SCENARIOS)}"
+            f"[red]config error:[/] unknown scenario '{scenario}'; choose one of "
+            f"{', '.join(SCENARIOS)}"
         )
         raise typer.Exit(2)
     module = importlib.import_module(SCENARIOS[scenario])
     overrides = list(set_ or [])
     if stage is not None:
         if "stage" not in module.Config.model_fields:
-            console.print(f"[red]--stage is for ch3 only[/] (Sections 3.1-3.3), not {scenario}")
+            console.print(
+                f"[red]config error:[/] --stage is for ch3 only (Sections 3.1-3.3), not {scenario}"
+            )
             raise typer.Exit(2)
         overrides.append(f"stage={stage}")
     try:
@@ -87,18 +90,22 @@ def simulate(
         else Path("out") / (scenario if stage is None else f"{scenario}-stage{stage}")
     )
     if out_dir.exists() and not out_dir.is_dir():
-        console.print(f"[red]--out {out_dir} exists and is not a directory[/]")
+        console.print(f"[red]config error:[/] --out {out_dir} exists and is not a directory")
         raise typer.Exit(2)
     if (out_dir / "run.mcap").exists():
         console.print(
-            f"[red]--out {out_dir} holds a recorded run (run.mcap)[/]: a simulation never writes "
-            "over a run's config.toml, metrics.json and figures; choose another directory"
+            f"[red]config error:[/] --out {out_dir} holds a recorded run (run.mcap): a "
+            "simulation never writes over a run's config.toml, metrics.json and figures; choose "
+            "another directory"
         )
         raise typer.Exit(2)
     try:
         make_out_dir(out_dir)
     except RunDirectoryError as err:
-        console.print(f"[red]--out {escape(str(out_dir))}[/]: {escape(str(err))}", highlight=False)
+        console.print(
+            f"[red]config error:[/] --out {escape(str(out_dir))}: {escape(str(err))}",
+            highlight=False,
+        )
         raise typer.Exit(2) from None
     if (out_dir / "metrics.json").exists():  # an earlier simulation: none of its figures stays
         for old in out_dir.glob("fig*.png"):

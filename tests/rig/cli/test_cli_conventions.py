@@ -527,7 +527,7 @@ def test_simulate_names_what_is_wrong_in_one_line(tmp_path):
     ), r.stderr
     r = rig("simulate", "appB", "--stage", "2", "--out", str(tmp_path / "b"))
     said = "--stage is for ch3 only (Sections 3.1-3.3), not appB"
-    assert r.returncode == 2 and r.stderr.strip() == said
+    assert r.returncode == 2 and r.stderr.strip() == f"config error: {said}"
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
