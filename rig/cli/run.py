@@ -83,6 +83,7 @@ def startable_config(console: Any, config: Path | None, sets: list[str] | None, 
     it is one a run can start with (:func:`rig.run.preflight.check_startable`); else one line,
     ``config error: ...``, and exit status 2 (``rig run``, and ``rig tui`` before it opens)."""
     from rig.config import ConfigError
+    from rig.connection.virtual_rig import virtual_rig_toml_hint
     from rig.run.experiment import resolve_config
     from rig.run.preflight import check_startable
 
@@ -90,7 +91,8 @@ def startable_config(console: Any, config: Path | None, sets: list[str] | None, 
         cfg = resolve_config(config, sets, **cli)
         check_startable(cfg)  # no such backend, a calibration file that does not load
     except ConfigError as err:
-        console.print(f"[red]config error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
+        why = virtual_rig_toml_hint(config, str(err))
+        console.print(f"[red]config error:[/] {escape(why)}", highlight=False, soft_wrap=True)
         raise typer.Exit(2) from None
     return cfg
 

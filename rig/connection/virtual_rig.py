@@ -97,6 +97,27 @@ def virtual_rig_key_hint(message: str) -> str:
     return message
 
 
+def virtual_rig_toml_hint(config: str | Path | None, message: str) -> str:
+    """``message`` (why ``--config`` was refused) said as what it most likely is when that file
+    is a virtual rig's TOML (two or more of its sections: ``virtual_hw/rig_default.toml``):
+    the option it belongs to, instead of a list of unknown keys."""
+    if config is None or "unknown key" not in message:
+        return message
+    from rig.config import ConfigError, read_toml
+
+    try:
+        sections = [k for k in read_toml(Path(config)) if k in VIRTUAL_RIG_SECTIONS]
+    except ConfigError:
+        return message
+    if len(sections) < 2:
+        return message
+    listed = ", ".join(f"[{k}]" for k in sections)
+    return (
+        f"config file {config} is a virtual rig's TOML ({listed}): give it as --virtual-config "
+        f"{config}; --config takes an experiment (rig/scenarios/thesis_experiment.toml)"
+    )
+
+
 def refuse_virtual_rig_options(cli: dict[str, Any], keys: set[str], backend: str = "can") -> None:
     """No virtual rig is started with ``--connect`` (the rig runs as it was started) nor with an
     operator's ``backend``: a seed or a virtual rig TOML asked for here (``cli`` options,

@@ -596,3 +596,15 @@ def test_the_tui_and_calibrate_name_a_virtual_rig_as_rig_run_does():
     assert RigConnection.from_options({"virtual_config": toml, "connect": True}).rig_id == "virtual"
     named = RigConnection.from_options({"virtual_config": toml}, rig_id="bench-2")
     assert named.rig_id == "bench-2"
+
+
+def test_a_virtual_rig_toml_given_as_the_experiment_says_where_it_goes(tmp_path):
+    """``--config virtual_hw/rig_default.toml`` listed eight unknown keys; it is the virtual
+    rig's TOML, and the option it belongs to is said."""
+    r = rig("run", "--config", "virtual_hw/rig_default.toml", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.strip().startswith(
+        "config error: config file virtual_hw/rig_default.toml is a virtual rig's TOML ([plant],"
+    ), r.stderr
+    assert "give it as --virtual-config virtual_hw/rig_default.toml" in r.stderr
+    assert not (tmp_path / "x").exists()
