@@ -140,10 +140,19 @@ class Calibration(BaseModel):
 
 
 def _format_errors(exc: ValidationError) -> str:
-    lines = []
+    lines: list[str] = []
     for err in exc.errors():
         parts = [str(p) for p in err["loc"]]
         loc = ".".join(parts)
+        if len(parts) >= 2 and parts[-2] == "date" and parts[-1] in ("datetime", "date"):
+            # one reason for the field, not one per branch of ``datetime | date``
+            line = (
+                f"{'.'.join(parts[:-1])}: must be a TOML date (2026-03-01) or date-time "
+                f"(got {err.get('input')!r})"
+            )
+            if line not in lines:
+                lines.append(line)
+            continue
         if err["type"] == "value_error":
             msg = str(err.get("ctx", {}).get("error", err["msg"]))
             key = msg.split(" = ", 1)[0]

@@ -102,6 +102,7 @@ def _mutated(cal, path: tuple[str, ...], value=None, delete=False) -> dict:
         (("signals", "q1", "offset"), float("inf"), False, "signals.q1.offset", "finite"),
         (("signals", "q2", "residual"), -1.0, False, "signals.q2.residual", ">= 0"),
         (("signals", "q2", "date"), None, True, "signals.q2.date", "missing"),
+        (("signals", "q2", "date"), "yesterday", False, "signals.q2.date: must be", "date-time"),
         (("signals", "q2", "gain"), None, True, "signals.q2.gain", "missing"),
         (("signals", "q3"), {"gain": 1.0}, False, "signals.q3", "unknown key"),
         (("signals", "F1", "scale"), 1.0, False, "signals.F1.scale", "unknown key"),
@@ -115,6 +116,7 @@ def test_refusals_name_the_field(tmp_path, cal, path, value, delete, field, word
     assert str(p) in msg
     assert field in msg
     assert words in msg
+    assert msg.count(field) == 1  # one reason a field (a date is not said once per type)
 
 
 def test_units_documented():
