@@ -24,10 +24,10 @@ On the first sample the controller is initialised as the Pascal main program doe
 rig's timestamps, lockstep (the rig advances exactly one period per request) and real time run
 the same code path; only the pacing differs, and the backend chooses it (``backend.timing``).
 
-Pacing in real time (:class:`DeadlineClock`): absolute deadlines ``t0 + k * period`` on
-``time.perf_counter_ns``; sleep until ``spin_us`` before the deadline, then spin. A cycle that
-ends after the next deadline makes the loop skip the ticks whose deadlines have passed
-(counted in ``timing.skipped`` and the metric ``deadline_misses``) -- never a burst to catch up.
+Pacing in real time (:class:`DeadlineClock`): absolute deadlines ``t0 + k * period``; sleep
+until ``spin_us`` before the deadline, then spin. A cycle that ends after the next deadline
+makes the loop skip the ticks whose deadlines have passed (``timing.skipped``, the metric
+``deadline_misses``) -- never a burst to catch up.
 
 Per-cycle accounting (record group ``timing``, microseconds): ``lateness_us`` wake-up minus
 deadline; ``rtt_us`` request to sample received; ``compute_us`` sample received to DA written;
@@ -35,14 +35,12 @@ deadline; ``rtt_us`` request to sample received; ``compute_us`` sample received 
 on the age of the sampled state when the command made from it goes out (the computation delay
 that docs/design.md §9 warns about); cumulative counters ``missed`` (no sample within the
 timeout), ``stale`` (frames the backend dropped as stale/repeated), ``seq_gap`` (samples lost
-by sequence number), ``skipped``, ``overruns``, and ``log_dropped`` (records the logger
-could not take).
+by sequence number), ``skipped``, ``overruns``, ``log_dropped`` (records the logger refused).
 
-After the record, ``backend.poll()`` reads what the carrier already holds (a bus's echo of the
-command just sent), so that the next cycle's wait for its sample carries nothing else.
-
-Every record goes into a :class:`rig.run.ring.RecordRing`; the MCAP writer drains it off this
-thread (a thread here, or the parent process). Events (start, faults, stop) go to ``emit``.
+After the record, ``backend.poll()`` reads what the carrier already holds, so that the next
+cycle's wait for its sample carries nothing else. Every record goes into a
+:class:`rig.run.ring.RecordRing`, drained by the MCAP writer off this thread (a thread here, or
+the parent process). Events (start, faults, stop) go to ``emit``.
 
 :func:`rig.run.loop_process.run_loop` opens the backend and runs a :class:`ControlLoop` with its
 real-time settings; ``python -m rig.run.loop_process SPEC.json`` is the loop as a child process
@@ -246,7 +244,12 @@ class ControlLoop:
                 s = s2
             self.backend.write_da(np.zeros(2))
         if s.status.bench_mode:
-            raise SafetyStop("hw_fault", "the rig is in bench (maintenance) mode; not running")
+            raise SafetyStop(
+                "hw_fault",
+                "the rig is in bench (maintenance) mode; not running: a bench action is still on "
+                "(a joint held or spun, a load on the gauge, left by a tool): release it (the "
+                "maintenance op 'release'; a virtual rig: restart virtual-hw) and start again",
+            )
         self.supervisor.heard_from_rig()
 
     # ---- the loop ----------------------------------------------------------------------------

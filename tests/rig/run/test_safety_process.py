@@ -269,3 +269,32 @@ def test_a_second_rig_on_the_bus_stops_the_run(processes, tmp_path):
         log = vh.log.read_text()
         assert "another rig (instance" in log, log
         assert "stopping: outputs 0 V" in log, log
+
+
+def test_a_bench_action_left_on_the_rig_refuses_the_run_saying_how_to_clear_it(processes, tmp_path):
+    """A tool held a joint and handed the lease back without releasing it: the arm is clamped,
+    and a run must not drive against that. It stops before its first cycle (0 V) and says what
+    is on and how to take it off; after a release the same run starts."""
+    from drivers.backends import load_backend
+
+    vh = _vh(processes, tmp_path, 60000, mode="lockstep")
+    tool = load_backend("can", **vh.backend_opts, mode="lockstep", heartbeat_s=0.0)
+    tool.open()
+    try:
+        tool.maintenance("hold_joint", joint=0, angle=1.0)
+    finally:
+        tool.close()  # hands the lease back; the clamp stays
+    args = ["--connect", *vh.run_args, "--mode", "lockstep", "--duration", "1", *COMMON]
+    run = _run(processes, [*args, "--out", str(tmp_path / "run")])
+    assert run.wait(60) == 1, run.text()
+    assert "stopped (hw_fault): the rig is in bench (maintenance) mode" in run.text()
+    assert "release it (the maintenance op 'release'" in run.text()
+    assert vh.read_da() == [0.0, 0.0]
+    tool = load_backend("can", **vh.backend_opts, mode="lockstep", heartbeat_s=0.0)
+    tool.open()
+    try:
+        tool.maintenance("release")
+    finally:
+        tool.close()
+    run = _run(processes, [*args, "--out", str(tmp_path / "again")])
+    assert run.wait(60) == 0, run.text()
