@@ -244,9 +244,7 @@ class CanBackend(IoBackend):
                 while not wait(max(0.0, min(0.25, deadline - time.perf_counter()))):
                     self._check_open_stop()
                     if time.perf_counter() >= deadline:
-                        raise BackendError(
-                            f"no rig on {self._bus.channel_info} within {self.open_timeout_s:.3g} s"
-                        )
+                        raise BackendError(self._no_peer())
             if not self.claim:
                 return
             s = self._probe()
@@ -314,6 +312,28 @@ class CanBackend(IoBackend):
                 "was asked for"
             )
 
+    def _no_peer(self) -> str:
+        """Why no rig came alive on a carrier that knows its peers (Zenoh): nothing linked at
+        the endpoint, or a session linked that shows no rig of this id."""
+        bus = self.bus
+        endpoint = self._bus_args.get("connect")
+        where = bus.channel_info + (f" at {endpoint}" if endpoint else "")
+        head = f"no rig on {where} within {self.open_timeout_s:.3g} s: "
+        linked = getattr(bus, "linked_peers", None)
+        if linked is None:
+            return head + "no peer came alive"
+        if not linked:
+            return head + (
+                "no Zenoh session answers there (the rig is not started, or listens at another "
+                "endpoint, or the TLS handshake failed: a certificate, CA or name that does not "
+                "match; the rig's log says which)"
+            )
+        return head + (
+            f"a Zenoh session is linked ({len(linked)}) but shows no rig of this id: another "
+            "rig id (run.rig_id; virtual-hw --rig-id), or the rig's access control keeps this "
+            "node out (--zenoh-allow-cn / --zenoh-allow-user)"
+        )
+
     def _silent_rig(self) -> str:
         """Why the timing probe went unanswered, as far as the bus tells."""
         waited = f"{self.open_timeout_s:.3g} s"
@@ -334,10 +354,13 @@ class CanBackend(IoBackend):
                 f"no sample from the rig on {where}, and its heartbeats stopped {quiet_s:.1f} s "
                 "ago: the rig has gone (stopped, killed or its link lost)"
             )
+        acl = ""
+        if self._bus_args.get("interface") == "zenoh":
+            acl = ", and does the rig's access control let this node's frames in?"
         return (
             f"no sample from the rig on {where}, although its heartbeats arrive: it refuses "
             "this loop's requests. Is message authentication (the MAC key) set up alike on "
-            "both sides?"
+            f"both sides{acl or '?'}"
         )
 
     def _two_rigs(self) -> str:

@@ -359,3 +359,24 @@ def test_can_backend_over_zenoh(endpoint, rig_id):
         rig.stop()
         rig_bus.shutdown()
     assert rig.da_flags[-1] == 1  # close() sent the ZERO command
+
+
+def test_a_loop_that_finds_no_rig_says_whether_anything_answered(endpoint, rig_id):
+    """Nothing listening at the endpoint, and a session that links but is no rig of this id,
+    read alike ("no rig on zenoh rig/x within 5 s"); each now says which, with the endpoint."""
+    from drivers.backends import BackendError
+
+    b = CanBackend(interface="zenoh", channel=rig_id, connect=endpoint, open_timeout_s=0.5)
+    with pytest.raises(BackendError) as err:
+        b.open()
+    b.close()
+    assert f"no rig on zenoh rig/{rig_id} at {endpoint}" in str(err.value)
+    assert "no Zenoh session answers there" in str(err.value)
+    other = can.Bus(interface="zenoh", channel="another-rig", listen=endpoint, node="rig")
+    try:
+        b = CanBackend(interface="zenoh", channel=rig_id, connect=endpoint, open_timeout_s=1.0)
+        with pytest.raises(BackendError, match=r"a Zenoh session is linked .* another rig id"):
+            b.open()
+        b.close()
+    finally:
+        other.shutdown()
