@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import difflib
 import tomllib
+import types
+import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -141,8 +143,52 @@ def format_validation_error(
     return "; ".join(lines)
 
 
+_SCALARS = {bool: "true or false", int: "a whole number", float: "a number"}
+
+
+def _scalar_kind(annotation: Any) -> str | None:
+    """What a field of ``annotation`` takes when that is only booleans or numbers (``float``,
+    ``int | None``, ...): ``"a number"``; None for anything that also takes a string."""
+    args = (
+        typing.get_args(annotation)
+        if typing.get_origin(annotation) in (typing.Union, types.UnionType)
+        else (annotation,)
+    )
+    kinds = [a for a in args if a is not type(None)]
+    if kinds and all(a in _SCALARS for a in kinds):
+        return " or ".join(dict.fromkeys(_SCALARS[a] for a in kinds))
+    return None
+
+
+def quoted_scalars(model: type[BaseModel], data: dict[str, Any], prefix: str = "") -> list[str]:
+    """Values of ``data`` given as strings for fields that take booleans or numbers
+    (``rate_hz = "500"``, ``projection = "yes"``): pydantic would convert them silently; a TOML
+    file says ``500`` and ``true``. One reason per key."""
+    out: list[str] = []
+    names = _field_names(model)
+    for key, value in data.items():
+        name = names.get(key)
+        if name is None:
+            continue
+        sub = _submodel(model, key)
+        if sub is not None and isinstance(value, dict):
+            out += quoted_scalars(sub, value, f"{prefix}{key}.")
+        elif isinstance(value, str):
+            kind = _scalar_kind(model.model_fields[name].annotation)
+            if kind is not None:
+                unquoted = (
+                    " (write it without quotes)" if not isinstance(parse_value(value), str) else ""
+                )
+                out.append(f"{prefix}{key} = {value!r}: must be {kind}, not a string{unquoted}")
+    return out
+
+
 def validate(model: type[M], data: dict[str, Any]) -> M:
-    """Validate ``data`` against ``model``, raising :class:`ConfigError` with readable reasons."""
+    """Validate ``data`` against ``model``, raising :class:`ConfigError` with readable reasons;
+    a boolean or a number given as a string (:func:`quoted_scalars`) is refused, not converted."""
+    quoted = quoted_scalars(model, data)
+    if quoted:
+        raise ConfigError("; ".join(quoted))
     try:
         return model.model_validate(data)
     except ValidationError as err:

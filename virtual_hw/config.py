@@ -30,6 +30,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from rig.config import quoted_scalars
 from virtual_hw.errors import VirtualRigConfigError
 
 __all__ = [
@@ -475,7 +476,11 @@ def _format(err: ValidationError, data: dict[str, Any]) -> str:
 
 def validate_rig_config(data: dict[str, Any]) -> VirtualRigConfig:
     """Validate a dict (e.g. parsed TOML) into :class:`VirtualRigConfig` (raises
-    :class:`VirtualRigConfigError`)."""
+    :class:`VirtualRigConfigError`); a boolean or a number given as a string is refused, not
+    converted (:func:`rig.config.quoted_scalars`)."""
+    quoted = quoted_scalars(VirtualRigConfig, data)
+    if quoted:
+        raise VirtualRigConfigError("; ".join(quoted))
     try:
         return VirtualRigConfig.model_validate(data)
     except ValidationError as err:

@@ -114,3 +114,17 @@ def test_a_misspelt_key_is_shown_its_near_names(data, said):
     with pytest.raises(VirtualRigConfigError) as err:
         validate_rig_config(data)
     assert str(err.value) == said
+
+
+@pytest.mark.parametrize(
+    ("data", "said"),
+    [
+        ({"wall": {"stiffness": "1e4"}}, "wall.stiffness = '1e4': must be a number, not a string"),
+        ({"watchdog": {"timeout_ms": "50"}}, "watchdog.timeout_ms = '50': must be a number"),
+    ],
+)
+def test_a_number_given_as_a_string_is_refused_not_converted(data, said):
+    """pydantic converts "1e4" to 1e4 and "yes" to true; a TOML file says 1e4 and true."""
+    with pytest.raises(VirtualRigConfigError, match=said):
+        validate_rig_config(data)
+    assert validate_rig_config({"wall": {"stiffness": 10000}}).wall.stiffness == 1e4  # an int

@@ -72,3 +72,19 @@ def test_a_recorded_config_runs_again_from_anywhere_with_the_same_calibration(
     save_calibration(default_calibration(rig_id="virtual", operator="someone"), here / "t/cal.toml")
     with pytest.raises(CalibrationError, match=r"the file changed since that run"):
         load_signal_map(again)
+
+
+@pytest.mark.parametrize(
+    ("override", "said"),
+    [
+        ("run.rate_hz='500'", "run.rate_hz = '500': must be a number, not a string (write it"),
+        ("projection='yes'", "controller.projection = 'yes': must be true or false, not a string"),
+        ("lambda=abc", "controller.lambda = 'abc': must be a number, not a string"),
+    ],
+)
+def test_a_boolean_or_number_given_as_a_string_is_refused(override, said):
+    """pydantic's lax mode made ``rate_hz = "500"`` a number and ``projection = "yes"`` true."""
+    with pytest.raises(ConfigError) as err:
+        load_experiment(overrides=[override])
+    assert str(err.value).startswith(said), err.value
+    assert load_experiment(overrides=["run.rate_hz=500"]).run.rate_hz == 500.0
