@@ -327,7 +327,8 @@ def check_virtual_rig(config: ExperimentConfig) -> None:
     not shorter than its watchdog (``virtual_rig.watchdog_ms``: it would zero the outputs
     between two commands, in real time and in lockstep alike), and a period shorter than its
     plant's integration step (``[plant] step_s`` of its TOML, 100 us by default: the rig's clock
-    moves in whole steps, so samples would come without time passing and count as missed)."""
+    moves in whole steps, so samples would come without time passing and count as missed), and
+    a ``[plant] q0`` that ``start_at_reference`` would override without a word."""
     import numpy as np
 
     from rig.config import read_toml
@@ -339,9 +340,17 @@ def check_virtual_rig(config: ExperimentConfig) -> None:
     vr = config.virtual_rig
     period_s = config.run.period_s
     step_s = 1e-4  # virtual_hw.config.PlantConfig.step_s (its TOML may make it finer)
+    plant: dict[str, Any] = {}
     if vr.config:
         with contextlib.suppress(ConfigError, TypeError, ValueError, AttributeError):
-            step_s = float(read_toml(Path(vr.config)).get("plant", {}).get("step_s", step_s))
+            plant = dict(read_toml(Path(vr.config)).get("plant", {}))
+            step_s = float(plant.get("step_s", step_s))
+    if vr.start_at_reference and "q0" in plant:
+        raise ConfigError(
+            f"virtual_rig.config = {vr.config!r} sets [plant] q0, which this run would not use: "
+            "virtual_rig.start_at_reference = true puts the arm at the pose of x_r(0). Set "
+            "virtual_rig.start_at_reference = false to start at q0, or leave q0 out"
+        )
     if period_s < step_s * (1 - 1e-9):
         raise ConfigError(
             f"run.rate_hz = {config.run.rate_hz:g} Hz: its period ({period_s * 1e6:g} us) is "

@@ -608,3 +608,15 @@ def test_a_virtual_rig_toml_given_as_the_experiment_says_where_it_goes(tmp_path)
     ), r.stderr
     assert "give it as --virtual-config virtual_hw/rig_default.toml" in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_a_start_pose_the_run_would_override_is_refused(tmp_path):
+    """A virtual rig TOML with ``[plant] q0`` under ``start_at_reference`` (the default) started
+    at x_r(0) without a word; refused, with both ways out; with start_at_reference off, q0."""
+    vr = tmp_path / "q0.toml"
+    vr.write_text("[plant]\nq0 = [0.9, 1.3]\n")
+    r = rig("run", "--virtual-config", str(vr), "--out", str(tmp_path / "x"))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "sets [plant] q0, which this run would not use" in r.stderr
+    assert "Set virtual_rig.start_at_reference = false to start at q0" in r.stderr
+    assert not (tmp_path / "x").exists()
