@@ -384,7 +384,7 @@ class ControlLoop:
                 self._event("fault", "missed sample", first_cycle=self.cycles)
             return None
         self._unrecorded = s
-        sup.check_status(s.status)
+        sup.check_status(s.status, s.codes)
         refused = s.status.refused
         if refused != self.refused:
             self._foreign(refused)

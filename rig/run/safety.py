@@ -41,6 +41,7 @@ from drivers.backends.base import RigStatus
 from drivers.card import CODE_MAX, code_to_volts
 from drivers.errors import RigConflictError
 from drivers.host.signals import STOP_SIGNALS, SignalThread
+from drivers.signals import AD_SIGNALS
 from rig.run.experiment import SafetySection
 
 #: the +-9.99 V clamp of Appendix D.1 ``DA_convert``
@@ -208,6 +209,19 @@ class SignalWaiter:
             raise SafetyStop("signal", f"{name} received again: stopping now", signal=name)
 
 
+def _at_rails(codes: Any) -> str:
+    """The AD channels of a sample that read a rail (code 0 or 4095: a disconnected or saturated
+    sensor), named as D.1 ``AD_convert`` orders them."""
+    rails = [
+        f"ch{ch} {name} code {int(c)}"
+        for ch, (name, c) in enumerate(zip(AD_SIGNALS, codes, strict=False))
+        if int(c) in (0, CODE_MAX)
+    ]
+    if rails:
+        return "at a rail: " + ", ".join(rails)
+    return "no channel at a rail: a stuck or noisy one, ad_volts in the log show which"
+
+
 class SafetySupervisor:
     """Checks every cycle and performs the safe stop. See the module docstring."""
 
@@ -323,8 +337,9 @@ class SafetySupervisor:
         self.heard_from_rig()
         return missed
 
-    def check_status(self, status: Any) -> None:
-        """Stop (``hw_fault``) on the rig's fault flags (watchdog, sensor, amplifier)."""
+    def check_status(self, status: Any, codes: Any = None) -> None:
+        """Stop (``hw_fault``) on the rig's fault flags (watchdog, sensor, amplifier); a sensor
+        fault names the AD channels of ``codes`` (the sample's) that read a rail."""
         if not self.limits.stop_on_hw_fault or status is None:
             return
         if type(status) is RigStatus and not status.any_fault:
@@ -335,7 +350,10 @@ class SafetySupervisor:
             if getattr(status, name, False)
         ]
         if faults:
-            raise SafetyStop("hw_fault", f"rig reports {', '.join(faults)}", flags=faults)
+            said = f"rig reports {', '.join(faults)}"
+            if "sensor_fault" in faults and codes is not None:
+                said += f" ({_at_rails(codes)})"
+            raise SafetyStop("hw_fault", said, flags=faults)
 
     def check_foreign(self, refused: int) -> None:
         """Stop (``foreign``) once the rig has refused ``foreign_frames_max`` command frames that
