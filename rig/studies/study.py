@@ -239,6 +239,12 @@ def load_study(path: Path | str, quick: bool = False, base: Path | None = None) 
         raise ConfigError(f"study {path}: base experiment {base} does not exist")
     where = {a.key: _where(a.key) for a in axes}
     _check_keys(path, axes, where, sets)
+    size = math.prod(len(a.points()) for a in axes)
+    if s.samples > size and not quick:  # (a --quick grid is run whole)
+        raise ConfigError(
+            f"study {path}: samples = {s.samples} is more than its grid's {size} points: give "
+            f"at most {size}, 0 for the whole grid, or more points on an axis"
+        )
     study = Study(s.name, path, base, sets, axes, s.samples, s.sample_seed, s.tolerance_N,
                   s.description, quick)  # fmt: skip
     for params in _grid(axes, s.samples, s.sample_seed):

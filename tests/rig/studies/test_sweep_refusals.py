@@ -198,3 +198,18 @@ def test_ctrl_c_stops_a_study_without_worker_tracebacks_or_processes(tmp_path):
             time.sleep(0.1)
     finally:
         _kill_session(proc)
+
+
+def test_more_samples_than_the_grid_has_are_refused(tmp_path):
+    """``samples = 5`` of a 2-point grid ran the 2 points without a word."""
+    text = SMALL.replace('name = "small"', 'name = "small"\nsamples = 5')
+    with pytest.raises(ConfigError, match=r"samples = 5 is more than its grid's 2 points"):
+        load_study(_study(tmp_path, text))
+    assert (
+        len(
+            load_study(
+                _study(tmp_path, SMALL.replace('name = "small"', 'name = "small"\nsamples = 1'))
+            ).points
+        )
+        == 1
+    )
