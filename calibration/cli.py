@@ -175,7 +175,7 @@ def calibrate_cmd(
     can_port: reach.CanPortOpt = None,
     endpoint: reach.EndpointOpt = None,
     mode: ModeOpt = "lockstep",
-    seed: reach.SeedOpt = 1,
+    seed: reach.SeedOpt = None,
     virtual_config: reach.VirtualConfigOpt = None,
     auth_key_file: reach.AuthKeyOpt = None,
     rig_id: RigIdOpt = None,
@@ -268,8 +268,9 @@ def calibrate_cmd(
             "rig)"
         )
         raise typer.Exit(2)
+    _check_reach(say, locals())
     conn = RigConnection.from_options(
-        locals(),
+        {k: v for k, v in locals().items() if k != "seed" or v is not None},
         rig_id=rig_id,
         rig_priority=min(rt_priority + 10, 99) if rt_priority > 0 else 0,
     )
@@ -331,6 +332,30 @@ def _plan(say, procs: list, ctx) -> None:
         except (ProcedureError, ValueError) as exc:
             say(f"[red]config error:[/] {p.signal}: {exc}")
             raise typer.Exit(2) from None
+
+
+def _check_reach(say, opts: dict) -> None:
+    """How the rig is reached, refused as ``rig run`` refuses it: a rig to connect to needs
+    its address (nothing is discovered), and a seed or a virtual rig TOML is for a virtual rig
+    started here (with --connect or an operator's backend it would not apply)."""
+    from types import SimpleNamespace
+
+    from rich.markup import escape
+
+    from rig.connection.backends import check_settings_fit
+    from rig.connection.virtual_rig import refuse_virtual_rig_options
+    from rig.errors import ConfigError
+
+    try:
+        if opts["connect"] or opts["backend"] not in ("can", "sim"):
+            refuse_virtual_rig_options(opts, set(), opts["backend"])
+        keys = ("connect", "transport", "can_interface", "can_channel", "can_port", "endpoint")
+        check_settings_fit(
+            SimpleNamespace(name=opts["backend"], options={}, **{k: opts[k] for k in keys})
+        )
+    except (ConfigError, ValueError) as exc:
+        say(f"[red]config error:[/] {escape(str(exc))}")
+        raise typer.Exit(2) from None
 
 
 def _check_virtual_config(say, virtual_config: str | Path) -> None:

@@ -140,7 +140,7 @@ def refuse_virtual_rig_options(cli: dict[str, Any], keys: set[str], backend: str
         ),
     ):
         if given:
-            raise ConfigError(f"{option} ({key}) is for a virtual rig rig run starts: {why}")
+            raise ConfigError(f"{option} ({key}) is for a virtual rig started here: {why}")
 
 
 def plan_carrier(config: ExperimentConfig) -> ExperimentConfig:

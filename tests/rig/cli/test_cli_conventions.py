@@ -118,8 +118,10 @@ def test_the_seed_of_a_virtual_rig_is_the_same_everywhere():
 
     defaults = {
         "rig run": ExperimentConfig().run.seed,
-        "rig calibrate": inspect.signature(calibrate_cmd).parameters["seed"].default,
-        # rig tui: not given (None), its RigConnection's (None would be refused with --connect)
+        # rig calibrate, rig tui: not given (None), their RigConnection's (a seed given with
+        # --connect is refused)
+        "rig calibrate": inspect.signature(calibrate_cmd).parameters["seed"].default
+        or RigConnection().seed,
         "rig tui": inspect.signature(tui_cmd).parameters["seed"].default or RigConnection().seed,
         "virtual-hw": parse_args([]).seed,
     }
@@ -494,12 +496,12 @@ def test_pipe_safe_stream_points_a_closed_pipe_at_dev_null():
         (["--connect", "--transport", "zenoh"], "backend.connect over Zenoh needs the rig's"),
         (
             ["--connect", "--transport", "zenoh", "--endpoint", "tcp/127.0.0.1:70", "--seed", "7"],
-            "--seed (run.seed) is for a virtual rig rig run starts",
+            "--seed (run.seed) is for a virtual rig started here",
         ),
         (
             ["--connect", "--can-channel", "239.1.1.1", "--can-port", "40000",
              "--virtual-config", "virtual_hw/rig_stiff_wall.toml"],
-            "--virtual-config (virtual_rig.config) is for a virtual rig rig run starts",
+            "--virtual-config (virtual_rig.config) is for a virtual rig started here",
         ),
         (["--backend", "loopback_daq", "--can-channel", "239.1.1.1"],  # an operator's backend
          "backend.can_channel = '239.1.1.1' is for the can backend: backend.name = 'loopback_da"),
@@ -620,3 +622,24 @@ def test_a_start_pose_the_run_would_override_is_refused(tmp_path):
     assert "sets [plant] q0, which this run would not use" in r.stderr
     assert "Set virtual_rig.start_at_reference = false to start at q0" in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (["--connect"], "backend.connect over udp_multicast needs the rig's group and port"),
+        (
+            ["--connect", "--can-channel", "239.74.163.9", "--can-port", "47001", "--seed", "3"],
+            "--seed (run.seed) is for a virtual rig started here",
+        ),
+        (["--connect", "--transport", "zenoh"], "backend.connect over Zenoh needs the rig's"),
+    ],
+    ids=["connect-without-address", "connect-with-seed", "zenoh-without-endpoint"],
+)
+def test_calibrate_refuses_how_it_would_reach_a_rig_as_rig_run_does(tmp_path, args, said):
+    """rig calibrate --connect without an address probed the default group for 20 s, and took a
+    --seed it could not apply; refused in a line, as by rig run, nothing written."""
+    r = rig("calibrate", *args, "--out", str(tmp_path / "cal.toml"))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.strip().startswith(f"config error: {said}"), r.stderr
+    assert not (tmp_path / "cal.toml").exists()
