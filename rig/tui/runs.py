@@ -317,6 +317,23 @@ class RunInfo:
     calibration: str | None
 
 
+#: how a run stopped on a signal was stopped, by its signal (:meth:`RunController.stop` sends
+#: SIGINT, :meth:`RunController.estop` SIGTERM to the loop, as ``kill`` does)
+_BY_SIGNAL = {"SIGINT": "SIGINT (Stop)", "SIGTERM": "SIGTERM (E-STOP/kill)"}
+
+
+def stop_label(metrics: dict[str, Any]) -> str:
+    """A run's stop reason as the Runs screen shows it: ``signal`` with its signal and what
+    sends it (a Stop and an E-STOP both read "signal"), else the reason."""
+    reason = str(metrics.get("stop_reason", "-"))
+    if reason == "signal":
+        message = str(metrics.get("stop_message", ""))
+        for name, what in _BY_SIGNAL.items():
+            if message.startswith(name):
+                return f"signal {what}"
+    return reason
+
+
 def list_runs(root: Path) -> list[RunInfo]:
     """Run directories under ``root`` (those with a run.mcap or metrics.json), newest first."""
     out: list[RunInfo] = []

@@ -46,7 +46,7 @@ class RunsScreen(RigScreen):
         self.action_refresh()
 
     def action_refresh(self) -> None:
-        from rig.tui.runs import list_runs
+        from rig.tui.runs import list_runs, stop_label
 
         t = self.query_one("#runs", DataTable)
         t.clear()
@@ -63,7 +63,7 @@ class RunsScreen(RigScreen):
             self.infos[key] = info
             t.add_row(
                 info.name,
-                str(m.get("stop_reason", "-")),
+                stop_label(m),
                 str(m.get("cycles", "-")),
                 fmt(m.get("force_mean_error_N"), "+.3f"),
                 track,

@@ -595,3 +595,20 @@ def test_tui_options_a_connected_or_operators_rig_takes_are_not_refused():
                            text=True, timeout=60, stdin=subprocess.DEVNULL)  # fmt: skip
         # past the refusals, to the check that it is run in a terminal
         assert r.stderr.strip() == "rig tui needs a terminal (its stdin and stdout are not one)"
+
+
+@pytest.mark.parametrize(
+    ("message", "label"),
+    [
+        ("SIGINT received", "signal SIGINT (Stop)"),
+        ("SIGTERM received", "signal SIGTERM (E-STOP/kill)"),
+        ("SIGHUP received", "signal"),
+    ],
+)
+def test_the_runs_list_tells_a_stop_from_an_e_stop(message, label):
+    """A run stopped with Stop and one stopped with E-STOP both read "signal" in the Runs list;
+    each now says its signal and what sends it."""
+    from rig.tui.runs import stop_label
+
+    assert stop_label({"stop_reason": "signal", "stop_message": message}) == label
+    assert stop_label({"stop_reason": "limit", "stop_message": "|F1| > 40 N"}) == "limit"
