@@ -213,9 +213,9 @@ def _at_rails(codes: Any) -> str:
     """The AD channels of a sample that read a rail (code 0 or 4095: a disconnected or saturated
     sensor), named as D.1 ``AD_convert`` orders them."""
     rails = [
-        f"ch{ch} {name} code {int(c)}"
+        f"ch{ch} {name} code {c}"
         for ch, (name, c) in enumerate(zip(AD_SIGNALS, codes, strict=False))
-        if int(c) in (0, CODE_MAX)
+        if c in (0, CODE_MAX)  # (whatever a backend's codes are: never raises)
     ]
     if rails:
         return "at a rail: " + ", ".join(rails)
