@@ -104,10 +104,14 @@ def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
     if ok and m["proto"] in _HOST_PORT:
         ok = is_host_port(m["addr"])
     if not ok:
-        raise ValueError(
-            f"{what} = {endpoint!r} is not a zenoh endpoint: <protocol>/<address>, "
-            "e.g. tcp/127.0.0.1:7447"
+        port = m["addr"].rpartition(":")[2] if m is not None else ""
+        why = (
+            f": its port {port} is not one of 1..65535 (zenoh needs the port to listen on or "
+            "connect to; rig run picks a free one when --endpoint is not given)"
+            if port.isdigit()
+            else ": <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
         )
+        raise ValueError(f"{what} = {endpoint!r} is not a zenoh endpoint{why}")
     return endpoint
 
 
@@ -156,6 +160,25 @@ def _path(option: str, value: str) -> str:
     if not os.path.isfile(path):
         raise ValueError(f"{option} = {value!r}: no such file")
     return path
+
+
+def _check_key_pair(cert: str, key: str) -> None:
+    """``ValueError`` unless the private key ``key`` belongs to the certificate ``cert`` (a node
+    with another's key would only fail its TLS handshakes, said by neither side: checked here,
+    with Python's own TLS, before zenoh starts). Files that are not PEM are left to
+    :func:`_check_pem`'s message."""
+    import ssl
+
+    try:
+        ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT).load_cert_chain(cert, key)
+    except ssl.SSLError as exc:
+        if "KEY_VALUES_MISMATCH" in str(exc) or "key values mismatch" in str(exc):
+            raise ValueError(
+                f"tls_key = {key!r} is not the private key of tls_cert = {cert!r} (this "
+                "node's certificate and its own key go together)"
+            ) from None
+    except OSError:
+        pass
 
 
 def _check_pem(option: str, path: str, kind: str) -> None:
@@ -401,6 +424,7 @@ def make_config(
         raise ValueError("tls_cert and tls_key go together (this node's certificate and key)")
     if tls_cert is not None and tls_key is not None:
         cert, key = _path("tls_cert", tls_cert), _path("tls_key", tls_key)
+        _check_key_pair(cert, key)
         for side in ("listen", "connect"):
             _insert(cfg, f"{_TLS}/{side}_certificate", cert)
             _insert(cfg, f"{_TLS}/{side}_private_key", key)

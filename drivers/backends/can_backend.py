@@ -324,9 +324,9 @@ class CanBackend(IoBackend):
             return head + "no peer came alive"
         if not linked:
             return head + (
-                "no Zenoh session answers there (the rig is not started, or listens at another "
-                "endpoint, or the TLS handshake failed: a certificate, CA or name that does not "
-                "match; the rig's log says which)"
+                "no Zenoh session answers there: the rig is not started or listens at another "
+                "endpoint, or it refused this node's session: a TLS certificate, CA or name "
+                "that does not match, a login (user, password) it does not accept"
             )
         return head + (
             f"a Zenoh session is linked ({len(linked)}) but shows no rig of this id: another "

@@ -301,6 +301,13 @@ def check_settings_fit(b: Any) -> None:
     (:func:`check_backend_options`), a Zenoh endpoint over CAN, CAN settings over Zenoh; and a
     rig to connect to needs its address (over udp_multicast its group and port, over Zenoh its
     endpoint: nothing is discovered)."""
+    redacted = [k for k in SECRET_OPTIONS if b.options.get(k) == "***"]
+    if redacted:  # a run again from a recorded config.toml
+        raise ValueError(
+            f"backend.options.{redacted[0]} = '***' is what a run's config.toml records in its "
+            "place: give it again, with the other options of that table (--set "
+            "'backend.options={user=\"...\", password=\"...\"}')"
+        )
     if b.name != "can":
         try:
             check_backend_options(b.name, b.options)

@@ -637,6 +637,9 @@ def test_tls_options_are_checked(pki, tmp_path):
     encrypted.write_text("-----BEGIN ENCRYPTED PRIVATE KEY-----\nAAAA\n")
     with pytest.raises(ValueError, match="encrypted key"):
         make_config(listen=tls_ep, **{**rig, "tls_key": str(encrypted)})
+    # a node's certificate with another node's key: every handshake failed, said by neither side
+    with pytest.raises(ValueError, match=r"tls_key = .* is not the private key of tls_cert"):
+        make_config(connect=tls_ep, **{**loop, "tls_key": rig["tls_key"]})
 
 
 def test_acl_options_are_checked(pki, tmp_path):

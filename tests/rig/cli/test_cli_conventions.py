@@ -384,10 +384,14 @@ def test_tui_refuses_what_a_run_would_be_refused_for_before_it_starts(args, said
     [
         (["--transport", "zenoh", "--endpoint", "garbage"], "backend.endpoint = 'garbage' is not"),
         (["--transport", "zenoh", "--endpoint", "tcp/127.0.0.1:99999"], "not a zenoh endpoint"),
+        (
+            ["--transport", "zenoh", "--endpoint", "tcp/127.0.0.1:0"],
+            "endpoint: its port 0 is not one of 1..65535",
+        ),
         (["--can-interface", "nosuchif"], "'nosuchif' is not a python-can interface"),
         (["--can-channel", "10.0.0.1"], "can_channel = '10.0.0.1' is not a multicast group"),
     ],
-    ids=["endpoint-form", "endpoint-port", "interface", "channel"],
+    ids=["endpoint-form", "endpoint-port", "endpoint-port-0", "interface", "channel"],
 )
 def test_a_carrier_that_cannot_work_is_refused_before_a_rig_starts(tmp_path, args, said):
     """Refused as configuration (exit 2, one line), before the virtual rig is started: they

@@ -32,7 +32,7 @@ def test_good_zenoh_session_settings_pass():
     assert cfg.backend.options == {"lease_ms": 500}
 
 
-def test_a_login_password_is_not_recorded():
+def test_a_login_password_is_not_recorded(tmp_path):
     """A Zenoh login's password was written in clear into the run's config.toml and log (shared
     as results are); they record ``***``, and the run itself keeps the password."""
     from rig.config import dump_toml
@@ -44,6 +44,11 @@ def test_a_login_password_is_not_recorded():
     text = dump_toml(recorded_config(cfg))
     assert "s3cret" not in text and 'password = "***"' in text and 'user = "loop1"' in text
     assert cfg.backend.options["password"] == "s3cret"
+    # a run again from that config.toml: refused at once, not a login that fails after 20 s
+    again = tmp_path / "config.toml"
+    again.write_text(text)
+    with pytest.raises(ConfigError, match=r"password = '\*\*\*' is what a run's config.toml"):
+        load_experiment(again)
 
 
 def test_a_recorded_config_runs_again_from_anywhere_with_the_same_calibration(
