@@ -306,7 +306,7 @@ def check_settings_fit(b: Any) -> None:
         raise ValueError(
             f"backend.options.{redacted[0]} = '***' is what a run's config.toml records in its "
             "place: give it again, with the other options of that table (--set "
-            "'backend.options={user=\"...\", password=\"...\"}')"
+            '\'backend.options={user="...", password="..."}\')'
         )
     if b.name != "can":
         try:

@@ -45,9 +45,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from rig.config import near_keys, parse_value, resolve_key
+from rig.config import near_keys, parse_value, resolve_key, validate
 from rig.errors import ConfigError
 from rig.run.experiment import ExperimentConfig, resolve_config
 
@@ -97,6 +97,11 @@ class Axis(BaseModel):
             raise ValueError(f"axis {self.key!r}: give exactly one of values or range")
         if self.values is not None and not self.values:
             raise ValueError(f"axis {self.key!r}: values is empty")
+        seen: list[Any] = []
+        for v in self.points():
+            if v in seen:  # the same point twice: run twice, one row
+                raise ValueError(f"axis {self.key!r}: the value {v!r} is given twice")
+            seen.append(v)
         return self
 
     def points(self) -> list[Any]:
@@ -212,14 +217,10 @@ def load_study(path: Path | str, quick: bool = False, base: Path | None = None) 
         raw = tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"study {path}: cannot read it ({exc})") from None
-    try:
-        sf = StudyFile.model_validate(raw)
-    except ValidationError as exc:
-        lines = [
-            f"{'.'.join(str(p) for p in e['loc'])}: {e['msg'].removeprefix('Value error, ')}"
-            for e in exc.errors()
-        ]
-        raise ConfigError(f"study {path}: " + "; ".join(lines)) from None
+    try:  # unknown keys with the keys known there, values with the reason
+        sf = validate(StudyFile, raw)
+    except ConfigError as exc:
+        raise ConfigError(f"study {path}: {exc}") from None
     s = sf.study
     axes = list(sf.axis)
     sets = list(s.set)

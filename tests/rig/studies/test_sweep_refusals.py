@@ -213,3 +213,9 @@ def test_more_samples_than_the_grid_has_are_refused(tmp_path):
         )
         == 1
     )
+
+
+def test_an_axis_value_given_twice_is_refused(tmp_path):
+    """``values = [1e4, 1e4]`` ran the same point twice and kept one row."""
+    with pytest.raises(ConfigError, match=r"the value 10000.0 is given twice"):
+        load_study(_study(tmp_path, small_study("1e4, 1e4")))
