@@ -4,6 +4,7 @@ signals, and :func:`serve`, which runs the virtual rig's server until SIGTERM/SI
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import sys
@@ -86,7 +87,27 @@ ZENOH_TX_SETTINGS: dict[str, Any] = {
 
 
 def zenoh_security(args: Options) -> dict[str, Any]:
-    """``ZenohBus`` keywords from the ``--zenoh-*`` security flags (only those given)."""
+    """``ZenohBus`` keywords from the ``--zenoh-*`` security flags (only those given);
+    ``ValueError`` naming the flags for an access control that cannot work: a loop's
+    certificate name or login without the loop's node (--zenoh-allow-loop), a login the
+    --zenoh-auth-dictionary does not hold."""
+    if (args.zenoh_allow_cn or args.zenoh_allow_user) and not args.zenoh_allow_loop:
+        raise ValueError(
+            "--zenoh-allow-cn / --zenoh-allow-user name the allowed loop's certificate or "
+            "login: give --zenoh-allow-loop NODE too (the loop's node, rig run's "
+            "backend.options node)"
+        )
+    if args.zenoh_allow_user and args.zenoh_auth_dictionary:
+        with contextlib.suppress(OSError, UnicodeDecodeError):
+            with open(args.zenoh_auth_dictionary, encoding="utf-8") as fh:
+                users = {ln.split(":", 1)[0].strip() for ln in fh if ":" in ln}
+            missing = [u for u in args.zenoh_allow_user if u not in users]
+            if missing:
+                raise ValueError(
+                    f"--zenoh-allow-user {missing[0]}: no such login in "
+                    f"--zenoh-auth-dictionary {args.zenoh_auth_dictionary} (its users: "
+                    f"{', '.join(sorted(users)) or 'none'})"
+                )
     names = {
         "zenoh_config": args.zenoh_config,
         "tls_root_ca": args.zenoh_tls_ca,

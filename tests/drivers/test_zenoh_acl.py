@@ -739,3 +739,20 @@ def test_zenoh_config_file_is_the_base(tmp_path, pki):
 
 if __name__ == "__main__":
     sys.exit(node_main(sys.argv[1:]))
+
+
+def test_virtual_hw_access_control_flags_that_cannot_work_are_said_by_flag(tmp_path):
+    """A loop's certificate name without its node was said with the bus's keywords
+    (acl_cert_common_names/... need acl_node); a login the dictionary does not hold was taken."""
+    from virtual_hw.cli import parse_args
+    from virtual_hw.process import zenoh_security
+
+    base = ["--transport", "zenoh", "--endpoint", "tcp/127.0.0.1:1"]
+    with pytest.raises(ValueError, match=r"give --zenoh-allow-loop NODE too"):
+        zenoh_security(parse_args([*base, "--zenoh-allow-cn", "loop1.lab"]))
+    logins = tmp_path / "logins.txt"
+    logins.write_text("loop1:s3cret\n")
+    flags = [*base, "--zenoh-auth-dictionary", str(logins), "--zenoh-allow-loop", "loop1"]
+    with pytest.raises(ValueError, match=r"--zenoh-allow-user loop9: no such login .* loop1\)"):
+        zenoh_security(parse_args([*flags, "--zenoh-allow-user", "loop9"]))
+    assert zenoh_security(parse_args([*flags, "--zenoh-allow-user", "loop1"]))["acl_usernames"]
