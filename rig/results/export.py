@@ -108,11 +108,23 @@ def write_csv(
     cols: Mapping[str, np.ndarray], path: Path, metadata: Mapping[str, Any] | None = None
 ) -> Path:
     """All columns, one header line (``pyarrow.csv.write_csv``): integers as integers, floats
-    in their shortest round-trip form, null (NaN in the log) as an empty field."""
+    in their shortest round-trip form with a decimal point (``0.0``, ``-0.0``: a float column
+    of whole values reads back as floats, its zeros' signs kept), null (NaN in the log) as an
+    empty field."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
     import pyarrow.csv as pacsv
 
     table = run_table(cols)
-    opts = pacsv.WriteOptions(quoting_header="none")
+    columns = []
+    for col in table.columns:
+        if pa.types.is_floating(col.type):
+            text = pc.cast(col, pa.string())
+            whole = pc.match_substring_regex(text, r"^-?[0-9]+$")
+            col = pc.if_else(whole, pc.binary_join_element_wise(text, ".0", ""), text)
+        columns.append(col)
+    table = pa.table(columns, names=table.column_names)
+    opts = pacsv.WriteOptions(quoting_header="none", quoting_style="none")  # numbers only
     return replace_file(path, lambda p: pacsv.write_csv(table, str(p), write_options=opts))
 
 

@@ -111,6 +111,7 @@ def test_csv_floats_round_trip_bit_for_bit_and_integers_stay_integers(tmp_path):
     cols["measurement.F1"] = x
     cols["measurement.F1"][50] = np.nan
     cols["hw.status"] = np.arange(200, dtype=float)
+    cols["state.x1"] = np.arange(200, dtype=float)  # a float field of whole values
     p = export(cols, "csv", tmp_path / "r.csv")
     back = pacsv.read_csv(
         p, convert_options=pacsv.ConvertOptions(column_types={n: pa.float64() for n in cols})
@@ -126,6 +127,12 @@ def test_csv_floats_round_trip_bit_for_bit_and_integers_stay_integers(tmp_path):
     row = lines[1].split(",")
     assert row[header.index("hw.status")] == "0" and row[header.index("cycle")] == "0"
     assert lines[51].split(",")[header.index("measurement.F1")] == ""  # the NaN
+    # a float column of whole values reads back as floats (it read as int64), -0.0 as -0.0
+    assert row[header.index("state.x1")] == "0.0"
+    assert lines[3].split(",")[header.index("measurement.F1")] == "-0.0"
+    inferred = pacsv.read_csv(p)
+    assert inferred.schema.field("state.x1").type == pa.float64()
+    assert inferred.schema.field("hw.status").type == pa.int64()
 
 
 def test_a_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
