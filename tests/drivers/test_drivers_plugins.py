@@ -60,3 +60,22 @@ def test_a_backend_name_registered_twice_is_refused_never_guessed(monkeypatch):
     assert "virtual_hw.sim_backend:SimBackend" in msg and "my_daq.backend:FakeSim" in msg
     monkeypatch.setattr(backends, "entry_points", lambda group: [*builtin, *builtin])
     assert backends.backend_class("sim").__name__ == "SimBackend"
+
+
+def test_a_backend_that_does_not_load_is_refused_before_the_run_starts(monkeypatch):
+    """A broken plug-in (its import fails) or a name two packages claim was found once the loop
+    process had started (exit 1, a run directory made); the preflight refuses it as
+    configuration, naming the backend."""
+    from importlib.metadata import EntryPoint
+
+    import drivers.backends as backends
+    from rig.errors import ConfigError
+    from rig.run.experiment import load_experiment
+    from rig.run.preflight import check_startable
+
+    broken = EntryPoint("brokendaq", "no_such_module_here:Backend", "rig.io_backends")
+    real = list(entry_points(group="rig.io_backends"))
+    monkeypatch.setattr(backends, "entry_points", lambda group: [*real, broken])
+    cfg = load_experiment(overrides=["backend.name=brokendaq"])
+    with pytest.raises(ConfigError, match=r"backend.name = 'brokendaq': .* failed to load"):
+        check_startable(cfg)
