@@ -142,7 +142,7 @@ class LoopSession:
         self._sent_once = False  # the pending request was sent once (not RESYNC, not again)
         #: per counter: its last request was sent once and answered (a frame more: duplicates)
         self._answered_once = [False] * 16
-        self._duplicated: int | None = None  # the counter of the last duplicate frame
+        self._duplicated: int | None = None  # the request number a duplicate last answered
         self.two_rigs = False  # duplicates answered two requests in a row
 
     # --- requests -------------------------------------------------------------------------------
@@ -235,9 +235,10 @@ class LoopSession:
         if self.pending is None or c != self.pending:
             if self._answered_once[c]:
                 self.counts["duplicates"] += 1
-                if self._duplicated == (c - 1) & 0xF:
+                answered = self.seq - ((self.seq - c) & 0xF)  # the request it answers, again
+                if self._duplicated == answered - 1:
                     self.two_rigs = True
-                self._duplicated = c
+                self._duplicated = answered
             elif c == self.last_done:
                 self.counts["repeated"] += 1
             elif self.pending is None:

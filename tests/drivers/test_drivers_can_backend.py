@@ -626,3 +626,19 @@ def test_a_restarted_rig_is_not_two_rigs(backend, channel):
         assert backend.rigs.conflict is None and backend.rigs.current == 0x2222
     finally:
         other.shutdown()
+
+
+def test_two_double_receptions_far_apart_are_not_two_rigs(backend, rig):
+    """Two pairs delivered twice, 17 requests apart (their counters consecutive mod 16): two
+    double receptions of a bus, not two rigs answering every request."""
+    twice = {1, 18}
+    n = {"k": 0}
+
+    def sometimes_twice(req, frames):
+        n["k"] += 1
+        return [*frames, *frames] if n["k"] in twice else None
+
+    rig.script = sometimes_twice
+    for _ in range(25):
+        assert _cycle(backend) is not None
+    assert backend.stats()["duplicates"] == 4
