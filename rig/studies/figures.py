@@ -122,12 +122,14 @@ def study_figures(study: Study, rows: list[dict[str, Any]], out: Path) -> list[P
                 for j, x in enumerate(xs):
                     rs = groups.get((y, x), [])
                     grid[i, j] = _mean(rs, metric)
-                    if math.isfinite(grid[i, j]):
-                        ax.text(j, i + 0.25, f"{grid[i, j]:.3g}", ha="center", va="center",
-                                color="w", fontsize=8)  # fmt: skip
                     if rs and _stopped(rs):
                         ax.plot(j, i, "kx", ms=10, mew=2)
             im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
+            for i, j in zip(*np.nonzero(np.isfinite(grid)), strict=True):
+                # dark on the colormap's light (yellow) end, white on its dark end
+                light = im.norm(grid[i, j]) > 0.6 if np.ptp(grid[np.isfinite(grid)]) else False
+                ax.text(j, i + 0.25, f"{grid[i, j]:.3g}", ha="center", va="center",
+                        color="k" if light else "w", fontsize=8)  # fmt: skip
             fig.colorbar(im, ax=ax, label=metric)
             ax.set_xticks(range(len(xs)), [_label(x) for x in xs])
             ax.set_yticks(range(len(ys)), [_label(y) for y in ys])
