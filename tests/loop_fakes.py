@@ -313,3 +313,18 @@ def rig_run_in_namespace(processes, holder, args: list[str]) -> subprocess.Popen
     return processes.start(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, timeout_s=20
     )
+
+
+def sim_run_with_faults(tmp_path: Path, faults: str, rate_hz: float, duration_s: float) -> dict:
+    """The metrics of a lockstep run of the in-process rig whose TOML holds ``faults`` (the
+    lines of its ``[faults]`` section)."""
+    from rig.results.report import run_and_report
+    from rig.run.experiment import load_experiment
+
+    rig_toml = tmp_path / "faults.toml"
+    rig_toml.write_text(f"[faults]\n{faults}\n")
+    cfg = load_experiment(overrides=[
+        "backend.name=sim", "mode=lockstep", f"rate_hz={rate_hz:g}", f"duration_s={duration_s:g}",
+        f"virtual_rig.config={str(rig_toml)!r}", "telemetry.enabled=false",
+    ])  # fmt: skip
+    return run_and_report(cfg, tmp_path / "run", status=False, figures=False, loop_process=False)

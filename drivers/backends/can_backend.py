@@ -207,7 +207,6 @@ class CanBackend(IoBackend):
         self.last_rig_heartbeat: tuple[float, int] | None = None  # (monotonic s, state)
         self.rig_lease = 0  # session holding the rig's lease, from its last heartbeat
         self.rigs = RigInstances()  # the rigs heard, by their heartbeats' instance
-        self._conflict: str | None = None  # why a read is refused: two rigs answer
         self.counts: dict[str, int] = {
             "rx_frames": 0,
             "rx_errors": 0,  # undecodable frames (unknown id, DLC, garbage)
@@ -365,7 +364,12 @@ class CanBackend(IoBackend):
 
     def _two_rigs(self) -> str:
         """Why two rigs are said to answer on this bus (:class:`RigConflictError`)."""
-        why = self._conflict or ("two requests in a row, each sent once, were answered twice")
+        pair = self.rigs.conflict
+        why = (
+            f"the heartbeats of {RigInstances.describe(pair)} interleave"
+            if pair is not None
+            else "two requests in a row, each sent once, were answered twice"
+        )
         return (
             f"two rigs answer on {self.bus.channel_info}: {why} (another virtual-hw or rig "
             "serves the same channel/port or endpoint), so a sample may be either's and every "
@@ -470,9 +474,7 @@ class CanBackend(IoBackend):
             self.counts["rig_heartbeats"] += 1
             self.last_rig_heartbeat = (time.monotonic(), frame.state)
             self.rig_lease = frame.session
-            if self._conflict is None and self.rigs.heard(frame.instance) is not None:
-                pair = RigInstances.describe(self.rigs.conflict)
-                self._conflict = f"the heartbeats of {pair} interleave"
+            self.rigs.heard(frame.instance)  # two rigs' heartbeats: the next read is refused
 
     def _drain(self, limit: int = 100_000) -> None:
         """Handle every frame already waiting: a backlog (a tool that did not read while the bus
@@ -498,7 +500,7 @@ class CanBackend(IoBackend):
         (a dropped frame) is asked for again every ``retransmit_s`` with the same request, which
         the rig answers with the same sample without advancing: a lost frame costs
         ``retransmit_s``, not the whole timeout, and the run stays exact."""
-        if self._conflict is not None or self._session.two_rigs:
+        if self.rigs.conflict is not None or self._session.two_rigs:
             raise RigConflictError(self._two_rigs())
         now = time.perf_counter()
         deadline = now + max(0.0, timeout_s)
