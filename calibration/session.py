@@ -251,14 +251,11 @@ class RigLink:
         self.ping_failed = False
 
     def open(self) -> RigLink:
-        from drivers.backends import load_backend
-
         try:
             if self.conn.starts_virtual_rig:
                 self.process = ManagedProcess(
                     "virtual-hw", self.conn.virtual_hw_command(), self.log_path
                 )
-            self.backend = load_backend(self.conn.backend, **self.conn.backend_options())
             self._open_backend()
             self._wait_ready()
         except BaseException:
@@ -267,28 +264,20 @@ class RigLink:
         return self
 
     def _open_backend(self) -> None:
-        """Open the backend, retrying a rig that is not up yet; a rig leased to another loop,
-        running another timing or one of two on the bus is refused at once (as ``rig run`` is,
-        :class:`drivers.errors.OpenRefusedError`): waiting would not help,
-        and a calibration must not touch a rig an experiment is running on. Every failed
-        attempt's backend is closed (its heartbeats stopped) before the next."""
-        from drivers.backends import load_backend
-        from drivers.errors import OpenRefusedError
+        """Open the backend as ``rig run`` opens it (:func:`rig.connection.backends.open_retrying`):
+        a rig not up yet is retried until ``startup_timeout_s`` or until the virtual rig we
+        started exits; a rig leased to another loop, running another timing or one of two on
+        the bus is refused at once (a calibration must not touch a rig an experiment is running
+        on), and every failed attempt's backend is closed (its heartbeats stopped)."""
+        from rig.connection.backends import open_retrying
 
-        deadline = time.monotonic() + self.conn.startup_timeout_s
-        while True:
-            try:
-                self.backend.open()
-                return
-            except Exception as exc:
-                with contextlib.suppress(Exception):
-                    self.backend.close()
-                if isinstance(exc, OpenRefusedError):
-                    raise
-                if time.monotonic() > deadline or (self.process and not self.process.alive()):
-                    raise
-                time.sleep(0.2)
-                self.backend = load_backend(self.conn.backend, **self.conn.backend_options())
+        process = self.process
+        self.backend = open_retrying(
+            self.conn.backend,
+            self.conn.backend_options,
+            self.conn.startup_timeout_s,
+            gone=None if process is None else (lambda: not process.alive()),
+        )
 
     def _wait_ready(self) -> None:
         """Ping the rig until it answers (a virtual rig process takes a moment to start). A rig

@@ -166,7 +166,7 @@ class IoBackend(ABC):
 
     name: ClassVar[str] = "abstract"
     timing: Literal["realtime", "lockstep"] = "realtime"
-    #: set by whoever opens the backend (``rig.connection.backends.open_backend``): True once the
+    #: set by whoever opens the backend (``rig.connection.backends.open_retrying``): True once the
     #: run is to stop (a stop signal during start-up), so that an :meth:`open` that waits for
     #: the rig gives up at once instead of waiting out its timeout
     open_should_stop: Callable[[], bool] | None = None

@@ -198,24 +198,58 @@ def recorded_config(
 
 
 def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | None = None) -> Any:
-    """Load and open the configured backend, retrying a rig that is not up yet (a process just
-    started, a rig still booting) until ``backend.startup_timeout_s``. Every attempt uses the
-    first one's lease session (a backend with a ``session``): a rig that starts late may answer
-    a probe of an earlier attempt, and that answer must be this loop's, not a lease the next
-    attempt has to wait out (and, lockstep, one more sample of the plant)."""
+    """Load and open the configured backend (:func:`open_retrying`, for up to
+    ``backend.startup_timeout_s``) and check that it runs the run's timing."""
+    be = open_retrying(
+        config.backend.name,
+        lambda: backend_options(config),
+        config.backend.startup_timeout_s,
+        should_stop=should_stop,
+        setting="backend.startup_timeout_s",
+    )
+    try:
+        check_timing(config, be)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            be.close()
+        raise
+    return be
 
+
+def open_retrying(
+    name: str,
+    options: Callable[[], dict[str, Any]],
+    timeout_s: float,
+    *,
+    should_stop: Callable[[], bool] | None = None,
+    gone: Callable[[], bool] | None = None,
+    setting: str = "startup_timeout_s",
+) -> Any:
+    """Load backend ``name`` with ``options()`` and open it, retrying a rig that is not up yet
+    (a process just started, a rig still booting: a ``BackendError``) for up to ``timeout_s``
+    [s]; the one home of that retry, for ``rig run`` and a calibration alike.
+
+    - A refusal (:class:`drivers.errors.OpenRefusedError`: another loop holds the rig, it runs
+      another timing, two rigs answer) is raised at once: waiting would not help. Any other
+      exception is not a rig coming up and is raised at once too.
+    - Every failed attempt's backend is closed (its heartbeats stopped) before the next.
+    - Every attempt uses the first one's lease session (a backend with a ``session``): a rig
+      that starts late may answer a probe of an earlier attempt, and that answer must be this
+      loop's, not a lease the next attempt has to wait out (and, lockstep, one more sample of
+      the plant). An attempt's probe (``can``: ``open_timeout_s``) never outlasts the time left.
+    - ``should_stop()`` true (a stop asked for) or ``gone()`` true (the rig's process exited)
+      ends the retries with the last error; ``setting`` names ``timeout_s`` in the message."""
     start = time.monotonic()
-    deadline = start + config.backend.startup_timeout_s
+    deadline = start + timeout_s
     attempts = 0
     same_session: dict[str, int] = {}
     while True:
         if should_stop is not None and should_stop():
             raise BackendError("start-up stopped before the backend opened: a stop was asked for")
-        opts = backend_options(config)
-        if config.backend.name == "can" and "open_timeout_s" not in opts:
-            # an attempt's probe never outlasts the start-up timeout (its 5 s default otherwise)
+        opts = options()
+        if name == "can" and "open_timeout_s" not in opts:
             opts["open_timeout_s"] = max(0.5, min(5.0, deadline - time.monotonic()))
-        be = load_backend(config.backend.name, **opts, **same_session)
+        be = load_backend(name, **opts, **same_session)
         with contextlib.suppress(AttributeError):  # a plug-in that takes no attributes
             be.open_should_stop = should_stop
         attempts += 1
@@ -224,24 +258,20 @@ def open_backend(config: ExperimentConfig, should_stop: Callable[[], bool] | Non
             same_session["session"] = session
         try:
             be.open()
-            check_timing(config, be)
             return be
-        except OpenRefusedError:
+        except BaseException as exc:
             with contextlib.suppress(Exception):
                 be.close()
-            raise  # another loop holds the rig, another timing, two rigs: waiting would not help
-        except BackendError as exc:
-            with contextlib.suppress(Exception):
-                be.close()
-            if should_stop is not None and should_stop():
+            if isinstance(exc, OpenRefusedError) or not isinstance(exc, BackendError):
+                raise
+            if (should_stop is not None and should_stop()) or (gone is not None and gone()):
                 raise
             if time.monotonic() >= deadline:
                 if attempts == 1:
                     raise
                 raise BackendError(
                     f"{exc}; gave up after {attempts} attempts in "
-                    f"{time.monotonic() - start:.1f} s (backend.startup_timeout_s = "
-                    f"{config.backend.startup_timeout_s:g})"
+                    f"{time.monotonic() - start:.1f} s ({setting} = {timeout_s:g})"
                 ) from exc
             time.sleep(0.5)
 

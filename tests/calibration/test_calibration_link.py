@@ -6,9 +6,9 @@ import time
 
 import pytest
 
-import drivers.backends
+import rig.connection.backends
 from calibration.session import RigConnection, RigLink
-from drivers.errors import LeaseError
+from drivers.errors import BackendError, LeaseError
 
 
 def test_a_rig_leased_to_another_loop_is_refused_at_once_and_every_attempt_closed(monkeypatch):
@@ -42,14 +42,20 @@ def test_a_rig_leased_to_another_loop_is_refused_at_once_and_every_attempt_close
         made.append(Fake(failures.pop(0)))
         return made[-1]
 
-    monkeypatch.setattr(drivers.backends, "load_backend", load)
+    monkeypatch.setattr(rig.connection.backends, "load_backend", load)
     conn = RigConnection(backend="can", connect=True, can_channel="239.1.1.1", can_port=40000)
     t0 = time.monotonic()
     with pytest.raises(LeaseError, match="leased to session dedb"):
         RigLink(conn).open()
     assert time.monotonic() - t0 < 5.0 and len(made) == 1 and made[0].closed
     made.clear()
-    failures[:] = [OSError("not up yet"), OSError("not up yet"), None]
+    failures[:] = [BackendError("not up yet"), BackendError("not up yet"), None]
     link = RigLink(conn).open()
     assert len(made) == 3 and made[0].closed and made[1].closed and not made[2].closed
     link.close()
+    # anything but a BackendError is not a rig coming up: raised at once, as rig run raises it
+    made.clear()
+    failures[:] = [ValueError("a plug-in's bug"), None]
+    with pytest.raises(ValueError, match="plug-in's bug"):
+        RigLink(conn).open()
+    assert len(made) == 1 and made[0].closed
