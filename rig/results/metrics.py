@@ -200,7 +200,8 @@ def compute_metrics(
         e = e[np.isfinite(e)]
         rms.append(_f(np.sqrt(np.mean(e**2))) if e.size else None)
         mx.append(_f(np.max(np.abs(e))) if e.size else None)
-        smooth = np.convolve(np.nan_to_num(e_all), np.ones(win) / win, mode="same")[free]
+        w = min(win, e_all.size) or 1  # "same" returns the longer of the two: never the window
+        smooth = np.convolve(np.nan_to_num(e_all), np.ones(w) / w, mode="same")[free]
         mxs.append(_f(np.max(np.abs(smooth))) if smooth.size else None)
     out["tracking_rms_m"] = rms
     out["tracking_max_m"] = mx

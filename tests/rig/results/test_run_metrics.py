@@ -174,3 +174,19 @@ def test_a_run_of_a_few_cycles_is_not_judged_on_its_rate():
     assert realtime_verdict(lossy)["realtime_held"] is False
     long = {**two, "duration_s": 25.0, "cycles": 6097}  # the same rate over 25 s: judged
     assert realtime_verdict(long)["realtime_held"] is False
+
+
+@pytest.mark.parametrize("cycles", [1, 2, 5, 9])
+def test_a_run_shorter_than_the_smoothing_window_has_its_metrics(cycles):
+    """A run stopped within its first 10 ms (the window of tracking_max_smoothed_m) failed its
+    report: numpy's convolve "same" returns the longer of signal and window, so the 5 errors of
+    a 5 ms run came back as 10 ("boolean index did not match"), and no metrics.json was
+    written. The window never exceeds the run."""
+    cols = {k: v[:cycles] for k, v in _circle_run(duration=0.02).items()}
+    m = compute_metrics(cols, F_d=-3.0, rate_hz=1000, mode="lockstep")
+    assert m["cycles"] == cycles
+    assert m["tracking_max_m"] == [None, None]  # all of it within the start's settling time
+    m = compute_metrics(cols, F_d=-3.0, rate_hz=1000, mode="lockstep", start_settle_s=0.0)
+    assert m["tracking_max_m"] == pytest.approx([2e-4, 2e-4], rel=1e-6)
+    # a constant error smoothed over the whole run (zero-padded at its ends by "same")
+    assert 0 < m["tracking_max_smoothed_m"][0] <= 2e-4 + 1e-12
