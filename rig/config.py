@@ -195,6 +195,18 @@ def validate(model: type[M], data: dict[str, Any]) -> M:
         raise ConfigError(format_validation_error(err, data, model)) from None
 
 
+def check_file(model: type[BaseModel], data: dict[str, Any], path: Path | None) -> dict[str, Any]:
+    """``data`` (defaults with the file ``path`` over them), once it validates on its own: a bad
+    value in a file is refused, naming the file, even where a command-line option or ``--set``
+    would replace it (``rate_hz = "fast"`` ran at ``--rate``). ``path`` None: unchecked."""
+    if path is not None:
+        try:
+            validate(model, data)
+        except ConfigError as err:
+            raise ConfigError(f"{path}: {err}") from None
+    return data
+
+
 def read_toml(path: Path) -> dict[str, Any]:
     """Read a TOML file, turning I/O and syntax errors into :class:`ConfigError`."""
     try:
@@ -214,7 +226,7 @@ def read_toml(path: Path) -> dict[str, Any]:
 
 def load_config(model: type[M], path: Path | None = None, overrides: list[str] | None = None) -> M:
     """Load ``model`` from an optional TOML file plus ``key=value`` overrides, validated."""
-    data = read_toml(path) if path is not None else {}
+    data = check_file(model, read_toml(path), path) if path is not None else {}
     data = apply_overrides(model, data, overrides or [])
     return validate(model, data)
 

@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from drivers.errors import AuthKeyError
 from drivers.secoc import load_key
-from rig.config import RATE_RANGE_HZ, ConfigError, apply_overrides, read_toml, validate
+from rig.config import RATE_RANGE_HZ, ConfigError, apply_overrides, check_file, read_toml, validate
 from rig.connection.virtual_rig import (
     refuse_virtual_rig_options,
     started_rig_id,
@@ -501,7 +501,7 @@ def load_experiment(
     """Shipped defaults (thesis experiment) < ``path`` < ``overrides``; validated."""
     data: dict[str, Any] = read_toml(default_scenario_path()) if defaults else {}
     if path is not None:
-        data = _merge(data, read_toml(path))
+        data = check_file(ExperimentConfig, _merge(data, read_toml(path)), path)
     data = apply_overrides(ExperimentConfig, data, overrides or [])
     return validate(ExperimentConfig, data)
 
@@ -523,7 +523,7 @@ def resolve_config(
     follows it, unless the experiment file or a ``--set`` names the rig)."""
     data = read_toml(default_scenario_path())
     given = read_toml(config) if config is not None else {}
-    data = _merge(data, given)
+    data = check_file(ExperimentConfig, _merge(data, given), config)
     opts: dict[str, dict[str, Any]] = {}
 
     def put(section: str, key: str, value: Any) -> None:

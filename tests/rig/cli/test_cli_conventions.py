@@ -236,9 +236,9 @@ def test_a_refused_key_or_value_is_one_short_line(tmp_path):
     cfg.write_text('[backend]\ntransport = "zenoh"\n[backend.options]\ntls_certt = "c.pem"\n')
     r = rig("run", "--config", str(cfg), "--out", out)
     assert r.returncode == 2
-    assert r.stderr.strip() == (
-        "config error: backend.options.tls_certt is not an option of the zenoh bus; did you "
-        "mean 'tls_cert'?"
+    assert r.stderr.strip() == (  # the file named: its own value, whatever the options say
+        f"config error: {cfg}: backend.options.tls_certt is not an option of the zenoh bus; "
+        "did you mean 'tls_cert'?"
     )
     assert not (tmp_path / "x").exists()
 

@@ -93,3 +93,31 @@ def test_a_boolean_or_number_given_as_a_string_is_refused(override, said):
         load_experiment(overrides=[override])
     assert str(err.value).startswith(said), err.value
     assert load_experiment(overrides=["run.rate_hz=500"]).run.rate_hz == 500.0
+
+
+def test_a_bad_value_in_a_file_is_refused_even_where_an_option_replaces_it(tmp_path):
+    """``rate_hz = "fast"`` in an experiment file ran at ``--rate`` (the TUI always passes one):
+    the option replaced the bad value before anything looked at it. The file is checked on its
+    own first, and the message names it; chapter configs (``rig simulate``) alike."""
+    from rig.config import load_config
+    from rig.run.experiment import resolve_config
+    from rig.thesis.chapter4 import Config as Chapter4
+
+    bad = tmp_path / "exp.toml"
+    bad.write_text('[run]\nrate_hz = "fast"\n')
+    said = f"{bad}: run.rate_hz = 'fast': must be a number, not a string"
+    with pytest.raises(ConfigError) as err:
+        resolve_config(bad, rate=250.0)
+    assert str(err.value).startswith(said), err.value
+    with pytest.raises(ConfigError) as err:
+        resolve_config(bad, sets=["run.rate_hz=250"])
+    assert str(err.value).startswith(said), err.value
+    with pytest.raises(ConfigError, match=r"exp\.toml: run\.rate_hz = 'fast'"):
+        load_experiment(bad, overrides=["run.rate_hz=250"])
+    good = tmp_path / "good.toml"
+    good.write_text("[run]\nrate_hz = 500.0\n")
+    assert resolve_config(good, rate=250.0).run.rate_hz == 250.0  # a good file: options win
+    ch4 = tmp_path / "ch4.toml"
+    ch4.write_text('duration = "long"\n')
+    with pytest.raises(ConfigError, match=r"ch4\.toml: duration = 'long'"):
+        load_config(Chapter4, ch4, ["duration=5"])
