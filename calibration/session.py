@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import os
 import signal
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field, fields, replace
@@ -35,7 +37,7 @@ from calibration.procedures import (
 from drivers.calibration_file import Calibration, default_calibration, parse_calibration
 from drivers.host import realtime
 from drivers.host.cli import DEFAULT_SEED
-from drivers.host.processes import ManagedProcess
+from drivers.host.processes import ManagedProcess, log_tail
 from drivers.host.signals import SignalThread
 from drivers.signals import SIGNALS as FILE_SIGNALS
 from rig.connection.virtual_rig import free_carrier, started_rig_id, virtual_hw_args
@@ -242,10 +244,19 @@ class RigLink:
     virtual rig process, if any, is stopped.
     """
 
-    def __init__(self, conn: RigConnection, log_path: Path | None = None) -> None:
+    def __init__(
+        self,
+        conn: RigConnection,
+        log_path: Path | None = None,
+        serving: ManagedProcess | None = None,
+    ) -> None:
         self.conn = conn.planned()
         self.log_path = log_path
         self.process: ManagedProcess | None = None
+        #: the virtual rig process behind a rig we connect to, started by someone else (the
+        #: TUI's): its exit ends the wait for the rig, with its last words
+        self.serving = serving
+        self._own_log: Path | None = None
         self.backend: Any = None
         #: a rig we connected to did not answer a ping (no maintenance frames: a real rig)
         self.ping_failed = False
@@ -253,15 +264,38 @@ class RigLink:
     def open(self) -> RigLink:
         try:
             if self.conn.starts_virtual_rig:
-                self.process = ManagedProcess(
-                    "virtual-hw", self.conn.virtual_hw_command(), self.log_path
-                )
+                log = self.log_path
+                if log is None:  # kept until close: why the rig exited, if it does
+                    fd, name = tempfile.mkstemp(prefix="virtual-hw-", suffix=".log")
+                    os.close(fd)
+                    log = self._own_log = Path(name)
+                self.process = ManagedProcess("virtual-hw", self.conn.virtual_hw_command(), log)
             self._open_backend()
             self._wait_ready()
-        except BaseException:
+        except BaseException as exc:
+            exited = self.rig_exited() if isinstance(exc, Exception) else None
             self.close()
+            if exited is not None:
+                raise exited from exc
             raise
         return self
+
+    def rig_exited(self) -> RuntimeError | None:
+        """The virtual rig process behind this link has exited: the error that says so, with
+        its exit code and the error lines of its log (an endpoint in use, a bad TOML); None
+        while it runs, or when no process of ours is behind the link."""
+        p = self.process or self.serving
+        if p is None or p.alive():
+            return None
+        words = [ln.split(" virtual-hw ", 1)[-1] for ln in log_tail(p.log_path, 5)]
+        errors = [w.split(" ", 1)[-1] for w in words if w.startswith(("ERROR", "CRITICAL"))]
+        said = "; ".join(errors or words[-1:])
+        where = f" (log: {p.log_path})" if p.log_path and p.log_path != self._own_log else ""
+        return RuntimeError(
+            f"the virtual rig process exited with code {p.proc.returncode}"
+            + (f": {said}" if said else "")
+            + where
+        )
 
     def _open_backend(self) -> None:
         """Open the backend as ``rig run`` opens it (:func:`rig.connection.backends.open_retrying`):
@@ -271,12 +305,11 @@ class RigLink:
         on), and every failed attempt's backend is closed (its heartbeats stopped)."""
         from rig.connection.backends import open_retrying
 
-        process = self.process
         self.backend = open_retrying(
             self.conn.backend,
             self.conn.backend_options,
             self.conn.startup_timeout_s,
-            gone=None if process is None else (lambda: not process.alive()),
+            gone=lambda: self.rig_exited() is not None,
         )
 
     def _wait_ready(self) -> None:
@@ -293,11 +326,9 @@ class RigLink:
                 if self.process is None and not self.conn.virtual:
                     self.ping_failed = True
                     return
-                if self.process is not None and not self.process.alive():
-                    raise RuntimeError(
-                        f"the virtual rig process exited with code {self.process.proc.returncode}"
-                        + (f" (log: {self.log_path})" if self.log_path else "")
-                    ) from None
+                exited = self.rig_exited()
+                if exited is not None:
+                    raise exited from None
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.1)
@@ -310,6 +341,9 @@ class RigLink:
                 self.backend.close()
         if self.process is not None:
             self.process.stop()
+        if self._own_log is not None:
+            with contextlib.suppress(OSError):
+                self._own_log.unlink()
 
     def __enter__(self) -> RigLink:
         return self.open()

@@ -25,6 +25,7 @@ __all__ = [
     "ManagedProcess",
     "child_preexec",
     "exit_with_parent",
+    "log_tail",
     "skip_exit_collection",
     "stop_process",
 ]
@@ -102,6 +103,18 @@ def stop_process(
                 proc.kill()
             proc.wait(timeout_s if kill_timeout_s is None else kill_timeout_s)
     return proc.returncode
+
+
+def log_tail(path: Path | None, lines: int = 3) -> list[str]:
+    """The last ``lines`` non-empty lines of a process's log file (none without one, or when it
+    cannot be read): a child's last words when it exited."""
+    if path is None:
+        return []
+    try:
+        text = Path(path).read_text(errors="replace")
+    except OSError:
+        return []
+    return [ln for ln in text.splitlines() if ln.strip()][-lines:]
 
 
 class ManagedProcess:

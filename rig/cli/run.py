@@ -4,7 +4,6 @@ run itself and its processes are :mod:`rig.run.supervise`, its metrics and figur
 
 from __future__ import annotations
 
-import contextlib
 import json
 from pathlib import Path
 from typing import Annotated, Any
@@ -53,13 +52,11 @@ def _discard_failed_start(console: Any, out_dir: Path, before: dict[str, int]) -
     (:func:`rig.run.run_dir.discard_failed_start`), after the virtual rig's last words (its
     log goes too) are shown."""
 
+    from drivers.host.processes import log_tail
     from rig.run.run_dir import discard_failed_start, restore_previous_run
 
-    log = out_dir / "virtual_hw.log"
-    with contextlib.suppress(OSError):
-        tail = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()][-3:]
-        for ln in tail:
-            console.print(f"[dim]virtual rig: {escape(ln)}[/]", highlight=False, soft_wrap=True)
+    for ln in log_tail(out_dir / "virtual_hw.log"):
+        console.print(f"[dim]virtual rig: {escape(ln)}[/]", highlight=False, soft_wrap=True)
     back = restore_previous_run(out_dir)  # --overwrite's old run, over the failed start's files
     removed = discard_failed_start(out_dir, before)
     if back:

@@ -243,6 +243,10 @@ def open_retrying(
     deadline = start + timeout_s
     attempts = 0
     same_session: dict[str, int] = {}
+
+    def stop_now() -> bool:  # an attempt waiting for the rig gives up at once (open_should_stop)
+        return bool((should_stop is not None and should_stop()) or (gone is not None and gone()))
+
     while True:
         if should_stop is not None and should_stop():
             raise BackendError("start-up stopped before the backend opened: a stop was asked for")
@@ -251,7 +255,7 @@ def open_retrying(
             opts["open_timeout_s"] = max(0.5, min(5.0, deadline - time.monotonic()))
         be = load_backend(name, **opts, **same_session)
         with contextlib.suppress(AttributeError):  # a plug-in that takes no attributes
-            be.open_should_stop = should_stop
+            be.open_should_stop = stop_now if should_stop or gone else None
         attempts += 1
         session = getattr(be, "session", None)
         if isinstance(session, int) and not same_session:
@@ -264,7 +268,7 @@ def open_retrying(
                 be.close()
             if isinstance(exc, OpenRefusedError) or not isinstance(exc, BackendError):
                 raise
-            if (should_stop is not None and should_stop()) or (gone is not None and gone()):
+            if stop_now():
                 raise
             if time.monotonic() >= deadline:
                 if attempts == 1:

@@ -21,6 +21,7 @@ outlives both. Nothing in the UI thread waits for the rig or for a process.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import gc
 import json
@@ -43,6 +44,8 @@ from rig.tui.screens import CalibrateScreen, ConnectScreen, RunScreen, RunsScree
 
 #: [s] during a run, ``q`` quits only when pressed again within this time
 QUIT_AGAIN_S = 3.0
+#: [s] how long quitting waits for a run it stopped to write its report (then: shutdown's kill)
+QUIT_RUN_WAIT_S = 15.0
 
 
 def quick_overrides() -> dict[str, dict[str, Any]]:
@@ -139,6 +142,8 @@ class RigTui(App):
         self.foxglove = foxglove
         self.results: dict[str, SignalResult] = {}
         self.rejected: dict[str, SignalResult] = {}
+        #: signals whose accepted fit is not in a saved file yet
+        self.unsaved: set[str] = set()
         self.bench_assist = True
         self.worker: RigWorker | None = None
         self.vrig: VirtualRigHandle | None = None
@@ -151,6 +156,8 @@ class RigTui(App):
         self.telemetry = TelemetryListener(self.telemetry_endpoint)
         self.run_message = ""
         self._resume_after_run: RigConnection | None = None
+        #: the mode of the run last started here (its status line: no rate in lockstep)
+        self.run_mode_started = run_mode
         self._run_watch = False
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -175,24 +182,72 @@ class RigTui(App):
     def _start_telemetry(self) -> None:
         if not self.telemetry.start():
             self.run_message = self.telemetry.error or "telemetry listener failed"
+            said = (
+                f"{self.run_message}: runs started here show no live values (their logs are whole)"
+            )
+            with contextlib.suppress(Exception):  # said on whichever screen is up, at start
+                self.call_from_thread(self.notify, said, severity="error", timeout=20)
 
     def on_unmount(self) -> None:
         self.shutdown()
 
-    async def action_quit(self) -> None:
-        """Quit; during a run only when asked twice within :data:`QUIT_AGAIN_S` (a stray ``q``
-        would end the run: safely, 0 V, but unasked). Quitting stops the run as after any
-        stop (:meth:`shutdown`)."""
-        now = time.monotonic()
-        if self.runner.running and now - self._quit_asked_at > QUIT_AGAIN_S:
-            self._quit_asked_at = now
-            self.notify(
-                f"a run is in progress: q again within {QUIT_AGAIN_S:g} s stops it (outputs "
-                "0 V) and quits",
-                severity="warning",
+    def quit_would_lose(self) -> str | None:
+        """What quitting now would end or lose, said to the operator (None: nothing): a run, a
+        calibration in progress, accepted fits not saved."""
+        if self.runner.running:
+            return "a run is in progress: q again within {s} s stops it (outputs 0 V) and quits"
+        job = self.snapshot().job if self.worker is not None else None
+        names = ", ".join(sorted(self.unsaved))
+        unsaved = f" ({names} accepted, not saved)" if self.unsaved else ""
+        if job:
+            return (
+                f"{job} is in progress{unsaved}: q again within {{s}} s cancels it (outputs 0 V) "
+                "and quits"
             )
+        if self.unsaved:
+            return (
+                f"fits accepted but not saved: {names} (s on the Calibrate screen saves them): "
+                "q again within {s} s quits without them"
+            )
+        return None
+
+    def action_quit(self) -> None:
+        """Quit; during a run or a calibration, or with accepted fits not saved, only when asked
+        twice within :data:`QUIT_AGAIN_S` (a stray ``q`` would end the run or the calibration:
+        safely, 0 V, but unasked). Quitting stops a run as the Stop key does and waits for its
+        report; it cancels a calibration (outputs 0 V) and waits for it to end; then the app
+        ends (:meth:`shutdown`). The waiting is a task of its own: the E-STOP keys still work."""
+        now = time.monotonic()
+        lose = self.quit_would_lose()
+        if lose is not None and now - self._quit_asked_at > QUIT_AGAIN_S:
+            self._quit_asked_at = now
+            self.notify(lose.format(s=f"{QUIT_AGAIN_S:g}"), severity="warning")
             return
+        self._quit_asked_at = -1e9
+        self.run_worker(self._quit_when_stopped(), group="quit", exclusive=True)
+
+    async def _quit_when_stopped(self) -> None:
+        if self.runner.running:  # as the Stop key stops it (SIGINT); its report is written
+            self.runner.stop()
+            self.notify("stopping the run (outputs 0 V); quitting once its report is written")
+            deadline = time.monotonic() + QUIT_RUN_WAIT_S
+            while self.runner.running and time.monotonic() < deadline:
+                await asyncio.sleep(0.1)
+        worker = self.worker
+        if worker is not None and not worker.finished.is_set() and worker.snapshot().job:
+            worker.estop()  # the job is cancelled and the outputs go to 0 V at its next exchange
+            deadline = time.monotonic() + QUIT_AGAIN_S
+            while worker.snapshot().job and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)  # the job's last calls into the UI still get answers
         self.exit()
+
+    def action_help_quit(self) -> None:
+        """ctrl+c (textual's copy key in a text field) does not quit: say what does."""
+        self.notify(
+            "q quits (asked again during a run or a calibration); ctrl+e or escape is the E-STOP",
+            title="Quit?",
+            markup=False,
+        )
 
     def shutdown(self) -> None:
         """Stop the run, the link and the virtual rig (each with a timeout). Idempotent."""
@@ -231,24 +286,29 @@ class RigTui(App):
         self.bench_assist = base.backend == "sim" or (base.backend == "can" and not base.connect)
 
         def open_link() -> None:
-            conn = base
+            conn, started = base, None
             if base.backend == "can" and not base.connect:
                 if self.vrig is None or not self.vrig.alive():
                     log = None
                     if self.log_dir is not None:
                         self.log_dir.mkdir(parents=True, exist_ok=True)
                         log = self.log_dir / "virtual-hw.log"
-                    self.vrig = VirtualRigHandle(base, log)
+                    self.vrig = started = VirtualRigHandle(base, log)
                 conn = self.vrig.connection
-            self._open_worker(conn)
+            if not self._open_worker(conn) and started is not None and self.vrig is started:
+                # no link to it (another rig on its address, a port in use): not left running
+                self.vrig = None
+                started.stop()
 
         self.run_worker(open_link, thread=True, group="link-open", exit_on_error=False)
 
-    def _open_worker(self, conn: RigConnection) -> None:
-        label = conn.describe()
+    def _open_worker(self, conn: RigConnection) -> bool:
+        """Open the link to ``conn`` (waits: a worker thread's); True once it is connected."""
+        label, serving = conn.describe(), None
         if self.vrig is not None and conn.connect and self.vrig.connection == conn:
             label = label.replace("rig already running", f"virtual rig pid {self.vrig.pid}")
-        worker = RigWorker(conn, self.ctx, label)
+            serving = self.vrig.process
+        worker = RigWorker(conn, self.ctx, label, serving=serving)
         self.worker = worker
         self.current = conn
         self.run_worker(worker.run, thread=True, group="link", exit_on_error=False)
@@ -261,6 +321,7 @@ class RigTui(App):
         self.link_state = "" if snap.connected else f"connection failed: {snap.error}"
         if snap.connected and worker.found:
             self.last_found = worker.found
+        return snap.connected
 
     def disconnect_rig(self, stop_virtual: bool = True) -> None:
         if self.worker is not None:
@@ -268,13 +329,34 @@ class RigTui(App):
         if stop_virtual and self.vrig is not None and not self.runner.running:
             vrig, self.vrig = self.vrig, None
             threading.Thread(target=vrig.stop, name="stop-virtual-hw", daemon=True).start()
+        self.current = None  # no rig chosen: a run starts its own (run_args)
         self.link_state = ""
+
+    def run_refusal(self, mode: str) -> str | None:
+        """Why a run cannot start against the rig chosen (None: it can): the link to it failed
+        or dropped (a run would wait for it in vain), or it runs another timing than ``mode``."""
+        if self.current is None:
+            return None  # never connected, or disconnected: rig run starts its own rig
+        snap = self.snapshot()
+        if snap is None or not snap.connected:
+            why = f" ({snap.error})" if snap is not None and snap.error else ""
+            return (
+                f"not connected to the rig chosen{why}: c on the Connect screen connects again, "
+                "d disconnects (a run then starts a virtual rig of its own)"
+            )
+        if snap.timing in ("lockstep", "realtime") and snap.timing != mode:
+            return (
+                f"mode {mode}: the rig connected runs {snap.timing}; choose {snap.timing}, or "
+                f"connect a rig in {mode} (Connect screen: timing)"
+            )
+        return None
 
     # -- calibration ----------------------------------------------------------------------------
     def record_result(self, r: SignalResult) -> None:
         if r.ok:
             self.results[r.signal] = r
             self.rejected.pop(r.signal, None)
+            self.unsaved.add(r.signal)
         else:
             self.rejected[r.signal] = r
         with contextlib.suppress(Exception):
@@ -307,6 +389,7 @@ class RigTui(App):
             self.notify(f"not saved: {exc}", severity="error")
             return None
         self.last_calibration = self.cal_out
+        self.unsaved.clear()
         also = f"; the earlier file kept as {kept.name}" if kept else ""
         self.notify(f"saved {self.cal_out} ({cal.content_hash[:19]}...){also}")
         return self.cal_out
@@ -329,11 +412,14 @@ class RigTui(App):
             if conn.virtual_config:
                 args += ["--virtual-config", str(conn.virtual_config)]
         elif conn.backend == "can" and conn.connect:
+            # the rig the link reached, by its id (over Zenoh its key; a calibration file's
+            # rig), in the timing its link saw (run_refusal: the form's mode is that one);
+            # not connected yet, the rig decides
             args += ["--connect", "--transport", conn.transport]
             snap = self.snapshot()
-            if snap is not None and snap.timing in ("lockstep", "realtime"):
-                # the timing the connected rig reported: the run's run.mode says what it had
-                args += ["--mode", snap.timing]
+            if snap is not None and snap.connected and snap.timing in ("lockstep", "realtime"):
+                args += ["--mode", mode]
+            args += ["--set", f"run.rig_id={conn.rig_id}"]
             if conn.transport == "zenoh":
                 args += ["--endpoint", str(conn.endpoint)]
             else:
@@ -365,7 +451,12 @@ class RigTui(App):
         if self.runner.running:
             self.notify("a run is already in progress")
             return
+        refused = self.run_refusal(form["mode"])
+        if refused is not None:
+            self.notify(f"not started: {refused}", severity="error")
+            return
         args = self.run_args(**form)
+        self.run_mode_started = form["mode"]
         self.history.clear()
         self.run_message = "starting rig run ..."
         resume = None

@@ -108,8 +108,17 @@ class VirtualRigHandle:
 class RigWorker:
     """Owns a backend in its own thread (see the module docstring)."""
 
-    def __init__(self, conn: RigConnection, ctx: Context, description: str | None = None) -> None:
+    def __init__(
+        self,
+        conn: RigConnection,
+        ctx: Context,
+        description: str | None = None,
+        serving: Any = None,
+    ) -> None:
         self.conn = conn
+        #: the virtual rig process behind ``conn`` (the TUI's, :class:`VirtualRigHandle`): if it
+        #: exits, connecting stops at once with its last words (:meth:`RigLink.rig_exited`)
+        self.serving = serving
         self.ctx = ctx
         self.description = description or conn.describe()
         self._jobs: queue.Queue[tuple[str, Callable[[Sampler], Any]]] = queue.Queue()
@@ -262,7 +271,7 @@ class RigWorker:
     def run(self) -> None:
         """The worker thread's body."""
         try:
-            self.link = RigLink(self.conn)
+            self.link = RigLink(self.conn, serving=self.serving)
             self.link.open()
             be = self.link.backend
             self._inspect(be)

@@ -299,6 +299,10 @@ class CalibrateScreen(RigScreen):
 
     def start(self, signal: str | None) -> None:
         app = self.rig
+        if app.runner.running:
+            self.messages.append("a run drives the rig: calibrate once it has ended")
+            self._update_texts()
+            return
         if app.worker is None or not app.snapshot().connected:
             self.messages.append("connect to a rig first (key 1, then c)")
             self._update_texts()

@@ -160,11 +160,18 @@ class ConnectScreen(RigScreen):
         for name in [*AD_CHANNELS, "tau1", "tau2"]:
             g, o = ctx.gains[name], ctx.offsets[name]
             mark = "*" if name in ctx.calibrated or name in ctx.base else " "
-            t.update_cell(name, "scale", f"{mark}{g:.5g} {GAIN_UNIT[name]}, {o:+.4g}")
+            scale = f"{mark}{g:.5g} {GAIN_UNIT[name]}, {o:+.4g}"
+            t.update_cell(name, "scale", scale, update_width=True)  # never cut: the offset
         if snap is None or not snap.connected:
             err = snap.error if snap is not None else None
             text = Text("not connected - c connects", style="bold yellow")
-            if app.link_state:
+            if app.runner.running:
+                text = Text(
+                    "a run drives the rig: the link steps aside and reconnects after it",
+                    style="bold cyan",
+                )
+                err = None
+            elif app.link_state:
                 text = Text(app.link_state, style="bold cyan")
             if err:
                 text.append(f"\n{err}", style="red")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, ClassVar
 
 from rich.text import Text
@@ -19,6 +20,7 @@ class RunScreen(RigScreen):
     """Start/stop/e-stop a run (``rig run`` in its own process) and watch its telemetry."""
 
     AUTO_FOCUS = ""  # no text field grabs the single-key bindings
+    _taken_experiment = ""  # the experiment file whose [run] the fields last took
 
     BINDINGS: ClassVar[list[Binding]] = [
         Binding("g", "start", "Start"),
@@ -48,8 +50,9 @@ class RunScreen(RigScreen):
         with Vertical(id="runform"):
             with Horizontal():
                 yield field("experiment [TOML]", text(app.experiment or "", "Appendix D", "exp"))
-                yield field("rate [Hz]", text(f"{app.run_rate:g}", "250", "rate"), id="f_rate")
-                yield field("length [s]", text(f"{app.run_duration:g}", "25", "dur"), id="f_dur")
+                rate, length = f"{app.run_rate:g}", f"{app.run_duration:g}"
+                yield field("rate [Hz]", text(rate, rate, "rate"), id="f_rate")  # empty: this
+                yield field("length [s]", text(length, length, "dur"), id="f_dur")
             with Horizontal():
                 yield field(
                     "mode",
@@ -83,6 +86,42 @@ class RunScreen(RigScreen):
         cal = self.query_one("#cal", Input)
         if not cal.value and self.rig.last_calibration is not None:
             cal.value = str(self.rig.last_calibration)
+        snap = self.rig.snapshot()
+        if snap is not None and snap.connected and snap.timing in ("realtime", "lockstep"):
+            self.query_one("#rmode", Select).value = snap.timing  # the connected rig's timing
+
+    def on_input_submitted(self, event: Input.Submitted) -> None:
+        if event.input.id == "exp":
+            self.take_experiment_run(event.value.strip())
+
+    def on_descendant_blur(self, event: Any) -> None:
+        if getattr(event.widget, "id", None) == "exp":
+            self.take_experiment_run(event.widget.value.strip())
+
+    def take_experiment_run(self, path: str) -> None:
+        """An experiment file named in its field: the rate, length and mode fields take its
+        ``[run]`` values, so that the form shows what will run (the fields are passed to
+        ``rig run`` over the file's). A file that cannot be read changes nothing here; the run
+        refuses it with the reason."""
+        from rig.config import ConfigError, read_toml
+
+        if not path or path == self._taken_experiment:
+            return
+        self._taken_experiment = path
+        try:
+            run = read_toml(Path(path)).get("run", {})
+        except ConfigError:
+            return
+        taken = []
+        for key, id_ in (("rate_hz", "rate"), ("duration_s", "dur")):
+            if isinstance(run.get(key), int | float) and not isinstance(run[key], bool):
+                self.query_one(f"#{id_}", Input).value = f"{run[key]:g}"
+                taken.append(key)
+        if run.get("mode") in ("realtime", "lockstep"):
+            self.query_one("#rmode", Select).value = run["mode"]
+            taken.append("mode")
+        if taken:
+            self.notify(f"from {path}: {', '.join(taken)} (the fields below it are what runs)")
 
     def form(self) -> dict[str, Any]:
         """The run's options from the fields (an empty number: ``rig tui``'s --rate/--duration);
@@ -144,8 +183,10 @@ class RunScreen(RigScreen):
             head = Text("idle - g starts a run", style="dim")
         if runner.out_dir is not None:
             head.append(f"  {runner.out_dir}", style="dim")
+        lockstep = app.run_mode_started == "lockstep"  # cycles/s there is the wall clock's
+        rate = "lockstep" if lockstep else f"{fmt(last.get('rate_hz'), '.0f')} Hz"
         nums = Text(
-            f"t {fmt(last.get('t'), '.2f')} s | {fmt(last.get('rate_hz'), '.0f')} Hz | misses "
+            f"t {fmt(last.get('t'), '.2f')} s | {rate} | misses "
             f"{last.get('misses', '-')} | faults {last.get('faults', '-')} | F1 "
             f"{fmt(last.get('F1'), '+.2f')} N | k_hat {fmt(last.get('k_hat'), '.3g')} N/m"
         )
@@ -155,6 +196,9 @@ class RunScreen(RigScreen):
             # ("stopped (hw_fault): the rig is in bench (maintenance) mode; not running")
             stops = [ln for ln in runner.lines if ln.lstrip().startswith("stopped (")]
             tail = stops[-1] if stops else tail
+            if app.run_message.startswith("run refused"):  # refused before it ran: no cycle
+                head = Text(f"REFUSED (exit {runner.returncode}): nothing kept", style="bold red")
+                tail = next((ln for ln in runner.lines if "error" in ln), tail)
         return Text("\n").join([head, nums, Text(tail.strip(), style="dim")])
 
     def refresh_plots(self) -> None:

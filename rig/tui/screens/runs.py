@@ -68,7 +68,7 @@ class RunsScreen(RigScreen):
                 fmt(m.get("force_mean_error_N"), "+.3f"),
                 track,
                 fmt(m.get("k_hat_final"), ".3g"),
-                "yes" if m.get("calibration_hash") else "nominal",
+                ("yes" if m.get("calibration_hash") else "nominal") if m else "-",
                 key=key,
             )
         if not self.infos:
@@ -84,6 +84,12 @@ class RunsScreen(RigScreen):
         when = dt.datetime.fromtimestamp(info.mtime).strftime("%Y-%m-%d %H:%M:%S")
         txt = Text()
         txt.append(f"{info.path}  ({when})\n", style="bold")
+        if not m:
+            txt.append(
+                f"no metrics.json: rig report {info.path} makes it from the log (a run killed "
+                f"before its end: rig recover {info.path} first)\n",
+                style="yellow",
+            )
         keys = (
             "force_mean_N", "force_std_N", "force_peak_N", "force_overshoot_pct",
             "k_hat_final", "k_hat_settle_s", "achieved_rate_hz", "deadline_misses",

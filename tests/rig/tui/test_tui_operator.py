@@ -360,17 +360,23 @@ def test_q_during_a_run_asks_again_before_it_stops_the_run(tmp_path):
             async with app.run_test(size=SIZE) as pilot:
                 await pilot.press("3", "g")
                 assert await wait_for(pilot, lambda: app.runner.running, 30), app.run_message
+                lines = app.runner.lines
+                started = await wait_for(pilot, lambda: any("loop started" in x for x in lines), 60)
+                assert started, list(lines)  # a run stopped before its loop starts keeps nothing
                 await pilot.press("q")
                 await pilot.pause(0.3)
                 assert app.is_running and app.runner.running
                 said = [n.message for n in app._notifications]
                 assert any("q again within 3 s stops it (outputs 0 V)" in m for m in said), said
                 await pilot.press("q")
-                await pilot.pause(0.3)
-                assert not app.is_running
+                # stopped as the Stop key stops it, its report written, then the app ends
+                assert await wait_for(pilot, lambda: not app.is_running, 60)
         finally:
             app.shutdown()
         assert not app.runner.running
+        metrics = json.loads((app.runner.out_dir / "metrics.json").read_text())
+        assert metrics["stop_reason"] == "signal" and metrics["outputs_zeroed"] is True
+        assert metrics["stop_message"].startswith("SIGINT"), metrics["stop_message"]
 
     asyncio.run(main())
 
@@ -493,17 +499,31 @@ def test_runs_started_here_pass_foxglove_through(tmp_path):
 
 def test_a_run_on_a_connected_rig_asks_for_the_timing_that_rig_reported(tmp_path):
     """``rig run --connect`` takes the rig's own timing; the TUI passes the one its link saw, so
-    the run's run.mode (its config.toml, metrics) says what the run had."""
+    the run's run.mode (its config.toml, metrics) says what the run had. The Run screen's mode
+    was ignored once connected (a run "lockstep" ran real time): another mode than the rig's
+    is refused before anything starts, saying which the rig runs. The run names the rig the
+    link reached (run.rig_id): over Zenoh its key, and a calibration file's rig."""
     from rig.tui.link import LiveSnapshot
 
-    form = {"experiment": None, "rate": 250.0, "duration": 1.0, "mode": "realtime",
+    form = {"experiment": None, "rate": 250.0, "duration": 1.0, "mode": "lockstep",
             "calibration": None, "sets": []}  # fmt: skip
-    app = make_app(tmp_path, RigConnection(backend="can", connect=True, mode="realtime"))
+    conn = RigConnection(backend="can", connect=True, mode="realtime", rig_id="off-nominal")
+    app = make_app(tmp_path, conn)
     args = app.run_args(**form)
     assert "--connect" in args and "--mode" not in args  # not connected yet: the rig decides
+    assert args[args.index("--set") + 1] == "run.rig_id=off-nominal"
+    app.current = conn
     app.snapshot = lambda: LiveSnapshot(connected=True, timing="lockstep")
+    assert app.run_refusal("lockstep") is None
     args = app.run_args(**form)
     assert "--connect" in args and args[args.index("--mode") + 1] == "lockstep"
+    refused = app.run_refusal("realtime")
+    assert refused is not None and "the rig connected runs lockstep" in refused
+    app.snapshot = lambda: LiveSnapshot(connected=False, error="BackendError: no rig")
+    refused = app.run_refusal("lockstep")
+    assert refused is not None and refused.startswith("not connected to the rig chosen")
+    app.current = None  # disconnected (d): the run starts a virtual rig of its own
+    assert app.run_refusal("realtime") is None
 
 
 def test_a_run_on_an_operators_backend_runs_on_that_backend(tmp_path):
