@@ -641,28 +641,28 @@ def test_benchmarks(ws):
 
 @pytest.mark.slow
 @runs(
-    'python -c "import os; print(os.urandom(16).hex())" > rig.key && chmod 600 rig.key',
-    ".venv/bin/virtual-hw ... --auth-key rig.key",
-    ".venv/bin/rig run --connect ... --auth-key rig.key",
-    ".venv/bin/rig calibrate --connect ... --auth-key rig.key",
+    'python -c "import os; print(os.urandom(16).hex())" > auth.key && chmod 600 auth.key',
+    ".venv/bin/virtual-hw ... --auth-key auth.key",
+    ".venv/bin/rig run --connect ... --auth-key auth.key",
+    ".venv/bin/rig calibrate --connect ... --auth-key auth.key",
 )
 def test_message_authentication(ws, processes):
-    ws.run('python -c "import os; print(os.urandom(16).hex())" > rig.key && chmod 600 rig.key')
-    key = ws.path / "rig.key"
+    ws.run('python -c "import os; print(os.urandom(16).hex())" > auth.key && chmod 600 auth.key')
+    key = ws.path / "auth.key"
     assert len(key.read_text().strip()) == 32 and key.stat().st_mode & 0o777 == 0o600
     free = free_udp()
     where = f"--can-channel {free['239.74.163.7']} --can-port {free['43113']}"
     rig, log = ws.start(
         processes,
-        ".venv/bin/virtual-hw ... --auth-key rig.key",
+        ".venv/bin/virtual-hw ... --auth-key auth.key",
         subs={"...": f"--transport can --can-interface udp_multicast {where}"},
     )
     said = ws.wait_for(rig, log, "serving on")
     assert "message authentication on" in said, said
-    run_ok(ws, ".venv/bin/rig run --connect ... --auth-key rig.key", *RUN_SHORT,
+    run_ok(ws, ".venv/bin/rig run --connect ... --auth-key auth.key", *RUN_SHORT,
            subs={"...": where}, realtime=True)  # fmt: skip
     scripted = f"{where} --mode realtime --operator scripted --signals q1 --out auth-cal.toml"
-    r = ws.run(".venv/bin/rig calibrate --connect ... --auth-key rig.key", subs={"...": scripted})
+    r = ws.run(".venv/bin/rig calibrate --connect ... --auth-key auth.key", subs={"...": scripted})
     assert (ws.path / "auth-cal.toml").is_file(), r.stdout + r.stderr
     assert processes.stop(rig) == 0
     assert "refused 0" in log.read_text()  # every command frame carried a good MAC

@@ -36,16 +36,23 @@ HOST_METRICS = frozenset({
 })  # fmt: skip
 
 
-def _scalar(v: Any) -> Any:
+#: metrics that are records (a list of texts): JSON text in every point, none or some, so the
+#: column has one type in every study (an empty list read as numbers made it list<double>)
+RECORD_METRICS = frozenset({"faults"})
+
+
+def _scalar(v: Any, key: str = "") -> Any:
     """A metrics value as a parquet-friendly value: a number or text as it is (a non-finite
     float: None), a list of numbers (per-axis metrics) as a list of floats (non-finite: None),
-    anything else (records per impact...) as JSON text."""
+    anything else (records such as :data:`RECORD_METRICS`, per impact...) as JSON text."""
     if isinstance(v, bool | int | str) or v is None:
         return v
     if isinstance(v, float):
         return v if math.isfinite(v) else None
-    if isinstance(v, list | tuple) and all(
-        x is None or (isinstance(x, int | float) and not isinstance(x, bool)) for x in v
+    if (
+        key not in RECORD_METRICS
+        and isinstance(v, list | tuple)
+        and all(x is None or (isinstance(x, int | float) and not isinstance(x, bool)) for x in v)
     ):
         return [None if x is None or not math.isfinite(x) else float(x) for x in v]
     import json
@@ -95,7 +102,7 @@ def run_point(spec: dict[str, Any]) -> dict[str, Any]:
         m = run_and_report(cfg, run_dir, status=False, figures=False, loop_process=False)
         for k, v in m.items():
             if k not in ("out_dir",):
-                row[k] = _scalar(v)
+                row[k] = _scalar(v, k)
         row.update(_contact_overshoots(m.get("force_overshoot_pct_per_impact")))
     except Exception as exc:  # a point that cannot run is a row, not a crash of the study
         row["stop_reason"] = "error"

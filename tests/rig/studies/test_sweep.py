@@ -267,3 +267,23 @@ def test_points_parquet_keeps_per_axis_lists_as_lists(tmp_path):
     assert pa.types.is_null(table.schema.field("lateness_p99_us").type)
     r = table.column("r").to_pylist()
     assert json.loads(r[0]) == [{"axis": 1}] and r[1] is None
+
+
+def test_faults_are_json_text_in_every_study_none_or_some(tmp_path):
+    """A study where no point had a fault wrote ``faults`` as list<double> (an empty list read
+    as a list of numbers), one with faults as JSON text: the column's type changed with the
+    results. It is JSON text either way."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from rig.studies.point import _scalar
+    from rig.studies.sweep import write_points_parquet
+
+    for faults in ([[], []], [[], ["stop: limit: |F1| = 40.03 N > 40.0 N"]]):
+        rows = [{"point_id": str(i), "faults": _scalar(f, "faults")} for i, f in enumerate(faults)]
+        out = tmp_path / str(len(faults[1]))
+        out.mkdir()
+        table = pq.read_table(write_points_parquet(out, rows))
+        assert pa.types.is_string(table.schema.field("faults").type)
+        assert [json.loads(x) for x in table.column("faults").to_pylist()] == faults
+    assert _scalar([], "impact_times_s") == []  # a list of numbers that may be empty stays one
