@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -33,7 +34,7 @@ class RunScreen(RigScreen):
     RunScreen #runform > Horizontal { height: 1; }
     RunScreen #f_rate, RunScreen #f_dur { width: 19; }
     RunScreen #f_mode { width: 20; }
-    RunScreen #runstatus { height: 3; text-wrap: nowrap; text-overflow: ellipsis; }
+    RunScreen #runstatus { height: 4; text-wrap: nowrap; text-overflow: ellipsis; }
     RunScreen #plots { height: 1fr; }
     RunScreen #plots Vertical { width: 1fr; }
     RunScreen Plot { height: 1fr; min-height: 4; }
@@ -199,7 +200,11 @@ class RunScreen(RigScreen):
             if app.run_message.startswith("run refused"):  # refused before it ran: no cycle
                 head = Text(f"REFUSED (exit {runner.returncode}): nothing kept", style="bold red")
                 tail = next((ln for ln in runner.lines if "error" in ln), tail)
-        return Text("\n").join([head, nums, Text(tail.strip(), style="dim")])
+        width = max(20, self.query_one("#runstatus", Static).size.width or 80)
+        rows = textwrap.wrap(tail.strip(), width) or [""]
+        if len(rows) > 2:  # a long reason or remedy (a config error): two rows, then "..."
+            rows = [rows[0], textwrap.shorten(" ".join(rows[1:]), width, placeholder=" ...")]
+        return Text("\n").join([head, nums, *(Text(r, style="dim") for r in rows)])
 
     def refresh_plots(self) -> None:
         app = self.rig

@@ -274,7 +274,7 @@ def test_run_status_keeps_the_stop_reason_on_its_first_row(tmp_path):
                 )  # fmt: skip
                 await pilot.pause(0.5)
                 status = app.screen.query_one("#runstatus")
-                assert status.region.height == 3
+                assert status.region.height == 4
                 rows = screen_lines(app)[status.region.y : status.region.bottom]
                 assert rows[0].startswith("E-STOPPED (signal)"), rows
                 assert rows[1].startswith("t 12.35 s | 1000 Hz | misses 12 | faults 3"), rows
@@ -287,6 +287,13 @@ def test_run_status_keeps_the_stop_reason_on_its_first_row(tmp_path):
                 rows = screen_lines(app)[status.region.y : status.region.bottom]
                 assert rows[0].startswith("STOPPED by the operator"), rows
                 assert rows[2].startswith("stopped (signal): SIGINT received"), rows
+                # a long line (a refusal's remedy) wraps onto the fourth row, never cut early
+                long = "config error: " + "a reason with its remedy " * 3 + "(the end)"
+                app.runner.lines.append("stopped (limit): " + long)
+                await pilot.pause(0.5)
+                rows = screen_lines(app)[status.region.y : status.region.bottom]
+                assert rows[2].startswith("stopped (limit): config error:"), rows
+                assert rows[3].rstrip().endswith("(the end)"), rows
                 app.screen.action_stop()  # no run in progress: said so
                 await pilot.pause(0.2)
                 assert any("no run in progress" in n.message for n in app._notifications)
