@@ -104,17 +104,12 @@ class ControlLoop:
         self.supervisor = supervisor or SafetySupervisor(config.safety, emit=emit)
         self.period_s = config.run.period_s
         self.duration_s = config.run.duration_s
-        self.realtime = (
-            getattr(backend, "timing", "realtime") != "lockstep"
-            or config.timing.pacing == "realtime"
-        )
         #: the rig advances one period per request (lockstep), whatever the loop's pacing
         self._lockstep_rig = getattr(backend, "timing", "realtime") == "lockstep"
+        self.realtime = not self._lockstep_rig or config.timing.pacing == "realtime"
         self.timeout_s = config.sample_timeout_s()
-        if not self.realtime and config.backend.sample_timeout_s is None:
-            self.timeout_s = LOCKSTEP_SAMPLE_TIMEOUT_S
-        elif self.realtime and config.backend.sample_timeout_s is None:
-            self.timeout_s = 0.7 * self.period_s
+        if config.backend.sample_timeout_s is None:  # the default, by the pacing
+            self.timeout_s = 0.7 * self.period_s if self.realtime else LOCKSTEP_SAMPLE_TIMEOUT_S
         self.clock = DeadlineClock(self.period_s, config.timing.spin_us)
         self.inject = FaultInjector(config)
         self._rec = np.full(self.layout.width, np.nan)
@@ -140,7 +135,8 @@ class ControlLoop:
         self.refused = 0  # frames the rig refused for authority since the run began
         self._back_after = 0  # missed in a row before the sample just accepted
         self._hw0: float | None = None
-        self._prev_hw: float | None = None
+        self._prev_hw: float | None = None  # the last sample the controller used [s]
+        self._seen_hw: float | None = None  # the last sample received [s]
         self._prev_seq: int | None = None
         self._missing_since: int | None = None
         self._stale_at_miss = 0  # the backend's stale count when the missing began
@@ -332,8 +328,9 @@ class ControlLoop:
                     return f"end of run at t = {t:.4f} s"
                 cycle = self.update(s, t, dt)
                 if isinstance(cycle, str):  # implausible: treated as a missed sample
-                    self._reject(s, cycle, lateness_us)
+                    self._reject(s, cycle, lateness_us, t)
                 else:
+                    self._prev_hw, self.t = float(s.hw_time_s), t  # the controller's last sample
                     self.write(cycle[-1])
                     done = time.perf_counter_ns()
                     self._record(s, t, dt, cycle, (wake, req, s.rx_time_ns, done), lateness_us)
@@ -368,7 +365,7 @@ class ControlLoop:
         if not self.realtime:  # a lockstep read never outlasts dead_rig_s of silence
             timeout = min(timeout, max(1e-3, self.supervisor.silence_left_s()))
         s = self.backend.read_sample(timeout)
-        if s is not None and self._prev_hw is not None and float(s.hw_time_s) == self._prev_hw:
+        if s is not None and self._seen_hw is not None and float(s.hw_time_s) == self._seen_hw:
             # the rig's clock did not move since the last sample (an emulated rig pauses its
             # time over a stall of its own): nothing new of the plant, a missed sample (dt = 0
             # would be a step of no time; a clock going back is still an error, _sample_time)
@@ -406,23 +403,23 @@ class ControlLoop:
 
     def _sample_time(self, s: Any) -> tuple[float, float]:
         """(t, dt) [s] from the hardware's timestamps: t since the first sample, dt since the
-        last one (Appendix D: dt := 3.1e-3, the nominal period, before the first pass)."""
+        last one the controller used (a missed or rejected one in between is spanned: every
+        integrator of the pass covers the time that passed). Before the first pass dt is the
+        period (Appendix D starts at its own nominal dt := 3.1e-3 s; it then measures the mean
+        period of every 1000 cycles, this loop each sample's). ``_loop`` commits the time of a
+        sample once the controller has used it."""
         hw = float(s.hw_time_s)
+        if self._seen_hw is not None and not hw > self._seen_hw:
+            step = hw - self._seen_hw
+            raise SafetyStop(
+                "exception", f"hardware time did not advance: dt = {step!r} s at seq {s.seq}"
+            )
         if self._hw0 is None:
             self._hw0 = hw
-            dt = self.period_s
-        else:
-            dt = hw - self._prev_hw
-            if not dt > 0.0:
-                raise SafetyStop(
-                    "exception", f"hardware time did not advance: dt = {dt!r} s at seq {s.seq}"
-                )
         if self._prev_seq is not None and s.seq > self._prev_seq + 1:
             self.seq_gap += s.seq - self._prev_seq - 1
-        self._prev_seq = s.seq
-        self._prev_hw = hw
-        self.t = t = hw - self._hw0
-        return t, dt
+        self._prev_seq, self._seen_hw = s.seq, hw
+        return hw - self._hw0, self.period_s if self._prev_hw is None else hw - self._prev_hw
 
     def update(self, s: Any, t: float, dt: float) -> tuple:
         """One pass of the controller: AD_convert scaling, JointToTask, ref_sig1/2, Controller
@@ -523,14 +520,16 @@ class ControlLoop:
         rec[g["timing"]] = (*timing, *self._counters(0))  # TIMING
         self._put(rec)
 
-    def _record_missed(self, lateness_us: float, s: Any = None) -> None:
+    def _record_missed(self, lateness_us: float, s: Any = None, t: float | None = None) -> None:
         """The record of a tick without a sample (valid = 0); counts toward the missed limit.
-        ``s``: the sample it had, rejected as implausible (its AD volts, measurement, hw)."""
+        ``s``: the sample it had, rejected as implausible (its AD volts, measurement, hw), at
+        its own time ``t``; without one, the tick's nominal time after the last sample used."""
         sup = self.supervisor
         rec, g = self._rec, self._group
         rec.fill(math.nan)
         consecutive = sup.consecutive_missed + 1
-        rec[g["cycle"]] = (self.cycles, self.t + self.period_s * consecutive, 0.0)
+        at = self.t + self.period_s * consecutive if t is None else t
+        rec[g["cycle"]] = (self.cycles, at, 0.0)
         if s is not None:
             self._fill_sample(rec, s)
         nan = math.nan
@@ -577,15 +576,16 @@ class ControlLoop:
         self._event("info", f"samples back after {n} missed", consecutive=n, quiet=True)
         self._missing_since = None
 
-    def _reject(self, s: Any, why: str, lateness_us: float) -> None:
-        """An implausible sample: logged (the first of each run of them), counted as missed."""
+    def _reject(self, s: Any, why: str, lateness_us: float, t: float) -> None:
+        """An implausible sample (at ``t``): logged (the first of each run of them), counted as
+        missed; the controller's time stays at the last sample it used (``_sample_time``)."""
         self.rejected += 1
         self.missed += 1
         if self._missing_since is None:
             self._missing_since = self.cycles
             self._event("fault", "implausible sample rejected", detail=why, first_cycle=self.cycles)
         self._unrecorded = None  # recorded here (a stop on the missed limit must not again)
-        self._record_missed(lateness_us, s)
+        self._record_missed(lateness_us, s, t)
 
     def _counters(self, consecutive: int) -> tuple:
         """The cumulative counters of TIMING (after its five per-cycle times)."""

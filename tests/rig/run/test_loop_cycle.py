@@ -257,7 +257,10 @@ def test_the_sample_that_stops_the_run_is_recorded_and_the_stop_has_its_time(why
 
 
 def test_a_sample_rejected_as_implausible_keeps_its_values_in_the_log():
-    """A garbled sample is not used (valid = 0, nothing sent) but what it said is recorded."""
+    """A garbled sample is not used (valid = 0, nothing sent) but what it said is recorded, at
+    its own time. The controller's next dt spans it: the time of a rejected sample was taken
+    as the controller's, so every integrator lost a period per rejection, and the rejected
+    row and the next one had the same t."""
 
     class OneGarbledSample(RigFake):
         def read_sample(self, timeout_s: float):
@@ -274,6 +277,11 @@ def test_a_sample_rejected_as_implausible_keeps_its_values_in_the_log():
     assert np.isnan(cols["command.da1"][i])
     q1 = cols["measurement.q1"]
     assert q1[i] - q1[i - 1] == pytest.approx(1.0, abs=0.01)
+    hw, t, dt = cols["hw.hw_time_s"], cols["t"], cols["hw.dt"]
+    assert t[i] == pytest.approx(hw[i] - hw[0], abs=1e-12)  # the rejected sample's own time
+    assert np.all(np.diff(t) > 0), t[i - 2 : i + 3]
+    assert dt[i + 1] == pytest.approx(2 * 0.002, abs=1e-12)  # 500 Hz: from the last one used
+    assert dt[i - 1] == pytest.approx(0.002, abs=1e-12)
 
 
 def test_samples_rejected_until_the_missed_limit_are_each_recorded_once():
