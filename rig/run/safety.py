@@ -41,11 +41,8 @@ from drivers.backends.base import RigStatus
 from drivers.card import CODE_MAX, code_to_volts
 from drivers.errors import RigConflictError
 from drivers.host.signals import STOP_SIGNALS, SignalThread
-from drivers.signals import AD_SIGNALS
+from drivers.signals import AD_SIGNALS, DA_CLAMP_V, NonFiniteOutputError
 from rig.run.experiment import SafetySection
-
-#: the +-9.99 V clamp of Appendix D.1 ``DA_convert``
-DA_CLAMP_V = 9.99
 
 STOP_KINDS = (
     "end",
@@ -407,9 +404,10 @@ class SafetySupervisor:
         if not (math.isfinite(a) and math.isfinite(b)):
             _finite("DA volts", v)
         if abs(a) > DA_CLAMP_V + 1e-12 or abs(b) > DA_CLAMP_V + 1e-12:
-            raise SafetyStop(
-                "non_finite",
-                f"unsaturated DA volts {[a, b]!r} (|v| > {DA_CLAMP_V} V); nothing is sent",
+            raise SafetyStop(  # finite, beyond Appendix D's DA_convert clamp: a limit, not NaN
+                "limit",
+                f"DA command {[a, b]!r} V beyond the +-{DA_CLAMP_V} V output limit (the "
+                "signal map's saturation did not hold it); nothing is sent",
                 where="DA volts",
             )
         return v
@@ -426,17 +424,13 @@ class SafetySupervisor:
             return "foreign", str(exc), {}
         name = type(exc).__name__
         tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
-        try:
-            from rig.control.model import SingularConfigurationError
-        except ImportError:  # pragma: no cover - model always present in the package
-            SingularConfigurationError = ()  # type: ignore[assignment]
-        if SingularConfigurationError and isinstance(exc, SingularConfigurationError):
+        # imported here: rig.control.model imports Pinocchio (~0.2 s), which rig run's own
+        # process, a user of this module, never needs
+        from rig.control.model import SingularConfigurationError
+
+        if isinstance(exc, SingularConfigurationError):
             return "singular", f"singular configuration: {exc}", {"traceback": tb}
-        try:
-            from drivers.signals import NonFiniteOutputError
-        except ImportError:  # pragma: no cover
-            NonFiniteOutputError = ()  # type: ignore[assignment]
-        if NonFiniteOutputError and isinstance(exc, NonFiniteOutputError):
+        if isinstance(exc, NonFiniteOutputError):
             return "non_finite", str(exc), {"traceback": tb}
         if isinstance(exc, FloatingPointError):
             return "non_finite", f"{name}: {exc}", {"traceback": tb}

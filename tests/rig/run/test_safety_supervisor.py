@@ -176,9 +176,9 @@ def test_checked_da_refuses_nan_and_unsaturated():
     with pytest.raises(SafetyStop) as e:
         SafetySupervisor.checked_da([math.nan, 0.0])
     assert e.value.kind == "non_finite"
-    with pytest.raises(SafetyStop) as e:
+    with pytest.raises(SafetyStop) as e:  # finite: a limit, not a NaN to look for
         SafetySupervisor.checked_da([10.5, 0.0])
-    assert e.value.kind == "non_finite"
+    assert e.value.kind == "limit" and "beyond the +-9.99 V output limit" in e.value.message
 
 
 def test_safe_stop_never_raises_on_a_dead_link():
