@@ -171,6 +171,7 @@ class RunSupervisor:
         self.cal_hash: str | None = None
         self.telemetry: TelemetryPublisher | None = None
         self.live_view: LiveView | None = None
+        self.ring = self.writer = self.pump = None  # open_log's RecordRing, RunLogWriter, LogPump
         self.rig_proc: ManagedProcess | None = None
         self.loop_proc: ManagedProcess | None = None
         self._own_cpus: set[int] | None = None
@@ -193,9 +194,9 @@ class RunSupervisor:
     # -- steps ---------------------------------------------------------------------------------
     def run(self) -> RunOutcome:
         """Run the experiment end to end (the outputs end at 0 V whatever happens)."""
-        self.plan()
-        self.open_log()
-        try:
+        try:  # whatever fails, from the plan on, close() undoes what was set up
+            self.plan()
+            self.open_log()
             if self.writer.failure is not None:  # nothing has moved yet: do not start
                 raise OSError(
                     self.writer.failure_errno or errno.EIO,
@@ -574,17 +575,20 @@ class RunSupervisor:
         if self.rig_proc is not None:
             code = self.rig_proc.stop(self.config.virtual_rig.stop_timeout_s)
             self.say(f"[dim]virtual rig stopped (exit code {code})[/]")
-        with contextlib.suppress(Exception):
-            self.pump.stop()  # the thread's or this drain: every record, then the stop event
-            self._drain_events()
+        if self.pump is not None:
+            with contextlib.suppress(Exception):
+                self.pump.stop()  # the thread's or this drain: every record, then the stop event
+                self._drain_events()
         if self.telemetry is not None:
             stops = [e for e in self.events if e.get("kind") == "stop"]
             self.telemetry.finish((stops[-1].get("data") or {}).get("reason") if stops else None)
             self.telemetry.close()
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.close()
         if self.live_view is not None:
             self.live_view.close()
-        self.ring.close()
+        if self.ring is not None:
+            self.ring.close()
         if self._spec_path:
             with contextlib.suppress(OSError):
                 os.unlink(self._spec_path)

@@ -40,3 +40,23 @@ def test_sigkill_of_rig_run_leaves_no_ring_or_spec_file(processes, tmp_path):
     os.kill(pids["rig_run"], signal.SIGKILL)
     run.proc.wait(10)
     assert not Path(ring.removesuffix(" (deleted)")).exists() and not spec.exists()
+
+
+def test_a_run_whose_log_cannot_open_leaves_no_ring_file(tmp_path, monkeypatch):
+    """The log's set-up ran before the try whose finally closes it: a run.mcap that cannot be
+    opened (here a directory of that name) left the record ring's file in /dev/shm (and, had
+    they started, the live view's server and the telemetry publisher) in the process. Now
+    what was set up is closed, and the error is the run's."""
+    import rig.run.ring as ring_mod
+    from rig.run.experiment import load_experiment
+    from rig.run.supervise import RunSupervisor
+
+    shm = tmp_path / "shm"
+    shm.mkdir()
+    monkeypatch.setattr(ring_mod, "_ring_dir", lambda: str(shm))
+    out = tmp_path / "run"
+    (out / "run.mcap").mkdir(parents=True)
+    cfg = load_experiment(overrides=["backend.name=sim", "mode=lockstep", "duration_s=0.1"])
+    with pytest.raises(OSError):
+        RunSupervisor(cfg, out, status=False, loop_process=True).run()
+    assert list(shm.iterdir()) == []
