@@ -342,20 +342,21 @@ class RunSupervisor:
         """The log could not be written (disk full, an I/O error; the writer's thread): the run
         stops through the loop's own safe stop, as for any other safety stop -- SIGTERM to the
         loop process, or the stop request of the loop running here."""
-        self._stopped_for = ("recording_failed", message)
         where = f"[red]{escape(message)}[/] (writing {escape(str(self.out_dir / 'run.mcap'))})"
         if not self._loop_started:  # run() refuses to start
             self.say(where)
             return
         proc = self.loop_proc if self.loop_process else None
         ended = proc is not None and proc.poll() is not None
-        if ended or any(e.get("kind") == "stop" for e in self.events):  # the writer lagged
+        if ended or any(e.get("kind") == "stop" for e in [*self.events, *self._held_stop]):
+            # the writer lagged: the stop the loop said (an operator's too) stays its own
             self.say(f"{where}: after the loop had stopped (the last lines say what is on disk)")
             return
         # the loop's records reach the writer later: a fast (lockstep) loop may be done already
         self.say(f"{where}: the run is stopped if still going (the loop's safe stop, DA 0 V)")
         if self.loop_process:
-            if proc is not None:  # still running (not ``ended``)
+            if proc is not None:  # still running (not ``ended``): its "signal" stop is ours
+                self._stopped_for = ("recording_failed", message)
                 proc.signal(signal.SIGTERM)
         else:
             self._stop_line.request("recording_failed", message)
@@ -595,6 +596,5 @@ class RunSupervisor:
 
 
 def execute_run(config: ExperimentConfig, out_dir: Path, **options: Any) -> RunOutcome:
-    """Run the experiment end to end: ``RunSupervisor(config, out_dir, **options).run()`` (console,
-    status, loop_process, on_started); its report is :func:`rig.results.report.report_run`."""
+    """The run end to end (:class:`RunSupervisor`); its report: ``rig.results.report``."""
     return RunSupervisor(config, out_dir, **options).run()

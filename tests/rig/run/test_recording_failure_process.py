@@ -143,3 +143,30 @@ def test_a_disk_that_fills_after_a_fast_loop_ended_is_still_a_fault(processes, t
     assert "faults             : none" not in text and "stopping the run" not in text
     assert f"{reason} (writing " in text
     assert "the run is stopped if still going" in text or "after the loop had stopped" in text
+
+
+def test_an_operators_stop_waiting_for_the_drain_keeps_its_reason(tmp_path):
+    """The loop's stop event waits for the ring's drain before it is logged; a recording that
+    failed in that drain sent the (still exiting) loop a SIGTERM and relabelled the operator's
+    SIGINT stop "recording_failed". A stop already said, logged or waiting, stays its own."""
+    from rig.run.experiment import load_experiment
+    from rig.run.supervise import RunSupervisor
+
+    class Exiting:  # the loop process, its stop said, not yet gone
+        def __init__(self) -> None:
+            self.signals: list[int] = []
+
+        def poll(self):
+            return None
+
+        def signal(self, sig: int) -> None:
+            self.signals.append(sig)
+
+    cfg = load_experiment(overrides=["backend.name=sim", "mode=lockstep"])
+    sup = RunSupervisor(cfg, tmp_path / "run", status=False, loop_process=True)
+    proc = Exiting()
+    sup._loop_started, sup.loop_proc = True, proc
+    stop = {"kind": "stop", "message": "SIGINT received", "data": {"reason": "signal"}}
+    sup._held_stop.append(stop)
+    sup._recording_failed("No space left on device")
+    assert proc.signals == [] and sup._stopped_for is None
