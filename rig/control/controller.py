@@ -24,8 +24,9 @@ Decisions where the thesis or Appendix D leave room (docs/design.md §6):
 
 One definition, two uses (docs/design.md §6)
 ----------------------------------------------
-The equations above are written once, as the small functions of this module, and composed two
-ways:
+The equations above are written once, as the small functions of :mod:`rig.control.equations`,
+and composed two ways (the second restates them inline, plain floats for an ODE right-hand
+side, and is checked against the first: tests/rig/control/test_controller_pieces.py):
 
 1. :meth:`AdaptiveSlidingModeController.step` is one cycle of Appendix D.1's ``Controller``
    procedure for each axis (compiled: :func:`rig.control.kernel.step`, which calls these
@@ -99,7 +100,7 @@ class AxisState:
     F_error_at_gate [7], F_error_dot_at_gate [8] (F~ and F~_dot when the -kp gate last rose).
     Gates: L_prev [13], t_rise [14], t_fall [15], gate_lpf [16], gate_adapt_prev [17],
     gate_adapt [18], gate_kp_prev [19], gate_kp [20].
-    Outputs of the last cycle (for logs): u, s, minus_kp, k_phi_p, theta_hat_dot_term.
+    Outputs of the last cycle (for logs): u, s, minus_kp, theta_hat_dot_term.
     """
 
     alpha: float = 0.0

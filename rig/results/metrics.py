@@ -38,7 +38,8 @@ Windows (the definitions every number below depends on):
 Timing keys come from the loop's accounting (see :mod:`rig.run.loop`): ``deadline_misses`` are ticks
 skipped because a cycle overran its period, ``lateness_*`` the wake-up lateness of each cycle
 relative to its absolute deadline (real time only; ``None`` in lockstep, which has no
-deadlines), ``compute_p99_us`` the time from wake-up to the DA command written.
+deadlines), ``compute_p99_us`` the time from the sample received to the DA command written
+(``timing.compute_us``; wake-up to DA written is ``timing.cycle_us``).
 """
 
 from __future__ import annotations

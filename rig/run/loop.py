@@ -333,8 +333,8 @@ class ControlLoop:
                     self._prev_hw, self.t = float(s.hw_time_s), t  # the controller's last sample
                     self.write(cycle[-1])
                     done = time.perf_counter_ns()
+                    self._unrecorded = None  # acted on: never recorded as "read, not acted on"
                     self._record(s, t, dt, cycle, (wake, req, s.rx_time_ns, done), lateness_us)
-                    self._unrecorded = None
                     self.cycles += 1
                     if self._missing_since is not None:
                         self._samples_back()

@@ -262,8 +262,14 @@ FIELD_DOCS: dict[str, FieldDoc] = {
     "hw.hw_time_s": FieldDoc("the hardware's timestamp of the sample", "s"),
     "hw.dt": FieldDoc("controller step: hardware time since the previous sample", "s"),
     "hw.status": _count("the hardware's status flags (bit field, SAMPLE_META)"),
-    "hw.rx_errors": _count("malformed frames the rig counted (mod 64)"),
-    "hw.refused": _count("frames the rig refused from non-holders of its lease (mod 64)"),
+    "hw.rx_errors": _count(
+        "malformed frames the rig counted since the loop's first sample (SAMPLE_META's mod-64 "
+        "counter, unwrapped)"
+    ),
+    "hw.refused": _count(
+        "frames the rig refused from non-holders of its lease since the loop's first sample "
+        "(unwrapped as rx_errors)"
+    ),
     "timing.lateness_us": FieldDoc("wake-up lateness after the deadline", "us"),
     "timing.rtt_us": FieldDoc("sample request to sample received", "us"),
     "timing.compute_us": FieldDoc("sample received to DA command written", "us"),
