@@ -342,6 +342,16 @@ def _count(v: Any) -> str:
     return "-" if v is None else str(v)
 
 
+def _at_bound(m: Mapping[str, Any]) -> str:
+    """The projection bound k_hat sits on, said (``rig.results.report.projection_bound``)."""
+    name = m.get("k_hat_at_bound")
+    if name == "k_min":
+        return " (= controller.k_min, the projection's lower bound: a softer wall reads the same)"
+    if name == "k_max":
+        return " (= controller.k_max, the projection's upper bound: a stiffer wall reads the same)"
+    return ""
+
+
 def summary_lines(m: Mapping[str, Any]) -> list[str]:
     """Human-readable lines for the terminal (the CLI prints these after a run)."""
 
@@ -366,8 +376,9 @@ def summary_lines(m: Mapping[str, Any]) -> list[str]:
         f"free-motion track  : rms {fmt(m.get('tracking_rms_m'), 1e3, ' mm')}, "
         f"max {fmt(m.get('tracking_max_m'), 1e3, ' mm')} "
         f"(10 ms smoothed {fmt(m.get('tracking_max_smoothed_m'), 1e3, ' mm')})",
-        f"k_hat              : final {fmt(m.get('k_hat_final'), 1, ' N/m', 0)}, "
-        f"settled (5 %) at {fmt(m.get('k_hat_settle_s'), 1, ' s', 2)}",
+        f"k_hat              : final {fmt(m.get('k_hat_final'), 1, ' N/m', 0)}"
+        + _at_bound(m)
+        + f", settled (5 %) at {fmt(m.get('k_hat_settle_s'), 1, ' s', 2)}",
         f"timing             : lateness p50/p99 {fmt(m.get('lateness_p50_us'), 1, '', 0)}/"
         f"{fmt(m.get('lateness_p99_us'), 1, ' us', 0)}, compute p99 "
         f"{fmt(m.get('compute_p99_us'), 1, ' us', 0)}, deadline misses "

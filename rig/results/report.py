@@ -53,6 +53,7 @@ def run_metrics(
         mode=mode,
         n_axes=config.controller.n_axes,
     )
+    m.update(projection_bound(config, m.get("k_hat_final")))
     stops = [e for e in events if e.get("kind") == "stop"]
     faults = []
     for e in events:
@@ -97,6 +98,20 @@ def write_metrics(metrics: Mapping[str, Any], out_dir: Path) -> Path:
     """Write ``out_dir/metrics.json``; returns its path."""
     text = json.dumps(metrics, indent=2, sort_keys=True, default=str) + "\n"
     return replace_file(Path(out_dir) / "metrics.json", lambda tmp: tmp.write_text(text))
+
+
+def projection_bound(config: ExperimentConfig, k_hat_final: Any) -> dict[str, Any]:
+    """``k_hat_at_bound``: the bound of the theta_hat projection (``controller.k_min`` or
+    ``k_max``, [N/m]) that the final k_hat sits on (within 0.5 %), else None. At k_min a softer
+    wall reads as k_min (theta_hat(0) = 1/k_min by default, so k_hat never goes below its
+    start): the number is a bound, not an identified stiffness."""
+    c = config.controller
+    if not (c.projection and isinstance(k_hat_final, int | float)):
+        return {"k_hat_at_bound": None}
+    for name, bound in (("k_min", c.k_min), ("k_max", c.k_max)):
+        if abs(k_hat_final - bound) <= 0.005 * bound:
+            return {"k_hat_at_bound": name, f"controller_{name}": bound}
+    return {"k_hat_at_bound": None}
 
 
 def report_run(outcome: RunOutcome, *, figures: bool = True) -> dict[str, Any]:

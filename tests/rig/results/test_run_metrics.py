@@ -190,3 +190,20 @@ def test_a_run_shorter_than_the_smoothing_window_has_its_metrics(cycles):
     assert m["tracking_max_m"] == pytest.approx([2e-4, 2e-4], rel=1e-6)
     # a constant error smoothed over the whole run (zero-padded at its ends by "same")
     assert 0 < m["tracking_max_smoothed_m"][0] <= 2e-4 + 1e-12
+
+
+def test_a_k_hat_on_the_projections_bound_is_said_to_be_one():
+    """k_hat starts at 1/theta_hat(0) = controller.k_min and the projection keeps it there on a
+    softer wall: 'final 1000 N/m' read as an identified stiffness. The bound is named."""
+    from rig.results.report import projection_bound
+    from rig.run.experiment import load_experiment
+
+    cfg = load_experiment()
+    assert projection_bound(cfg, 1000.2) == {"k_hat_at_bound": "k_min", "controller_k_min": 1e3}
+    assert projection_bound(cfg, 1.2e3) == {"k_hat_at_bound": None}
+    assert projection_bound(load_experiment(overrides=["projection=false"]), 1e3) == {
+        "k_hat_at_bound": None
+    }
+    m = {"k_hat_final": 1000.0, "k_hat_settle_s": 0.0, "k_hat_at_bound": "k_min"}
+    line = next(x for x in summary_lines(m) if x.startswith("k_hat"))
+    assert "= controller.k_min, the projection's lower bound" in line, line
