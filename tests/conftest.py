@@ -135,6 +135,7 @@ REALTIME_TEST_FILES = frozenset({
     "tests/rig/run/test_run_leaves_nothing.py",
     "tests/rig/run/test_foxglove_live.py",
     "tests/rig/cli/test_run_cli.py",
+    "tests/rig/cli/test_run_stops_for_its_rig_and_terminal.py",
     "tests/rig/cli/test_recover_cli.py",
     "tests/rig/tui/test_tui_app.py",
     "tests/rig/tui/test_tui_operator.py",

@@ -29,6 +29,7 @@ import contextlib
 import math
 import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -160,6 +161,38 @@ def _finite(name: str, values: Any) -> None:
                 where=name,
                 value=[v if math.isfinite(v) else None for v in arr],
             )
+
+
+class StopLine:
+    """How ``rig run`` asks the loop it runs in its own process (``--in-process``) to stop:
+    given to :func:`rig.run.loop_process.run_loop` as its ``signal_waiter``, whose ``attach``
+    hands over the loop's :class:`rig.run.safety.SafetySupervisor`; a :meth:`request` then
+    becomes that supervisor's stop request (the loop's safe stop at its next cycle, DA 0 V,
+    reason logged).
+    ``attach`` installs the in-process SIGINT/SIGTERM handlers, as ``run_loop`` does without a
+    ``signal_waiter``."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._supervisor: Any = None
+        self._pending: tuple[str, str] | None = None
+
+    def attach(self, supervisor: Any) -> None:
+        supervisor.install_signal_handlers()
+        with self._lock:
+            self._supervisor = supervisor
+            pending, self._pending = self._pending, None
+        if pending is not None:
+            supervisor.request_stop(*pending)
+
+    def request(self, kind: str, message: str) -> None:
+        """Stop the loop with reason ``kind`` and ``message`` (from any thread)."""
+        with self._lock:
+            supervisor = self._supervisor
+            if supervisor is None:
+                self._pending = (kind, message)
+                return
+        supervisor.request_stop(kind, message)
 
 
 class SignalWaiter:

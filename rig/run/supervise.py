@@ -70,6 +70,7 @@ from rig.run.record import RecordLayout, record_layout
 from rig.run.ring import RecordRing
 from rig.run.row_store import RowStore
 from rig.run.runlog import LogPump, RunLogWriter
+from rig.run.safety import StopLine
 from rig.run.status_line import StatusLine, row_view
 from rig.run.telemetry import TelemetryPublisher
 
@@ -104,38 +105,6 @@ class RunOutcome:
     rows_recorded: int | None = None
     recorded_until_t: float | None = None
     log_complete: bool = False  # run.mcap has its summary and footer
-
-
-class _StopLine:
-    """How ``rig run`` asks the loop it runs in its own process (``--in-process``) to stop:
-    given to :func:`rig.run.loop_process.run_loop` as its ``signal_waiter``, whose ``attach``
-    hands over the loop's :class:`rig.run.safety.SafetySupervisor`; a :meth:`request` then
-    becomes that supervisor's stop request (the loop's safe stop at its next cycle, DA 0 V,
-    reason logged).
-    ``attach`` installs the in-process SIGINT/SIGTERM handlers, as ``run_loop`` does without a
-    ``signal_waiter``."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._supervisor: Any = None
-        self._pending: tuple[str, str] | None = None
-
-    def attach(self, supervisor: Any) -> None:
-        supervisor.install_signal_handlers()
-        with self._lock:
-            self._supervisor = supervisor
-            pending, self._pending = self._pending, None
-        if pending is not None:
-            supervisor.request_stop(*pending)
-
-    def request(self, kind: str, message: str) -> None:
-        """Stop the loop with reason ``kind`` and ``message`` (from any thread)."""
-        with self._lock:
-            supervisor = self._supervisor
-            if supervisor is None:
-                self._pending = (kind, message)
-                return
-        supervisor.request_stop(kind, message)
 
 
 class RunSupervisor:
@@ -181,7 +150,7 @@ class RunSupervisor:
         self._rig_dead_said = False
         self._ev_queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         self._held_stop: list[dict[str, Any]] = []  # stop events waiting for the ring drain
-        self._stop_line = _StopLine()
+        self._stop_line = StopLine()
         #: (reason, message) of a SIGTERM this command sent the loop (a failed recording, a
         #: virtual rig that exited before the first sample): the loop's "signal" stop says it
         self._stopped_for: tuple[str, str] | None = None
@@ -441,9 +410,10 @@ class RunSupervisor:
         self._ev_queue.put({"kind": "_eof"})
 
     def _forward(self, signum: int, frame: Any) -> None:
-        """SIGINT/SIGTERM to ``rig run``: the loop process decides (its safe stop)."""
+        """SIGINT/SIGTERM to ``rig run``: the loop process decides (its safe stop); SIGHUP (the
+        terminal closed, an ssh session lost) is a SIGTERM (it killed rig run, log unclosed)."""
         if self.loop_proc is not None and self.loop_proc.poll() is None:
-            self.loop_proc.signal(signum)
+            self.loop_proc.signal(signal.SIGTERM if signum == signal.SIGHUP else signum)
 
     def _drain_events(self, hold_stop: bool = False) -> bool:
         """Record the queued events; True once the loop process's output has ended. The stop
@@ -473,7 +443,7 @@ class RunSupervisor:
         self._start_loop_process()
         self._loop_started = True
         self._pids()
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # a closed terminal too
             with contextlib.suppress(ValueError):
                 self._old_handlers[sig] = signal.signal(sig, self._forward)
         assert self.loop_proc is not None
@@ -491,20 +461,27 @@ class RunSupervisor:
         self._note_silent_death(self.loop_proc.proc.wait(10))
 
     def _watch_rig(self) -> None:
-        """Say when the virtual rig this command started exits; before the loop's first sample
-        (its start-up would wait ``backend.startup_timeout_s`` for it) stop the loop too."""
-        rig = self.rig_proc
-        if rig is not None and rig.poll() is not None and not self._rig_dead_said:
-            self._rig_dead_said = True
-            self.say(f"[red]virtual rig exited (code {rig.poll()})[/]")
-            if "row" not in self.latest and self.loop_proc is not None:
-                self.say("[red]the run cannot start without it: stopping the loop[/]")
-                self._stopped_for = (
-                    "exception",
-                    f"start-up failed: the virtual rig exited (code {rig.poll()}) before the "
-                    "loop's first sample (its log is shown below)",
-                )
-                self.loop_proc.signal(signal.SIGTERM)
+        """Say when the virtual rig this command started exits, and stop the loop at once:
+        before its first sample its start-up would wait ``backend.startup_timeout_s`` for it,
+        during the run its missed-sample limit (read as a lost link, or the machine's rate)."""
+        rig, loop = self.rig_proc, self.loop_proc
+        if rig is None or rig.poll() is None or self._rig_dead_said:
+            return
+        self._rig_dead_said = True
+        code = rig.poll()
+        self.say(f"[red]virtual rig exited (code {code})[/]")
+        if loop is None or loop.poll() is not None:
+            return
+        if "row" not in self.latest:
+            self.say("[red]the run cannot start without it: stopping the loop[/]")
+            why = ("exception", f"start-up failed: the virtual rig exited (code {code}) before "
+                   "the loop's first sample (its log is shown below)")  # fmt: skip
+        else:
+            self.say("[red]no rig to sample: stopping the loop (outputs 0 V)[/]")
+            why = ("missed", f"the virtual rig process exited (code {code}) during the run: no "
+                   "rig to sample (virtual_hw.log in the run directory says why)")  # fmt: skip
+        self._stopped_for = why
+        loop.signal(signal.SIGTERM)
 
     def _note_silent_death(self, code: int | None) -> None:
         """A loop process that died without its stop event (SIGKILL): say so in the log."""

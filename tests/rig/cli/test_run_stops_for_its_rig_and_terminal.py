@@ -1,0 +1,57 @@
+"""``rig run`` stops its loop safely for what it sees happen around it (an operator's trial):
+
+- SIGHUP (the terminal closed, an ssh session lost) killed ``rig run`` at once: exit 129, no
+  safe stop confirmed, no report, ``run.mcap`` without its summary. It is a stop like SIGTERM;
+- the virtual rig it started exiting mid-run (killed) left the loop to its missed-sample
+  limit (with lax limits: far past ``--duration``), and the stop read as a lost link or the
+  machine's rate. ``rig run`` sees the exit and stops the loop at once, naming it.
+
+Both in lockstep (the rate does not matter); every process is stopped by the test.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import pytest
+from loop_fakes import RigRun
+
+pytestmark = pytest.mark.slow
+
+
+def test_sighup_to_rig_run_is_a_safe_stop_with_its_report(processes, tmp_path):
+    out = tmp_path / "run"
+    run = processes.add(
+        RigRun(["--backend", "sim", "--mode", "lockstep", "--set", "timing.pacing=realtime",
+                "--duration", "30", "--no-telemetry", "--no-figures", "--out", str(out)])
+    )  # fmt: skip
+    run.wait_for("loop started", timeout=60)
+    time.sleep(0.5)
+    os.kill(run.proc.pid, signal.SIGHUP)
+    assert run.wait(60) == 1, run.text()  # a stop's exit status, not 129 (killed by SIGHUP)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stop_reason"] == "signal" and metrics["outputs_zeroed"] is True
+    assert not (out / "run.mcap.reserve").exists()  # the log was closed with its summary
+
+
+def test_the_virtual_rig_exiting_mid_run_stops_the_loop_at_once_naming_it(processes, tmp_path):
+    out = tmp_path / "run"
+    run = processes.add(
+        RigRun(["--mode", "lockstep", "--duration", "600", "--set", "safety.max_missed=100000",
+                "--set", "safety.dead_rig_s=1000", "--no-telemetry", "--no-figures",
+                "--out", str(out)])
+    )  # fmt: skip
+    run.wait_for("loop started", timeout=60)
+    rig_pid = json.loads((out / "pids.json").read_text())["virtual_hw"]
+    os.kill(rig_pid, signal.SIGKILL)
+    t0 = time.monotonic()
+    run.wait(60)
+    assert time.monotonic() - t0 < 20.0, run.text()  # not the lax limits' 1000 s
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stop_reason"] == "missed", metrics.get("stop_message")
+    said = metrics["stop_message"]
+    assert "the virtual rig process exited (code -9) during the run" in said, said
+    assert "this machine did not keep" not in run.text()
