@@ -307,6 +307,9 @@ class SafetySection(BaseModel):
     q_dot_max: float = Field(8.0, description="|joint rate| limit [rad/s]")
     force_max_N: float = Field(40.0, description="|F1| limit [N]")
     stop_on_hw_fault: bool = Field(True, description="stop on a rig fault flag")
+    start_distance_max_m: float = Field(
+        0.01, description="farthest the arm starts from x_r(0) [m] on a rig not reset there"
+    )
     foreign_frames_max: int = Field(
         20,
         description="stop when the rig has refused this many command frames from another "
@@ -320,7 +323,7 @@ class SafetySection(BaseModel):
             v = getattr(self, name)
             if not math.isfinite(v):
                 raise ValueError(f"safety.{name} = {v!r} must be a finite angle [rad]")
-        for name in ("q_dot_max", "force_max_N", "dead_rig_s"):
+        for name in ("q_dot_max", "force_max_N", "dead_rig_s", "start_distance_max_m"):
             positive_finite("safety", name, getattr(self, name))
         if self.max_missed < 1:
             raise ValueError(f"safety.max_missed = {self.max_missed} must be >= 1")
@@ -330,9 +333,6 @@ class SafetySection(BaseModel):
             raise ValueError(f"safety.q1_min = {self.q1_min} must be < q1_max = {self.q1_max}")
         if not self.q2_min < self.q2_max:
             raise ValueError(f"safety.q2_min = {self.q2_min} must be < q2_max = {self.q2_max}")
-        for name in ("q_dot_max", "force_max_N"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"safety.{name} = {getattr(self, name)} must be > 0")
         return self
 
 

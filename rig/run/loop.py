@@ -60,7 +60,6 @@ import numpy as np
 from drivers.backends.base import BackendError, sample_contract_error
 from drivers.signals import SignalMap
 from rig.control.controller import AdaptiveSlidingModeController
-from rig.control.geometry import pose_for_task_point
 from rig.control.kernel import ARM_CYCLE_OK
 from rig.control.model import NominalArm
 from rig.run.experiment import LOCKSTEP_SAMPLE_TIMEOUT_S, ExperimentConfig
@@ -69,6 +68,7 @@ from rig.run.pacing import DeadlineClock
 from rig.run.record import RecordLayout, controller_internal_names, record_groups, record_layout
 from rig.run.ring import RecordRing
 from rig.run.safety import SafetyStop, SafetySupervisor, StopRecord
+from rig.run.start_pose import place_arm
 
 Emit = Callable[..., None]
 
@@ -214,16 +214,9 @@ class ControlLoop:
         cfg = self.config
         s = self.wait_first_sample(cfg.backend.startup_timeout_s)
         self.backend.write_da(np.zeros(2))
-        if cfg.virtual_rig.start_at_reference and not cfg.backend.connect:
-            x0 = np.array([tr(0.0)[0] for tr in self.traj])
-            q0 = pose_for_task_point(x0)
-            try:
-                self.backend.maintenance("reset_plant", q1=float(q0[0]), q2=float(q0[1]))
-                self._event("info", f"virtual rig reset to q = {q0.round(4).tolist()} rad")
-            except NotImplementedError:
-                pass
-            except Exception as exc:
-                self._event("warning", f"reset_plant failed: {type(exc).__name__}: {exc}")
+        m = self.signals.ad_to_physical(s.volts)
+        x = self.arm.task_state(m.q1, m.q2, 0.0, 0.0)[:2]
+        place_arm(cfg, self.backend, x, tuple(tr(0.0)[0] for tr in self.traj), self._event)
         if s.status.watchdog_tripped or s.status.any_fault:
             try:
                 self.backend.maintenance("rearm_watchdog")

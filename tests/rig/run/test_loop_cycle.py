@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -354,3 +355,42 @@ def test_a_backend_that_breaks_the_sample_contract_is_named_at_its_first_sample(
     assert "BackendError: backend 'can': read_sample returned " in stop.message
     assert said in stop.message, stop.message
     assert be.writes == [] and be.zeroed >= 1 and len(c["t"]) == 0
+
+
+def test_a_rig_not_reset_to_the_start_must_have_its_arm_there_or_is_refused():
+    """A rig the run did not put at x_r(0) (--connect, an operator's backend) was driven from
+    wherever its arm was: 0.29 m away, +-9.99 V on both motors at cycle 0 and |q1_dot| > 8
+    rad/s within 16 ms. Now an arm more than safety.start_distance_max_m away is refused
+    before any command but 0 V, saying how far (a rig that cannot be reset: no reset_plant)."""
+    from virtual_hw.config import validate_rig_config
+
+    off = validate_rig_config({"plant": {"q0": [0.90, 1.30]}})  # 29 mm from the circle's start
+    be = RigFake(config=off)
+    stop, _, _ = _run(_cfg("backend.name=loopback_daq"), be)  # an operator's backend
+    assert stop.kind == "limit", stop.message
+    assert stop.message.startswith("the arm starts 29 mm from the trajectory's start")
+    assert "safety.start_distance_max_m = 0.01 m" in stop.message
+    assert all(not np.any(v) for v in be.writes)  # nothing but 0 V went out
+    wider = _cfg("backend.name=loopback_daq", "safety.start_distance_max_m=0.05")
+    stop, _, _ = _run(wider, RigFake(config=off))
+    assert stop.kind == "end", stop.message  # within a wider tolerance: run as found
+
+
+def test_a_connected_virtual_rig_away_from_the_start_is_put_there():
+    """A virtual rig (it answers reset_plant) the run connected to, its arm left elsewhere (a
+    run before, the TUI's calibration): put at x_r(0), said, and the run goes on."""
+    from virtual_hw.sim_backend import SimBackend
+
+    be = SimBackend(config={"plant": {"q0": [0.90, 1.30]}}, seed=1)
+    cfg = _cfg(
+        "backend.connect=true",
+        "backend.can_channel='239.1.1.1'",
+        "backend.can_port=40000",
+        duration=0.2,
+    )  # fmt: skip  (reached in-process: the address is not used)
+    stop, cols, events = _run(cfg, be)
+    assert stop.kind == "end", stop.message
+    said = [a[1] for a, _ in events if a[0] == "info" and "reset to q" in a[1]]
+    assert said and said[0].endswith("(its arm was 29 mm away)"), said
+    x1, x2 = cols["state.x1"][0], cols["state.x2"][0]
+    assert math.dist((x1, x2), (-0.07, -0.21)) < 1e-3

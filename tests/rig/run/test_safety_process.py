@@ -27,6 +27,8 @@ MOVING = [
     "--set", "trajectory.kind=expression",
     "--set", "x1=-0.10 - 0.02*cos(2*pi*t/2)",
     "--set", "x2=-0.21 + 0.02*sin(2*pi*t/2)",
+    # it starts 50 mm from where the rig's arm is: a start these tests mean (not the point)
+    "--set", "safety.start_distance_max_m=0.1",
 ]  # fmt: skip
 COMMON = ["--no-telemetry", "--quiet", "--no-figures", "--rate", "250"]
 # where the point is not the missed-sample limit: a loaded CI machine may drop a few samples
@@ -137,6 +139,8 @@ def test_fault_inside_the_loop_leaves_the_rig_at_zero_volts(processes, tmp_path,
 
 
 def test_killing_the_virtual_rig_stops_the_loop_within_the_missed_sample_limit(processes, tmp_path):
+    """By the missed-sample limit at the latest; rig run, which sees its rig exit, stops the
+    loop sooner and says that the rig process exited."""
     out = tmp_path / "run"
     run = _run(processes, ["--duration", "120", *COMMON, *MOVING, "--out", str(out)])
     run.wait_for("loop started")
@@ -148,8 +152,8 @@ def test_killing_the_virtual_rig_stops_the_loop_within_the_missed_sample_limit(p
     m = read_json(out / "metrics.json")
     assert m["stop_reason"] == "missed", m
     ev = _stop_event(out)
-    assert ev["data"]["consecutive"] == 20  # the default limit, not more
-    assert "missed" in run.text()
+    assert ev["data"].get("consecutive", 0) <= 20  # the default limit, not more
+    assert "the virtual rig process exited (code -9) during the run" in m["stop_message"], m
     # the 0 V command went out, but a dead rig cannot read its outputs back: not confirmed
     assert m["outputs_zeroed"] is False and ev["data"]["outputs_zeroed"] is False, m
     assert "(DA outputs not confirmed; rig watchdog)" in run.text()
