@@ -56,6 +56,12 @@ class RecordRing:
         try:
             os.ftruncate(fd, size)
             mm = mmap.mmap(fd, size)
+        except OSError as exc:  # no file left behind; the message names it and its size
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+            raise OSError(
+                exc.errno, f"the record ring {path} ({size / 2**20:.1f} MiB): {exc.strerror}"
+            ) from exc
         finally:
             os.close(fd)
         header = np.frombuffer(mm, dtype=np.uint64, count=_HEADER_WORDS, offset=0)

@@ -238,3 +238,21 @@ def test_the_stop_event_is_logged_after_every_record(tmp_path: Path, monkeypatch
                 order.append("row")
     assert order.count("stop") == 1 and order.count("row") == 150
     assert order[-1] == "stop", order[-5:]
+
+
+def test_a_ring_that_cannot_be_made_leaves_no_file_and_names_itself(tmp_path, monkeypatch):
+    """A ring whose file could not take its size (a file-size limit, a full /dev/shm) left an
+    empty rig-ring-*.bin behind at every failed start, and the error named no file."""
+    import errno
+
+    import rig.run.ring as ring_mod
+
+    def full(fd: int, size: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ring_mod.os, "ftruncate", full)
+    with pytest.raises(OSError) as err:
+        ring_mod.RecordRing.create(8, capacity=16, directory=str(tmp_path))
+    assert err.value.errno == errno.ENOSPC
+    assert "the record ring" in str(err.value) and str(tmp_path) in str(err.value)
+    assert os.listdir(tmp_path) == []
