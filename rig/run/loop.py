@@ -102,6 +102,7 @@ class ControlLoop:
         self.controller = AdaptiveSlidingModeController(config.controller)
         self.traj = config.trajectory.build()
         self.supervisor = supervisor or SafetySupervisor(config.safety, emit=emit)
+        self.supervisor.note = self._event  # a fault flag not stopped on is still an event
         self.period_s = config.run.period_s
         self.duration_s = config.run.duration_s
         #: the rig advances one period per request (lockstep), whatever the loop's pacing

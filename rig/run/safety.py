@@ -239,6 +239,15 @@ class SignalWaiter:
             raise SafetyStop("signal", f"{name} received again: stopping now", signal=name)
 
 
+#: the rig's fault flags and what each asks the operator to check
+_FAULT_CHECKS = {
+    "watchdog_tripped": "no DA command reached the rig within its watchdog time: commands "
+    "lost on the link, or the loop stalled",
+    "sensor_fault": "a sensor or its cable",
+    "amplifier_fault": "the amplifiers: their supply, fault indicators and the motor cables",
+}
+
+
 def _at_rails(codes: Any) -> str:
     """The AD channels of a sample that read a rail (code 0 or 4095: a disconnected or saturated
     sensor), named as D.1 ``AD_convert`` orders them."""
@@ -248,7 +257,8 @@ def _at_rails(codes: Any) -> str:
         if c in (0, CODE_MAX)  # (whatever a backend's codes are: never raises)
     ]
     if rails:
-        return "at a rail: " + ", ".join(rails)
+        return "at a rail: " + ", ".join(rails) + " (a cut cable reads its rail: check its cable "
+        "and connector)"
     return "no channel at a rail: a stuck or noisy one, ad_volts in the log show which"
 
 
@@ -270,6 +280,9 @@ class SafetySupervisor:
         self.stop_request: tuple[str, str] | None = None
         self._old_handlers: dict[int, Any] = {}
         self.stopped: StopRecord | None = None
+        #: ``note(kind, message, **data)``: an event of the run (the loop's, set by it)
+        self.note: Callable[..., None] | None = None
+        self._flags_noted: set[str] = set()
 
     # ---- signals -----------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -368,22 +381,25 @@ class SafetySupervisor:
         return missed
 
     def check_status(self, status: Any, codes: Any = None) -> None:
-        """Stop (``hw_fault``) on the rig's fault flags (watchdog, sensor, amplifier); a sensor
-        fault names the AD channels of ``codes`` (the sample's) that read a rail."""
-        if not self.limits.stop_on_hw_fault or status is None:
-            return
-        if type(status) is RigStatus and not status.any_fault:
+        """Stop (``hw_fault``) on the rig's fault flags (watchdog, sensor, amplifier), each said
+        with what to check; a sensor fault names the AD channels of ``codes`` (the sample's)
+        that read a rail. With ``safety.stop_on_hw_fault = false`` (a bench test) each flag is
+        a fault event the first time it is seen (:attr:`note`), never silent."""
+        if status is None or (type(status) is RigStatus and not status.any_fault):
             return  # the common case, without the general lookup below
-        faults = [
-            name
-            for name in ("watchdog_tripped", "sensor_fault", "amplifier_fault")
-            if getattr(status, name, False)
-        ]
-        if faults:
-            said = f"rig reports {', '.join(faults)}"
-            if "sensor_fault" in faults and codes is not None:
-                said += f" ({_at_rails(codes)})"
+        faults = [name for name in _FAULT_CHECKS if getattr(status, name, False)]
+        if not faults:
+            return
+        said = "rig reports " + "; ".join(f"{f} ({_FAULT_CHECKS[f]})" for f in faults)
+        if "sensor_fault" in faults and codes is not None:
+            said += f" [{_at_rails(codes)}]"
+        if self.limits.stop_on_hw_fault:
             raise SafetyStop("hw_fault", said, flags=faults)
+        new = [f for f in faults if f not in self._flags_noted]
+        if new and self.note is not None:
+            self._flags_noted.update(new)
+            self.note("fault", f"{said}: not stopping (safety.stop_on_hw_fault = false)",
+                      flags=new)  # fmt: skip
 
     def check_foreign(self, refused: int) -> None:
         """Stop (``foreign``) once the rig has refused ``foreign_frames_max`` command frames that

@@ -394,3 +394,22 @@ def test_a_connected_virtual_rig_away_from_the_start_is_put_there():
     assert said and said[0].endswith("(its arm was 29 mm away)"), said
     x1, x2 = cols["state.x1"][0], cols["state.x2"][0]
     assert math.dist((x1, x2), (-0.07, -0.21)) < 1e-3
+
+
+def test_a_fault_flag_not_stopped_on_is_still_an_event():
+    """safety.stop_on_hw_fault = false hid an amplifier fault completely: the run ended 'end',
+    faults none. The run goes on (a bench test asked for it), and the flag is a fault event
+    the first time it is seen, with what to check."""
+    be = RigFake()
+    be.fault_after_s = 0.3
+    stop, _, events = _run(_cfg("safety.stop_on_hw_fault=false"), be)
+    assert stop.kind == "end", stop.message
+    faults = [a[1] for a, _ in events if a[0] == "fault"]
+    assert len(faults) == 1, faults
+    assert faults[0].startswith("rig reports amplifier_fault (the amplifiers: their supply")
+    assert faults[0].endswith("not stopping (safety.stop_on_hw_fault = false)")
+    stop, _, _ = _run(_cfg(), RigFake())  # the default: no fault, no event
+    be = RigFake()
+    be.fault_after_s = 0.3
+    stop, _, _ = _run(_cfg(), be)
+    assert stop.kind == "hw_fault" and "amplifier_fault (the amplifiers" in stop.message
