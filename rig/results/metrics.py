@@ -378,7 +378,11 @@ def summary_lines(m: Mapping[str, Any]) -> list[str]:
         f"(10 ms smoothed {fmt(m.get('tracking_max_smoothed_m'), 1e3, ' mm')})",
         f"k_hat              : final {fmt(m.get('k_hat_final'), 1, ' N/m', 0)}"
         + _at_bound(m)
-        + f", settled (5 %) at {fmt(m.get('k_hat_settle_s'), 1, ' s', 2)}",
+        + (
+            ", within 5 % of it from the start"
+            if m.get("k_hat_settle_s") == 0.0
+            else f", settled (5 %) at {fmt(m.get('k_hat_settle_s'), 1, ' s', 2)}"
+        ),
         f"timing             : lateness p50/p99 {fmt(m.get('lateness_p50_us'), 1, '', 0)}/"
         f"{fmt(m.get('lateness_p99_us'), 1, ' us', 0)}, compute p99 "
         f"{fmt(m.get('compute_p99_us'), 1, ' us', 0)}, deadline misses "

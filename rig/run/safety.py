@@ -40,7 +40,7 @@ import numpy as np
 
 from drivers.backends.base import RigStatus
 from drivers.card import CODE_MAX, code_to_volts
-from drivers.errors import RigConflictError
+from drivers.errors import OpenRefusedError, RigConflictError
 from drivers.host.signals import STOP_SIGNALS, SignalThread
 from drivers.signals import AD_SIGNALS, DA_CLAMP_V, NonFiniteOutputError
 from rig.run.experiment import SafetySection
@@ -471,6 +471,8 @@ class SafetySupervisor:
             return "signal", "SIGINT received (KeyboardInterrupt)", {"signal": "SIGINT"}
         if isinstance(exc, RigConflictError):  # another rig on the bus: foreign frames
             return "foreign", str(exc), {}
+        if isinstance(exc, OpenRefusedError):  # said for the operator: no class name to read
+            return "exception", str(exc), {}
         name = type(exc).__name__
         tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
         # imported here: rig.control.model imports Pinocchio (~0.2 s), which rig run's own

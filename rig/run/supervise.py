@@ -354,8 +354,11 @@ class RunSupervisor:
         elif kind == "stop":
             reason = data.get("reason")
             colour = "green" if reason == "end" else "red"
+            zeroer = (
+                "rig watchdog" if self.config.run.mode == "realtime" else "the rig's lease timeout"
+            )
             zeroed = "DA outputs " + (
-                "0 V" if data.get("outputs_zeroed") else "not confirmed; rig watchdog"
+                "0 V" if data.get("outputs_zeroed") else f"not confirmed; {zeroer}"
             )
             if data.get("backend_open") is False:  # stopped before a backend opened
                 zeroed = "no backend open: no DA command was sent"
