@@ -343,6 +343,10 @@ class ControlLoop:
             return time.perf_counter_ns(), math.nan
         deadline = self.clock.deadline_ns()
         wake = self.clock.wait()
+        if (late := (wake - deadline) * 1e-9) > self.config.safety.dead_rig_s:  # it did not run
+            raise SafetyStop("missed", f"this loop did not run for {late:.1f} s (its process "
+                             "stopped, or the machine froze): the rig's watchdog has zeroed the "
+                             "outputs")  # fmt: skip
         return wake, (wake - deadline) * 1e-3
 
     def _next_tick(self) -> None:

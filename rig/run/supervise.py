@@ -450,7 +450,7 @@ class RunSupervisor:
             with contextlib.suppress(ValueError):
                 self._old_handlers[sig] = signal.signal(sig, self._forward)
         assert self.loop_proc is not None
-        eof = False
+        eof, self._rows_at = False, time.monotonic()
         with self.status:
             while not (eof and self.loop_proc.poll() is not None):
                 n = self.pump.pump_once()
@@ -458,10 +458,22 @@ class RunSupervisor:
                 if "row" in self.latest:
                     self.status.update(row_view(self.layout, self.latest["row"]))
                 self._watch_rig()
+                self._watch_cycles(n)
                 if n == 0:
                     time.sleep(0.01)
         self.pump.drain()
         self._note_silent_death(self.loop_proc.proc.wait(10))
+
+    def _watch_cycles(self, rows: int) -> None:
+        """Say once when a running loop has put no record in the ring for 2 s (its process
+        stopped, SIGSTOP, or a frozen machine): the status line would only stand still."""
+        now = time.monotonic()
+        if rows or "row" not in self.latest or self._held_stop:
+            self._rows_at = now if rows else self._rows_at
+            return
+        if now - self._rows_at > 2.0 and not any(e.get("kind") == "stop" for e in self.events):
+            self._rows_at = float("inf")  # said once
+            self.say("[yellow]no cycle from the loop process for 2 s: is it stopped?[/]")
 
     def _watch_rig(self) -> None:
         """Say when the virtual rig this command started exits, and stop the loop at once:

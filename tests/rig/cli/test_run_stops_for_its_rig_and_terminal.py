@@ -55,3 +55,27 @@ def test_the_virtual_rig_exiting_mid_run_stops_the_loop_at_once_naming_it(proces
     said = metrics["stop_message"]
     assert "the virtual rig process exited (code -9) during the run" in said, said
     assert "this machine did not keep" not in run.text()
+
+
+def test_a_stopped_loop_is_said_and_its_stall_named_as_its_own(processes, tmp_path):
+    """The loop process stopped (SIGSTOP) for 18 s: the status line stood still without a word,
+    and once it ran again the stop read "no sample from the rig for 21.0 s: link or rig lost".
+    rig run says within seconds that no cycle comes; the loop, late by more than
+    safety.dead_rig_s at its next deadline, stops naming its own stall."""
+    out = tmp_path / "run"
+    run = processes.add(
+        RigRun(["--backend", "sim", "--mode", "lockstep", "--set", "timing.pacing=realtime",
+                "--duration", "60", "--no-telemetry", "--no-figures", "--out", str(out)])
+    )  # fmt: skip
+    run.wait_for("loop started", timeout=60)
+    time.sleep(0.5)
+    loop = json.loads((out / "pids.json").read_text())["loop"]
+    os.kill(loop, signal.SIGSTOP)
+    try:
+        run.wait_for("no cycle from the loop process for 2 s", timeout=20)
+    finally:
+        os.kill(loop, signal.SIGCONT)
+    run.wait(60)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stop_reason"] == "missed", metrics.get("stop_message")
+    assert metrics["stop_message"].startswith("this loop did not run for "), metrics
