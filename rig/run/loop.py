@@ -73,10 +73,6 @@ from rig.run.start_pose import place_arm
 Emit = Callable[..., None]
 
 
-def _no_poll() -> None:
-    """A backend without :meth:`drivers.backends.base.IoBackend.poll` (duck-typed plug-ins)."""
-
-
 class ControlLoop:
     """The per-cycle work and its accounting (see the module docstring)."""
 
@@ -132,6 +128,7 @@ class ControlLoop:
         self.log_dropped = 0
         self.stale = 0
         self._corrupted = 0  # samples the backend dropped as failing their E2E check
+        self._asked_base = 0  # lockstep requests sent again before the first cycle
         self.rejected = 0  # samples rejected as implausible (also counted in missed)
         self.refused = 0  # frames the rig refused for authority since the run began
         self._back_after = 0  # missed in a row before the sample just accepted
@@ -165,13 +162,17 @@ class ControlLoop:
         self.stale = int(st.get("stale", 0)) + int(st.get("repeated", 0))
         corrupted = int(st.get("e2e_failed", 0))
         if corrupted and not self._corrupted:  # dropped and asked again: no sample missed
-            self._event(
-                "fault",
-                "samples from the rig fail their E2E check (corrupted on the link): each is "
-                "dropped, never used",
-                e2e_failed=corrupted,
-            )
+            self._event("fault", "samples from the rig fail their E2E check (corrupted on the "
+                        "link): each is dropped, never used", e2e_failed=corrupted)  # fmt: skip
         self._corrupted = corrupted
+        asked = int(st.get("retransmits", 0))  # lockstep requests sent again (no reply)
+        if not self.cycles:
+            self._asked_base = asked  # start-up's own: not the run's
+        elif asked > self._asked_base >= 0:
+            self._asked_base = -1  # said once
+            self._event("fault", "a sample request was sent again (no reply within the backend's "
+                        "retransmit_s: a frame lost on the link, or a rig that slow); a lost "
+                        "command changes the run", retransmits=asked)  # fmt: skip
 
     # ---- start-up ----------------------------------------------------------------------------
     def wait_first_sample(self, timeout_s: float) -> Any:
@@ -306,7 +307,7 @@ class ControlLoop:
         loop); returns the message of a normal end, raises :class:`SafetyStop` otherwise."""
         end_t = self.duration_s - 0.5 * self.period_s
         check_requests = self.supervisor.check_requests
-        poll = getattr(self.backend, "poll", _no_poll)
+        poll = getattr(self.backend, "poll", None) or (lambda: None)  # a duck-typed plug-in's
         self.clock.start()
         while True:
             check_requests()
@@ -364,9 +365,8 @@ class ControlLoop:
             timeout = min(timeout, max(1e-3, self.supervisor.silence_left_s()))
         s = self.backend.read_sample(timeout)
         if s is not None and self._seen_hw is not None and float(s.hw_time_s) == self._seen_hw:
-            # the rig's clock did not move since the last sample (an emulated rig pauses its
-            # time over a stall of its own): nothing new of the plant, a missed sample (dt = 0
-            # would be a step of no time; a clock going back is still an error, _sample_time)
+            # the rig's clock did not move (an emulated rig pauses its time over a stall of its
+            # own): nothing new of the plant, a missed sample (a clock going back: _sample_time)
             s = None
         self.ticks += 1
         sup = self.supervisor

@@ -413,3 +413,19 @@ def test_a_fault_flag_not_stopped_on_is_still_an_event():
     be.fault_after_s = 0.3
     stop, _, _ = _run(_cfg(), be)
     assert stop.kind == "hw_fault" and "amplifier_fault (the amplifiers" in stop.message
+
+
+def test_a_lossy_link_in_lockstep_is_a_fault_of_the_run():
+    """drop_share = 0.5 on the rig: replies lost and asked for again, commands lost, a force
+    peak of -8.6 N against -3.2 N, and the run said "faults: none". The backend's retransmits
+    are a fault event the first time they are seen."""
+
+    class Lossy(RigFake):
+        def stats(self):
+            return {"retransmits": 3 if self.rig.time_s > 0.2 else 0}
+
+    stop, _, events = _run(_cfg(), Lossy())
+    assert stop.kind == "end", stop.message
+    faults = [(a[1], k) for a, k in events if a[0] == "fault"]
+    assert len(faults) == 1 and faults[0][0].startswith("a sample request was sent again"), faults
+    assert faults[0][1]["retransmits"] == 3
