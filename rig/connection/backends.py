@@ -327,6 +327,25 @@ def load_signal_map(config: ExperimentConfig) -> tuple[Any, str | None]:
     return sm, cal.content_hash
 
 
+def calibration_edited(path: str | Path, content_hash: str) -> str | None:
+    """Why the calibration file at ``path`` reads as edited since it was made: its content hash
+    is not the one its ``FILE.report.json`` (written with it by ``rig calibrate`` / ``rig tui``)
+    records. None when they agree or there is no report to compare with."""
+    import json
+
+    report = Path(path).with_name(Path(path).name + ".report.json")
+    try:
+        made = json.loads(report.read_text()).get("content_hash")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(made, str) or made == content_hash:
+        return None
+    return (
+        f"calibration file {path} is not the file its report {report.name} was written with "
+        f"(content hash {content_hash[:19]}..., the report's {made[:19]}...): edited since"
+    )
+
+
 def check_settings_fit(b: Any) -> None:
     """Refuse (``ValueError``) the settings of ``b`` (a
     :class:`rig.run.experiment.BackendSection`) that its backend and transport would not use,

@@ -54,7 +54,7 @@ from rich.markup import escape
 
 from drivers.host.processes import ManagedProcess
 from rig.config import dump_toml
-from rig.connection.backends import load_signal_map, recorded_config
+from rig.connection.backends import calibration_edited, load_signal_map, recorded_config
 from rig.connection.virtual_rig import (
     keep_off_cpus,
     off_the_loops_cpus,
@@ -245,6 +245,9 @@ class RunSupervisor:
                 f"[dim]calibration {escape(str(config.backend.calibration))} "
                 f"({self.cal_hash[:19]}...)[/]"
             )
+            edited = calibration_edited(str(config.backend.calibration), self.cal_hash)
+            if edited is not None:  # a hand edit, used as given: said before the run
+                self.say(f"[yellow]{escape(edited)}[/]")
 
     def open_log(self) -> None:
         """The record ring the loop writes, the MCAP writer that drains it, telemetry."""

@@ -121,3 +121,28 @@ def test_a_bad_value_in_a_file_is_refused_even_where_an_option_replaces_it(tmp_p
     ch4.write_text('duration = "long"\n')
     with pytest.raises(ConfigError, match=r"ch4\.toml: duration = 'long'"):
         load_config(Chapter4, ch4, ["duration=5"])
+
+
+def test_a_calibration_file_edited_since_its_report_is_said(tmp_path):
+    """A calibration file edited by hand (F1's gain +5 %) was used without a word: its report,
+    written with it, records the content hash it was made with; a file that no longer has it
+    is said to be edited (and used as given: the run's config.toml pins what ran)."""
+    import json
+
+    from drivers.calibration_file import default_calibration, load_calibration, save_calibration
+    from rig.connection.backends import calibration_edited
+
+    cal = tmp_path / "cal.toml"
+    save_calibration(default_calibration(rig_id="virtual", operator="someone"), cal)
+    made = load_calibration(cal).content_hash
+    report = tmp_path / "cal.toml.report.json"
+    report.write_text(json.dumps({"content_hash": made}))
+    assert calibration_edited(cal, made) is None
+    text = cal.read_text().replace("gain = 9.0", "gain = 9.45", 1)
+    assert text != cal.read_text()
+    cal.write_text(text)
+    now = load_calibration(cal).content_hash
+    said = calibration_edited(cal, now)
+    assert said is not None and "edited since" in said and "cal.toml.report.json" in said
+    report.unlink()
+    assert calibration_edited(cal, now) is None  # nothing to compare with
