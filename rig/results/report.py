@@ -77,11 +77,12 @@ def run_metrics(
         m["stop_reason"] = "killed"
         m["stop_message"] = f"the log ends at t = {last:.3f} s without a stop event"
         faults.append(m["stop_message"])
-    # one entry per distinct message, with its count ("missed sample (x12)")
+    # one entry per distinct message, with its count ("missed sample (12 times)"): a missed
+    # sample is said at the first of each run of them, missed_samples counts them all
     counts: dict[str, int] = {}
     for f in faults:
         counts[f] = counts.get(f, 0) + 1
-    m["faults"] = [f if n == 1 else f"{f} (x{n})" for f, n in counts.items()]
+    m["faults"] = [f if n == 1 else f"{f} ({n} times)" for f, n in counts.items()]
     m["backend"] = config.backend.name
     m["transport"] = config.backend.transport if config.backend.name == "can" else None
     # what the rig said of its inputs (SAMPLE_META, counted from the loop's first sample)

@@ -545,7 +545,8 @@ class ControlLoop:
             return None
         return (
             f"the rig answers, too late: {late} replies came after their "
-            f"{self.timeout_s * 1e6:.0f} us timeout (real time not held at this rate)"
+            f"{self.timeout_s * 1e6:.0f} us timeout (a rig or link that slow, or real time "
+            "not held at this rate)"
         )
 
     def _record_unused(self, s: Any, t: float, consecutive: int) -> None:

@@ -113,7 +113,7 @@ def test_missed_samples_say_lost_or_late():
     # counted from the first miss on (its own late reply may be counted before it)
     assert re.search(
         r"the rig answers, too late: (19|20) replies came after their 1000 us "
-        r"timeout \(real time not held at this rate\)",
+        r"timeout \(a rig or link that slow, or real time not held at this rate\)",
         stop.message,
     ), stop.message
     assert "lost" not in stop.message
