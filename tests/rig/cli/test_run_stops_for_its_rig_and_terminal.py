@@ -22,14 +22,21 @@ from loop_fakes import RigRun
 pytestmark = pytest.mark.slow
 
 
-def test_sighup_to_rig_run_is_a_safe_stop_with_its_report(processes, tmp_path):
-    out = tmp_path / "run"
+def _paced_sim_run(processes, out, duration_s: float) -> RigRun:
+    """``rig run`` on the in-process rig, paced in real time, once its loop has started."""
     run = processes.add(
         RigRun(["--backend", "sim", "--mode", "lockstep", "--set", "timing.pacing=realtime",
-                "--duration", "30", "--no-telemetry", "--no-figures", "--out", str(out)])
+                "--duration", str(duration_s), "--no-telemetry", "--no-figures",
+                "--out", str(out)])
     )  # fmt: skip
     run.wait_for("loop started", timeout=60)
     time.sleep(0.5)
+    return run
+
+
+def test_sighup_to_rig_run_is_a_safe_stop_with_its_report(processes, tmp_path):
+    out = tmp_path / "run"
+    run = _paced_sim_run(processes, out, 30)
     os.kill(run.proc.pid, signal.SIGHUP)
     assert run.wait(60) == 1, run.text()  # a stop's exit status, not 129 (killed by SIGHUP)
     metrics = json.loads((out / "metrics.json").read_text())
@@ -63,12 +70,7 @@ def test_a_stopped_loop_is_said_and_its_stall_named_as_its_own(processes, tmp_pa
     rig run says within seconds that no cycle comes; the loop, late by more than
     safety.dead_rig_s at its next deadline, stops naming its own stall."""
     out = tmp_path / "run"
-    run = processes.add(
-        RigRun(["--backend", "sim", "--mode", "lockstep", "--set", "timing.pacing=realtime",
-                "--duration", "60", "--no-telemetry", "--no-figures", "--out", str(out)])
-    )  # fmt: skip
-    run.wait_for("loop started", timeout=60)
-    time.sleep(0.5)
+    run = _paced_sim_run(processes, out, 60)
     loop = json.loads((out / "pids.json").read_text())["loop"]
     os.kill(loop, signal.SIGSTOP)
     try:
