@@ -108,6 +108,7 @@ class ControlLoop:
         if config.backend.sample_timeout_s is None:  # the default, by the pacing
             self.timeout_s = 0.7 * self.period_s if self.realtime else LOCKSTEP_SAMPLE_TIMEOUT_S
         self.clock = DeadlineClock(self.period_s, config.timing.spin_us)
+        self._stall_ns = config.safety.dead_rig_s * 1e9  # a wake-up this late: the loop stalled
         self.inject = FaultInjector(config)
         self._rec = np.full(self.layout.width, np.nan)
         idx = self.layout.index
@@ -344,11 +345,12 @@ class ControlLoop:
             return time.perf_counter_ns(), math.nan
         deadline = self.clock.deadline_ns()
         wake = self.clock.wait()
-        if (late := (wake - deadline) * 1e-9) > self.config.safety.dead_rig_s:  # it did not run
-            raise SafetyStop("missed", f"this loop did not run for {late:.1f} s (its process "
-                             "stopped, or the machine froze): the rig's watchdog has zeroed the "
-                             "outputs")  # fmt: skip
-        return wake, (wake - deadline) * 1e-3
+        late_ns = wake - deadline
+        if late_ns > self._stall_ns:  # this loop itself did not run
+            raise SafetyStop("missed", f"this loop did not run for {late_ns * 1e-9:.1f} s (its "
+                             "process stopped, or the machine froze): the rig's watchdog has "
+                             "zeroed the outputs")  # fmt: skip
+        return wake, late_ns * 1e-3
 
     def _next_tick(self) -> None:
         """Skip the ticks whose deadlines have passed (counted), never burst to catch up."""
@@ -401,11 +403,9 @@ class ControlLoop:
 
     def _sample_time(self, s: Any) -> tuple[float, float]:
         """(t, dt) [s] from the hardware's timestamps: t since the first sample, dt since the
-        last one the controller used (a missed or rejected one in between is spanned: every
-        integrator of the pass covers the time that passed). Before the first pass dt is the
-        period (Appendix D starts at its own nominal dt := 3.1e-3 s; it then measures the mean
-        period of every 1000 cycles, this loop each sample's). ``_loop`` commits the time of a
-        sample once the controller has used it."""
+        last one the controller used (``_loop`` commits it; a missed or rejected one between is
+        spanned), the period before the first pass (Appendix D: its nominal 3.1e-3 s, then the
+        mean period of every 1000 cycles; here each sample's)."""
         hw = float(s.hw_time_s)
         if self._seen_hw is not None and not hw > self._seen_hw:
             step = hw - self._seen_hw
