@@ -121,42 +121,23 @@ def processes() -> Iterator[Processes]:
         procs.stop_all()
 
 
-#: The test files whose rig runs are paced in real time (a SCHED_FIFO loop and virtual rig
-#: pinned to one CPU, :func:`rig.connection.virtual_rig.plan_cpus`), or that measure a stop
-#: within a time. Under pytest-xdist (``-n 2 --dist loadgroup``, pyproject.toml) they all run
-#: on one worker, one after another, so two real-time runs never share a CPU; the lockstep,
-#: in-process and pure tests run beside them on the other worker, below their priority.
-REALTIME_TEST_FILES = frozenset({
-    "tests/system/test_attacks.py",
-    "tests/system/test_fault_matrix.py",
-    "tests/rig/run/test_safety_process.py",
-    "tests/rig/run/test_recording_failure_process.py",
-    "tests/rig/run/test_run_realtime_path.py",
-    "tests/rig/run/test_run_leaves_nothing.py",
-    "tests/rig/run/test_foxglove_live.py",
-    "tests/rig/cli/test_run_cli.py",
-    "tests/rig/cli/test_run_stops_for_its_rig_and_terminal.py",
-    "tests/rig/cli/test_recover_cli.py",
-    "tests/rig/tui/test_tui_app.py",
-    "tests/rig/tui/test_tui_operator.py",
-    "tests/drivers/test_drivers_host.py",
-    "tests/drivers/test_drivers_capture.py",
-    "tests/rig/results/test_integration_benchmark.py",
-    "tests/virtual_hw/test_virtual_hw_server.py",
-    "tests/test_readme_commands.py",
-})  # fmt: skip
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark the real-time test files ``realtime`` and put them in one xdist group
-    (:data:`REALTIME_TEST_FILES`); tests/system is also marked ``system``. ``make test`` runs the
-    others on two workers, then the real-time ones alone, one after another (a busy second vCPU
-    makes the hypervisor stall this VM's real-time runs); ``make test-system`` runs tests/system."""
+    """Real-time tests are marked where they are written: ``@pytest.mark.realtime`` on a test
+    whose outcome a busy second CPU could change (a run paced by the wall clock, a virtual rig
+    keeping real time, a stop or a heartbeat within a few hundred ms, SCHED_FIFO and CPU
+    affinity), ``pytestmark`` for a whole file; lockstep runs, however long, are not. Here they
+    are put in one xdist group (``--dist loadgroup``: one worker, one after another), and
+    tests/system (the attack suite, the fault matrix) is marked ``system`` and ``realtime``.
+    ``make test`` runs the others on two workers, then the real-time ones alone (a busy second
+    vCPU makes the hypervisor stall this VM's real-time runs); ``make test-system`` runs
+    tests/system."""
     for item in items:
         rel = os.path.relpath(str(item.path), _ROOT)
-        if rel in REALTIME_TEST_FILES:
-            item.add_marker(pytest.mark.realtime)
-            item.add_marker(pytest.mark.xdist_group("realtime"))
         if rel.startswith("tests/system/"):
             item.add_marker(pytest.mark.system)
+            item.add_marker(pytest.mark.realtime)
+        if item.get_closest_marker("realtime") is not None:
+            item.add_marker(pytest.mark.xdist_group("realtime"))

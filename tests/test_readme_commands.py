@@ -417,6 +417,7 @@ def test_simulate(ws):
     ".venv/bin/rig run --transport zenoh",
     ".venv/bin/rig run --backend sim --mode lockstep",
 )
+@pytest.mark.realtime
 def test_run(ws):
     rt, lockstep, _, sim = parallel(
         lambda: run_ok(ws, ".venv/bin/rig run", *RUN_SHORT, realtime=True),
@@ -464,6 +465,7 @@ def test_foxglove(ws, a_run):
     "239.74.163.7 --can-port 43113 --rt-priority 50",
     ".venv/bin/rig run --connect --can-channel 239.74.163.7 --can-port 43113",
 )
+@pytest.mark.realtime
 def test_a_rig_already_running(ws, processes):
     subs = free_udp()
     rig, log = ws.start(
@@ -495,6 +497,7 @@ def test_a_rig_already_running(ws, processes):
     ".venv/bin/rig run --calibration cal.toml --set F_d=-2.5 --out runs/today",
     ".venv/bin/rig calibrate --set F1.repeats=100 --set tau1.contacts=80 --tacho-method pot",
 )
+@pytest.mark.realtime
 def test_calibrate_then_run(ws):
     """Calibrations with fewer signals (the procedures are the same), then the runs that use
     the file; the procedure-parameter example passes its own tolerance check."""
@@ -646,6 +649,7 @@ def test_benchmarks(ws):
     ".venv/bin/rig run --connect ... --auth-key auth.key",
     ".venv/bin/rig calibrate --connect ... --auth-key auth.key",
 )
+@pytest.mark.realtime
 def test_message_authentication(ws, processes):
     ws.run('python -c "import os; print(os.urandom(16).hex())" > auth.key && chmod 600 auth.key')
     key = ws.path / "auth.key"

@@ -17,6 +17,9 @@ from drivers import protocol as p
 from drivers.backends.can_backend import CanBackend
 from drivers.backends.carrier import free_udp_multicast_config
 
+#: the capture counts frames exactly: the timing probe resends every 0.1 s, so a late peer adds one
+pytestmark = pytest.mark.realtime
+
 PEER = Path(__file__).resolve().parents[1] / "drivers_peer.py"
 
 

@@ -233,6 +233,7 @@ def test_apply_reports_not_permitted_without_raising(monkeypatch):
 
 
 @pytest.mark.skipif(not LINUX, reason="Linux scheduling API")
+@pytest.mark.realtime
 def test_apply_gives_every_thread_the_priority_or_says_why_not():
     """In a child: SCHED_FIFO 1 and the CPU for every thread (one started before) when
     permitted, an honest report when not; restore() puts every thread back to SCHED_OTHER."""
@@ -325,6 +326,7 @@ def test_child_mask_is_set_not_inherited_and_no_real_time_from_exec():
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+@pytest.mark.realtime
 def test_a_child_starts_on_the_cpus_it_is_given_not_its_parents():
     """``rig run`` moves itself off the real-time CPUs before it starts the loop and the rig:
     inherited, that affinity put both children's start-up on the one CPU left. Given ``cpus``,

@@ -227,6 +227,7 @@ def test_frame_faults_drop_corrupt_delay(setup):
     assert len(frames(loop)) == 2
 
 
+@pytest.mark.realtime
 def test_serve_forever_heartbeats_and_stops_with_zero_outputs(setup):
     server, loop = setup
     server.rig.apply_da((-2.0, 1.0))
@@ -245,6 +246,7 @@ def test_serve_forever_heartbeats_and_stops_with_zero_outputs(setup):
     assert server.rig.da_out == (0.0, 0.0)
 
 
+@pytest.mark.realtime
 def test_realtime_mode_follows_the_wall_clock(setup):
     server, loop = setup
     server.mode = "realtime"
@@ -340,6 +342,7 @@ def _lockstep_run(first_request_delay_s: float) -> list:
     return out, stats, dict(server.counts)
 
 
+@pytest.mark.realtime
 def test_lockstep_is_exact_when_the_rig_is_slow_to_answer_the_first_request():
     """A rig that answers the loop's first request late gets it again (the probe is re-sent):
     it serves it once, so the run is the run of a prompt rig, sample for sample."""

@@ -22,6 +22,7 @@ FREE = [
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_rig_run_starts_and_stops_its_own_virtual_rig_and_leaves_a_complete_run_dir(tmp_path):
     out = tmp_path / "run"
     run = RigRun(["--duration", "2", "--no-telemetry", "--quiet", *FREE, "--out", str(out)])

@@ -34,6 +34,7 @@ def _paced_sim_run(processes, out, duration_s: float) -> RigRun:
     return run
 
 
+@pytest.mark.realtime
 def test_sighup_to_rig_run_is_a_safe_stop_with_its_report(processes, tmp_path):
     out = tmp_path / "run"
     run = _paced_sim_run(processes, out, 30)
@@ -64,6 +65,7 @@ def test_the_virtual_rig_exiting_mid_run_stops_the_loop_at_once_naming_it(proces
     assert "this machine did not keep" not in run.text()
 
 
+@pytest.mark.realtime
 def test_a_stopped_loop_is_said_and_its_stall_named_as_its_own(processes, tmp_path):
     """The loop process stopped (SIGSTOP) for 18 s: the status line stood still without a word,
     and once it ran again the stop read "no sample from the rig for 21.0 s: link or rig lost".

@@ -33,6 +33,7 @@ def _run(processes, out: Path, *extra: str) -> RigRun:
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_live_view_serves_cycles_over_the_foxglove_protocol(tmp_path: Path, processes):
     from websockets.sync.client import connect
 

@@ -21,6 +21,7 @@ def _mapped_ring(pid: int) -> str | None:
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_sigkill_of_rig_run_leaves_no_ring_or_spec_file(processes, tmp_path):
     out = tmp_path / "run"
     run = processes.add(

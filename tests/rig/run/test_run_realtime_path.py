@@ -68,6 +68,7 @@ def test_the_rig_priority_is_the_loops_on_a_shared_cpu_unless_set_and_never_abov
 
 
 @pytest.mark.skipif(len(_cpus()) < 2, reason="needs two CPUs")
+@pytest.mark.realtime
 def test_the_logger_process_moves_off_the_real_time_cpu():
     before = os.sched_getaffinity(0)
     try:
@@ -151,6 +152,7 @@ def _request(counter: int, age_s: float = 0.0, flags: int = 0) -> can.Message:
     return msg
 
 
+@pytest.mark.realtime
 def test_a_request_is_sampled_at_its_arrival_time(realtime):
     server, loop = realtime
     server.handle(_request(0, age_s=0.5, flags=p.RequestFlag.RESYNC))
@@ -161,6 +163,7 @@ def test_a_request_is_sampled_at_its_arrival_time(realtime):
     assert server.rig.time_s < 0.65
 
 
+@pytest.mark.realtime
 def test_an_implausible_timestamp_means_now(realtime):
     server, loop = realtime
     msg = _request(0, flags=p.RequestFlag.RESYNC)
@@ -198,6 +201,7 @@ def test_a_lockstep_request_is_never_skipped():
         loop.shutdown()
 
 
+@pytest.mark.realtime
 def test_a_pause_of_the_rig_process_pauses_the_emulated_clock(realtime):
     server, _ = realtime
     before = server.now_s()
@@ -206,6 +210,7 @@ def test_a_pause_of_the_rig_process_pauses_the_emulated_clock(realtime):
     assert server.counts["pauses"] == 1 and server.counts["paused_ms"] == 100
 
 
+@pytest.mark.realtime
 def test_a_pause_never_sets_the_clock_behind_the_plant(realtime):
     """The stall is seen one turn late: a request that arrived inside it was handled first, at
     its arrival time, and advanced the plant into the stall. The slip keeps the clock at the

@@ -96,6 +96,7 @@ def _stop_event(out) -> dict:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.realtime
 def test_signal_leaves_the_rig_at_zero_volts(processes, tmp_path, sig):
     vh, run, out = _driving_run(processes, tmp_path, 60000)
     run.signal(sig)
@@ -138,6 +139,7 @@ def test_fault_inside_the_loop_leaves_the_rig_at_zero_volts(processes, tmp_path,
     assert log.columns["t"][valid][-1] < 1.0
 
 
+@pytest.mark.realtime
 def test_killing_the_virtual_rig_stops_the_loop_within_the_missed_sample_limit(processes, tmp_path):
     """By the missed-sample limit at the latest; rig run, which sees its rig exit, stops the
     loop sooner and says that the rig process exited."""
@@ -160,6 +162,7 @@ def test_killing_the_virtual_rig_stops_the_loop_within_the_missed_sample_limit(p
     assert "the rig did not confirm its DA outputs at 0 V" in ev["data"]["zero_errors"]
 
 
+@pytest.mark.realtime
 def test_sigkill_of_the_loop_process_rig_watchdog_zeroes_outputs(processes, tmp_path):
     vh, run, out = _driving_run(processes, tmp_path, 250)
     kill_pid(read_json(out / "pids.json")["loop"])
@@ -175,6 +178,7 @@ def test_sigkill_of_the_loop_process_rig_watchdog_zeroes_outputs(processes, tmp_
 
 
 @pytest.mark.parametrize("in_process", [False, True], ids=["loop-process", "in-process"])
+@pytest.mark.realtime
 def test_sigkill_of_rig_run_log_reads_back(processes, tmp_path, in_process):
     """SIGKILL of ``rig run`` (the log writer): the MCAP reads back to <= 1 s before the kill,
     ``rig report`` and every ``rig export`` format work on it, and the rig ends at 0 V.
@@ -230,6 +234,7 @@ def test_sigkill_of_rig_run_log_reads_back(processes, tmp_path, in_process):
     assert rows.shape[1] == 12 and rows.shape[0] == int((log.columns["valid"] > 0).sum())
 
 
+@pytest.mark.realtime
 def test_a_second_run_on_the_same_rig_sends_one_command_per_sample(processes, tmp_path):
     """After a run the rig's watchdog times out on its last 0 V command (tripped). The next
     loop re-arms it, and its first sample is answered by one 0 V command, not two: the second

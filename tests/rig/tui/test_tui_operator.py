@@ -465,6 +465,7 @@ def _hold_the_gil(seconds: float) -> None:
     ctypes.PyDLL(None).usleep(int(seconds * 1e6))
 
 
+@pytest.mark.realtime
 def test_idle_link_survives_ui_stalls_without_watchdog_trips(tmp_path):
     """A real-time virtual rig process; idle on the Connect screen, the UI process stalls three
     times for 150 ms (three times the rig's 50 ms watchdog). Nothing trips, nothing is re-armed,
