@@ -28,9 +28,10 @@ reads the force in its mount, i.e. F1 through a second-order low-pass of unit DC
     y'' + 2 zeta_p w_p y' + w_p^2 y = w_p^2 F1,    w_p = 2 pi f_p,
 
 default f_p = 20 Hz, zeta_p = 0.38 (it swings past zero for ~0.1 s after release), discretised
-exactly (zero-order hold, matrix exponential) at the plant step. The default k, d, f_p and
-zeta_p are identified from the thesis's Figs. 5.5/5.6 (issue 11: ``rig.studies.identify``
-against ``rig/thesis/features.toml``); ``rig_stiff_wall.toml`` keeps the former 1e4 N/m,
+exactly (zero-order hold, the matrix exponential in closed form: :func:`plate_zoh`) at the
+plant step. The default k, d, f_p and zeta_p are identified from the thesis's Figs. 5.5/5.6
+(``rig.studies.identify`` against ``rig/thesis/features.toml``); ``rig_stiff_wall.toml`` keeps
+the former 1e4 N/m,
 10 N s/m, 100 Hz, 0.1. The plate's
 motion is not fed back to the arm: the compound contact stiffness k already contains the mount.
 Unrepeatability (footnote 2, p. 69: a constant -3 N applied 20 times read within +-10 %): the gauge
@@ -44,11 +45,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
 from virtual_hw import kernel as _k
 
-__all__ = ["ComplianceFrame", "GaugePlate", "WallContact"]
+__all__ = ["ComplianceFrame", "GaugePlate", "WallContact", "plate_zoh"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,44 @@ class WallContact:
         return min(0.0, -self.stiffness * x1 - self.damping * x1_dot)
 
 
+def plate_zoh(
+    frequency_hz: float, damping_ratio: float, step_s: float
+) -> tuple[float, float, float, float, float, float]:
+    """Exact zero-order-hold discretisation of the plate, y'' + 2 zeta w y' + w^2 y = w^2 F1
+    (w = 2 pi f [rad/s], state (y, y_dot), step h [s]): (Phi00, Phi01, Phi10, Phi11, Gamma0,
+    Gamma1) with x[k+1] = Phi x[k] + Gamma F1[k].
+
+    Phi = exp(A h) in closed form (Cayley-Hamilton for a 2x2 matrix M = A h of trace 2a and
+    determinant (w h)^2: exp(M) = e^a [c I + (sinh r / r)(M - a I)], r^2 = a^2 - (w h)^2, c =
+    cosh r; cos and sin for r^2 < 0, the limits at r = 0), and Gamma = A^-1 (Phi - I) B with
+    Phi11 - 1 formed from expm1 and half-angle terms, so that a small w h loses no digits to
+    cancellation. Equal to scipy.linalg.expm of the augmented [[A h, B h], [0, 0]] to ~1e-11
+    relative over 1-1e4 Hz, zeta in (0, 2] and 1e-5-2e-4 s steps (tests/virtual_hw)."""
+    w = 2.0 * math.pi * frequency_hz
+    z = damping_ratio
+    wh = w * step_s
+    a = -z * wh  # half the trace of A h
+    r2 = (z * z - 1.0) * wh * wh  # a^2 - det(A h)
+    if r2 > 0.0:  # overdamped
+        r = math.sqrt(r2)
+        sinc = math.sinh(r) / r
+        c_minus_1 = 2.0 * math.sinh(0.5 * r) ** 2
+    elif r2 < 0.0:  # underdamped
+        r = math.sqrt(-r2)
+        sinc = math.sin(r) / r
+        c_minus_1 = -2.0 * math.sin(0.5 * r) ** 2
+    else:  # critically damped
+        sinc, c_minus_1 = 1.0, 0.0
+    e = math.exp(a)
+    phi00 = e * (1.0 + c_minus_1 - a * sinc)
+    phi01 = e * sinc * step_s
+    phi10 = -e * sinc * w * wh
+    phi11_minus_1 = math.expm1(a) + e * (c_minus_1 + a * sinc)
+    gamma0 = -2.0 * z * w * phi01 - phi11_minus_1
+    gamma1 = w * w * phi01
+    return phi00, phi01, phi10, 1.0 + phi11_minus_1, gamma0, gamma1
+
+
 class GaugePlate:
     """Second-order wall-plate dynamics between the contact force and the gauge (unit DC gain).
 
@@ -111,16 +149,15 @@ class GaugePlate:
         recontact_s: float,
         rng: np.random.Generator,
     ) -> None:
-        w = 2.0 * math.pi * frequency_hz
-        A = np.array([[0.0, 1.0], [-w * w, -2.0 * damping_ratio * w]])
-        B = np.array([[0.0], [w * w]])
-        aug = np.zeros((3, 3))
-        aug[:2, :2] = A * step_s
-        aug[:2, 2:] = B * step_s
-        E = expm(aug)
         g = np.zeros(_k.N_G)
-        g[_k.G_P00], g[_k.G_P01], g[_k.G_P10], g[_k.G_P11] = E[:2, :2].ravel().tolist()
-        g[_k.G_G0], g[_k.G_G1] = E[:2, 2].tolist()
+        (
+            g[_k.G_P00],
+            g[_k.G_P01],
+            g[_k.G_P10],
+            g[_k.G_P11],
+            g[_k.G_G0],
+            g[_k.G_G1],
+        ) = plate_zoh(frequency_hz, damping_ratio, step_s)
         self._quiet_steps_needed = max(1, round(recontact_s / step_s))
         g[_k.G_NEED] = self._quiet_steps_needed
         g[_k.G_QUIET] = self._quiet_steps_needed  # start "long out of contact"

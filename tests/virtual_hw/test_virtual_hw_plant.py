@@ -11,7 +11,7 @@ from scipy.integrate import solve_ivp
 
 from virtual_hw.friction import KarnoppFriction
 from virtual_hw.plant import ArmPlant, inverse_kinematics
-from virtual_hw.wall import ComplianceFrame, WallContact
+from virtual_hw.wall import ComplianceFrame, WallContact, plate_zoh
 
 Q_START = inverse_kinematics((-0.07, -0.21))
 
@@ -215,3 +215,20 @@ def test_friction_parameter_validation():
         KarnoppFriction(coulomb=(0.1, 0.1), stiction=(0.05, 0.2))
     with pytest.raises(ValueError, match="viscous"):
         KarnoppFriction(viscous=(-1.0, 0.0))
+
+
+@pytest.mark.parametrize("zeta", [0.01, 0.38, 0.999999, 1.0, 1.000001, 2.0])
+@pytest.mark.parametrize("frequency_hz", [1.0, 20.0, 1e3, 1e4])
+@pytest.mark.parametrize("step_s", [1e-5, 1e-4, 2e-4])
+def test_plate_zoh_is_the_matrix_exponential(frequency_hz, zeta, step_s):
+    """The closed-form ZOH of the gauge plate equals scipy's expm of the augmented system
+    [[A h, B h], [0, 0]] (under-, critically and over-damped, small and large w h)."""
+    from scipy.linalg import expm
+
+    w = 2 * math.pi * frequency_hz
+    aug = np.zeros((3, 3))
+    aug[:2, :2] = np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]]) * step_s
+    aug[:2, 2] = np.array([0.0, w * w]) * step_s
+    e = expm(aug)
+    want = [*e[:2, :2].ravel(), *e[:2, 2]]
+    assert plate_zoh(frequency_hz, zeta, step_s) == pytest.approx(want, rel=1e-10, abs=1e-300)
