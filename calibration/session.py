@@ -38,7 +38,7 @@ from drivers.calibration_file import Calibration, default_calibration, parse_cal
 from drivers.host import realtime
 from drivers.host.cli import DEFAULT_SEED
 from drivers.host.processes import ManagedProcess, log_tail
-from drivers.host.signals import SignalThread
+from drivers.host.signals import OPERATOR_STOP_SIGNALS, SignalThread
 from drivers.signals import SIGNALS as FILE_SIGNALS
 from rig.connection.virtual_rig import free_carrier, started_rig_id, virtual_hw_args
 
@@ -151,7 +151,7 @@ class RigConnection:
 
 
 #: what stops a calibration: Ctrl-C, a kill, and the operator's terminal going away
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+STOP_SIGNALS = OPERATOR_STOP_SIGNALS
 
 
 class StopSignals(SignalThread):

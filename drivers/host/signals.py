@@ -39,6 +39,9 @@ from collections.abc import Callable, Iterable
 
 #: the signals that ask a rig process to stop
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: what stops a process an operator runs from a terminal (``rig run``, ``rig calibrate``):
+#: Ctrl-C, a kill, and the terminal going away (SIGHUP: a closed window, a lost ssh session)
+OPERATOR_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 OnSignal = Callable[[signal.Signals], None]
 

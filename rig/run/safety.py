@@ -41,7 +41,7 @@ import numpy as np
 from drivers.backends.base import RigStatus
 from drivers.card import CODE_MAX, code_to_volts
 from drivers.errors import OpenRefusedError, RigConflictError
-from drivers.host.signals import STOP_SIGNALS, SignalThread
+from drivers.host.signals import OPERATOR_STOP_SIGNALS, STOP_SIGNALS, SignalThread
 from drivers.signals import AD_SIGNALS, DA_CLAMP_V, NonFiniteOutputError
 from rig.run.experiment import SafetySection
 
@@ -286,7 +286,9 @@ class SafetySupervisor:
 
     # ---- signals -----------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
-        """SIGINT/SIGTERM request a stop at the next cycle (a second one stops at once)."""
+        """SIGINT/SIGTERM/SIGHUP request a stop at the next cycle (a second one stops at once):
+        the loop in an operator's own process (``rig run --in-process``), where a closed
+        terminal is a stop like Ctrl-C."""
 
         def handler(signum: int, frame: Any) -> None:
             name = signal.Signals(signum).name
@@ -294,7 +296,7 @@ class SafetySupervisor:
                 raise SafetyStop("signal", f"{name} received again: stopping now", signal=name)
             self.stop_request = ("signal", name)
 
-        for sig in STOP_SIGNALS:
+        for sig in OPERATOR_STOP_SIGNALS:
             # not the main thread -> ValueError: the caller handles signals then
             with contextlib.suppress(ValueError):
                 self._old_handlers[sig] = signal.signal(sig, handler)

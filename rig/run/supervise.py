@@ -53,6 +53,7 @@ import numpy as np
 from rich.markup import escape
 
 from drivers.host.processes import ManagedProcess
+from drivers.host.signals import OPERATOR_STOP_SIGNALS
 from rig.config import dump_toml
 from rig.connection.backends import calibration_edited, load_signal_map, recorded_config
 from rig.connection.virtual_rig import (
@@ -449,7 +450,7 @@ class RunSupervisor:
         self._start_loop_process()
         self._loop_started = True
         self._pids()
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # a closed terminal too
+        for sig in OPERATOR_STOP_SIGNALS:  # a closed terminal too
             with contextlib.suppress(ValueError):
                 self._old_handlers[sig] = signal.signal(sig, self._forward)
         assert self.loop_proc is not None

@@ -22,12 +22,12 @@ from loop_fakes import RigRun
 pytestmark = pytest.mark.slow
 
 
-def _paced_sim_run(processes, out, duration_s: float) -> RigRun:
+def _paced_sim_run(processes, out, duration_s: float, *more: str) -> RigRun:
     """``rig run`` on the in-process rig, paced in real time, once its loop has started."""
     run = processes.add(
         RigRun(["--backend", "sim", "--mode", "lockstep", "--set", "timing.pacing=realtime",
                 "--duration", str(duration_s), "--no-telemetry", "--no-figures",
-                "--out", str(out)])
+                "--out", str(out), *more])
     )  # fmt: skip
     run.wait_for("loop started", timeout=60)
     time.sleep(0.5)
@@ -35,13 +35,15 @@ def _paced_sim_run(processes, out, duration_s: float) -> RigRun:
 
 
 @pytest.mark.realtime
-def test_sighup_to_rig_run_is_a_safe_stop_with_its_report(processes, tmp_path):
+@pytest.mark.parametrize("where", ["loop-process", "in-process"])
+def test_sighup_to_rig_run_is_a_safe_stop_with_its_report(processes, tmp_path, where):
     out = tmp_path / "run"
-    run = _paced_sim_run(processes, out, 30)
+    run = _paced_sim_run(processes, out, 30, *(["--in-process"] if where == "in-process" else []))
     os.kill(run.proc.pid, signal.SIGHUP)
     assert run.wait(60) == 1, run.text()  # a stop's exit status, not 129 (killed by SIGHUP)
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["stop_reason"] == "signal" and metrics["outputs_zeroed"] is True
+    assert "SIG" in metrics["stop_message"], metrics["stop_message"]
     assert not (out / "run.mcap.reserve").exists()  # the log was closed with its summary
 
 
