@@ -201,7 +201,13 @@ def realtime_rig(request, tmp_path_factory) -> Iterator[RigProcess]:
 def lockstep_rig(request, tmp_path_factory) -> Iterator[RigProcess]:
     carrier = make_carrier(request.param, f"ls{os.getpid()}")
     cfg = _config_file(tmp_path_factory, FRICTIONLESS)
-    with virtual_hw(carrier, "--mode", "lockstep", "--seed", "3", "--virtual-config", cfg) as rp:
+    # a lease of 5 s, not 0.5: these tests are about frames and exactness, and a loaded machine
+    # can deschedule the test process (the lease holder) for longer than 0.5 s (the lease's own
+    # timeout is tested in test_virtual_hw_lease.py and tests/system)
+    lease = ("--lease-timeout-s", "5")
+    with virtual_hw(
+        carrier, "--mode", "lockstep", "--seed", "3", "--virtual-config", cfg, *lease
+    ) as rp:
         yield rp
 
 
@@ -260,6 +266,7 @@ def _pace(t_next: float) -> float:
 
 
 # -- the tests -------------------------------------------------------------------------------------
+@pytest.mark.realtime
 def test_reads_all_five_signals_in_physical_units(realtime_rig):
     with realtime_rig.backend() as be:
         assert be.timing == "realtime"
@@ -348,6 +355,7 @@ def _realtime_motion(be, q0, volts):
     return first, last, t_cmd, tripped
 
 
+@pytest.mark.realtime
 def test_commanded_torque_moves_arm_like_the_model_realtime(realtime_rig):
     q0 = (1.0, 1.3)
     volts, tau = _da_for(TAU)
@@ -376,6 +384,7 @@ def test_commanded_torque_moves_arm_like_the_model_realtime(realtime_rig):
 
 
 @pytest.mark.parametrize("depth", [1e-3, 2e-4])
+@pytest.mark.realtime
 def test_pressing_on_the_wall_gives_force_of_right_sign_and_size(realtime_rig, depth):
     q = ik(depth, -0.21)
     q32 = (f32(q[0]), f32(q[1]))
@@ -441,6 +450,7 @@ def _watchdog_trial(be, volts):
     return t_last_sample, t_ping, da_before, samples
 
 
+@pytest.mark.realtime
 def test_watchdog_zeroes_outputs_and_sets_flag_realtime(realtime_rig):
     volts, _ = _da_for(np.array([0.2, 0.05]))
     with realtime_rig.backend() as be:
@@ -588,7 +598,7 @@ def test_random_frames_are_counted_and_survived(lockstep_rig):
                         s = be.read_sample(2.0)
                         if s is not None:
                             break
-                    assert s is not None, "the rig stopped answering"
+                    assert s is not None, f"the rig stopped answering:\n{lockstep_rig.log[-3000:]}"
         finally:
             bus.shutdown()
         _fresh(be)
@@ -596,8 +606,9 @@ def test_random_frames_are_counted_and_survived(lockstep_rig):
         after = last.rx_errors
     counted = after - before
     assert rejected > 9000
-    assert counted >= rejected, (counted, rejected)  # paced by _barrier: nothing is lost
-    assert counted <= len(frames) + 10
+    tail = lockstep_rig.log[-3000:]
+    assert counted >= rejected, (counted, rejected, tail)  # paced by _barrier: nothing is lost
+    assert counted <= len(frames) + 10, (counted, tail)
     assert "Traceback" not in lockstep_rig.log
 
 
