@@ -18,21 +18,6 @@ from rig.errors import RunDirectoryError
 # the commands that use them: `rig --help` and each shell-completion request import this module.
 
 # --------------------------------------------------------------------------------------------
-# configuration
-# --------------------------------------------------------------------------------------------
-
-
-# --------------------------------------------------------------------------------------------
-# child processes
-# --------------------------------------------------------------------------------------------
-
-
-# --------------------------------------------------------------------------------------------
-# the run
-# --------------------------------------------------------------------------------------------
-
-
-# --------------------------------------------------------------------------------------------
 # commands
 # --------------------------------------------------------------------------------------------
 
@@ -194,9 +179,7 @@ def run(
     stop (DA 0 V) and run.mcap holds the run up to the last write that succeeded.
     """
     from drivers.host.cli import stderr_console
-    from rig.results.metrics import summary_lines
-    from rig.results.report import run_and_report
-    from rig.run.run_dir import claim_out_dir, default_out_dir, dir_listing, drop_previous_run
+    from rig.run import run_dir as rd
 
     console = stderr_console()
     cfg = startable_config(
@@ -222,12 +205,37 @@ def run(
         foxglove=foxglove,
         foxglove_port=foxglove_port,
     )
-    before = {} if out is None else dir_listing(out)
+    before = {} if out is None else rd.dir_listing(out)
     try:
-        out_dir = default_out_dir() if out is None else claim_out_dir(out, overwrite=overwrite)
+        out_dir = (
+            rd.default_out_dir() if out is None else rd.claim_out_dir(out, overwrite=overwrite)
+        )
+        rd.hold_run_dir(out_dir)  # (claim_out_dir holds it already)
     except RunDirectoryError as err:
         console.print(f"[red]run refused:[/] {escape(str(err))}", highlight=False)
         raise typer.Exit(2) from None
+    try:
+        _run_and_say(console, cfg, out_dir, before, quiet=quiet, in_process=in_process,
+                     no_figures=no_figures)  # fmt: skip
+    finally:
+        rd.release_run_dir(out_dir)
+
+
+def _run_and_say(
+    console: Any,
+    cfg: Any,
+    out_dir: Path,
+    before: dict[str, int],
+    *,
+    quiet: bool,
+    in_process: bool,
+    no_figures: bool,
+) -> None:
+    """``rig run`` once its directory is held: the run, its summary and its exit status."""
+    from rig.results.metrics import summary_lines
+    from rig.results.report import run_and_report
+    from rig.run.run_dir import drop_previous_run
+
     try:
         metrics = run_and_report(
             cfg,

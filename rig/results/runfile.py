@@ -5,8 +5,9 @@ log file by name, and read exactly that: ``rig export mix/realtime_run.mcap`` re
 ``realtime_run.mcap``, never the ``run.mcap`` beside it. A path that is not a run log is refused
 with :class:`rig.errors.RunLogError` naming it and saying why -- no such file or directory, a
 directory without ``run.mcap``, a file that cannot be read, a file that is not an MCAP file (it
-does not begin with the MCAP magic), an MCAP file that holds no rig run -- never with a
-traceback. Output paths are checked the same way before anything is written.
+does not begin with the MCAP magic), an MCAP file that holds no rig run, the log of a run that
+is still recording (its ``rig run`` holds the directory: :func:`rig.run.run_dir.hold_run_dir`)
+-- never with a traceback. Output paths are checked the same way before anything is written.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 
 from drivers.host.paths import why_unwritable
 from rig.errors import RunLogError
+from rig.run.run_dir import recording_now
 from rig.run.runlog import CONFIG_TOPIC, CYCLE_TOPIC
 from rig.run.runlog_reader import RunData, read_run
 
@@ -54,6 +56,12 @@ def run_log_path(path: Path | str) -> Path:
         raise RunLogError(f"{log} is empty: not an MCAP file")
     if head != MCAP_MAGIC:
         raise RunLogError(f"{log} is not an MCAP file (it does not begin with the MCAP magic)")
+    who = recording_now(log.parent)
+    if who is not None:
+        raise RunLogError(
+            f"{log} is being recorded now by {who}: wait for the run to end (it writes its own "
+            "metrics.json and figures; rig recover is for a run whose process was killed)"
+        )
     return log
 
 

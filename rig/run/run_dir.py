@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import fcntl
+import json
+import os
 import re
 from pathlib import Path
 
@@ -21,7 +24,10 @@ __all__ = [
     "directory_refusal",
     "discard_failed_start",
     "drop_previous_run",
+    "hold_run_dir",
     "make_out_dir",
+    "recording_now",
+    "release_run_dir",
     "restore_previous_run",
 ]
 
@@ -54,9 +60,75 @@ def make_out_dir(path: Path) -> Path:
     raise RunDirectoryError(why)
 
 
+#: the run directories this process records into, with the descriptor that holds each one's lock
+_HELD: dict[Path, int] = {}
+
+
+def hold_run_dir(out_dir: Path) -> None:
+    """Mark ``out_dir`` as recorded into by this process until :func:`release_run_dir`: an
+    exclusive ``flock(2)`` on the directory, which the kernel drops when the process ends,
+    however it ends (SIGKILL too), so a directory is never taken for a live run's after its
+    process died. :class:`rig.errors.RunDirectoryError` when another process holds it (a run
+    still recording there); on a file system without ``flock`` nothing is held or checked."""
+    key = Path(out_dir).resolve()
+    if key in _HELD:
+        return
+    fd = os.open(key, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise RunDirectoryError(
+            f"--out {out_dir}: {_recorder(key)} is recording into it now; nothing is "
+            "overwritten: wait for that run to end, or choose another directory"
+        ) from None
+    except OSError:
+        os.close(fd)
+        return
+    _HELD[key] = fd
+
+
+def release_run_dir(out_dir: Path) -> None:
+    """The run has ended: drop the lock :func:`hold_run_dir` took (nothing if none)."""
+    fd = _HELD.pop(Path(out_dir).resolve(), None)
+    if fd is not None:
+        os.close(fd)
+
+
+def recording_now(path: Path) -> str | None:
+    """Who is recording into run directory ``path`` now ("rig run (pid N)": another process
+    holds its :func:`hold_run_dir` lock), or None (nobody, this process, not a directory)."""
+    key = Path(path).resolve()
+    if key in _HELD:
+        return None
+    try:
+        fd = os.open(key, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return _recorder(key)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)  # and with it the shared lock just taken
+    return None
+
+
+def _recorder(run_dir: Path) -> str:
+    """The process recording into ``run_dir``, as its ``pids.json`` names it."""
+    try:
+        pid = json.loads((run_dir / "pids.json").read_text())["rig_run"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another rig run"
+    return f"rig run (pid {pid})"
+
+
 def default_out_dir(base: Path = Path("runs")) -> Path:
     """A new, empty run directory ``base/<YYYYmmdd-HHMMSS>[-N]``, created here (atomically:
-    two runs started in the same second get different directories)."""
+    two runs started in the same second get different directories); not held: the run that
+    records into it holds it (:func:`hold_run_dir`; the TUI makes one for a ``rig run`` child)."""
     stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     base.mkdir(parents=True, exist_ok=True)
     for n in range(1000):
@@ -111,34 +183,49 @@ def claim_out_dir(out_dir: Path, overwrite: bool = False) -> Path:
     the run it holds (:data:`RUN_FILES` and the figures) into :data:`PREVIOUS_RUN_DIR` and
     keeps any other file. :func:`drop_previous_run` deletes it once the new run has started,
     :func:`restore_previous_run` puts it back if the new run does not start; a process killed
-    in between leaves it there, so the old run is never lost."""
+    in between leaves it there, so the old run is never lost. The directory is held
+    (:func:`hold_run_dir`) before anything in it is touched: one that a live run records into
+    is refused, with or without ``overwrite``."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise RunDirectoryError(f"--out {out_dir} exists and is not a directory")
-    if out_dir.is_dir() and any(out_dir.iterdir()):
-        if not overwrite:
-            raise RunDirectoryError(
-                f"--out {out_dir} already holds a run (or other files); nothing is overwritten: "
-                "choose another directory, or give --overwrite"
-            )
-        aside = out_dir / PREVIOUS_RUN_DIR
-        if aside.exists():
-            raise RunDirectoryError(
-                f"--overwrite: {aside} holds a run that an earlier --overwrite set aside and "
-                "did not finish with (its process was killed); move it or remove it first"
-            )
-        old = [p for p in out_dir.iterdir() if of_the_run(p.name) and p.is_file()]
-        try:
-            aside.mkdir()
-            for p in old:
-                p.rename(aside / p.name)
-        except OSError as exc:
-            restore_previous_run(out_dir)
-            raise RunDirectoryError(f"--overwrite: cannot set the old run aside: {exc}") from exc
+    if out_dir.is_dir():
+        hold_run_dir(out_dir)
     try:
-        return make_out_dir(out_dir)
-    except RunDirectoryError as exc:
-        raise RunDirectoryError(f"--out {out_dir}: {exc}") from None
+        if out_dir.is_dir() and any(out_dir.iterdir()):
+            if not overwrite:
+                raise RunDirectoryError(
+                    f"--out {out_dir} already holds a run (or other files); nothing is "
+                    "overwritten: choose another directory, or give --overwrite"
+                )
+            _set_previous_run_aside(out_dir)
+        try:
+            made = make_out_dir(out_dir)
+        except RunDirectoryError as exc:
+            raise RunDirectoryError(f"--out {out_dir}: {exc}") from None
+        hold_run_dir(made)
+    except RunDirectoryError:
+        release_run_dir(out_dir)
+        raise
+    return made
+
+
+def _set_previous_run_aside(out_dir: Path) -> None:
+    """``--overwrite``: the run ``out_dir`` holds into :data:`PREVIOUS_RUN_DIR`."""
+    aside = out_dir / PREVIOUS_RUN_DIR
+    if aside.exists():
+        raise RunDirectoryError(
+            f"--overwrite: {aside} holds a run that an earlier --overwrite set aside and "
+            "did not finish with (its process was killed); move it or remove it first"
+        )
+    old = [p for p in out_dir.iterdir() if of_the_run(p.name) and p.is_file()]
+    try:
+        aside.mkdir()
+        for p in old:
+            p.rename(aside / p.name)
+    except OSError as exc:
+        restore_previous_run(out_dir)
+        raise RunDirectoryError(f"--overwrite: cannot set the old run aside: {exc}") from exc
 
 
 def drop_previous_run(out_dir: Path) -> None:
