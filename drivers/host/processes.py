@@ -19,7 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from drivers.host.signals import STOP_SIGNALS
+from drivers.host.signals import OPERATOR_STOP_SIGNALS
 
 __all__ = [
     "ManagedProcess",
@@ -64,15 +64,15 @@ def child_preexec(
       rig, started from a worker) is started without it.
     - the signal mask, set rather than inherited (a mask survives exec): empty, so a child started
       while its parent's :class:`drivers.host.signals.SignalThread` blocks SIGINT/SIGTERM/SIGHUP
-      still gets them; or, with ``block_signals``, SIGINT/SIGTERM blocked from exec on, for a child
-      that takes them in a sigwait thread of its own (the loop process): every thread its imports
-      start inherits the mask, before its own code could block them.
+      still gets them; or, with ``block_signals``, those three blocked from exec on, for a child
+      that takes them in a sigwait thread of its own (the loop process): every thread its
+      imports start inherits the mask, before its own code could block them.
     - ``cpus``: the CPUs the child may run on, set rather than inherited. ``rig run`` moves
       itself off the real-time CPUs before it starts its children; inherited, that would put
       both children's start-up (imports, compiled kernels: ~1.5 s of CPU each) on the one CPU
       left, one after the other. A child that wants CPUs of its own sets them once it is up.
     """
-    blocked = set(STOP_SIGNALS) if block_signals else set()
+    blocked = set(OPERATOR_STOP_SIGNALS) if block_signals else set()
 
     def preexec() -> None:  # pragma: no cover - runs in the child
         if die_with_parent:

@@ -41,7 +41,7 @@ import numpy as np
 from drivers.backends.base import RigStatus
 from drivers.card import CODE_MAX, code_to_volts
 from drivers.errors import OpenRefusedError, RigConflictError
-from drivers.host.signals import OPERATOR_STOP_SIGNALS, STOP_SIGNALS, SignalThread
+from drivers.host.signals import OPERATOR_STOP_SIGNALS, SignalThread
 from drivers.signals import AD_SIGNALS, DA_CLAMP_V, NonFiniteOutputError
 from rig.run.experiment import SafetySection
 
@@ -196,8 +196,9 @@ class StopLine:
 
 
 class SignalWaiter:
-    """SIGINT / SIGTERM of the loop process (``python -m rig.run.loop_process``), taken by a sigwait
-    thread (:class:`drivers.host.signals.SignalThread`, which says why not a Python handler).
+    """SIGINT / SIGTERM / SIGHUP of the loop process (``python -m rig.run.loop_process``), taken
+    by a sigwait thread (:class:`drivers.host.signals.SignalThread`, which says why not a Python
+    handler).
 
     Construct it first, before any other thread exists (threads inherit the blocked mask; a
     carrier's threads start when the bus opens). The first signal calls
@@ -211,10 +212,12 @@ class SignalWaiter:
 
     def __init__(self) -> None:
         self._raise_pending = False
-        for sig in STOP_SIGNALS:
+        for sig in OPERATOR_STOP_SIGNALS:  # SIGHUP: passed on by rig run (its terminal closed)
             with contextlib.suppress(ValueError):
                 signal.signal(sig, self._handler)
-        self.thread = SignalThread(on_repeat=self._stop_now, name="rig-loop-signals").start()
+        self.thread = SignalThread(
+            on_repeat=self._stop_now, signals=OPERATOR_STOP_SIGNALS, name="rig-loop-signals"
+        ).start()
 
     @property
     def received(self) -> list[str]:

@@ -417,10 +417,11 @@ class RunSupervisor:
         self._ev_queue.put({"kind": "_eof"})
 
     def _forward(self, signum: int, frame: Any) -> None:
-        """SIGINT/SIGTERM to ``rig run``: the loop process decides (its safe stop); SIGHUP (the
-        terminal closed, an ssh session lost) is a SIGTERM (it killed rig run, log unclosed)."""
+        """SIGINT/SIGTERM/SIGHUP to ``rig run`` (SIGHUP: the terminal closed, an ssh session
+        lost; the children have sessions of their own and do not get it): passed to the loop
+        process, which decides (its safe stop, naming the signal)."""
         if self.loop_proc is not None and self.loop_proc.poll() is None:
-            self.loop_proc.signal(signal.SIGTERM if signum == signal.SIGHUP else signum)
+            self.loop_proc.signal(signum)
 
     def _drain_events(self, hold_stop: bool = False) -> bool:
         """Record the queued events; True once the loop process's output has ended. The stop

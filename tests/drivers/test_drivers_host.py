@@ -297,13 +297,13 @@ _SHOW_CHILD = (
     "import os; mask = [l.split()[1] for l in open('/proc/self/status') "
     "if l.startswith('SigBlk')][0]; print(int(mask, 16), os.sched_getscheduler(0))"
 )
-_TERM_INT = (1 << (signal.SIGTERM - 1)) | (1 << (signal.SIGINT - 1))
+_OPERATOR_STOP = sum(1 << (s - 1) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP))
 
 
 @pytest.mark.skipif(not LINUX, reason="/proc, pthread_sigmask in the child")
 def test_child_mask_is_set_not_inherited_and_no_real_time_from_exec():
     """A child of a process whose sigwait thread blocks SIGINT/SIGTERM/SIGHUP gets them
-    (mask empty), or SIGINT/SIGTERM blocked from exec on with block_signals; it starts at
+    (mask empty), or the three blocked from exec on with block_signals; it starts at
     SCHED_OTHER whatever its parent runs at."""
     code = f"""
         import signal, subprocess, sys
@@ -322,7 +322,7 @@ def test_child_mask_is_set_not_inherited_and_no_real_time_from_exec():
     assert r.returncode == 0, r.stderr
     free, blocked = (tuple(map(int, ln.split())) for ln in r.stdout.split("\n")[:2])
     assert free == (0, os.SCHED_OTHER)
-    assert blocked == (_TERM_INT, os.SCHED_OTHER)
+    assert blocked == (_OPERATOR_STOP, os.SCHED_OTHER)
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")

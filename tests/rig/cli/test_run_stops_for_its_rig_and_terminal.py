@@ -1,7 +1,8 @@
 """``rig run`` stops its loop safely for what it sees happen around it (an operator's trial):
 
 - SIGHUP (the terminal closed, an ssh session lost) killed ``rig run`` at once: exit 129, no
-  safe stop confirmed, no report, ``run.mcap`` without its summary. It is a stop like SIGTERM;
+  safe stop confirmed, no report, ``run.mcap`` without its summary. It is a stop like SIGTERM,
+  and the stop names it (it read "SIGTERM received", the signal rig run passed on);
 - the virtual rig it started exiting mid-run (killed) left the loop to its missed-sample
   limit (with lax limits: far past ``--duration``), and the stop read as a lost link or the
   machine's rate. ``rig run`` sees the exit and stops the loop at once, naming it.
@@ -43,7 +44,7 @@ def test_sighup_to_rig_run_is_a_safe_stop_with_its_report(processes, tmp_path, w
     assert run.wait(60) == 1, run.text()  # a stop's exit status, not 129 (killed by SIGHUP)
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["stop_reason"] == "signal" and metrics["outputs_zeroed"] is True
-    assert "SIG" in metrics["stop_message"], metrics["stop_message"]
+    assert "SIGHUP received" in metrics["stop_message"], metrics["stop_message"]
     assert not (out / "run.mcap.reserve").exists()  # the log was closed with its summary
 
 
