@@ -110,14 +110,28 @@ def simulate(
     if (out_dir / "metrics.json").exists():  # an earlier simulation: none of its figures stays
         for old in out_dir.glob("fig*.png"):
             old.unlink(missing_ok=True)
-    (out_dir / "config.toml").write_text(dump_toml(cfg))
-    with ProgressBar(scenario, total=1.0, console=console, transient=True) as bar:
+    try:
+        (out_dir / "config.toml").write_text(dump_toml(cfg))
+        with ProgressBar(scenario, total=1.0, console=console, transient=True) as bar:
 
-        def report(fraction: float, description: str = scenario) -> None:
-            bar.update(fraction, description=description)
+            def report(fraction: float, description: str = scenario) -> None:
+                bar.update(fraction, description=description)
 
-        metrics = module.run(cfg, out_dir, report)
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+            metrics = module.run(cfg, out_dir, report)
+        (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    except OSError as exc:  # a full disk, a directory made read-only meanwhile
+        what = exc.filename or out_dir
+        console.print(
+            f"[red]simulation failed:[/] cannot write {escape(str(what))}: "
+            f"{escape(exc.strerror or str(exc))}",
+            highlight=False,
+        )
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        console.print(
+            f"simulation interrupted: {escape(str(out_dir))} is incomplete", highlight=False
+        )
+        raise typer.Exit(130) from None
     typer.echo(module.summary(metrics))
     typer.echo(f"wrote {out_dir}/metrics.json and figures")
 
