@@ -119,18 +119,28 @@ def _section_keys(model: type[BaseModel] | None, loc: tuple[Any, ...]) -> list[s
 def format_validation_error(
     err: ValidationError, data: dict[str, Any], model: type[BaseModel] | None = None
 ) -> str:
-    """One line per refused value: ``key = value: reason`` (an unknown key: the section's known
-    keys, when ``model`` is given)."""
-    lines = []
+    """One line per refused value: ``key = value: reason``; the unknown keys of one section in
+    one entry, with the section's known keys when ``model`` is given."""
+    lines: list[str] = []
+    unknown: dict[tuple[Any, ...], list[str]] = {}  # section -> its unknown keys, in order
     for e in err.errors():
+        if e["type"] == "extra_forbidden":
+            section = tuple(e["loc"][:-1])
+            if section not in unknown:
+                unknown[section] = []
+                lines.append(f"\0{len(unknown) - 1}")  # where that section's entry goes
+            found: Any = data
+            for p in e["loc"]:
+                found = found.get(p) if isinstance(found, dict) else None
+            key = ".".join(str(p) for p in e["loc"])
+            shown = key if found is None or isinstance(found, dict) else f"{key} = {found!r}"
+            unknown[section].append(shown)
+            continue
         loc = ".".join(str(p) for p in e["loc"] if p != "__root__")
         value: Any = data
         for p in e["loc"]:
             value = value.get(p) if isinstance(value, dict) else None
         msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
-            known = _section_keys(model, tuple(e["loc"][:-1]))
-            msg = "unknown key" + (f" (known here: {', '.join(known)})" if known else "")
         if not loc or (isinstance(value, dict) and msg.startswith(f"{loc}.")):
             where = ""  # a check across sections, or one that names its own key
         elif isinstance(value, dict):
@@ -140,6 +150,13 @@ def format_validation_error(
                 f"{loc} = {value!r}: " if loc and value is not None else (f"{loc}: " if loc else "")
             )
         lines.append(f"{where}{msg}")
+    for i, (section, keys) in enumerate(unknown.items()):
+        known = _section_keys(model, section)
+        what = "unknown key" if len(keys) == 1 else "unknown keys"
+        entry = f"{', '.join(keys)}: {what}" + (
+            f" (known here: {', '.join(known)})" if known else ""
+        )
+        lines[lines.index(f"\0{i}")] = entry
     return "; ".join(lines)
 
 

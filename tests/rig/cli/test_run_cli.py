@@ -58,6 +58,12 @@ def test_bad_config_value_is_refused_with_key_and_reason(tmp_path):
     r = CliRunner().invoke(app, ["run", "-c", str(typo), "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "controller.lamda = 20: unknown key" in r.output, r.output
     assert "known here:" in r.output and "lambda" in r.output
+    # several unknown keys of one section: one entry naming them all, its known keys once
+    typo.write_text("[controller]\nlamda = 20\nrhoo = 3\n")
+    r = CliRunner().invoke(app, ["run", "-c", str(typo), "--out", str(tmp_path / "x")])
+    said = r.output.replace("\n", " ")
+    assert "controller.lamda = 20, controller.rhoo = 3: unknown keys (known here:" in said, said
+    assert said.count("known here") == 1, said
     assert not (tmp_path / "x").exists()
 
 
