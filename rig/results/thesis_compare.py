@@ -237,21 +237,31 @@ def _num(v: float | None) -> str:
 
 
 def comparison_table(rows: list[dict[str, Any]]) -> str:
-    """The rows of :func:`compare` as a text table: feature | thesis | run | difference | ok."""
+    """The rows of :func:`compare` as a text table: feature | thesis | run | difference | ok
+    (yes, NO, or n/a for a feature the run does not have: a short run, no contact)."""
     head = ("feature", "thesis [low, high]", "run", "difference", "ok", "unit")
     body = []
     for r in rows:
         th = f"[{_num(r['low'])}, {_num(r['high'])}]"
         if r["thesis"] is not None:
             th = f"{_num(r['thesis'])} {th}"
-        body.append((r["feature"], th, _num(r["run"]), _num(r["difference"]),
-                     "yes" if r["within"] else "NO", r["unit"]))  # fmt: skip
+        measured = r["run"] is not None and math.isfinite(r["run"])
+        ok = "yes" if r["within"] else "NO" if measured else "n/a"
+        body.append((r["feature"], th, _num(r["run"]), _num(r["difference"]), ok, r["unit"]))
     widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
     lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True))]
     lines.append("  ".join("-" * w for w in widths))
     lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths, strict=True)) for b in body]
     n_ok = sum(r["within"] for r in rows)
-    lines.append(f"{n_ok} of {len(rows)} features within the thesis's tolerance")
+    unmeasured = sum(r["run"] is None or not math.isfinite(r["run"]) for r in rows)
+    lines.append(
+        f"{n_ok} of {len(rows)} features within the thesis's tolerance"
+        + (
+            f" ({unmeasured} n/a: not in this run, too short or without contact)"
+            if unmeasured
+            else ""
+        )
+    )
     return "\n".join(lines)
 
 

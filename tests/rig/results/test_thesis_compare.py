@@ -95,6 +95,22 @@ def test_a_peak_outside_the_thesis_range_is_flagged_with_its_distance():
     assert rows["force_min_N"]["difference"] == pytest.approx(-13.0)  # outside by 13 N
 
 
+def test_a_feature_the_run_does_not_have_reads_n_a_not_a_failure():
+    """A feature a run cannot measure (too short, no contact) is "n/a" in the table and counted
+    apart, not a "NO" beside those that were measured outside the thesis's tolerance."""
+    cols, metrics = _synthetic_run(peak=-17.0)
+    values = run_features(cols, metrics)
+    missing = next(k for k, v in values.items() if k != "force_first_peak_N" and v is not None)
+    values[missing] = None
+    rows = compare(values)
+    table = comparison_table(rows).splitlines()
+    line = next(ln for ln in table if ln.startswith(missing + " "))
+    assert " n/a " in line and " NO " not in line, line
+    peak = next(ln for ln in table if ln.startswith("force_first_peak_N "))
+    assert " NO " in peak, peak
+    assert "(1 n/a: not in this run" in table[-1], table[-1]
+
+
 @pytest.mark.slow
 def test_rig_report_thesis_prints_the_table_and_draws_the_panels(tmp_path):
     from rig.results.report import run_and_report
