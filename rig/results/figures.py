@@ -209,6 +209,7 @@ def make_figures(
 
     # ---- timing --------------------------------------------------------------------------------
     import matplotlib.pyplot as plt2
+    import matplotlib.ticker as mticker
 
     fig, ax = plt2.subplots(1, 3, figsize=(13, 3.6))
     fig.subplots_adjust(left=0.05, right=0.99, bottom=0.14, top=0.82, wspace=0.2)
@@ -226,6 +227,12 @@ def make_figures(
         if y is not None and np.isfinite(y).any():
             a.plot(t, y, ",", color="tab:blue")
             a.set_yscale("symlog", linthresh=10.0)
+            # ticks at 1, 2 and 5 of each decade, labelled as numbers: data within one decade
+            # (compute of 40-90 us) had no tick of the default decades, hence no label
+            a.yaxis.set_major_locator(
+                mticker.SymmetricalLogLocator(base=10, linthresh=10.0, subs=(1.0, 2.0, 5.0))
+            )
+            a.yaxis.set_major_formatter(mticker.FuncFormatter(lambda val, _pos: f"{val:g}"))
         else:  # lateness in lockstep: the loop does not wait for a time
             a.text(0.5, 0.5, "no data", ha="center", va="center", transform=a.transAxes)
         a.set_title(label, fontsize=10)
