@@ -40,7 +40,12 @@ def simulate(
     ] = None,
     stage: Annotated[
         int | None,
-        typer.Option("--stage", metavar="[1|2|3]", help="ch3 only: Section 3.1, 3.2 or 3.3."),
+        typer.Option(
+            "--stage",
+            metavar="[1|2|3]",
+            help="ch3 only: Section 3.1, 3.2 or 3.3 (default: the config's stage, 3 in "
+            "rig/scenarios/ch3.toml).",
+        ),
     ] = None,
     out: Annotated[
         Path | None,
