@@ -200,6 +200,26 @@ def report_dir(log: Path) -> Path:
     return log.parent if log.name == RUN_LOG else log.parent / f"{log.stem}.report"
 
 
+def _report_of(metrics_json: Path) -> str | None:
+    """What the ``metrics.json`` at that path was made of: the run log its report read, "a
+    simulation" or "something else" (no ``run_log`` in it), None when there is none."""
+    try:
+        text = metrics_json.read_text()
+    except FileNotFoundError:
+        return None
+    except OSError:
+        return "an unreadable file"
+    try:
+        made = json.loads(text)
+    except ValueError:
+        return "something else (not JSON)"
+    if isinstance(made, dict) and made.get("run_log"):
+        return str(Path(made["run_log"]).resolve())
+    if (metrics_json.parent / "config.toml").exists():
+        return "a simulation (its config.toml beside it)"
+    return "something else (no run_log in it)"
+
+
 def make_report(
     run_dir: Path | str,
     *,
@@ -228,6 +248,14 @@ def make_report(
             raise RunLogError(
                 f"--out {out_dir} holds another recorded run ({other}): its metrics.json and "
                 "figures are not written over; choose another directory"
+            )
+        made_of = None
+        if Path(out_dir).resolve() != log.parent.resolve():  # (its own directory: re-made)
+            made_of = _report_of(Path(out_dir) / "metrics.json")
+        if made_of is not None and made_of != str(log.resolve()):
+            raise RunLogError(
+                f"--out {out_dir} holds the metrics.json of {made_of}: it and its figures are "
+                "not written over; choose another directory"
             )
     out = output_dir(report_dir(log) if out_dir is None else out_dir)
     config = config_from_toml(run.config_toml)

@@ -52,6 +52,26 @@ def test_report_out_into_another_recorded_run_is_refused(mix, tmp_path):
     assert r.exit_code == 0, r.output
 
 
+def test_report_out_into_a_simulation_or_another_report_is_refused(mix, tmp_path):
+    """--out naming a simulation's directory replaced its metrics.json and mixed the run's
+    figures with its own; the same for another log's report. The same log's report again, and
+    an empty or new directory, are written."""
+    sim = tmp_path / "appB"
+    sim.mkdir()
+    (sim / "config.toml").write_text("[x]\n")
+    (sim / "metrics.json").write_text('{"cost": 1.0}\n')
+    r = _invoke("report", mix, "--out", sim, "--no-figures")
+    assert r.exit_code == 2, r.output
+    assert f"--out {sim} holds the metrics.json of a simulation" in r.output.replace("\n", " ")
+    assert (sim / "metrics.json").read_text() == '{"cost": 1.0}\n'
+    rep = tmp_path / "rep"
+    assert _invoke("report", mix, "--out", rep, "--no-figures").exit_code == 0
+    assert _invoke("report", mix, "--out", rep, "--no-figures").exit_code == 0  # the same log
+    r = _invoke("report", mix / "realtime_run.mcap", "--out", rep, "--no-figures")
+    assert r.exit_code == 2, r.output
+    assert f"holds the metrics.json of {(mix / 'run.mcap').resolve()}" in r.output.replace("\n", "")
+
+
 def test_a_killed_log_named_by_file_is_reported_as_killed(mix, tmp_path):
     data = (mix / "run.mcap").read_bytes()
     torn = tmp_path / "torn.mcap"
