@@ -73,7 +73,10 @@ def hold_run_dir(out_dir: Path) -> None:
     key = Path(out_dir).resolve()
     if key in _HELD:
         return
-    fd = os.open(key, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fd = os.open(key, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:  # not readable: the writes that follow say what is wrong with it
+        return
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
