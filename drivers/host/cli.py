@@ -78,6 +78,14 @@ def version_text(prog: str) -> str:
     return f"{prog} {v} ({DISTRIBUTION})"
 
 
+def out_dir_option(help: str) -> Any:
+    """A command's ``--out DIR`` / ``-o DIR`` (an output directory, None when not given): use
+    as ``out: out_dir_option("...") = None``."""
+    from pathlib import Path
+
+    return Annotated[Path | None, typer.Option("--out", "-o", metavar="DIR", help=help)]
+
+
 def version_option(prog: str) -> Any:
     """The ``--version`` option of command ``prog`` (eager: prints :func:`version_text` and
     exits 0 before any other option is looked at); use as ``version: version_option(...) = False``

@@ -10,6 +10,8 @@ from typing import Annotated
 
 import typer
 
+from drivers.host.cli import out_dir_option
+
 # the results' modules (pyarrow, matplotlib, the MCAP reader) are imported by the commands
 
 
@@ -28,15 +30,7 @@ def report(
             "thesis_fig5_5/5_6.png (rig.results.thesis_compare).",
         ),
     ] = False,
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            "--out",
-            "-o",
-            metavar="DIR",
-            help="Directory for metrics.json and figures (default: see above).",
-        ),
-    ] = None,
+    out: out_dir_option("Directory for metrics.json and figures (default: see above).") = None,
 ) -> None:
     """Re-make metrics.json and the figures of a run from its run.mcap (also a killed run).
 

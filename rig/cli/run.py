@@ -11,6 +11,7 @@ from typing import Annotated, Any
 import typer
 from rich.markup import escape
 
+from drivers.host.cli import out_dir_option
 from rig.connection import options as reach
 from rig.errors import RunDirectoryError
 
@@ -116,15 +117,7 @@ def run(
     calibration: reach.CalibrationOpt = None,
     virtual_config: reach.VirtualConfigOpt = None,
     auth_key_file: reach.AuthKeyOpt = None,
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            "--out",
-            "-o",
-            metavar="DIR",
-            help="Run directory (default: a new runs/<timestamp>[-N]).",
-        ),
-    ] = None,
+    out: out_dir_option("Run directory (default: a new runs/<timestamp>[-N]).") = None,
     overwrite: Annotated[
         bool,
         typer.Option(

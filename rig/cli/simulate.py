@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 
+from drivers.host.cli import out_dir_option
 from rig.thesis import SCENARIOS
 
 
@@ -47,10 +48,7 @@ def simulate(
             "rig/scenarios/ch3.toml).",
         ),
     ] = None,
-    out: Annotated[
-        Path | None,
-        typer.Option("--out", "-o", metavar="DIR", help="Output directory (default out/SCENARIO)."),
-    ] = None,
+    out: out_dir_option("Output directory (default out/SCENARIO).") = None,
 ) -> None:
     """Reproduce a result of the thesis: appB (Appendix B), ch3 (Chapter 3), ch4 (Section 4.3).
 

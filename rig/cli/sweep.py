@@ -8,6 +8,8 @@ from typing import Annotated
 
 import typer
 
+from drivers.host.cli import out_dir_option
+
 
 def sweep(
     study: Annotated[
@@ -17,15 +19,7 @@ def sweep(
     quick: Annotated[
         bool, typer.Option("--quick", help="The study's [quick] grid (a short check).")
     ] = False,
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            "--out",
-            "-o",
-            metavar="DIR",
-            help="Study directory (default: studies/<name>-<time>).",
-        ),
-    ] = None,
+    out: out_dir_option("Study directory (default: studies/<name>-<time>).") = None,
     resume: Annotated[
         Path | None,
         typer.Option(
