@@ -150,12 +150,9 @@ class RigConnection:
         return f"can over {where}, {who}"
 
 
-#: what stops a calibration: Ctrl-C, a kill, and the operator's terminal going away
-STOP_SIGNALS = OPERATOR_STOP_SIGNALS
-
-
 class StopSignals(SignalThread):
-    """Calibration's stop signals (:data:`STOP_SIGNALS`), taken by a sigwait thread
+    """Calibration's stop signals (Ctrl-C, a kill, the operator's terminal going away:
+    :data:`drivers.host.signals.OPERATOR_STOP_SIGNALS`), taken by a sigwait thread
     (:class:`drivers.host.signals.SignalThread`, which says why not a Python handler).
 
     Enter it in the main thread before any other starts. The first signal sets :attr:`event`,
@@ -167,7 +164,7 @@ class StopSignals(SignalThread):
     """
 
     def __init__(self) -> None:
-        super().__init__(signals=STOP_SIGNALS, name="calibration-signals")
+        super().__init__(signals=OPERATOR_STOP_SIGNALS, name="calibration-signals")
         self._old_handlers: dict[int, Any] = {}
         self._repeated: signal.Signals | None = None
 

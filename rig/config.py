@@ -121,14 +121,14 @@ def format_validation_error(
 ) -> str:
     """One line per refused value: ``key = value: reason``; the unknown keys of one section in
     one entry, with the section's known keys when ``model`` is given."""
-    lines: list[str] = []
+    lines: list[str | tuple[Any, ...]] = []  # an entry, or the section of unknown keys there
     unknown: dict[tuple[Any, ...], list[str]] = {}  # section -> its unknown keys, in order
     for e in err.errors():
         if e["type"] == "extra_forbidden":
             section = tuple(e["loc"][:-1])
             if section not in unknown:
                 unknown[section] = []
-                lines.append(f"\0{len(unknown) - 1}")  # where that section's entry goes
+                lines.append(section)
             found: Any = data
             for p in e["loc"]:
                 found = found.get(p) if isinstance(found, dict) else None
@@ -150,14 +150,15 @@ def format_validation_error(
                 f"{loc} = {value!r}: " if loc and value is not None else (f"{loc}: " if loc else "")
             )
         lines.append(f"{where}{msg}")
-    for i, (section, keys) in enumerate(unknown.items()):
-        known = _section_keys(model, section)
+
+    def unknown_keys(section: tuple[Any, ...]) -> str:
+        keys, known = unknown[section], _section_keys(model, section)
         what = "unknown key" if len(keys) == 1 else "unknown keys"
-        entry = f"{', '.join(keys)}: {what}" + (
+        return f"{', '.join(keys)}: {what}" + (
             f" (known here: {', '.join(known)})" if known else ""
         )
-        lines[lines.index(f"\0{i}")] = entry
-    return "; ".join(lines)
+
+    return "; ".join(x if isinstance(x, str) else unknown_keys(x) for x in lines)
 
 
 _SCALARS = {bool: "true or false", int: "a whole number", float: "a number"}

@@ -200,10 +200,11 @@ def run(
     )
     before = {} if out is None else rd.dir_listing(out)
     try:
-        out_dir = (
-            rd.default_out_dir() if out is None else rd.claim_out_dir(out, overwrite=overwrite)
-        )
-        rd.hold_run_dir(out_dir)  # (claim_out_dir holds it already)
+        if out is None:
+            out_dir = rd.default_out_dir()
+            rd.hold_run_dir(out_dir)
+        else:
+            out_dir = rd.claim_out_dir(out, overwrite=overwrite)  # held by it
     except RunDirectoryError as err:
         console.print(f"[red]run refused:[/] {escape(str(err))}", highlight=False)
         raise typer.Exit(2) from None

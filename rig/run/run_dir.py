@@ -69,26 +69,20 @@ def hold_run_dir(out_dir: Path) -> None:
     exclusive ``flock(2)`` on the directory, which the kernel drops when the process ends,
     however it ends (SIGKILL too), so a directory is never taken for a live run's after its
     process died. :class:`rig.errors.RunDirectoryError` when another process holds it (a run
-    still recording there); on a file system without ``flock`` nothing is held or checked."""
+    still recording there); a directory it cannot open (the writes that follow say what is
+    wrong with it), or a file system without ``flock``: nothing is held or checked."""
     key = Path(out_dir).resolve()
     if key in _HELD:
         return
     try:
-        fd = os.open(key, os.O_RDONLY | os.O_DIRECTORY)
-    except OSError:  # not readable: the writes that follow say what is wrong with it
-        return
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fd = _locked(key, fcntl.LOCK_EX)
     except BlockingIOError:
-        os.close(fd)
         raise RunDirectoryError(
             f"--out {out_dir}: {_recorder(key)} is recording into it now; nothing is "
             "overwritten: wait for that run to end, or choose another directory"
         ) from None
-    except OSError:
-        os.close(fd)
-        return
-    _HELD[key] = fd
+    if fd is not None:
+        _HELD[key] = fd
 
 
 def release_run_dir(out_dir: Path) -> None:
@@ -105,18 +99,30 @@ def recording_now(path: Path) -> str | None:
     if key in _HELD:
         return None
     try:
-        fd = os.open(key, os.O_RDONLY | os.O_DIRECTORY)
+        fd = _locked(key, fcntl.LOCK_SH)
+    except BlockingIOError:
+        return _recorder(key)
+    if fd is not None:
+        os.close(fd)  # and with it the shared lock just taken
+    return None
+
+
+def _locked(directory: Path, op: int) -> int | None:
+    """A descriptor of ``directory`` holding ``flock`` ``op`` (without waiting); None where it
+    cannot be opened or locked at all; :class:`BlockingIOError` when another process holds
+    a lock that conflicts."""
+    try:
+        fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
     except OSError:
         return None
     try:
-        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return _recorder(key)
-    except OSError:
+        fcntl.flock(fd, op | fcntl.LOCK_NB)
+    except OSError as exc:
+        os.close(fd)
+        if isinstance(exc, BlockingIOError):
+            raise
         return None
-    finally:
-        os.close(fd)  # and with it the shared lock just taken
-    return None
+    return fd
 
 
 def _recorder(run_dir: Path) -> str:
